@@ -172,5 +172,7 @@ def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path):
     # ticks arrive together, so a loaded machine skips some ticks: 86 % seen at load 5.)
     assert len(bag["/evie/estimate"]) > 0.75 * len(truth)
     assert len(bag["/evie/pump_cmd"]) > 0.75 * len(truth)
-    h = truth["height"][truth.time() > truth.time()[0] + 2.0]
-    assert np.max(np.abs(h - 0.003)) < 2e-4  # held 3 mm once it had settled from its start
+    # Held 3 mm once it had settled from its start. The second half of the run: under load
+    # the realtime loop skips ticks and settles later (still 0.24 mm off 2 s in, seen at load 4).
+    h = truth["height"][truth.time() > truth.time()[0] + span / 2]
+    assert np.max(np.abs(h - 0.003)) < 2e-4
