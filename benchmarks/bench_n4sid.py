@@ -7,7 +7,7 @@ otherwise from a stand-in nonlinear film/drag model defined below; the script sa
 
 Each (method, N) runs in its own subprocess, so peak memory is that method's alone:
 
-- time: best of up to 7 fits within about 10 s (wall clock; BLAS single-threaded by default,
+- time: best of up to 7 fits within about 15 s (wall clock; BLAS single-threaded by default,
   ``--threads`` to change, as the machine is shared and threads then mostly wait);
 - peak MB (tracemalloc): largest Python/numpy allocation total during one fit;
 - dRSS MB: growth of the process's peak resident set during the first fit (also counts
@@ -15,8 +15,11 @@ Each (method, N) runs in its own subprocess, so peak memory is that method's alo
 - fit %: free-run NRMSE fit on a separate validation run (10k samples), the initial state by
   least squares on its first 1000 samples, averaged over the 4 outputs (Fg also shown).
 
-The QR bound is: build the block-Hankel matrix H^T (j x 2 i (m + l)) of the centred, scaled
-data and ``np.linalg.qr(H^T, mode="r")``, the least any QR-based N4SID must do; numpy's
+The ratios to the QR bound and to SIPPY are taken from the evie worker, which times both
+alongside its own fits (interleaved, best of each), so that load changing between workers on
+the shared machine does not skew them; SIPPY's own worker is shown as well. The QR bound is:
+build the block-Hankel matrix H^T (j x 2 i (m + l)) of the centred, scaled data and
+``np.linalg.qr(H^T, mode="r")``, the least any QR-based N4SID must do; numpy's
 default QR mode (Q and R, as nfoursid calls it) is shown for reference. Each worker runs under
 an address-space cap (``--mem-limit-gb``, default 8), so a method that needs an N x N matrix
 fails with a MemoryError line instead of exhausting the shared machine. Peers are
@@ -232,15 +235,22 @@ def worker(method: str, n: int, horizon: int, data: Path, mem_limit_gb: float) -
         return {"error": f"MemoryError above the {mem_limit_gb:g} GB cap"}
     times = [time.perf_counter() - t0]
     d_rss = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
-    # Best of up to 7 runs within about 10 s: the machine is shared, the minimum is the
+    # Best of up to 7 runs within about 15 s: the machine is shared, the minimum is the
     # least disturbed figure. For evie the QR bound is timed in between, in the same
     # process, so the ratio of the two is not skewed by load changing between workers.
-    bound_times = []
-    while len(times) < 7 and sum(times) + sum(bound_times) < 10.0:
+    # SIPPY is timed alongside too (when installed), for the same reason: the speed target is
+    # a ratio, and two workers minutes apart on a shared machine see different loads.
+    peers = {"qr_bound": fit_qr_bound}
+    if method == "evie" and _importable("sippy_unipi"):
+        peers["sippy"] = fit_sippy
+        fit_sippy(u, y, horizon)  # warm-up: first-call costs are not fit time
+    peer_times: dict[str, list[float]] = {name: [] for name in peers}
+    while len(times) < 7 and sum(times) + sum(map(sum, peer_times.values())) < 15.0:
         if method == "evie":
-            t0 = time.perf_counter()
-            fit_qr_bound(u, y, horizon)
-            bound_times.append(time.perf_counter() - t0)
+            for name, peer in peers.items():
+                t0 = time.perf_counter()
+                peer(u, y, horizon)
+                peer_times[name].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         fit(u, y, horizon)
         times.append(time.perf_counter() - t0)
@@ -251,7 +261,17 @@ def worker(method: str, n: int, horizon: int, data: Path, mem_limit_gb: float) -
     fits = validation_fit(model, d["uv"], d["yv"]) if model is not None else None
     return {"time": min(times), "median": float(np.median(times)), "runs": len(times),
             "peak_mb": peak, "drss_mb": d_rss, "fits": fits,
-            "bound_interleaved": min(bound_times) if bound_times else None}
+            "bound_interleaved": min(peer_times["qr_bound"]) if method == "evie" else None,
+            "sippy_interleaved": (min(peer_times["sippy"]) if "sippy" in peer_times
+                                  and peer_times["sippy"] else None)}
+
+
+def _importable(module: str) -> bool:
+    try:
+        __import__(module)
+    except ImportError:
+        return False
+    return True
 
 
 # ------------------------------------------------------------------------------------ main
@@ -361,9 +381,13 @@ def main(argv: list[str] | None = None) -> int:
             notes.append(f"time {ev['time'] / b:.2f}x the QR bound timed alongside "
                          f"({ev['time']:.3f} vs {b:.3f} s, {verdict})")
         sippy = results.get(("sippy", n))
+        if ev.get("sippy_interleaved"):
+            ratio = ev["sippy_interleaved"] / ev["time"]
+            notes.append(f"{ratio:.1f}x faster than SIPPY timed alongside "
+                         f"({'met' if ratio >= 5 else 'MISSED'})")
         if isinstance(sippy, dict):
             ratio = sippy["time"] / ev["time"]
-            notes.append(f"{ratio:.1f}x faster than SIPPY ({'met' if ratio >= 5 else 'MISSED'})")
+            notes.append(f"{ratio:.1f}x vs SIPPY's own worker")
         for peer in ("nfoursid", "sippy"):
             p = results.get((peer, n))
             if isinstance(p, dict) and p["fits"]:
