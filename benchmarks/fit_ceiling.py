@@ -12,9 +12,10 @@ For each case this prints (NRMSE fit %, validation part = the last 25 %):
   ``identify`` reads /evie/truth), lifted with feedthrough, steady-state Kalman observer fed
   the height and velocity only;
 - ``linear``: the in-sample FIR bound, memory ``--memory`` seconds (at most 250 samples);
-- ``banded``: FIR estimators with 5 ms of memory, one per height band (``--bands`` edges in
-  mm, chosen by the measured height), fitted on the first 75 % and scored on the rest: what
-  a height-scheduled bank of linear models could reach (a realistic figure, not a bound).
+- ``banded``: FIR estimators with 10 ms of memory (2 samples at 100 Hz), one per height
+  band (``--bands`` edges in mm, chosen by the measured height), fitted on the first 75 %
+  and scored on the rest: what a height-scheduled bank of linear models could reach (a
+  realistic figure, not a bound).
 
 Cases: model rate 100 Hz and 1 kHz, each with the true height and velocity and with the
 simulator's sensor noise (sigma 0.05 mm, 2 mm/s). The data are the shipped excitation
@@ -46,6 +47,8 @@ SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_brin
 FORCES = (OUTPUTS.index("ground_force"), OUTPUTS.index("drag_force"))
 HOLDOUT = 0.25
 CHUNK = 4096
+# [s] of the banded estimators (at 1 kHz, 5 to 20 ms all score within 1.5 points)
+BANDED_MEMORY = 0.01
 MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the (4 L)^2 normal equations slow
 
 
@@ -161,7 +164,7 @@ def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) ->
         return np.column_stack([ym, rec.u]), rec.y[:, FORCES], band
 
     linear = fir_bound(*data(ym_val, val, False)[:2], lags)
-    short = max(2, int(round(0.005 / dt)))
+    short = max(2, int(round(BANDED_MEMORY / dt)))
     banded = banded_fit(data(ym_est, est, True), data(ym_val, val, True), short, len(edges) + 1)
     return [*obs, *linear, *banded, lags]
 
@@ -176,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     edges = np.array([float(e) for e in args.bands.split(",")]) * 1e-3
     print(f"excitation scenario {SCENARIO.name}; fit % NRMSE on the last {HOLDOUT:.0%} "
-          f"(validation); banded: {len(edges) + 1} height bands, 5 ms memory")
+          f"(validation); banded: {len(edges) + 1} height bands, "
+          f"{BANDED_MEMORY * 1e3:g} ms memory (at least 2 samples)")
     head = ("observer Fg", "observer Fd", "linear Fg", "linear Fd", "banded Fg", "banded Fd")
     print(f"{'rate':>7} {'h, w fed':>9} " + " ".join(f"{h:>11}" for h in head)
           + "  lin. memory  [s]")
