@@ -8,7 +8,9 @@ SingleThreadedExecutor skips ticks, but its ``spin()`` does not return on SIGINT
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -16,6 +18,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 __all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
 
@@ -29,18 +32,20 @@ LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
 
 
-def spin_until_shutdown(node: Node, slice_sec: float = 0.1) -> int:
-    """Spin ``node`` until its context shuts down; destroy it and return exit code 0.
+def spin_until_shutdown(node: Node, slice_sec: float = 0.1,
+                        stop: threading.Event | None = None) -> int:
+    """Spin ``node`` until ``stop`` is set or its context shuts down; return exit code 0.
 
-    A callback that races the shutdown (a timer publishing on a context rclpy's signal handler
-    just invalidated) is a normal stop, not a crash; any error while the context is still up
+    The node is destroyed and the context shut down after the last callback has returned,
+    so no callback ever publishes on an invalidated context. A callback that still races an
+    outside shutdown is a normal stop, not a crash; any error while the context is up
     propagates.
     """
     context = node.context
     executor = EventsExecutor(context=context)
     executor.add_node(node)
     try:
-        while context.ok():
+        while context.ok() and not (stop is not None and stop.is_set()):
             executor.spin_once(timeout_sec=slice_sec)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -61,16 +66,19 @@ def run_node(make: Callable[[], Node], name: str,
 
     A node that cannot start (one of ``start_errors`` from its constructor: a bad parameter,
     a bad model file) prints ``<name>: cannot start: <why>`` on one line and returns
-    ``failure_code``.
+    ``failure_code``. SIGINT and SIGTERM are handled here instead of by rclpy, whose handler
+    shuts the context down at once, under a callback that may be publishing (the executor
+    then logs a FATAL traceback): they only ask the spin loop to stop after the current
+    slice, and exit 0.
     """
-    rclpy.init(args=args)
+    stop = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
     try:
         node = make()
     except start_errors as exc:
         print(f"{name}: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         rclpy.try_shutdown()
         return failure_code
-    except (KeyboardInterrupt, ExternalShutdownException):
-        rclpy.try_shutdown()
-        return 0
-    return spin_until_shutdown(node)
+    return spin_until_shutdown(node, stop=stop)
