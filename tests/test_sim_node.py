@@ -234,7 +234,7 @@ def test_lockstep_with_a_slower_sensor_advances_to_the_next_sample(rig, spin_unt
     assert spin_until(ex, lambda: len({m.header.stamp.nanosec for m in probe.truth})
                       == n_truth + 15, 3.0)
     assert sim.runtime.counters.steps == 15
-    # an answer to an already answered sample (same non-zero stamp) does not step again
+    # an answer to a sample already answered (stamped before the current one) does not step
     probe.send(12.0, 20_000_000)
     assert spin_until(ex, lambda: sim.last_diagnostics.get("commands_duplicate") == "1", 3.0)
     assert sim.runtime.counters.steps == 15

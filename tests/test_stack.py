@@ -117,10 +117,13 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     # Lockstep: one command per sample, every sample recorded.
     assert len(truth) >= 799 and len(pump) >= 799
     assert np.all(np.isfinite(pump["voltage"]))
-    # The first command is the controller watchdog's safe voltage (open loop, NaN setpoint),
-    # which starts the lockstep loop; every later one tracks 3 mm.
+    # The controller runs before the simulator starts: its watchdog's safe voltage (open loop,
+    # NaN setpoint, stamped 0) answers the first sample and so starts the lockstep loop; every
+    # command after t = 0 tracks 3 mm, up to the end, where the simulator stops (safe commands
+    # stamped 8 s answer no step).
     assert np.isnan(pump["height_setpoint"][0])
-    assert np.all(pump["height_setpoint"][1:] == 0.003)
+    run_cmds = (pump.stamp_ns > 0) & (pump.stamp_ns < 8_000_000_000)
+    assert np.all(pump["height_setpoint"][run_cmds] == 0.003)
     # Holds 3 mm before the push, is pressed into contact by it, and returns after it.
     before = h[(t > 1.0) & (t < 2.0)]
     assert np.max(np.abs(before - 0.003)) < 1e-4
@@ -128,6 +131,39 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     after = h[t > 6.0]
     assert np.max(np.abs(after - 0.003)) < 1e-4
     assert h.max() < 0.01  # never near the unstable equilibrium (27 mm at this weight)
+
+
+def test_multi_process_lockstep_run_records_every_sample_from_the_start(tmp_path):
+    # The simulator process starts only once the recorder and the loop's nodes have matched
+    # its endpoints, and stops at the end. Before, a 120 s lockstep bag lacked its first 21.8 s
+    # (2,182 of 12,000 samples) and the observer its first 0.3 s; in other runs the loop ran on
+    # the controller's watchdog for 1.1 s (the observer's subscription matched 3 s late), or
+    # took two steps per sample (a watchdog command and the law's both stepped it).
+    scenario = load_scenario(_scenario(tmp_path, CLOSED_LOOP.format(
+        duration=4.0, mode="lockstep", process="multi", pushes=PUSH_AT_2S)))
+    result = run(scenario, tmp_path, progress=False)
+    bag = read_arrays(result.bag, ["/evie/truth", "/evie/state", "/evie/estimate",
+                                   "/evie/pump_cmd"])
+    assert bag.complete, bag.report.line()
+    steps = np.arange(401) * 10_000_000  # t = 0 .. 4 s: the simulator stops at the end
+    for topic in ("/evie/truth", "/evie/state"):
+        np.testing.assert_array_equal(bag[topic].stamp_ns, steps, err_msg=topic)
+    # One estimate per sample. The one for t = 0 may be missing: the observer is a process
+    # of its own, whose side of the matching the simulator cannot see (seen once in 30 runs
+    # on a loaded machine).
+    estimates = bag["/evie/estimate"].stamp_ns
+    np.testing.assert_array_equal(estimates, steps[len(steps) - len(estimates):])
+    assert len(estimates) >= 400
+    # The controller's watchdog answers the first sample (the observer's sim-time timer first
+    # fires at 0.01 s), and under load may answer one of the next few while the nodes warm
+    # up; from 0.1 s on every command is the law's: the loop was closed through the observer.
+    pump = bag["/evie/pump_cmd"]
+    # (Commands stamped at the end answer no step: the simulator stopped there, and the
+    # watchdog sends safe ones once the estimates stop.)
+    run_cmds = (pump.stamp_ns >= 100_000_000) & (pump.stamp_ns < steps[-1])
+    assert np.all(pump["height_setpoint"][run_cmds] == 0.003)
+    h = bag["/evie/truth"]["height"]
+    assert np.max(np.abs(h[100:200] - 0.003)) < 1e-4  # holds 3 mm (1 to 2 s)
 
 
 def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path):

@@ -97,7 +97,7 @@ def test_estimate_status_constants_are_distinct():
 
 def test_every_msg_field_states_its_unit():
     share = Path(get_package_share_directory("evie_msgs"))
-    for path in [*sorted((share / "msg").glob("*.msg")), share / "srv" / "ApplyForce.srv"]:
+    for path in [*sorted(share.glob("msg/*.msg")), *sorted(share.glob("srv/*.srv"))]:
         for line in path.read_text().splitlines():
             code = line.split("#", 1)[0].strip()
             if not code or code.startswith("std_msgs/Header") or "=" in code:

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GroundEffectEstimate.msg"
   "msg/PumpCommand.msg"
   "srv/ApplyForce.srv"
+  "srv/StartSimulation.srv"
   DEPENDENCIES std_msgs
 )
 

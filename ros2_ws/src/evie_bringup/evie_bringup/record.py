@@ -258,6 +258,12 @@ class Recorder(Node):
         """Topics being recorded and their types."""
         return self._writer.topics
 
+    def unmatched(self) -> list[str]:
+        """Recorded topics with a publisher on the graph that this subscription has not
+        matched yet (its first messages would be lost)."""
+        return [t for t, sub in self._subs.items()
+                if sub.get_publisher_count() < self.count_publishers(t)]
+
     def counts(self) -> dict[str, int]:
         """Messages written so far per topic."""
         return self._writer.counts()

@@ -34,7 +34,7 @@ from rosgraph_msgs.msg import Clock
 from evie_bringup.errors import BringupError, StackError
 from evie_bringup.scenario import Scenario, excitation_voltage, load_scenario
 from evie_msgs.msg import PumpCommand, VerticalState
-from evie_msgs.srv import ApplyForce
+from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_sim_node.node_support import LOOP_QOS
 
 __all__ = ["Director", "ExcitationDriver", "RunResult", "main", "node_parameters", "run"]
@@ -69,11 +69,14 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
     """ROS parameters of each node for ``scenario`` (scenario overrides win).
 
     The simulator drives /clock; observer and controller run on that sim time, so lockstep and
-    realtime runs share one time base.
+    realtime runs share one time base. It starts paused (``autostart`` false): ``run`` starts
+    it once the recorder listens, and it publishes its first sample once every subscription
+    has matched, so that no node and no bag misses the start. It stops stepping at the
+    scenario's end (``end_time``), so that the recorder can take in the last samples.
     """
     first_setpoint = scenario.setpoints[0].height if scenario.setpoints else None
     sim = {"mode": scenario.mode, "rate_hz": scenario.rate_hz, "seed": scenario.seed,
-           **scenario.sim}
+           "autostart": False, "end_time": scenario.duration, **scenario.sim}
     params: dict[str, dict[str, Any]] = {SIM: sim}
     if scenario.controller_mode != "excitation":
         model = str(scenario.model_path())
@@ -297,6 +300,12 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 loop = {n: p for n, p in params.items() if n != SIM}
                 children = _spawn(loop, domain)
                 _wait_for_nodes(director, set(loop), children)
+                if recorder is not None and loop:
+                    # Their topics now: the simulator process then takes a second or two
+                    # to start, in which they discover the recorder's readers (a writer that
+                    # has not matched a reader yet does not send it the first estimate).
+                    _wait_for_topics(recorder, _expected_topics(params) - _SIM_TOPICS,
+                                     children)
                 children.update(_spawn({SIM: params[SIM]}, domain))
             if scenario.controller_mode == "excitation":
                 nodes["evie_excitation"] = ExcitationDriver(excitation_voltage(scenario),
@@ -305,7 +314,13 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 _wait_for_topics(recorder, _expected_topics(params), children)
             for node in nodes.values():
                 executor.add_node(node)
+            if SIM in nodes:
+                nodes[SIM].request_start(_start_needs(director))
+            else:
+                _start_simulator(executor, director, children)
             _spin_until_done(executor, director, children, scenario)
+            if recorder is not None:
+                _drain(executor, recorder, director, OBSERVER in params)
             if director.failures:
                 raise StackError("; ".join(director.failures))
         finally:
@@ -322,29 +337,80 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
 
 
+_SIM_TOPICS = {"/clock", "/evie/state", "/evie/truth", "/diagnostics"}
+
+
 def _expected_topics(params: dict[str, dict[str, Any]]) -> set[str]:
-    topics = {"/clock", "/evie/state", "/evie/truth", "/evie/pump_cmd", "/diagnostics"}
+    topics = _SIM_TOPICS | {"/evie/pump_cmd"}
     return topics | ({"/evie/estimate"} if OBSERVER in params else set())
 
 
 def _wait_for_topics(recorder: Any, topics: set[str], children: dict[str, subprocess.Popen],
                      timeout: float = 15.0) -> None:
-    """Let the recorder subscribe to every stack topic before the loop starts.
+    """Let the recorder subscribe to every stack topic before the simulator starts.
 
-    Nothing is spun yet, so in one process no sample is published before the recorder listens
-    and the bag starts at step 0. Separate processes start stepping on their own; there the
-    recorder catches up as fast as discovery allows.
+    The recorder's subscriptions must also have matched every publisher already on the graph
+    (observer and controller are up before the simulator starts). The simulator waits
+    (``autostart`` false) until it is asked to start and its own endpoints have matched, so
+    the bag starts at step 0 in one process and in several.
     """
     deadline = time.monotonic() + timeout
-    while not topics <= set(recorder.recording):
+    while not topics <= set(recorder.recording) or recorder.unmatched():
         if time.monotonic() > deadline:
             missing = ", ".join(sorted(topics - set(recorder.recording)))
-            raise StackError(f"recorder: no publisher of {missing} after {timeout:.0f} s")
-        for name, child in children.items():
-            if child.poll() is not None:
-                raise StackError(f"{name} exited with code {child.returncode} at start")
+            if missing:
+                raise StackError(f"recorder: no publisher of {missing} after {timeout:.0f} s")
+            raise StackError(f"recorder: publishers of {', '.join(recorder.unmatched())} "
+                             f"not matched after {timeout:.0f} s")
+        _check_children(children, "at start")
         recorder.discover()
         time.sleep(0.02)
+
+
+def _start_needs(node: Node) -> dict[str, int]:
+    """Endpoints the simulator must match before its first sample, counted on ``node``'s graph.
+
+    The stack process has known the observer, the controller and its own nodes for a while;
+    a simulator process just started may not have discovered them all yet (seen: the
+    observer's subscription about 3 s late, so that the loop ran on the controller's watchdog
+    meanwhile and the bag had no estimate for the first 1.1 s).
+    """
+    needs = {t: node.count_subscribers(t) for t in ("/evie/state", "/evie/truth", "/clock")}
+    needs["/evie/pump_cmd"] = node.count_publishers("/evie/pump_cmd")
+    return needs
+
+
+def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.Popen],
+                     timeout: float = 15.0) -> None:
+    """Call /evie_sim/start of a simulator process with the endpoints it must match first.
+
+    The call is repeated every second until answered: right after discovery a service's
+    response can be lost while the client's reply reader is still matching, and the start
+    is idempotent.
+    """
+    client = node.create_client(StartSimulation, "/evie_sim/start")
+    needs = _start_needs(node)
+    request = StartSimulation.Request(topics=list(needs), min_matched=list(needs.values()))
+    try:
+        deadline = time.monotonic() + timeout
+        future, sent = None, 0.0
+        while future is None or not future.done():
+            _check_children(children, "at start")
+            if time.monotonic() > deadline:
+                raise StackError(f"{SIM}: no answer from /evie_sim/start after {timeout:.0f} s")
+            if client.service_is_ready() and time.monotonic() - sent > 1.0:
+                future, sent = client.call_async(request), time.monotonic()
+            executor.spin_once(timeout_sec=0.02)
+        if not future.result().accepted:
+            raise StackError(f"{SIM}: {future.result().message}")
+    finally:
+        node.destroy_client(client)
+
+
+def _check_children(children: dict[str, subprocess.Popen], when: str) -> None:
+    for name, child in children.items():
+        if child.poll() is not None:
+            raise StackError(f"{name} exited with code {child.returncode} {when}")
 
 
 def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.Popen],
@@ -352,9 +418,7 @@ def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.
     """Wait until the child nodes ``names`` are on the graph (a child that exits fails)."""
     deadline = time.monotonic() + timeout
     while not names <= set(node.get_node_names()):
-        for name, child in children.items():
-            if child.poll() is not None:
-                raise StackError(f"{name} exited with code {child.returncode} at start")
+        _check_children(children, "at start")
         if time.monotonic() > deadline:
             missing = ", ".join(sorted(names - set(node.get_node_names())))
             raise StackError(f"{missing} did not come up within {timeout:.0f} s")
@@ -407,6 +471,32 @@ def _spin_until_done(executor: Any, director: Director,
         elif time.monotonic() - last_progress > stall_limit:
             raise StackError(f"no progress for {stall_limit:.0f} s at sim t = "
                              f"{director.sim_time:.3f} s (is the simulator running?)")
+
+
+def _drain(executor: Any, recorder: Any, director: Director, estimates: bool,
+           quiet: float = 0.05, limit: float = 2.0) -> None:
+    """Spin until the recorder has every sample the stopped loop still had in flight.
+
+    The simulator stops at the scenario's end. The bag is complete once it holds one /clock
+    and one /evie/truth per step the director saw, the sample topics have been quiet for
+    ``quiet`` seconds since, and (with an observer) there is an estimate per state sample;
+    ``limit`` seconds at most (a realtime observer that skipped a tick). It does not wait
+    longer: ``estimate_timeout`` (0.1 s) after the last estimate the controller's watchdog
+    sends safe commands, which belong to no step of the run.
+    """
+    deadline = time.monotonic() + limit
+    last, since = None, time.monotonic()
+    while time.monotonic() < deadline:
+        n = recorder.counts()
+        now = tuple(n.get(t, 0) for t in ("/clock", "/evie/truth", "/evie/state",
+                                          "/evie/estimate"))
+        if now != last:
+            last, since = now, time.monotonic()
+        elif (now[0] >= director.steps and now[1] >= director.steps
+              and (not estimates or now[3] >= now[2])
+              and time.monotonic() - since >= quiet):
+            return
+        executor.spin_once(timeout_sec=0.005)
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -25,7 +25,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
-from evie_msgs.srv import ApplyForce
+from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_sim_node.node_support import LOOP_QOS, run_node
 
 from .analysis import equilibria
@@ -77,6 +77,18 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, list | None, bool]] = {
     "diagnostics_period": (1.0, "[s] wall time between /diagnostics messages",
                            _f(0.05, 60.0), True),
     "frame_id": ("surface", "header frame_id of published messages", None, True),
+    "autostart": (True, "start stepping at once; false = publish nothing and ignore pump "
+                  "commands until /evie_sim/start (evie_msgs/StartSimulation), then start "
+                  "once the endpoints it names have matched", None, True),
+    "end_time": (0.0, "[s] sim time of the last step: the plant stops there and ignores "
+                 "pump commands from then on; 0 = never", _f(0.0, 1e9), True),
+    "start_settle": (0.25, "[s] wall time; once the endpoints have matched here, wait this "
+                     "long before the first sample (DDS matches each side on its own: the "
+                     "remote reader of a matched writer may still be matching)",
+                     _f(0.0, 60.0), True),
+    "start_match_timeout": (5.0, "[s] wall time; after /evie_sim/start, start anyway once "
+                            "this long has passed, naming the unmatched outputs",
+                            _f(0.0, 600.0), True),
 }
 
 _PLANT_DOC = {
@@ -163,7 +175,8 @@ def _stamp(t: float) -> Time:
 class SimNode(Node):
     """Node ``evie_sim``: publishes /evie/state, /evie/truth, /clock, /diagnostics.
 
-    Subscribes /evie/pump_cmd (evie_msgs/PumpCommand); serves /evie_sim/apply_force.
+    Subscribes /evie/pump_cmd (evie_msgs/PumpCommand); serves /evie_sim/apply_force and
+    /evie_sim/start.
 
     Modes
     -----
@@ -175,13 +188,18 @@ class SimNode(Node):
         sample is due (one step when sensor_rate_hz is 0), publishing truth and /clock for
         every step, then that state. While no command arrives for
         ``lockstep_republish_period`` (wall time) the current sample is re-published, so a
-        controller that joined late still gets one. A command whose header stamp is non-zero
-        and equals that of a sample already answered is a duplicate (an answer to a
-        re-published sample) and does not advance the plant; a zero stamp means "unset" and
-        always advances. A refused command (NaN, infinite, negative) is counted and still
+        controller that joined late still gets one. A command answers the current sample
+        (the last /evie/state published) when its header stamp is at or after that sample's;
+        one stamped earlier answers a sample already answered (a duplicate, or a late answer
+        to a re-published sample) and does not advance the plant, so exactly one command
+        per sample steps it, however many senders (a controller's watchdog as well as its
+        law) answer. An unstamped (zero) command therefore answers only the sample at t = 0.
+        A refused command (NaN, infinite, negative) is counted and still
         advances one step with the previous voltage, so a faulty controller cannot stall the
         loop. Samples published before a subscriber has matched are lost (volatile
-        durability): start recorders first, or wait for matching, before the controller.
+        durability): with ``autostart`` false the node waits for /evie_sim/start and then
+        for every subscription on the graph to match before it publishes the initial sample
+        (the stack starts it so, and the bag then begins at t = 0 in every mode).
 
     Truth at t_k reports the voltage applied over [t_k-1, t_k). All stamps are sim time
     (starting at 0), which /clock carries; other nodes run with use_sim_time. QoS: see
@@ -224,8 +242,10 @@ class SimNode(Node):
         self._truth_pub = self.create_publisher(SimTruth, "/evie/truth", QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self.create_subscription(PumpCommand, "/evie/pump_cmd", self._on_pump_cmd, QOS)
+        self._pump_sub = self.create_subscription(PumpCommand, "/evie/pump_cmd",
+                                                  self._on_pump_cmd, QOS)
         self.create_service(ApplyForce, "/evie_sim/apply_force", self._on_apply_force)
+        self.create_service(StartSimulation, "/evie_sim/start", self._on_start)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._published = 0
@@ -233,15 +253,28 @@ class SimNode(Node):
         self._diag_wall = time.monotonic()
         self._wall_start = self._diag_wall
         self._duplicates = 0
+        self._ignored = 0  # pump commands before the start or after end_time
+        self._end_time = values["end_time"]
         self._republished = 0
-        self._answered_stamp = 0
+        self._sample_ns = 0  # stamp of the last /evie/state published: the current sample
         self._last_cmd_wall = time.monotonic()
         self._failed = ""
         self.last_diagnostics: dict[str, str] = {}
         self._last_state: VerticalState | None = None
         self._last_truth: SimTruth | None = None
-        self._publish_truth(self._runtime.truth())
-        self._publish_state([self._runtime.initial_measurement()])
+        self._started = False
+        self._regime = self._runtime.truth().regime
+        self._start_deadline: float | None = None  # set by a start request
+        self._start_needs: dict[str, int] = {}  # topic -> endpoints to match first
+        self._match_timeout = values["start_match_timeout"]
+        self._settle = values["start_settle"]
+        self._matched_at: float | None = None  # when every endpoint had matched here
+        self._outputs = {"/evie/state": self._state_pub, "/evie/truth": self._truth_pub,
+                         "/clock": self._clock_pub}
+        if values["autostart"]:
+            self._begin()
+        else:
+            self._start_timer = self.create_timer(0.02, self._poll_start, clock=steady)
         if self._mode == "realtime":
             self._tick_timer = self.create_timer(cfg.runtime.dt, self._on_tick, clock=steady)
         else:
@@ -272,10 +305,107 @@ class SimNode(Node):
         self._runtime.set_params(self._config.plant)
         self._runtime.config = dataclasses.replace(self._config.runtime)
 
+    # ------------------------------------------------------------------ start
+    @property
+    def started(self) -> bool:
+        """True once the initial sample is out and the plant steps."""
+        return self._started
+
+    def request_start(self, needs: dict[str, int] | None = None) -> str:
+        """Start once the endpoints have matched (``autostart`` false); idempotent.
+
+        Parameters
+        ----------
+        needs : dict of str to int, optional
+            Least endpoints to match per topic (subscriptions of an output, publishers of
+            /evie/pump_cmd), as counted by the caller. Default: every endpoint this node's
+            graph shows.
+
+        Returns
+        -------
+        str
+            What it waits for (the /evie_sim/start response).
+
+        Raises
+        ------
+        ValueError
+            A topic that is neither an output nor /evie/pump_cmd.
+        """
+        unknown = sorted(set(needs or {}) - set(self._matches()))
+        if unknown:
+            raise ValueError(f"/evie_sim/start: unknown topic(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(self._matches())}")
+        if self._started:
+            return "already started"
+        self._start_needs = dict(needs or {})
+        if self._start_deadline is None:
+            self._start_deadline = time.monotonic() + self._match_timeout
+        return "starting once every endpoint has matched (" + ", ".join(
+            f"{t} {m}/{n}" for t, (m, n) in self._waiting().items()) + ")"
+
+    def _on_start(self, request: StartSimulation.Request, response: StartSimulation.Response
+                  ) -> StartSimulation.Response:
+        try:
+            if len(request.topics) != len(request.min_matched):
+                raise ValueError(f"/evie_sim/start: {len(request.topics)} topics but "
+                                 f"{len(request.min_matched)} counts")
+            response.message = self.request_start(dict(zip(request.topics,
+                                                           request.min_matched, strict=True)))
+            response.accepted = True
+        except ValueError as exc:
+            response.accepted, response.message = False, str(exc)
+        return response
+
+    def _matches(self) -> dict[str, tuple[int, int]]:
+        """Per topic: (endpoints matched, endpoints on this node's graph): the subscriptions
+        to each output, and the publishers of the pump command (a lost first command would
+        stall a lockstep loop until the re-publish)."""
+        out = {t: (pub.get_subscription_count(), self.count_subscribers(t))
+               for t, pub in self._outputs.items()}
+        out["/evie/pump_cmd"] = (self._pump_sub.get_publisher_count(),
+                                 self.count_publishers("/evie/pump_cmd"))
+        return out
+
+    def _waiting(self) -> dict[str, tuple[int, int]]:
+        """Topics not matched enough yet: (matched, needed)."""
+        out = {}
+        for t, (matched, on_graph) in self._matches().items():
+            need = max(on_graph, self._start_needs.get(t, 0))
+            if matched < need:
+                out[t] = (matched, need)
+        return out
+
+    def _poll_start(self) -> None:
+        if self._started or self._start_deadline is None:
+            return
+        waiting = self._waiting()
+        now = time.monotonic()
+        if not waiting:
+            self._matched_at = self._matched_at or now
+            if now - self._matched_at < self._settle:
+                return
+        elif now < self._start_deadline:
+            self._matched_at = None
+            return
+        else:
+            self.get_logger().warning("starting with unmatched endpoints: " + ", ".join(
+                f"{t} {m}/{n}" for t, (m, n) in waiting.items()))
+        self._start_timer.cancel()
+        self._begin()
+
+    def _begin(self) -> None:
+        self._started = True
+        self._last_cmd_wall = time.monotonic()
+        self._publish_truth(self._runtime.truth())
+        self._publish_state([self._runtime.initial_measurement()])
+
     # ------------------------------------------------------------------ callbacks
     def _on_pump_cmd(self, msg: PumpCommand) -> None:
+        if not self._started or self._ended():
+            self._ignored += 1
+            return
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if self._mode == "lockstep" and stamp and stamp == self._answered_stamp:
+        if self._mode == "lockstep" and stamp < self._sample_ns:
             self._duplicates += 1
             return
         status = self._runtime.command(float(msg.voltage))
@@ -286,7 +416,6 @@ class SimNode(Node):
                 return
         self._last_cmd_wall = time.monotonic()
         if self._mode == "lockstep":
-            self._answered_stamp = stamp
             self._advance_until_state()
 
     def _on_apply_force(self, request: ApplyForce.Request,
@@ -300,15 +429,18 @@ class SimNode(Node):
                                    throttle_duration_sec=1.0)
         return response
 
+    def _ended(self) -> bool:
+        return self._end_time > 0.0 and self._runtime.t >= self._end_time - 1e-9
+
     def _on_tick(self) -> None:
-        if self._failed:
+        if self._failed or not self._started or self._ended():
             return
         self._step_and_publish()
 
     def _advance_until_state(self) -> None:
         # one step, or as many as the sensor's rate and latency need for the next sample
         for _ in range(100000):
-            if self._failed or self._step_and_publish():
+            if self._failed or self._ended() or self._step_and_publish():
                 return
 
     def _step_and_publish(self) -> bool:
@@ -323,6 +455,8 @@ class SimNode(Node):
         return bool(due)
 
     def _on_republish(self) -> None:
+        if not self._started or self._ended():
+            return
         if time.monotonic() - self._last_cmd_wall < self._config.values[
                 "lockstep_republish_period"]:
             return
@@ -364,6 +498,7 @@ class SimNode(Node):
             msg.velocity_variance = m.velocity_variance
             self._state_pub.publish(msg)
             self._last_state = msg
+            self._sample_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
     def _on_diagnostics(self) -> None:
         now = time.monotonic()
@@ -375,6 +510,13 @@ class SimNode(Node):
         status = DiagnosticStatus(name="evie_sim: plant", hardware_id="evie_sim")
         if self._failed:
             status.level, status.message = DiagnosticStatus.ERROR, self._failed
+        elif not self._started:
+            status.level = DiagnosticStatus.WARN
+            status.message = ("waiting for /evie_sim/start" if self._start_deadline is None
+                              else "waiting for endpoints to match")
+        elif self._ended():
+            status.level = DiagnosticStatus.OK
+            status.message = f"stopped at end_time {self._end_time:g} s"
         elif rt.timed_out:
             status.level = DiagnosticStatus.WARN
             status.message = f"no pump command: {rt.config.pump_timeout_voltage} V fallback"
@@ -398,6 +540,8 @@ class SimNode(Node):
             "commands_refused": c.refused,
             "commands_clamped": c.clamped,
             "commands_duplicate": self._duplicates,
+            "commands_ignored": self._ignored,
+            "started": str(self._started).lower(),
             "pump_timeout_active": str(rt.timed_out).lower(),
             "timeout_steps": c.timeout_steps,
             "pushes_applied": c.pushes,
