@@ -265,3 +265,26 @@ def test_config_file_documents_every_parameter_with_its_default(ros_context):
         assert sim.runtime.params == PlantParams()
     finally:
         sim.destroy_node()
+
+
+def test_a_paused_simulator_starts_on_request_and_stops_at_end_time(rig, spin_until):
+    ex, sim, probe = rig(mode="lockstep", rate_hz=100.0, autostart=False, end_time=0.05,
+                         start_settle=0.0, lockstep_republish_period=0.05)
+    probe.send(12.0, 0)
+    assert not spin_until(ex, lambda: bool(probe.truth), 0.3)  # paused: nothing, no step
+    assert sim.runtime.counters.steps == 0 and not sim.started
+    with pytest.raises(ValueError, match="/evie/nope"):
+        sim.request_start({"/evie/nope": 1})
+    assert "/evie/state 1/5" in sim.request_start({"/evie/state": 5})  # only one subscriber
+    assert "every endpoint has matched" in sim.request_start({"/evie/state": 1})
+    assert spin_until(ex, lambda: bool(probe.state), 3.0)
+    assert probe.state[0].header.stamp.nanosec == 0 and sim.started
+    for k in range(10):  # answer every sample; the plant stops at 0.05 s
+        probe.send(12.0, k * 10_000_000)
+    assert spin_until(ex, lambda: len({m.header.stamp.nanosec for m in probe.truth}) == 6, 3.0)
+    assert spin_until(ex, lambda: len({m.header.stamp.nanosec for m in probe.state}) == 6, 3.0)
+    spin_until(ex, lambda: False, 0.2)  # the later commands arrive, and step nothing
+    assert sim.runtime.counters.steps == 5  # 0 .. 0.05 s, then commands are ignored
+    assert max(m.header.stamp.nanosec for m in probe.truth) == 50_000_000
+    assert spin_until(ex, lambda: sim.last_diagnostics.get("commands_ignored", "0") != "0",
+                      3.0)

@@ -340,8 +340,11 @@ class SimNode(Node):
         self._start_needs = dict(needs or {})
         if self._start_deadline is None:
             self._start_deadline = time.monotonic() + self._match_timeout
-        return "starting once every endpoint has matched (" + ", ".join(
-            f"{t} {m}/{n}" for t, (m, n) in self._waiting().items()) + ")"
+        waiting = self._waiting()
+        if not waiting:
+            return f"starting in {self._settle:g} s: every endpoint has matched"
+        return "starting once these have matched (matched/needed): " + ", ".join(
+            f"{t} {m}/{n}" for t, (m, n) in waiting.items())
 
     def _on_start(self, request: StartSimulation.Request, response: StartSimulation.Response
                   ) -> StartSimulation.Response:
