@@ -26,7 +26,7 @@ from evie_estimator.observer import LiftedObserver, ObserverConfig
 from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimate, ObserverRuntime, RuntimeConfig, Status
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
-from evie_sim_node.node_support import LOOP_QOS, run_node
+from evie_sim_node.node_support import LOOP_QOS, run_node, stamp_ns
 
 __all__ = ["ObserverNode", "main", "PARAMETERS"]
 
@@ -99,10 +99,6 @@ PARAMETERS: dict[str, _Param] = {
                           (1, 1000), True),
 }
 _DESIGN = ("form", "gain", "poles", "height_sigma", "velocity_sigma", "process_noise")
-
-
-def _stamp_ns(stamp: Any) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class ObserverNode(Node):
@@ -269,23 +265,23 @@ class ObserverNode(Node):
     def _on_state(self, msg: VerticalState) -> None:
         self._rx["state"] += 1
         now = self._now()
-        if self._runtime.add_measurement(_stamp_ns(msg.header.stamp), msg.height, msg.velocity,
+        if self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height, msg.velocity,
                                          now) is None:
             for est in self._runtime.resolve_all(now):  # a waiting tick's period needs it
                 self._publish(est)
 
     def _on_pump(self, msg: PumpCommand) -> None:
         self._rx["pump_cmd"] += 1
-        self._runtime.add_pump_voltage(_stamp_ns(msg.header.stamp), msg.voltage, self._now())
+        self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, self._now())
 
     def _on_truth(self, msg: SimTruth) -> None:
         self._rx["external_force"] += 1
-        self._runtime.add_external_force(_stamp_ns(msg.header.stamp), msg.external_force,
+        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.external_force,
                                          self._now())
 
     def _on_wrench(self, msg: Any) -> None:
         self._rx["external_force"] += 1
-        self._runtime.add_external_force(_stamp_ns(msg.header.stamp), msg.wrench.force.z,
+        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.wrench.force.z,
                                          self._now())
 
     # ---------------------------------------------------------------- the tick

@@ -43,13 +43,13 @@ evie_sim:
     diagnostics_period: 1.0
     # header frame_id of published messages [read-only]
     frame_id: "surface"
-    # start stepping at once; false = publish nothing and ignore pump commands until /evie_sim/start (std_srvs/Trigger), then start once every subscription to the outputs has matched [read-only]
+    # start stepping at once; false = publish nothing and ignore pump commands until /evie_sim/start (evie_msgs/StartSimulation), then start once the endpoints it names have matched [read-only]
     autostart: true
     # [s] sim time of the last step: the plant stops there and ignores pump commands from then on; 0 = never [read-only]
     end_time: 0.0
     # [s] wall time; once the endpoints have matched here, wait this long before the first sample (DDS matches each side on its own: the remote reader of a matched writer may still be matching) [read-only]
     start_settle: 0.25
-    # [s] wall time; after /evie_sim/start, start anyway once this long has passed, naming the unmatched outputs [read-only]
+    # [s] wall time; after /evie_sim/start, start anyway once this long has passed, naming the unmatched endpoints [read-only]
     start_match_timeout: 5.0
     # --- plant (evie_sim_node.params.PlantParams; DESIGN.md's defaults)
     # - mass and geometry

@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -20,7 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
+__all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown", "stamp_ns"]
 
 #: QoS of the loop topics (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /clock).
 #: Reliable: in lockstep the simulator advances one step per command, so a lost sample or
@@ -30,6 +31,11 @@ __all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
 #: best-effort subscribers.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+def stamp_ns(stamp: Any) -> int:
+    """A ``builtin_interfaces/Time`` (a header stamp) as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def spin_until_shutdown(node: Node, slice_sec: float = 0.1,

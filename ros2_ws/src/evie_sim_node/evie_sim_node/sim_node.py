@@ -26,7 +26,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_sim_node.node_support import LOOP_QOS, run_node
+from evie_sim_node.node_support import LOOP_QOS, run_node, stamp_ns
 
 from .analysis import equilibria
 from .errors import SimError
@@ -38,6 +38,7 @@ __all__ = ["SimNode", "main", "NODE_PARAMETERS"]
 
 #: Every topic uses the loop QoS (see evie_sim_node.node_support.LOOP_QOS).
 QOS = LOOP_QOS
+PUMP_TOPIC = "/evie/pump_cmd"
 
 
 def _f(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -87,7 +88,7 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, list | None, bool]] = {
                      "remote reader of a matched writer may still be matching)",
                      _f(0.0, 60.0), True),
     "start_match_timeout": (5.0, "[s] wall time; after /evie_sim/start, start anyway once "
-                            "this long has passed, naming the unmatched outputs",
+                            "this long has passed, naming the unmatched endpoints",
                             _f(0.0, 600.0), True),
 }
 
@@ -197,9 +198,10 @@ class SimNode(Node):
         A refused command (NaN, infinite, negative) is counted and still
         advances one step with the previous voltage, so a faulty controller cannot stall the
         loop. Samples published before a subscriber has matched are lost (volatile
-        durability): with ``autostart`` false the node waits for /evie_sim/start and then
-        for every subscription on the graph to match before it publishes the initial sample
-        (the stack starts it so, and the bag then begins at t = 0 in every mode).
+        durability): with ``autostart`` false the node waits for /evie_sim/start, then for
+        the endpoints the request names and those on its own graph to match, then
+        ``start_settle``, before it publishes the initial sample (the stack starts it so,
+        and the bag then begins at t = 0 in every mode).
 
     Truth at t_k reports the voltage applied over [t_k-1, t_k). All stamps are sim time
     (starting at 0), which /clock carries; other nodes run with use_sim_time. QoS: see
@@ -242,7 +244,7 @@ class SimNode(Node):
         self._truth_pub = self.create_publisher(SimTruth, "/evie/truth", QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self._pump_sub = self.create_subscription(PumpCommand, "/evie/pump_cmd",
+        self._pump_sub = self.create_subscription(PumpCommand, PUMP_TOPIC,
                                                   self._on_pump_cmd, QOS)
         self.create_service(ApplyForce, "/evie_sim/apply_force", self._on_apply_force)
         self.create_service(StartSimulation, "/evie_sim/start", self._on_start)
@@ -256,7 +258,6 @@ class SimNode(Node):
         self._ignored = 0  # pump commands before the start or after end_time
         self._end_time = values["end_time"]
         self._republished = 0
-        self._sample_ns = 0  # stamp of the last /evie/state published: the current sample
         self._last_cmd_wall = time.monotonic()
         self._failed = ""
         self.last_diagnostics: dict[str, str] = {}
@@ -331,10 +332,11 @@ class SimNode(Node):
         ValueError
             A topic that is neither an output nor /evie/pump_cmd.
         """
-        unknown = sorted(set(needs or {}) - set(self._matches()))
+        known = (*self._outputs, PUMP_TOPIC)
+        unknown = sorted(set(needs or {}) - set(known))
         if unknown:
             raise ValueError(f"/evie_sim/start: unknown topic(s) {', '.join(unknown)}; "
-                             f"known: {', '.join(self._matches())}")
+                             f"known: {', '.join(known)}")
         if self._started:
             return "already started"
         self._start_needs = dict(needs or {})
@@ -365,8 +367,8 @@ class SimNode(Node):
         stall a lockstep loop until the re-publish)."""
         out = {t: (pub.get_subscription_count(), self.count_subscribers(t))
                for t, pub in self._outputs.items()}
-        out["/evie/pump_cmd"] = (self._pump_sub.get_publisher_count(),
-                                 self.count_publishers("/evie/pump_cmd"))
+        out[PUMP_TOPIC] = (self._pump_sub.get_publisher_count(),
+                           self.count_publishers(PUMP_TOPIC))
         return out
 
     def _waiting(self) -> dict[str, tuple[int, int]]:
@@ -407,8 +409,9 @@ class SimNode(Node):
         if not self._started or self._ended():
             self._ignored += 1
             return
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if self._mode == "lockstep" and stamp < self._sample_ns:
+        # The current sample is the last /evie/state published (there is one once started).
+        if (self._mode == "lockstep"
+                and stamp_ns(msg.header.stamp) < stamp_ns(self._last_state.header.stamp)):
             self._duplicates += 1
             return
         status = self._runtime.command(float(msg.voltage))
@@ -501,7 +504,6 @@ class SimNode(Node):
             msg.velocity_variance = m.velocity_variance
             self._state_pub.publish(msg)
             self._last_state = msg
-            self._sample_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
     def _on_diagnostics(self) -> None:
         now = time.monotonic()
