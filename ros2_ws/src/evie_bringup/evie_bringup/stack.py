@@ -461,11 +461,7 @@ def _spin_until_done(executor: Any, director: Director,
     last_progress, last_time = time.monotonic(), -1.0
     while not director.done:
         executor.spin_once(timeout_sec=0.05)
-        for name, child in children.items():
-            code = child.poll()
-            if code is not None:
-                raise StackError(f"{name} exited with code {code} at sim t = "
-                                 f"{director.sim_time:.3f} s")
+        _check_children(children, f"at sim t = {director.sim_time:.3f} s")
         if director.sim_time != last_time:
             last_time, last_progress = director.sim_time, time.monotonic()
         elif time.monotonic() - last_progress > stall_limit:
