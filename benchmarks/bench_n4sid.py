@@ -241,7 +241,7 @@ def worker(method: str, n: int, horizon: int, data: Path, mem_limit_gb: float) -
     # SIPPY is timed alongside too (when installed), for the same reason: the speed target is
     # a ratio, and two workers minutes apart on a shared machine see different loads.
     peers = {"qr_bound": fit_qr_bound}
-    if method == "evie" and _importable("sippy_unipi"):
+    if method == "evie" and _import_error("sippy_unipi") is None:
         peers["sippy"] = fit_sippy
         fit_sippy(u, y, horizon)  # warm-up: first-call costs are not fit time
     peer_times: dict[str, list[float]] = {name: [] for name in peers}
@@ -266,12 +266,13 @@ def worker(method: str, n: int, horizon: int, data: Path, mem_limit_gb: float) -
                                   and peer_times["sippy"] else None)}
 
 
-def _importable(module: str) -> bool:
+def _import_error(module: str) -> ImportError | None:
+    """Why ``module`` does not import, or None when it does."""
     try:
         __import__(module)
-    except ImportError:
-        return False
-    return True
+    except ImportError as exc:
+        return exc
+    return None
 
 
 # ------------------------------------------------------------------------------------ main
@@ -293,15 +294,9 @@ def main(argv: list[str] | None = None) -> int:
 
     available = {}
     for method in METHODS:
-        mod = PEER_MODULE.get(method)
-        if mod is None:
-            available[method] = True
-            continue
-        try:
-            __import__(mod)
-            available[method] = True
-        except ImportError as exc:
-            available[method] = False
+        exc = _import_error(PEER_MODULE[method]) if method in PEER_MODULE else None
+        available[method] = exc is None
+        if exc is not None:
             print(f"SKIP {LABELS[method]}: not installed ({exc}); "
                   "pip install nfoursid==1.0.2 sippy-unipi==1.0.1 to include it")
 

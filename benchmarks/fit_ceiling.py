@@ -37,6 +37,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from evie_bringup.scenario import excitation_voltage, load_scenario
 from evie_estimator.identification import identify, records_from_arrays
 from evie_estimator.lifted import OUTPUTS
+from evie_estimator.linsys import nrmse_fit
 from evie_estimator.observer import LiftedObserver
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.params import PlantParams
@@ -49,7 +50,7 @@ HOLDOUT = 0.25
 CHUNK = 4096
 # [s] of the banded estimators (at 1 kHz, 5 to 20 ms all score within 1.5 points)
 BANDED_MEMORY = 0.01
-MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the (4 L)^2 normal equations slow
+MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 
 
 def excitation_run(dt: float) -> dict:
@@ -67,9 +68,15 @@ def excitation_run(dt: float) -> dict:
     return simulate_scenario(params, dt, sc.duration, schedule, pushes, seed=sc.seed, x0=x0)
 
 
-def nrmse_fit(ss_res: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Fit % from residual sums of squares and the truth columns."""
+def _fit_from_residuals(ss_res: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Fit % (as ``linsys.nrmse_fit``) from residual sums of squares and the truth columns."""
     return 100.0 * (1.0 - np.sqrt(ss_res) / np.linalg.norm(y - y.mean(axis=0), axis=0))
+
+
+def _scaling(signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation per column (1 for a constant column)."""
+    std = signals.std(axis=0)
+    return signals.mean(axis=0), np.where(std > 0, std, 1.0)
 
 
 def _windows(signals: np.ndarray, lags: int, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
@@ -92,9 +99,7 @@ def fir_bound(signals: np.ndarray, target: np.ndarray, lags: int) -> np.ndarray:
     equations): the residual norm of target j is the norm of column j of the ``Y`` block
     below the ``F`` rows of R.
     """
-    mean = signals.mean(axis=0)
-    std = np.where(signals.std(axis=0) > 0, signals.std(axis=0), 1.0)
-    win = _windows(signals, lags, mean, std)
+    win = _windows(signals, lags, *_scaling(signals))
     y = target[lags - 1:]
     p = win.shape[1] * lags + 1
     R = np.zeros((0, p + y.shape[1]))
@@ -102,7 +107,7 @@ def fir_bound(signals: np.ndarray, target: np.ndarray, lags: int) -> np.ndarray:
         stop = min(start + CHUNK, len(y))
         R = np.linalg.qr(np.vstack([R, np.hstack([_rows(win, start, stop), y[start:stop]])]),
                          mode="r")
-    return nrmse_fit(np.sum(R[p:, p:] ** 2, axis=0), y)
+    return _fit_from_residuals(np.sum(R[p:, p:] ** 2, axis=0), y)
 
 
 def banded_fit(train: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -115,8 +120,7 @@ def banded_fit(train: tuple[np.ndarray, np.ndarray, np.ndarray],
     [N]) and the height band of the sample. Held out, so a realistic figure for a
     height-scheduled bank, not a bound.
     """
-    mean = train[0].mean(axis=0)
-    std = np.where(train[0].std(axis=0) > 0, train[0].std(axis=0), 1.0)
+    mean, std = _scaling(train[0])
     win = _windows(train[0], lags, mean, std)
     y, band = train[1][lags - 1:], train[2][lags - 1:]
     p = win.shape[1] * lags + 1
@@ -138,7 +142,7 @@ def banded_fit(train: tuple[np.ndarray, np.ndarray, np.ndarray],
         stop = min(start + CHUNK, len(y))
         pred = np.einsum("np,npt->nt", _rows(win, start, stop), weights[band[start:stop]])
         ss_res += np.sum((y[start:stop] - pred) ** 2, axis=0)
-    return nrmse_fit(ss_res, y)
+    return _fit_from_residuals(ss_res, y)
 
 
 def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) -> list[float]:
@@ -156,7 +160,7 @@ def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) ->
     ym_val = meas[first + len(est):]
     X, _ = LiftedObserver(ident.model).run(ym_val, val.u)
     truth = val.y[:, FORCES]
-    obs = nrmse_fit(np.sum((truth - X[:, FORCES]) ** 2, axis=0), truth)
+    obs = nrmse_fit(truth, X[:, FORCES])
     lags = min(max(2, int(round(memory / dt))), MAX_LAGS)
 
     def data(ym: np.ndarray, rec, banded: bool) -> tuple:
