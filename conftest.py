@@ -48,9 +48,11 @@ def ros_context() -> Iterator[object]:
             rclpy.try_shutdown(context=context)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def spin_until() -> Callable[..., bool]:
     """Spin an executor until ``predicate()`` is true or ``timeout`` seconds pass.
+
+    Stateless, so session-scoped: module-scoped fixtures use it too.
 
     Returns the predicate's final value, so a test asserts on it: a bounded wait, never a
     bare sleep.

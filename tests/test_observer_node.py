@@ -589,7 +589,7 @@ def format_fit_table(table) -> str:
 
 
 @pytest.fixture(scope="module")
-def default_fit(tmp_path_factory):
+def default_fit(tmp_path_factory, spin_until):
     """The fit table of the held-out run with the shipped default model (run once)."""
     path = default_model_path()
     assert path is not None, "the default model is not installed (scripts/setup.sh)"
@@ -598,22 +598,11 @@ def default_fit(tmp_path_factory):
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        table, waits = fit_table(context, _spin_until, path, plant)
+        table, waits = fit_table(context, spin_until, path, plant)
     finally:
         rclpy.try_shutdown(context=context)
     print("\n" + format_fit_table(table))
     return table, waits
-
-
-def _spin_until(executor, predicate, timeout: float = 5.0) -> bool:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return bool(predicate())
-        executor.spin_once(timeout_sec=0.01)
-    return True
 
 
 @pytest.mark.slow
