@@ -1,9 +1,12 @@
 """Session-wide test isolation for the EVIE workspace.
 
-Every pytest session reserves its own ROS_DOMAIN_ID (ament's domain_coordinator holds a local
-port per id, so concurrent sessions on this host never share one) and keeps DDS discovery on
-this host, so test nodes never hear another session's nodes. ``ros_context`` gives each test a
-private rclpy Context, as rclpy's own tests do, on a domain reserved for that test alone.
+Every pytest session reserves its own ROS_DOMAIN_ID and keeps DDS discovery on this host, so
+test nodes never hear another session's nodes. ``ros_domain`` gives a test a domain of its
+own (for its in-process nodes and the processes it starts), ``ros_context`` a private rclpy
+Context on it, as rclpy's own tests do. Reservations (``evie_sim_node.node_support.
+reserve_domain``) stay held for a while after a test and rotate through the ids, so the next
+test never shares a domain with processes or DDS participants an earlier one is still
+shutting down.
 """
 
 from __future__ import annotations
@@ -11,13 +14,14 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 
-import domain_coordinator
 import pytest
 
+from evie_sim_node.node_support import reserve_domain
+
 # Held for the whole session: the reserved id is released in pytest_unconfigure.
-_domain = domain_coordinator.domain_id()
-os.environ["ROS_DOMAIN_ID"] = str(_domain.__enter__())
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+_session_domain = reserve_domain()
+os.environ["ROS_DOMAIN_ID"] = str(_session_domain.__enter__())
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
 def pytest_report_header(config: pytest.Config) -> str:
@@ -25,27 +29,33 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
-    _domain.__exit__(None, None, None)
+    _session_domain.__exit__(None, None, None)
 
 
 @pytest.fixture
-def ros_context() -> Iterator[object]:
-    """A private, initialised rclpy Context on a domain of its own, shut down after the test.
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    """A ROS_DOMAIN_ID for this test alone, also set in the environment of the processes
+    it starts."""
+    with reserve_domain() as domain:
+        monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+        yield domain
 
-    Each test gets a fresh domain id (reserved like the session's), so a node another test
-    left behind in this process (an executor keeps destroyed nodes' entities alive until it
-    shuts down) can never feed this test's nodes. Subprocesses use the session's
-    ROS_DOMAIN_ID.
+
+@pytest.fixture
+def ros_context(ros_domain: int) -> Iterator[object]:
+    """A private, initialised rclpy Context on the test's own domain, shut down after it.
+
+    A node another test left behind in this process (an executor keeps destroyed nodes'
+    entities alive until it shuts down) can never feed this test's nodes.
     """
     import rclpy
 
-    with domain_coordinator.domain_id() as domain:
-        context = rclpy.Context()
-        rclpy.init(context=context, domain_id=domain)
-        try:
-            yield context
-        finally:
-            rclpy.try_shutdown(context=context)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 @pytest.fixture(scope="session")

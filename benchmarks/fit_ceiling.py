@@ -56,7 +56,7 @@ MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 def excitation_run(dt: float) -> dict:
     """The excitation scenario simulated at sample time ``dt`` [s] (core, no ROS)."""
     sc = load_scenario(SCENARIO)
-    volts = excitation_voltage(sc)  # one value per scenario sample, held to the next
+    volts = excitation_voltage(sc)  # one command per scenario sample, held to the next
     hold = max(1, int(round((1.0 / sc.rate_hz) / dt)))
     n = int(round(sc.duration / dt)) + 1
     schedule = np.repeat(volts, hold)[:n]
@@ -148,14 +148,13 @@ def banded_fit(train: tuple[np.ndarray, np.ndarray, np.ndarray],
 def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) -> list[float]:
     """Observer fit, the linear bound and the banded hold-out fit, Fg and Fd, for one run [%]."""
     y = np.column_stack([run[name] for name in OUTPUTS])
-    # The simulator's voltage at sample k acts from k on, and Fg(t_k) uses it: the identify
-    # alignment (input in effect at the sample) with the push shifted by one sample.
+    # Sample-indexed as /evie/truth (docs/conventions.md): identify reads them as they are.
     recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y)
     ident = identify(recs, dt=dt, holdout=HOLDOUT)
     est, val = ident.estimation[0], ident.validation[0]
     meas = (np.column_stack([run["meas_height"], run["meas_velocity"]]) if noisy
             else y[:, :2])
-    first = len(run["t"]) - len(est) - len(val)  # records_from_arrays drops sample 0
+    first = len(run["t"]) - len(est) - len(val)  # samples before the first known voltage
     ym_est = meas[first:first + len(est)]
     ym_val = meas[first + len(est):]
     X, _ = LiftedObserver(ident.model).run(ym_val, val.u)

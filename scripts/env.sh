@@ -6,8 +6,9 @@ export PATH="$VIRTUAL_ENV/bin:$PATH"
 # The wheels' ament index lives in the venv prefix (it has no local_setup.* files of its own).
 export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
-# Keep DDS discovery on this host by default.
-export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+# Keep DDS discovery on this host, whatever the shell inherited (a ROS setup elsewhere may
+# have exported SUBNET); EVIE_DISCOVERY_RANGE=SUBNET (or OFF, SYSTEM_DEFAULT) asks for another.
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${EVIE_DISCOVERY_RANGE:-LOCALHOST}"
 # colcon's setup script warns that the venv prefix has no local_setup files: harmless.
 # shellcheck disable=SC1091
 . "$_evie_root/ros2_ws/install/setup.bash" 2>/dev/null

@@ -283,14 +283,17 @@ class Loop:
         from evie_estimator.observer_node import ObserverNode
         from evie_sim_node.sim_node import SimNode
 
+        # Lockstep as the stack runs it: nothing re-published, no wall-clock timeout in the
+        # loop (evie_bringup.stack.node_parameters), so the run is the same on any machine.
         sim = [Parameter("mode", value="lockstep"), Parameter("rate_hz", value=100.0),
                Parameter("net_weight", value=W_NET), Parameter("initial_height", value=H0),
-               Parameter("seed", value=3), Parameter("lockstep_republish_period", value=0.05)]
+               Parameter("seed", value=3), Parameter("lockstep_republish_period", value=0.0)]
         common = [Parameter("use_sim_time", value=True),
                   Parameter("model_file", value=str(model_file))]
-        self.observer = ObserverNode(context=context, parameter_overrides=common)
+        self.observer = ObserverNode(context=context, parameter_overrides=common + [
+            Parameter("input_timeout", value=2.0)])
         self.controller = ControllerNode(context=context, parameter_overrides=common + [
-            Parameter("mode", value=mode)])
+            Parameter("mode", value=mode), Parameter("estimate_timeout", value=2.0)])
         self.probe = Probe(context=context)
         self.sim = SimNode(context=context, parameter_overrides=sim)
         self.executor = SingleThreadedExecutor(context=context)
@@ -346,15 +349,14 @@ class TestLockstepLoop:
         assert h[after].min() < 0.5e-3  # the push reaches the film
         ts = settling_time(t, h - H0, t_push + 0.1, 1e-4)
         assert ts < 3.0
-        # one command per sample: the loop really ran in lockstep; the only watchdog trip is
-        # the start (the simulator waits for a command, the observer for a clock tick: the
-        # safe command after estimate_timeout starts the loop), and it recovered
-        # (count samples by stamp: the simulator re-publishes a sample it is still waiting on
-        # after lockstep_republish_period of wall time, which a loaded machine can reach)
-        samples = {_t(m) for m in lp.probe.truth}
-        assert len(lp.probe.cmds) == pytest.approx(len(samples), abs=2)
-        counts = lp.controller.counts
-        assert counts["trips"] <= 1 and counts["recoveries"] == counts["trips"]
+        # one command of the law per sample, from the first: the loop really ran in lockstep,
+        # closed through the observer, and the watchdog never had to act
+        # (the newest sample's command may still be in flight when run_until returns)
+        stamps = [_t(m) for m in lp.probe.truth]
+        cmds = [_t(c) for c in lp.probe.cmds]
+        assert len(set(stamps)) == len(stamps) and len(stamps) - 1 <= len(cmds) <= len(stamps)
+        assert cmds == pytest.approx(stamps[:len(cmds)], abs=1e-9)
+        assert lp.controller.counts["trips"] == 0
 
     def test_push_away_constant_voltage_escapes_lqr_does_not(self, loop):
         results = {}
@@ -375,10 +377,13 @@ class TestLockstepLoop:
         lp.run_until(0.5)
         res = lp.controller.set_parameters([Parameter("height_setpoint", value=2.0e-3)])[0]
         assert res.successful
+        t_step = lp.probe.sim_time
         lp.run_until(4.0)
         t, h = lp.series()
         tail = h[t >= 3.0]
-        assert np.max(np.abs(tail - 2.0e-3)) < 1e-4 and h.max() < H0 + 1e-4
+        # settles at 2 mm, and the step down never overshoots upward past the old 3 mm
+        # (the start's own transient, before the step, is not what this checks)
+        assert np.max(np.abs(tail - 2.0e-3)) < 1e-4 and h[t >= t_step].max() < H0 + 1e-4
 
 
 def test_shipped_default_model_holds_and_recovers(loop):

@@ -1,10 +1,11 @@
 """The observer node `evie_observer`, spun in-process: timing, bad input, STALE, parameters.
 
-Most tests drive the node in lockstep on sim time: the test publishes one sample's inputs,
-waits until the node has them, then advances /clock by one model step and waits for the
-estimate of that sample. The model is a synthetic lifted model written to a temporary file
-(fast and independent of identification); the fit tests with the simulator use the shipped
-default model (test_observer_fit below).
+Most tests drive the node as the lockstep simulator does, on sim time: the test publishes one
+sample's inputs and waits until the node has them, publishes the sample (the node estimates
+it on arrival), then advances /clock to it (which publishes the prediction of a sample that
+had no measurement, a whole step late). The model is a synthetic lifted model written to a
+temporary file (fast and independent of identification); the fit tests with the simulator
+use the shipped default model (test_observer_fit below).
 """
 
 from __future__ import annotations
@@ -123,32 +124,36 @@ class Rig:
         self.k = 0
 
     def step(self, h=None, w=None, v=None, f_ext=None) -> list[GroundEffectEstimate]:
-        """One model step: inputs of sample k (None: not sent), then /clock to its time.
+        """One model step: inputs of sample k (None: not sent), the sample, /clock to it.
 
         Returns the estimates the node published during the step: normally the one of
-        sample k; none when the period has no measurement (its prediction comes with the
-        next tick).
+        sample k, on its arrival; the prediction of the previous sample when that had no
+        measurement; none when this one has none (its prediction comes a step later).
         """
         self.k += 1
         t = self.k * DT_NS
         node, drv = self.node, self.driver
+        n = len(drv.estimates)
         want = node.received
         if v is not None:
-            drv.pump(t - DT_NS // 2, v)  # a command issued between two samples
+            drv.pump(t - DT_NS // 2, v)  # the command answering the previous sample
             want["pump_cmd"] += 1
         if f_ext is not None:
             drv.truth(t, f_ext)
             want["external_force"] += 1
+        assert self.spin_until(self.executor, lambda: node.received == want, 5.0), (
+            f"inputs of step {self.k} not received: {node.received} != {want}")
         if h is not None:
             drv.state(t, h, w)
             want["state"] += 1
-        assert self.spin_until(self.executor, lambda: node.received == want, 5.0), (
-            f"inputs of step {self.k} not received: {node.received} != {want}")
-        n, ticks = len(drv.estimates), node.ticks
+            assert self.spin_until(self.executor, lambda: node.received == want, 5.0), (
+                f"sample {self.k} not received")
+        ticks = node.ticks
         drv.clock(t)
         assert self.spin_until(
             self.executor,
-            lambda: node.ticks > ticks and len(drv.estimates) == node.published, 5.0,
+            lambda: node.ticks > ticks and not node.runtime.pending
+            and len(drv.estimates) == node.published, 5.0,
         ), f"step {self.k}: no tick, or estimates not delivered"
         return drv.estimates[n:]
 
@@ -215,7 +220,7 @@ def _record(model, N=300, seed=2):
 
 
 class TestEstimates:
-    def test_timer_publishes_the_cores_estimate_stamped_with_the_sample(self, rig):
+    def test_publishes_the_cores_estimate_on_arrival_stamped_with_the_sample(self, rig):
         model = synthetic_model()
         V, U, Ym = _record(model, N=60)
         r = rig()
@@ -238,9 +243,9 @@ class TestEstimates:
         r = rig(external_force_topic="/evie/truth")
         got = [r.step1(h=Ym[k, 0], w=Ym[k, 1], v=V[k], f_ext=F[k]) for k in range(40)]
         X = np.array([[e.height, e.velocity, e.ground_force, e.drag_force] for e in got])
-        # /evie/truth's force at a sample acts from that sample on: in effect at the next
-        F_in = np.concatenate([[0.0], F[:-1]])
-        Xb, _ = LiftedObserver(model).run(Ym, np.column_stack([U[:, 0], F_in]))
+        # /evie/truth's force of a sample is its mean over the step that led to it: the input
+        # of that very sample (docs/conventions.md)
+        Xb, _ = LiftedObserver(model).run(Ym, np.column_stack([U[:, 0], F]))
         np.testing.assert_allclose(X, Xb, rtol=1e-9, atol=1e-12)
         Xz, _ = LiftedObserver(model).run(Ym, U)
         assert np.abs(Xb[25:] - Xz[25:]).max() > 1e-3  # the force made a difference
@@ -261,14 +266,14 @@ class TestBadInput:
             r.step(h=Ym[k, 0], w=Ym[k, 1], v=V[k])
         bad = [e for j in range(3) for e in r.step(h=h, w=w, v=V[10 + j])]
         good = [e for k in range(13, 30) for e in r.step(h=Ym[k, 0], w=Ym[k, 1], v=V[k])]
-        # one estimate per period: the bad periods predicted (published one tick late)
-        assert len(bad) == 2 and len(bad) + len(good) == 19
+        # one estimate per sample: a bad sample is answered at once with its prediction
+        assert len(bad) == 3 and len(bad) + len(good) == 20
         for e in bad + good:
             vals = [e.height, e.velocity, e.ground_force, e.drag_force]
             assert all(math.isfinite(x) for x in vals)
         assert all(e.status == GroundEffectEstimate.STATUS_DEGRADED for e in bad)
         assert good[0].status == GroundEffectEstimate.STATUS_DEGRADED  # 1 s after a drop
-        assert [_ns(e) for e in bad] == [11 * DT_NS, 12 * DT_NS]
+        assert [_ns(e) for e in bad] == [11 * DT_NS, 12 * DT_NS, 13 * DT_NS]
         assert _ns(good[0]) == 14 * DT_NS and _ns(good[-1]) == 30 * DT_NS
         d = r.diagnostics(lambda v: v.get(key) == "3")
         assert d["state_received"] == "30"
@@ -334,8 +339,10 @@ class TestBadInput:
         back = r.step(h=Ym[20, 0], w=Ym[20, 1], v=V[20])
         assert [e.status for e in back] == [GroundEffectEstimate.STATUS_OK]
         assert _ns(back[0]) == 21 * DT_NS
-        d = r.diagnostics(lambda v: v["status"] == "OK")
-        assert d["stale_episodes"] == "1"
+        assert r.node.runtime.status(r.node.get_clock().now().nanoseconds).name == "OK"
+        # one episode; /diagnostics judges on the wall clock, and no sample comes any more
+        d = r.diagnostics(lambda v: "stale_episodes" in v)
+        assert d["stale_episodes"] == "1" and d["status"] == "STALE"
 
 
 class TestParameters:

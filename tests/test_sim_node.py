@@ -85,7 +85,7 @@ def rig(ros_context, spin_until):
 
 
 def test_publishes_at_rate_hz(rig, spin_until):
-    ex, sim, probe = rig(rate_hz=100.0, diagnostics_period=0.25)
+    ex, sim, probe = rig(rate_hz=100.0, diagnostics_period=0.25, pump_timeout=0.0)
     assert spin_until(ex, lambda: len(probe.truth) >= 5, 5.0)
     n0, t0 = len(probe.truth), time.monotonic()
     spin_until(ex, lambda: time.monotonic() - t0 > 1.0, 2.0)

@@ -77,8 +77,8 @@ def test_in_process_excitation_run_records_every_step(tmp_path):
     assert np.all(applied[t > 1.05] == 13.0)
     # The scheduled push reached the simulator on sim time.
     pushed = t[truth["external_force"] != 0.0]
-    # Requested at the 1.5 s tick, it starts at the next sample and lasts 0.1 s: the samples
-    # 1.51 to 1.60 s report it, each for the step that follows it.
+    # Scheduled before the start for [1.5, 1.6) s: the samples 1.51 to 1.60 s report it,
+    # each for the step that led to it (docs/conventions.md).
     assert pushed.size == 10 and pushed[0] == pytest.approx(1.51, abs=1e-9)
     assert np.all(truth["external_force"][truth["external_force"] != 0] == -3.0)
 
@@ -114,16 +114,14 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     bag = read_arrays(result.bag, ["/evie/truth", "/evie/pump_cmd", "/evie/estimate"])
     truth, pump = bag["/evie/truth"], bag["/evie/pump_cmd"]
     t, h = truth.time(), truth["height"]
-    # Lockstep: one command per sample, every sample recorded.
-    assert len(truth) >= 799 and len(pump) >= 799
+    # Lockstep: every sample recorded once, and one command of the law per sample, from the
+    # first (the observer estimates a sample as soon as it arrives: no watchdog starts the
+    # loop, and none of its safe commands lands in the bag).
+    steps = np.arange(801) * 10_000_000
+    np.testing.assert_array_equal(truth.stamp_ns, steps)
+    np.testing.assert_array_equal(pump.stamp_ns, steps)
     assert np.all(np.isfinite(pump["voltage"]))
-    # The controller runs before the simulator starts: its watchdog's safe voltage (open loop,
-    # NaN setpoint, stamped 0) answers the first sample and so starts the lockstep loop; every
-    # command after t = 0 tracks 3 mm, up to the end, where the simulator stops (safe commands
-    # stamped 8 s answer no step).
-    assert np.isnan(pump["height_setpoint"][0])
-    run_cmds = (pump.stamp_ns > 0) & (pump.stamp_ns < 8_000_000_000)
-    assert np.all(pump["height_setpoint"][run_cmds] == 0.003)
+    assert np.all(pump["height_setpoint"] == 0.003)
     # Holds 3 mm before the push, is pressed into contact by it, and returns after it.
     before = h[(t > 1.0) & (t < 2.0)]
     assert np.max(np.abs(before - 0.003)) < 1e-4
@@ -133,12 +131,10 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     assert h.max() < 0.01  # never near the unstable equilibrium (27 mm at this weight)
 
 
-def test_multi_process_lockstep_run_records_every_sample_from_the_start(tmp_path):
+def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp_path):
     # The simulator process starts only once the recorder and the loop's nodes have matched
-    # its endpoints, and stops at the end. Before, a 120 s lockstep bag lacked its first 21.8 s
-    # (2,182 of 12,000 samples) and the observer its first 0.3 s; in other runs the loop ran on
-    # the controller's watchdog for 1.1 s (the observer's subscription matched 3 s late), or
-    # took two steps per sample (a watchdog command and the law's both stepped it).
+    # its endpoints, and stops at the end; nothing is re-published, and no wall-clock
+    # timeout answers a sample.
     scenario = load_scenario(_scenario(tmp_path, CLOSED_LOOP.format(
         duration=4.0, mode="lockstep", process="multi", pushes=PUSH_AT_2S)))
     result = run(scenario, tmp_path, progress=False)
@@ -146,28 +142,18 @@ def test_multi_process_lockstep_run_records_every_sample_from_the_start(tmp_path
                                    "/evie/pump_cmd"])
     assert bag.complete, bag.report.line()
     steps = np.arange(401) * 10_000_000  # t = 0 .. 4 s: the simulator stops at the end
-    for topic in ("/evie/truth", "/evie/state"):
+    # Each sample exactly once on every topic, and one command per sample, the law's: the
+    # loop was closed through the observer from the first sample on.
+    for topic in ("/evie/truth", "/evie/state", "/evie/estimate", "/evie/pump_cmd"):
         np.testing.assert_array_equal(bag[topic].stamp_ns, steps, err_msg=topic)
-    # One estimate per sample. The one for t = 0 may be missing: the observer is a process
-    # of its own, whose side of the matching the simulator cannot see (seen once in 30 runs
-    # on a loaded machine).
-    estimates = bag["/evie/estimate"].stamp_ns
-    np.testing.assert_array_equal(estimates, steps[len(steps) - len(estimates):])
-    assert len(estimates) >= 400
-    # The controller's watchdog answers the first sample (the observer's sim-time timer first
-    # fires at 0.01 s), and under load may answer one of the next few while the nodes warm
-    # up; from 0.1 s on every command is the law's: the loop was closed through the observer.
     pump = bag["/evie/pump_cmd"]
-    # (Commands stamped at the end answer no step: the simulator stopped there, and the
-    # watchdog sends safe ones once the estimates stop.)
-    run_cmds = (pump.stamp_ns >= 100_000_000) & (pump.stamp_ns < steps[-1])
-    assert np.all(pump["height_setpoint"][run_cmds] == 0.003)
+    assert np.all(pump["height_setpoint"] == 0.003)
     h = bag["/evie/truth"]["height"]
     assert np.max(np.abs(h[100:200] - 0.003)) < 1e-4  # holds 3 mm (1 to 2 s)
 
 
-def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path):
-    domain = os.environ["ROS_DOMAIN_ID"]
+def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_domain):
+    domain = str(ros_domain)
     scenario = _scenario(tmp_path, CLOSED_LOOP.format(duration=120.0, mode="realtime",
                                                       process="multi", pushes="[]"))
     stack = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/stack"
@@ -212,3 +198,30 @@ def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path):
     # the realtime loop skips ticks and settles later (still 0.24 mm off 2 s in, seen at load 4).
     h = truth["height"][truth.time() > truth.time()[0] + span / 2]
     assert np.max(np.abs(h - 0.003)) < 2e-4
+
+
+def test_the_node_processes_die_with_a_killed_stack(tmp_path, ros_domain):
+    """SIGKILL leaves the stack no chance to stop its children: they go with it anyway."""
+    domain = str(ros_domain)
+    scenario = _scenario(tmp_path, CLOSED_LOOP.format(duration=120.0, mode="realtime",
+                                                      process="multi", pushes="[]"))
+    stack = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/stack"
+    proc = subprocess.Popen([sys.executable, str(stack), str(scenario), "-o", str(tmp_path),
+                             "--domain-id", domain], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(_node_processes(domain)) < 3 and time.monotonic() < deadline:
+            assert proc.poll() is None, "the stack stopped by itself"
+            time.sleep(0.1)
+        assert len(_node_processes(domain)) == 3
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 10.0
+    while _node_processes(domain) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    strays = _node_processes(domain)
+    for pid in strays:  # leave nothing behind for the next test, even on failure
+        os.kill(pid, signal.SIGKILL)
+    assert strays == [], "node processes outlived the killed stack"

@@ -35,7 +35,7 @@ from evie_bringup.errors import BringupError, StackError
 from evie_bringup.scenario import Scenario, excitation_voltage, load_scenario
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_sim_node.node_support import LOOP_QOS
+from evie_sim_node.node_support import LOOP_QOS, PARENT_ENV, discovery_range, reserve_domain
 
 __all__ = ["Director", "ExcitationDriver", "RunResult", "main", "node_parameters", "run"]
 
@@ -47,6 +47,10 @@ EXECUTABLES = {
 }
 # The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
 CONTROL_QOS = LOOP_QOS
+#: [s] wall time; the observer's input_timeout and the controller's estimate_timeout in
+#: lockstep runs: long enough for any pause of a loaded machine, short enough that a dead
+#: observer still puts the pump on its safe voltage.
+LOCKSTEP_WAIT = 2.0
 
 
 @dataclass
@@ -76,13 +80,24 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
     """
     first_setpoint = scenario.setpoints[0].height if scenario.setpoints else None
     sim = {"mode": scenario.mode, "rate_hz": scenario.rate_hz, "seed": scenario.seed,
-           "autostart": False, "end_time": scenario.duration, **scenario.sim}
-    params: dict[str, dict[str, Any]] = {SIM: sim}
+           "autostart": False, "end_time": scenario.duration}
+    observer: dict[str, Any] = {}
+    controller: dict[str, Any] = {}
+    if scenario.mode == "lockstep":
+        # Sim time stands still while the loop computes: no wall-clock timeout may put a
+        # safe command, a late-input guess or a re-published sample into a deterministic run
+        # (a loaded machine pauses a process for tens of milliseconds). The start handshake
+        # loses no sample, and every input of a sample comes before the next one.
+        sim["lockstep_republish_period"] = 0.0
+        observer["input_timeout"] = LOCKSTEP_WAIT
+        controller["estimate_timeout"] = LOCKSTEP_WAIT
+    params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sim}}
     if scenario.controller_mode != "excitation":
         model = str(scenario.model_path())
-        params[OBSERVER] = {"use_sim_time": True, "model_file": model, **scenario.observer}
-        controller = {"use_sim_time": True, "model_file": model,
-                      "mode": scenario.controller_mode}
+        params[OBSERVER] = {"use_sim_time": True, "model_file": model, **observer,
+                            **scenario.observer}
+        controller.update({"use_sim_time": True, "model_file": model,
+                           "mode": scenario.controller_mode})
         if first_setpoint is not None:
             controller["height_setpoint"] = first_setpoint
         params[CONTROLLER] = {**controller, **scenario.controller}
@@ -114,12 +129,13 @@ class ExcitationDriver(Node):
 
 
 class Director(Node):
-    """Plays the scenario's events on sim time and says when the run is over.
+    """Plays the scenario's events and says when the run is over.
 
-    Watches /clock (the simulator drives it); when sim time passes an event's time it applies
-    it: setpoint changes as a parameter set on the controller, pushes and buoyancy changes as
-    ApplyForce requests to the simulator (a buoyancy change is a constant external force of
-    ``-delta`` N until the end of the run).
+    Pushes and buoyancy changes go to the simulator before it starts, each with its exact
+    start time (ApplyForce ``start_time``; a buoyancy change is a persistent force step of
+    ``-delta`` N), so that they act at the same instants in every run, whatever the
+    machine's speed. Setpoint changes are applied when /clock (the simulator drives it)
+    passes their time, as a parameter set on the controller.
     """
 
     def __init__(self, scenario: Scenario, controller: Node | None = None,
@@ -133,7 +149,7 @@ class Director(Node):
         self._controller = controller
         self._progress = progress
         self._last_print = 0.0
-        self._events = self._schedule(scenario)
+        self._events = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
         self._force = self.create_client(ApplyForce, "/evie_sim/apply_force")
         self._param_client = None
         if controller is None and scenario.controller_mode != "excitation":
@@ -143,23 +159,45 @@ class Director(Node):
                                                     f"/{CONTROLLER}/set_parameters")
         self.create_subscription(Clock, "/clock", self._on_clock, 10)
 
-    @staticmethod
-    def _schedule(s: Scenario) -> list[tuple[float, str, tuple]]:
-        events = [(sp.time, "setpoint", (sp.height,)) for sp in s.setpoints[1:]]
-        events += [(p.time, "force", (p.force, p.duration)) for p in s.pushes]
-        events += [(b.time, "force", (-b.delta, s.duration - b.time + 1.0))
-                   for b in s.buoyancy_changes]
-        return sorted(events, key=lambda e: e[0])
+    def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
+                        timeout: float = 15.0) -> None:
+        """Send every push and buoyancy change to the simulator (before it starts).
+
+        Raises
+        ------
+        StackError
+            The service did not come up, or the simulator refused a request.
+        """
+        s = self.scenario
+        requests = [ApplyForce.Request(force=p.force, duration=p.duration,
+                                       start_time=p.time) for p in s.pushes]
+        requests += [ApplyForce.Request(force=-b.delta, start_time=b.time, persistent=True)
+                     for b in s.buoyancy_changes]
+        if not requests:
+            return
+        deadline = time.monotonic() + timeout
+        while not self._force.service_is_ready():
+            _check_children(children, "at start")
+            if time.monotonic() > deadline:
+                raise StackError(f"{SIM}: /evie_sim/apply_force not available after "
+                                 f"{timeout:.0f} s")
+            executor.spin_once(timeout_sec=0.02)
+        for request in requests:
+            future = self._force.call_async(request)
+            while not future.done():
+                _check_children(children, "at start")
+                if time.monotonic() > deadline:
+                    raise StackError(f"{SIM}: no answer from /evie_sim/apply_force")
+                executor.spin_once(timeout_sec=0.02)
+            if not future.result().accepted:
+                raise StackError(f"{SIM} refused the force at t = {request.start_time:g} s: "
+                                 f"{future.result().message}")
 
     def _on_clock(self, msg: Clock) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
         self.steps += 1
         while self._events and self._events[0][0] <= self.sim_time + 1e-9:
-            _, kind, args = self._events.pop(0)
-            if kind == "setpoint":
-                self._set_setpoint(*args)
-            else:
-                self._apply_force(*args)
+            self._set_setpoint(self._events.pop(0)[1])
         if self.sim_time >= self.scenario.duration - 1e-9:
             self.done = True
         if self._progress:
@@ -170,12 +208,6 @@ class Director(Node):
                 print(f"\r[{self.scenario.name}] sim t = {self.sim_time:7.2f} / "
                       f"{self.scenario.duration:.2f} s ({pct:5.1f} %)", end="",
                       file=sys.stderr, flush=True)
-
-    def _apply_force(self, force: float, duration: float) -> None:
-        if not self._force.service_is_ready():
-            self.failures.append(f"apply_force not available at t = {self.sim_time:.3f} s")
-            return
-        self._force.call_async(ApplyForce.Request(force=force, duration=duration))
 
     def _set_setpoint(self, height: float) -> None:
         param = Parameter("height_setpoint", Parameter.Type.DOUBLE, height)
@@ -197,9 +229,7 @@ def _domain(domain_id: int | None) -> Iterator[int]:
     if domain_id is not None:
         yield domain_id
         return
-    import domain_coordinator
-
-    with domain_coordinator.domain_id() as reserved:
+    with reserve_domain() as reserved:
         yield reserved
 
 
@@ -272,6 +302,8 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     output_dir.mkdir(parents=True, exist_ok=True)
     bag = output_dir / (bag_name or f"{scenario.name}.mcap") if scenario.record else None
     params = node_parameters(scenario)
+    # The stack keeps DDS discovery on this host unless EVIE_DISCOVERY_RANGE says otherwise.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range()
     with _domain(domain_id) as domain:
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
@@ -314,6 +346,7 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 _wait_for_topics(recorder, _expected_topics(params), children)
             for node in nodes.values():
                 executor.add_node(node)
+            director.schedule_forces(executor, children)
             if SIM in nodes:
                 nodes[SIM].request_start(_start_needs(director))
             else:
@@ -428,8 +461,8 @@ def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.
 def _spawn(params: dict[str, dict[str, Any]], domain: int) -> dict[str, subprocess.Popen]:
     from ament_index_python.packages import get_package_prefix
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(), **{PARENT_ENV: str(os.getpid())})
     children = {}
     for name, node_params in params.items():
         package, exe = EXECUTABLES[name]

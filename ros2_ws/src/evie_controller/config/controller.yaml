@@ -75,7 +75,9 @@ evie_controller:
     # [s] no usable estimate (STALE status, non-finite values, or none at all) for this long
     # -> safe_voltage, counted in /diagnostics; control resumes with the next good estimate.
     # Wall time (steady clock, checked 10 times per timeout), so a stalled sim clock cannot
-    # stall the watchdog; in lockstep the first safe command is also what starts the loop.
+    # stall the watchdog. It arms with the first estimate: before it the node sends nothing.
+    # In lockstep sim time stands still while the loop computes, so the stack sets 2 s there:
+    # a loaded machine's pauses must not put a safe command into a deterministic run.
     estimate_timeout: 0.1
     # [V] pump voltage while the estimate is unusable. 8.5 V is a voltage at which the
     # stack's plant (W_net 0.315 N +/- 30 %, DESIGN.md's ground force) has exactly one

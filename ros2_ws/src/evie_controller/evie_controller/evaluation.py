@@ -6,8 +6,8 @@ and equilibria; ``evie_estimator`` N4SID, lifting and observer); this module onl
 sample period the way the ROS loop does:
 
 1. the sensor samples the true ``(h, w)`` at ``t_k`` (seeded noise);
-2. the observer forms ``X^[k]`` with the previous pump command in effect (its node's
-   convention: a command stamped at a sample applies after it);
+2. the observer forms ``X^[k]`` with the inputs of sample k, those of the step that led to it
+   (docs/conventions.md: the previous command, and the mean external force over the step);
 3. the law turns ``X^[k]`` into the voltage ``V_k``;
 4. the plant integrates ``[t_k, t_k+1)`` with ``V_k`` held and the external force as scheduled.
 """
@@ -46,13 +46,14 @@ class ClosedLoopRun:
     height, velocity : ndarray
         True state at ``t`` [m, m/s].
     voltage : ndarray
-        Voltage commanded at ``t`` and held to the next sample [V].
+        Voltage commanded at ``t`` and held to the next sample [V] (a command, not a sample
+        input: the plant applies ``voltage[k]`` over the step after ``t[k]``).
     estimate : ndarray, shape (N, 4)
         Observer estimate ``[h, w, Fg, Fd]`` the command was computed from.
     setpoint : ndarray
         Commanded height [m].
     external : ndarray
-        External force at ``t`` [N].
+        Mean external force over the step that ends at ``t`` [N].
     limited : list of str
         The law's limit flag per sample.
     """
@@ -121,7 +122,7 @@ def run_closed_loop(
     """
     from evie_estimator.observer import LiftedObserver, ObserverConfig
     from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.integrate import simulate
+    from evie_sim_node.integrate import integrate_step
     from evie_sim_node.plant import Plant
     from evie_sim_node.scenario import substeps_for
     from evie_sim_node.sensors import Sensor, SensorParams
@@ -148,6 +149,8 @@ def run_closed_loop(
     h, w = (setpoint, 0.0) if x0 is None else (float(x0[0]), float(x0[1]))
     v_prev = float(getattr(law, "voltage", 0.0))
     k_thrust = float(params.k_thrust)
+    acc = plant.scalar_accel()
+    f_step = 0.0  # mean external force over the step that led to the current sample
     u = np.array(model.u0, dtype=float)
     started = False
     last = n
@@ -156,10 +159,9 @@ def run_closed_loop(
         while schedule and schedule[0][0] <= t + 1e-9:
             _, height = schedule.pop(0)
             law.set_setpoint(height)
-        f_now = ext.at(t)
         u[i_thrust] = k_thrust * v_prev * v_prev
         if i_ext is not None:
-            u[i_ext] = f_now if known_external else 0.0
+            u[i_ext] = f_step if known_external else 0.0
         (m,) = sens.step(t, h, w)
         if not started:
             X0 = obs.prior(u)
@@ -173,15 +175,14 @@ def run_closed_loop(
             setpoint = law.setpoint
         else:
             v, flag = float(law(X)), ""
-        out["h"][k], out["w"][k], out["v"][k], out["r"][k], out["f"][k] = h, w, v, setpoint, f_now
+        out["h"][k], out["w"][k], out["v"][k], out["r"][k], out["f"][k] = h, w, v, setpoint, f_step
         est[k] = X
         limited.append(flag)
         if k == n - 1 or h > stop_height:
             last = k + 1
             break
-        res_sim = simulate(plant, np.array([h, w]), np.array([t, t + dt]), v,
-                           lambda s: ext.at(s), substeps=substeps)
-        h, w = float(res_sim.x[0, -1]), float(res_sim.x[1, -1])
+        vc = float(plant.voltage(v))
+        h, w, f_step = integrate_step(acc, h, w, vc * vc, ext, t, (k + 1) * dt, substeps)
         v_prev = v
     sl = slice(0, last)
     return ClosedLoopRun(t=np.arange(n)[sl] * dt, height=out["h"][sl], velocity=out["w"][sl],
@@ -216,10 +217,9 @@ def identification_data(params: Any, dt: float, duration: float,
     random voltage levels (uniform in `voltage` [V], held uniform in `hold` [s]) plus white
     dither [V], and a push every `push_every` seconds on average, alternating toward the
     surface (1 to 5 N for 50 to 100 ms) and away from it (1 to 3.5 N for 15 to 25 ms, short
-    enough that the open-loop robot does not escape). Outputs are aligned as the observer
-    uses the model: the model input of sample k is the thrust of the voltage applied over
-    ``[t_k-1, t_k)``, and the ground force at k is ``Fg(h_k)`` under that voltage (as the
-    simulator node's /evie/truth reports it).
+    enough that the open-loop robot does not escape). Sample-indexed as /evie/truth is
+    (docs/conventions.md): the input of sample k is the thrust and the mean external force
+    over ``[t_k-1, t_k)``, and the ground force at k is ``Fg(h_k)`` under that voltage.
 
     Returns
     -------
@@ -229,7 +229,6 @@ def identification_data(params: Any, dt: float, duration: float,
         ``[h, w, Fg, Fd]`` [m, m/s, N, N].
     """
     from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.plant import Plant
     from evie_sim_node.scenario import simulate_scenario
 
     n = int(round(duration / dt)) + 1
@@ -250,15 +249,10 @@ def identification_data(params: Any, dt: float, duration: float,
         toward = not toward
         t += float(rng.uniform(0.5, 1.5)) * push_every
     run = simulate_scenario(params, dt, duration, volts, ext, seed=int(rng.integers(2**31)))
-    plant = Plant(params)
-    v = np.asarray(run["voltage"])
-    v_in = np.concatenate([v[:1], v[:-1]])  # voltage in effect before each sample
-    x = np.vstack([run["height"], run["velocity"]])
-    fb = plant.forces(x, np.vstack([v_in, run["external_force"]]))
-    f_in = np.concatenate([run["external_force"][:1], run["external_force"][:-1]])
-    u = np.column_stack([plant.thrust(v_in), f_in])
-    y = np.column_stack([run["height"], run["velocity"], fb.ground, fb.drag])
-    return u[1:], y[1:]
+    u = np.column_stack([run["jet_force"], run["external_force"]])
+    y = np.column_stack([run["height"], run["velocity"], run["ground_force"],
+                         run["drag_force"]])
+    return u, y
 
 
 def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,

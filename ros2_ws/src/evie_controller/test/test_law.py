@@ -174,8 +174,9 @@ class TestWatchdog:
 
     def test_timeout(self):
         wd = Watchdog(timeout=0.1, tick=0.01)
-        assert wd.on_tick(0.0) is None  # starts the clock
+        assert wd.on_tick(0.0) is None and wd.on_tick(5.0) is None  # not armed yet
         assert wd.on_estimate(0.05, 0.05, self.X, stale=False) is Verdict.CONTROL
+        assert wd.armed
         assert wd.on_tick(0.13) is None
         assert wd.on_tick(0.145) is Verdict.SAFE  # gap + tick > timeout: never later than it
         assert wd.on_tick(0.16) is Verdict.SAFE
@@ -188,6 +189,20 @@ class TestWatchdog:
         wd.on_estimate(0.0, 1.0, self.X, stale=False)
         assert wd.on_estimate(0.01, 1.0, self.X, stale=False) is Verdict.DROP
         assert wd.counts["out_of_order"] == 1
+
+    def test_forged_future_stamp_is_dropped_and_changes_nothing(self):
+        wd = Watchdog(timeout=0.1)
+        wd.on_estimate(0.0, 1.0, self.X, stale=False)
+        assert wd.on_estimate(0.01, 1000.0, self.X, stale=False) is Verdict.DROP
+        assert wd.on_estimate(0.02, 1.01, self.X, stale=False) is Verdict.CONTROL
+        assert wd.counts["future_stamp"] == 1
+
+    def test_source_restarted_is_accepted_after_a_few_estimates(self):
+        wd = Watchdog(timeout=10.0, timeline_confirm=3)
+        wd.on_estimate(0.0, 50.0, self.X, stale=False)
+        got = [wd.on_estimate(0.01 * k, 0.01 * k, self.X, stale=False) for k in range(1, 5)]
+        assert got == [Verdict.DROP, Verdict.DROP, Verdict.CONTROL, Verdict.CONTROL]
+        assert wd.counts["new_timelines"] == 1
 
     def test_source_restarted_with_earlier_clock_is_accepted_after_a_timeout(self):
         wd = Watchdog(timeout=0.1, tick=0.01)

@@ -46,13 +46,26 @@ evie_observer:
     poles: [0.6, 0.6, 0.7, 0.7]
     # [m] Height sensor noise (DESIGN: 0.05 mm accuracy).
     height_sigma: 5.0e-5
-    # [m/s] Velocity sensor noise (the simulator's sensor model: 2 mm/s).
-    velocity_sigma: 2.0e-3
+    # [m/s] Velocity noise: the least-squares slope of 20 gap readings at 1 kHz
+    # (docs/conventions.md and evie_sim_node.sensors.slope_noise: 1.939 mm/s).
+    velocity_sigma: 1.939e-3
     # Lifted process-noise variances [m^2, m^2/s^2, N^2, N^2] for the Kalman gain;
     # all zeros = the model's identified C Q C^T.
     process_noise: [0.0, 0.0, 0.0, 0.0]
     # [s] No accepted measurement for this long: predict only, status STALE.
     sensor_timeout: 0.1
+    # [s] wall time [read-only]. A sample is estimated as soon as its inputs are in: the
+    # command answering the previous sample, and with external_force_topic the force
+    # stamped with this sample (docs/conventions.md). A late input is waited for this long,
+    # then the sample is filtered with the inputs at hand (counted as late_inputs). The
+    # stack sets 1 s in lockstep, where inputs always come and waiting costs nothing.
+    input_timeout: 0.02
+    # [s] A measurement or input stamped more than this ahead of the newest accepted
+    # measurement is dropped (future_stamp): one forged stamp cannot blind the observer.
+    stamp_jump: 1.0
+    # Measurements in a row on a time line of their own (all older than the newest accepted
+    # one, or all far newer) restart the filter on that line: a restarted source.
+    timeline_confirm: 5
     # Physically possible range; measurements outside it (and NaN/inf, and stamps not newer
     # than the last accepted) are dropped and counted.
     height_min: -0.005     # [m] (contact compresses a little below 0)

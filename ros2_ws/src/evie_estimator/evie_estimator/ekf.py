@@ -141,6 +141,11 @@ class PhysicsEKF:
         """Input names, in the order ``u`` must have: pump voltage [V], known force [N]."""
         return ("voltage", "external_force")
 
+    @property
+    def u0(self) -> NDArray[np.float64]:
+        """Input assumed before any is known (the first sample's prior only): zeros."""
+        return np.zeros(2)
+
     def reset(
         self, X0: ArrayLike, u: ArrayLike | None = None, P0: ArrayLike | None = None
     ) -> None:

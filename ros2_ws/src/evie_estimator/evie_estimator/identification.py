@@ -1,12 +1,14 @@
 """Identification pipeline without ROS: bag -> aligned arrays -> N4SID -> lifted model -> fit.
 
-Alignment (the convention the observer and controller use, ``source["input_delay"] = 1``):
-the model input of sample k is what was in effect over ``[t_(k-1), t_k)``,
+Alignment (docs/conventions.md; ``source["input_delay"] = 1``): the model input of sample k
+is the input over the step that ends at it, ``[t_(k-1), t_k)``,
 
-    u[k] = [k_T V[k]^2, F_ext(t_(k-1))],   V[k] = last /evie/pump_cmd stamped before t_k,
+    u[k] = [k_T V[k]^2, F_ext[k]],
 
-and the outputs ``y[k] = [h, w, Fg, Fd](t_k)`` are /evie/truth at t_k (whose ground force is
-computed with that same voltage, so ``D`` carries the instantaneous jet response).
+with ``F_ext[k]`` the truth's mean external force of sample k and ``V[k]`` its applied voltage
+or the last /evie/pump_cmd stamped before t_k (``evie_estimator.timebase``); the outputs
+``y[k] = [h, w, Fg, Fd](t_k)`` are /evie/truth at t_k (whose ground force is computed with that
+same voltage, so ``D`` carries the instantaneous jet response).
 """
 
 from __future__ import annotations
@@ -92,16 +94,17 @@ def records_from_arrays(
     k_thrust: float = DEFAULT_K_THRUST,
     name: str = "arrays",
 ) -> list[Record]:
-    """Records from truth-rate arrays, split wherever the time step jumps.
+    """Records from sample-indexed arrays, split wherever the time step jumps.
 
     Parameters
     ----------
     t : ndarray, shape (N,)
         Sample times [s], increasing.
     voltage : ndarray, shape (N,)
-        Pump voltage in effect before each sample [V] (already aligned).
+        Pump voltage of each sample [V]: over the step that ends at it (NaN where unknown,
+        e.g. before the first command; such leading samples are dropped).
     external_force : ndarray, shape (N,)
-        External force AT each sample [N]; shifted here by one sample to "in effect before".
+        External force of each sample [N]: the mean over the step that ends at it.
     y : ndarray, shape (N, 4)
         Outputs at each sample.
     k_thrust : float
@@ -117,10 +120,14 @@ def records_from_arrays(
             f"t {t.shape}, voltage {voltage.shape}, external_force {fe.shape} and y {y.shape} "
             f"must be (N,), (N,), (N,) and (N, {len(OUTPUTS)})"
         )
-    if n < 3:
-        raise DataTooShortError(f"{name}: {n} samples; record longer runs")
     if not (math.isfinite(k_thrust) and k_thrust > 0):
         raise IdentificationError(f"k_thrust must be > 0 N/V^2, got {k_thrust}")
+    known = np.isfinite(voltage)
+    first = int(np.argmax(known)) if known.any() else n
+    t, voltage, fe, y = t[first:], voltage[first:], fe[first:], y[first:]
+    n = t.shape[0]
+    if n < 3:
+        raise DataTooShortError(f"{name}: {n} samples with a known voltage; record longer runs")
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0))
@@ -129,15 +136,13 @@ def records_from_arrays(
     period = float(np.median(steps))
     cuts = np.flatnonzero(steps > _GAP_FACTOR * period) + 1
     bounds = [0, *cuts.tolist(), n]
+    u = np.column_stack([k_thrust * voltage**2, fe])
     out = []
     for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
         if b - a < 3:
             continue
-        f_in = np.concatenate([fe[a : a + 1], fe[a : b - 1]])  # force in effect before k
-        u = np.column_stack([k_thrust * voltage[a:b] ** 2, f_in])
         label = name if len(bounds) == 2 else f"{name}[{s}]"
-        # The first sample's "before" is unknown: drop it.
-        out.append(Record(t[a + 1 : b], u[1:], y[a + 1 : b], label, voltage[a + 1 : b]))
+        out.append(Record(t[a:b], u[a:b], y[a:b], label, voltage[a:b]))
     return out
 
 
@@ -169,6 +174,8 @@ def read_bag(
     """
     from evie_bag import read_arrays
 
+    from .timebase import inputs_into_samples
+
     if voltage_source not in ("command", "applied"):
         raise IdentificationError(
             f"voltage_source must be 'command' or 'applied', got {voltage_source!r}"
@@ -176,25 +183,18 @@ def read_bag(
     topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_source == "command" else [])
     arrays = read_arrays(path, topics=topics)
     truth = arrays[TRUTH_TOPIC]
-    t = truth.time("stamp")
     y = np.column_stack([truth[name] for name in OUTPUTS])
     if voltage_source == "command":
         cmd = arrays[PUMP_TOPIC]
-        order = np.argsort(cmd.time("stamp"), kind="stable")
-        tc, vc = cmd.time("stamp")[order], cmd["voltage"][order]
-        idx = np.searchsorted(tc, t - 1e-9, side="right") - 1  # strictly before (1 ns)
-        if not np.any(idx >= 0):
+        volts = inputs_into_samples(truth.stamp_ns, cmd.stamp_ns, cmd["voltage"], "command")
+        if not np.any(np.isfinite(volts)):
             raise DataTooShortError(
                 f"{path}: no {TRUTH_TOPIC} sample has a {PUMP_TOPIC} command before it"
             )
-        # Start one sample before the first with a command: records_from_arrays drops the
-        # first sample anyway, and needs its external force for the one-sample shift.
-        start = max(int(np.argmax(idx >= 0)) - 1, 0)
-        t, y, fe = t[start:], y[start:], truth["external_force"][start:]
-        volts = vc[np.maximum(idx[start:], 0)]
     else:
-        fe, volts = truth["external_force"], truth["pump_voltage"]
-    return records_from_arrays(t, volts, fe, y, k_thrust=k_thrust, name=Path(path).name)
+        volts = truth["pump_voltage"]
+    return records_from_arrays(truth.time("stamp"), volts, truth["external_force"], y,
+                               k_thrust=k_thrust, name=Path(path).name)
 
 
 def resample(record: Record, dt: float) -> Record:

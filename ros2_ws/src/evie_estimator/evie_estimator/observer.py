@@ -64,8 +64,9 @@ __all__ = [
 CL: NDArray[np.float64] = np.hstack([np.eye(2), np.zeros((2, 2))])
 #: Default height sensor noise [m] (DESIGN.md: distance sensor accuracy 0.05 mm).
 HEIGHT_SIGMA: float = 5.0e-5
-#: Default velocity sensor noise [m/s]: the simulator's sensor (evie_sim_node SensorParams).
-VELOCITY_SIGMA: float = 2.0e-3
+#: Default velocity noise [m/s]: the robot's velocity is the least-squares slope of 20 gap
+#: readings at 1 kHz, 12 sigma_h^2 / (N (N^2 - 1) T^2) = (1.939 mm/s)^2 (docs/conventions.md).
+VELOCITY_SIGMA: float = 1.939e-3
 
 _STABILITY_MARGIN = 1.0 - 1e-9
 
@@ -487,6 +488,11 @@ class LiftedObserver:
     def inputs(self) -> tuple[str, ...]:
         """Input names, in the order ``u`` must have."""
         return self._inputs
+
+    @property
+    def u0(self) -> NDArray[np.float64]:
+        """The model's operating-point input (what the data were centred on)."""
+        return self._u0.copy()
 
     @property
     def feedthrough(self) -> bool:

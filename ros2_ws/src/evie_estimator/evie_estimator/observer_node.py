@@ -71,11 +71,20 @@ PARAMETERS: dict[str, _Param] = {
     "poles": _Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
                     "gain 'poles'"),
     "height_sigma": _Param(5e-5, "[m] height sensor noise sigma", (1e-9, 1.0)),
-    "velocity_sigma": _Param(2e-3, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
+    "velocity_sigma": _Param(1.939e-3, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
     "process_noise": _Param([0.0, 0.0, 0.0, 0.0], "lifted process-noise variances [m^2, "
                             "m^2/s^2, N^2, N^2]; all 0 = the model's identified C Q C^T"),
     "sensor_timeout": _Param(0.1, "[s] no accepted /evie/state for this long: predict only, "
                              "status STALE", (1e-3, 60.0)),
+    "input_timeout": _Param(0.02, "[s] wall time; longest wait for a sample's inputs (the "
+                            "command answering the previous sample, the known force of this "
+                            "one) before it is filtered with the inputs at hand",
+                            (0.0, 10.0), True),
+    "stamp_jump": _Param(1.0, "[s] a stamp this far ahead of the newest accepted one is "
+                         "dropped as future_stamp", (1e-3, 3600.0)),
+    "timeline_confirm": _Param(5, "measurements in a row on a time line of their own (older "
+                               "or far newer stamps) that restart the filter on it (a "
+                               "restarted source)", (1, 1000)),
     "height_min": _Param(-0.005, "[m] lowest physically possible height", (-1.0, 10.0)),
     "height_max": _Param(0.2, "[m] highest physically possible height", (-1.0, 10.0)),
     "velocity_min": _Param(-2.0, "[m/s] lowest physically possible velocity", (-100.0, 100.0)),
@@ -144,7 +153,9 @@ class ObserverNode(Node):
                 f"model dt {self.model.dt} s does not match the timer period {v['period']} s")
         self._kt, self._kt_source = thrust_coefficient(self.model.source or {},
                                                        v["thrust_coefficient"])
-        self._runtime = ObserverRuntime(self._make_estimator(v), self._runtime_config(v))
+        self._ext_topic = v["external_force_topic"]
+        self._runtime = ObserverRuntime(self._make_estimator(v), self._runtime_config(v),
+                                        external="sample" if self._ext_topic else None)
         self._pending: tuple[dict[str, Any], Any, RuntimeConfig] | None = None
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["input_depth"],
@@ -155,7 +166,6 @@ class ObserverNode(Node):
         self.create_subscription(VerticalState, "/evie/state", self._on_state, qos)
         self.create_subscription(PumpCommand, "/evie/pump_cmd", self._on_pump, qos)
         self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
-        self._ext_topic = v["external_force_topic"]
         if self._ext_topic:
             if v["external_force_type"] == "evie_msgs/msg/SimTruth":
                 self.create_subscription(SimTruth, self._ext_topic, self._on_truth, qos)
@@ -166,12 +176,17 @@ class ObserverNode(Node):
         self._published = self._ticks = 0
         self._last: Estimate | None = None
         self._window = _Window()
-        # The estimator ticks on the node clock (sim time under use_sim_time); diagnostics on
-        # the steady clock, so that they still flow when sim time stalls.
+        # Estimates go out as soon as a sample's inputs are in (the callbacks poll). The timer
+        # on the node clock (sim time under use_sim_time) publishes predictions through a
+        # sensor outage; the steady one-shot closes a wait for a late input; diagnostics run
+        # on the steady clock, so that they still flow when sim time stalls.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.model.dt, self._on_tick)
+        self._wait_timer = self.create_timer(max(v["input_timeout"], 1e-4), self._on_wait,
+                                             clock=steady)
+        self._wait_timer.cancel()
         self._last_tick_wall = time.monotonic()
-        self.create_timer(1.0, self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self.get_logger().info(
@@ -206,7 +221,8 @@ class ObserverNode(Node):
             sensor_timeout=v["sensor_timeout"], height_range=(v["height_min"], v["height_max"]),
             velocity_range=(v["velocity_min"], v["velocity_max"]),
             innovation_threshold=v["innovation_threshold"], thrust_coefficient=self._kt,
-            voltage_limit=v["voltage_limit"])
+            voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
+            stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"])
 
     def _describe(self) -> str:
         est = self._runtime.observer
@@ -264,34 +280,42 @@ class ObserverNode(Node):
 
     def _on_state(self, msg: VerticalState) -> None:
         self._rx["state"] += 1
-        now = self._now()
-        if self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height, msg.velocity,
-                                         now) is None:
-            for est in self._runtime.resolve_all(now):  # a waiting tick's period needs it
-                self._publish(est)
+        self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height, msg.velocity,
+                                      self._now(), time.monotonic_ns())
+        self._poll()
 
     def _on_pump(self, msg: PumpCommand) -> None:
         self._rx["pump_cmd"] += 1
         self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, self._now())
+        self._poll()
 
     def _on_truth(self, msg: SimTruth) -> None:
         self._rx["external_force"] += 1
         self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.external_force,
                                          self._now())
+        self._poll()
 
     def _on_wrench(self, msg: Any) -> None:
         self._rx["external_force"] += 1
         self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.wrench.force.z,
                                          self._now())
+        self._poll()
 
-    # ---------------------------------------------------------------- the tick
+    # ---------------------------------------------------------------- estimates
+    def _poll(self) -> None:
+        for est in self._runtime.poll(self._now(), time.monotonic_ns()):
+            self._publish(est)
+        if self._runtime.pending:
+            self._wait_timer.reset()  # closes the wait if the input never comes
+
+    def _on_wait(self) -> None:
+        self._wait_timer.cancel()
+        self._poll()
+
     def _on_tick(self) -> None:
         self._ticks += 1
         self._last_tick_wall = time.monotonic()
-        # Usually one estimate; more when the sim-time timer fired once for several /clock
-        # ticks (a loaded machine), so that every sample still gets its estimate.
-        for est in self._runtime.tick_all(self._now(), wait=True):
-            self._publish(est)
+        self._poll()
 
     def _publish(self, est: Estimate) -> None:
         X = est.X
@@ -336,7 +360,7 @@ class ObserverNode(Node):
             level, message = DiagnosticStatus.WARN, "waiting for the first /evie/state"
             status = Status.STALE
         else:
-            status = rt.status(self._now())
+            status = rt.wall_status(self._now(), time.monotonic_ns())
             level = _LEVEL[status]
             message = {Status.OK: "estimating", Status.STALE: "no measurement: predicting",
                        Status.DEGRADED: "inputs dropped or large innovations"}[status]

@@ -1,39 +1,49 @@
-"""Stamped-input scheduling of the lifted observer: input hold, gating, outages, status.
+"""Stamped-input scheduling of an observer: input alignment, gating, time lines, outages, status.
 
-The observer node hands every message to an ``ObserverRuntime`` and calls ``tick`` on its
-timer. The runtime keeps the filter on the measurements' own stamps (not on arrival times),
-so the estimates at the measurement samples depend only on the stamped inputs: a replay of
-the same measurements and pump commands gives the same estimates, whatever the timer phase.
+The observer node hands every message to an ``ObserverRuntime`` and calls :meth:`poll`
+after each one and on its timers; ``poll`` returns the estimates to publish. Everything the
+filter sees is keyed by the messages' own stamps (never by arrival times), so a replay of
+the same measurements and inputs gives the same estimates whatever the timing.
 
-Per tick, every measurement accepted since the last tick is filtered in stamp order: the
-filter predicts ``n - 1`` model steps from the last filtered sample to it,
-``n = round((t_m - t_last) / dt)``, then corrects. A measurement less than half a step after
-the last one is superseded (a sensor faster than the model). With no new measurement, the
-tick publishes a prediction one step further; after ``sensor_timeout`` without an accepted
-measurement the status is STALE, and it returns to OK with the next accepted one.
+A measurement of sample t_k is filtered **as soon as its inputs are in**
+(``evie_estimator.timebase``: the pump command answering the previous sample, and, with a
+known external force, the force stamped t_k). In lockstep that is always at once, because
+the simulator publishes sample k only after that command; in real time the runtime waits
+for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
+filter predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k -
+t_last) / dt)``, then corrects; a measurement less than half a step after the last one is
+superseded (a sensor faster than the model).
 
-The timer and the sensor are not in phase (and the simulator publishes /clock just before the
-sample of the same instant), so a node's tick may ``wait``: a period whose tick found no new
-measurement is closed by the first one that arrives within it (``resolve``), or else by the
-next tick with a prediction. Each period still yields exactly one estimate.
+Without measurements the runtime publishes the open-loop prediction of each sample once the
+node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
+after its sample's prediction was published is filtered but not published again, so
+published stamps only increase.
+
+Stamps must lie on one time line: a measurement older than the newest accepted one, or more
+than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
+that lie on a time line of their own (each a little after the previous) start a new time line
+(a restarted source): the filter restarts from them. So one forged stamp never blinds the
+observer, and a restart costs a few samples. An input stamped more than ``stamp_jump`` ahead
+of the newest measurement is dropped too (a command answers a sample the observer has seen).
 """
 
 from __future__ import annotations
 
-import bisect
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_errors import ObserverModelError
+from evie_estimator.timebase import InputHold, InputKind, TimeLine
 
 __all__ = [
+    "Estimator",
     "Status",
-    "InputHold",
     "RuntimeConfig",
     "Estimate",
     "ObserverRuntime",
@@ -43,9 +53,47 @@ __all__ = [
 ]
 
 #: Why an input was dropped.
-DROP_REASONS: tuple[str, ...] = ("non_finite", "out_of_range", "old_stamp")
+DROP_REASONS: tuple[str, ...] = ("non_finite", "out_of_range", "old_stamp", "future_stamp")
 #: Input streams the runtime counts drops of.
 INPUT_STREAMS: tuple[str, ...] = ("state", "pump_cmd", "external_force")
+#: Input names an estimator may ask for: pump thrust ``k_T V^2`` [N], pump voltage [V]
+#: (the physics EKF), known external force [N].
+KNOWN_INPUTS: tuple[str, ...] = ("thrust", "voltage", "external_force")
+
+
+class Estimator(Protocol):
+    """What the runtime drives: the lifted observers and the physics EKF alike.
+
+    ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``update`` and
+    ``predict`` return the estimate ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``.
+    """
+
+    @property
+    def dt(self) -> float: ...
+
+    @property
+    def inputs(self) -> tuple[str, ...]: ...
+
+    @property
+    def u0(self) -> NDArray[np.float64]: ...
+
+    @property
+    def innovation(self) -> NDArray[np.float64]: ...
+
+    @property
+    def nis(self) -> float: ...
+
+    def reset(self, X0: ArrayLike | None = None, u: ArrayLike | None = None) -> None: ...
+
+    def prior(self, u: ArrayLike) -> NDArray[np.float64]: ...
+
+    def update(self, ym: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
+
+    def predict(self, u: ArrayLike) -> NDArray[np.float64]: ...
+
+    def snapshot(self) -> object: ...
+
+    def restore(self, snapshot: object) -> None: ...
 
 
 class Status(IntEnum):
@@ -56,65 +104,6 @@ class Status(IntEnum):
     DEGRADED = 2
 
 
-class InputHold:
-    """Zero-order hold of a stamped scalar input.
-
-    ``value_at(t)`` is the value of the latest sample stamped at or before ``t``
-    (``strict=True``: strictly before ``t``), ``initial`` before the first sample. Samples
-    must come in stamp order; older history than ``keep_ns`` behind the newest sample is
-    forgotten.
-
-    Parameters
-    ----------
-    initial : float
-        Value before any sample [input units].
-    strict : bool
-        Whether a sample stamped exactly at ``t`` is not yet in effect at ``t``.
-    keep_ns : int
-        History kept behind the newest sample [ns].
-    """
-
-    def __init__(self, initial: float = 0.0, strict: bool = False, keep_ns: int = 10**10):
-        self._initial = float(initial)
-        self._strict = bool(strict)
-        self._keep = int(keep_ns)
-        self._t: list[int] = []
-        self._v: list[float] = []
-
-    @property
-    def count(self) -> int:
-        """Samples currently held."""
-        return len(self._t)
-
-    @property
-    def latest_stamp(self) -> int | None:
-        """Stamp of the newest sample [ns], None before the first."""
-        return self._t[-1] if self._t else None
-
-    @property
-    def latest(self) -> float:
-        """Newest value (``initial`` before the first sample)."""
-        return self._v[-1] if self._v else self._initial
-
-    def push(self, stamp_ns: int, value: float) -> bool:
-        """Add a sample; False (and nothing added) if older than the newest sample."""
-        if self._t and stamp_ns < self._t[-1]:
-            return False
-        self._t.append(int(stamp_ns))
-        self._v.append(float(value))
-        if len(self._t) > 64 and self._t[0] < stamp_ns - self._keep:
-            cut = bisect.bisect_left(self._t, stamp_ns - self._keep) - 1
-            if cut > 0:
-                del self._t[:cut], self._v[:cut]
-        return True
-
-    def value_at(self, t_ns: int) -> float:
-        """The held value at ``t_ns`` [ns]."""
-        find = bisect.bisect_left if self._strict else bisect.bisect_right
-        i = find(self._t, t_ns)
-        return self._v[i - 1] if i > 0 else self._initial
-
-
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Gating and timing of the runtime.
@@ -122,7 +111,9 @@ class RuntimeConfig:
     Attributes
     ----------
     sensor_timeout : float
-        Without an accepted measurement for this long [s] the estimate is STALE.
+        Without an accepted measurement for this long [s] predictions are STALE (node
+        clock), and so is :meth:`ObserverRuntime.wall_status` (wall clock: a frozen
+        simulator stops both the samples and its clock).
     height_range : tuple of float
         Physically possible heights [m]; measurements outside are dropped.
     velocity_range : tuple of float
@@ -131,7 +122,7 @@ class RuntimeConfig:
         Normalised innovation squared above which the status is DEGRADED (chi^2, 2 dof:
         13.8 is exceeded with probability 1e-3 when the model holds).
     degraded_hold : float
-        A dropped input keeps the status DEGRADED this long [s].
+        A dropped input keeps the status DEGRADED this long [s] (node clock).
     max_predict_steps : int
         Longest open-loop prediction across a measurement gap [steps]; older gaps are
         bridged with this many steps (the stable model has forgotten its state by then).
@@ -139,6 +130,13 @@ class RuntimeConfig:
         Pump thrust per voltage squared, ``u_thrust = k_T V^2`` [N/V^2].
     voltage_limit : float
         Pump commands with ``|V|`` above this are dropped [V].
+    input_timeout : float
+        Longest wait for a measurement's inputs [s] (wall clock); then it is filtered with
+        the inputs at hand and counted as ``late_inputs``.
+    stamp_jump : float
+        A stamp more than this [s] ahead of the time line is not on it.
+    timeline_confirm : int
+        Measurements in a row on a time line of their own that start a new one.
     """
 
     sensor_timeout: float = 0.1
@@ -149,6 +147,9 @@ class RuntimeConfig:
     max_predict_steps: int = 1000
     thrust_coefficient: float = 2.43e-3
     voltage_limit: float = 48.0
+    input_timeout: float = 0.02
+    stamp_jump: float = 1.0
+    timeline_confirm: int = 5
 
 
 @dataclass(frozen=True)
@@ -167,7 +168,7 @@ class Estimate:
         Its normalised innovation squared.
     status : Status
     fresh : bool
-        True if a measurement was filtered in this tick (False: prediction only).
+        True if the estimate filtered a measurement of its own sample (False: prediction).
     """
 
     stamp_ns: int
@@ -183,14 +184,12 @@ class _Counters:
     accepted: int = 0
     superseded: int = 0
     predicted_steps: int = 0
+    late_inputs: int = 0
+    late_measurements: int = 0
+    new_timelines: int = 0
     drops: dict[str, int] = field(
         default_factory=lambda: {f"{s}.{r}": 0 for s in INPUT_STREAMS for r in DROP_REASONS}
     )
-
-
-#: Input names an estimator may ask for: pump thrust ``k_T V^2`` [N], pump voltage [V]
-#: (the physics EKF), known external force [N].
-KNOWN_INPUTS: tuple[str, ...] = ("thrust", "voltage", "external_force")
 
 
 class ObserverRuntime:
@@ -198,16 +197,12 @@ class ObserverRuntime:
 
     Parameters
     ----------
-    observer : LiftedObserver or PhysicsEKF
-        Anything with ``dt``, ``inputs`` (names from ``KNOWN_INPUTS``), ``reset(X0, u)``,
-        ``prior(u)``, ``update(ym, u)``, ``predict(u)``, ``snapshot()``, ``restore(s)``,
-        ``innovation`` and ``nis``.
+    observer : Estimator
+        A lifted observer or the physics EKF.
     config : RuntimeConfig
-    strict_inputs : bool
-        An input stamped exactly at a sample is not yet in effect at that sample (True, the
-        identification's convention: ``u[k]`` is the input over ``[t_k-1, t_k)``. A pump
-        command stamped ``t_k`` was computed from that sample's estimate and is applied
-        after it; ``/evie/truth``'s external force at ``t_k`` acts from ``t_k`` on).
+    external : {"sample", "command"} or None
+        How a known external force stream is stamped (``evie_estimator.timebase``); None:
+        no such stream, the external force input is 0.
 
     Raises
     ------
@@ -215,46 +210,43 @@ class ObserverRuntime:
         If the estimator has an input not in ``KNOWN_INPUTS``, or one twice.
     """
 
-    def __init__(
-        self, observer: LiftedObserver, config: RuntimeConfig, strict_inputs: bool = True
-    ) -> None:
-        self._obs = observer
+    def __init__(self, observer: Estimator, config: RuntimeConfig,
+                 external: InputKind | None = None) -> None:
         self._cfg = config
-        self._dt_ns = observer.dt * 1e9
-        self._voltage = InputHold(0.0, strict=strict_inputs)
-        self._external = InputHold(0.0, strict=strict_inputs)
-        self._kinds = self._input_kinds(observer)
-        self._u = np.zeros(len(self._kinds))
-        self._queue: list[tuple[int, float, float]] = []
-        self._last_stamp: int | None = None  # newest accepted measurement stamp
+        self._dt_ns = round(observer.dt * 1e9)
+        self._set_observer(observer)
+        self._voltage = InputHold("command", math.nan)
+        self._external = InputHold(external, 0.0) if external is not None else None
+        self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm)
+        # stamp, h, w, wall arrival, usable: the samples waiting for their inputs
+        self._pending: deque[tuple[int, float, float, int, bool]] = deque()
         self._t_anchor: int | None = None  # stamp of the last filtered measurement
-        self._anchor: tuple[NDArray, NDArray] | None = None
-        self._chain: tuple[NDArray, NDArray] | None = None  # prediction state for outages
-        self._t_chain = 0.0  # sample time of the chain's prior [ns]
-        self._t_pub: int | None = None
-        self._last_rx: int | None = None
+        self._anchor: object | None = None  # filter state after it
+        self._chain: object | None = None  # prediction state after the last published one
+        self._t_pub: int | None = None  # newest published stamp
+        self._last_rx: int | None = None  # node time of the last accepted measurement
+        self._last_rx_wall: int | None = None
         self._last_drop: int | None = None
-        self._last_X = np.zeros(4)
-        self._nis = 0.0
+        self._last: Estimate | None = None
         self._n = _Counters()
         self._stale_events = 0
-        self._stale = False
-        self._open = False  # a waiting tick's period has no estimate yet
-        self._posteriors: list[tuple] = []  # (stamp, X, innovation, nis) of fresh samples
+        self._was_stale = False
+        self._X_anchor = np.zeros(4)
 
-    @staticmethod
-    def _input_kinds(observer) -> list[int]:
+    def _set_observer(self, observer: Estimator) -> None:
         names = tuple(observer.inputs)
         unknown = [n for n in names if n not in KNOWN_INPUTS]
         if unknown or len(set(names)) != len(names):
             raise ObserverModelError(
                 f"model inputs {names}: the observer knows only {KNOWN_INPUTS}, each once"
             )
-        return [KNOWN_INPUTS.index(n) for n in names]
+        self._obs = observer
+        self._kinds = [KNOWN_INPUTS.index(n) for n in names]
+        self._u0 = np.asarray(observer.u0, dtype=float)
 
     # -- read-only state -------------------------------------------------------------------
     @property
-    def observer(self) -> LiftedObserver:
+    def observer(self) -> Estimator:
         return self._obs
 
     @property
@@ -268,11 +260,15 @@ class ObserverRuntime:
 
     @property
     def counts(self) -> dict[str, int]:
-        """Accepted, superseded measurements, open-loop predicted steps, STALE episodes."""
+        """Accepted, superseded and late measurements, late inputs, open-loop predicted
+        steps, new time lines and STALE episodes."""
         return {
             "accepted": self._n.accepted,
             "superseded": self._n.superseded,
+            "late_measurements": self._n.late_measurements,
+            "late_inputs": self._n.late_inputs,
             "predicted_steps": self._n.predicted_steps,
+            "new_timelines": self._n.new_timelines,
             "stale_episodes": self._stale_events,
         }
 
@@ -281,33 +277,40 @@ class ObserverRuntime:
         """True once a measurement has been filtered."""
         return self._anchor is not None
 
-    def reconfigure(
-        self, observer: LiftedObserver | None = None, config: RuntimeConfig | None = None
-    ) -> None:
+    @property
+    def pending(self) -> int:
+        """Measurements waiting for their inputs."""
+        return len(self._pending)
+
+    @property
+    def last(self) -> Estimate | None:
+        """The newest published estimate."""
+        return self._last
+
+    def reconfigure(self, observer: Estimator | None = None,
+                    config: RuntimeConfig | None = None) -> None:
         """Swap in a new config and/or an observer with new gains on the same model.
 
         The filter carries on from the current prior estimate (converted through ``X``, so
-        a change of lifted form is fine); the last innovation is kept for the status.
+        a change of lifted form is fine).
         """
         if config is not None:
             self._cfg = config
+            self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
+                                      self._timeline.newest)
         if observer is None:
             return
-        if observer.dt != self._obs.dt:
+        if round(observer.dt * 1e9) != self._dt_ns:
             raise ObserverModelError("a new observer must run at the same dt")
-        self._kinds = self._input_kinds(observer)
-        self._u = np.zeros(len(self._kinds))
-        old, self._obs = self._obs, observer
         if self._anchor is None:
+            self._set_observer(observer)
             return
-        old.restore(self._anchor)
-        u = self._inputs_at(self._t_anchor + self._dt_ns).copy()
-        observer.reset(old.prior(u), u)
-        self._anchor = (observer.snapshot()[0], self._anchor[1])
-        observer.restore(self._anchor)
-        self._chain, self._t_chain = self._anchor, self._t_anchor + self._dt_ns
-        if self._t_pub is not None:
-            self._advance_chain_to(self._t_pub)
+        self._obs.restore(self._anchor)
+        t_next = self._t_anchor + self._dt_ns
+        X_next = self._obs.prior(self._inputs_at(t_next))
+        self._set_observer(observer)
+        observer.reset(X_next, self._inputs_at(t_next))
+        self._anchor, self._chain = observer.snapshot(), None
 
     # -- inputs ----------------------------------------------------------------------------
     def _drop(self, stream: str, reason: str, now_ns: int) -> str:
@@ -315,70 +318,103 @@ class ObserverRuntime:
         self._last_drop = now_ns
         return reason
 
-    def add_measurement(self, stamp_ns: int, height: float, velocity: float, now_ns: int):
-        """Queue a measurement of sample time ``stamp_ns`` [ns], received at ``now_ns``.
+    def add_measurement(self, stamp_ns: int, height: float, velocity: float, now_ns: int,
+                        wall_ns: int) -> str | None:
+        """Queue a measurement of sample time ``stamp_ns`` [ns], received at node time
+        ``now_ns`` and wall time ``wall_ns``.
 
-        A zero stamp means "not stamped" and takes ``now_ns``. Returns None if accepted,
-        otherwise the drop reason (non-finite, outside the physical range, or a stamp older
-        than the last accepted).
+        Returns None if accepted, otherwise the drop reason (``DROP_REASONS``). A sample on
+        the time line whose values are unusable (non-finite, outside the physical range) is
+        still a sample: it is answered with its prediction as soon as its inputs are in, so
+        a lockstep loop never waits on a bad measurement.
         """
-        if stamp_ns == 0:
-            stamp_ns = now_ns
-        if not (math.isfinite(height) and math.isfinite(velocity)):
-            return self._drop("state", "non_finite", now_ns)
+        verdict = self._timeline.check(stamp_ns)
+        if verdict == "new_timeline":
+            self._restart()
+        elif verdict != "ok":
+            return self._drop("state", verdict, now_ns)
+        reason = None
         lo_h, hi_h = self._cfg.height_range
         lo_w, hi_w = self._cfg.velocity_range
-        if not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
-            return self._drop("state", "out_of_range", now_ns)
-        if self._last_stamp is not None and stamp_ns <= self._last_stamp:
-            return self._drop("state", "old_stamp", now_ns)
-        self._last_stamp = stamp_ns
-        self._last_rx = now_ns
-        self._queue.append((stamp_ns, height, velocity))
+        if not (math.isfinite(height) and math.isfinite(velocity)):
+            reason = self._drop("state", "non_finite", now_ns)
+        elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
+            reason = self._drop("state", "out_of_range", now_ns)
+        else:
+            self._last_rx, self._last_rx_wall = now_ns, wall_ns
+        if reason is None or self._anchor is not None:
+            self._pending.append((stamp_ns, height, velocity, wall_ns, reason is None))
+        return reason
+
+    def _restart(self) -> None:
+        """A new time line: forget the filter, the queue and every held input."""
+        self._n.new_timelines += 1
+        self._pending.clear()
+        self._voltage.clear()
+        if self._external is not None:
+            self._external.clear()
+        self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
+
+    def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
+        newest = self._timeline.newest
+        if newest is not None and stamp_ns > newest + self._timeline.jump_ns:
+            return self._drop(stream, "future_stamp", now_ns)
         return None
 
-    def add_pump_voltage(self, stamp_ns: int, voltage: float, now_ns: int):
-        """Hold pump command ``voltage`` [V] from ``stamp_ns`` on (thrust ``k_T V^2``).
+    def add_pump_voltage(self, stamp_ns: int, voltage: float, now_ns: int) -> str | None:
+        """A pump command [V] stamped with the sample it answers (thrust ``k_T V^2``).
 
         Returns None if accepted, else the drop reason.
         """
-        if stamp_ns == 0:
-            stamp_ns = now_ns
         if not math.isfinite(voltage):
             return self._drop("pump_cmd", "non_finite", now_ns)
         if abs(voltage) > self._cfg.voltage_limit:
             return self._drop("pump_cmd", "out_of_range", now_ns)
+        if reason := self._input_stamp_ok("pump_cmd", stamp_ns, now_ns):
+            return reason
         if not self._voltage.push(stamp_ns, voltage):
             return self._drop("pump_cmd", "old_stamp", now_ns)
         return None
 
-    def add_external_force(self, stamp_ns: int, force: float, now_ns: int):
-        """Hold a known external force [N] (positive away from the surface) from ``stamp_ns``.
+    def add_external_force(self, stamp_ns: int, force: float, now_ns: int) -> str | None:
+        """A known external force [N] (positive away from the surface).
 
-        Returns None if accepted, else the drop reason.
+        Returns None if accepted, else the drop reason. Ignored without an external stream.
         """
-        if stamp_ns == 0:
-            stamp_ns = now_ns
+        if self._external is None:
+            return None
         if not math.isfinite(force):
             return self._drop("external_force", "non_finite", now_ns)
+        if reason := self._input_stamp_ok("external_force", stamp_ns, now_ns):
+            return reason
         if not self._external.push(stamp_ns, force):
             return self._drop("external_force", "old_stamp", now_ns)
         return None
 
     # -- the filter ------------------------------------------------------------------------
-    def _inputs_at(self, t_ns: float) -> NDArray[np.float64]:
-        u = self._u
+    def _inputs_at(self, t_ns: int) -> NDArray[np.float64]:
+        """The estimator's input of the sample stamped ``t_ns`` (the model's operating point
+        for what no stream has told yet)."""
+        u = self._u0.copy()
         for i, kind in enumerate(self._kinds):
-            if kind == 0:
-                v = self._voltage.value_at(t_ns)
-                u[i] = self._cfg.thrust_coefficient * v * v
-            elif kind == 1:
-                u[i] = self._voltage.value_at(t_ns)
-            else:
-                u[i] = self._external.value_at(t_ns)
+            if kind == 2:
+                u[i] = self._external.value_at(t_ns) if self._external is not None else 0.0
+                continue
+            v = self._voltage.value_at(t_ns)
+            if math.isfinite(v):
+                u[i] = self._cfg.thrust_coefficient * v * v if kind == 0 else v
         return u
 
-    def _filter(self, stamp: int, h: float, w: float) -> bool:
+    def _inputs_ready(self, t_ns: int) -> bool:
+        # the sample before this one: the last published, or for a late measurement (its
+        # sample already published as a prediction) the last filtered
+        previous = self._t_pub if self._t_pub is not None and self._t_pub < t_ns \
+            else self._t_anchor
+        if not self._voltage.covers(t_ns, previous):
+            return False
+        return self._external is None or self._external.covers(t_ns, previous)
+
+    def _filter(self, stamp: int, h: float, w: float) -> None:
         obs = self._obs
         if self._anchor is None:
             u = self._inputs_at(stamp)
@@ -387,137 +423,111 @@ class ObserverRuntime:
             obs.reset(X0, u)
         else:
             n = round((stamp - self._t_anchor) / self._dt_ns)
-            if n < 1:
-                self._n.superseded += 1
-                return False
             obs.restore(self._anchor)
             # Bridge a gap open loop on the model grid, at most max_predict_steps.
             first = max(1, n - self._cfg.max_predict_steps)
             for j in range(first, n):
                 obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
-        self._last_X = obs.update((h, w), self._inputs_at(stamp))
-        self._nis = obs.nis
+        X = obs.update((h, w), self._inputs_at(stamp))
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
         self._n.accepted += 1
-        self._posteriors.append((stamp, self._last_X, obs.innovation, self._nis))
-        return True
+        self._X_anchor = X
 
-    def status(self, now_ns: int, nis: float | None = None) -> Status:
-        """Status at node time ``now_ns``: STALE, else DEGRADED, else OK (``nis``: of the
-        estimate's own measurement; default the last one)."""
-        if self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9:
+    def _stale(self, now_ns: int) -> bool:
+        return self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9
+
+    def _quality(self, now_ns: int, nis: float) -> Status:
+        recent_drop = (self._last_drop is not None
+                       and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
+        bad = recent_drop or nis > self._cfg.innovation_threshold
+        return Status.DEGRADED if bad else Status.OK
+
+    def status(self, now_ns: int) -> Status:
+        """Status at node time ``now_ns``: STALE without an accepted measurement for
+        ``sensor_timeout``, else DEGRADED (an input dropped within ``degraded_hold``, or the
+        last innovation above ``innovation_threshold``), else OK."""
+        return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
+
+    def wall_status(self, now_ns: int, wall_ns: int) -> Status:
+        """Status for diagnostics: STALE when no measurement was accepted for
+        ``sensor_timeout`` of wall time (a frozen simulator stops its clock too), else
+        :meth:`status` at node time ``now_ns``."""
+        if (self._last_rx_wall is None
+                or wall_ns - self._last_rx_wall > self._cfg.sensor_timeout * 1e9):
             return Status.STALE
-        recent_drop = (
-            self._last_drop is not None
-            and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9
-        )
-        if recent_drop or (self._nis if nis is None else nis) > self._cfg.innovation_threshold:
-            return Status.DEGRADED
-        return Status.OK
+        return self.status(now_ns)
 
-    def _chain_step(self) -> tuple[NDArray[np.float64], int]:
-        """One open-loop step of the outage chain: the prior estimate at the chain's time."""
-        obs = self._obs
-        obs.restore(self._chain)
-        t = self._t_chain
-        X = obs.predict(self._inputs_at(t))
-        self._chain = obs.snapshot()
-        self._t_chain = t + self._dt_ns
-        return X, round(t)
+    def _estimate(self, now_ns: int, stamp: int, X: ArrayLike, fresh: bool) -> Estimate:
+        """An estimate to publish; a fresh one (a measurement of its own sample) is never
+        STALE."""
+        nis = self._obs.nis
+        status = (Status.STALE if not fresh and self._stale(now_ns)
+                  else self._quality(now_ns, nis))
+        if status is Status.STALE and not self._was_stale:
+            self._stale_events += 1
+        self._was_stale = status is Status.STALE
+        est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
+                       innovation=np.array(self._obs.innovation), nis=nis, status=status,
+                       fresh=fresh)
+        self._t_pub = int(stamp)
+        self._last = est
+        return est
 
-    def _advance_chain_to(self, t_ns: float) -> tuple[NDArray[np.float64], int]:
-        """Step the chain until its last estimate is for the sample nearest ``t_ns``."""
-        X, stamp = self._last_X, self._t_anchor
-        steps = min(round((t_ns - self._t_anchor) / self._dt_ns), self._cfg.max_predict_steps)
-        for _ in range(max(0, steps)):
-            X, stamp = self._chain_step()
-        return X, stamp
+    def poll(self, now_ns: int, wall_ns: int) -> list[Estimate]:
+        """The estimates due now (oldest first), maybe none.
 
-    def _drain(self) -> list[tuple]:
-        """Filter the queue; the posteriors of the fresh measurements, oldest first."""
-        self._posteriors = []
-        queue, self._queue = self._queue, []
-        for stamp, h, w in queue:
-            self._filter(stamp, h, w)
-        return self._posteriors
-
-    def tick_all(self, now_ns: int, wait: bool = False) -> list[Estimate]:
-        """One timer period: the estimates to publish (oldest first), maybe none.
-
-        Filters the queued measurements and returns one estimate per fresh one (more than
-        one when the timer fell behind the sensor, so no sample's estimate is lost);
-        without a fresh one, the open-loop prediction one model step after the last
-        published sample. Nothing before the first measurement.
-
-        With ``wait`` (the node's timer) a period without a fresh measurement yet returns
-        nothing and stays open: ``resolve_all`` closes it with the next fresh measurement
-        (one that arrives just after the timer), and if none comes the next tick publishes
-        the prediction for it.
+        Filters every queued measurement whose inputs are in (or whose wait exceeded
+        ``input_timeout``), answers a queued unusable sample with its prediction, then, with
+        nothing pending, publishes the open-loop prediction of each sample that the node
+        clock has passed by a whole step.
         """
-        if wait and self._open:
-            if self._anchor is None:
-                return []  # still waiting for the first measurement
-            return [self._emit(now_ns, fresh=False)]  # the last period closes as a prediction
-        posts = self._drain()
-        if wait and not posts:
-            self._open = True
-            return []
-        if self._anchor is None:
-            return []
-        if not posts:
-            return [self._emit(now_ns, fresh=False)]
-        return self._emit_all(now_ns, posts)
-
-    def tick(self, now_ns: int, wait: bool = False) -> Estimate | None:
-        """``tick_all``, newest estimate only (None if there is none)."""
-        out = self.tick_all(now_ns, wait)
-        return out[-1] if out else None
-
-    def resolve_all(self, now_ns: int) -> list[Estimate]:
-        """After a measurement arrived: close an open period with it (see ``tick_all``)."""
-        if not self._open:
-            return []
-        posts = self._drain()
-        if not posts:
-            return []
-        self._open = False
-        return self._emit_all(now_ns, posts)
-
-    def resolve(self, now_ns: int) -> Estimate | None:
-        """``resolve_all``, newest estimate only."""
-        out = self.resolve_all(now_ns)
-        return out[-1] if out else None
-
-    def _emit_all(self, now_ns: int, posts: list[tuple]) -> list[Estimate]:
-        out = []
-        for stamp, X, nu, nis in posts[:-1]:  # posteriors before the newest, as they are
-            if self._t_pub is None or stamp > self._t_pub:
-                self._t_pub = stamp
-                out.append(self._estimate(now_ns, stamp, X, nu, nis, True))
-        out.append(self._emit(now_ns, fresh=True))
+        out: list[Estimate] = []
+        timeout_ns = self._cfg.input_timeout * 1e9
+        while self._pending:
+            stamp, h, w, wall, usable = self._pending[0]
+            if self._t_anchor is not None and round((stamp - self._t_anchor)
+                                                    / self._dt_ns) < 1:
+                self._pending.popleft()  # under half a step after the last: superseded
+                self._n.superseded += 1
+                continue
+            if not self._inputs_ready(stamp):
+                if wall_ns - wall < timeout_ns:
+                    break
+                self._n.late_inputs += 1
+            self._pending.popleft()
+            if not usable:
+                out += self._predictions(now_ns, through=stamp)
+                continue
+            self._filter(stamp, h, w)
+            self._chain = None
+            if self._t_pub is not None and stamp <= self._t_pub:
+                self._n.late_measurements += 1  # its sample was published as a prediction
+                continue
+            out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+        if not self._pending and self._anchor is not None:
+            out += self._predictions(now_ns, through=now_ns - self._dt_ns)
         return out
 
-    def _estimate(self, now_ns, stamp, X, nu, nis, fresh) -> Estimate:
-        status = self.status(now_ns, nis)
-        if status is Status.STALE and not self._stale:
-            self._stale_events += 1
-        self._stale = status is Status.STALE
-        return Estimate(stamp_ns=int(stamp), X=np.array(X), innovation=np.array(nu), nis=nis,
-                        status=status, fresh=fresh)
-
-    def _emit(self, now_ns: int, fresh: bool) -> Estimate:
-        if fresh:
-            X, stamp = self._last_X, self._t_anchor
-            self._chain, self._t_chain = self._anchor, self._t_anchor + self._dt_ns
-            if self._t_pub is not None and stamp < self._t_pub:
-                # A late measurement after predicted ticks: predict from it up to the last
-                # published sample, so that published stamps never go back.
-                X, stamp = self._advance_chain_to(self._t_pub)
-                stamp = max(stamp, self._t_pub)
-        else:
-            X, stamp = self._chain_step()
-        self._obs.restore(self._anchor)
-        self._t_pub = stamp
-        return self._estimate(now_ns, stamp, X, self._obs.innovation, self._nis, fresh)
+    def _predictions(self, now_ns: int, through: int) -> list[Estimate]:
+        """Open-loop estimates of the samples after the last published one, up to the one
+        stamped ``through`` (at most ``max_predict_steps``), each once."""
+        out = []
+        for _ in range(self._cfg.max_predict_steps):
+            t_next = self._t_pub + self._dt_ns
+            if t_next > through + self._dt_ns // 2:
+                break
+            obs = self._obs
+            if self._chain is None:  # from the last filtered sample up to the last published
+                obs.restore(self._anchor)
+                for j in range(1, round((self._t_pub - self._t_anchor) / self._dt_ns) + 1):
+                    obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
+            else:
+                obs.restore(self._chain)
+            X = obs.predict(self._inputs_at(t_next))
+            self._chain = obs.snapshot()
+            obs.restore(self._anchor)
+            self._n.predicted_steps += 1
+            out.append(self._estimate(now_ns, t_next, X, fresh=False))
+        return out

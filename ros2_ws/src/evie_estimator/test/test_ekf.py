@@ -24,9 +24,8 @@ def run():
     r = simulate_scenario(PlantParams(), DT, 3.0, [(0.0, 12.0), (1.5, 11.0)], ext, seed=4)
     r["Y"] = np.column_stack([r["height"], r["velocity"], r["ground_force"], r["drag_force"]])
     r["Ym"] = np.column_stack([r["meas_height"], r["meas_velocity"]])
-    # inputs in effect at each sample: held over the interval before it
-    r["v_in"] = np.concatenate([r["voltage"][:1], r["voltage"][:-1]])
-    r["f_in"] = np.concatenate([[0.0], r["external_force"][:-1]])
+    # the inputs of each sample: those of the step that led to it (docs/conventions.md)
+    r["v_in"], r["f_in"] = r["voltage"], r["external_force"]
     r["push"] = r["external_force"] != 0.0
     return r
 
@@ -37,11 +36,11 @@ class TestPhysics:
         ekf = PhysicsEKF(Plant(PlantParams()), DT)
         ekf.reset(run["Y"][0])
         U = np.column_stack([run["v_in"], run["f_in"]])
-        X = np.array([ekf.predict(u) for u in U[:150]])
-        np.testing.assert_allclose(X[:, 0], run["height"][:150], atol=1e-9)
-        np.testing.assert_allclose(X[:, 1], run["velocity"][:150], atol=1e-7)
-        np.testing.assert_allclose(X[:, 2], run["ground_force"][:150], atol=1e-6)
-        np.testing.assert_allclose(X[:, 3], run["drag_force"][:150], atol=1e-4)
+        X = np.array([ekf.predict(u) for u in U[1:151]])  # sample k from k-1 with u[k]
+        np.testing.assert_allclose(X[:, 0], run["height"][1:151], atol=1e-9)
+        np.testing.assert_allclose(X[:, 1], run["velocity"][1:151], atol=1e-7)
+        np.testing.assert_allclose(X[:, 2], run["ground_force"][1:151], atol=1e-6)
+        np.testing.assert_allclose(X[:, 3], run["drag_force"][1:151], atol=1e-4)
 
 
 class TestEstimates:
@@ -77,9 +76,11 @@ class TestEstimates:
         out = []
         for k in range(100):
             t = int(round(run["t"][k] * 1e9))
-            rt.add_pump_voltage(t, run["voltage"][k], t)  # applied from sample k on
-            rt.add_measurement(t, *run["Ym"][k], t)
-            out.append(rt.tick(t).X)
+            if k:  # the command answering sample k - 1: the voltage of sample k
+                rt.add_pump_voltage(t - 10_000_000, run["voltage"][k], t)
+            rt.add_measurement(t, *run["Ym"][k], t, 0)
+            (est,) = rt.poll(t, 0)
+            out.append(est.X)
         Xb, _ = PhysicsEKF(Plant(PlantParams()), DT).run(
             run["Ym"][:100], np.column_stack([run["v_in"][:100], np.zeros(100)])
         )

@@ -27,12 +27,10 @@ DT = 0.01
 def plant_run(duration: float, seed: int, volts=(9.0, 15.0), push=(1.0, 5.0),
               rate_hz: float = 100.0, push_every: float = 2.0) -> dict:
     """The simulator's plant under random voltage levels, dither and alternating pushes,
-    reported as the sim node's /evie/truth does: the sample at t_k carries the voltage
-    applied over [t_(k-1), t_k) and the ground force under it (beta = 0.9, as
-    evie_bringup's excitation scenario)."""
+    sample-indexed as /evie/truth (docs/conventions.md; beta = 0.9, as evie_bringup's
+    excitation scenario), with the commands that drove it (command k acts after t_k)."""
     from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.params import PlantParams
-    from evie_sim_node.plant import Plant
     from evie_sim_node.scenario import simulate_scenario
 
     rng = np.random.default_rng(seed)
@@ -56,13 +54,11 @@ def plant_run(duration: float, seed: int, volts=(9.0, 15.0), push=(1.0, 5.0),
         t += rng.uniform(0.5, 1.5) * push_every
     params = PlantParams(net_weight=0.315)
     run = simulate_scenario(params, dt, duration, v, ext, seed=seed, x0=(2.7e-3, 0.0))
-    applied = np.asarray(run["voltage"])  # applied over [t_k, t_k+1)
-    v_before = np.concatenate([applied[:1], applied[:-1]])
-    x = np.vstack([run["height"], run["velocity"]])
-    fb = Plant(params).forces(x, np.vstack([v_before, run["external_force"]]))
-    return {"t": run["t"], "command": applied, "pump_voltage": v_before,
-            "height": run["height"], "velocity": run["velocity"], "ground_force": fb.ground,
-            "drag_force": fb.drag, "external_force": run["external_force"]}
+    applied = np.asarray(run["voltage"])  # over [t_(k-1), t_k), as /evie/truth reports it
+    command = np.append(applied[1:], applied[-1])  # command k acts over [t_k, t_k+1)
+    return {"t": run["t"], "command": command, "pump_voltage": applied,
+            **{name: run[name] for name in ("height", "velocity", "ground_force",
+                                            "drag_force", "external_force")}}
 
 
 def write_bag(path: Path, run: dict, *, drop: slice | None = None, pump: bool = True) -> Path:
@@ -119,13 +115,14 @@ class TestAlignment:
         np.testing.assert_allclose(rec.t, wide_run["t"][1:], atol=1e-9)
         # Command k (stamped t_k) drives [t_k, t_k+1): it is the thrust input of sample k+1.
         np.testing.assert_allclose(rec.u[:, 0], DEFAULT_K_THRUST * wide_run["command"][:-1] ** 2)
-        np.testing.assert_allclose(rec.u[:, 1], wide_run["external_force"][:-1])
+        np.testing.assert_allclose(rec.u[:, 1], wide_run["external_force"][1:])
         np.testing.assert_allclose(rec.y[:, 2], wide_run["ground_force"][1:])
 
     def test_applied_voltage_source_agrees_with_commands(self, wide_bag):
         (cmd,) = read_bag(wide_bag)
         (applied,) = read_bag(wide_bag, voltage_source="applied")
-        np.testing.assert_allclose(applied.u, cmd.u, atol=1e-12)
+        # the truth also knows the voltage of sample 0 (the one in effect before the start)
+        np.testing.assert_allclose(applied.u[1:], cmd.u, atol=1e-12)
 
     def test_gap_splits_the_record(self, tmp_path, wide_run):
         bag = write_bag(tmp_path / "gap.mcap", wide_run, drop=slice(1000, 1010))
@@ -141,7 +138,7 @@ class TestAlignment:
         with pytest.raises(TopicNotFoundError, match="/evie/pump_cmd"):
             read_bag(bag)
         (rec,) = read_bag(bag, voltage_source="applied")
-        assert len(rec) == len(wide_run["t"]) - 1
+        assert len(rec) == len(wide_run["t"])
 
     def test_bad_arrays(self):
         t = np.arange(10) * DT

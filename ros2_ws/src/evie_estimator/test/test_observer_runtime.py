@@ -1,4 +1,5 @@
-"""Tests of the observer runtime: stamp-driven filtering, input hold, gating, outages, status."""
+"""Tests of the observer runtime: estimates on arrival, input alignment, gating, time lines,
+outages, status."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import pytest
 from evie_estimator.lifted import LiftedModel, lift
 from evie_estimator.observer import LiftedObserver, ObserverConfig
 from evie_estimator.observer_errors import ObserverModelError
-from evie_estimator.observer_runtime import InputHold, ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.timebase import TimeLine
 
 DT = 0.01
 DT_NS = 10_000_000
@@ -52,34 +54,25 @@ def record(model):
 
 
 OPEN = RuntimeConfig(height_range=(-1.0, 1.0), velocity_range=(-10.0, 10.0))
+WALL = 10**12  # a wall clock far from any timeout unless a test moves it
 
 
-def _runtime(model, cfg=OPEN, **kw) -> ObserverRuntime:
-    return ObserverRuntime(LiftedObserver(model), cfg, strict_inputs=False, **kw)
+def _runtime(model, cfg=OPEN) -> ObserverRuntime:
+    return ObserverRuntime(LiftedObserver(model), cfg, external="sample")
 
 
-def _feed(rt, V, F, k, t):
-    rt.add_pump_voltage(t, V[k], t)
-    rt.add_external_force(t, F[k], t)
+def _inputs(rt, V, F, k, t):
+    """Sample k's inputs: the command answering the previous sample, the force of this one."""
+    assert rt.add_pump_voltage(t - DT_NS // 2, V[k], t) is None
+    assert rt.add_external_force(t, F[k], t) is None
 
 
-class TestInputHold:
-    def test_zero_order_hold_strict_and_not(self):
-        h = InputHold(initial=-1.0)
-        hs = InputHold(initial=-1.0, strict=True)
-        for hold in (h, hs):
-            assert hold.value_at(5) == -1.0
-            assert hold.push(10, 1.0) and hold.push(20, 2.0)
-            assert not hold.push(15, 9.0)  # older than the newest: refused
-        assert [h.value_at(t) for t in (9, 10, 15, 20, 99)] == [-1.0, 1.0, 1.0, 2.0, 2.0]
-        assert [hs.value_at(t) for t in (9, 10, 15, 20, 21)] == [-1.0, -1.0, 1.0, 1.0, 2.0]
-
-    def test_forgets_old_history_but_keeps_recent_lookups(self):
-        h = InputHold(keep_ns=1000)
-        for t in range(0, 100_000, 10):
-            h.push(t, float(t))
-        assert h.count < 200
-        assert h.value_at(99_995) == 99_990.0 and h.value_at(99_000) == 99_000.0
+def _sample(rt, V, F, Ym, k, wall=WALL):
+    """Inputs and measurement of sample k (at t = (k + 1) dt); the estimates it releases."""
+    t = (k + 1) * DT_NS
+    _inputs(rt, V, F, k, t)
+    assert rt.add_measurement(t, *Ym[k], t, wall) is None
+    return rt.poll(t, wall)
 
 
 class TestFiltering:
@@ -90,91 +83,104 @@ class TestFiltering:
         out = []
         for k in range(len(Ym)):
             t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
+            _inputs(rt, V, F, k, t)
             if not missing[k]:
-                assert rt.add_measurement(t, *Ym[k], t) is None
-            out.append(rt.tick(t))
+                assert rt.add_measurement(t, *Ym[k], t, WALL) is None
+            out += rt.poll(t, WALL)  # the sample's estimate at once, or nothing yet
+            out += rt.poll(t + DT_NS, WALL)  # a step later: the missing sample's prediction
         assert [e.stamp_ns for e in out] == [(k + 1) * DT_NS for k in range(len(Ym))]
         assert [e.fresh for e in out] == list(~missing)
         Yb = Ym.copy()
         Yb[missing] = np.nan
         Xb, _ = LiftedObserver(model).run(Yb, U)
         np.testing.assert_allclose(np.array([e.X for e in out]), Xb, rtol=1e-12, atol=1e-12)
-        assert rt.counts["predicted_steps"] == missing.sum()
+        assert rt.counts["predicted_steps"] == 2 * missing.sum()  # published, then bridged
 
-    def test_estimates_do_not_depend_on_the_tick_phase(self, model, record):
-        """Measurements filtered on their stamps: ticks that see 0, 1 or 3 new samples give
-        the same estimates at every measurement sample (what makes bag replay exact)."""
+    def test_estimates_do_not_depend_on_arrival_order_or_polling(self, model, record):
+        """Inputs before or after the sample, polled after every message or rarely: the
+        same estimates (what makes bag replay exact)."""
         V, F, U, Ym = record
         rng = np.random.default_rng(3)
         runs = []
-        for ticks_after in ([1] * len(Ym), rng.integers(0, 3, len(Ym))):
+        for shuffle in (False, True):
             rt = _runtime(model)
-            fresh = {}
-            pending = 0
+            got = {}
             for k in range(len(Ym)):
                 t = (k + 1) * DT_NS
-                _feed(rt, V, F, k, t)
-                rt.add_measurement(t, *Ym[k], t)
-                pending += 1
-                if ticks_after[k] or k == len(Ym) - 1:
-                    for _ in range(max(1, int(ticks_after[k]))):
-                        e = rt.tick(t)
-                        if e.fresh:
-                            fresh[e.stamp_ns] = e.X
-                    pending = 0
-            runs.append(fresh)
-        common = set(runs[0]) & set(runs[1])
-        assert len(common) > 0.3 * len(Ym)
-        for s in common:
+                msgs = [(rt.add_pump_voltage, (t - DT_NS // 2, V[k], t)),
+                        (rt.add_external_force, (t, F[k], t)),
+                        (rt.add_measurement, (t, *Ym[k], t, WALL))]
+                order = rng.permutation(3) if shuffle else range(3)
+                for i in order:
+                    add, args = msgs[i]
+                    assert add(*args) is None
+                    if not shuffle or rng.random() < 0.5:
+                        got.update({e.stamp_ns: e.X for e in rt.poll(t, WALL)})
+                got.update({e.stamp_ns: e.X for e in rt.poll(t, WALL)})
+            runs.append(got)
+        assert runs[0].keys() == runs[1].keys() and len(runs[0]) == len(Ym)
+        for s in runs[0]:
             np.testing.assert_allclose(runs[0][s], runs[1][s], rtol=1e-12, atol=1e-15)
+
+    def test_a_sample_waits_for_its_inputs_then_takes_what_it_has(self, model, record):
+        V, F, U, Ym = record
+        cfg = dataclasses.replace(OPEN, input_timeout=0.02)
+        rt = _runtime(model, cfg)
+        for k in range(5):
+            _sample(rt, V, F, Ym, k)
+        t = 6 * DT_NS
+        rt.add_external_force(t, F[5], t)
+        rt.add_measurement(t, *Ym[5], t, WALL)  # the command answering sample 5 is late
+        assert rt.poll(t, WALL) == [] and rt.pending == 1
+        assert rt.poll(t, WALL + 19_000_000) == []  # waiting, under input_timeout
+        (late,) = rt.poll(t, WALL + 21_000_000)  # then filtered with the last command
+        assert late.fresh and late.stamp_ns == t and rt.counts["late_inputs"] == 1
+        U_late = U[:6].copy()
+        U_late[5, 0] = U[4, 0]
+        Xb, _ = LiftedObserver(model).run(Ym[:6], U_late)
+        np.testing.assert_allclose(late.X, Xb[5], rtol=1e-12)
 
     def test_late_measurement_keeps_published_stamps_monotonic(self, model, record):
         V, F, U, Ym = record
         rt = _runtime(model)
-        stamps = []
-        for k in range(20):
-            t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
+        out = []
         for k in range(10):
-            rt.add_measurement((k + 1) * DT_NS, *Ym[k], (k + 1) * DT_NS)
-            stamps.append(rt.tick((k + 1) * DT_NS).stamp_ns)
-        stamps += [rt.tick(0).stamp_ns for _ in range(3)]  # three predicted ticks: to 13 dt
-        rt.add_measurement(11 * DT_NS, *Ym[10], 11 * DT_NS)  # late: sample 11 after 13
-        e = rt.tick(14 * DT_NS)
-        stamps.append(e.stamp_ns)
-        assert e.fresh and stamps[-4:] == [11 * DT_NS, 12 * DT_NS, 13 * DT_NS, 13 * DT_NS]
-        assert np.all(np.diff(stamps) >= 0)
-        # the late sample was filtered: the filter goes on exactly as in batch
-        rt.add_measurement(12 * DT_NS, *Ym[11], 14 * DT_NS)
-        e12 = rt.tick(14 * DT_NS)
-        assert e12.fresh and e12.stamp_ns == 13 * DT_NS  # predicted on to the last stamp
-        rt.add_measurement(13 * DT_NS, *Ym[12], 14 * DT_NS)
-        e13 = rt.tick(14 * DT_NS)
-        assert e13.fresh and e13.stamp_ns == 13 * DT_NS
-        Xb, _ = LiftedObserver(model).run(Ym[:13], U[:13])
-        np.testing.assert_allclose(e13.X, Xb[12], rtol=1e-12)
+            out += _sample(rt, V, F, Ym, k)
+        for k in range(10, 13):  # inputs only: samples 11 to 13 are predicted a step late
+            t = (k + 1) * DT_NS
+            _inputs(rt, V, F, k, t)
+            out += rt.poll(t + DT_NS, WALL)
+        assert [e.stamp_ns for e in out[-3:]] == [11 * DT_NS, 12 * DT_NS, 13 * DT_NS]
+        rt.add_measurement(11 * DT_NS, *Ym[10], 14 * DT_NS, WALL)  # sample 11 after 13
+        assert rt.poll(14 * DT_NS, WALL) == [] and rt.counts["late_measurements"] == 1
+        rt.add_measurement(12 * DT_NS, *Ym[11], 14 * DT_NS, WALL)
+        rt.add_measurement(13 * DT_NS, *Ym[12], 14 * DT_NS, WALL)
+        assert rt.poll(14 * DT_NS, WALL) == []
+        (e14,) = _sample(rt, V, F, Ym, 13)
+        # the late samples were filtered: the filter goes on exactly as in batch
+        Xb, _ = LiftedObserver(model).run(Ym[:14], U[:14])
+        np.testing.assert_allclose(e14.X, Xb[13], rtol=1e-12)
 
     def test_faster_sensor_is_decimated_to_the_model_grid(self, model, record):
         V, F, U, Ym = record
         rt = _runtime(model)
         for k in range(50):
             t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
-            rt.add_measurement(t, *Ym[k], t)
-            rt.add_measurement(t + DT_NS // 3, *Ym[k], t)  # an extra sample a third later
-            rt.tick(t)
+            _sample(rt, V, F, Ym, k)
+            rt.add_measurement(t + DT_NS // 3, *Ym[k], t, WALL)  # an extra sample a third later
+            assert rt.poll(t, WALL) == []
         assert rt.counts["superseded"] == 50 and rt.counts["accepted"] == 50
 
     def test_long_gap_is_bridged_with_bounded_work(self, model, record):
         V, F, U, Ym = record
-        rt = _runtime(model, dataclasses.replace(OPEN, max_predict_steps=100))
-        _feed(rt, V, F, 0, DT_NS)
-        rt.add_measurement(DT_NS, *Ym[0], DT_NS)
-        rt.tick(DT_NS)
+        cfg = dataclasses.replace(OPEN, max_predict_steps=100, stamp_jump=10**5)
+        rt = _runtime(model, cfg)
+        _sample(rt, V, F, Ym, 0)
         t = 10**6 * DT_NS  # about 2.8 hours later
-        rt.add_measurement(t, *Ym[1], t)
-        e = rt.tick(t)
+        rt.add_pump_voltage(t - DT_NS, 12.0, t)
+        rt.add_external_force(t, 0.0, t)
+        rt.add_measurement(t, *Ym[1], t, WALL)
+        (e,) = rt.poll(t, WALL)
         assert e.fresh and e.stamp_ns == t and np.all(np.isfinite(e.X))
         assert rt.counts["predicted_steps"] == 100
 
@@ -186,10 +192,8 @@ class TestGatingAndStatus:
             OPEN, height_range=(-0.005, 0.2), velocity_range=(-2.0, 2.0), sensor_timeout=0.05,
             degraded_hold=0.1, innovation_threshold=1e9))
         for k in range(10):
-            t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
-            rt.add_measurement(t, *Ym[k], t)
-            assert rt.tick(t).status is Status.OK
+            (e,) = _sample(rt, V, F, Ym, k)
+            assert e.status is Status.OK
         return rt
 
     @pytest.mark.parametrize(
@@ -203,66 +207,107 @@ class TestGatingAndStatus:
         ],
     )
     def test_bad_measurements_are_dropped_and_counted(self, model, record, h, w, reason):
+        V, F, U, Ym = record
         rt = self._started(model, record)
-        before = rt.tick(10 * DT_NS).X
+        before = rt.last.X
         t = 11 * DT_NS
-        assert rt.add_measurement(t, h, w, t) == reason
-        e = rt.tick(t)
+        _inputs(rt, V, F, 10, t)
+        assert rt.add_measurement(t, h, w, t, WALL) == reason
+        (e,) = rt.poll(t + DT_NS, WALL)  # predicted a step later
         assert rt.drops[f"state.{reason}"] == 1 and sum(rt.drops.values()) == 1
         assert not e.fresh and np.all(np.isfinite(e.X)) and e.status is Status.DEGRADED
         assert np.abs(e.X - before).max() < 1.0
         # DEGRADED for degraded_hold after the drop, then OK with good data
-        V, F, U, Ym = record
         for k in range(11, 30):
-            tk = (k + 1) * DT_NS
-            _feed(rt, V, F, k, tk)
-            rt.add_measurement(tk, *Ym[k], tk)
-            st = rt.tick(tk).status
-        assert st is Status.OK
+            (e,) = _sample(rt, V, F, Ym, k)
+        assert e.status is Status.OK
 
-    def test_old_stamps_are_dropped(self, model, record):
+    def test_old_stamps_and_bad_inputs_are_dropped(self, model, record):
         rt = self._started(model, record)
-        assert rt.add_measurement(10 * DT_NS, 1e-3, 0.0, 11 * DT_NS) == "old_stamp"
-        assert rt.add_measurement(5 * DT_NS, 1e-3, 0.0, 11 * DT_NS) == "old_stamp"
-        assert rt.add_pump_voltage(3 * DT_NS, 10.0, 11 * DT_NS) == "old_stamp"
-        assert rt.add_pump_voltage(12 * DT_NS, float("nan"), 11 * DT_NS) == "non_finite"
-        assert rt.add_pump_voltage(12 * DT_NS, 1e3, 11 * DT_NS) == "out_of_range"
-        assert rt.add_external_force(2 * DT_NS, 1.0, 11 * DT_NS) == "old_stamp"
+        now = 11 * DT_NS
+        assert rt.add_measurement(10 * DT_NS, 1e-3, 0.0, now, WALL) == "old_stamp"
+        assert rt.add_measurement(5 * DT_NS, 1e-3, 0.0, now, WALL) == "old_stamp"
+        assert rt.add_pump_voltage(3 * DT_NS, 10.0, now) == "old_stamp"
+        assert rt.add_pump_voltage(12 * DT_NS, float("nan"), now) == "non_finite"
+        assert rt.add_pump_voltage(12 * DT_NS, 1e3, now) == "out_of_range"
+        assert rt.add_external_force(2 * DT_NS, 1.0, now) == "old_stamp"
         d = rt.drops
         assert d["state.old_stamp"] == 2 and d["pump_cmd.old_stamp"] == 1
         assert d["pump_cmd.non_finite"] == 1 and d["pump_cmd.out_of_range"] == 1
         assert d["external_force.old_stamp"] == 1
 
+    def test_a_forged_future_stamp_blinds_nothing(self, model, record):
+        """One state and one command stamped 1000 s ahead: dropped; the real samples go on
+        (they were all dropped as old behind a forged stamp before)."""
+        V, F, U, Ym = record
+        rt = self._started(model, record)
+        future = 1000 * 10**9
+        assert rt.add_measurement(future, *Ym[10], 11 * DT_NS, WALL) == "future_stamp"
+        assert rt.add_pump_voltage(future, 12.0, 11 * DT_NS) == "future_stamp"
+        assert rt.add_external_force(future, 3.0, 11 * DT_NS) == "future_stamp"
+        for k in range(10, 40):
+            (e,) = _sample(rt, V, F, Ym, k)
+            assert e.fresh and e.stamp_ns == (k + 1) * DT_NS
+        Xb, _ = LiftedObserver(model).run(Ym[:40], U[:40])
+        np.testing.assert_allclose(e.X, Xb[39], rtol=1e-12)
+
+    def test_a_restarted_source_starts_a_new_time_line(self, model, record):
+        V, F, U, Ym = record
+        rt = self._started(model, record, dataclasses.replace(OPEN, timeline_confirm=5))
+        out = []
+        for k in range(8):  # the source restarts at t = 0 (stamps behind the time line)
+            t = k * DT_NS
+            rt.add_pump_voltage(t - DT_NS // 2, V[k], t)
+            rt.add_external_force(t, F[k], t)
+            reason = rt.add_measurement(t, *Ym[k], t, WALL)
+            assert reason == (None if k >= 4 else "old_stamp"), k
+            out += rt.poll(t, WALL)
+        assert rt.counts["new_timelines"] == 1
+        assert [e.stamp_ns for e in out] == [k * DT_NS for k in range(4, 8)]
+
+    def test_time_line_needs_consecutive_stamps_of_its_own(self):
+        line = TimeLine(jump_ns=10, confirm=3)
+        assert [line.check(s) for s in (100, 101, 50, 102, 51, 52)] == [
+            "ok", "ok", "old_stamp", "ok", "old_stamp", "old_stamp"]
+        assert line.check(53) == "new_timeline" and line.newest == 53
+        assert line.check(500) == "future_stamp" and line.check(54) == "ok"
+
     def test_stale_after_timeout_and_recovery(self, model, record):
         V, F, U, Ym = record
         rt = self._started(model, record)  # sensor_timeout 0.05 s, last sample at 10 dt
-        statuses = []
-        for k in range(10, 20):  # no measurements, ticks go on
-            statuses.append(rt.tick((k + 1) * DT_NS))
-        # stale once more than 50 ms passed since the last accepted sample (at 100 ms)
-        assert [e.status for e in statuses[:5]] == [Status.OK] * 5
-        assert all(e.status is Status.STALE for e in statuses[5:])
-        assert all(not e.fresh and np.all(np.isfinite(e.X)) for e in statuses)
-        assert np.all(np.diff([e.stamp_ns for e in statuses]) == DT_NS)
-        t = 21 * DT_NS
-        _feed(rt, V, F, 20, t)
-        rt.add_measurement(t, *Ym[20], t)
-        e = rt.tick(t)
-        assert e.fresh and e.status is Status.OK and e.stamp_ns == t
+        preds = []
+        for k in range(10, 20):  # no measurements; the node clock goes on
+            t = (k + 1) * DT_NS
+            _inputs(rt, V, F, k, t)
+            preds += rt.poll(t, WALL)
+        # a step late each; stale once more than 50 ms passed since the last sample (100 ms)
+        assert [e.stamp_ns for e in preds] == [(11 + j) * DT_NS for j in range(9)]
+        assert [e.status for e in preds[:4]] == [Status.OK] * 4
+        assert all(e.status is Status.STALE for e in preds[4:])
+        assert all(not e.fresh and np.all(np.isfinite(e.X)) for e in preds)
+        (e,) = _sample(rt, V, F, Ym, 20)
+        assert e.fresh and e.status is Status.OK and e.stamp_ns == 21 * DT_NS
         assert rt.counts["stale_episodes"] == 1
+
+    def test_wall_status_sees_a_frozen_source(self, model, record):
+        rt = self._started(model, record)  # sensor_timeout 0.05 s
+        now = 10 * DT_NS  # the simulator froze: its clock stands still
+        assert rt.wall_status(now, WALL + 40_000_000) is Status.OK
+        assert rt.wall_status(now, WALL + 60_000_000) is Status.STALE
 
     def test_large_innovations_degrade(self, model, record):
         V, F, U, Ym = record
         rt = self._started(model, record, dataclasses.replace(OPEN, innovation_threshold=13.8))
         t = 11 * DT_NS
-        rt.add_measurement(t, Ym[10, 0] + 0.005, Ym[10, 1], t)
-        e = rt.tick(t)
+        _inputs(rt, V, F, 10, t)
+        rt.add_measurement(t, Ym[10, 0] + 0.005, Ym[10, 1], t, WALL)
+        (e,) = rt.poll(t, WALL)
         assert e.fresh and e.nis > 13.8 and e.status is Status.DEGRADED
 
     def test_nothing_before_the_first_measurement(self, model):
         rt = _runtime(model)
         rt.add_pump_voltage(DT_NS, 10.0, DT_NS)
-        assert rt.tick(DT_NS) is None and not rt.started
+        assert rt.poll(5 * DT_NS, WALL) == [] and not rt.started
         assert rt.status(DT_NS) is Status.STALE
 
 
@@ -273,78 +318,24 @@ class TestSetup:
         with pytest.raises(ObserverModelError, match="wind"):
             ObserverRuntime(LiftedObserver(bad), OPEN)
 
-    def test_thrust_is_kt_v_squared_and_unstamped_takes_now(self, model):
+    def test_thrust_is_kt_v_squared_of_the_command_before_the_sample(self, model):
         rt = ObserverRuntime(LiftedObserver(model), dataclasses.replace(OPEN,
                              thrust_coefficient=2e-3))
-        assert rt.add_pump_voltage(0, 10.0, 5 * DT_NS) is None
+        assert rt.add_pump_voltage(5 * DT_NS, 10.0, 5 * DT_NS) is None
         assert rt._inputs_at(6 * DT_NS)[0] == pytest.approx(0.2)
-        assert rt._inputs_at(5 * DT_NS)[0] == 0.0  # strict: not yet in effect at its stamp
+        # at its own stamp it is not yet in effect: the operating point's thrust is
+        assert rt._inputs_at(5 * DT_NS)[0] == model.u0[0]
+        assert rt._inputs_at(6 * DT_NS)[1] == 0.0  # no external force stream: zero
 
     def test_reconfigure_swaps_gains_without_a_jump(self, model, record):
         V, F, U, Ym = record
         rt = _runtime(model)
         for k in range(100):
-            t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
-            rt.add_measurement(t, *Ym[k], t)
-            rt.tick(t)
-        prior = rt.tick(101 * DT_NS).X  # predicted
+            _sample(rt, V, F, Ym, k)
+        _inputs(rt, V, F, 100, 101 * DT_NS)
+        (prior,) = rt.poll(102 * DT_NS, WALL)  # predicted
         new = LiftedObserver(model, ObserverConfig(gain="poles", poles=(0.5, 0.5, 0.6, 0.6)))
         rt.reconfigure(observer=new)
         assert rt.observer is new
-        e = rt.tick(102 * DT_NS)
-        assert e.stamp_ns == 102 * DT_NS and np.abs(e.X - prior).max() < 0.5
-
-
-class TestWaitingTick:
-    def test_measurement_after_the_timer_closes_its_period(self, model, record):
-        """Timer first, sample just after (the simulator's /clock-then-state order) or the
-        other way round: the same estimates, one per period. The node's protocol: ``tick``
-        on the timer, ``resolve`` after each accepted measurement."""
-        V, F, U, Ym = record
-        runs = {}
-        for order in ("timer_first", "sample_first"):
-            rt = _runtime(model)
-            out = []
-            for k in range(60):
-                t = (k + 1) * DT_NS
-                _feed(rt, V, F, k, t)
-                sample = k not in (20, 21)
-                if order == "timer_first":
-                    out.append(rt.tick(t, wait=True))
-                if sample and rt.add_measurement(t, *Ym[k], t) is None:
-                    out.append(rt.resolve(t))
-                if order == "sample_first":
-                    out.append(rt.tick(t, wait=True))
-            runs[order] = [e for e in out if e is not None]
-        for order, est in runs.items():
-            stamps = [e.stamp_ns for e in est]
-            assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps), order
-            # at most one estimate per period (the last period may still be open); the gap's
-            # periods are predicted one tick later, or closed by the sample after the gap
-            assert len(est) in (59, 60) and sum(not e.fresh for e in est) in (1, 2), order
-        a = {e.stamp_ns: e.X for e in runs["timer_first"] if e.fresh}
-        b = {e.stamp_ns: e.X for e in runs["sample_first"] if e.fresh}
-        assert a.keys() == b.keys() and len(a) == 58
-        for s in a:
-            np.testing.assert_allclose(a[s], b[s], rtol=1e-12)
-
-    def test_a_late_timer_catches_up_with_every_sample(self, model, record):
-        """The sim-time timer fires once for two /clock ticks (loaded machine): the tick
-        publishes the estimates of both samples, as the batch filter has them."""
-        V, F, U, Ym = record
-        rt = _runtime(model)
-        out = []
-        for k in range(40):
-            t = (k + 1) * DT_NS
-            _feed(rt, V, F, k, t)
-            rt.add_measurement(t, *Ym[k], t)
-            out += rt.resolve_all(t)
-            if k % 2 == 1:  # every second period only
-                out += rt.tick_all(t, wait=True)
-        assert [e.stamp_ns for e in out] == [(k + 1) * DT_NS for k in range(40)]
-        assert all(e.fresh for e in out)
-        Xb, nu = LiftedObserver(model).run(Ym[:40], U[:40])
-        np.testing.assert_allclose(np.array([e.X for e in out]), Xb, rtol=1e-12)
-        np.testing.assert_allclose(np.array([e.innovation for e in out])[1:], nu[1:40],
-                                   rtol=1e-12)
+        (e,) = _sample(rt, V, F, Ym, 101)
+        assert e.stamp_ns == 102 * DT_NS and np.abs(e.X - prior.X).max() < 0.5

@@ -23,21 +23,28 @@ evie_sim:
     seed: 0
     # [s] sim time without a pump command before pump_timeout_voltage applies; 0 = never
     pump_timeout: 0.5
-    # [V] fallback voltage after pump_timeout
-    pump_timeout_voltage: 12.0
+    # [V] fallback voltage after pump_timeout: the pump driver's own safe voltage, the same
+    # 8.5 V as the controller's safe_voltage (see evie_controller's config/controller.yaml:
+    # one stable film point and no escape over the plant's weight range). 12 V would throw
+    # the robot off the surface at the first push away from it once the controller is gone.
+    pump_timeout_voltage: 8.5
     # [m] sigma of the measured gap [read-only]
     sensor_height_noise: 5.0e-05
-    # [m/s] sigma of the measured velocity [read-only]
-    sensor_velocity_noise: 0.002
+    # [m/s] sigma of the measured velocity [read-only]: the robot takes its velocity as the
+    # least-squares slope of 20 gap readings at 1 kHz, whose sigma is
+    # sqrt(12 / (N (N^2 - 1))) sigma_h / T = 1.939 mm/s (evie_sim_node.sensors.slope_noise)
+    sensor_velocity_noise: 1.939e-3
     # [Hz] /evie/state rate; 0 = every step [read-only]
     sensor_rate_hz: 0.0
     # [s] delay of /evie/state behind the sample it stamps [read-only]
     sensor_latency: 0.0
-    # [N] largest |force| apply_force accepts
+    # [N] largest |force| apply_force accepts, in sum over the pushes acting at once
     max_push_force: 50.0
     # [s] longest push apply_force accepts
     max_push_duration: 10.0
-    # [s] wall time; in lockstep, re-publish the current sample when no command came for this long [read-only]
+    # [s] wall time [read-only]; in lockstep, re-publish the current sample when no command
+    # came for this long, for nodes that joined after it was published; 0 = never (the
+    # stack sets 0: its start handshake loses no sample, and a bag holds each sample once)
     lockstep_republish_period: 0.5
     # [s] wall time between /diagnostics messages [read-only]
     diagnostics_period: 1.0

@@ -13,11 +13,14 @@ from .errors import ParameterError
 from .params import PlantParams
 from .plant import ForceBreakdown, Plant
 
-__all__ = ["rk4_step", "rk4_heave", "simulate", "simulate_batch", "SimResult", "InputLike"]
+__all__ = ["rk4_step", "rk4_heave", "integrate_step", "simulate", "simulate_batch", "SimResult",
+           "InputLike"]
 
-#: An input signal: a constant, one value per output sample (shape (n_t,) or (n_t, *batch),
-#: held over the following interval), a callable of time (evaluated at each RK4 sub-step
-#: start), or, for the external force, an ExternalForce.
+#: An input signal. The pump voltage: a constant, one command per output sample (value k acts
+#: over [t_k, t_k+1); shape (n_t,) or (n_t - 1,), optionally with a trailing batch axis), or a
+#: callable of time read at each sample t_k. The external force: the same, a callable read at
+#: every RK4 sub-step start, or an ExternalForce (integrated exactly, sub-steps split at its
+#: jumps).
 InputLike = float | np.ndarray | Callable[[float], Any] | ExternalForce
 
 
@@ -68,6 +71,57 @@ def rk4_heave(
     return h + d6 * (w + 2.0 * (w2 + w3) + w4), w + d6 * (a1 + 2.0 * (a2 + a3) + a4)
 
 
+def integrate_step(
+    acc: Callable[..., Any],
+    h: Any,
+    w: Any,
+    q: Any,
+    external: ExternalForce | Callable[[float], Any] | Any,
+    t0: float,
+    t1: float,
+    substeps: int,
+) -> tuple[Any, Any, Any]:
+    """Integrate one output step ``[t0, t1)`` with the pump input ``q`` held.
+
+    ``substeps`` equal RK4 steps (:func:`rk4_heave`). An :class:`ExternalForce` is integrated
+    exactly: a sub-step in which it jumps (a push starts or ends) is split at the jump, so a
+    push of any start and duration delivers its exact impulse. A callable force is read at
+    each sub-step start; anything else is a force held over the step (a float, or an array
+    for a batch).
+
+    Returns
+    -------
+    h, w : float or ndarray
+        State at ``t1`` [m, m/s].
+    f_mean : float or ndarray
+        Mean external force over the step [N] (what the sample at ``t1`` reports).
+    """
+    span = t1 - t0
+    sub = span / substeps
+    if isinstance(external, ExternalForce):
+        if not external.edges(t0, t1):  # constant over the step: the common, fast case
+            f = external.at(t0)
+            for _ in range(substeps):
+                h, w = rk4_heave(acc, h, w, q, f, sub)
+            return h, w, f
+        for j in range(substeps):
+            a = t0 + j * sub
+            b = t1 if j == substeps - 1 else a + sub
+            for length, f in external.pieces(a, b):
+                h, w = rk4_heave(acc, h, w, q, f, length)
+        return h, w, external.mean(t0, t1)
+    if callable(external):
+        total = 0.0
+        for j in range(substeps):
+            f = external(t0 + j * sub)
+            h, w = rk4_heave(acc, h, w, q, f, sub)
+            total = total + f
+        return h, w, total / substeps
+    for _ in range(substeps):
+        h, w = rk4_heave(acc, h, w, q, external, sub)
+    return h, w, external
+
+
 @dataclass
 class SimResult:
     """Sampled trajectory of :func:`simulate`.
@@ -79,9 +133,11 @@ class SimResult:
     x : ndarray, shape (2, n_t, *batch)
         States [h (m), w (m/s)] at ``t`` (python-control's (states, times) layout).
     voltage : ndarray, shape (n_t, *batch)
-        Voltage applied from each sample on, after the limits [V].
+        Voltage applied over the step that ends at each sample, after the limits [V]
+        (docs/conventions.md; sample 0: the voltage in effect before the start).
     external : ndarray, shape (n_t, *batch)
-        External force at each sample [N].
+        Mean external force over the step that ends at each sample [N] (sample 0: over the
+        step before the start).
     plant : Plant
         The plant that produced it (for :meth:`forces`).
     """
@@ -103,7 +159,7 @@ class SimResult:
         return self.x[1]
 
     def forces(self) -> ForceBreakdown:
-        """Force breakdown [N] at every sample."""
+        """Force breakdown [N] at every sample (Fg at h_k with the voltage of sample k)."""
         u = np.stack(np.broadcast_arrays(self.voltage, self.external))
         return self.plant.forces(self.x, u)
 
@@ -125,27 +181,41 @@ def _grid(t: float | Sequence[float] | np.ndarray, duration: float | None) -> np
     return grid
 
 
-def _substep_values(
-    signal: InputLike, name: str, grid: np.ndarray, substeps: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """(values on every sub-step start, values at the output samples)."""
+def _commands(voltage: InputLike, grid: np.ndarray) -> np.ndarray:
+    """One voltage command per output interval, shape (n_t - 1, *batch) [V]."""
     n_int = grid.size - 1
-    frac = np.arange(substeps) / substeps
-    t_sub = (grid[:-1, None] + np.diff(grid)[:, None] * frac).ravel()
-    if isinstance(signal, ExternalForce):
-        return signal.sample(t_sub), signal.sample(grid)
-    if callable(signal):
-        sub = np.asarray([signal(float(ti)) for ti in t_sub], dtype=float)
-        at = np.asarray([signal(float(ti)) for ti in grid], dtype=float)
-        return sub, at
-    arr = np.asarray(signal, dtype=float)
+    if callable(voltage):
+        return np.asarray([voltage(float(t)) for t in grid[:-1]], dtype=float)
+    arr = np.asarray(voltage, dtype=float)
     if arr.ndim == 0:
-        return np.full(n_int * substeps, float(arr)), np.full(grid.size, float(arr))
-    if arr.shape[0] == n_int:  # one value per interval: repeat the last for the last sample
-        arr = np.concatenate([arr, arr[-1:]], axis=0)
-    if arr.shape[0] != grid.size:
-        raise ParameterError(name, f"needs {grid.size} samples (one per time), got {arr.shape[0]}")
-    return np.repeat(arr[:-1], substeps, axis=0), arr
+        return np.full(n_int, float(arr))
+    if arr.shape[0] not in (n_int, grid.size):
+        raise ParameterError("voltage", f"needs {grid.size} samples (one per time), got "
+                             f"{arr.shape[0]}")
+    return arr[:n_int]
+
+
+def _external_steps(external: InputLike, grid: np.ndarray) -> Any:
+    """The external force in the form :func:`integrate_step` takes, per interval k."""
+    if isinstance(external, ExternalForce) or callable(external):
+        return lambda k: external
+    arr = np.asarray(external, dtype=float)
+    if arr.ndim == 0:
+        return lambda k: float(arr)
+    if arr.shape[0] not in (grid.size - 1, grid.size):
+        raise ParameterError("external", f"needs {grid.size} samples (one per time), got "
+                             f"{arr.shape[0]}")
+    return lambda k: arr[k]
+
+
+def _external_before(external: InputLike, grid: np.ndarray) -> Any:
+    """What sample 0 reports: the mean force over the step before the start."""
+    if isinstance(external, ExternalForce):
+        return external.mean(grid[0] - (grid[1] - grid[0]), grid[0])
+    if callable(external):
+        return external(float(grid[0]))
+    arr = np.asarray(external, dtype=float)
+    return float(arr) if arr.ndim == 0 else arr[0]
 
 
 def simulate(
@@ -157,6 +227,7 @@ def simulate(
     *,
     duration: float | None = None,
     substeps: int = 1,
+    initial_voltage: float | None = None,
 ) -> SimResult:
     """Integrate the plant with fixed-step RK4, ``substeps`` steps per output interval.
 
@@ -168,23 +239,30 @@ def simulate(
         Initial [h (m), w (m/s)]. A batch broadcasts against the plant's batch.
     t : float or array_like
         Output grid [s] (strictly increasing), or a step dt [s] together with ``duration``.
-    voltage, external : InputLike
-        Pump voltage [V] (clipped to the plant limits) and external force [N].
+    voltage : InputLike
+        Pump voltage commands [V] (clipped to the plant limits): command k acts over
+        ``[t_k, t_k+1)``, as a controller's command stamped t_k does.
+    external : InputLike
+        External force [N].
     duration : float, optional
         Length [s] when ``t`` is a step.
     substeps : int
-        RK4 steps per output interval (>= 1). Inputs given as callables or ExternalForce are
-        sampled at every sub-step start; arrays are held over each output interval.
+        RK4 steps per output interval (>= 1).
+    initial_voltage : float, optional
+        Voltage in effect before the start [V], which sample 0 reports; default the first
+        command.
 
     Returns
     -------
     SimResult
+        Sample-indexed as every topic is (docs/conventions.md): ``voltage[k]`` and
+        ``external[k]`` cover the step that ends at ``t_k``.
 
     Notes
     -----
     A single trajectory (x0 of shape (2,) and a single-parameter plant) runs a pure-Python
     loop on :meth:`Plant.scalar_accel` (about 2 us per RK4 step); anything batched runs the
-    same RK4 on numpy arrays, all trajectories per step at once.
+    same :func:`integrate_step` on numpy arrays, all trajectories per step at once.
     """
     if int(substeps) != substeps or substeps < 1:
         raise ParameterError("substeps", f"must be an integer >= 1, got {substeps}")
@@ -193,21 +271,25 @@ def simulate(
     x0 = np.asarray(x0, dtype=float)
     if x0.shape[:1] != (2,) or not np.all(np.isfinite(x0)):
         raise ParameterError("x0", f"must be finite with shape (2, ...), got shape {x0.shape}")
-    v_sub, v_at = _substep_values(voltage, "voltage", grid, substeps)
-    f_sub, f_at = _substep_values(external, "external", grid, substeps)
-    scalar = (
-        plant.batch_size is None and x0.ndim == 1 and v_sub.ndim == 1 and f_sub.ndim == 1
-    )
+    commands = _commands(voltage, grid)
+    ext_at = _external_steps(external, grid)
+    scalar = plant.batch_size is None and x0.ndim == 1 and commands.ndim == 1 and np.ndim(
+        ext_at(0)) == 0
     if scalar:
-        x = _run_scalar(plant, x0, grid, plant.voltage(v_sub), f_sub, substeps)
+        x, f_mean = _run_scalar(plant, x0, grid, plant.voltage(commands), ext_at, substeps)
     else:  # Plant.accel applies the voltage limits (they may differ across the batch)
-        x = _run_batch(plant, x0, grid, v_sub, f_sub, substeps)
+        x, f_mean = _run_batch(plant, x0, grid, commands, ext_at, substeps)
     batch = x.shape[2:]
+    v0 = commands[:1] if initial_voltage is None else np.full(commands[:1].shape,
+                                                              float(initial_voltage))
+    v_samples = _expand(np.concatenate([v0, commands], axis=0), grid.size, batch)
+    f0 = np.broadcast_to(_external_before(external, grid), np.shape(f_mean[0]))
+    f_samples = np.concatenate([f0[None], f_mean], axis=0)
     return SimResult(
         t=grid,
         x=x,
-        voltage=plant.voltage(_expand(v_at, grid.size, batch)),
-        external=_expand(f_at, grid.size, batch),
+        voltage=plant.voltage(v_samples),
+        external=_expand(f_samples, grid.size, batch),
         plant=plant,
     )
 
@@ -223,54 +305,49 @@ def _run_scalar(
     plant: Plant,
     x0: np.ndarray,
     grid: np.ndarray,
-    v_sub: np.ndarray,
-    f_sub: np.ndarray,
+    commands: np.ndarray,
+    ext_at: Callable[[int], Any],
     substeps: int,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     acc = plant.scalar_accel()
-    vsq = (v_sub * v_sub).tolist()
-    fext = f_sub.tolist()
-    steps = (np.diff(grid) / substeps).tolist()
+    vsq = (commands * commands).tolist()
+    times = grid.tolist()
     n_t = grid.size
     hs = [0.0] * n_t
     ws = [0.0] * n_t
+    fs = [0.0] * (n_t - 1)
     h, w = float(x0[0]), float(x0[1])
     hs[0], ws[0] = h, w
-    j = 0
     for k in range(n_t - 1):
-        dt = steps[k]
-        for _ in range(substeps):
-            h, w = rk4_heave(acc, h, w, vsq[j], fext[j], dt)
-            j += 1
+        h, w, fs[k] = integrate_step(acc, h, w, vsq[k], ext_at(k), times[k], times[k + 1],
+                                     substeps)
         hs[k + 1] = h
         ws[k + 1] = w
-    return np.array([hs, ws])
+    return np.array([hs, ws]), np.array(fs, dtype=float)
 
 
 def _run_batch(
     plant: Plant,
     x0: np.ndarray,
     grid: np.ndarray,
-    v_sub: np.ndarray,
-    f_sub: np.ndarray,
+    commands: np.ndarray,
+    ext_at: Callable[[int], Any],
     substeps: int,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     shape = np.broadcast_shapes(
-        x0.shape[1:], v_sub.shape[1:], f_sub.shape[1:], np.shape(plant.net_weight)
+        x0.shape[1:], commands.shape[1:], np.shape(ext_at(0)), np.shape(plant.net_weight)
     )
     h = np.broadcast_to(x0[0], shape).astype(float)
     w = np.broadcast_to(x0[1], shape).astype(float)
     out = np.empty((2, grid.size) + shape)
+    f_mean = np.empty((grid.size - 1,) + shape)
     out[0, 0], out[1, 0] = h, w
     acc = plant.accel
-    j = 0
     for k in range(grid.size - 1):
-        dt = (grid[k + 1] - grid[k]) / substeps
-        for _ in range(substeps):
-            h, w = rk4_heave(acc, h, w, v_sub[j], f_sub[j], dt)
-            j += 1
+        h, w, f_mean[k] = integrate_step(acc, h, w, commands[k], ext_at(k), float(grid[k]),
+                                         float(grid[k + 1]), substeps)
         out[0, k + 1], out[1, k + 1] = h, w
-    return out
+    return out, f_mean
 
 
 def simulate_batch(

@@ -10,7 +10,7 @@ import numpy as np
 from .analysis import regime
 from .disturbances import ExternalForce
 from .errors import ParameterError
-from .integrate import rk4_heave
+from .integrate import integrate_step
 from .params import PlantParams
 from .plant import Plant
 from .sensors import Measurement, Sensor, SensorParams
@@ -33,7 +33,7 @@ class RuntimeConfig:
     pump_timeout : float
         Sim-time [s] without a command after which ``pump_timeout_voltage`` applies; 0 = never.
     pump_timeout_voltage : float
-        Fallback voltage [V].
+        Fallback voltage [V]: the pump driver's safe voltage (8.5 V, the controller's).
     max_push_force, max_push_duration : float
         Largest |force| [N] and duration [s] an apply_force request may ask for.
     """
@@ -42,7 +42,7 @@ class RuntimeConfig:
     max_step: float = 1e-3
     initial_voltage: float = 12.0
     pump_timeout: float = 0.5
-    pump_timeout_voltage: float = 12.0
+    pump_timeout_voltage: float = 8.5
     max_push_force: float = 50.0
     max_push_duration: float = 10.0
 
@@ -98,8 +98,10 @@ class SimRuntime:
     """Advance the plant one output step at a time, as the simulator node does.
 
     The voltage commanded at step k applies over [t_k, t_k+1) (zero-order hold). A truth
-    sample at t_k reports the voltage applied over the interval that ended at t_k (the one in
-    effect at that instant). Pushes start at the beginning of the next step.
+    sample at t_k reports the state at t_k and, for every input (voltage, jet force,
+    external force), the mean over the step that ended at t_k (docs/conventions.md); its
+    ground force is computed with that step's voltage. A push starts and ends at its exact
+    times, wherever they fall inside a step.
 
     Parameters
     ----------
@@ -129,6 +131,7 @@ class SimRuntime:
         self.set_params(params)
         self.command_voltage = float(self.plant.voltage(config.initial_voltage))
         self.applied_voltage = self.command_voltage
+        self.step_external = 0.0  # mean external force over the last step [N]
         self.last_command_t = 0.0
         self.timed_out = False
 
@@ -158,28 +161,40 @@ class SimRuntime:
             return "clamped"
         return "ok"
 
-    def request_push(self, force: float, duration: float) -> tuple[bool, str]:
-        """Schedule a push of ``force`` [N] for ``duration`` [s] from the next sample on.
+    def request_push(self, force: float, duration: float, start: float | None = None,
+                     persistent: bool = False) -> tuple[bool, str]:
+        """Schedule a push of ``force`` [N] for ``duration`` [s] from sim time ``start`` [s].
 
-        The truth sample of the current time is already out (with the force it reported),
-        so the push starts at the next sample time, t + dt: every truth sample then reports
-        the external force that acts over the step after it, the convention identification
-        and the observer's known-force input rely on. Starting at t instead would leave the
-        push's first step in no sample (a 20 ms push would be reported as half its impulse).
+        ``start`` None, or at or before the current sample time, starts it at once: over the
+        step after the current sample, whose truth is already out, so the next sample
+        reports it. ``persistent`` makes it a force step with no end (a buoyancy change;
+        ``duration`` is then ignored). Refused: non-finite values, a duration outside
+        (0, max_push_duration], and a force that would make the pushes acting at once exceed
+        max_push_force in sum.
         """
         cfg = self.config
-        if not (math.isfinite(force) and math.isfinite(duration)):
-            reason = f"force {force} N / duration {duration} s must be finite"
-        elif abs(force) > cfg.max_push_force:
-            reason = f"|force| {abs(force)} N exceeds max_push_force {cfg.max_push_force} N"
-        elif not 0.0 < duration <= cfg.max_push_duration:
+        begin = self.t if start is None or start <= self.t else float(start)
+        end = math.inf if persistent else begin + duration
+        if not (math.isfinite(force) and math.isfinite(begin)
+                and (persistent or math.isfinite(duration))):
+            reason = f"force {force} N / duration {duration} s / start {start} s must be finite"
+        elif not persistent and not 0.0 < duration <= cfg.max_push_duration:
             reason = f"duration {duration} s must be in (0, {cfg.max_push_duration}] s"
+        elif abs(force) + (acting := 0.0 if persistent else self.external.peak_push_sum(
+                begin, end)) > cfg.max_push_force:
+            reason = (f"|force| {abs(force)} N"
+                      + (f" with {acting:g} N of pushes already acting then" if acting else "")
+                      + f" exceeds max_push_force {cfg.max_push_force} N")
         else:
-            start = (self.counters.steps + 1) * cfg.dt  # the next sample time, no drift
             self.external.prune(self.t)
-            self.external.add_push(start, duration, force)
+            if persistent:
+                self.external.add_offset(begin, force)
+                what = f"force step {force} N from t = {begin:.6f} s on"
+            else:
+                self.external.add_push(begin, duration, force)
+                what = f"push {force} N for {duration} s from t = {begin:.6f} s"
             self.counters.pushes += 1
-            return True, f"push {force} N for {duration} s from t = {start:.6f} s"
+            return True, what
         self.counters.pushes_refused += 1
         return False, reason
 
@@ -192,26 +207,24 @@ class SimRuntime:
         v = self.command_voltage
         if timeout:
             v = float(self.plant.voltage(cfg.pump_timeout_voltage))
-        if timeout:
             self.counters.timeout_steps += 1
-        vsq = v * v
-        n = cfg.substeps
-        dt = cfg.dt / n
-        acc, h, w, t0 = self._acc, self.h, self.w, self.t
-        for j in range(n):
-            h, w = rk4_heave(acc, h, w, vsq, self.external.at(t0 + j * dt), dt)
+        t0 = self.t
+        t1 = (self.counters.steps + 1) * cfg.dt  # no drift from summing dt
+        h, w, f_mean = integrate_step(self._acc, self.h, self.w, v * v, self.external, t0, t1,
+                                      cfg.substeps)
         if not (math.isfinite(h) and math.isfinite(w)):
             raise ParameterError("max_step", "the integration diverged; lower max_step")
         self.h, self.w = h, w
         self.counters.steps += 1
-        self.t = self.counters.steps * cfg.dt  # no drift from summing dt
+        self.t = t1
         self.applied_voltage = v
+        self.step_external = f_mean
         return self.truth(), self.sensor.step(self.t, h, w)
 
     def truth(self) -> TruthSample:
-        """Truth at the current time with the voltage in effect."""
+        """Truth at the current time: the state now, the inputs of the step that led here."""
         x = np.array([self.h, self.w])
-        fb = self.plant.forces(x, np.array([self.applied_voltage, self.external.at(self.t)]))
+        fb = self.plant.forces(x, np.array([self.applied_voltage, self.step_external]))
         ground = float(fb.ground)
         return TruthSample(
             t=self.t,

@@ -90,8 +90,9 @@ def simulate_scenario(
     duration : float
         Length [s]; the grid is ``0, dt, ..., round(duration/dt) dt``.
     voltage_schedule : float, array, callable or [(t, V), ...]
-        Pump voltage [V]: a constant, one value per sample (held to the next), a function of
-        time, or steps (see :func:`step_schedule`). Clipped to [v_min, v_max].
+        Pump voltage commands [V]: a constant, one per sample (command k acts over
+        ``[t_k, t_k+1)``), a function of time read at each sample, or steps (see
+        :func:`step_schedule`). Clipped to [v_min, v_max].
     external_force : ExternalForce, float, callable, array or None
         F_ext [N], positive away from the surface.
     seed : int
@@ -110,7 +111,10 @@ def simulate_scenario(
         ``t`` [s], ``height`` [m], ``velocity`` [m/s], ``voltage`` [V applied],
         ``thrust`` = ``jet_force`` = k_T V^2 [N], ``ground_force``, ``drag_force``,
         ``external_force``, ``contact_force``, ``net_weight``, ``total_force`` [N],
-        ``acceleration`` [m/s^2] (all shape (n,), the truth at each sample); ``meas_t``,
+        ``acceleration`` [m/s^2] (all shape (n,), the truth at each sample as /evie/truth
+        reports it: the inputs are those of the step that ends at the sample, see
+        docs/conventions.md; ``total_force`` and ``acceleration`` are the values just
+        before t_k, with that step's inputs); ``meas_t``,
         ``meas_height``, ``meas_velocity`` (noisy, at the sensor rate); ``dt``, ``seed``,
         ``params`` (dict).
     """

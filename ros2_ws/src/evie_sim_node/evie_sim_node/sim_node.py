@@ -32,7 +32,7 @@ from .analysis import equilibria
 from .errors import SimError
 from .params import PlantParams
 from .runtime import RuntimeConfig, SimRuntime, TruthSample
-from .sensors import Measurement, SensorParams
+from .sensors import HEIGHT_NOISE, VELOCITY_NOISE, Measurement, SensorParams
 
 __all__ = ["SimNode", "main", "NODE_PARAMETERS"]
 
@@ -61,20 +61,26 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, list | None, bool]] = {
     "seed": (0, "seed of the sensor noise generator", None, True),
     "pump_timeout": (0.5, "[s] sim time without a pump command before pump_timeout_voltage "
                      "applies; 0 = never", _f(0.0, 3600.0), False),
-    "pump_timeout_voltage": (12.0, "[V] fallback voltage after pump_timeout",
+    "pump_timeout_voltage": (8.5, "[V] fallback voltage after pump_timeout (the pump "
+                             "driver's safe voltage: the controller's safe_voltage)",
                              _f(0.0, 1000.0), False),
-    "sensor_height_noise": (5e-5, "[m] sigma of the measured gap", _f(0.0, 1.0), True),
-    "sensor_velocity_noise": (2e-3, "[m/s] sigma of the measured velocity", _f(0.0, 10.0),
-                              True),
+    "sensor_height_noise": (HEIGHT_NOISE, "[m] sigma of the measured gap (the paper's "
+                            "ultrasonic sensor: 0.05 mm)", _f(0.0, 1.0), True),
+    "sensor_velocity_noise": (VELOCITY_NOISE, "[m/s] sigma of the measured velocity (a "
+                              "20-sample least-squares slope of 1 kHz heights: "
+                              "evie_sim_node.sensors.slope_noise)", _f(0.0, 10.0), True),
     "sensor_rate_hz": (0.0, "[Hz] /evie/state rate; 0 = every step", _f(0.0, 5000.0), True),
     "sensor_latency": (0.0, "[s] delay of /evie/state behind the sample it stamps",
                        _f(0.0, 10.0), True),
-    "max_push_force": (50.0, "[N] largest |force| apply_force accepts", _f(0.0, 1e4), False),
+    "max_push_force": (50.0, "[N] largest |force| apply_force accepts, in sum over the pushes "
+                       "acting at once", _f(0.0, 1e4), False),
     "max_push_duration": (10.0, "[s] longest push apply_force accepts", _f(0.0, 3600.0),
                           False),
     "lockstep_republish_period": (0.5, "[s] wall time; in lockstep, re-publish the current "
-                                  "sample when no command came for this long",
-                                  _f(0.01, 60.0), True),
+                                  "sample when no command came for this long (for nodes "
+                                  "that joined after it was published); 0 = never (the "
+                                  "stack: its start handshake loses no sample, and a bag "
+                                  "must hold each sample once)", _f(0.0, 60.0), True),
     "diagnostics_period": (1.0, "[s] wall time between /diagnostics messages",
                            _f(0.05, 60.0), True),
     "frame_id": ("surface", "header frame_id of published messages", None, True),
@@ -278,7 +284,7 @@ class SimNode(Node):
             self._start_timer = self.create_timer(0.02, self._poll_start, clock=steady)
         if self._mode == "realtime":
             self._tick_timer = self.create_timer(cfg.runtime.dt, self._on_tick, clock=steady)
-        else:
+        elif values["lockstep_republish_period"] > 0.0:
             self.create_timer(values["lockstep_republish_period"], self._on_republish,
                               clock=steady)
         self.create_timer(values["diagnostics_period"], self._on_diagnostics, clock=steady)
@@ -426,8 +432,9 @@ class SimNode(Node):
 
     def _on_apply_force(self, request: ApplyForce.Request,
                         response: ApplyForce.Response) -> ApplyForce.Response:
-        accepted, message = self._runtime.request_push(float(request.force),
-                                                       float(request.duration))
+        accepted, message = self._runtime.request_push(
+            float(request.force), float(request.duration), float(request.start_time),
+            bool(request.persistent))
         response.accepted = accepted
         response.message = message
         if not accepted:

@@ -23,13 +23,13 @@ def test_steps_match_offline_simulate():
     rt = make(dt=2e-3, max_step=1e-3, pump_timeout=0.0)
     volts = 12.0 + np.sin(np.arange(400) * 0.03)
     rt.step()  # t = 0.002
-    assert rt.request_push(-3.0, 0.05)[0]  # from the next sample, t = 0.004, on
+    assert rt.request_push(-3.0, 0.0371, start=0.0053)[0]  # starts and ends inside steps
     hs = [1.5e-3, rt.h]
     for k in range(1, 400):
         rt.command(float(volts[k]))
         hs.append(rt.step()[0].height)
     push = ExternalForce()
-    push.add_push(0.004, 0.05, -3.0)
+    push.add_push(0.0053, 0.0371, -3.0)
     v = np.concatenate([[12.0], volts[1:], [volts[-1]]])
     ref = simulate(Plant(PlantParams()), [1.5e-3, 0.0], np.arange(401) * 2e-3, v, push,
                    substeps=2)
@@ -61,6 +61,30 @@ def test_push_rules():
         assert not ok and match in msg
     assert rt.counters.pushes == 1 and rt.counters.pushes_refused == 4
     assert rt.step()[0].external_force == -5.0
+
+
+def test_overlapping_pushes_are_limited_in_sum():
+    rt = make(max_push_force=50.0)
+    accepted = [rt.request_push(-20.0, 0.1, start=0.05)[0] for _ in range(4)]
+    assert accepted == [True, True, False, False]  # -40 N acting; -60 N would exceed 50 N
+    ok, msg = rt.request_push(-20.0, 0.1, start=0.15)  # after the first two have ended
+    assert ok, msg
+    ok, msg = rt.request_push(15.0, 0.01, start=0.12)  # overlaps both groups: |-40 + 15| ok?
+    assert not ok and "40 N of pushes already acting" in msg  # the limit is on magnitudes
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
+@pytest.mark.parametrize("duration", [0.013, 0.025, 0.137])
+def test_truth_impulse_equals_the_applied_impulse(rate_hz, duration):
+    dt = 1.0 / rate_hz
+    rt = make(dt=dt, max_step=1e-3, pump_timeout=0.0)
+    for _ in range(3):
+        rt.step()
+    start = rt.t + 0.3 * dt  # inside a step
+    assert rt.request_push(-2.0, duration, start=start)[0]
+    assert rt.request_push(1.0, duration)[0]  # at once: from the current sample
+    impulse = sum(rt.step()[0].external_force * dt for _ in range(int(0.4 * rate_hz)))
+    assert impulse == pytest.approx((-2.0 + 1.0) * duration, abs=1e-9)
 
 
 def test_config_validation_and_substeps():

@@ -61,7 +61,7 @@ class TestExternalForce:
         np.testing.assert_allclose(f.sample(t), [f.at(x) for x in t])
         assert f.active_pushes(1.05) == 1
         f.prune(1.5)
-        assert f.pushes == [] and f.at(3.0) == pytest.approx(0.15)
+        assert f.pushes == () and f.at(3.0) == pytest.approx(0.15)
 
     def test_bad_push(self):
         with pytest.raises(ParameterError, match="duration"):
