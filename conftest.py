@@ -3,7 +3,7 @@
 Every pytest session reserves its own ROS_DOMAIN_ID and keeps DDS discovery on this host, so
 test nodes never hear another session's nodes. ``ros_domain`` gives a test a domain of its
 own (for its in-process nodes and the processes it starts), ``ros_context`` a private rclpy
-Context on it, as rclpy's own tests do. Reservations (``evie_sim_node.node_support.
+Context on it, as rclpy's own tests do. Reservations (``evie_ros_common.processes.
 reserve_domain``) stay held for a while after a test and rotate through the ids, so the next
 test never shares a domain with processes or DDS participants an earlier one is still
 shutting down.
@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from evie_sim_node.node_support import reserve_domain
+from evie_ros_common.processes import reserve_domain
 
 # Held for the whole session: the reserved id is released in pytest_unconfigure.
 _session_domain = reserve_domain()

@@ -246,14 +246,15 @@ def test_config_file_documents_every_parameter_with_its_default(ros_context):
     import yaml
 
     from evie_sim_node.params import PlantParams
-    from evie_sim_node.sim_node import NODE_PARAMETERS
+    from evie_sim_node.sim_config import parameter_table
 
     path = Path(__file__).resolve().parents[1] / "ros2_ws/src/evie_sim_node/config/sim.yaml"
     text = path.read_text()
     values = yaml.safe_load(text)["evie_sim"]["ros__parameters"]
-    assert set(values) == set(NODE_PARAMETERS) | set(PlantParams.field_names())
-    for name, (default, *_rest) in NODE_PARAMETERS.items():
-        assert values[name] == default, name
+    table = parameter_table()  # the node's own parameters and PlantParams' fields
+    assert set(values) == set(table)
+    for name, spec in table.items():
+        assert values[name] == pytest.approx(spec.default), name
     lines = text.splitlines()
     for i, line in enumerate(lines):  # every parameter has a comment line above it
         if line.startswith("    ") and not line.lstrip().startswith("#") and ":" in line:

@@ -9,14 +9,16 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>evie_msgs</exec_depend>
+  <exec_depend>evie_ros_common</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- the observer node's optional WrenchStamped external-force input -->
   <exec_depend>geometry_msgs</exec_depend>
-  <!-- the physics EKF baseline runs the simulator's plant -->
-  <exec_depend>evie_sim_node</exec_depend>
+  <!-- the physics EKF baseline (estimator: ekf) runs the simulator's plant when it is
+       installed; the robot-side observer needs nothing of the simulator -->
+  <test_depend>evie_sim_node</test_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -35,7 +35,8 @@ from evie_bringup.errors import BringupError, StackError
 from evie_bringup.scenario import Scenario, excitation_voltage, load_scenario
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_sim_node.node_support import LOOP_QOS, PARENT_ENV, discovery_range, reserve_domain
+from evie_ros_common.node import LOOP_QOS
+from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
 
 __all__ = ["Director", "ExcitationDriver", "RunResult", "main", "node_parameters", "run"]
 

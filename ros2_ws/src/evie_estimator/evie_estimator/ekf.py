@@ -16,16 +16,33 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.observer import HEIGHT_SIGMA, VELOCITY_SIGMA
 from evie_estimator.observer_errors import ObserverDesignError
-from evie_sim_node.scenario import substeps_for
 
-__all__ = ["EKFConfig", "PhysicsEKF"]
+__all__ = ["EKFConfig", "HeavePlant", "PhysicsEKF"]
+
+
+class HeavePlant(Protocol):
+    """What the EKF needs of a plant (``evie_sim_node.plant.Plant`` is one; this package
+    does not depend on the simulator)."""
+
+    @property
+    def sz(self) -> Any: ...
+
+    @property
+    def ground(self) -> Any: ...  # .scalar() -> fg(h, v_squared) [N]
+
+    @property
+    def drag(self) -> Any: ...  # .scalar() -> fd(h, w) [N]
+
+    def scalar_accel(self) -> Any: ...  # acc(h, w, v_squared, f_ext) [m/s^2]
+
+    def voltage(self, v: Any) -> Any: ...  # the voltage after the pump's limits [V]
 
 
 @dataclass(frozen=True)
@@ -61,8 +78,8 @@ class PhysicsEKF:
 
     Parameters
     ----------
-    plant : evie_sim_node.plant.Plant
-        The physics (a single parameter set).
+    plant : HeavePlant
+        The physics (e.g. ``evie_sim_node.plant.Plant``, a single parameter set).
     dt : float
         Sample time [s].
     config : EKFConfig, optional
@@ -90,7 +107,7 @@ class PhysicsEKF:
         self._plant = plant
         self._cfg = cfg
         self._dt = float(dt)
-        self._substeps = substeps_for(self._dt, cfg.max_step)
+        self._substeps = max(1, math.ceil(self._dt / cfg.max_step - 1e-9))  # each <= max_step
         self._acc = plant.scalar_accel()
         self._fg = plant.ground.scalar()
         self._fd = plant.drag.scalar()

@@ -5,16 +5,10 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -22,92 +16,42 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_estimator.model_file import resolve_model_path, thrust_coefficient
-from evie_estimator.observer import LiftedObserver, ObserverConfig
+from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_errors import ObserverModelError
-from evie_estimator.observer_runtime import Estimate, ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observer_runtime import Estimate, ObserverRuntime, Status
+from evie_estimator.observer_setup import (
+    DESIGN_PARAMETERS,
+    PARAMETERS,
+    check_period,
+    external_kind,
+    make_estimator,
+    resolve_values,
+    runtime_config,
+)
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
-from evie_sim_node.node_support import LOOP_QOS, run_node, stamp_ns
+from evie_ros_common import diagnostics
+from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns, to_stamp
+from evie_ros_common.param_table import ParameterValueError
+from evie_ros_common.params import declare, merge_changes
 
-__all__ = ["ObserverNode", "main", "PARAMETERS"]
+__all__ = ["ObserverNode", "main", "estimate_message"]
 
-_ESTIMATORS = ("lifted", "ekf")
-_FORMS = ("model", "feedthrough", "paper")
-_GAINS = ("kalman", "poles")
+
+def estimate_message(est: Estimate) -> GroundEffectEstimate:
+    """/evie/estimate of one core estimate, stamped with its sample."""
+    X = est.X
+    msg = GroundEffectEstimate(status=int(est.status), height=float(X[0]),
+                               velocity=float(X[1]), ground_force=float(X[2]),
+                               drag_force=float(X[3]),
+                               innovation_height=float(est.innovation[0]),
+                               innovation_velocity=float(est.innovation[1]))
+    msg.header.stamp = to_stamp(est.stamp_ns)
+    return msg
+
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT}
-_EXTERNAL_TYPES = ("evie_msgs/msg/SimTruth", "geometry_msgs/msg/WrenchStamped")
-_LEVEL = {Status.OK: DiagnosticStatus.OK, Status.DEGRADED: DiagnosticStatus.WARN,
-          Status.STALE: DiagnosticStatus.ERROR}
-
-
-@dataclass(frozen=True)
-class _Param:
-    default: Any
-    description: str
-    range: tuple[float, float] | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = ()
-
-
-# Every parameter, its unit and range; config/observer.yaml documents the same defaults.
-PARAMETERS: dict[str, _Param] = {
-    "model_file": _Param("", "lifted model YAML; '' or 'default' = the model shipped in "
-                         "share/evie_estimator/models/default.yaml", read_only=True),
-    "estimator": _Param("lifted", "lifted (the identified lifted model, default) or ekf (EKF "
-                        "on the simulator's default physics: an upper-bound baseline)",
-                        read_only=True, choices=_ESTIMATORS),
-    "ekf_disturbance": _Param(False, "estimator ekf: also estimate an unknown extra force as a "
-                              "random walk (for runs where the push is not known)",
-                              read_only=True),
-    "ekf_plant_file": _Param("", "estimator ekf: the plant's parameters (evie_sim_node "
-                             "PlantParams YAML, flat or the simulator's params file); '' = the "
-                             "simulator's defaults", read_only=True),
-    "period": _Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
-                     "the model's dt, or the node does not start", (0.0, 10.0), True),
-    "form": _Param("model", "lifted form: model (the file's), feedthrough (exact, with D) or "
-                   "paper (D = 0)", choices=_FORMS),
-    "gain": _Param("kalman", "kalman (steady-state, identified noise) or poles (placement)",
-                   choices=_GAINS),
-    "poles": _Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
-                    "gain 'poles'"),
-    "height_sigma": _Param(5e-5, "[m] height sensor noise sigma", (1e-9, 1.0)),
-    "velocity_sigma": _Param(1.939e-3, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
-    "process_noise": _Param([0.0, 0.0, 0.0, 0.0], "lifted process-noise variances [m^2, "
-                            "m^2/s^2, N^2, N^2]; all 0 = the model's identified C Q C^T"),
-    "sensor_timeout": _Param(0.1, "[s] no accepted /evie/state for this long: predict only, "
-                             "status STALE", (1e-3, 60.0)),
-    "input_timeout": _Param(0.02, "[s] wall time; longest wait for a sample's inputs (the "
-                            "command answering the previous sample, the known force of this "
-                            "one) before it is filtered with the inputs at hand",
-                            (0.0, 10.0), True),
-    "stamp_jump": _Param(1.0, "[s] a stamp this far ahead of the newest accepted one is "
-                         "dropped as future_stamp", (1e-3, 3600.0)),
-    "timeline_confirm": _Param(5, "measurements in a row on a time line of their own (older "
-                               "or far newer stamps) that restart the filter on it (a "
-                               "restarted source)", (1, 1000)),
-    "height_min": _Param(-0.005, "[m] lowest physically possible height", (-1.0, 10.0)),
-    "height_max": _Param(0.2, "[m] highest physically possible height", (-1.0, 10.0)),
-    "velocity_min": _Param(-2.0, "[m/s] lowest physically possible velocity", (-100.0, 100.0)),
-    "velocity_max": _Param(2.0, "[m/s] highest physically possible velocity", (-100.0, 100.0)),
-    "voltage_limit": _Param(48.0, "[V] pump commands with |V| above are dropped", (0.0, 1e3)),
-    "innovation_threshold": _Param(25.0, "normalised innovation squared (chi^2, 2 dof) above "
-                                   "which the status is DEGRADED", (0.0, 1e12)),
-    "thrust_coefficient": _Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
-                                 "model file does not record it", (1e-9, 10.0)),
-    "external_force_topic": _Param("", "known external force input; '' = none (zero)",
-                                   read_only=True),
-    "external_force_type": _Param("evie_msgs/msg/SimTruth", "message type of the external "
-                                  "force topic: SimTruth (field external_force) or "
-                                  "WrenchStamped (force.z)", read_only=True,
-                                  choices=_EXTERNAL_TYPES),
-    "input_reliability": _Param("reliable", "QoS reliability of the input subscriptions: "
-                                "reliable (lossless, needs reliable publishers) or "
-                                "best_effort (also matches best-effort sensor drivers)",
-                                read_only=True, choices=tuple(_RELIABILITY)),
-    "input_depth": _Param(100, "keep-last depth of the input subscriptions [messages]",
-                          (1, 1000), True),
-}
-_DESIGN = ("form", "gain", "poles", "height_sigma", "velocity_sigma", "process_noise")
+_LEVEL = {Status.OK: diagnostics.OK, Status.DEGRADED: diagnostics.WARN,
+          Status.STALE: diagnostics.ERROR}
 
 
 class ObserverNode(Node):
@@ -126,37 +70,23 @@ class ObserverNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("evie_observer", **kwargs)
-        for name, p in PARAMETERS.items():
-            desc = ParameterDescriptor(description=p.description, read_only=p.read_only)
-            if p.range is not None and isinstance(p.default, float):
-                desc.floating_point_range = [FloatingPointRange(
-                    from_value=float(p.range[0]), to_value=float(p.range[1]))]
-            elif p.range is not None:
-                desc.integer_range = [IntegerRange(from_value=int(p.range[0]),
-                                                   to_value=int(p.range[1]))]
-            if p.choices:
-                desc.additional_constraints = "one of: " + ", ".join(p.choices)
-            self.declare_parameter(name, p.default, desc)
-        v = self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
-        for name, p in PARAMETERS.items():
-            if p.choices and v[name] not in p.choices:
-                raise ObserverModelError(f"parameter {name}: {v[name]!r} is not one of "
-                                         f"{', '.join(p.choices)}")
+        try:
+            v = self._values = resolve_values(declare(self, PARAMETERS))
+        except ParameterValueError as exc:
+            raise ObserverModelError(f"parameter {exc}") from None
         from evie_estimator.model_file import load_model
 
         self.model_path = resolve_model_path(v["model_file"])
         if not self.model_path.is_file():
             raise ObserverModelError(f"model file {self.model_path} does not exist")
         self.model = load_model(self.model_path)
-        if v["period"] and not math.isclose(v["period"], self.model.dt, rel_tol=1e-9):
-            raise ObserverModelError(
-                f"model dt {self.model.dt} s does not match the timer period {v['period']} s")
+        check_period(v, self.model)
         self._kt, self._kt_source = thrust_coefficient(self.model.source or {},
                                                        v["thrust_coefficient"])
         self._ext_topic = v["external_force_topic"]
-        self._runtime = ObserverRuntime(self._make_estimator(v), self._runtime_config(v),
-                                        external="sample" if self._ext_topic else None)
-        self._pending: tuple[dict[str, Any], Any, RuntimeConfig] | None = None
+        self._runtime = ObserverRuntime(make_estimator(v, self.model),
+                                        runtime_config(v, self._kt), external_kind(v))
+        self._pending: tuple[dict[str, Any], Any, Any] | None = None
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["input_depth"],
                          reliability=_RELIABILITY[v["input_reliability"]])
@@ -194,36 +124,6 @@ class ObserverNode(Node):
             f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_source}")
 
     # ---------------------------------------------------------------- configuration
-    def _make_estimator(self, v: dict[str, Any]) -> Any:
-        if v["estimator"] == "ekf":
-            from evie_estimator.ekf import EKFConfig, PhysicsEKF
-            from evie_sim_node.params import PlantParams
-            from evie_sim_node.plant import Plant
-
-            plant_file = v["ekf_plant_file"]
-            params = PlantParams.from_yaml(plant_file) if plant_file else PlantParams()
-            return PhysicsEKF(Plant(params), self.model.dt, EKFConfig(
-                height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
-                disturbance=v["ekf_disturbance"]))
-        form = {"model": None, "feedthrough": True, "paper": False}[v["form"]]
-        q = tuple(float(x) for x in v["process_noise"])
-        cfg = ObserverConfig(
-            gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
-            height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
-            feedthrough=form, process_noise=None if not any(q) else q)
-        return LiftedObserver(self.model, cfg)
-
-    def _runtime_config(self, v: dict[str, Any]) -> RuntimeConfig:
-        for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):
-            if not v[lo] < v[hi]:
-                raise ObserverModelError(f"{lo} must be < {hi}, got {v[lo]} and {v[hi]}")
-        return RuntimeConfig(
-            sensor_timeout=v["sensor_timeout"], height_range=(v["height_min"], v["height_max"]),
-            velocity_range=(v["velocity_min"], v["velocity_max"]),
-            innovation_threshold=v["innovation_threshold"], thrust_coefficient=self._kt,
-            voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
-            stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"])
-
     def _describe(self) -> str:
         est = self._runtime.observer
         if isinstance(est, LiftedObserver):
@@ -233,28 +133,12 @@ class ObserverNode(Node):
         return "physics EKF baseline"
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
-        values = dict(self._values)
-        for p in params:
-            if p.name not in PARAMETERS:
-                continue  # use_sim_time and the like
-            spec = PARAMETERS[p.name]
-            value = p.value
-            if isinstance(spec.default, float) and p.type_ == Parameter.Type.INTEGER:
-                value = float(value)
-            if isinstance(spec.default, list):
-                value = [float(x) for x in value] if value is not None else []
-                if len(value) != len(spec.default):
-                    return self._refuse(f"{p.name} needs {len(spec.default)} values")
-            elif not isinstance(value, type(spec.default)) or isinstance(value, bool):
-                return self._refuse(f"{p.name} must be a {type(spec.default).__name__}")
-            if spec.choices and value not in spec.choices:
-                return self._refuse(f"{p.name} must be one of {', '.join(spec.choices)}")
-            values[p.name] = value
         try:
-            cfg = self._runtime_config(values)
-            redesign = any(values[k] != self._values[k] for k in _DESIGN)
-            est = self._make_estimator(values) if redesign else None
-        except ValueError as exc:  # the package's named errors (ObserverError and kin)
+            values = resolve_values(merge_changes(PARAMETERS, self._values, params))
+            cfg = runtime_config(values, self._kt)
+            redesign = any(values[k] != self._values[k] for k in DESIGN_PARAMETERS)
+            est = make_estimator(values, self.model) if redesign else None
+        except ValueError as exc:  # the named errors: ParameterValueError, ObserverError, ...
             return self._refuse(str(exc))
         self._pending = (values, est, cfg)
         return SetParametersResult(successful=True)
@@ -318,15 +202,7 @@ class ObserverNode(Node):
         self._poll()
 
     def _publish(self, est: Estimate) -> None:
-        X = est.X
-        msg = GroundEffectEstimate()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(est.stamp_ns, 1_000_000_000)
-        msg.status = int(est.status)
-        msg.height, msg.velocity = float(X[0]), float(X[1])
-        msg.ground_force, msg.drag_force = float(X[2]), float(X[3])
-        msg.innovation_height = float(est.innovation[0])
-        msg.innovation_velocity = float(est.innovation[1])
-        self._pub.publish(msg)
+        self._pub.publish(estimate_message(est))
         self._published += 1
         self._last = est
         self._window.add(est)
@@ -357,7 +233,7 @@ class ObserverNode(Node):
         last = self._last
         w = self._window.take()
         if last is None:
-            level, message = DiagnosticStatus.WARN, "waiting for the first /evie/state"
+            level, message = diagnostics.WARN, "waiting for the first /evie/state"
             status = Status.STALE
         else:
             status = rt.wall_status(self._now(), time.monotonic_ns())
@@ -386,12 +262,9 @@ class ObserverNode(Node):
             values[f"{stream}_dropped_{reason}"] = str(n)
         for key, n in rt.counts.items():
             values[key] = str(n)
-        st = DiagnosticStatus(level=level, name="evie_observer: estimator", message=message,
-                              hardware_id="evie")
-        st.values = [KeyValue(key=k, value=val) for k, val in values.items()]
-        array = DiagnosticArray(status=[st])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(array)
+        self._diag_pub.publish(diagnostics.diagnostic_array(
+            "evie_observer: estimator", "evie", level, message, values,
+            self.get_clock().now().to_msg()))
 
 
 class _Window:

@@ -9,10 +9,14 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from evie_ros_common.param_table import Param
+
 from .errors import ParameterError
 
 __all__ = [
     "PlantParams",
+    "FIELDS",
+    "plant_parameter_table",
     "DRAG_MODELS",
     "GROUND_FORCE_FAMILIES",
     "DEFAULT_PLATE_AREA",
@@ -25,12 +29,6 @@ DRAG_MODELS = ("squeeze_quadratic", "linear", "quadratic", "mixed")
 GROUND_FORCE_FAMILIES = ("jet", "forward", "table")
 #: Area of the default 200 x 120 mm elliptic plate [m^2] (pi/4 * L * W, about 0.0189).
 DEFAULT_PLATE_AREA = math.pi / 4.0 * 0.200 * 0.120
-
-# field -> (check, description of the rule). Checks see the finite float value.
-_POSITIVE = (lambda v: v > 0.0, "must be > 0")
-_NONNEG = (lambda v: v >= 0.0, "must be >= 0")
-_ANY = (lambda v: True, "")
-
 
 @dataclass(frozen=True)
 class PlantParams:
@@ -162,9 +160,9 @@ class PlantParams:
             value = float(value)
             if not math.isfinite(value):
                 raise ParameterError(f.name, f"must be finite, got {value}")
-            check, rule = _RULES.get(f.name, _POSITIVE)
-            if not check(value):
-                raise ParameterError(f.name, f"{rule}, got {value}")
+            lo, hi = FIELDS[f.name][1]
+            if not lo <= value <= hi or (f.name == "travel_limit" and value <= 0.0):
+                raise ParameterError(f.name, f"must be in [{lo:g}, {hi:g}], got {value:g}")
             object.__setattr__(self, f.name, value)
         if self.v_max <= self.v_min:
             raise ParameterError(
@@ -257,21 +255,64 @@ class PlantParams:
 
 
 _CHOICES = {"drag_model": DRAG_MODELS, "ground_force": GROUND_FORCE_FAMILIES}
-_RULES = {
-    "v_min": _NONNEG,
-    "net_weight": _ANY,
-    "drag_linear": _NONNEG,
-    "drag_quadratic": _NONNEG,
-    "squeeze_c0": _NONNEG,
-    "gf_pc": _NONNEG,
-    "gf_s": _NONNEG,
-    "gf_ff": _NONNEG,
-    "gf_hf": _NONNEG,
-    "roughness": _NONNEG,
-    "roughness_gain": _NONNEG,
-    "forward_speed": _NONNEG,
-    "contact_damping": _NONNEG,
+#: Every field: its description (unit first) and the range a value must lie in. One source
+#: for the validation, the simulator node's parameter descriptors (which any ROS client sees
+#: and rclpy enforces) and config/sim.yaml (a test checks that the file agrees). The ranges
+#: bound what the fixed-step RK4 can integrate and a loop can survive (net_weight 1e9 N
+#: diverged the integration), not what is plausible for one robot.
+FIELDS: dict[str, tuple[str, tuple[float, float] | None]] = {
+    "mass": ("[kg] moving mass", (1e-3, 100.0)),
+    "added_mass": ("[kg] heave added mass", (0.0, 100.0)),
+    "plate_length": ("[m] plate long axis", (1e-3, 10.0)),
+    "plate_width": ("[m] plate short axis", (1e-3, 10.0)),
+    "reference_area": ("[m^2] plate area at which the ground-force curve is defined",
+                       (1e-6, 100.0)),
+    "k_thrust": ("[N/V^2] pump thrust coefficient, T = k_T V^2", (1e-6, 1.0)),
+    "v_ref": ("[V] reference voltage of the ground-force curves", (0.1, 1000.0)),
+    "v_min": ("[V] lowest pump voltage (commands below are clamped)", (0.0, 1000.0)),
+    "v_max": ("[V] highest pump voltage (commands above are clamped)", (0.0, 1000.0)),
+    "net_weight": ("[N] weight minus buoyancy, positive toward the surface", (-100.0, 100.0)),
+    "drag_model": ("drag law: " + " | ".join(DRAG_MODELS), None),
+    "drag_linear": ("[N s/m] linear drag Z_w (linear, mixed)", (0.0, 1e4)),
+    "drag_quadratic": ("[N s^2/m^2] quadratic drag Z_ww", (0.0, 1e5)),
+    "squeeze_c0": ("[N s m^2] squeeze-film coefficient c0 in c0/(h+hc)^3", (0.0, 1e-3)),
+    "squeeze_hc": ("[m] squeeze-film gap offset hc", (1e-6, 0.1)),
+    "ground_force": ("ground-force family: " + " | ".join(GROUND_FORCE_FAMILIES), None),
+    "gf_pc": ("[-] pressure-cushion amplitude Pc", (0.0, 100.0)),
+    "gf_lp": ("[m] pressure-cushion decay length lp", (1e-5, 1.0)),
+    "gf_s": ("[-] suction amplitude S", (0.0, 100.0)),
+    "gf_ls": ("[m] suction length ls", (1e-5, 1.0)),
+    "gf_ff": ("[-] fountain amplitude Ff", (0.0, 100.0)),
+    "gf_hf": ("[m] fountain centre hf", (0.0, 1.0)),
+    "gf_wf": ("[m] fountain width wf", (1e-5, 1.0)),
+    "roughness": ("[-] surface roughness factor eps_r (0 smooth)", (0.0, 1.0)),
+    "roughness_ref": ("[-] roughness at which roughness_gain is defined", (1e-6, 1.0)),
+    "roughness_gain": ("[-] roughness modifier gain", (0.0, 10.0)),
+    "roughness_h": ("[m] roughness modifier pivot height", (1e-5, 1.0)),
+    "roughness_w": ("[m] roughness modifier width", (1e-5, 1.0)),
+    "forward_speed": ("[m/s] forward speed (forward family)", (0.0, 20.0)),
+    "forward_speed_ref": ("[m/s] speed at which forward_zero_crossing holds", (1e-3, 20.0)),
+    "forward_zero_crossing": ("[m] film/suction zero crossing at forward_speed_ref",
+                              (1e-5, 0.1)),
+    "ground_force_table": ("CSV (h [m], fg [N]) of the table family", None),
+    "table_voltage": ("[V] voltage at which the table was measured", (0.1, 1000.0)),
+    "contact_stiffness": ("[N/m] contact spring below h = 0", (1.0, 1e8)),
+    "contact_damping": ("[N s/m] contact damper below h = 0", (0.0, 1e6)),
+    "travel_limit": ("[m] rig travel limit (a stop like the contact); 0 = none", (0.0, 10.0)),
 }
+
+
+def plant_parameter_table() -> dict[str, Param]:
+    """The simulator node's plant parameters: :data:`FIELDS` with PlantParams' defaults
+    (``travel_limit`` 0.0 for none: a ROS parameter cannot be None)."""
+    defaults = PlantParams()
+    table = {}
+    for name, (doc, bounds) in FIELDS.items():
+        default = getattr(defaults, name)
+        if name == "travel_limit" and default is None:
+            default = 0.0
+        table[name] = Param(default, doc, range=bounds, choices=_CHOICES.get(name, ()))
+    return table
 
 
 def _check_names(data: Mapping[str, Any]) -> None:

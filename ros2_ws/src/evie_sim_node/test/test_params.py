@@ -27,12 +27,13 @@ class TestValidation:
     @pytest.mark.parametrize(
         ("field", "value", "match"),
         [
-            ("mass", -0.3, "mass.*> 0"),
+            ("mass", -0.3, r"mass.*must be in \[0.001, 100\]"),
+            ("net_weight", 1e9, r"net_weight.*\[-100, 100\]"),  # diverged the integrator
             ("added_mass", math.nan, "added_mass.*finite"),
             ("v_max", 0.0, "v_max"),
             ("v_max", -1.0, "v_max"),
             ("k_thrust", math.inf, "k_thrust.*finite"),
-            ("roughness", -0.1, "roughness.*>= 0"),
+            ("roughness", -0.1, r"roughness.*\[0, 1\]"),
             ("drag_model", "cubic", "drag_model.*one of"),
             ("ground_force", "magic", "ground_force.*one of"),
             ("mass", "heavy", "mass.*number"),

@@ -1,0 +1,140 @@
+"""The controller's parameters and configuration without ROS: the table and the
+configuration a set of values gives on a model; shared by the node and the offline tools."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from evie_estimator.model_file import thrust_coefficient
+from evie_ros_common.param_table import Param, ParameterValueError, resolve
+
+from .design import LqrWeights
+from .errors import LimitsError
+from .factory import MODES, ControllerConfig
+from .law import ActuatorLimits
+from .metadata import input_delay, usable_setpoints
+from .pid import PidGains
+
+__all__ = ["PARAMETERS", "Configured", "configure", "resolve_values"]
+
+#: Every parameter, its unit and its range (config/controller.yaml documents the defaults).
+PARAMETERS: dict[str, Param] = {
+    "model_file": Param("", "lifted model YAML; '' = evie_estimator's shipped default model",
+                         read_only=True),
+    "mode": Param("lqr", "control law: lqr | pid | constant", choices=MODES),
+    "height_setpoint": Param(3.0e-3, "[m] commanded gap; refused outside the usable range",
+                              (0.0, 0.2)),
+    "setpoint_min": Param(0.5e-3, "[m] configured lower setpoint limit (intersected with the "
+                           "model's identified operating region)", (0.0, 0.2)),
+    "setpoint_max": Param(20.0e-3, "[m] configured upper setpoint limit (intersected with the "
+                           "model's identified operating region)", (0.0, 0.2)),
+    "setpoint_rate": Param(0.002, "[m/s] rate limit of the reference on a setpoint change",
+                            (1e-5, 10.0)),
+    "voltage_margin": Param(1.0, "[V] headroom a setpoint's equilibrium voltage must keep "
+                             "from each voltage limit", (0.0, 10.0)),
+    "thrust_coefficient": Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
+                                 "model file does not record it (as the observer does)",
+                                 (1e-6, 1.0)),
+    "input_delay": Param(-1, "which model input a command is: 1 = the next sample's (the "
+                          "observer's convention), 0 = this sample's, -1 = the model file's "
+                          "source.input_delay, else 1", (-1, 1), read_only=True),
+    "v_min": Param(0.0, "[V] lowest pump voltage", (0.0, 48.0)),
+    "v_max": Param(15.0, "[V] highest pump voltage", (0.0, 48.0)),
+    "slew_rate": Param(400.0, "[V/s] largest pump voltage change rate", (0.01, 1e6)),
+    "lqr.q_height": Param(LqrWeights.height, "[1/m^2] LQR weight on height error",
+                           (0.0, 1e16)),
+    "lqr.q_velocity": Param(LqrWeights.velocity, "[s^2/m^2] LQR weight on velocity",
+                             (0.0, 1e16)),
+    "lqr.q_ground_force": Param(LqrWeights.ground_force, "[1/N^2] LQR weight on Fg deviation",
+                                 (0.0, 1e16)),
+    "lqr.q_drag_force": Param(LqrWeights.drag_force, "[1/N^2] LQR weight on Fd deviation",
+                               (0.0, 1e16)),
+    "lqr.q_integral": Param(LqrWeights.integral, "[1/(m s)^2] LQR weight on the integrated "
+                             "height error", (1e-12, 1e20)),
+    "lqr.r_thrust": Param(LqrWeights.thrust, "[1/N^2] LQR weight on thrust deviation",
+                           (1e-12, 1e16)),
+    "lqr.r_thrust_rate": Param(LqrWeights.thrust_rate, "[1/N^2] LQR weight on the thrust "
+                                "change per sample", (0.0, 1e16)),
+    "pid.kp": Param(PidGains.kp, "[N/m] PID proportional gain", (0.0, 1e7)),
+    "pid.ki": Param(PidGains.ki, "[N/(m s)] PID integral gain", (0.0, 1e9)),
+    "pid.kd": Param(PidGains.kd, "[N s/m] PID derivative gain (on estimated velocity)",
+                     (0.0, 1e6)),
+    "constant_voltage": Param(0.0, "[V] voltage of mode constant; 0 = the model's "
+                               "equilibrium voltage of the setpoint", (0.0, 48.0)),
+    "estimate_timeout": Param(0.1, "[s] no usable estimate for this long -> safe_voltage "
+                              "(at least 2 model steps: a shorter one makes every command "
+                              "the safe one)", (1e-3, 60.0)),
+    "stamp_jump": Param(1.0, "[s] an estimate stamped this far after the last accepted one is "
+                        "dropped (a forged stamp never reaches a pump command)",
+                        (1e-3, 3600.0), read_only=True),
+    "timeline_confirm": Param(5, "estimates in a row on a time line of their own (a restarted "
+                              "observer) that start a new one", (1, 1000), read_only=True),
+    "safe_voltage": Param(8.5, "[V] pump voltage while estimates are stale or missing "
+                           "(config/controller.yaml says why 8.5 V)",
+                           (0.0, 48.0)),
+}
+
+
+def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults overridden by ``values``, each coerced.
+
+    Raises
+    ------
+    LimitsError
+        One line naming the parameter.
+    """
+    try:
+        return resolve(PARAMETERS, values)
+    except ParameterValueError as exc:
+        raise LimitsError(f"parameter {exc}") from None
+
+
+@dataclass(frozen=True)
+class Configured:
+    """A configuration and where its model-derived parts came from (for the log line and
+    /diagnostics)."""
+
+    config: ControllerConfig
+    region_note: str
+    kt_source: str
+    delay_source: str
+
+
+def configure(v: Mapping[str, Any], model: Any) -> Configured:
+    """The controller configuration of parameter values ``v`` on ``model`` (its k_T, input
+    delay and identified operating region come from the model file unless set).
+
+    Raises
+    ------
+    ControllerError
+        (named subclasses) inconsistent limits, a timeout shorter than two model steps.
+    """
+    source = model.source or {}
+    k_t, kt_source = thrust_coefficient(source, v["thrust_coefficient"])
+    if v["input_delay"] < 0:
+        delay, delay_source = input_delay(source, 1)
+    else:
+        delay, delay_source = v["input_delay"], "parameter"
+    if v["estimate_timeout"] < 2.0 * model.dt:
+        raise LimitsError(f"estimate_timeout {v['estimate_timeout']:g} s is shorter than two "
+                          f"model steps ({2.0 * model.dt:g} s): every command would be the "
+                          f"safe one")
+    limits = ActuatorLimits(k_thrust=k_t, v_min=v["v_min"], v_max=v["v_max"],
+                            slew_rate=v["slew_rate"])
+    if v["setpoint_min"] >= v["setpoint_max"]:
+        raise LimitsError("setpoint_min must be < setpoint_max")
+    setpoints, note = usable_setpoints(source, v["setpoint_min"], v["setpoint_max"],
+                                       v["voltage_margin"])
+    weights = LqrWeights(height=v["lqr.q_height"], velocity=v["lqr.q_velocity"],
+                         ground_force=v["lqr.q_ground_force"],
+                         drag_force=v["lqr.q_drag_force"], integral=v["lqr.q_integral"],
+                         thrust=v["lqr.r_thrust"], thrust_rate=v["lqr.r_thrust_rate"])
+    gains = PidGains(kp=v["pid.kp"], ki=v["pid.ki"], kd=v["pid.kd"])
+    config = ControllerConfig(
+        mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
+        limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
+        constant_voltage=v["constant_voltage"], safe_voltage=v["safe_voltage"],
+        estimate_timeout=v["estimate_timeout"], input_delay=delay)
+    return Configured(config, note, kt_source, delay_source)

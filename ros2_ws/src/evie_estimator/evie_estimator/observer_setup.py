@@ -1,0 +1,169 @@
+"""The observer's parameters and set-up without ROS: the table, the estimator it designs, the
+runtime configuration; shared by the observer node and the offline tools."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from evie_estimator.lifted import LiftedModel
+from evie_estimator.observer import LiftedObserver, ObserverConfig
+from evie_estimator.observer_errors import ObserverModelError
+from evie_estimator.observer_runtime import Estimator, RuntimeConfig
+from evie_ros_common.param_table import Param, ParameterValueError, resolve
+
+__all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
+           "DESIGN_PARAMETERS", "resolve_values", "make_estimator", "runtime_config",
+           "external_kind", "check_period"]
+
+ESTIMATORS = ("lifted", "ekf")
+FORMS = ("model", "feedthrough", "paper")
+GAINS = ("kalman", "poles")
+RELIABILITIES = ("reliable", "best_effort")
+EXTERNAL_TYPES = ("evie_msgs/msg/SimTruth", "geometry_msgs/msg/WrenchStamped")
+
+#: Every parameter, its unit and range; config/observer.yaml documents the same defaults.
+PARAMETERS: dict[str, Param] = {
+    "model_file": Param("", "lifted model YAML; '' or 'default' = the model shipped in "
+                         "share/evie_estimator/models/default.yaml", read_only=True),
+    "estimator": Param("lifted", "lifted (the identified lifted model, default) or ekf (EKF "
+                        "on the simulator's default physics: an upper-bound baseline)",
+                        read_only=True, choices=ESTIMATORS),
+    "ekf_disturbance": Param(False, "estimator ekf: also estimate an unknown extra force as a "
+                              "random walk (for runs where the push is not known)",
+                              read_only=True),
+    "ekf_plant_file": Param("", "estimator ekf: the plant's parameters (evie_sim_node "
+                             "PlantParams YAML, flat or the simulator's params file); '' = the "
+                             "simulator's defaults", read_only=True),
+    "period": Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
+                     "the model's dt, or the node does not start", (0.0, 10.0), True),
+    "form": Param("model", "lifted form: model (the file's), feedthrough (exact, with D) or "
+                   "paper (D = 0)", choices=FORMS),
+    "gain": Param("kalman", "kalman (steady-state, identified noise) or poles (placement)",
+                   choices=GAINS),
+    "poles": Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
+                    "gain 'poles'"),
+    "height_sigma": Param(5e-5, "[m] height sensor noise sigma", (1e-9, 1.0)),
+    "velocity_sigma": Param(1.939e-3, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
+    "process_noise": Param([0.0, 0.0, 0.0, 0.0], "lifted process-noise variances [m^2, "
+                            "m^2/s^2, N^2, N^2]; all 0 = the model's identified C Q C^T"),
+    "sensor_timeout": Param(0.1, "[s] no accepted /evie/state for this long: predict only, "
+                             "status STALE", (1e-3, 60.0)),
+    "input_timeout": Param(0.02, "[s] wall time; longest wait for a sample's inputs (the "
+                            "command answering the previous sample, the known force of this "
+                            "one) before it is filtered with the inputs at hand",
+                            (0.0, 10.0), True),
+    "stamp_jump": Param(1.0, "[s] a stamp this far ahead of the newest accepted one is "
+                         "dropped as future_stamp", (1e-3, 3600.0)),
+    "timeline_confirm": Param(5, "measurements in a row on a time line of their own (older "
+                               "or far newer stamps) that restart the filter on it (a "
+                               "restarted source)", (1, 1000)),
+    "height_min": Param(-0.005, "[m] lowest physically possible height", (-1.0, 10.0)),
+    "height_max": Param(0.2, "[m] highest physically possible height", (-1.0, 10.0)),
+    "velocity_min": Param(-2.0, "[m/s] lowest physically possible velocity", (-100.0, 100.0)),
+    "velocity_max": Param(2.0, "[m/s] highest physically possible velocity", (-100.0, 100.0)),
+    "voltage_limit": Param(48.0, "[V] pump commands with |V| above are dropped", (0.0, 1e3)),
+    "innovation_threshold": Param(25.0, "normalised innovation squared (chi^2, 2 dof) above "
+                                   "which the status is DEGRADED", (0.0, 1e12)),
+    "thrust_coefficient": Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
+                                 "model file does not record it", (1e-9, 10.0)),
+    "external_force_topic": Param("", "known external force input; '' = none (zero)",
+                                   read_only=True),
+    "external_force_type": Param("evie_msgs/msg/SimTruth", "message type of the external "
+                                  "force topic: SimTruth (field external_force) or "
+                                  "WrenchStamped (force.z)", read_only=True,
+                                  choices=EXTERNAL_TYPES),
+    "input_reliability": Param("reliable", "QoS reliability of the input subscriptions: "
+                                "reliable (lossless, needs reliable publishers) or "
+                                "best_effort (also matches best-effort sensor drivers)",
+                                read_only=True, choices=RELIABILITIES),
+    "input_depth": Param(100, "keep-last depth of the input subscriptions [messages]",
+                          (1, 1000), True),
+}
+
+#: Parameters whose change needs a new estimator (a new gain design).
+DESIGN_PARAMETERS = ("form", "gain", "poles", "height_sigma", "velocity_sigma",
+                     "process_noise")
+
+
+def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults overridden by ``values``, each coerced and the pairs checked.
+
+    Raises
+    ------
+    ObserverModelError
+        One line naming the parameter.
+    """
+    try:
+        v = resolve(PARAMETERS, values)
+    except ParameterValueError as exc:
+        raise ObserverModelError(f"parameter {exc}") from None
+    for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):
+        if not v[lo] < v[hi]:
+            raise ObserverModelError(f"{lo} must be < {hi}, got {v[lo]} and {v[hi]}")
+    return v
+
+
+def make_estimator(v: Mapping[str, Any], model: LiftedModel) -> Estimator:
+    """The estimator the parameters ask for, designed on ``model``.
+
+    ``estimator: ekf`` needs the simulator's physics (``evie_sim_node``, not a dependency of
+    this package: the EKF is a baseline for simulated runs).
+
+    Raises
+    ------
+    ValueError
+        (named subclasses) a design the model cannot carry: unobservable, unstable poles.
+    """
+    if v["estimator"] == "ekf":
+        try:
+            from evie_sim_node.params import PlantParams
+            from evie_sim_node.plant import Plant
+        except ImportError:
+            raise ObserverModelError("estimator ekf needs the simulator package "
+                                     "evie_sim_node (its physics) installed") from None
+
+        from evie_estimator.ekf import EKFConfig, PhysicsEKF
+
+        plant_file = v["ekf_plant_file"]
+        params = PlantParams.from_yaml(plant_file) if plant_file else PlantParams()
+        return PhysicsEKF(Plant(params), model.dt, EKFConfig(
+            height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
+            disturbance=v["ekf_disturbance"]))
+    form = {"model": None, "feedthrough": True, "paper": False}[v["form"]]
+    q = tuple(float(x) for x in v["process_noise"])
+    cfg = ObserverConfig(
+        gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
+        height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
+        feedthrough=form, process_noise=None if not any(q) else q)
+    return LiftedObserver(model, cfg)
+
+
+def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeConfig:
+    """The runtime's gating and timing from the parameters (``thrust_coefficient`` [N/V^2]:
+    the model file's k_T, or the parameter)."""
+    return RuntimeConfig(
+        sensor_timeout=v["sensor_timeout"], height_range=(v["height_min"], v["height_max"]),
+        velocity_range=(v["velocity_min"], v["velocity_max"]),
+        innovation_threshold=v["innovation_threshold"], thrust_coefficient=thrust_coefficient,
+        voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
+        stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"])
+
+
+def external_kind(v: Mapping[str, Any]) -> str | None:
+    """How the known external force stream is stamped: every supported source reports the
+    force of a sample at its stamp (docs/conventions.md); None without one."""
+    return "sample" if v["external_force_topic"] else None
+
+
+def check_period(v: Mapping[str, Any], model: LiftedModel) -> None:
+    """``period`` must be 0 or the model's dt.
+
+    Raises
+    ------
+    ObserverModelError
+    """
+    if v["period"] and not math.isclose(v["period"], model.dt, rel_tol=1e-9):
+        raise ObserverModelError(
+            f"model dt {model.dt} s does not match the timer period {v['period']} s")

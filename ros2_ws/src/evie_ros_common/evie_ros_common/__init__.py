@@ -1,0 +1,1 @@
+"""ROS plumbing shared by the EVIE nodes (evie_ros_common)."""

@@ -1,0 +1,117 @@
+"""A node's parameters as one ROS-free table: type, default, range, unit, meaning, read-only.
+
+Each package writes its table once (a dict of :class:`Param`) next to its core, where the
+offline tools read it too; :mod:`evie_ros_common.params` declares it on a node as
+``ParameterDescriptor``\\ s with the ranges (so every ROS client sees them and rclpy enforces
+them), and both coerce values with :func:`coerce`. This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["Param", "ParameterValueError", "coerce", "defaults", "resolve"]
+
+
+class ParameterValueError(ValueError):
+    """A parameter value of the wrong type, outside its range or not one of its choices."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter.
+
+    Attributes
+    ----------
+    default : bool, int, float, str or list of float
+        The value when none is given; its type is the parameter's type (an int given for a
+        float is converted, a list must keep the default's length).
+    description : str
+        What it means, starting with its unit in brackets (``"[s] ..."``) when it has one.
+    range : (float, float) or None
+        Inclusive bounds of a number (and of every element of a list).
+    read_only : bool
+        Set at start only.
+    choices : tuple of str
+        The allowed values of a string.
+    """
+
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        coerce("default", self, self.default)  # a table that contradicts itself fails early
+
+
+def _number(name: str, value: Any, kind: type, spec: Param) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterValueError(f"{name} must be a {kind.__name__}, got {value!r}")
+    if kind is int and not isinstance(value, int):
+        raise ParameterValueError(f"{name} must be an integer, got {value!r}")
+    value = kind(value)
+    if kind is float and not math.isfinite(value):
+        raise ParameterValueError(f"{name} must be finite, got {value}")
+    if spec.range is not None and not spec.range[0] <= value <= spec.range[1]:
+        raise ParameterValueError(f"{name} must be in [{spec.range[0]:g}, {spec.range[1]:g}],"
+                                  f" got {value:g}")
+    return value
+
+
+def coerce(name: str, spec: Param, value: Any) -> Any:
+    """``value`` as ``spec``'s type, checked against its range or choices.
+
+    Raises
+    ------
+    ParameterValueError
+        One line naming the parameter and what is wrong.
+    """
+    default = spec.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, int | float):
+        return _number(name, value, type(default), spec)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ParameterValueError(f"{name} must be a string, got {value!r}")
+        if spec.choices and value not in spec.choices:
+            raise ParameterValueError(f"{name} must be one of {', '.join(spec.choices)}, got "
+                                      f"{value!r}")
+        return value
+    if isinstance(default, list | tuple):
+        if isinstance(value, str) or not hasattr(value, "__len__"):
+            raise ParameterValueError(f"{name} must be a list of {len(default)} numbers")
+        if len(value) != len(default):
+            raise ParameterValueError(f"{name} needs {len(default)} values, got {len(value)}")
+        return [_number(f"{name}[{i}]", float(v) if isinstance(v, int) and not
+                        isinstance(v, bool) else v, float, spec) for i, v in enumerate(value)]
+    raise ParameterValueError(f"{name}: unsupported parameter type {type(default).__name__}")
+
+
+def defaults(table: Mapping[str, Param]) -> dict[str, Any]:
+    """Every parameter's default."""
+    return {name: spec.default for name, spec in table.items()}
+
+
+def resolve(table: Mapping[str, Param], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults overridden by ``values``, each coerced.
+
+    Raises
+    ------
+    ParameterValueError
+        A value is bad, or names no parameter of the table.
+    """
+    unknown = sorted(set(values) - set(table))
+    if unknown:
+        raise ParameterValueError(f"unknown parameter(s) {', '.join(unknown)}")
+    out = defaults(table)
+    for name, value in values.items():
+        out[name] = coerce(name, table[name], value)
+    return out

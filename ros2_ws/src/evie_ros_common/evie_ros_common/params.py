@@ -1,0 +1,77 @@
+"""Declaring a parameter table (:mod:`evie_ros_common.param_table`) on a node, and checking a
+set of changes against it (for an on-set-parameters callback)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from evie_ros_common.param_table import Param, ParameterValueError, coerce
+
+__all__ = ["ParameterValueError", "descriptor", "declare", "merge_changes"]
+
+
+def descriptor(spec: Param) -> ParameterDescriptor:
+    """The ParameterDescriptor of a table entry: description, read-only, range, choices."""
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    default = spec.default
+    if spec.range is not None and isinstance(default, int) and not isinstance(default, bool):
+        desc.integer_range = [IntegerRange(from_value=int(spec.range[0]),
+                                           to_value=int(spec.range[1]), step=1)]
+    elif spec.range is not None and isinstance(default, float):
+        desc.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
+                                                        to_value=float(spec.range[1]),
+                                                        step=0.0)]
+    elif spec.range is not None:
+        desc.additional_constraints = (f"every element in [{spec.range[0]:g}, "
+                                       f"{spec.range[1]:g}]")
+    if spec.choices:
+        desc.additional_constraints = "one of: " + ", ".join(spec.choices)
+    return desc
+
+
+def declare(node: Node, table: Mapping[str, Param]) -> dict[str, Any]:
+    """Declare every parameter of ``table`` on ``node``; their values, coerced.
+
+    Raises
+    ------
+    ParameterValueError
+        A value given at start (``--ros-args -p``, a params file, overrides) is bad; the
+        message names it (rclpy itself refuses values outside a numeric range).
+    """
+    values = {}
+    for name, spec in table.items():
+        try:
+            value = node.declare_parameter(name, spec.default, descriptor(spec)).value
+        except InvalidParameterValueException as exc:  # rclpy's own range check
+            value = exc.args[1] if len(exc.args) > 1 else "?"
+            bounds = f" outside [{spec.range[0]:g}, {spec.range[1]:g}]" if spec.range else ""
+            raise ParameterValueError(f"{name} = {value!r}{bounds}") from None
+        except InvalidParameterTypeException:
+            raise ParameterValueError(f"{name} must be a {type(spec.default).__name__}, "
+                                      f"got another type") from None
+        values[name] = coerce(name, spec, value)
+    return values
+
+
+def merge_changes(table: Mapping[str, Param], current: Mapping[str, Any],
+                  params: Sequence[Parameter]) -> dict[str, Any]:
+    """``current`` with the table's parameters among ``params`` changed, all or nothing.
+
+    Parameters not in the table (``use_sim_time``) are left to rclpy.
+
+    Raises
+    ------
+    ParameterValueError
+        The first bad value: nothing of the request may be applied.
+    """
+    values = dict(current)
+    for p in params:
+        if p.name in table:
+            values[p.name] = coerce(p.name, table[p.name], p.value)
+    return values
