@@ -6,7 +6,11 @@ Two problems, both a 5 N, 0.1 s push toward the surface at 12 V sampled at 1 kHz
    trajectory-steps per second of the numpy-broadcast RK4 path.
 Each RK4 run is compared with scipy solve_ivp (RK45, the same right-hand side as a fast
 Python closure) at the loosest tolerance whose error is no larger than RK4's, error measured
-against DOP853 at rtol 1e-12 on the 1 kHz grid. Run: python benchmarks/bench_sim.py
+against DOP853 at rtol 1e-12 on the 1 kHz grid.
+3. ``simulate`` (the ROS-free cores, the fast path for identification data) on the shipped
+   excitation and closed-loop scenarios, against the lockstep stack in one process, both
+   timed in this run; real-time factors and their ratio.
+Run: python benchmarks/bench_sim.py [--scenario-seconds S]
 """
 
 from __future__ import annotations
@@ -114,15 +118,51 @@ def bench_batch(n: int, n_check: int) -> list[tuple[str, str, str, str]]:
     return rows
 
 
+def bench_scenarios(seconds: float) -> list[tuple[str, str, str, str]]:
+    """simulate and the lockstep stack on the shipped scenarios, cut to ``seconds``."""
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+
+    from evie_bringup.scenario import load_scenario
+    from evie_bringup.simulate import simulate_to_bag
+    from evie_bringup.stack import run
+
+    share = Path(get_package_share_directory("evie_bringup")) / "scenarios"
+    rows = []
+    for name in ("excitation", "closed_loop"):
+        sc = load_scenario(share / f"{name}.yaml")
+        sc = dataclasses.replace(
+            sc, duration=min(seconds, sc.duration),
+            pushes=tuple(p for p in sc.pushes if p.time < seconds),
+            setpoints=tuple(p for p in sc.setpoints if p.time < seconds),
+            buoyancy_changes=tuple(b for b in sc.buoyancy_changes if b.time < seconds))
+        with tempfile.TemporaryDirectory() as tmp:
+            offline = simulate_to_bag(sc, Path(tmp) / "offline.mcap", progress=False)
+            stack = run(sc, Path(tmp), process="single", progress=False)
+        ratio = offline.real_time_factor / stack.real_time_factor
+        rows.append((f"simulate {name} ({sc.duration:g} s)", "same truth as the stack",
+                     f"{offline.wall_time:.2f}", f"{offline.real_time_factor:.1f}x real time"))
+        rows.append((f"stack lockstep {name} (same run)", "", f"{stack.wall_time:.2f}",
+                     f"{stack.real_time_factor:.1f}x real time (simulate {ratio:.1f}x "
+                     f"faster)"))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1000, help="trajectories in the batch")
     ap.add_argument("--check", type=int, default=4, help="batch members checked by solve_ivp")
+    ap.add_argument("--scenario-seconds", type=float, default=60.0,
+                    help="sim time of the simulate / stack comparison [s]")
     args = ap.parse_args()
     print("EVIE plant: 10 s at 1 kHz output, 5 N / 0.1 s push at 12 V; error = max |h - h_ref| "
           "vs DOP853 rtol 1e-12 [m]")
     header = ("method", "max error [m]", "wall [s]", "speed")
-    rows = bench_single() + bench_batch(args.batch, args.check)
+    rows = (bench_single() + bench_batch(args.batch, args.check)
+            + bench_scenarios(args.scenario_seconds))
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
     for r in [header, tuple("-" * w for w in widths), *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))

@@ -284,7 +284,7 @@ class Loop:
         from evie_sim_node.sim_node import SimNode
 
         # Lockstep as the stack runs it: nothing re-published, no wall-clock timeout in the
-        # loop (evie_bringup.stack.node_parameters), so the run is the same on any machine.
+        # loop (evie_bringup.scenario.node_parameters), so the run is the same on any machine.
         sim = [Parameter("mode", value="lockstep"), Parameter("rate_hz", value=100.0),
                Parameter("net_weight", value=W_NET), Parameter("initial_height", value=H0),
                Parameter("seed", value=3), Parameter("lockstep_republish_period", value=0.0)]

@@ -289,3 +289,40 @@ def test_a_paused_simulator_starts_on_request_and_stops_at_end_time(rig, spin_un
     assert max(m.header.stamp.nanosec for m in probe.truth) == 50_000_000
     assert spin_until(ex, lambda: sim.last_diagnostics.get("commands_ignored", "0") != "0",
                       3.0)
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
+def test_truth_impulse_equals_the_applied_impulse_through_the_node(rig, spin_until, rate_hz):
+    """Pushes of 13, 25 and 137 ms, started inside steps: the sum of external_force * dt
+    over the truth equals the applied impulse (docs/conventions.md: each sample reports the
+    mean force over the step that led to it)."""
+    ex, sim, probe = rig(mode="lockstep", rate_hz=rate_hz, pump_timeout=0.0,
+                         lockstep_republish_period=0.0, autostart=False, start_settle=0.0)
+    assert probe.push.wait_for_service(timeout_sec=5.0)
+    dt = 1.0 / rate_hz
+    pushes = [(0.0213, -2.0, 0.013), (0.1057, 1.0, 0.025), (0.2031, -1.0, 0.137)]
+    for start, force, duration in pushes:
+        fut = probe.push.call_async(ApplyForce.Request(force=force, duration=duration,
+                                                       start_time=start))
+        assert spin_until(ex, fut.done, 3.0) and fut.result().accepted, fut.result().message
+    # overlapping pushes are limited in sum: 49 N more would exceed 50 N over the third push
+    fut = probe.push.call_async(ApplyForce.Request(force=-49.5, duration=0.01, start_time=0.25))
+    assert spin_until(ex, fut.done, 3.0) and not fut.result().accepted
+    assert "max_push_force" in fut.result().message
+    sim.request_start()
+    steps = int(round(0.5 * rate_hz))
+    answered = 0
+
+    def answer() -> bool:
+        nonlocal answered
+        for m in probe.state[answered:]:
+            answered += 1
+            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+        return len(probe.truth) >= steps + 1
+
+    assert spin_until(ex, answer, 30.0)
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in probe.truth]
+    assert len(set(stamps)) == len(stamps)  # each sample once
+    impulse = sum(m.external_force for m in probe.truth) * dt
+    applied = sum(force * duration for _, force, duration in pushes)
+    assert impulse == pytest.approx(applied, abs=1e-9)

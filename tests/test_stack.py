@@ -84,10 +84,22 @@ def test_in_process_excitation_run_records_every_step(tmp_path):
 
 
 def test_a_node_that_cannot_start_stops_the_run_with_its_name(tmp_path):
+    # (a value outside a parameter's range is refused already when the scenario loads; a
+    # ground-force table that is not there only when the simulator starts)
+    text = EXCITATION.format(duration=2.0, mode="lockstep", process="single")
+    text = text.replace("sim: {net_weight: 0.315", "sim: {ground_force: table, "
+                        f"ground_force_table: {tmp_path / 'none.csv'}, net_weight: 0.315")
+    with pytest.raises(StackError, match="evie_sim could not start.*none.csv"):
+        run(load_scenario(_scenario(tmp_path, text)), tmp_path, progress=False)
+
+
+def test_a_parameter_outside_its_range_is_refused_when_the_scenario_loads(tmp_path):
+    from evie_bringup.errors import ScenarioError
+
     text = EXCITATION.format(duration=2.0, mode="lockstep", process="single")
     text = text.replace("sim: {net_weight: 0.315", "sim: {mass: -0.3, net_weight: 0.315")
-    with pytest.raises(StackError, match="evie_sim could not start"):
-        run(load_scenario(_scenario(tmp_path, text)), tmp_path, progress=False)
+    with pytest.raises(ScenarioError, match=r"sim.mass must be in \[0.001, 100\]"):
+        load_scenario(_scenario(tmp_path, text))
 
 
 CLOSED_LOOP = """

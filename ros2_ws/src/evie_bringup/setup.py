@@ -23,6 +23,7 @@ setup(
     entry_points={
         'console_scripts': [
             'stack = evie_bringup.stack:main',
+            'simulate = evie_bringup.simulate:main',
             'record = evie_bringup.record:main',
             'replay = evie_bringup.replay:main',
             'report = evie_bringup.report:main',

@@ -25,7 +25,19 @@ __all__ = [
     "VoltageStep",
     "excitation_voltage",
     "load_scenario",
+    "node_parameters",
+    "SIM",
+    "OBSERVER",
+    "CONTROLLER",
+    "LOCKSTEP_WAIT",
 ]
+
+#: The nodes' names.
+SIM, OBSERVER, CONTROLLER = "evie_sim", "evie_observer", "evie_controller"
+#: [s] wall time; the observer's input_timeout and the controller's estimate_timeout in
+#: lockstep runs: long enough for any pause of a loaded machine, short enough that a dead
+#: observer still puts the pump on its safe voltage.
+LOCKSTEP_WAIT = 2.0
 
 MODES = ("lockstep", "realtime")
 PROCESSES = ("single", "multi")
@@ -275,10 +287,40 @@ def load_scenario(path: str | Path) -> Scenario:
     for key in ("sim", "observer", "controller"):
         if not isinstance(kwargs.get(key, {}), dict):
             raise ScenarioError(f"{key}: must be a mapping of ROS parameters")
+        _check_node_parameters(key, kwargs.get(key, {}))
     try:
         return Scenario(base_dir=path.resolve().parent, **kwargs)
     except TypeError as exc:  # a value of the wrong type for a field
         raise ScenarioError(f"{path}: {exc}") from exc
+
+
+def _node_table(key: str) -> dict:
+    if key == "sim":
+        from evie_sim_node.sim_config import parameter_table
+
+        return parameter_table()
+    if key == "observer":
+        from evie_estimator.observer_setup import PARAMETERS
+    else:
+        from evie_controller.controller_setup import PARAMETERS
+    return PARAMETERS
+
+
+def _check_node_parameters(key: str, values: dict[str, Any]) -> None:
+    """A node's overrides against its parameter table, before anything starts, so that stack
+    and simulate refuse a bad one alike (``use_sim_time`` is rclpy's)."""
+    from evie_ros_common.param_table import ParameterValueError, coerce
+
+    table = _node_table(key)
+    for name, value in values.items():
+        if name == "use_sim_time":
+            continue
+        if name not in table:
+            raise ScenarioError(f"{key}.{name}: not a parameter of the node")
+        try:
+            coerce(f"{key}.{name}", table[name], value)
+        except ParameterValueError as exc:
+            raise ScenarioError(str(exc)) from None
 
 
 def excitation_voltage(scenario: Scenario) -> np.ndarray:
@@ -305,3 +347,38 @@ def excitation_voltage(scenario: Scenario) -> np.ndarray:
         volts += rng.normal(0.0, ex.dither, n) if ex.dither > 0 else 0.0
         volts = np.clip(volts, 0.0, None)
     return volts
+
+
+def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """ROS parameters of each node for ``scenario`` (scenario overrides win).
+
+    The simulator drives /clock; observer and controller run on that sim time, so lockstep and
+    realtime runs share one time base. It starts paused (``autostart`` false): ``run`` starts
+    it once the recorder listens, and it publishes its first sample once every subscription
+    has matched, so that no node and no bag misses the start. It stops stepping at the
+    scenario's end (``end_time``), so that the recorder can take in the last samples.
+    """
+    first_setpoint = scenario.setpoints[0].height if scenario.setpoints else None
+    sim = {"mode": scenario.mode, "rate_hz": scenario.rate_hz, "seed": scenario.seed,
+           "autostart": False, "end_time": scenario.duration}
+    observer: dict[str, Any] = {}
+    controller: dict[str, Any] = {}
+    if scenario.mode == "lockstep":
+        # Sim time stands still while the loop computes: no wall-clock timeout may put a
+        # safe command, a late-input guess or a re-published sample into a deterministic run
+        # (a loaded machine pauses a process for tens of milliseconds). The start handshake
+        # loses no sample, and every input of a sample comes before the next one.
+        sim["lockstep_republish_period"] = 0.0
+        observer["input_timeout"] = LOCKSTEP_WAIT
+        controller["estimate_timeout"] = LOCKSTEP_WAIT
+    params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sim}}
+    if scenario.controller_mode != "excitation":
+        model = str(scenario.model_path())
+        params[OBSERVER] = {"use_sim_time": True, "model_file": model, **observer,
+                            **scenario.observer}
+        controller.update({"use_sim_time": True, "model_file": model,
+                           "mode": scenario.controller_mode})
+        if first_setpoint is not None:
+            controller["height_setpoint"] = first_setpoint
+        params[CONTROLLER] = {**controller, **scenario.controller}
+    return params

@@ -32,15 +32,23 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from evie_bringup.errors import BringupError, StackError
-from evie_bringup.scenario import Scenario, excitation_voltage, load_scenario
+from evie_bringup.scenario import (
+    CONTROLLER,
+    OBSERVER,
+    SIM,
+    Scenario,
+    excitation_voltage,
+    load_scenario,
+    node_parameters,
+)
+from evie_controller.controller_node import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_ros_common.node import LOOP_QOS
+from evie_ros_common.node import LOOP_QOS, stamp_ns
 from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
 
-__all__ = ["Director", "ExcitationDriver", "RunResult", "main", "node_parameters", "run"]
+__all__ = ["Director", "ExcitationDriver", "RunResult", "main", "run"]
 
-SIM, OBSERVER, CONTROLLER = "evie_sim", "evie_observer", "evie_controller"
 EXECUTABLES = {
     SIM: ("evie_sim_node", "sim_node"),
     OBSERVER: ("evie_estimator", "observer_node"),
@@ -48,10 +56,6 @@ EXECUTABLES = {
 }
 # The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
 CONTROL_QOS = LOOP_QOS
-#: [s] wall time; the observer's input_timeout and the controller's estimate_timeout in
-#: lockstep runs: long enough for any pause of a loaded machine, short enough that a dead
-#: observer still puts the pump on its safe voltage.
-LOCKSTEP_WAIT = 2.0
 
 
 @dataclass
@@ -70,41 +74,6 @@ class RunResult:
         return self.sim_time / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
-    """ROS parameters of each node for ``scenario`` (scenario overrides win).
-
-    The simulator drives /clock; observer and controller run on that sim time, so lockstep and
-    realtime runs share one time base. It starts paused (``autostart`` false): ``run`` starts
-    it once the recorder listens, and it publishes its first sample once every subscription
-    has matched, so that no node and no bag misses the start. It stops stepping at the
-    scenario's end (``end_time``), so that the recorder can take in the last samples.
-    """
-    first_setpoint = scenario.setpoints[0].height if scenario.setpoints else None
-    sim = {"mode": scenario.mode, "rate_hz": scenario.rate_hz, "seed": scenario.seed,
-           "autostart": False, "end_time": scenario.duration}
-    observer: dict[str, Any] = {}
-    controller: dict[str, Any] = {}
-    if scenario.mode == "lockstep":
-        # Sim time stands still while the loop computes: no wall-clock timeout may put a
-        # safe command, a late-input guess or a re-published sample into a deterministic run
-        # (a loaded machine pauses a process for tens of milliseconds). The start handshake
-        # loses no sample, and every input of a sample comes before the next one.
-        sim["lockstep_republish_period"] = 0.0
-        observer["input_timeout"] = LOCKSTEP_WAIT
-        controller["estimate_timeout"] = LOCKSTEP_WAIT
-    params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sim}}
-    if scenario.controller_mode != "excitation":
-        model = str(scenario.model_path())
-        params[OBSERVER] = {"use_sim_time": True, "model_file": model, **observer,
-                            **scenario.observer}
-        controller.update({"use_sim_time": True, "model_file": model,
-                           "mode": scenario.controller_mode})
-        if first_setpoint is not None:
-            controller["height_setpoint"] = first_setpoint
-        params[CONTROLLER] = {**controller, **scenario.controller}
-    return params
-
-
 class ExcitationDriver(Node):
     """Open-loop pump driver for identification runs.
 
@@ -120,13 +89,8 @@ class ExcitationDriver(Node):
         self.create_subscription(VerticalState, "/evie/state", self._on_state, CONTROL_QOS)
 
     def _on_state(self, msg: VerticalState) -> None:
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        k = min(int(round(t * self._rate)), len(self._volts) - 1)
-        cmd = PumpCommand()
-        cmd.header.stamp = msg.header.stamp
-        cmd.voltage = float(self._volts[k])
-        cmd.height_setpoint = math.nan  # open loop
-        self._pub.publish(cmd)
+        k = min(round(stamp_ns(msg.header.stamp) * 1e-9 * self._rate), len(self._volts) - 1)
+        self._pub.publish(command_message(float(self._volts[k]), msg.header.stamp, math.nan))
 
 
 class Director(Node):

@@ -16,7 +16,6 @@ from evie_controller.controller_setup import PARAMETERS, Configured, configure, 
 from evie_controller.design import LiftedPlant
 from evie_controller.errors import ControllerError, LimitsError
 from evie_controller.factory import ControllerConfig, build_law
-from evie_controller.law import LawOutput
 from evie_controller.runtime import ControllerRuntime
 from evie_estimator.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
@@ -28,9 +27,10 @@ from evie_ros_common.params import declare, merge_changes
 __all__ = ["ControllerNode", "main", "command_message"]
 
 
-def command_message(out: LawOutput, stamp: Any, setpoint: float) -> PumpCommand:
-    """/evie/pump_cmd of one law output, stamped with the sample it answers."""
-    cmd = PumpCommand(voltage=float(out.voltage), height_setpoint=float(setpoint))
+def command_message(voltage: float, stamp: Any, setpoint: float) -> PumpCommand:
+    """/evie/pump_cmd: ``voltage`` [V] stamped with the sample it answers, tracking
+    ``setpoint`` [m] (NaN when open loop or safe)."""
+    cmd = PumpCommand(voltage=float(voltage), height_setpoint=float(setpoint))
     cmd.header.stamp = stamp
     return cmd
 
@@ -134,13 +134,14 @@ class ControllerNode(Node):
         cmd = self._runtime.on_estimate(self._now(), stamp_ns(msg.header.stamp) * 1e-9, X,
                                         msg.status)
         if cmd is not None:
-            self._pub.publish(command_message(cmd.output, msg.header.stamp, cmd.setpoint))
+            self._pub.publish(command_message(cmd.output.voltage, msg.header.stamp,
+                                              cmd.setpoint))
 
     def _on_watchdog_tick(self) -> None:
         cmd = self._runtime.on_tick(self._now())
         if cmd is not None:
-            self._pub.publish(command_message(cmd.output, self.get_clock().now().to_msg(),
-                                              cmd.setpoint))
+            self._pub.publish(command_message(cmd.output.voltage,
+                                              self.get_clock().now().to_msg(), cmd.setpoint))
 
     # ---------------------------------------------------------------- introspection
     @property

@@ -150,6 +150,37 @@ class TestAlignment:
             records_from_arrays(t, np.ones(10), np.zeros(10), np.zeros((10, 4)), k_thrust=0)
 
 
+class TestOneAlignment:
+    def test_the_streaming_observer_reproduces_identifys_own_observer_fit(self, wide_bag,
+                                                                           wide_run):
+        """The observer runtime fed the bag's messages one by one (commands stamped with the
+        sample they answer, the truth's force stamped with its sample, true h and w) gives
+        exactly the observer fit identify reports: both use evie_estimator.timebase, so no
+        module can shift inputs by itself without this failing."""
+        from evie_estimator.linsys import nrmse_fit
+        from evie_estimator.observer import LiftedObserver
+        from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
+
+        ident = identify(read_bag(wide_bag))
+        (val,) = ident.validation
+        rt = ObserverRuntime(LiftedObserver(ident.model), RuntimeConfig(
+            height_range=(-1.0, 1.0), velocity_range=(-10.0, 10.0), stamp_jump=10.0),
+            external="sample")
+        stamps = np.round(wide_run["t"] * 1e9).astype(np.int64)
+        first = int(np.searchsorted(stamps, round(val.t[0] * 1e9)))
+        X = []
+        for k in range(first, len(stamps)):
+            t = int(stamps[k])
+            rt.add_pump_voltage(int(stamps[k - 1]), wide_run["command"][k - 1], t)
+            rt.add_external_force(t, wide_run["external_force"][k], t)
+            rt.add_measurement(t, wide_run["height"][k], wide_run["velocity"][k], t, 0)
+            (est,) = rt.poll(t, 0)
+            X.append(est.X)
+        fit = nrmse_fit(val.y, np.array(X))
+        for i, name in enumerate(OUTPUTS):
+            assert fit[i] == pytest.approx(ident.model.fit[f"observer/{name}"], abs=1e-9), name
+
+
 class TestResample:
     def fine(self) -> Record:
         t = np.arange(2001) * 0.005  # 200 Hz

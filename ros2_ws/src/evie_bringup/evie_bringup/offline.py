@@ -1,0 +1,223 @@
+"""A scenario run by the ROS-free cores, sample by sample as the lockstep stack runs it.
+
+The same scenario files, the same node parameters (``scenario.node_parameters``) and the same
+cores as the nodes: ``evie_sim_node.sim_config`` and ``SimRuntime`` (the plant, its sensor and
+pushes), ``evie_estimator.observer_setup`` and ``ObserverRuntime`` (the observer),
+``evie_controller.controller_setup`` and ``ControllerRuntime`` (the law and its watchdog). One
+sample of lockstep, in the nodes' order:
+
+1. the simulator publishes /clock, /evie/truth and then /evie/state of sample k;
+2. the observer takes the truth's external force (with ``external_force_topic:
+   /evie/truth``) and the measurement, and estimates sample k (its inputs are all in);
+3. the controller answers with the command stamped t_k (the law, or the safe voltage);
+   an excitation run takes the scenario's voltage of sample k instead;
+4. the simulator applies it and steps to the next sample.
+
+Pushes and buoyancy changes are scheduled before the start with their exact times, as the
+stack's director does; a setpoint change applies to the first sample at or after its time.
+What differs from the stack, and why results can differ in closed loop (never in open loop,
+where /evie/truth is the same to the last bit):
+
+- the stack's director sets a new setpoint when /clock passes its time, through a parameter
+  service, so the controller may still answer one or two samples with the old one;
+- no /diagnostics: they report the processes' health on the wall clock, which an offline
+  run has not;
+- a message is logged at its sample's time, where the stack's recorder logs it at the sim
+  time it arrives (the same, or the previous sample's).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from evie_bringup.errors import BringupError
+from evie_bringup.scenario import (
+    CONTROLLER,
+    OBSERVER,
+    SIM,
+    Scenario,
+    excitation_voltage,
+    node_parameters,
+)
+
+__all__ = ["OfflineResult", "run_offline", "Emit"]
+
+#: ``emit(topic, message, log_time_ns)``: where the run's messages go.
+Emit = Callable[[str, Any, int], None]
+_TRUTH_TOPIC = "/evie/truth"
+
+
+@dataclass
+class OfflineResult:
+    """What an offline run produced."""
+
+    sim_time: float                # [s] simulated time reached
+    wall_time: float               # [s]
+    steps: int                     # simulator steps
+    messages: dict[str, int] = field(default_factory=dict)  # per topic
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+
+def _node_values(params: dict[str, Any]) -> dict[str, Any]:
+    """A node's parameters without rclpy's own (``use_sim_time``)."""
+    return {k: v for k, v in params.items() if k != "use_sim_time"}
+
+
+class _Loop:
+    """Observer and controller cores as the two nodes wire them."""
+
+    def __init__(self, scenario: Scenario, params: dict[str, dict[str, Any]]) -> None:
+        from evie_controller.controller_setup import configure
+        from evie_controller.controller_setup import resolve_values as controller_values
+        from evie_controller.design import LiftedPlant
+        from evie_controller.factory import build_law
+        from evie_controller.runtime import ControllerRuntime
+        from evie_estimator.model_file import load_model, resolve_model_path, thrust_coefficient
+        from evie_estimator.observer_runtime import ObserverRuntime
+        from evie_estimator.observer_setup import (
+            check_period,
+            external_kind,
+            make_estimator,
+            runtime_config,
+        )
+        from evie_estimator.observer_setup import resolve_values as observer_values
+
+        ov = observer_values(_node_values(params[OBSERVER]))
+        if ov["external_force_topic"] not in ("", _TRUTH_TOPIC):
+            raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
+                               f"offline, only {_TRUTH_TOPIC} (or none) exists")
+        model = load_model(resolve_model_path(ov["model_file"]))
+        check_period(ov, model)
+        kt, _ = thrust_coefficient(model.source or {}, ov["thrust_coefficient"])
+        self.external = bool(ov["external_force_topic"])
+        self.observer = ObserverRuntime(make_estimator(ov, model), runtime_config(ov, kt),
+                                        external_kind(ov))
+        cv = controller_values(_node_values(params[CONTROLLER]))
+        cmodel = load_model(resolve_model_path(cv["model_file"]))
+        self._plant = LiftedPlant.from_lifted(cmodel)
+        self._model, self._values = cmodel, cv
+        self._configure, self._build_law = configure, build_law
+        setup = configure(cv, cmodel)
+        self.controller = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
+                                            cv["stamp_jump"], cv["timeline_confirm"])
+        self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
+
+    def set_setpoint(self, height: float) -> None:
+        """What the controller node does on a ``height_setpoint`` parameter change."""
+        values = {**self._values, "height_setpoint": height}
+        setup = self._configure(values, self._model)
+        law = self._build_law(setup.config, self._plant, previous=self.controller.law)
+        self._values = values
+        self.controller.reconfigure(law, setup.config)
+
+
+def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> OfflineResult:
+    """Run ``scenario`` to its end through the cores; every message goes to ``emit``.
+
+    Raises
+    ------
+    BringupError
+        A node's parameters or model that a node would refuse too (the same one-line
+        reason), or a topic the offline run cannot provide.
+    """
+    import sys
+
+    from evie_controller.controller_node import command_message
+    from evie_estimator.observer_node import estimate_message
+    from evie_ros_common.node import to_stamp
+    from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
+    from evie_sim_node.sim_config import answers_sample, build_setup, make_runtime
+
+    params = node_parameters(scenario)
+    try:
+        setup = build_setup(params[SIM])
+        sim = make_runtime(setup)
+        loop = _Loop(scenario, params) if OBSERVER in params else None
+    except ValueError as exc:  # the cores' named errors (SimError, ObserverError, ...)
+        raise BringupError(str(exc)) from None
+    frame = setup.values["frame_id"]
+    for p in scenario.pushes:
+        ok, why = sim.request_push(p.force, p.duration, p.time)
+        if not ok:
+            raise BringupError(f"{SIM} refused the force at t = {p.time:g} s: {why}")
+    for b in scenario.buoyancy_changes:
+        ok, why = sim.request_push(-b.delta, 0.0, b.time, persistent=True)
+        if not ok:
+            raise BringupError(f"{SIM} refused the force at t = {b.time:g} s: {why}")
+    volts = excitation_voltage(scenario) if loop is None else None
+    counts: dict[str, int] = {}
+
+    def out(topic: str, msg: Any, t_ns: int) -> None:
+        counts[topic] = counts.get(topic, 0) + 1
+        emit(topic, msg, t_ns)
+
+    def publish_sample(truth: Any, due: list) -> None:
+        t_ns = int(round(truth.t * 1e9))
+        stamp = sample_stamp(truth.t)
+        out("/clock", clock_message(stamp), t_ns)
+        msg = truth_message(truth, frame)
+        out(_TRUTH_TOPIC, msg, t_ns)
+        if loop is not None and loop.external:
+            loop.observer.add_external_force(t_ns, msg.external_force, t_ns)
+        for m in due:
+            out("/evie/state", state_message(m, frame), t_ns)
+            if loop is not None:
+                loop.observer.add_measurement(int(round(m.stamp * 1e9)), m.height, m.velocity,
+                                              t_ns, 0)
+
+    def answer() -> float:
+        """The command answering the current sample (all the loop's commands go out)."""
+        t_ns = int(round(sim.t * 1e9))
+        if loop is None:
+            k = min(int(round(sim.t * scenario.rate_hz)), len(volts) - 1)  # as the driver
+            msg = command_message(float(volts[k]), sample_stamp(sim.t), math.nan)
+            out("/evie/pump_cmd", msg, t_ns)
+            return msg.voltage
+        voltage = math.nan
+        for est in loop.observer.poll(t_ns, 0):
+            out("/evie/estimate", estimate_message(est), t_ns)
+            cmd = loop.controller.on_estimate(sim.t, est.stamp_ns * 1e-9, est.X,
+                                              int(est.status))
+            if cmd is None:
+                continue
+            msg = command_message(cmd.output.voltage, to_stamp(est.stamp_ns), cmd.setpoint)
+            out("/evie/pump_cmd", msg, t_ns)
+            loop.observer.add_pump_voltage(est.stamp_ns, msg.voltage, t_ns)
+            if answers_sample(est.stamp_ns, t_ns):
+                voltage = msg.voltage
+        return voltage
+
+    start = time.monotonic()
+    last_print = start
+    end = scenario.duration
+    publish_sample(sim.truth(), [sim.initial_measurement()])
+    while True:
+        if loop is not None:
+            while loop.setpoints and loop.setpoints[0][0] <= sim.t + 1e-9:
+                loop.set_setpoint(loop.setpoints.pop(0)[1])
+        voltage = answer()
+        if sim.t >= end - 1e-9:
+            break  # the simulator stops at the end: the last answer steps nothing
+        if math.isnan(voltage):
+            raise BringupError(f"no command answered the sample at t = {sim.t:.3f} s "
+                               f"(the observer or the controller dropped it)")
+        sim.command(voltage)
+        while True:  # one step, or as many as the sensor's rate and latency need
+            truth, due = sim.step()
+            publish_sample(truth, due)
+            if due or sim.t >= end - 1e-9:
+                break
+        if progress and time.monotonic() - last_print >= 1.0:
+            last_print = time.monotonic()
+            print(f"\r[{scenario.name}] sim t = {sim.t:7.2f} / {end:.2f} s "
+                  f"({100.0 * sim.t / end:5.1f} %)", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)

@@ -1,0 +1,119 @@
+"""`ros2 run evie_bringup simulate SCENARIO.yaml -o DIR`: a scenario run by the ROS-free cores.
+
+The same scenario files as ``stack``, run as fast as the machine allows, written as the same
+rosbag2-form MCAP (topics, types, stamps, QoS metadata, docs/conventions.md) into
+``DIR/<name>.mcap``. The fast path for making identification data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main", "simulate_to_bag", "TOPICS"]
+
+_EPILOG = """\
+What is the same as the lockstep stack: the simulator, observer and controller are the nodes'
+own cores with the nodes' own parameters (the scenario's overrides included), stepped in the
+lockstep order: sample out, estimate, command, step. On an open-loop scenario
+(controller_mode: excitation) /evie/truth is identical to the stack's, sample by sample.
+
+What differs in closed loop, so that the two agree to the sensor-noise level, not exactly:
+the stack's director sets a new setpoint when /clock passes its time, through the
+controller's parameter service, and the controller may still answer a sample or two with the
+old one; simulate applies it to the first sample at or after its time. simulate writes no
+/diagnostics (they report the processes' health on the wall clock) and logs every message at
+its sample's time.
+
+A scenario simulate cannot run (an unknown key, a bad value, a model or parameter a node
+would refuse) gets the same one-line error as stack, and no bag. The bag is written under a
+temporary name next to the output and renamed once complete.
+"""
+
+#: The recorded topics and their types (the stack's, without /diagnostics).
+TOPICS = {
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/evie/truth": "evie_msgs/msg/SimTruth",
+    "/evie/state": "evie_msgs/msg/VerticalState",
+    "/evie/estimate": "evie_msgs/msg/GroundEffectEstimate",
+    "/evie/pump_cmd": "evie_msgs/msg/PumpCommand",
+}
+
+
+def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
+    """Run ``scenario`` offline into the bag ``path`` (replaced whole, or not at all).
+
+    Returns
+    -------
+    evie_bringup.offline.OfflineResult
+
+    Raises
+    ------
+    BringupError
+        The scenario cannot run; nothing is written.
+    """
+    from rclpy.serialization import serialize_message
+
+    from evie_bag import BagWriter
+    from evie_bringup.bagros import bag_qos
+    from evie_bringup.offline import run_offline
+    from evie_ros_common.node import LOOP_QOS
+
+    part = path.with_name(path.name + ".part")
+    writer = BagWriter(part, compression=scenario.compression, overwrite=True)
+    try:
+        topics = set(TOPICS) - ({"/evie/estimate"} if scenario.controller_mode == "excitation"
+                                else set())
+        for topic in TOPICS:
+            if topic in topics:
+                writer.add_topic(topic, TOPICS[topic], [bag_qos(LOOP_QOS)])
+
+        def emit(topic: str, msg, log_ns: int) -> None:
+            writer.write(topic, serialize_message(msg), log_ns)
+
+        result = run_offline(scenario, emit, progress=progress)
+        writer.close()
+        os.replace(part, path)
+    except BaseException:
+        if not writer.closed:
+            writer.abort()
+        part.unlink(missing_ok=True)
+        raise
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line; exit 0, or 1 with one line on stderr."""
+    from evie_bag import BagError
+    from evie_bringup.errors import BringupError
+    from evie_bringup.scenario import load_scenario
+
+    parser = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0],
+                                     epilog=_EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", help="scenario YAML (the stack's)")
+    parser.add_argument("-o", "--output-dir", default="out", help="where the bag goes")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(Path(args.scenario))
+        out = Path(args.output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        bag = out / f"{scenario.name}.mcap"
+        result = simulate_to_bag(scenario, bag, progress=not args.quiet)
+    except (BringupError, BagError, OSError) as exc:
+        print(f"simulate: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("simulate: stopped on request; no bag written", file=sys.stderr)
+        return 1
+    print(f"simulate: {scenario.name}: {result.sim_time:.2f} s simulated in "
+          f"{result.wall_time:.2f} s ({result.real_time_factor:.1f}x real time)")
+    print(f"simulate: bag {bag}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

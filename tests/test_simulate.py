@@ -1,0 +1,154 @@
+"""`simulate`: scenarios through the ROS-free cores, against the lockstep stack."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ament_index_python.packages import get_package_prefix
+
+from evie_bag import read_arrays
+from evie_bringup.scenario import load_scenario
+from evie_bringup.simulate import simulate_to_bag
+from evie_bringup.stack import run
+
+# Pushes that start and end inside steps, away from and toward the surface, and a buoyancy
+# change: everything that has to land on the same instants in both runs.
+EXCITATION = """
+name: ex
+duration: 12.0
+mode: lockstep
+rate_hz: 100.0
+process: single
+seed: 3
+controller_mode: excitation
+excitation: {voltage: [9.0, 15.0], hold: [0.4, 2.5], dither: 0.15, seed: 5}
+sim: {net_weight: 0.315, initial_height: 0.0027}
+pushes:
+  - {time: 2.0031, force: -2.8, duration: 0.078}
+  - {time: 5.853, force: 2.1, duration: 0.0213}
+  - {time: 8.5, force: -1.7, duration: 0.137}
+buoyancy_changes: [{time: 10.0, delta: 0.02}]
+"""
+
+CLOSED_LOOP = """
+name: loop
+duration: 6.0
+mode: lockstep
+rate_hz: 100.0
+process: single
+seed: 5
+model_file: default
+controller_mode: lqr
+sim: {net_weight: 0.315, initial_height: 0.003}
+observer: {external_force_topic: /evie/truth}
+setpoints: [{time: 0.0, height: 0.003}, {time: 4.0, height: 0.0025}]
+pushes: [{time: 1.0, force: -5.0, duration: 0.1}]
+"""
+
+
+def _scenario(tmp_path: Path, text: str):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(text)
+    return load_scenario(path)
+
+
+@pytest.fixture(scope="module")
+def excitation_bags(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ex")
+    scenario = _scenario(tmp, EXCITATION)
+    stack = run(scenario, tmp / "stack", progress=False).bag
+    offline = tmp / "offline" / "ex.mcap"
+    offline.parent.mkdir()
+    simulate_to_bag(scenario, offline, progress=False)
+    return stack, offline
+
+
+def test_open_loop_truth_is_identical_to_the_lockstep_stack(excitation_bags):
+    stack, offline = (read_arrays(b) for b in excitation_bags)
+    for topic in ("/evie/truth", "/evie/state", "/evie/pump_cmd"):
+        a, b = stack[topic], offline[topic]
+        np.testing.assert_array_equal(a.stamp_ns, b.stamp_ns, err_msg=topic)
+        assert len(a) == 1201, topic
+    truth_a, truth_b = stack["/evie/truth"], offline["/evie/truth"]
+    for field in ("height", "velocity", "ground_force", "drag_force", "jet_force",
+                  "external_force", "contact_force", "net_weight", "pump_voltage"):
+        np.testing.assert_allclose(truth_b[field], truth_a[field], rtol=0, atol=1e-9,
+                                   err_msg=field)
+    # the pushes' exact impulse, and the buoyancy step, are in both
+    applied = -2.8 * 0.078 + 2.1 * 0.0213 - 1.7 * 0.137 - 0.02 * 2.0
+    assert np.sum(truth_b["external_force"]) * 0.01 == pytest.approx(applied, abs=1e-9)
+
+
+def test_identify_builds_the_same_model_from_either_bag(excitation_bags):
+    from evie_estimator.identification import identify, read_bag
+
+    a, b = (identify(read_bag(bag)).model for bag in excitation_bags)
+    for name in ("A", "B", "C", "D", "Al", "Bl"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-9,
+                                   err_msg=name)
+
+
+def test_closed_loop_agrees_with_the_stack(tmp_path):
+    scenario = _scenario(tmp_path, CLOSED_LOOP)
+    stack = read_arrays(run(scenario, tmp_path / "stack", progress=False).bag)
+    path = tmp_path / "loop.mcap"
+    result = simulate_to_bag(scenario, path, progress=False)
+    offline = read_arrays(path)
+    assert result.steps == 600 and result.messages["/evie/estimate"] == 601
+    for topic in ("/evie/truth", "/evie/state", "/evie/estimate", "/evie/pump_cmd"):
+        np.testing.assert_array_equal(offline[topic].stamp_ns, stack[topic].stamp_ns,
+                                      err_msg=topic)
+    # to the sensor-noise level (in one process the director sets the setpoint at the same
+    # sample as simulate does, and the runs are the same to the last bit)
+    dh = np.abs(offline["/evie/truth"]["height"] - stack["/evie/truth"]["height"])
+    assert dh.max() < 5e-5
+    setpoint = offline["/evie/pump_cmd"]["height_setpoint"]
+    t = offline["/evie/pump_cmd"].time()
+    assert np.all(setpoint[t < 4.0] == 0.003) and np.all(setpoint[t >= 4.0] == 0.0025)
+
+
+def _simulate(*args: str) -> subprocess.CompletedProcess:
+    exe = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/simulate"
+    return subprocess.run([sys.executable, str(exe), *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("seed: 3", "seed: 3\nwind: 2.0"), "wind"),
+    (("duration: 12.0", "duration: -1.0"), "duration"),
+    (("net_weight: 0.315", "net_weight: 1.0e+9"), "sim.net_weight must be in [-100, 100]"),
+    (("net_weight: 0.315", "net_weight: heavy"), "sim.net_weight must be a float"),
+    (("seed: 5}", "seed: 5}\nobserver: {gain: magic}"), "observer.gain must be one of"),
+])
+def test_a_scenario_it_cannot_run_gets_the_stacks_one_line_and_no_bag(tmp_path, edit,
+                                                                      message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(EXCITATION.replace(*edit))
+    out = tmp_path / "out"
+    res = _simulate(str(path), "-o", str(out), "--quiet")
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 1 and len(lines) == 1, res.stderr
+    assert lines[0].startswith("simulate: error: ") and message in lines[0]
+    assert not out.exists() or list(out.iterdir()) == []
+    stack = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/stack"
+    ref = subprocess.run([sys.executable, str(stack), str(path), "-o", str(tmp_path / "s")],
+                         capture_output=True, text=True, timeout=120)
+    ref_lines = [ln for ln in ref.stderr.splitlines() if ln.strip()]
+    assert ref.returncode == 1
+    assert ref_lines[-1].removeprefix("stack: error: ") == lines[0].removeprefix(
+        "simulate: error: ")
+
+
+def test_command_line_run_and_progress(tmp_path):
+    path = tmp_path / "ex.yaml"
+    path.write_text(EXCITATION.replace("duration: 12.0", "duration: 2.0").split("pushes:")[0])
+    res = _simulate(str(path), "-o", str(tmp_path / "out"))
+    assert res.returncode == 0, res.stderr
+    assert "x real time" in res.stdout
+    bag = read_arrays(tmp_path / "out" / "ex.mcap")
+    assert bag.complete and len(bag["/evie/truth"]) == 201
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["ex.mcap"]
