@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from evie_estimator.model_file import thrust_coefficient
+from evie_estimator.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.param_table import Param, ParameterValueError, resolve
 
 from .design import LqrWeights
@@ -111,6 +111,7 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
     ControllerError
         (named subclasses) inconsistent limits, a timeout shorter than two model steps.
     """
+    check_node_dt(model)
     source = model.source or {}
     k_t, kt_source = thrust_coefficient(source, v["thrust_coefficient"])
     if v["input_delay"] < 0:

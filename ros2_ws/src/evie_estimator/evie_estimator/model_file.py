@@ -12,11 +12,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from evie_ros_common.files import FileRefusedError, read_text_file
+
 from .errors import ModelError, ModelFileError
 from .lifted import LiftedModel
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "KT_KEYS", "save_model", "load_model", "model_to_dict",
-           "resolve_model_path", "thrust_coefficient"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "KT_KEYS", "MAX_MODEL_BYTES", "NODE_DT_RANGE",
+           "save_model", "load_model", "model_to_dict", "resolve_model_path",
+           "thrust_coefficient", "check_node_dt"]
 
 #: Keys under which a model's ``source`` (or ``source["plant"]``) records the pump's k_T
 #: [N/V^2]; the identification writes ``k_thrust``.
@@ -46,6 +49,14 @@ def thrust_coefficient(source: Mapping, fallback: float) -> tuple[float, str]:
             if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
                 return float(v), "model file"
     return float(fallback), "parameter"
+
+#: Largest model file [bytes]: a dictionary-lifted model of 100 states is about 400 kB.
+MAX_MODEL_BYTES = 2**20
+#: Sample times [s] a node runs a model at: at most 2 kHz (the observer takes about a quarter
+#: of a core at 1 kHz here), at least 2 Hz (slower cannot hold the film). The file format
+#: itself takes any dt > 0.
+NODE_DT_RANGE = (5e-4, 0.5)
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it
 
 FORMAT = "evie_lifted_model"
 FORMAT_VERSION = 1
@@ -159,6 +170,9 @@ def save_model(model: LiftedModel, path: str | os.PathLike) -> Path:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the model from others
         os.replace(tmp, path)
     except BaseException as exc:
         try:
@@ -200,11 +214,16 @@ def load_model(path: str | os.PathLike) -> LiftedModel:
     """
     spath = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError("<file>", f"cannot read: {exc}", spath) from None
+        text = read_text_file(path, MAX_MODEL_BYTES, "model file")
+    except FileRefusedError as exc:
+        raise ModelFileError("<file>", exc.reason, spath) from None
     try:
-        doc = yaml.safe_load(text)
+        # A model file has no YAML aliases: refuse them before anything is built (nested
+        # aliases expand exponentially: a few hundred bytes can ask for gigabytes).
+        if any(isinstance(e, yaml.AliasEvent) for e in yaml.parse(text, Loader=_LOADER)):
+            raise ModelFileError("<yaml>", "YAML aliases (*name) are not allowed in a model "
+                                 "file", spath)
+        doc = yaml.load(text, Loader=_LOADER)  # a safe loader, libyaml's or Python's
     except yaml.YAMLError as exc:
         raise ModelFileError("<yaml>", f"not valid YAML: {exc}", spath) from None
     if not isinstance(doc, dict):
@@ -262,3 +281,16 @@ def load_model(path: str | os.PathLike) -> LiftedModel:
         raise
     except ModelError as exc:
         raise fail(_FILE_KEY.get(exc.key, exc.key), exc.reason) from None
+
+
+def check_node_dt(model: LiftedModel) -> None:
+    """Refuse a model whose dt a node cannot run (:data:`NODE_DT_RANGE`).
+
+    Raises
+    ------
+    ModelFileError
+    """
+    lo, hi = NODE_DT_RANGE
+    if not lo <= model.dt <= hi:
+        raise ModelFileError("dt", f"{model.dt:g} s: a node runs models of {lo:g} to {hi:g} s "
+                             f"({1 / hi:g} to {1 / lo:g} Hz)")

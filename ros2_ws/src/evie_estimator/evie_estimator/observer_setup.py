@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from evie_estimator.lifted import LiftedModel
+from evie_estimator.model_file import check_node_dt
 from evie_estimator.observer import LiftedObserver, ObserverConfig
 from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimator, RuntimeConfig
@@ -158,12 +159,13 @@ def external_kind(v: Mapping[str, Any]) -> str | None:
 
 
 def check_period(v: Mapping[str, Any], model: LiftedModel) -> None:
-    """``period`` must be 0 or the model's dt.
+    """The model's dt must be one the node can run, and ``period`` 0 or that dt.
 
     Raises
     ------
-    ObserverModelError
+    ObserverModelError, ModelFileError
     """
+    check_node_dt(model)
     if v["period"] and not math.isclose(v["period"], model.dt, rel_tol=1e-9):
         raise ObserverModelError(
             f"model dt {model.dt} s does not match the timer period {v['period']} s")

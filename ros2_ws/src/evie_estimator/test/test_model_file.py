@@ -250,3 +250,54 @@ class TestModelMetadata:
         assert default.parts[-3:] == ("evie_estimator", "models", "default.yaml")
         assert default.is_file()
         assert resolve_model_path(str(tmp_path / "m.yaml")) == tmp_path / "m.yaml"
+
+
+class TestHostileFiles:
+    """What a node that loads a model must survive: refused in one line, quickly, before
+    anything large is built (each of these hung or ran for tens of seconds before)."""
+
+    def test_alias_bomb_is_refused_before_it_expands(self, tmp_path):
+        path = tmp_path / "bomb.yaml"
+        save_model(make_model(), path)
+        lines = ['a0: &a0 [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]']
+        lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]
+        path.write_text(path.read_text() + "\n".join(["bomb:"] + ["  " + ln for ln in lines]))
+        with pytest.raises(ModelFileError, match="aliases"):
+            load_model(path)
+
+    def test_a_file_larger_than_a_model_is_refused_unread(self, tmp_path):
+        from evie_estimator.model_file import MAX_MODEL_BYTES
+
+        path = tmp_path / "big.yaml"
+        save_model(make_model(), path)
+        with open(path, "a") as fh:
+            fh.write("# " + "x" * MAX_MODEL_BYTES + "\n")
+        with pytest.raises(ModelFileError, match="more than the"):
+            load_model(path)
+
+    @pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
+    def test_devices_are_refused(self, device):
+        with pytest.raises(ModelFileError, match="not a regular file"):
+            load_model(device)
+
+    def test_a_fifo_is_refused_without_blocking(self, tmp_path):
+        path = tmp_path / "fifo.yaml"
+        os.mkfifo(path)
+        with pytest.raises(ModelFileError, match="not a regular file"):
+            load_model(path)
+
+    @pytest.mark.parametrize("dt", [1e-6, 1000.0])
+    def test_a_dt_no_node_can_run_is_refused_by_the_node_setup(self, tmp_path, dt):
+        from evie_estimator.model_file import check_node_dt
+
+        path = tmp_path / "dt.yaml"
+        save_model(make_model(), path)
+        path.write_text(path.read_text().replace("dt: 0.01", f"dt: {dt:.1e}"))
+        model = load_model(path)  # the format takes any dt > 0 ...
+        with pytest.raises(ModelFileError, match="a node runs models of 0.0005 to 0.5 s"):
+            check_node_dt(model)  # ... the observer and the controller do not
+
+    def test_saved_model_is_readable_by_others(self, tmp_path):
+        path = tmp_path / "m.yaml"
+        save_model(make_model(), path)
+        assert path.stat().st_mode & 0o044 == 0o044

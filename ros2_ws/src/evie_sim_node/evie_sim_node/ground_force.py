@@ -12,8 +12,13 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from evie_ros_common.files import FileRefusedError, read_text_file
+
 from .errors import GroundForceTableError, ParameterError
 from .params import PlantParams, param_value
+
+#: Largest ground-force table file [bytes] (a CFD curve of thousands of rows is 100 kB).
+MAX_TABLE_BYTES = 2**20
 
 __all__ = [
     "GroundForce",
@@ -277,29 +282,31 @@ class TabulatedGroundForce(GroundForce):
         """
         source = str(path)
         try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise GroundForceTableError(source, None, f"cannot read: {exc.strerror}") from exc
+            text = read_text_file(path, MAX_TABLE_BYTES, "ground-force table")
+        except FileRefusedError as exc:
+            raise GroundForceTableError(source, None, exc.reason) from None
         lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         rows = list(csv.reader(lines))
         if not rows:
             raise GroundForceTableError(source, None, "empty (need a header h,fg and rows)")
         header = [c.strip().lower() for c in rows[0]]
         names = [c.split("[")[0].split("(")[0].strip() for c in header]
-        if names != ["h", "fg"]:
+        if names != ["h", "fg"]:  # (never quote the file: it may be anything the path named)
             raise GroundForceTableError(
-                source, None, f"columns must be 'h,fg' (m, N), got {','.join(rows[0])!r}"
+                source, None, f"the first line must be the header 'h,fg' (m, N), with "
+                f"{len(header)} column(s) it is not"
             )
         hs: list[float] = []
         fs: list[float] = []
         for i, row in enumerate(rows[1:], start=1):
             if len(row) != 2:
                 raise GroundForceTableError(source, i, f"needs 2 columns, got {len(row)}")
-            try:
-                hs.append(float(row[0]))
-                fs.append(float(row[1]))
-            except ValueError as exc:
-                raise GroundForceTableError(source, i, f"not a number: {row!r}") from exc
+            for j, (cell, out) in enumerate(((row[0], hs), (row[1], fs))):
+                try:
+                    out.append(float(cell))
+                except ValueError:
+                    raise GroundForceTableError(
+                        source, i, f"column {('h', 'fg')[j]} is not a number") from None
         return cls(hs, fs, v_ref=v_ref, k_thrust=k_thrust, area_ratio=area_ratio, source=source)
 
     @classmethod

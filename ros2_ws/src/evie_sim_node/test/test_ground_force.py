@@ -143,3 +143,26 @@ class TestTabulatedFamily:
             TabulatedGroundForce.from_csv(path)
         with pytest.raises(GroundForceTableError, match="cannot read"):
             TabulatedGroundForce.from_csv(tmp_path / "missing.csv")
+
+
+def test_a_table_error_never_quotes_the_file(tmp_path):
+    """The table path is a runtime parameter: whatever file it names, a refusal says which
+    and why, and nothing of its contents."""
+    import pytest
+
+    from evie_sim_node.errors import GroundForceTableError
+    from evie_sim_node.ground_force import TabulatedGroundForce
+
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:x:0:0:TOPSECRET:/root:/bin/bash\nPATH=/very/secret\n")
+    for path in (secret, "/etc/passwd", "/dev/zero"):
+        with pytest.raises(GroundForceTableError) as info:
+            TabulatedGroundForce.from_csv(path)
+        message = str(info.value)
+        assert str(path) in message
+        assert "TOPSECRET" not in message and "root:x" not in message and "/bin" not in message
+    bad = tmp_path / "bad.csv"
+    bad.write_text("h,fg\n0.001,0.5\n0.002,SECRETVALUE\n")
+    with pytest.raises(GroundForceTableError, match="row 2.*fg is not a number") as info:
+        TabulatedGroundForce.from_csv(bad)
+    assert "SECRETVALUE" not in str(info.value)
