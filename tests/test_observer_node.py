@@ -703,7 +703,10 @@ class TestWithSimulator:
         # timing is not lockstep any more, but estimates are made on the samples' stamps.
         from evie_bringup.replay import Replayer
 
-        fresh = Rig(ros_context, spin_until, path)
+        # (a command late against its sample is waited for: the inputs, not the timing, make
+        # the estimate; a sample late against /clock goes out as a prediction first, then as
+        # a correction, which by_tool keeps)
+        fresh = Rig(ros_context, spin_until, path, input_timeout=1.0)
         replayer = Replayer(str(bag), topics=["/evie/state", "/evie/pump_cmd"], rate=1.0,
                             clock=100.0, context=ros_context)
         fresh.executor.add_node(replayer)

@@ -87,6 +87,9 @@ evie_observer:
     # Input QoS (read-only): reliable (lossless; needs reliable publishers, as the stack's
     # nodes are) or best_effort (also matches best-effort sensor drivers).
     input_reliability: reliable
-    # Keep-last depth of the input subscriptions [messages]: holds 100 ms at 1 kHz, so a
-    # descheduled observer loses nothing between two ticks (10 lost samples at 1 kHz).
-    input_depth: 100
+    # Keep-last depth of the input subscriptions [messages] [read-only]: deep enough that a
+    # burst of 10,000 bad messages in a second is taken and counted whole (a queue of 100
+    # lost 1,500 to 2,200 of them, silently: a subscriber sees no event when its keep-last
+    # queue overflows, measured with Fast DDS 2.14), and a descheduled observer loses no
+    # sample at 1 kHz.
+    input_depth: 1000

@@ -164,32 +164,35 @@ class ObserverNode(Node):
 
     def _on_state(self, msg: VerticalState) -> None:
         self._rx["state"] += 1
+        now = self._now()
         self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height, msg.velocity,
-                                      self._now(), time.monotonic_ns())
-        self._poll()
+                                      now, time.monotonic_ns())
+        self._poll(now)
 
     def _on_pump(self, msg: PumpCommand) -> None:
         self._rx["pump_cmd"] += 1
-        self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, self._now())
-        self._poll()
+        now = self._now()
+        self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, now)
+        self._poll(now)
 
     def _on_truth(self, msg: SimTruth) -> None:
         self._rx["external_force"] += 1
-        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.external_force,
-                                         self._now())
-        self._poll()
+        now = self._now()
+        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.external_force, now)
+        self._poll(now)
 
     def _on_wrench(self, msg: Any) -> None:
         self._rx["external_force"] += 1
-        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.wrench.force.z,
-                                         self._now())
-        self._poll()
+        now = self._now()
+        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.wrench.force.z, now)
+        self._poll(now)
 
     # ---------------------------------------------------------------- estimates
-    def _poll(self) -> None:
-        for est in self._runtime.poll(self._now(), time.monotonic_ns()):
+    def _poll(self, now: int | None = None) -> None:
+        rt = self._runtime
+        for est in rt.poll(self._now() if now is None else now, time.monotonic_ns()):
             self._publish(est)
-        if self._runtime.pending:
+        if rt.pending:
             self._wait_timer.reset()  # closes the wait if the input never comes
 
     def _on_wait(self) -> None:

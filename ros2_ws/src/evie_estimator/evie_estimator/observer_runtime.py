@@ -16,8 +16,8 @@ superseded (a sensor faster than the model).
 
 Without measurements the runtime publishes the open-loop prediction of each sample once the
 node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
-after its sample's prediction was published is filtered but not published again, so
-published stamps only increase.
+after its sample's prediction was published is filtered, and its estimate follows as a
+correction with its own (older) stamp; every other estimate is newer than the last.
 
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
@@ -226,6 +226,7 @@ class ObserverRuntime:
         self._t_pub: int | None = None  # newest published stamp
         self._last_rx: int | None = None  # node time of the last accepted measurement
         self._last_rx_wall: int | None = None
+        self._clock_offset = 0  # node time minus sample time at the last accepted sample
         self._last_drop: int | None = None
         self._last: Estimate | None = None
         self._n = _Counters()
@@ -323,28 +324,42 @@ class ObserverRuntime:
         """Queue a measurement of sample time ``stamp_ns`` [ns], received at node time
         ``now_ns`` and wall time ``wall_ns``.
 
-        Returns None if accepted, otherwise the drop reason (``DROP_REASONS``). A sample on
-        the time line whose values are unusable (non-finite, outside the physical range) is
-        still a sample: it is answered with its prediction as soon as its inputs are in, so
-        a lockstep loop never waits on a bad measurement.
+        Returns None if accepted, otherwise the drop reason (``DROP_REASONS``). Only a usable
+        measurement moves the time line on; a sample on it whose values are unusable
+        (non-finite, outside the physical range) is still a sample: it is answered with its
+        prediction as soon as its inputs are in, so a lockstep loop never waits on a bad
+        measurement.
         """
+        lo_h, hi_h = self._cfg.height_range
+        lo_w, hi_w = self._cfg.velocity_range
+        reason = None
+        if not (math.isfinite(height) and math.isfinite(velocity)):
+            reason = "non_finite"
+        elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
+            reason = "out_of_range"
+        if reason is not None:
+            if self._is_next_sample(stamp_ns):
+                self._pending.append((stamp_ns, height, velocity, wall_ns, False))
+            return self._drop("state", reason, now_ns)
         verdict = self._timeline.check(stamp_ns)
         if verdict == "new_timeline":
             self._restart()
         elif verdict != "ok":
             return self._drop("state", verdict, now_ns)
-        reason = None
-        lo_h, hi_h = self._cfg.height_range
-        lo_w, hi_w = self._cfg.velocity_range
-        if not (math.isfinite(height) and math.isfinite(velocity)):
-            reason = self._drop("state", "non_finite", now_ns)
-        elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
-            reason = self._drop("state", "out_of_range", now_ns)
-        else:
-            self._last_rx, self._last_rx_wall = now_ns, wall_ns
-        if reason is None or self._anchor is not None:
-            self._pending.append((stamp_ns, height, velocity, wall_ns, reason is None))
-        return reason
+        self._last_rx, self._last_rx_wall = now_ns, wall_ns
+        self._clock_offset = max(0, now_ns - stamp_ns)  # (a sample may beat its /clock)
+        self._pending.append((stamp_ns, height, velocity, wall_ns, True))
+        return None
+
+    def _is_next_sample(self, stamp_ns: int) -> bool:
+        """Whether an unusable measurement stands for the next sample, which nothing has
+        answered or claimed yet (the only one it may be answered for: a flood of bad values
+        must not publish a prediction each)."""
+        if self._anchor is None or not self._timeline.on_line(stamp_ns):
+            return False
+        last = max(self._t_pub or 0, self._t_anchor,
+                   self._pending[-1][0] if self._pending else 0)
+        return round((stamp_ns - last) / self._dt_ns) == 1
 
     def _restart(self) -> None:
         """A new time line: forget the filter, the queue and every held input."""
@@ -503,11 +518,18 @@ class ObserverRuntime:
             self._filter(stamp, h, w)
             self._chain = None
             if self._t_pub is not None and stamp <= self._t_pub:
-                self._n.late_measurements += 1  # its sample was published as a prediction
+                # its sample went out as a prediction: the measured estimate follows as a
+                # correction (a controller has answered that sample already and drops it)
+                self._n.late_measurements += 1
+                t_pub = self._t_pub
+                out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+                self._t_pub = t_pub
                 continue
             out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
         if not self._pending and self._anchor is not None:
-            out += self._predictions(now_ns, through=now_ns - self._dt_ns)
+            # the node clock on the samples' time base (they differ when the node does not
+            # run on the source's sim time): the offset seen at the last accepted sample
+            out += self._predictions(now_ns, through=now_ns - self._clock_offset - self._dt_ns)
         return out
 
     def _predictions(self, now_ns: int, through: int) -> list[Estimate]:

@@ -79,8 +79,10 @@ PARAMETERS: dict[str, Param] = {
                                 "reliable (lossless, needs reliable publishers) or "
                                 "best_effort (also matches best-effort sensor drivers)",
                                 read_only=True, choices=RELIABILITIES),
-    "input_depth": Param(100, "keep-last depth of the input subscriptions [messages]",
-                          (1, 1000), True),
+    "input_depth": Param(1000, "keep-last depth of the input subscriptions [messages]: "
+                         "deep enough to take a burst of 10,000 bad messages in a second "
+                         "without losing one (a subscriber sees no event when its queue "
+                         "overflows: measured with Fast DDS 2.14)", (1, 10000), True),
 }
 
 #: Parameters whose change needs a new estimator (a new gain design).

@@ -170,6 +170,10 @@ class TimeLine:
         self._candidate: int | None = None
         self._count = 0
 
+    def on_line(self, stamp: int) -> bool:
+        """Whether ``stamp`` lies on the line (without accepting it)."""
+        return self.newest is None or self.newest < stamp <= self.newest + self.jump_ns
+
     def check(self, stamp: int) -> str:
         """``"ok"``, ``"new_timeline"`` (accepted, and a restart), ``"old_stamp"`` or
         ``"future_stamp"`` (dropped)."""

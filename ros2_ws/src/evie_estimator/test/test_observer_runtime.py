@@ -140,7 +140,7 @@ class TestFiltering:
         Xb, _ = LiftedObserver(model).run(Ym[:6], U_late)
         np.testing.assert_allclose(late.X, Xb[5], rtol=1e-12)
 
-    def test_late_measurement_keeps_published_stamps_monotonic(self, model, record):
+    def test_late_measurement_is_published_as_a_correction(self, model, record):
         V, F, U, Ym = record
         rt = _runtime(model)
         out = []
@@ -151,14 +151,18 @@ class TestFiltering:
             _inputs(rt, V, F, k, t)
             out += rt.poll(t + DT_NS, WALL)
         assert [e.stamp_ns for e in out[-3:]] == [11 * DT_NS, 12 * DT_NS, 13 * DT_NS]
-        rt.add_measurement(11 * DT_NS, *Ym[10], 14 * DT_NS, WALL)  # sample 11 after 13
-        assert rt.poll(14 * DT_NS, WALL) == [] and rt.counts["late_measurements"] == 1
-        rt.add_measurement(12 * DT_NS, *Ym[11], 14 * DT_NS, WALL)
-        rt.add_measurement(13 * DT_NS, *Ym[12], 14 * DT_NS, WALL)
-        assert rt.poll(14 * DT_NS, WALL) == []
-        (e14,) = _sample(rt, V, F, Ym, 13)
+        assert not any(e.fresh for e in out[-3:])
+        late = []
+        for k in range(10, 13):  # now their measurements come, late
+            rt.add_measurement((k + 1) * DT_NS, *Ym[k], 14 * DT_NS, WALL)
+            late += rt.poll(14 * DT_NS, WALL)
+        assert [e.stamp_ns for e in late] == [11 * DT_NS, 12 * DT_NS, 13 * DT_NS]
+        assert all(e.fresh for e in late) and rt.counts["late_measurements"] == 3
+        (e14,) = _sample(rt, V, F, Ym, 13)  # the next new sample: newer than every one before
+        assert e14.stamp_ns == 14 * DT_NS
         # the late samples were filtered: the filter goes on exactly as in batch
         Xb, _ = LiftedObserver(model).run(Ym[:14], U[:14])
+        np.testing.assert_allclose(np.array([e.X for e in late]), Xb[10:13], rtol=1e-12)
         np.testing.assert_allclose(e14.X, Xb[13], rtol=1e-12)
 
     def test_faster_sensor_is_decimated_to_the_model_grid(self, model, record):
@@ -339,3 +343,50 @@ class TestSetup:
         assert rt.observer is new
         (e,) = _sample(rt, V, F, Ym, 101)
         assert e.stamp_ns == 102 * DT_NS and np.abs(e.X - prior.X).max() < 0.5
+
+
+class TestHostileStreams:
+    def test_bad_values_with_advancing_stamps_do_not_move_the_time_line(self, model, record):
+        """NaN states stamped ever later (an attacker) are dropped without taking the time
+        line with them: the real samples after them are still on it."""
+        V, F, U, Ym = record
+        rt = _runtime(model)
+        for k in range(10):
+            _sample(rt, V, F, Ym, k)
+        t = 10 * DT_NS
+        for j in range(5, 2005):  # up to 20 s ahead, 10 ms apart: each within stamp_jump
+            assert rt.add_measurement(t + j * DT_NS, float("nan"), 0.0, t, WALL) == "non_finite"
+        assert rt.pending == 0  # none of them stands for the next sample: none is answered
+        for k in range(10, 20):
+            (e,) = _sample(rt, V, F, Ym, k)
+            assert e.fresh and e.stamp_ns == (k + 1) * DT_NS
+        assert rt.drops["state.non_finite"] == 2000 and rt.drops["state.old_stamp"] == 0
+
+    def test_a_bad_next_sample_is_answered_once(self, model, record):
+        V, F, U, Ym = record
+        rt = _runtime(model)
+        for k in range(10):
+            _sample(rt, V, F, Ym, k)
+        t = 11 * DT_NS
+        _inputs(rt, V, F, 10, t)
+        for _ in range(50):  # the same bad sample over and over
+            rt.add_measurement(t, float("nan"), 0.0, t, WALL)
+        out = rt.poll(t, WALL)
+        assert [e.stamp_ns for e in out] == [t] and not out[0].fresh
+
+    def test_predictions_follow_the_samples_clock_not_the_nodes(self, model, record):
+        """An observer on the system clock, fed samples stamped in sim time from 0 (started
+        by hand next to a simulator): a missing sample is predicted a step late on the
+        samples' own time base, never hundreds at once."""
+        V, F, U, Ym = record
+        rt = _runtime(model)
+        wall_epoch = 1_797_000_000 * 10**9  # the node's clock: the system time
+        for k in range(10):
+            t = (k + 1) * DT_NS
+            _inputs(rt, V, F, k, t)
+            rt.add_measurement(t, *Ym[k], wall_epoch + t, WALL)
+            assert len(rt.poll(wall_epoch + t, WALL)) == 1
+        _inputs(rt, V, F, 10, 11 * DT_NS)  # sample 11 does not come
+        assert rt.poll(wall_epoch + 11 * DT_NS, WALL) == []
+        (e,) = rt.poll(wall_epoch + 12 * DT_NS, WALL)
+        assert e.stamp_ns == 11 * DT_NS and not e.fresh

@@ -156,9 +156,11 @@ def make_runtime(setup: SimSetup) -> SimRuntime:
 
 def answers_sample(command_ns: int, sample_ns: int) -> bool:
     """The lockstep rule: a command answers the current sample (and steps the plant) when it
-    is stamped at or after it; one stamped earlier answers a sample already answered (a
-    duplicate, a late answer to a re-published sample)."""
-    return command_ns >= sample_ns
+    is stamped with that sample; one stamped earlier answers a sample already answered (a
+    duplicate, a late answer to a re-published sample), one stamped later answers a sample
+    that does not exist yet (a forged stamp, or a controller not on the simulator's clock).
+    Stamps are integer nanoseconds passed on unchanged, so the comparison is exact."""
+    return command_ns == sample_ns
 
 
 class StartGate:

@@ -49,8 +49,8 @@ class SimNode(Node):
         A steady-clock timer at ``rate_hz`` advances one step per tick and publishes.
     lockstep
         Deterministic: after start the node publishes the initial sample (t = 0); every pump
-        command that answers the current sample (``sim_config.answers_sample``: stamped at
-        or after the last /evie/state published) is applied and the plant advances until
+        command that answers the current sample (``sim_config.answers_sample``: stamped with
+        the last /evie/state published) is applied and the plant advances until
         the next /evie/state sample is due (one step when sensor_rate_hz is 0), publishing
         truth and /clock for every step, then that state; so exactly one command per sample
         steps it, however many senders answer. A refused command (NaN, infinite, negative)
