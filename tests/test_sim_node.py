@@ -326,3 +326,37 @@ def test_truth_impulse_equals_the_applied_impulse_through_the_node(rig, spin_unt
     impulse = sum(m.external_force for m in probe.truth) * dt
     applied = sum(force * duration for _, force, duration in pushes)
     assert impulse == pytest.approx(applied, abs=1e-9)
+
+
+def test_a_diverged_simulation_stops_and_goes_on_once_good_values_are_set(rig, spin_until):
+    """A contact spring too stiff for the RK4 step (both values in range) blows the
+    integration up: the simulator stops and says so, and once the values are set back it
+    restarts the body from its initial state (it stayed stopped for good before)."""
+    ex, sim, probe = rig(mode="lockstep", rate_hz=100.0, lockstep_republish_period=0.0,
+                         autostart=False, start_settle=0.0, pump_timeout=0.0,
+                         diagnostics_period=0.1)
+    sim.request_start()
+    answered = 0
+
+    def answer() -> None:
+        nonlocal answered
+        for m in probe.state[answered:]:
+            answered += 1
+            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+
+    assert spin_until(ex, lambda: answer() or len(probe.truth) > 20, 10.0)
+    result = sim.set_parameters_atomically([
+        Parameter("contact_stiffness", value=1e8), Parameter("max_step", value=2e-3),
+        Parameter("net_weight", value=50.0)])
+    assert result.successful
+    assert spin_until(ex, lambda: answer() or any(
+        "diverged" in d.status[0].message for d in probe.diag[-3:]), 20.0)
+    stopped = len(probe.truth)
+    result = sim.set_parameters_atomically([
+        Parameter("contact_stiffness", value=5e4), Parameter("max_step", value=1e-3),
+        Parameter("net_weight", value=0.56)])
+    assert result.successful
+    assert spin_until(ex, lambda: answer() or len(probe.truth) > stopped + 20, 10.0)
+    heights = [m.height for m in probe.truth]
+    assert all(math.isfinite(h) and abs(h) <= 100.0 for h in heights)
+    assert abs(heights[-1]) < 0.05  # restarted from the film, not from the blow-up

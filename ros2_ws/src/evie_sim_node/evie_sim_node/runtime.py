@@ -17,6 +17,9 @@ from .sensors import Measurement, Sensor, SensorParams
 
 __all__ = ["RuntimeConfig", "TruthSample", "Counters", "SimRuntime"]
 
+#: [m], [m/s]: a state beyond this is a diverged integration, not a body in water.
+_STATE_BOUND = (100.0, 1000.0)
+
 
 @dataclass(frozen=True)
 class RuntimeConfig:
@@ -135,6 +138,10 @@ class SimRuntime:
         self.last_command_t = 0.0
         self.timed_out = False
 
+    def reset_state(self, h: float, w: float) -> None:
+        """Put the body at ``(h, w)`` [m, m/s] at the current time (after a divergence)."""
+        self.h, self.w = float(h), float(w)
+
     def set_params(self, params: PlantParams) -> None:
         """Swap the plant (between steps)."""
         self.params = params
@@ -212,8 +219,9 @@ class SimRuntime:
         t1 = (self.counters.steps + 1) * cfg.dt  # no drift from summing dt
         h, w, f_mean = integrate_step(self._acc, self.h, self.w, v * v, self.external, t0, t1,
                                       cfg.substeps)
-        if not (math.isfinite(h) and math.isfinite(w)):
-            raise ParameterError("max_step", "the integration diverged; lower max_step")
+        if not (abs(h) <= _STATE_BOUND[0] and abs(w) <= _STATE_BOUND[1]):  # NaN fails too
+            raise ParameterError("max_step", f"the integration diverged at t = {t1:g} s "
+                                 f"(h {h:.3g} m, w {w:.3g} m/s); lower max_step")
         self.h, self.w = h, w
         self.counters.steps += 1
         self.t = t1

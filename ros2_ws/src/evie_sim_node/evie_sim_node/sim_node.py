@@ -26,7 +26,14 @@ from .errors import SimError
 from .messages import clock_message, sample_stamp, state_message, truth_message
 from .runtime import SimRuntime, TruthSample
 from .sensors import Measurement
-from .sim_config import StartGate, answers_sample, build_setup, make_runtime, parameter_table
+from .sim_config import (
+    StartGate,
+    answers_sample,
+    build_setup,
+    initial_state,
+    make_runtime,
+    parameter_table,
+)
 
 __all__ = ["SimNode", "main"]
 
@@ -138,7 +145,14 @@ class SimNode(Node):
         # swap whole objects once; the next step uses them
         self._runtime.set_params(self._setup.plant)
         self._runtime.config = self._setup.runtime
-        self._failed = ""  # a diverged integration may go on from its last finite state
+        if self._failed:  # a diverged state is garbage: the body starts afresh, here and now
+            h0, w0 = initial_state(self._setup)
+            self._runtime.reset_state(h0, w0)
+            self.get_logger().warning(f"simulation restarted at t = {self._runtime.t:g} s "
+                                      f"from h = {h0:g} m, w = {w0:g} m/s")
+            self._failed = ""
+            if self._mode == "lockstep" and self._started and not self._ended():
+                self._advance_until_state()  # the step that failed answered a sample
 
     # ------------------------------------------------------------------ start
     @property

@@ -1,0 +1,334 @@
+"""What an adversary, a dead node or a frozen process must not break: the real nodes, spun
+in-process (or as processes where the defect was in a process), against forged stamps, floods,
+dead peers and harmful parameters."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
+from evie_msgs.srv import ApplyForce
+from evie_ros_common.node import LOOP_QOS, stamp_ns, to_stamp
+
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                  reliability=ReliabilityPolicy.RELIABLE)
+FUTURE_NS = 1000 * 10**9  # a stamp 1000 s ahead
+H0 = 3e-3
+W_NET = 0.315
+
+
+class Probe(Node):
+    """Records the loop and injects forged messages."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("reliability_probe", **kwargs)
+        self.truth: list[SimTruth] = []
+        self.est: list[GroundEffectEstimate] = []
+        self.cmds: list[PumpCommand] = []
+        self.diag: dict[str, dict[str, str]] = {}
+        self.create_subscription(SimTruth, "/evie/truth", self.truth.append, DEEP)
+        self.create_subscription(GroundEffectEstimate, "/evie/estimate", self.est.append, DEEP)
+        self.create_subscription(PumpCommand, "/evie/pump_cmd", self.cmds.append, DEEP)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        self.state_pub = self.create_publisher(VerticalState, "/evie/state", LOOP_QOS)
+        self.est_pub = self.create_publisher(GroundEffectEstimate, "/evie/estimate", LOOP_QOS)
+        self.pump_pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", LOOP_QOS)
+        self.force = self.create_client(ApplyForce, "/evie_sim/apply_force")
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) \
+                else int(st.level)
+            self.diag[st.name] = {"level": level, "message": st.message,
+                                  **{kv.key: kv.value for kv in st.values}}
+
+    @property
+    def sim_time(self) -> float:
+        return stamp_ns(self.truth[-1].header.stamp) * 1e-9 if self.truth else 0.0
+
+
+class Loop:
+    """Simulator, observer and controller on the shipped default model, one executor."""
+
+    def __init__(self, context, spin_until, mode: str = "lockstep", observer=None,
+                 controller=None, sim=None) -> None:
+        from evie_controller.controller_node import ControllerNode
+        from evie_estimator.observer_node import ObserverNode
+        from evie_sim_node.sim_node import SimNode
+
+        lockstep = mode == "lockstep"
+        sim_params = {"mode": mode, "rate_hz": 100.0, "net_weight": W_NET,
+                      "initial_height": H0, "seed": 3, "autostart": False,
+                      "start_settle": 0.0, "lockstep_republish_period": 0.0,
+                      **(sim or {})}
+        common = [Parameter("use_sim_time", value=True),
+                  Parameter("model_file", value="default")]
+        self.probe = Probe(context=context)
+        self.observer = ObserverNode(context=context, parameter_overrides=common + [
+            Parameter(k, value=v) for k, v in {"input_timeout": 2.0 if lockstep else 0.02,
+                                               **(observer or {})}.items()])
+        self.controller = ControllerNode(context=context, parameter_overrides=common + [
+            Parameter(k, value=v) for k, v in {"estimate_timeout": 2.0 if lockstep else 0.1,
+                                               **(controller or {})}.items()])
+        self.sim = SimNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in sim_params.items()])
+        self.nodes = [self.sim, self.observer, self.controller, self.probe]
+        self.executor = EventsExecutor(context=context)  # what the nodes spin on in a stack
+        for n in self.nodes:
+            self.executor.add_node(n)
+        self.spin_until = spin_until
+        assert spin_until(self.executor, lambda: self.sim.request_start().startswith(
+            "starting in") or self.sim.started, 10.0)
+        assert spin_until(self.executor, lambda: self.sim.started, 10.0)
+
+    def run_until(self, t: float, timeout: float = 60.0) -> None:
+        assert self.spin_until(self.executor, lambda: self.probe.sim_time >= t - 1e-9,
+                               timeout), f"sim time stuck at {self.probe.sim_time:.3f} s"
+
+    def spin(self, seconds: float) -> None:
+        self.spin_until(self.executor, lambda: False, seconds)
+
+    def remove(self, node: Node) -> None:
+        self.executor.remove_node(node)
+        node.destroy_node()
+        self.nodes.remove(node)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for n in self.nodes:
+            n.destroy_node()
+
+
+@pytest.fixture
+def loop(ros_context, spin_until):
+    made = []
+
+    def make(**kw) -> Loop:
+        lp = Loop(ros_context, spin_until, **kw)
+        made.append(lp)
+        return lp
+
+    yield make
+    for lp in made:
+        lp.close()
+
+
+def _stamps(msgs) -> np.ndarray:
+    return np.array([stamp_ns(m.header.stamp) for m in msgs], dtype=np.int64)
+
+
+def _samples_after(lp: Loop, t: float) -> tuple[np.ndarray, np.ndarray]:
+    truth = _stamps(lp.probe.truth)
+    est = _stamps(lp.probe.est)
+    return truth[truth > t * 1e9], est[est > t * 1e9]
+
+
+def test_a_state_stamped_in_the_future_blinds_nothing(loop):
+    lp = loop()
+    lp.run_until(0.5)
+    forged = VerticalState(height=H0, velocity=0.0)
+    forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
+    lp.probe.state_pub.publish(forged)
+    lp.run_until(2.0)
+    truth, est = _samples_after(lp, 0.6)
+    np.testing.assert_array_equal(est[: len(truth)], truth[: len(est)])
+    assert len(est) >= len(truth) - 1  # every later sample estimated (the last in flight)
+    statuses = {m.status for m in lp.probe.est if stamp_ns(m.header.stamp) > 1.6e9}
+    assert statuses == {GroundEffectEstimate.STATUS_OK}  # DEGRADED for 1 s after the drop
+    assert lp.observer.runtime.drops["state.future_stamp"] == 1
+    assert all(math.isfinite(c.height_setpoint) for c in lp.probe.cmds)  # the law, not safe
+    h = np.array([m.height for m in lp.probe.truth])
+    assert np.max(np.abs(h[-50:] - H0)) < 1e-4
+
+
+def test_a_forged_estimate_never_reaches_a_pump_command(loop):
+    lp = loop()
+    lp.run_until(0.5)
+    forged = GroundEffectEstimate(height=H0, velocity=0.0, ground_force=0.1)
+    forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
+    lp.probe.est_pub.publish(forged)
+    lp.run_until(1.5)
+    assert lp.controller.counts["future_stamp"] == 1
+    latest = max(_stamps(lp.probe.truth))
+    assert max(_stamps(lp.probe.cmds)) <= latest  # no command carries the forged stamp
+    assert sum(lp.observer.runtime.drops[f"pump_cmd.{r}"] for r in
+               ("old_stamp", "future_stamp")) == 0  # the observer took every real command
+    truth, est = _samples_after(lp, 0.6)
+    assert len(est) >= len(truth) - 1
+
+
+def test_forged_and_unstamped_commands_and_states_are_dropped(loop):
+    """A pump command 1000 s ahead, and unstamped (zero) pump and state messages, with the
+    observer on the system clock as when it is started by hand next to a simulator."""
+    lp = loop(observer={"use_sim_time": False})
+    lp.run_until(0.5)
+    forged = PumpCommand(voltage=12.0)
+    forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
+    lp.probe.pump_pub.publish(forged)
+    lp.probe.pump_pub.publish(PumpCommand(voltage=9.0))  # unstamped
+    lp.probe.state_pub.publish(VerticalState(height=H0, velocity=0.0))  # unstamped
+    lp.run_until(1.5)
+    drops = lp.observer.runtime.drops
+    assert drops["pump_cmd.future_stamp"] == 1
+    assert drops["pump_cmd.old_stamp"] >= 1 and drops["state.old_stamp"] >= 1
+    truth, est = _samples_after(lp, 0.6)
+    assert len(est) >= len(truth) - 1
+    # the real commands went on being taken: none of them was dropped as old
+    assert drops["pump_cmd.old_stamp"] <= 2
+    assert lp.observer.runtime.counts["predicted_steps"] == 0
+
+
+def test_a_flood_of_bad_states_is_counted_whole_and_the_loop_goes_on(loop, ros_domain):
+    """10,000 NaN states in about a second from another process: every one received and
+    counted, and the loop runs on (the observer used to lose three quarters of them
+    uncounted in its input queue)."""
+    lp = loop()
+    lp.run_until(0.3)
+    attacker = subprocess.Popen([sys.executable, "-c", _FLOOD, "10000"])
+
+    def flood() -> int:
+        drops = lp.observer.runtime.drops
+        return sum(drops[f"state.{r}"] for r in ("non_finite", "old_stamp", "future_stamp"))
+
+    try:
+        ok = lp.spin_until(lp.executor, lambda: flood() >= 10000, 60.0)
+        lp.spin(0.5)  # nothing more comes
+        attacker.wait(timeout=60)
+    finally:
+        if attacker.poll() is None:
+            attacker.kill()
+    assert ok and attacker.returncode == 0
+    assert flood() == 10000
+    t_end = lp.probe.sim_time
+    lp.run_until(t_end + 1.0)
+    truth, est = _samples_after(lp, t_end + 0.1)
+    assert len(truth) >= 90 and len(est) >= len(truth) - 1
+
+
+_FLOOD = """
+import math, os, sys, time
+import rclpy
+from rclpy.node import Node
+from evie_msgs.msg import VerticalState
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+rclpy.init()
+node = Node("flood")
+# a writer that keeps all it sends (one of depth 100 drops its own oldest when it runs ahead)
+pub = node.create_publisher(VerticalState, "/evie/state",
+                            QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+deadline = time.monotonic() + 20
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    time.sleep(0.02)
+msg = VerticalState(height=math.nan, velocity=0.0)
+for i in range(int(sys.argv[1])):
+    msg.header.stamp.sec = i  # any stamps: on the time line or not, all of them refused
+    pub.publish(msg)
+    if i % 100 == 99:
+        time.sleep(0.01)  # 10,000 in about a second
+time.sleep(1.0)
+rclpy.shutdown()
+"""
+
+
+def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, spin_until,
+                                                                  ros_domain):
+    """SIGSTOP of a realtime simulator process: no sample, and no /clock either, so the
+    observer judges on the wall clock; SIGCONT brings it back."""
+    from evie_estimator.observer_node import ObserverNode
+
+    sim_exe = Path(get_package_prefix("evie_sim_node")) / "lib/evie_sim_node/sim_node"
+    sim = subprocess.Popen([sys.executable, str(sim_exe), "--ros-args", "-p", "rate_hz:=100.0",
+                            "-p", f"net_weight:={W_NET}", "-p", "pump_timeout:=0.0"])
+    observer = ObserverNode(context=ros_context, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("model_file", value="default")])
+    probe = Probe(context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(observer)
+    ex.add_node(probe)
+    name = "evie_observer: estimator"
+
+    def status() -> str:
+        return probe.diag.get(name, {}).get("status", "")
+
+    try:
+        assert spin_until(ex, lambda: observer.received["state"] > 50 and status() == "OK",
+                          30.0)
+        sim.send_signal(signal.SIGSTOP)
+        t0 = time.monotonic()
+        assert spin_until(ex, lambda: status() == "STALE", 5.0)
+        # sensor_timeout 0.1 s, then the next diagnostics (once a second)
+        assert time.monotonic() - t0 < 0.1 + 1.0 + 0.5
+        assert probe.diag[name]["level"] == 2
+        sim.send_signal(signal.SIGCONT)
+        assert spin_until(ex, lambda: status() == "OK", 5.0)
+    finally:
+        sim.send_signal(signal.SIGCONT)
+        sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+        ex.shutdown()
+        observer.destroy_node()
+        probe.destroy_node()
+
+
+def test_without_a_controller_the_pump_falls_back_to_a_voltage_that_keeps_the_film(loop):
+    """The controller dies; after pump_timeout the simulator's pump driver takes its safe
+    8.5 V (12 V before: a +3 N, 50 ms push then threw the robot 180 to 236 mm off)."""
+    lp = loop(mode="realtime")
+    lp.run_until(1.0)
+    lp.remove(lp.controller)
+    assert lp.spin_until(lp.executor, lambda: lp.probe.truth[-1].pump_voltage == 8.5, 10.0)
+    assert lp.sim.runtime.timed_out
+    assert lp.probe.force.wait_for_service(timeout_sec=5.0)
+    fut = lp.probe.force.call_async(ApplyForce.Request(force=3.0, duration=0.05))
+    assert lp.spin_until(lp.executor, fut.done, 5.0) and fut.result().accepted
+    t_push = lp.probe.sim_time
+    lp.run_until(t_push + 3.0)
+    h = np.array([m.height for m in lp.probe.truth if stamp_ns(m.header.stamp) * 1e-9
+                  > t_push])
+    assert h.max() < 0.04  # thrown up by the push (27 mm seen), pulled back by the suction
+    assert h[-1] < 5e-3
+
+
+class TestParameters:
+    """Runtime sets the loop cannot survive are refused; a set is applied whole or not."""
+
+    def test_harmful_values_are_refused(self, loop):
+        lp = loop()
+        lp.run_until(0.2)
+        for node, name, value in ((lp.controller, "estimate_timeout", 0.001),
+                                  (lp.sim, "max_step", 1e-6),
+                                  (lp.sim, "net_weight", 1e9)):
+            result = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful, name
+            assert name in result.reason or "out of range" in result.reason, result.reason
+        lp.run_until(0.5)  # still stepping at full rate, on the old values
+        assert lp.sim.runtime.params.net_weight == W_NET
+
+    def test_a_set_is_applied_whole_or_not_at_all(self, loop):
+        lp = loop()
+        before = lp.observer.runtime.observer.gains.method
+        result = lp.observer.set_parameters_atomically(
+            [Parameter("gain", value="poles"), Parameter("poles", value=[1.2, 0.5, 0.5, 0.5])])
+        assert not result.successful and "1.2" in result.reason
+        assert lp.observer.runtime.observer.gains.method == before == "kalman"
+        assert lp.observer.get_parameter("gain").value == "kalman"
+
+
