@@ -13,7 +13,7 @@ from .errors import (
 )
 from .qos import QosProfile, offered_qos_profiles_yaml, parse_offered_qos_profiles
 from .reader import BagReader, ChannelInfo, RawMessage, ReadReport
-from .schema import message_definition, schema_name, type_description_hash
+from .schema import field_units, message_definition, schema_name, type_description_hash
 from .writer import COMPRESSIONS, BagWriter, TopicSummary, WriteSummary
 
 __all__ = [
@@ -38,6 +38,7 @@ __all__ = [
     "WriteSummary",
     "decoded_messages",
     "decoder_for",
+    "field_units",
     "message_definition",
     "offered_qos_profiles_yaml",
     "parse_offered_qos_profiles",

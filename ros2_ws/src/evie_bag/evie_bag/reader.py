@@ -1,17 +1,26 @@
 """Reading rosbag2-style MCAP bags, complete or not: raw messages in log-time order, and health.
 
-The reader walks the file record by record (memory-mapped) instead of trusting the summary
-section, because the bags that matter most after a failure are the ones without one: a killed
-recorder leaves closed chunks and no footer. Every pass fills a :class:`ReadReport` saying how
-much was read and why it stopped. What it does with damage:
+Records are parsed by the ``mcap`` library (``mcap.records``: ``Header``, ``Schema``,
+``Channel``, ``Chunk``, ``Statistics``, ``Metadata``, ``Footer``, ``Message``; chunks are
+decompressed and CRC-checked by ``mcap.stream_reader.get_chunk_data_stream``). What this module
+adds is what the library lacks, because the bags that matter most after a failure are the ones
+without a summary section (a killed recorder leaves closed chunks and no footer), and the
+library's readers either need that summary or stop at the first damaged byte:
 
-- file ends inside a record (killed recorder, cut file): everything before is read; the
+- the walk over the file frames each record itself and checks it before the library reads it:
+  a file that ends inside a record (killed recorder, cut file) gives everything before; the
   report says where the file ends and that it was not closed;
-- a chunk whose CRC, compression or inner records are wrong: that chunk is skipped and
-  counted, the walk goes on with the next record;
-- a record header that cannot be right (reserved opcode, impossible length): the walk stops
-  there, as nothing after it can be framed;
-- no MCAP magic, or nothing readable at all: :class:`~evie_bag.errors.BagFormatError`.
+- a chunk whose CRC, compression or inner records are wrong is skipped and counted, and the
+  walk goes on with the next record;
+- a record header that cannot be right (reserved opcode, impossible length) stops the walk
+  there, as nothing after it can be framed (the library would skip a reserved opcode's
+  "record" and read garbage after it);
+- no MCAP magic, or nothing readable at all: :class:`~evie_bag.errors.BagFormatError`;
+- every pass fills a :class:`ReadReport` saying how much was read and why it stopped.
+
+Messages inside a chunk are framed here with one ``struct`` call each, not with the library's
+``Message.read``: that reads five fields through a stream object per message, which made a full
+pass over a bag of small messages about five times slower (``benchmarks/bench_bags.py``).
 
 Messages come in log-time order: each chunk's messages are sorted, and chunks are merged on
 the assumption that chunk start times never decrease in file order (true for any recorder
@@ -21,43 +30,93 @@ whose clock does not run backwards); messages of equal log time keep their file 
 from __future__ import annotations
 
 import bisect
-import mmap
+import io
 import os
+import stat
 import struct
-import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
-from typing import NamedTuple
+from typing import Any, NamedTuple
+
+import yaml
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import MAGIC_SIZE, get_chunk_data_stream, read_magic
 
 from .errors import BagDamagedError, BagError, BagFormatError, BagNotFoundError
 from .qos import QosProfile, parse_offered_qos_profiles
 
 __all__ = [
-    "MAGIC",
     "BagReader",
     "ChannelInfo",
     "RawMessage",
     "ReadReport",
 ]
 
-#: The 8 bytes at both ends of an MCAP file.
-MAGIC = b"\x89MCAP0\r\n"
-
-_OPNAMES = {
-    0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel", 0x05: "Message",
-    0x06: "Chunk", 0x07: "MessageIndex", 0x08: "ChunkIndex", 0x09: "Attachment",
-    0x0A: "AttachmentIndex", 0x0B: "Statistics", 0x0C: "Metadata", 0x0D: "MetadataIndex",
-    0x0E: "SummaryOffset", 0x0F: "DataEnd",
-}
-_RECORD_HEAD = struct.Struct("<BQ")
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, body length
+_RECORD_HEAD_SIZE = _RECORD_HEAD.size
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
-_U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed_size, uncompressed_crc
-_STATS_HEAD = struct.Struct("<QHIIIIQQ")
+_MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _LOG_TIME = itemgetter(0)
+_COMPRESSIONS = ("", "zstd", "lz4")  # what get_chunk_data_stream decompresses
+
+# Records whose body the walk reads; every other known record (indexes, attachments, DataEnd,
+# SummaryOffset) is skipped unread.
+_PARSED = {
+    Opcode.HEADER: Header,
+    Opcode.FOOTER: Footer,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.MESSAGE: Message,
+    Opcode.CHUNK: Chunk,
+    Opcode.STATISTICS: Statistics,
+    Opcode.METADATA: Metadata,
+}
+_KNOWN = frozenset(int(op) for op in Opcode)
+
+
+def _record_name(opcode: int) -> str:
+    try:
+        return "".join(part.title() for part in Opcode(opcode).name.split("_"))
+    except ValueError:
+        return "user"  # opcodes 0x80 and above are the application's own
+
+
+class _ExactStream(ReadDataStream):
+    """A data stream that raises at a short read instead of returning fewer bytes.
+
+    A corrupt length field inside a record then fails the record instead of silently
+    truncating a string or schema text.
+    """
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__(io.BytesIO(data))
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length)
+        if len(data) != length:
+            raise EndOfFile()
+        return data
+
+
+def _parse(opcode: int, body: bytes) -> Any:
+    """The library's record for one record body (the bytes after opcode and length)."""
+    stream = _ExactStream(body)
+    if opcode == Opcode.MESSAGE:
+        return Message.read(stream, len(body))
+    return _PARSED[opcode].read(stream)
 
 
 class RawMessage(NamedTuple):
@@ -118,6 +177,7 @@ class ReadReport:
     end_ns: int | None = None  # latest log time found [ns]
     problems: list[str] = field(default_factory=list)
     statistics_messages: int | None = None  # message count the writer's Statistics claims
+    compressions: list[str] = field(default_factory=list)  # chunk compressions seen ("none")
 
     @property
     def ok(self) -> bool:
@@ -145,7 +205,7 @@ class ReadReport:
 
 
 class _Walk:
-    """One pass over the mapped file; yields chunk starts and messages, fills the report."""
+    """One pass over the file; yields chunk starts and messages, fills the report."""
 
     def __init__(self, reader: BagReader, report: ReadReport, strict: bool) -> None:
         self.reader = reader
@@ -170,124 +230,92 @@ class _Walk:
         A message is ``(log_time, publish_time, channel_id, sequence, data)``; a chunk's
         messages come sorted by log time.
         """
-        buf = self.reader._map
-        size = len(buf)
+        reader = self.reader
+        size = reader.file_bytes
         report = self.report
-        pos = len(MAGIC)
+        pos = MAGIC_SIZE
         while True:
             report.bytes_read = pos
             if pos == size:
                 self.problem(f"no footer: the file ends at byte {size:,} (never closed)")
                 return
-            if pos + 9 > size:
+            if pos + _RECORD_HEAD_SIZE > size:
                 report.stopped_at = pos
                 self.problem(f"file ends inside a record header at byte {pos:,} (cut off)")
                 return
-            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
-            body = pos + 9
-            name = _OPNAMES.get(opcode)
-            if name is None and opcode < 0x80:
+            opcode, length = _RECORD_HEAD.unpack(reader._read(pos, _RECORD_HEAD_SIZE))
+            start = pos + _RECORD_HEAD_SIZE
+            if opcode not in _KNOWN and opcode < 0x80:
                 report.stopped_at = pos
                 self.problem(f"corrupt record header at byte {pos:,} (opcode 0x{opcode:02x})")
                 return
-            if length > size - body:
+            if length > size - start:
                 report.stopped_at = pos
                 self.problem(
-                    f"file ends inside a {name or 'user'} record at byte {pos:,} "
-                    f"({length:,} bytes announced, {size - body:,} left; cut off)"
+                    f"file ends inside a {_record_name(opcode)} record at byte {pos:,} "
+                    f"({length:,} bytes announced, {size - start:,} left; cut off)"
                 )
                 return
-            end = body + length
-            try:
-                if opcode == 0x05:
-                    cid, seq, log, pub = _MESSAGE_HEAD.unpack_from(buf, body)
-                    report.messages += 1
-                    self.span(log, log)
-                    yield ("msg", (log, pub, cid, seq, bytes(buf[body + 22 : end])))
-                elif opcode == 0x06:
-                    yield from self.chunk(buf, body, end, pos)
-                elif opcode == 0x03:
-                    self.reader._add_schema(buf, body, end)
-                elif opcode == 0x04:
-                    self.reader._add_channel(buf, body, end)
-                elif opcode == 0x0B:
-                    report.statistics_messages = _STATS_HEAD.unpack_from(buf, body)[0]
-                elif opcode == 0x0C:
-                    self.reader._add_metadata(buf, body, end)
-                elif opcode == 0x02:
-                    report.bytes_read = end
-                    if buf[end : end + 8] == MAGIC:
-                        report.bytes_read = end + 8
-                        report.complete = True
+            end = start + length
+            if opcode in _PARSED:
+                try:
+                    record = _parse(opcode, reader._read(start, length))
+                except (McapError, struct.error, UnicodeDecodeError, ValueError) as err:
+                    report.skipped_records += 1
+                    self.problem(
+                        f"skipped a corrupt {_record_name(opcode)} record at byte {pos:,} "
+                        f"({type(err).__name__}{f': {err}' if str(err) else ''})"
+                    )
+                else:
+                    if isinstance(record, Chunk):
+                        yield from self.chunk(record, pos)
+                    elif isinstance(record, Message):
+                        report.messages += 1
+                        self.span(record.log_time, record.log_time)
+                        yield ("msg", (record.log_time, record.publish_time, record.channel_id,
+                                       record.sequence, record.data))
+                    elif isinstance(record, Footer):
+                        report.bytes_read = end
+                        if self.closing_magic(end):
+                            report.bytes_read = end + MAGIC_SIZE
+                            report.complete = True
+                        else:
+                            self.problem(f"footer at byte {pos:,} lacks the closing magic")
+                        return
                     else:
-                        self.problem(f"footer at byte {pos:,} lacks the closing magic")
-                    return
-            except (struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
-                report.skipped_records += 1
-                self.problem(f"skipped a corrupt {name} record at byte {pos:,} ({err})")
+                        reader._add(record, report)
             pos = end
 
-    def chunk(self, buf: mmap.mmap, body: int, end: int, pos: int) -> Iterator[tuple]:
-        start, _stop, usize, crc = _CHUNK_HEAD.unpack_from(buf, body)
-        clen = _U32.unpack_from(buf, body + 28)[0]
-        compression = bytes(buf[body + 32 : body + 32 + clen]).decode("utf-8")
-        at = body + 32 + clen
-        rlen = _U64.unpack_from(buf, at)[0]
-        compressed = buf[at + 8 : at + 8 + rlen]
-        if at + 8 + rlen > end:
-            raise ValueError("chunk records overrun the chunk")
+    def closing_magic(self, at: int) -> bool:
         try:
-            data = _decompress(compression, compressed, usize)
-            if len(data) != usize:
-                raise ValueError(f"{len(data)} bytes after decompression, {usize} announced")
-            if crc and zlib.crc32(data) != crc:
-                raise ValueError("CRC mismatch")
-            messages = self.reader._chunk_records(data)
+            return read_magic(_ExactStream(self.reader._read(at, MAGIC_SIZE)))
+        except (InvalidMagic, EndOfFile):
+            return False
+
+    def chunk(self, chunk: Chunk, pos: int) -> Iterator[tuple]:
+        try:
+            if chunk.compression not in _COMPRESSIONS:
+                raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+            stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+            if size != chunk.uncompressed_size:
+                raise ValueError(
+                    f"{size} bytes after decompression, {chunk.uncompressed_size} announced"
+                )
+            messages = self.reader._chunk_records(stream.read(size))
         except Exception as err:  # noqa: BLE001  any codec error means a corrupt chunk
             self.report.bad_chunks += 1
             self.problem(f"skipped a corrupt chunk at byte {pos:,} ({type(err).__name__}: {err})")
             return
-        self.report.chunks += 1
-        self.report.messages += len(messages)
+        report = self.report
+        report.chunks += 1
+        report.messages += len(messages)
+        compression = chunk.compression or "none"
+        if compression not in report.compressions:
+            report.compressions.append(compression)
         messages.sort(key=_LOG_TIME)
         if messages:
             self.span(messages[0][0], messages[-1][0])
-        yield ("chunk", start, messages)
-
-
-def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
-    if compression == "":
-        return bytes(data)
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(bytes(data))
-    raise ValueError(f"unsupported chunk compression {compression!r}")
-
-
-def _string(buf: bytes | mmap.mmap, at: int) -> tuple[str, int]:
-    n = _U32.unpack_from(buf, at)[0]
-    end = at + 4 + n
-    if end > len(buf):
-        raise ValueError("string overruns its record")
-    return bytes(buf[at + 4 : end]).decode("utf-8"), end
-
-
-def _string_map(buf: bytes | mmap.mmap, at: int) -> tuple[dict[str, str], int]:
-    n = _U32.unpack_from(buf, at)[0]
-    at += 4
-    stop = at + n
-    out: dict[str, str] = {}
-    while at < stop:
-        key, at = _string(buf, at)
-        out[key], at = _string(buf, at)
-    if at != stop:
-        raise ValueError("map overruns its length")
-    return out, at
+        yield ("chunk", chunk.message_start_time, messages)
 
 
 class BagReader:
@@ -311,46 +339,30 @@ class BagReader:
     Notes
     -----
     ``channels``, ``profile`` and ``metadata`` are filled by the first pass over the file
-    (:meth:`scan`, :meth:`messages`, or any reading); :meth:`scan` runs one if needed.
+    (:meth:`scan`, :meth:`messages`, or any reading); :meth:`scan` runs one if needed. Each
+    pass reads with positional reads of its own, so passes never disturb one another.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, strict: bool = False) -> None:
         self.path = os.fspath(path)
         self.strict = strict
         try:
-            with open(self.path, "rb") as f:
-                size = os.fstat(f.fileno()).st_size
-                if size == 0:
-                    raise BagFormatError(f"{self.path} is empty (0 bytes): not an MCAP bag")
-                self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            self._fd = os.open(self.path, os.O_RDONLY)
         except FileNotFoundError:
             raise BagNotFoundError(f"{self.path} does not exist") from None
-        except IsADirectoryError:
-            raise BagNotFoundError(
-                f"{self.path} is a directory; give the .mcap file inside it"
-            ) from None
         except OSError as err:
             raise BagNotFoundError(f"cannot read {self.path}: {err.strerror}") from None
-        if self._map[: len(MAGIC)] != MAGIC:
-            self.close()
-            raise BagFormatError(f"{self.path} is not an MCAP file (no MCAP magic at its start)")
-        self.profile = ""
-        problem = ""
         try:
-            opcode, length = _RECORD_HEAD.unpack_from(self._map, len(MAGIC))
-            if opcode != 0x01:
-                problem = "is not a readable MCAP file (no Header record after the magic)"
-            elif length > len(self._map) - len(MAGIC) - 9:
-                problem = "ends inside its Header record (cut off): nothing to read"
-            else:
-                self.profile, _ = _string(self._map, len(MAGIC) + 9)
-        except struct.error:
-            problem = "ends inside its Header record (cut off): nothing to read"
-        except (ValueError, UnicodeDecodeError):
-            problem = "is not a readable MCAP file (corrupt Header record)"
-        if problem:
+            st = os.fstat(self._fd)
+            if stat.S_ISDIR(st.st_mode):  # os.open opens a directory without complaint
+                raise BagNotFoundError(
+                    f"{self.path} is a directory; give the .mcap file inside it"
+                )
+            self.file_bytes = st.st_size  # [bytes] size when opened
+            self.profile = self._header()
+        except BaseException:
             self.close()
-            raise BagFormatError(f"{self.path} {problem}")
+            raise
         self.channels: dict[str, ChannelInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.report: ReadReport | None = None
@@ -358,17 +370,44 @@ class BagReader:
         self._by_id: dict[int, ChannelInfo] = {}
         self._scanned = False
 
-    @property
-    def file_bytes(self) -> int:
-        """Size of the file when it was opened [bytes]."""
-        return len(self._map)
+    def _header(self) -> str:
+        """The Header record's profile, after checking the magic."""
+        if self.file_bytes == 0:
+            raise BagFormatError(f"{self.path} is empty (0 bytes): not an MCAP bag")
+        try:
+            read_magic(_ExactStream(self._read(0, MAGIC_SIZE)))
+        except (InvalidMagic, EndOfFile, struct.error):
+            raise BagFormatError(
+                f"{self.path} is not an MCAP file (no MCAP magic at its start)"
+            ) from None
+        head = self._read(MAGIC_SIZE, _RECORD_HEAD_SIZE)
+        if len(head) < _RECORD_HEAD_SIZE:
+            raise BagFormatError(f"{self.path} ends inside its Header record (cut off): "
+                                 "nothing to read")
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if opcode != Opcode.HEADER:
+            raise BagFormatError(
+                f"{self.path} is not a readable MCAP file (no Header record after the magic)"
+            )
+        if length > self.file_bytes - MAGIC_SIZE - _RECORD_HEAD_SIZE:
+            raise BagFormatError(f"{self.path} ends inside its Header record (cut off): "
+                                 "nothing to read")
+        try:
+            header = _parse(opcode, self._read(MAGIC_SIZE + _RECORD_HEAD_SIZE, length))
+        except (McapError, struct.error, UnicodeDecodeError, ValueError):
+            raise BagFormatError(
+                f"{self.path} is not a readable MCAP file (corrupt Header record)"
+            ) from None
+        return header.profile
+
+    def _read(self, offset: int, length: int) -> bytes:
+        return os.pread(self._fd, length, offset)
 
     def close(self) -> None:
         """Release the file."""
-        try:
-            self._map.close()
-        except (AttributeError, BufferError):
-            pass
+        fd, self._fd = getattr(self, "_fd", -1), -1
+        if fd >= 0:
+            os.close(fd)
 
     def __enter__(self) -> BagReader:
         return self
@@ -376,63 +415,73 @@ class BagReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @property
+    def rosbag2_metadata(self) -> dict[str, Any] | None:
+        """The ``rosbag2`` metadata record (metadata.yaml's body) as a mapping, or None.
+
+        rosbag2 and this package's writer store it on a clean close only; a bag from another
+        writer, or from a killed recorder, has none. Filled by the first pass, like ``channels``.
+        """
+        text = self.metadata.get("rosbag2", {}).get("serialized_metadata")
+        if not text:
+            return None
+        try:
+            body = yaml.safe_load(text)
+        except yaml.YAMLError:
+            return None
+        return body if isinstance(body, dict) else None
+
     # -- records ---------------------------------------------------------------------------
 
-    def _add_schema(self, buf: bytes | mmap.mmap, at: int, end: int) -> None:
-        sid = _U16.unpack_from(buf, at)[0]
-        name, at = _string(buf, at + 2)
-        encoding, at = _string(buf, at)
-        n = _U32.unpack_from(buf, at)[0]
-        if at + 4 + n > end:
-            raise ValueError("schema data overruns its record")
-        text = bytes(buf[at + 4 : at + 4 + n]).decode("utf-8")
-        self._schemas.setdefault(sid, (name, encoding, text))
+    def _add(self, record: Any, report: ReadReport) -> None:
+        """Register a Schema, Channel, Metadata or Statistics record of the walk."""
+        if isinstance(record, Schema):
+            self._add_schema(record)
+        elif isinstance(record, Channel):
+            self._add_channel(record)
+        elif isinstance(record, Metadata):
+            self.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Statistics):
+            report.statistics_messages = record.message_count
 
-    def _add_channel(self, buf: bytes | mmap.mmap, at: int, end: int) -> None:
-        cid, sid = struct.unpack_from("<HH", buf, at)
-        if cid in self._by_id:
+    def _add_schema(self, schema: Schema) -> None:
+        text = schema.data.decode("utf-8")
+        self._schemas.setdefault(schema.id, (schema.name, schema.encoding, text))
+
+    def _add_channel(self, channel: Channel) -> None:
+        if channel.id in self._by_id:
             return  # repeated in the summary section
-        topic, at = _string(buf, at + 4)
-        encoding, at = _string(buf, at)
-        meta, at = _string_map(buf, at)
-        if at > end:
-            raise ValueError("channel overruns its record")
-        name, schema_encoding, text = self._schemas.get(sid, ("", "", ""))
-        info = ChannelInfo(cid, topic, name, encoding, schema_encoding, text, meta)
-        self._by_id[cid] = info
-        self.channels.setdefault(topic, info)
-
-    def _add_metadata(self, buf: bytes | mmap.mmap, at: int, end: int) -> None:
-        name, at = _string(buf, at)
-        values, at = _string_map(buf, at)
-        if at > end:
-            raise ValueError("metadata overruns its record")
-        self.metadata[name] = values
+        name, schema_encoding, text = self._schemas.get(channel.schema_id, ("", "", ""))
+        info = ChannelInfo(channel.id, channel.topic, name, channel.message_encoding,
+                           schema_encoding, text, dict(channel.metadata))
+        self._by_id[channel.id] = info
+        self.channels.setdefault(channel.topic, info)
 
     def _chunk_records(self, data: bytes) -> list[tuple]:
         """Parse a decompressed chunk; schemas and channels are registered, messages returned."""
         out: list[tuple] = []
         pos, size = 0, len(data)
         unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+        message, head, msg_head = Opcode.MESSAGE, _RECORD_HEAD_SIZE, _MESSAGE_HEAD_SIZE
         while pos < size:
             opcode, length = unpack_head(data, pos)
-            body, end = pos + 9, pos + 9 + length
+            body, end = pos + head, pos + head + length
             if end > size:
                 raise ValueError(f"record at chunk offset {pos} overruns the chunk")
-            if opcode == 0x05:
+            if opcode == message:
                 cid, seq, log, pub = unpack_msg(data, body)
-                out.append((log, pub, cid, seq, data[body + 22 : end]))
-            elif opcode == 0x03:
-                self._add_schema(data, body, end)
-            elif opcode == 0x04:
-                self._add_channel(data, body, end)
+                out.append((log, pub, cid, seq, data[body + msg_head : end]))
+            elif opcode == Opcode.SCHEMA:
+                self._add_schema(_parse(opcode, data[body:end]))
+            elif opcode == Opcode.CHANNEL:
+                self._add_channel(_parse(opcode, data[body:end]))
             pos = end
         return out
 
     # -- passes ----------------------------------------------------------------------------
 
     def _new_report(self) -> ReadReport:
-        self.report = ReadReport(path=self.path, file_bytes=len(self._map))
+        self.report = ReadReport(path=self.path, file_bytes=self.file_bytes)
         return self.report
 
     def _finish(self, report: ReadReport) -> None:
@@ -542,10 +591,3 @@ class BagReader:
         """Run :meth:`scan` unless a pass already filled ``channels``."""
         if not self._scanned:
             self.scan()
-
-    def message_counts(self) -> dict[str, int]:
-        """Messages per topic (one pass without decoding)."""
-        counts = {topic: 0 for topic in self.channels}
-        for m in self.messages():
-            counts[m.topic] = counts.get(m.topic, 0) + 1
-        return counts

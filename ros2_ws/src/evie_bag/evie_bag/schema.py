@@ -1,11 +1,14 @@
-"""ros2msg schema text and type hashes of installed message types, as rosbag2 writes them."""
+"""ros2msg schema text: built from installed types as rosbag2 writes it, and field units read
+back from it; type hashes of installed types."""
 
 from __future__ import annotations
 
 import json
 import os
 import re
+from collections.abc import Iterator
 from functools import lru_cache
+from typing import NamedTuple
 
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
@@ -13,6 +16,7 @@ from .errors import UnknownMessageTypeError
 
 __all__ = [
     "SEPARATOR",
+    "field_units",
     "message_definition",
     "schema_name",
     "split_type_name",
@@ -76,22 +80,44 @@ def _msg_text(type_name: str) -> str:
         raise UnknownMessageTypeError(type_name, f"no definition file {path}") from None
 
 
+class _Field(NamedTuple):
+    """One field line of a .msg text."""
+
+    base_type: str  # without array or bound suffix: float64, std_msgs/Header, KeyValue
+    array: bool  # float64[3], Type[], Type[<=5]
+    name: str
+    comment: str  # text after the first '#', stripped
+    constant: bool  # uint8 OK=0
+
+
+# A constant: TYPE NAME=VALUE (spaces around '=' allowed).
+_CONSTANT = re.compile(r"^\S+\s+\w+\s*=")
+
+
+def _fields(text: str) -> Iterator[_Field]:
+    """The field and constant lines of a .msg text, in order (comment lines drop out)."""
+    for line in text.splitlines():
+        code, _, comment = line.partition("#")
+        tokens = code.split()
+        if len(tokens) < 2:
+            continue
+        # strip array and bound suffixes: float64[3], Type[<=5], string<=10
+        base = re.split(r"[\[<]", tokens[0], maxsplit=1)[0]
+        yield _Field(base, "[" in tokens[0], tokens[1].split("=", 1)[0], comment.strip(),
+                     bool(_CONSTANT.match(code.strip())))
+
+
 def _dependencies(text: str, package: str) -> list[str]:
     """Non-builtin field types of a .msg text, sorted and unique (rosbag2 keeps a std::set).
 
     A type without a package (``KeyValue[] values``) belongs to the message's own package.
     Constants (``uint8 OK=0``) have builtin types and drop out.
     """
-    found: set[str] = set()
-    for line in text.splitlines():
-        fields = line.split("#", 1)[0].split()
-        if len(fields) < 2:
-            continue
-        # strip array and bound suffixes: float64[3], Type[<=5], string<=10
-        field_type = re.split(r"[\[<]", fields[0], maxsplit=1)[0]
-        if field_type in _PRIMITIVES:
-            continue
-        found.add(field_type if "/" in field_type else f"{package}/{field_type}")
+    found = {
+        f.base_type if "/" in f.base_type else f"{package}/{f.base_type}"
+        for f in _fields(text)
+        if f.base_type not in _PRIMITIVES
+    }
     return sorted(found)
 
 
@@ -168,3 +194,69 @@ def type_description_hash(type_name: str) -> str:
         if entry.get("type_name") == full:
             return str(entry.get("hash_string", ""))
     return ""
+
+
+# "[m] gap to the surface": the unit is the bracketed word that opens a field's comment.
+_UNIT = re.compile(r"^\[([^\]]*)\]")
+# A line of '=' alone separates a schema's sections (rosbag2 writes exactly 80).
+_SECTION = re.compile(r"^=+\s*$", re.MULTILINE)
+
+
+def _short_name(type_name: str) -> str:
+    """``pkg/Type`` for ``pkg/msg/Type`` or ``pkg/Type``; a malformed name is kept as it is."""
+    try:
+        package, _, name = split_type_name(type_name)
+    except UnknownMessageTypeError:
+        return type_name
+    return f"{package}/{name}"
+
+
+def field_units(type_name: str, schema_text: str) -> dict[str, str]:
+    """Units of a message's scalar fields, read from the ``# [unit]`` comments of its schema.
+
+    The schema is the ``ros2msg`` text a bag carries (the type's .msg text, then each
+    dependency after a line of ``=`` and ``MSG: pkg/Type``, as :func:`message_definition`
+    writes it), so no message package needs to be installed. A field line such as
+    ``float64 height  # [m] gap to the surface`` gives ``{"height": "m"}``; nested messages
+    give dotted names (``header.stamp.sec``), as :func:`evie_bag.read_arrays` names its
+    columns. Arrays and constants are not scalar fields and are left out.
+
+    Parameters
+    ----------
+    type_name : str
+        The schema's type, ``pkg/msg/Type``.
+    schema_text : str
+        The schema data.
+
+    Returns
+    -------
+    dict of str to str
+        Dotted field name to unit, ``""`` where the definition states none (or where a
+        nested type's definition is missing from the schema).
+    """
+    parts = _SECTION.split(schema_text)
+    texts = {_short_name(type_name): parts[0]}
+    for part in parts[1:]:
+        head, _, body = part.lstrip("\n").partition("\n")
+        if head.startswith("MSG:"):
+            texts.setdefault(_short_name(head[4:].strip()), body)
+    units: dict[str, str] = {}
+
+    def walk(name: str, prefix: str, depth: int) -> None:
+        text = texts.get(name)
+        if text is None or depth > 50:  # missing definition, or a cyclic one
+            return
+        package = name.split("/", 1)[0]
+        for f in _fields(text):
+            if f.constant or f.array:
+                continue
+            dotted = prefix + f.name
+            if f.base_type in _PRIMITIVES:
+                match = _UNIT.match(f.comment)
+                units[dotted] = match.group(1).strip() if match else ""
+            else:
+                nested = f.base_type if "/" in f.base_type else f"{package}/{f.base_type}"
+                walk(_short_name(nested), dotted + ".", depth + 1)
+
+    walk(_short_name(type_name), "", 0)
+    return units

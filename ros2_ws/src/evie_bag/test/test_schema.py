@@ -10,6 +10,7 @@ from ament_index_python.packages import get_package_share_directory
 
 from evie_bag import (
     UnknownMessageTypeError,
+    field_units,
     message_definition,
     schema_name,
     type_description_hash,
@@ -97,3 +98,36 @@ class TestUnknown:
     def test_hash_of_missing_package(self):
         with pytest.raises(UnknownMessageTypeError, match="nosuch_msgs"):
             type_description_hash("nosuch_msgs/msg/Thing")
+
+
+class TestUnits:
+    def test_units_of_the_evie_types_from_their_schema(self):
+        units = field_units("evie_msgs/msg/SimTruth", message_definition("evie_msgs/msg/SimTruth"))
+        assert units == {
+            "header.stamp.sec": "", "header.stamp.nanosec": "", "header.frame_id": "",
+            "height": "m", "velocity": "m/s", "ground_force": "N", "drag_force": "N",
+            "jet_force": "N", "external_force": "N", "contact_force": "N", "net_weight": "N",
+            "pump_voltage": "V",
+        }
+        state = field_units("evie_msgs/msg/VerticalState",
+                            message_definition("evie_msgs/msg/VerticalState"))
+        assert (state["height_variance"], state["velocity_variance"]) == ("m^2", "m^2/s^2")
+
+    def test_constants_arrays_defaults_and_missing_definitions(self):
+        text = (
+            "# a foreign type: only its schema is known\n"
+            "uint8 MODE_A=1  # [V] a constant, not a field\n"
+            "uint8 MODE_B = 2\n"
+            "float64 gain 2.5  # [N/m] with a default value\n"
+            "float32[3] xyz  # [m] an array, not a column\n"
+            "Inner inner\n"
+            "other_pkg/Missing lost\n"
+            "string<=8 label  # no unit here [m]\n"
+            f"{SEPARATOR}\n"
+            "MSG: foreign_msgs/Inner\n"
+            "int32 count  # [ ]\n"
+            "float64 t  #[s]\n"
+        )
+        assert field_units("foreign_msgs/msg/Thing", text) == {
+            "gain": "N/m", "inner.count": "", "inner.t": "s", "label": "",
+        }

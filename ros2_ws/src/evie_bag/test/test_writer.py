@@ -83,6 +83,17 @@ class TestLayout:
             "duration": {"nanoseconds": 49_000_000},
             "message_count": 75,
         }]
+        reader = BagReader(small_bag)
+        assert reader.rosbag2_metadata is None  # filled by the first pass
+        reader.scan()
+        assert reader.rosbag2_metadata == body
+
+    def test_no_rosbag2_metadata_in_a_killed_recording(self, small_bag, tmp_path):
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(small_bag.read_bytes()[: small_bag.stat().st_size // 2])
+        reader = BagReader(cut)
+        reader.scan()
+        assert not reader.report.complete and reader.rosbag2_metadata is None
 
     @pytest.mark.parametrize("compression, stored", [("zstd", "zstd"), ("lz4", "lz4"),
                                                      ("none", "")])
@@ -97,6 +108,7 @@ class TestLayout:
         reader = BagReader(path)
         assert [m.log_time_ns for m in reader.messages()] == list(range(20))
         assert reader.report.ok
+        assert reader.report.compressions == [stored or "none"]
 
     def test_bad_compression(self, tmp_path):
         with pytest.raises(BagError, match="zstd, lz4, none"):

@@ -222,10 +222,6 @@ class Replayer(Node):
         """Bag topics that will be published."""
         return list(self._publishers_by_topic)
 
-    def publisher_topic(self, topic: str) -> str:
-        """The topic a bag topic is published on (after remapping)."""
-        return self.remap.get(topic, topic)
-
     def wait_for_subscribers(self, count: int = 1, timeout: float = 5.0) -> bool:
         """Wait until every publisher is matched by ``count`` subscriptions; True if so.
 
