@@ -11,13 +11,22 @@
    (20,000 msg/s) into a ``record`` process, to show what a recorder takes without loss.
 3. Size: bytes per minute of the same messages written with zstd, lz4 and no compression
    (chunks closed every 0.5 s of recorded time, as the recorder does live).
+4. Reading: the files of 3 read by evie_bag's reader (MCAP records parsed by the mcap
+   library) against the hand-written parser it replaced (evie_bag as of commit
+   ``OLD_READER_COMMIT``, checked out from git into a temporary directory for the run), in the
+   same process, interleaved, best of ``READ_REPEATS``: a raw pass over each file
+   (``BagReader.messages``, what replay does) and ``read_arrays`` of every topic of the zstd
+   one (decoding, what identify and report do). The ratio is old time / new time (above 1:
+   the new reader is faster).
 
 Run: python benchmarks/bench_bags.py [--seconds 60]
+     python benchmarks/bench_bags.py --read BAG.mcap [BAG.mcap ...]   (section 4 alone)
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import os
 import resource
@@ -27,9 +36,15 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import ModuleType
 
 import domain_coordinator
 import numpy as np
+
+#: The last commit whose evie_bag parsed MCAP by hand (struct, zlib, mmap).
+OLD_READER_COMMIT = "8e4cb951dc381ef20606330b49070288a84e193d"
+#: Passes per reader and file in section 4; the best one counts (the machine is shared).
+READ_REPEATS = 6
 
 TOPICS = {
     "/evie/state": "VerticalState",
@@ -221,12 +236,88 @@ def bench_size(bag: Path, workdir: Path) -> dict[str, tuple[int, float]]:
     return out
 
 
+def old_evie_bag(workdir: Path) -> ModuleType:
+    """evie_bag as of ``OLD_READER_COMMIT``, imported as ``evie_bag_old`` from ``workdir``."""
+    repo = Path(__file__).resolve().parents[1]
+    src = "ros2_ws/src/evie_bag/evie_bag"
+    package = workdir / "evie_bag_old"
+    package.mkdir()
+
+    def git(*args: str) -> str:
+        run = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True)
+        if run.returncode != 0:
+            raise SystemExit(f"bench_bags: cannot check out the old reader ({run.stderr.strip()})"
+                             "; section 4 needs a git checkout with that commit")
+        return run.stdout
+
+    for name in git("ls-tree", "--name-only", OLD_READER_COMMIT, f"{src}/").split():
+        (package / Path(name).name).write_text(git("show", f"{OLD_READER_COMMIT}:{name}"))
+    sys.path.insert(0, str(workdir))
+    try:
+        return importlib.import_module("evie_bag_old")
+    finally:
+        sys.path.remove(str(workdir))
+
+
+def bench_read(bags: list[Path], workdir: Path) -> dict[str, dict[str, tuple[float, float]]]:
+    """{file: {pass: (old s, new s)}}, best of READ_REPEATS.
+
+    Old and new alternate in ABBA order, so that neither always runs first after the other
+    (the machine is shared: its load shifts between passes). ``read_arrays`` runs on the first
+    file only: decoding dominates it, and it takes seconds a pass.
+    """
+    import evie_bag
+
+    old = old_evie_bag(workdir)
+    passes = {
+        "raw messages": lambda mod, bag: sum(1 for _ in mod.BagReader(bag).messages()),
+        "read_arrays": lambda mod, bag: sum(len(a) for a in mod.read_arrays(bag).values()),
+    }
+    out: dict[str, dict[str, tuple[float, float]]] = {}
+    for i, bag in enumerate(bags):
+        out[bag.name] = {}
+        for name, run in passes.items():
+            if name == "read_arrays" and i > 0:
+                continue
+            best = {"old": math.inf, "new": math.inf}
+            counts = set()
+            for k in range(READ_REPEATS):
+                order = (("old", old), ("new", evie_bag))
+                for which, mod in order if k % 2 == 0 else order[::-1]:
+                    t0 = time.perf_counter()
+                    counts.add(run(mod, bag))
+                    best[which] = min(best[which], time.perf_counter() - t0)
+            if len(counts) != 1:
+                raise SystemExit(f"bench_bags: the readers disagree on {bag.name}: {counts}")
+            out[bag.name][f"{name} ({counts.pop():,} msgs)"] = (best["old"], best["new"])
+    return out
+
+
+def read_table(read: dict[str, dict[str, tuple[float, float]]]) -> str:
+    """Section 4 as a text table."""
+    from evie_bringup.bagcli import format_table
+
+    rows = [(bag, case, f"{old_s:.3f}", f"{new_s:.3f}", f"{old_s / new_s:.2f}")
+            for bag, cases in read.items() for case, (old_s, new_s) in cases.items()]
+    return format_table(("file", "pass", "old [s]", "new [s]", "old / new"), rows)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0,
                         help="recording length [s] (default 60)")
+    parser.add_argument("--read", nargs="+", type=Path, metavar="BAG",
+                        help="only time reading these bags, old parser against new (section 4)")
     args = parser.parse_args()
     from evie_bringup.bagcli import format_bytes, format_table
+
+    if args.read:
+        with tempfile.TemporaryDirectory() as tmp:
+            read = bench_read(args.read, Path(tmp))
+        print(f"== reading: evie_bag on the mcap library against the old hand parser "
+              f"(best of {READ_REPEATS})")
+        print(read_table(read))
+        return 0
 
     with domain_coordinator.domain_id() as domain, tempfile.TemporaryDirectory() as tmp:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
@@ -236,6 +327,8 @@ def main() -> int:
         loss = check_loss(bag, rec["published"])
         replay = bench_replay(bag, workdir)
         size = bench_size(bag, workdir)
+        read = bench_read([workdir / f"size_{c}.mcap" for c in ("zstd", "lz4", "none")],
+                          workdir)
 
     print(f"== record: 5 topics x 1 kHz for {args.seconds:g} s "
           f"(published in {rec['publish_s']:.2f} s, {rec['late_ticks']} ticks > 5 ms late; "
@@ -254,6 +347,9 @@ def main() -> int:
     print(format_table(
         ("compression", "file", "per minute"),
         [(c, format_bytes(b), format_bytes(bpm)) for c, (b, bpm) in size.items()]))
+    print(f"\n== reading those files: evie_bag on the mcap library against the old hand "
+          f"parser (best of {READ_REPEATS})")
+    print(read_table(read))
     total_lost = sum(lost for _, lost, _ in loss.values())
     return 0 if total_lost == 0 and all(exact for *_, exact in loss.values()) else 1
 

@@ -462,18 +462,17 @@ class BagReader:
         out: list[tuple] = []
         pos, size = 0, len(data)
         unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
-        message, head, msg_head = Opcode.MESSAGE, _RECORD_HEAD_SIZE, _MESSAGE_HEAD_SIZE
         while pos < size:
             opcode, length = unpack_head(data, pos)
-            body, end = pos + head, pos + head + length
+            body, end = pos + 9, pos + 9 + length
             if end > size:
                 raise ValueError(f"record at chunk offset {pos} overruns the chunk")
-            if opcode == message:
+            if opcode == 0x05:  # Message (plain ints: comparing with an IntEnum is slower)
                 cid, seq, log, pub = unpack_msg(data, body)
-                out.append((log, pub, cid, seq, data[body + msg_head : end]))
-            elif opcode == Opcode.SCHEMA:
+                out.append((log, pub, cid, seq, data[body + 22 : end]))
+            elif opcode == 0x03:
                 self._add_schema(_parse(opcode, data[body:end]))
-            elif opcode == Opcode.CHANNEL:
+            elif opcode == 0x04:
                 self._add_channel(_parse(opcode, data[body:end]))
             pos = end
         return out
