@@ -27,6 +27,7 @@ setup(
             'record = evie_bringup.record:main',
             'replay = evie_bringup.replay:main',
             'report = evie_bringup.report:main',
+            'info = evie_bringup.info:main',
         ],
     },
 )
