@@ -28,6 +28,7 @@ setup(
             'replay = evie_bringup.replay:main',
             'report = evie_bringup.report:main',
             'info = evie_bringup.info:main',
+            'export = evie_bringup.export:main',
         ],
     },
 )

@@ -1,6 +1,6 @@
-"""Named errors of the bringup tools (scenarios, stack, reports)."""
+"""Named errors of the bringup tools (scenarios, stack, reports, bag export and import)."""
 
-__all__ = ["BringupError", "ScenarioError", "StackError"]
+__all__ = ["BringupError", "ExportError", "RigLogError", "ScenarioError", "StackError"]
 
 
 class BringupError(ValueError):
@@ -13,3 +13,11 @@ class ScenarioError(BringupError):
 
 class StackError(BringupError):
     """The stack could not start or a node stopped the run."""
+
+
+class RigLogError(BringupError):
+    """A rig log cannot be imported; the message names the file, and the line and column."""
+
+
+class ExportError(BringupError):
+    """A bag cannot be exported as asked (output in the way, damaged bag, missing library)."""
