@@ -29,6 +29,7 @@ setup(
             'report = evie_bringup.report:main',
             'info = evie_bringup.info:main',
             'export = evie_bringup.export:main',
+            'import = evie_bringup.rig_import:main',
         ],
     },
 )
