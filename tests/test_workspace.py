@@ -32,6 +32,9 @@ EXECUTABLES = [
     ("evie_bringup", "record"),
     ("evie_bringup", "replay"),
     ("evie_bringup", "report"),
+    ("evie_bringup", "info"),
+    ("evie_bringup", "export"),
+    ("evie_bringup", "import"),
 ]
 
 

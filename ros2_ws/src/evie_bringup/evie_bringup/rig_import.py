@@ -205,9 +205,8 @@ def _parser() -> OneLineParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run evie_bringup import``; returns the exit code."""
-    from evie_estimator.identification import DEFAULT_K_THRUST
-
     from evie_bringup.record import summary_text
+    from evie_estimator.identification import DEFAULT_K_THRUST
 
     args = _parser().parse_args(argv)
     try:
