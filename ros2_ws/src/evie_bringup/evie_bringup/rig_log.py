@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evie_bringup.errors import RigLogError
+from evie_estimator.timebase import inputs_into_samples
 
 __all__ = [
     "COLUMNS",
@@ -351,7 +352,7 @@ def bag_samples(log: RigLog, *, k_thrust: float, velocity_filter: str = "savgol"
         external = np.zeros(n)
         notes["external_force"] = "not in the log: 0 N assumed (nothing pushed)"
     command = cols.get("pump_voltage", nan)
-    applied = np.concatenate([[math.nan], command[:-1]])  # the command of the sample before
+    applied = inputs_into_samples(log.stamp_ns, log.stamp_ns, command, "command")
     notes["pump_voltage"] = ("row k's voltage is /evie/pump_cmd stamped t_k and the truth's "
                              "pump_voltage of sample k + 1 (NaN for the first sample)"
                              if "pump_voltage" in cols else "not in the log: no /evie/pump_cmd")
@@ -390,9 +391,9 @@ def rig_log_columns(truth: Mapping[str, np.ndarray], truth_stamp_ns: np.ndarray,
     first = np.concatenate([[True], np.diff(stamps) > 0])
     rows = order[first]
     stamps = stamps[first]
-    by = np.argsort(command_stamp_ns, kind="stable")
-    idx = np.searchsorted(command_stamp_ns[by], stamps, side="right") - 1
-    volts = np.where(idx >= 0, command[by][np.maximum(idx, 0)], math.nan)
+    # the command in effect from t_k on: the last one stamped at or before t_k, which is how
+    # timebase treats a stream that is stamped like the samples
+    volts = inputs_into_samples(stamps, command_stamp_ns, command, "sample")
     out = {"time": stamps / 1e9}
     for name in COLUMNS:
         if name == "pump_voltage":
