@@ -1,17 +1,19 @@
 """Make the example rig log that evie_bringup ships (examples/rig_log_example.csv).
 
-A 30 s excitation run of the simulator (lockstep at 100 Hz: random pump voltage steps with
-dither, three pushes toward the surface and three away), written as a laboratory rig logs
-such a run: height as the simulated sensor measured it (0.05 mm noise), in mm to 0.1 um; no
-velocity (``import`` derives it from height); the pump voltage commanded at each sample; the
-simulator's ground force, drag and pushes, to 0.1 mN. The voltage and force columns follow
-the rig log's time base (evie_bringup.rig_log): ``export --rig-log`` gives them.
+The first 30 s of the shipped excitation scenario (scenarios/excitation.yaml: lockstep at
+100 Hz, random pump voltage steps with dither, pushes toward and away from the surface),
+written as a laboratory rig logs such a run: height as the simulated sensor measured it
+(0.05 mm noise), in mm to 0.1 um; no velocity (``import`` derives it from height); the pump
+voltage commanded at each sample; the simulator's ground force, drag and pushes, to 0.1 mN.
+The voltage and force columns follow the rig log's time base (evie_bringup.rig_log), as
+``export --rig-log`` writes them.
 
 Run: python scripts/make_rig_log_example.py  (after scripts/setup.sh; source scripts/env.sh)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import tempfile
 from pathlib import Path
@@ -20,27 +22,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 OUTPUT = ROOT / "ros2_ws/src/evie_bringup/examples/rig_log_example.csv"
-SCENARIO = """
-name: rig_example
-duration: 30.0
-mode: lockstep
-rate_hz: 100.0
-process: single
-seed: 3
-controller_mode: excitation
-excitation: {voltage: [9.0, 15.0], hold: [0.4, 2.5], dither: 0.15, seed: 11}
-sim: {net_weight: 0.315, initial_height: 0.0027}
-pushes:
-  - {time: 3.00, force: -2.81, duration: 0.078}
-  - {time: 7.85, force: 2.16, duration: 0.02}
-  - {time: 12.02, force: -1.74, duration: 0.076}
-  - {time: 16.28, force: 2.98, duration: 0.016}
-  - {time: 21.10, force: -3.62, duration: 0.081}
-  - {time: 25.52, force: 1.52, duration: 0.024}
-"""
+#: The run: the start of the shipped excitation scenario (identification's), this long [s].
+DURATION = 30.0
 HEADER = """\
 # Example rig log for `ros2 run evie_bringup import` (README: "Identifying from your own rig").
-# Made by scripts/make_rig_log_example.py from a 30 s simulated excitation run at 100 Hz:
+# Made by scripts/make_rig_log_example.py from the first 30 s of the simulated excitation
+# run (scenarios/excitation.yaml, 100 Hz):
 # height as the simulated sensor measured it (0.05 mm noise), no velocity column (import
 # derives it), pump voltage commanded from each sample on, the simulator's forces; external
 # force is the mean push over the interval that ends at the sample.
@@ -48,15 +35,20 @@ HEADER = """\
 
 
 def main() -> int:
+    from ament_index_python.packages import get_package_share_directory
+
     from evie_bag import read_arrays
     from evie_bringup.rig_log import rig_log_columns
     from evie_bringup.scenario import load_scenario
     from evie_bringup.stack import run
 
+    full = load_scenario(Path(get_package_share_directory("evie_bringup")) / "scenarios" /
+                         "excitation.yaml")
+    scenario = dataclasses.replace(
+        full, name="rig_example", duration=DURATION,
+        pushes=tuple(p for p in full.pushes if p.time + p.duration < DURATION))
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "rig_example.yaml"
-        path.write_text(SCENARIO)
-        bag = run(load_scenario(path), Path(tmp), progress=False).bag
+        bag = run(scenario, Path(tmp), progress=False).bag
         arrays = read_arrays(bag, ["/evie/truth", "/evie/state", "/evie/pump_cmd"])
     truth, state, pump = (arrays[t] for t in ("/evie/truth", "/evie/state", "/evie/pump_cmd"))
     cols = rig_log_columns(truth.fields, truth.stamp_ns, pump["voltage"], pump.stamp_ns)

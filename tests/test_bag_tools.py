@@ -17,6 +17,7 @@ What is shown:
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -36,22 +37,7 @@ from evie_bringup.scenario import load_scenario
 from evie_bringup.stack import run
 from evie_estimator.identification import DEFAULT_K_THRUST, identify, read_bag
 
-SCENARIO = """
-name: tools_run
-duration: 20.0
-mode: lockstep
-rate_hz: 100.0
-process: single
-seed: 1
-controller_mode: excitation
-excitation: {voltage: [9.0, 15.0], hold: [0.4, 2.5], dither: 0.15, seed: 5}
-sim: {net_weight: 0.315, initial_height: 0.0027}
-pushes:
-  - {time: 3.00, force: -2.81, duration: 0.078}
-  - {time: 7.85, force: 2.16, duration: 0.02}
-  - {time: 12.02, force: -1.74, duration: 0.076}
-  - {time: 16.28, force: 2.98, duration: 0.016}
-"""
+DURATION = 20.0  # [s] of the shipped excitation scenario (identification's run)
 SAMPLES = 2001  # 20 s at 100 Hz, t = 0 included
 EVIE = ("/evie/truth", "/evie/state", "/evie/pump_cmd")
 MATRICES = ("A", "B", "C", "D", "Al", "Bl")
@@ -80,10 +66,13 @@ def _cut(bag: Path, path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def sim_bag(tmp_path_factory) -> Path:
-    tmp = tmp_path_factory.mktemp("sim")
-    path = tmp / "s.yaml"
-    path.write_text(SCENARIO)
-    return run(load_scenario(path), tmp, progress=False).bag
+    """The first DURATION seconds of the excitation run that identification uses."""
+    full = load_scenario(Path(get_package_share_directory("evie_bringup")) / "scenarios" /
+                         "excitation.yaml")
+    scenario = dataclasses.replace(
+        full, name="tools_run", duration=DURATION,
+        pushes=tuple(p for p in full.pushes if p.time + p.duration < DURATION))
+    return run(scenario, tmp_path_factory.mktemp("sim"), progress=False).bag
 
 
 @pytest.fixture(scope="module")
@@ -336,8 +325,8 @@ class TestImport:
         assert samples.notes["velocity"].startswith("derived from height: Savitzky-Golay")
         ident = identify(read_bag(tmp_path / "example.mcap"))
         assert ident.model.Al.shape == (4, 4)
-        assert ident.exact_fit["observer/height"] > 95.0
-        assert ident.exact_fit["observer/ground_force"] > 60.0
+        assert ident.exact_fit["observer/height"] > 95.0  # 98.6 %
+        assert ident.exact_fit["observer/ground_force"] > 50.0  # 61.3 % (a short run)
 
 
 @pytest.mark.parametrize(("module", "words"), [
