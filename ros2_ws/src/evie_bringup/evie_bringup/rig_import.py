@@ -42,6 +42,7 @@ from evie_bringup.rig_log import (
     read_rig_log,
     velocity_filter_name,
 )
+from evie_estimator.identification import DEFAULT_K_THRUST
 
 __all__ = ["FRAME_ID", "TOPICS", "import_rig_log", "main"]
 
@@ -193,9 +194,9 @@ def _parser() -> OneLineParser:
                         + velocity_filter_name("central", 0))
     p.add_argument("--window", type=int, default=DEFAULT_WINDOW, metavar="N",
                    help=f"Savitzky-Golay window [samples], odd (default {DEFAULT_WINDOW})")
-    p.add_argument("--k-thrust", type=float, default=None, metavar="K",
+    p.add_argument("--k-thrust", type=float, default=DEFAULT_K_THRUST, metavar="K",
                    help="pump thrust coefficient k_T [N/V^2] for the truth's jet_force = "
-                        "k_T V^2 (default: identify's)")
+                        f"k_T V^2 (default {DEFAULT_K_THRUST:g}, identify's)")
     p.add_argument("--allow-missing", action="store_true",
                    help="import a log without pump_voltage, ground_force or drag_force: "
                         "they become NaN (no /evie/pump_cmd without pump_voltage); such a bag "
@@ -205,14 +206,13 @@ def _parser() -> OneLineParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run evie_bringup import``; returns the exit code."""
-    from evie_bringup.record import summary_text
-    from evie_estimator.identification import DEFAULT_K_THRUST
+    from evie_bringup.record import summary_text  # imports rclpy: only when run
 
     args = _parser().parse_args(argv)
     try:
         summary, samples, ignored = import_rig_log(
             args.log, args.output,
-            k_thrust=DEFAULT_K_THRUST if args.k_thrust is None else args.k_thrust,
+            k_thrust=args.k_thrust,
             velocity_filter=args.velocity_filter, window=args.window,
             allow_missing=args.allow_missing, overwrite=args.overwrite)
     except (BringupError, BagError, OSError) as err:
