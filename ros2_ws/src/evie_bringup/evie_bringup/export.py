@@ -221,6 +221,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BagError, BringupError, OSError) as err:
         print(f"export: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("export: interrupted; nothing written", file=sys.stderr)
+        return 130
     if not info["ok"]:
         print(f"export: {info['report']}", file=sys.stderr)
     files = sorted({t["file"] for t in info["tables"]})

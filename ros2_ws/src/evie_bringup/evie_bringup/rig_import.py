@@ -218,6 +218,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BringupError, BagError, OSError) as err:
         print(f"import: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("import: interrupted; nothing written", file=sys.stderr)
+        return 130
     print(summary_text(summary))
     print(f"import: velocity {samples.notes['velocity']}")
     if ignored:
