@@ -14,7 +14,7 @@
 4. Reading: the files of 3 read by evie_bag's reader (MCAP records parsed by the mcap
    library) against the hand-written parser it replaced (evie_bag as of commit
    ``OLD_READER_COMMIT``, checked out from git into a temporary directory for the run), in the
-   same process, interleaved, best of ``READ_REPEATS``: a raw pass over each file
+   same process, interleaved, best CPU time of ``READ_REPEATS``: a raw pass over each file
    (``BagReader.messages``, what replay does) and ``read_arrays`` of every topic of the zstd
    one (decoding, what identify and report do). The ratio is old time / new time (above 1:
    the new reader is faster).
@@ -284,9 +284,9 @@ def bench_read(bags: list[Path], workdir: Path) -> dict[str, dict[str, tuple[flo
             for k in range(READ_REPEATS):
                 order = (("old", old), ("new", evie_bag))
                 for which, mod in order if k % 2 == 0 else order[::-1]:
-                    t0 = time.perf_counter()
+                    t0 = time.process_time()  # CPU time: less disturbed by other processes
                     counts.add(run(mod, bag))
-                    best[which] = min(best[which], time.perf_counter() - t0)
+                    best[which] = min(best[which], time.process_time() - t0)
             if len(counts) != 1:
                 raise SystemExit(f"bench_bags: the readers disagree on {bag.name}: {counts}")
             out[bag.name][f"{name} ({counts.pop():,} msgs)"] = (best["old"], best["new"])
