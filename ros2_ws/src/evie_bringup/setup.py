@@ -13,6 +13,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/scenarios', glob('scenarios/*.yaml')),
+        ('share/' + package_name + '/examples', glob('examples/*.csv')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,6 +28,9 @@ setup(
             'record = evie_bringup.record:main',
             'replay = evie_bringup.replay:main',
             'report = evie_bringup.report:main',
+            'info = evie_bringup.info:main',
+            'export = evie_bringup.export:main',
+            'import = evie_bringup.rig_import:main',
         ],
     },
 )
