@@ -113,3 +113,16 @@ def publisher_qos(recorded: Sequence[BagQos]) -> QoSProfile:
         reliability=reliability,
         durability=durability,
     )
+
+
+def recorded_loop_qos() -> list[BagQos]:
+    """What ``record`` writes for a publisher of the loop QoS (evie_ros_common.node.LOOP_QOS),
+    for tools that write bags without a graph (``import``, ``simulate``).
+
+    The graph reports a publisher's reliability, durability and liveliness, and history
+    "unknown" with depth 0 and unset durations as infinite (DDS advertises neither history
+    nor depth): for the loop QoS that is evie_bag's default profile with its reliability.
+    """
+    from evie_ros_common.node import LOOP_QOS
+
+    return [BagQos(reliability=bag_qos(LOOP_QOS).reliability)]

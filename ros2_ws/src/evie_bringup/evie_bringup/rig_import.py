@@ -32,8 +32,9 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from evie_bag import BagError, BagExistsError, BagWriter, QosProfile, WriteSummary
+from evie_bag import BagError, BagExistsError, BagWriter, WriteSummary
 from evie_bringup.bagcli import OneLineParser
+from evie_bringup.bagros import recorded_loop_qos
 from evie_bringup.errors import BringupError, RigLogError
 from evie_bringup.rig_log import (
     VELOCITY_FILTERS,
@@ -59,26 +60,13 @@ FRAME_ID = "surface"
 DEFAULT_WINDOW = 9
 
 
-def _offered_qos() -> list[QosProfile]:
-    """What ``record`` writes for a publisher of the loop QoS (evie_ros_common.node.LOOP_QOS).
-
-    The graph reports a publisher's reliability, durability and liveliness, and history
-    "unknown" with depth 0 and unset durations as infinite (DDS advertises neither history
-    nor depth): for the loop QoS that is evie_bag's default profile with its reliability.
-    """
-    from evie_bringup.bagros import bag_qos
-    from evie_ros_common.node import LOOP_QOS
-
-    return [QosProfile(reliability=bag_qos(LOOP_QOS).reliability)]
-
-
 def _write(samples: BagSamples, path: Path, k_thrust: float) -> WriteSummary:
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
     from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
 
-    offered = _offered_qos()
+    offered = recorded_loop_qos()
     custom = {"recorder": "evie_bringup import", "k_thrust": f"{k_thrust:g}",
               **{f"import.{k}": v for k, v in samples.notes.items()}}
     # Lists of Python floats: attribute stores take them much faster than numpy scalars.

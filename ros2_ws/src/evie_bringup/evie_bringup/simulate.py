@@ -54,33 +54,37 @@ def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
     BringupError
         The scenario cannot run; nothing is written.
     """
+    import shutil
+    import tempfile
+
     from rclpy.serialization import serialize_message
 
     from evie_bag import BagWriter
-    from evie_bringup.bagros import bag_qos
+    from evie_bringup.bagros import recorded_loop_qos
     from evie_bringup.offline import run_offline
-    from evie_ros_common.node import LOOP_QOS
 
-    part = path.with_name(path.name + ".part")
-    writer = BagWriter(part, compression=scenario.compression, overwrite=True)
+    # Written under its own name in a temporary folder beside it (the bag's metadata names
+    # the file), and moved into place once complete.
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.simulate-"))
     try:
-        topics = set(TOPICS) - ({"/evie/estimate"} if scenario.controller_mode == "excitation"
-                                else set())
-        for topic in TOPICS:
-            if topic in topics:
-                writer.add_topic(topic, TOPICS[topic], [bag_qos(LOOP_QOS)])
+        writer = BagWriter(tmp / path.name, compression=scenario.compression,
+                           custom_data={"recorder": "evie_bringup simulate"})
+        try:
+            for topic, type_name in TOPICS.items():
+                if topic != "/evie/estimate" or scenario.controller_mode != "excitation":
+                    writer.add_topic(topic, type_name, recorded_loop_qos())
 
-        def emit(topic: str, msg, log_ns: int) -> None:
-            writer.write(topic, serialize_message(msg), log_ns)
+            def emit(topic: str, msg, log_ns: int) -> None:
+                writer.write(topic, serialize_message(msg), log_ns)
 
-        result = run_offline(scenario, emit, progress=progress)
-        writer.close()
-        os.replace(part, path)
-    except BaseException:
-        if not writer.closed:
-            writer.abort()
-        part.unlink(missing_ok=True)
-        raise
+            result = run_offline(scenario, emit, progress=progress)
+            writer.close()
+        finally:
+            if not writer.closed:
+                writer.abort()
+        os.replace(tmp / path.name, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return result
 
 
