@@ -332,3 +332,83 @@ class TestParameters:
         assert lp.observer.get_parameter("gain").value == "kalman"
 
 
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    """A simulated excitation bag, the same cut at 60 %, and one with undecodable states."""
+    from evie_bringup.scenario import load_scenario
+    from evie_bringup.simulate import simulate_to_bag
+
+    tmp = tmp_path_factory.mktemp("damaged")
+    scenario = tmp / "ex.yaml"
+    scenario.write_text(
+        "name: ex\nduration: 20.0\nmode: lockstep\nrate_hz: 100.0\nseed: 1\n"
+        "controller_mode: excitation\n"
+        "excitation: {voltage: [9.0, 15.0], hold: [0.4, 2.5], dither: 0.15, seed: 5}\n"
+        "sim: {net_weight: 0.315, initial_height: 0.0027}\ncompression: none\n"
+        "pushes: [{time: 2.0, force: -2.0, duration: 0.08}, {time: 5.0, force: 2.0, "
+        "duration: 0.02}, {time: 9.0, force: -3.0, duration: 0.07}]\n")
+    whole = tmp / "ex.mcap"
+    simulate_to_bag(load_scenario(scenario), whole, progress=False)
+    cut = tmp / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.6)])
+    garbled = tmp / "garbled.mcap"
+    _write_garbled(garbled)
+    return whole, cut, garbled
+
+
+class TestDamagedInputs:
+    """A damaged input is refused in one line that says what was recovered (a flag may
+    accept it), and no failed command leaves an output behind."""
+
+    def _run(self, exe: str, *args: str) -> tuple[int, list[str]]:
+        pkg = "evie_estimator" if exe == "identify" else "evie_bringup"
+        path = Path(get_package_prefix(pkg)) / "lib" / pkg / exe
+        res = subprocess.run([sys.executable, str(path), *args], capture_output=True,
+                             text=True, timeout=120)
+        return res.returncode, [ln for ln in res.stderr.splitlines() if ln.strip()]
+
+    def test_identify_refuses_a_truncated_bag_unless_told(self, bags, tmp_path):
+        _, cut, _ = bags
+        model = tmp_path / "model.yaml"
+        code, err = self._run("identify", str(cut), "-o", str(model))
+        assert code == 2 and len(err) == 1 and "incomplete" in err[0] and "recovered" in err[0]
+        assert "--accept-damaged" in err[0] and not model.exists()
+        code, _ = self._run("identify", str(cut), "-o", str(model), "--accept-damaged")
+        assert code == 0 and model.is_file()
+
+    def test_replay_refuses_a_truncated_bag_and_says_what_did_not_decode(self, bags,
+                                                                          ros_domain):
+        _, cut, garbled = bags
+        code, err = self._run("replay", str(cut), "--rate", "0", "--quiet")
+        assert code == 1 and len(err) == 1 and "--accept-damaged" in err[0]
+        code, err = self._run("replay", str(garbled), "--rate", "0", "--quiet")
+        assert code == 1 and len(err) == 1
+        assert "did not decode" in err[0] and "/evie/state 50" in err[0]
+
+    def test_report_leaves_nothing_behind_when_it_fails(self, bags, tmp_path):
+        _, cut, _ = bags
+        out = tmp_path / "report"
+        code, err = self._run("report", str(cut), "-o", str(out))
+        assert code == 1 and len(err) == 1 and "--accept-damaged" in err[0]
+        assert not out.exists() and list(tmp_path.iterdir()) == []
+        code, _ = self._run("report", str(cut), "-o", str(out), "--accept-damaged")
+        assert code == 0 and (out / "summary.md").is_file()
+
+
+def _write_garbled(path: Path) -> None:
+    """A complete bag whose /evie/state payloads are not CDR of VerticalState."""
+    from rclpy.serialization import serialize_message
+
+    from evie_bag import BagWriter, QosProfile
+
+    with BagWriter(path) as bag:
+        bag.add_topic("/evie/state", "evie_msgs/msg/VerticalState", [QosProfile()])
+        bag.add_topic("/evie/truth", "evie_msgs/msg/SimTruth", [QosProfile()])
+        for k in range(50):
+            t = k * 10_000_000
+            bag.write("/evie/state", b"\x00\x01" * 3, t)
+            truth = SimTruth(height=H0)
+            truth.header.stamp = to_stamp(t)
+            bag.write("/evie/truth", serialize_message(truth), t)

@@ -24,12 +24,12 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def format_bytes(n: float) -> str:
-    """``1.2 MB`` style size (decimal units, as ``ros2 bag info`` prints)."""
-    for unit in ("B", "kB", "MB", "GB"):
-        if abs(n) < 1000.0 or unit == "GB":
+    """``1.2 MiB`` style size (binary units, as rosbag2's ``ros2 bag info`` prints)."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024.0 or unit == "GiB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000.0
-    return f"{n:.1f} GB"
+        n /= 1024.0
+    return f"{n:.1f} GiB"
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:

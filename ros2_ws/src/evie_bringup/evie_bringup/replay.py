@@ -28,6 +28,7 @@ import rclpy
 import rclpy.exceptions
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
 from evie_bag import (
@@ -54,6 +55,8 @@ class ReplaySummary:
     passes: int = 0  # completed passes over the bag (more than 1 with loop)
     stopped: bool = False  # ended by stop() or shutdown before the bag was done
     report: ReadReport | None = None  # health of the last pass
+    undecodable: dict[str, int] = field(default_factory=dict)  # topic -> skipped payloads
+    first_undecodable: str = ""  # where the first one was
 
     @property
     def messages(self) -> int:
@@ -174,6 +177,7 @@ class Replayer(Node):
         self.reader = BagReader(path)
         self.scan = self.reader.scan()
         self.skipped: dict[str, str] = {}
+        self._classes: dict[str, type] = {}
         self._publishers_by_topic = self._make_publishers(self.get_parameter("topics").value)
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if self.clock_hz else None
         self._stop = threading.Event()
@@ -208,6 +212,7 @@ class Replayer(Node):
             pubs[topic] = self.create_publisher(
                 cls, self.remap.get(topic, topic), publisher_qos(channel.offered_qos)
             )
+            self._classes[topic] = cls
         if not pubs:
             raise BagError(f"nothing to replay from {self.reader.path}: " + (
                 "; ".join(f"{t}: {why}" for t, why in self.skipped.items()) or "no topics"))
@@ -287,6 +292,15 @@ class Replayer(Node):
             if clock and t - last_clock_ns >= tick_bag_ns:
                 self._publish_clock(t)
                 last_clock_ns = t
+            try:  # a payload that does not decode would reach no subscriber: skip, count
+                deserialize_message(raw.data, self._classes[raw.topic])
+            except Exception:  # noqa: BLE001 - rclpy raises assorted errors for bad CDR
+                bad = summary.undecodable
+                bad[raw.topic] = bad.get(raw.topic, 0) + 1
+                if not summary.first_undecodable:
+                    summary.first_undecodable = (f"{raw.topic} at "
+                                                 f"{(t - origin_ns) * 1e-9:.3f} s")
+                continue
             pubs[raw.topic].publish(raw.data)
             counts[raw.topic] = counts.get(raw.topic, 0) + 1
             n += 1
@@ -378,7 +392,17 @@ def summary_text(summary: ReplaySummary, remap: Mapping[str, str] | None = None)
     text = head + ("\n" + format_table(("topic", "messages"), rows) if rows else "")
     if summary.report is not None and not summary.report.ok:
         text += "\n" + summary.report.line()
+    if summary.undecodable:
+        text += "\n" + undecodable_line(summary)
     return text
+
+
+def undecodable_line(summary: ReplaySummary) -> str:
+    """One line on the payloads that did not decode as their topic's type."""
+    n = sum(summary.undecodable.values())
+    per = ", ".join(f"{t} {k:,}" for t, k in summary.undecodable.items())
+    return (f"{n:,} message(s) did not decode as their topic's type and were not published "
+            f"({per}; the first: {summary.first_undecodable})")
 
 
 def _parser() -> OneLineParser:
@@ -398,6 +422,8 @@ def _parser() -> OneLineParser:
     p.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW",
                    help="publish topic OLD as NEW")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--accept-damaged", action="store_true",
+                   help="play what a truncated or damaged bag still holds (refused otherwise)")
     return p
 
 
@@ -426,6 +452,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 1
     if not replayer.scan.ok:
+        if not args.accept_damaged:
+            print(f"replay: {replayer.scan.line()}; --accept-damaged plays what it holds",
+                  file=sys.stderr)
+            replayer.destroy_node()
+            rclpy.try_shutdown()
+            return 1
         print(f"replay: {replayer.scan.line()}", file=sys.stderr)
     scan = replayer.scan
     span = ((scan.end_ns or 0) - (scan.start_ns or 0)) * 1e-9
@@ -447,6 +479,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(summary_text(summary, replayer.remap))
         replayer.destroy_node()
         rclpy.try_shutdown()
+    if summary.undecodable:
+        print(f"replay: {undecodable_line(summary)}", file=sys.stderr)
+        return 1
     return 0
 
 

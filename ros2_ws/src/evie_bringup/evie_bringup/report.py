@@ -216,28 +216,50 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def write_report(bag: str | Path, out_dir: str | Path,
-                 escape_height: float = ESCAPE_HEIGHT) -> tuple[RunMetrics, list[Path]]:
-    """Read ``bag`` and write plots and ``summary.md`` to ``out_dir``; return the metrics."""
-    from evie_bag import read_arrays
+def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ESCAPE_HEIGHT,
+                 accept_damaged: bool = False) -> tuple[RunMetrics, list[Path]]:
+    """Read ``bag`` and write plots and ``summary.md`` to ``out_dir``; return the metrics.
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    Everything is made in a temporary folder beside ``out_dir`` and moved in at the end, so
+    a failure leaves nothing behind (not even an empty ``out_dir``).
+
+    Raises
+    ------
+    evie_bag.BagError
+        The bag cannot be read, or is truncated or damaged and ``accept_damaged`` is false
+        (the message says what was recovered).
+    """
+    import shutil
+    import tempfile
+
+    from evie_bag import BagDamagedError, read_arrays
+
     arrays = read_arrays(bag, [t for t in (STATE, TRUTH, ESTIMATE, PUMP)
                                if t in _topics(bag)])
+    if not arrays.complete and not accept_damaged:
+        raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged reports on it")
     metrics = run_metrics(arrays, escape_height)
-    paths = _plot(arrays, out_dir)
-    summary = out_dir / "summary.md"
-    counts = "\n".join(f"| `{t}` | {n} |" for t, n in sorted(metrics.messages.items()))
-    text = (f"# Run report: {Path(bag).name}\n\n{metrics.table()}\n\n"
-            f"## Messages\n\n| topic | messages |\n|---|---|\n{counts}\n\n"
-            f"## Plots\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in paths) + "\n")
-    if not arrays.complete:
-        text += f"\nNote: {arrays.report.line()}\n"
-    tmp = summary.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, summary)
-    return metrics, [*paths, summary]
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.report-"))
+    try:
+        made = _plot(arrays, tmp)
+        counts = "\n".join(f"| `{t}` | {n} |" for t, n in sorted(metrics.messages.items()))
+        text = (f"# Run report: {Path(bag).name}\n\n{metrics.table()}\n\n"
+                f"## Messages\n\n| topic | messages |\n|---|---|\n{counts}\n\n"
+                f"## Plots\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in made) + "\n")
+        if not arrays.complete:
+            text += f"\nNote: {arrays.report.line()}\n"
+        (tmp / "summary.md").write_text(text)
+        (tmp / "summary.md").chmod(0o644)
+        out_dir.mkdir(exist_ok=True)
+        paths = []
+        for p in [*made, tmp / "summary.md"]:
+            os.replace(p, out_dir / p.name)
+            paths.append(out_dir / p.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return metrics, paths
 
 
 def _topics(bag: str | Path) -> set[str]:
@@ -257,9 +279,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-o", "--output-dir", required=True, help="where plots and summary go")
     parser.add_argument("--escape-height", type=float, default=ESCAPE_HEIGHT,
                         help=f"[m] height counted as an escape (default {ESCAPE_HEIGHT})")
+    parser.add_argument("--accept-damaged", action="store_true",
+                        help="report on what a truncated or damaged bag still holds")
     args = parser.parse_args(argv)
     try:
-        metrics, paths = write_report(args.bag, args.output_dir, args.escape_height)
+        metrics, paths = write_report(args.bag, args.output_dir, args.escape_height,
+                                      args.accept_damaged)
     except (BagError, OSError) as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 1

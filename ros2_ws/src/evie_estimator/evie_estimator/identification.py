@@ -151,6 +151,7 @@ def read_bag(
     *,
     k_thrust: float = DEFAULT_K_THRUST,
     voltage_source: str = "command",
+    accept_damaged: bool = False,
 ) -> list[Record]:
     """Records of one bag: /evie/truth outputs and external force, /evie/pump_cmd voltage.
 
@@ -164,11 +165,14 @@ def read_bag(
         ``command``: the last ``/evie/pump_cmd`` stamped strictly before each truth sample
         (what the observer and controller know on the robot); ``applied``: the truth's
         ``pump_voltage`` (after the simulator's limits).
+    accept_damaged : bool
+        Identify from what a truncated or damaged bag still holds (refused otherwise).
 
     Raises
     ------
     evie_bag.BagError
-        Missing or unreadable bag, missing topic.
+        Missing or unreadable bag, missing topic; a damaged bag without ``accept_damaged``
+        (the message says what was recovered).
     DataTooShortError
         No truth sample has a command before it.
     """
@@ -182,6 +186,11 @@ def read_bag(
         )
     topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_source == "command" else [])
     arrays = read_arrays(path, topics=topics)
+    if not arrays.complete and not accept_damaged:
+        from evie_bag import BagDamagedError
+
+        raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged identifies from "
+                              f"what it holds")
     truth = arrays[TRUTH_TOPIC]
     y = np.column_stack([truth[name] for name in OUTPUTS])
     if voltage_source == "command":

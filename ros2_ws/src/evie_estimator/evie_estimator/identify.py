@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"pump thrust coefficient k_T [N/V^2] ({DEFAULT_K_THRUST})")
     p.add_argument("--voltage-source", choices=("command", "applied"), default="command",
                    help="pump voltage from /evie/pump_cmd (default) or the truth's applied one")
+    p.add_argument("--accept-damaged", action="store_true",
+                   help="identify from what a truncated or damaged bag still holds (refused "
+                        "otherwise, with what was recovered)")
     p.add_argument("--plot", metavar="DIR", default=None, help="write PNG plots to DIR")
     return p
 
@@ -60,14 +63,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     argv_list = list(sys.argv[1:] if argv is None else argv)
     try:
-        records = [r for bag in args.bags
-                   for r in read_bag(bag, k_thrust=args.k_thrust,
-                                     voltage_source=args.voltage_source)]
-        validation = None
-        if args.validate:
-            validation = [r for bag in args.validate
-                          for r in read_bag(bag, k_thrust=args.k_thrust,
-                                            voltage_source=args.voltage_source)]
+        def records_of(bags):
+            return [r for bag in bags for r in read_bag(
+                bag, k_thrust=args.k_thrust, voltage_source=args.voltage_source,
+                accept_damaged=args.accept_damaged)]
+
+        records = records_of(args.bags)
+        validation = records_of(args.validate) if args.validate else None
         source = {
             "command": "ros2 run evie_estimator identify " + shlex.join(argv_list),
             "bags": [str(Path(b)) for b in args.bags],
