@@ -540,6 +540,49 @@ class TestCommandLine:
         assert len(got) == _mcap_stream_count(tmp_path / "kill.mcap")
 
 
+    @pytest.mark.slow
+    def test_a_stopped_recorder_leaves_a_bag_both_readers_read_whole(
+            self, tmp_path, ros_context, executor, spin_until):
+        """SIGINT to recorders in the middle of a 1 kHz stream, twelve times: each bag is
+        complete, holds no zero-length record, and rosbags and mcap read every message of
+        it (1 stop in 14 left a zero-length record in the last chunk, which rosbags refused
+        and mcap dropped with the rest of the chunk)."""
+        from rosbags.highlevel import AnyReader
+
+        node = Node("kilohertz", context=ros_context)
+        pub = node.create_publisher(VerticalState, "/evie/state", 1000)
+        node.create_timer(0.001, lambda: pub.publish(VerticalState(height=1.0)))
+        executor.add_node(node)
+        try:
+            for run in range(12):
+                path = tmp_path / f"stop{run}.mcap"
+                rec = subprocess.Popen(
+                    _executable("record") + ["-o", str(path), "/evie/state", "--quiet"],
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                    env=_env(ros_context))
+                try:
+                    assert spin_until(executor, lambda: pub.get_subscription_count() >= 1,
+                                      30.0)
+                    spin_until(executor, lambda: False, 0.3 + 0.05 * run)
+                    rec.send_signal(signal.SIGINT)
+                    _, err = rec.communicate(timeout=20)
+                finally:
+                    if rec.poll() is None:
+                        rec.kill()
+                assert rec.returncode == 0, err
+                with BagReader(path) as reader:
+                    datas = [m.data for m in reader.messages()]
+                    assert reader.report.complete and reader.report.ok, run
+                assert datas and min(len(d) for d in datas) >= 4, run
+                with AnyReader([path]) as other:
+                    assert sum(1 for _ in other.messages()) == len(datas), run
+                assert _mcap_stream_count(path) == len(datas), run
+                spin_until(executor, lambda: pub.get_subscription_count() == 0, 10.0)
+        finally:
+            executor.remove_node(node)
+            node.destroy_node()
+
+
 def _mcap_stream_count(path: Path) -> int:
     from mcap.records import Message
     from mcap.stream_reader import StreamReader

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 
 import rclpy
 import rclpy.exceptions
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
     FloatingPointRange,
     ParameterDescriptor,
@@ -51,6 +51,7 @@ from evie_bag import (
 )
 from evie_bringup.bagcli import OneLineParser, ProgressLine, format_bytes, format_table
 from evie_bringup.bagros import bag_qos, message_class, subscription_qos
+from evie_ros_common import diagnostics
 
 __all__ = ["DEFAULT_EXTRA_TOPICS", "DEFAULT_PREFIX", "Recorder", "main", "summary_text"]
 
@@ -157,6 +158,7 @@ class Recorder(Node):
         self._subs: dict[str, object] = {}
         self._lock = threading.Lock()
         self._summary: WriteSummary | None = None
+        self._not_cdr = 0  # payloads too short to be CDR, refused
         try:
             self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self._flush_timer = self.create_timer(0.1, self._flush)
@@ -228,6 +230,9 @@ class Recorder(Node):
         clock = self.get_clock()
 
         def on_message(data: bytes) -> None:
+            if len(data) < 4:  # not CDR (which starts with a 4-byte header): never write it
+                self._not_cdr += 1
+                return
             try:
                 write(topic, data, clock.now().nanoseconds)
             except BagClosedError:
@@ -279,25 +284,20 @@ class Recorder(Node):
         return self._writer.file_bytes
 
     def _publish_diagnostics(self) -> None:
-        status = DiagnosticStatus()
-        status.name = f"{self.get_name()}: bag"
-        status.hardware_id = self.output
         if self.error:
-            status.level, status.message = DiagnosticStatus.ERROR, self.error
+            level, message = diagnostics.ERROR, self.error
         elif self.skipped:
-            status.level = DiagnosticStatus.WARN
-            status.message = f"{len(self.skipped)} topics not recorded"
+            level, message = diagnostics.WARN, f"{len(self.skipped)} topics not recorded"
         else:
-            status.level, status.message = DiagnosticStatus.OK, "recording"
+            level, message = diagnostics.OK, "recording"
         values = {"file": self.output, "messages": str(self.messages),
-                  "file_bytes": str(self._writer.file_bytes)}
+                  "file_bytes": str(self._writer.file_bytes),
+                  "refused_not_cdr": str(self._not_cdr)}
         values.update({f"count {t}": str(n) for t, n in self.counts().items()})
         values.update({f"skipped {t}": why for t, why in self.skipped.items()})
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status]
-        self._diagnostics.publish(msg)
+        self._diagnostics.publish(diagnostics.diagnostic_array(
+            f"{self.get_name()}: bag", self.output, level, message, values,
+            self.get_clock().now().to_msg()))
 
     # -- closing ---------------------------------------------------------------------------
 
@@ -357,15 +357,28 @@ def _parser() -> OneLineParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``ros2 run evie_bringup record``; returns the exit code."""
+    """Entry point of ``ros2 run evie_bringup record``; returns the exit code.
+
+    SIGINT and SIGTERM only ask the spin loop to stop between two callbacks (rclpy's own
+    handler shut the context down under a callback that could still be writing: a stopped
+    recorder then left a zero-length record in its last chunk, 1 run in 14); the bag is
+    closed after the last callback has returned.
+    """
+    import signal
+    import threading
+
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(rclpy.utilities.remove_ros_args(["record", *argv])[1:])
     if not args.output.endswith(".mcap"):
         print(f"record: error: output {args.output!r} must end in .mcap", file=sys.stderr)
         return 2
-    rclpy.init(args=["record", *argv])
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(args=["record", *argv], signal_handler_options=SignalHandlerOptions.NO)
     recorder = None
     try:
         overrides = [Parameter("use_sim_time", value=True)] if args.use_sim_time else []
@@ -395,10 +408,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     recorder.create_timer(1.0, report)
     try:
-        # EventsExecutor (the one that keeps up with 1 kHz topics) needs a timeout here: its
-        # spin_until_future_complete without one does not return (rclpy 7.1.6)
-        while rclpy.ok() and not failed.done():
-            executor.spin_until_future_complete(failed, timeout_sec=1.0)
+        # EventsExecutor (the one that keeps up with 1 kHz topics) is spun in short slices:
+        # its spin_until_future_complete without a timeout does not return (rclpy 7.1.6)
+        while rclpy.ok() and not failed.done() and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
