@@ -552,6 +552,15 @@ class TestCommandLine:
         node = Node("kilohertz", context=ros_context)
         pub = node.create_publisher(VerticalState, "/evie/state", 1000)
         node.create_timer(0.001, lambda: pub.publish(VerticalState(height=1.0)))
+        recorded: dict[str, int] = {}
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                values = {kv.key: kv.value for kv in st.values}
+                if "messages" in values and "file" in values:
+                    recorded[values["file"]] = int(values["messages"])
+
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 100)
         executor.add_node(node)
         try:
             for run in range(12):
@@ -561,9 +570,11 @@ class TestCommandLine:
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                     env=_env(ros_context))
                 try:
-                    assert spin_until(executor, lambda: pub.get_subscription_count() >= 1,
+                    # recording for real (its diagnostics count messages), then stopped at a
+                    # different point of a chunk each time
+                    assert spin_until(executor, lambda p=str(path): recorded.get(p, 0) > 0,
                                       30.0)
-                    spin_until(executor, lambda: False, 0.3 + 0.05 * run)
+                    spin_until(executor, lambda: False, 0.05 * run)
                     rec.send_signal(signal.SIGINT)
                     _, err = rec.communicate(timeout=20)
                 finally:
