@@ -122,9 +122,8 @@ def run_closed_loop(
     """
     from evie_estimator.observer import LiftedObserver, ObserverConfig
     from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.integrate import integrate_step
+    from evie_sim_node.integrate import integrate_step, substeps_for
     from evie_sim_node.plant import Plant
-    from evie_sim_node.scenario import substeps_for
     from evie_sim_node.sensors import Sensor, SensorParams
 
     dt = float(model.dt)

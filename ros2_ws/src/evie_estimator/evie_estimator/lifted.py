@@ -193,11 +193,6 @@ class LiftedModel:
         return len(self.outputs)
 
     @property
-    def n_inputs(self) -> int:
-        """Number of inputs m."""
-        return len(self.inputs)
-
-    @property
     def Bl1(self) -> np.ndarray:  # noqa: N802 (matrix name, as in the literature)
         """Input matrix of u[k]: ``C B - Al D`` (feedthrough form) or ``C B`` (paper form)."""
         return self.Bl - self.Al @ self.D if self.feedthrough else self.Bl

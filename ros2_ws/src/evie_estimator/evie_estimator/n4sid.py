@@ -386,113 +386,13 @@ def n4sid(
     n_samples = tuple(ue.shape[0] for ue in us)
     if order is not None and order < 1:
         raise OrderTooHighError(f"order must be at least 1, got {order}")
-
-    u_all_mean = np.mean(np.vstack(us), axis=0)
-    y_all_mean = np.mean(np.vstack(ys), axis=0)
-    u_std = np.sqrt(sum(((ue - u_all_mean) ** 2).sum(axis=0) for ue in us) / sum(n_samples))
-    y_std = np.sqrt(sum(((ye - y_all_mean) ** 2).sum(axis=0) for ye in ys) / sum(n_samples))
-    for c in range(m):
-        if u_std[c] <= 1e-12 * max(1.0, abs(u_all_mean[c])):
-            raise ConstantInputError(
-                f"input {c} is constant (value {u_all_mean[c]:.6g}, std {u_std[c]:.3g}) over "
-                "all experiments: excite it (steps, PRBS, dither) or remove it from the inputs"
-            )
-    u0 = u_all_mean if center else np.zeros(m)
-    y0 = y_all_mean if center else np.zeros(ny)
-    su = u_std if scale else np.ones(m)
-    sy = np.where(y_std > 0, y_std, 1.0) if scale else np.ones(ny)
-    us_s = [(ue - u0) / su for ue in us]
-    ys_s = [(ye - y0) / sy for ye in ys]
-
-    n_top = order if order is not None else max_order
-    if horizon is None:
-        i = auto_horizon(n_samples, m, ny, n_top)
-    else:
-        i = int(horizon)
-        if i < 2:
-            raise OrderTooHighError(f"horizon must be at least 2, got {i}")
-        short = [e for e, N in enumerate(n_samples) if N < 2 * i]
-        if short:
-            e = short[0]
-            raise DataTooShortError(
-                f"experiment {e} has {n_samples[e]} samples; horizon {i} needs at least "
-                f"{2 * i} per experiment: record longer, drop it, or lower horizon"
-            )
-        cols = sum(N - 2 * i + 1 for N in n_samples)
-        if cols < _min_columns(m, ny, i):
-            raise DataTooShortError(
-                f"{sum(n_samples)} samples give {cols} block-Hankel columns; horizon {i} with "
-                f"{m} inputs and {ny} outputs needs at least {_min_columns(m, ny, i)}: record "
-                "more data or lower horizon"
-            )
-    if order is not None and order > ny * (i - 1):
-        raise OrderTooHighError(
-            f"order {order} needs horizon >= {math.ceil(order / ny) + 1} with {ny} outputs "
-            f"(Gamma_(i-1) must have >= order rows), got horizon {i}: raise horizon or lower "
-            "order"
-        )
+    us_s, ys_s, (u0, y0, su, sy) = _normalise(us, ys, center, scale)
+    i = _horizon(n_samples, m, ny, order, horizon, max_order)
 
     R, j = _r_factor(us_s, ys_s, i, chunk_size)
     L = R.T / math.sqrt(j)
-    mi, li = m * i, ny * i
-    a = 2 * mi + li  # first row of Yf
-
-    # Persistency of excitation: the input block rows must have full rank.
-    Lu = L[: 2 * mi, : 2 * mi]
-    if _tri_rcond(Lu) <= _RANK_TOL:
-        s_u = np.linalg.svd(Lu, compute_uv=False)
-        rank = int(np.sum(s_u > _RANK_TOL * s_u[0]))
-        raise IllConditionedError(
-            f"inputs are not persistently exciting of order {2 * i} (block-Hankel input rank "
-            f"{rank} of {2 * mi}, condition {s_u[0] / max(s_u[-1], 1e-300):.3g}): use richer "
-            "excitation (PRBS, multisine, dither on every input), more samples, or a shorter "
-            "horizon"
-        )
-
-    # Projections in L coordinates (a row r stands for the signal r Q^T). Rows: Uf (0:mi),
-    # Wp = [Up; Yp] (mi:a), Yf (a:). Dropping the first mi columns is Pi_Uf^perp, so
-    # O_i = (Yf/Uf^perp) (Wp/Uf^perp)^+ Wp = Lw Wp with Lw = L[Yf, Wp] L[Wp, Wp]^-1.
-    Rpp = L[mi:a, mi:a]
-    Rfp = L[a:, mi:a]
-    if _tri_rcond(Rpp) > _RANK_TOL:
-        Lw = solve_triangular(Rpp, Rfp.T, trans="T", lower=True, check_finite=False).T
-    else:  # (nearly) noise-free data: the past outputs are dependent, use the pseudo-inverse
-        Lw = Rfp @ _pinv(Rpp)
-    Ob = Lw @ L[mi:a, :a]  # O_i = Yf /_Uf Wp; its columns beyond a are zero
-    W1_inv = None
-    if weighting == "n4sid":
-        WOW = Ob
-    else:
-        WOW = Ob[:, mi:]  # O_i Pi_Uf^perp
-        if weighting == "cva":
-            Rw = np.linalg.qr(L[a:, mi:].T, mode="r")[:li, :li]
-            sw = np.linalg.svd(Rw, compute_uv=False)
-            if sw[-1] <= 1e-8 * sw[0]:
-                raise IllConditionedError(
-                    f"CVA weighting needs the future outputs to be noisy beyond the inputs "
-                    f"(condition {sw[0] / max(sw[-1], 1e-300):.3g}); use weighting='moesp' "
-                    "for (nearly) noise-free data"
-                )
-            WOW = np.linalg.solve(Rw.T, WOW)
-            W1_inv = Rw.T
-    Us, sv, _ = np.linalg.svd(WOW, full_matrices=False)
-
-    n_cap = ny * (i - 1)
-    rank = int(np.sum(sv > _RANK_TOL * sv[0])) if sv[0] > 0 else 0
-    if order is None:
-        n = select_order(sv, min(max_order, n_cap))
-    else:
-        n = order
-        if n > rank:
-            raise OrderTooHighError(
-                f"order {n} is above what the data support: singular value {n} is "
-                f"{sv[n - 1] / sv[0]:.3g} of the first (rank {rank}); lower the order to "
-                f"<= {rank} or excite more dynamics"
-            )
-    Gam = Us[:, :n] * np.sqrt(sv[:n])
-    if W1_inv is not None:
-        Gam = W1_inv @ Gam
-
+    Lw, WOW, W1_inv, input_rcond = _oblique_projection(L, m, ny, i, weighting)
+    Gam, sv, n = _extended_observability(WOW, W1_inv, ny, i, order, max_order)
     if algorithm == "robust":
         A, B, C, D, cov, stability_enforced = _fit_robust(
             L, Gam, i, m, ny, feedthrough, enforce_stability, stability_radius
@@ -522,8 +422,128 @@ def n4sid(
         A=A, B=B, C=C, D=D, u0=u0, y0=y0, u_scale=su, y_scale=sy, Q=Q, R=Rn, S=S, x0=x0,
         singular_values=sv, order=n, horizon=i, feedthrough=feedthrough, weighting=weighting,
         stability_enforced=stability_enforced, n_samples=n_samples, n_columns=j,
-        algorithm=algorithm, info={"input_condition": 1.0 / _tri_rcond(Lu)},
+        algorithm=algorithm, info={"input_condition": 1.0 / input_rcond},
     )
+
+
+def _normalise(us: list[np.ndarray], ys: list[np.ndarray], center: bool, scale: bool):
+    """Stage 1: the operating point (u0, y0) and scales (su, sy) over every experiment, and
+    the experiments in those coordinates; a constant input is refused (nothing to identify
+    its effect from)."""
+    m, ny = us[0].shape[1], ys[0].shape[1]
+    total = sum(ue.shape[0] for ue in us)
+    u_all_mean = np.mean(np.vstack(us), axis=0)
+    y_all_mean = np.mean(np.vstack(ys), axis=0)
+    u_std = np.sqrt(sum(((ue - u_all_mean) ** 2).sum(axis=0) for ue in us) / total)
+    y_std = np.sqrt(sum(((ye - y_all_mean) ** 2).sum(axis=0) for ye in ys) / total)
+    for c in range(m):
+        if u_std[c] <= 1e-12 * max(1.0, abs(u_all_mean[c])):
+            raise ConstantInputError(
+                f"input {c} is constant (value {u_all_mean[c]:.6g}, std {u_std[c]:.3g}) over "
+                "all experiments: excite it (steps, PRBS, dither) or remove it from the inputs"
+            )
+    u0 = u_all_mean if center else np.zeros(m)
+    y0 = y_all_mean if center else np.zeros(ny)
+    su = u_std if scale else np.ones(m)
+    sy = np.where(y_std > 0, y_std, 1.0) if scale else np.ones(ny)
+    return ([(ue - u0) / su for ue in us], [(ye - y0) / sy for ye in ys], (u0, y0, su, sy))
+
+
+def _horizon(n_samples: tuple[int, ...], m: int, ny: int, order: int | None,
+             horizon: int | None, max_order: int) -> int:
+    """Stage 2: the block rows i (chosen from the data, or checked against them)."""
+    if horizon is None:
+        i = auto_horizon(n_samples, m, ny, order if order is not None else max_order)
+    else:
+        i = int(horizon)
+        if i < 2:
+            raise OrderTooHighError(f"horizon must be at least 2, got {i}")
+        short = [e for e, N in enumerate(n_samples) if N < 2 * i]
+        if short:
+            e = short[0]
+            raise DataTooShortError(
+                f"experiment {e} has {n_samples[e]} samples; horizon {i} needs at least "
+                f"{2 * i} per experiment: record longer, drop it, or lower horizon"
+            )
+        cols = sum(N - 2 * i + 1 for N in n_samples)
+        if cols < _min_columns(m, ny, i):
+            raise DataTooShortError(
+                f"{sum(n_samples)} samples give {cols} block-Hankel columns; horizon {i} with "
+                f"{m} inputs and {ny} outputs needs at least {_min_columns(m, ny, i)}: record "
+                "more data or lower horizon"
+            )
+    if order is not None and order > ny * (i - 1):
+        raise OrderTooHighError(
+            f"order {order} needs horizon >= {math.ceil(order / ny) + 1} with {ny} outputs "
+            f"(Gamma_(i-1) must have >= order rows), got horizon {i}: raise horizon or lower "
+            "order"
+        )
+    return i
+
+
+def _oblique_projection(L: np.ndarray, m: int, ny: int, i: int, weighting: str):
+    """Stage 3: the oblique projection O_i = Yf /_Uf Wp in L coordinates and its weighted
+    form; returns ``(Lw, W1 O_i W2, W1^-1 or None, rcond of the input block)``.
+
+    A row r of L stands for the signal r Q^T. Rows: Uf (0:mi), Wp = [Up; Yp] (mi:a), Yf
+    (a:). Dropping the first mi columns is Pi_Uf^perp, so
+    O_i = (Yf/Uf^perp) (Wp/Uf^perp)^+ Wp = Lw Wp with Lw = L[Yf, Wp] L[Wp, Wp]^-1.
+    """
+    mi, li = m * i, ny * i
+    a = 2 * mi + li  # first row of Yf
+    # Persistency of excitation: the input block rows must have full rank.
+    Lu = L[: 2 * mi, : 2 * mi]
+    input_rcond = _tri_rcond(Lu)
+    if input_rcond <= _RANK_TOL:
+        s_u = np.linalg.svd(Lu, compute_uv=False)
+        rank = int(np.sum(s_u > _RANK_TOL * s_u[0]))
+        raise IllConditionedError(
+            f"inputs are not persistently exciting of order {2 * i} (block-Hankel input rank "
+            f"{rank} of {2 * mi}, condition {s_u[0] / max(s_u[-1], 1e-300):.3g}): use richer "
+            "excitation (PRBS, multisine, dither on every input), more samples, or a shorter "
+            "horizon"
+        )
+    Rpp = L[mi:a, mi:a]
+    Rfp = L[a:, mi:a]
+    if _tri_rcond(Rpp) > _RANK_TOL:
+        Lw = solve_triangular(Rpp, Rfp.T, trans="T", lower=True, check_finite=False).T
+    else:  # (nearly) noise-free data: the past outputs are dependent, use the pseudo-inverse
+        Lw = Rfp @ _pinv(Rpp)
+    Ob = Lw @ L[mi:a, :a]  # O_i = Yf /_Uf Wp; its columns beyond a are zero
+    if weighting == "n4sid":
+        return Lw, Ob, None, input_rcond
+    WOW = Ob[:, mi:]  # O_i Pi_Uf^perp
+    if weighting == "moesp":
+        return Lw, WOW, None, input_rcond
+    Rw = np.linalg.qr(L[a:, mi:].T, mode="r")[:li, :li]  # cva
+    sw = np.linalg.svd(Rw, compute_uv=False)
+    if sw[-1] <= 1e-8 * sw[0]:
+        raise IllConditionedError(
+            f"CVA weighting needs the future outputs to be noisy beyond the inputs "
+            f"(condition {sw[0] / max(sw[-1], 1e-300):.3g}); use weighting='moesp' "
+            "for (nearly) noise-free data"
+        )
+    return Lw, np.linalg.solve(Rw.T, WOW), Rw.T, input_rcond
+
+
+def _extended_observability(WOW: np.ndarray, W1_inv: np.ndarray | None, ny: int, i: int,
+                            order: int | None, max_order: int):
+    """Stage 4: the SVD of the weighted projection, the order (given, or from the gap) and
+    Gamma_i = W1^-1 U_n S_n^(1/2); returns ``(Gamma_i, singular values, n)``."""
+    Us, sv, _ = np.linalg.svd(WOW, full_matrices=False)
+    rank = int(np.sum(sv > _RANK_TOL * sv[0])) if sv[0] > 0 else 0
+    if order is None:
+        n = select_order(sv, min(max_order, ny * (i - 1)))
+    else:
+        n = order
+        if n > rank:
+            raise OrderTooHighError(
+                f"order {n} is above what the data support: singular value {n} is "
+                f"{sv[n - 1] / sv[0]:.3g} of the first (rank {rank}); lower the order to "
+                f"<= {rank} or excite more dynamics"
+            )
+    Gam = Us[:, :n] * np.sqrt(sv[:n])
+    return (Gam if W1_inv is None else W1_inv @ Gam), sv, n
 
 
 def _stabilise(A: np.ndarray, Gam: np.ndarray, ny: int, radius: float) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -13,8 +14,8 @@ from .errors import ParameterError
 from .params import PlantParams
 from .plant import ForceBreakdown, Plant
 
-__all__ = ["rk4_step", "rk4_heave", "integrate_step", "simulate", "simulate_batch", "SimResult",
-           "InputLike"]
+__all__ = ["rk4_step", "rk4_heave", "substeps_for", "integrate_step", "simulate", "simulate_batch",
+           "SimResult", "InputLike"]
 
 #: An input signal. The pump voltage: a constant, one command per output sample (value k acts
 #: over [t_k, t_k+1); shape (n_t,) or (n_t - 1,), optionally with a trailing batch axis), or a
@@ -69,6 +70,11 @@ def rk4_heave(
     a4 = acc(h + dt * w3, w4, q, fe)
     d6 = dt / 6.0
     return h + d6 * (w + 2.0 * (w2 + w3) + w4), w + d6 * (a1 + 2.0 * (a2 + a3) + a4)
+
+
+def substeps_for(dt: float, max_step: float) -> int:
+    """RK4 sub-steps per output step of ``dt`` [s] so that each is at most ``max_step``."""
+    return max(1, math.ceil(dt / max_step - 1e-9))
 
 
 def integrate_step(

@@ -10,7 +10,7 @@ import numpy as np
 from .analysis import regime
 from .disturbances import ExternalForce
 from .errors import ParameterError
-from .integrate import integrate_step
+from .integrate import integrate_step, substeps_for
 from .params import PlantParams
 from .plant import Plant
 from .sensors import Measurement, Sensor, SensorParams
@@ -62,7 +62,7 @@ class RuntimeConfig:
     @property
     def substeps(self) -> int:
         """RK4 sub-steps per output step."""
-        return max(1, math.ceil(self.dt / self.max_step - 1e-9))
+        return substeps_for(self.dt, self.max_step)
 
 
 @dataclass(frozen=True)

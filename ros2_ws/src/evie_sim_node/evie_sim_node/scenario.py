@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -12,7 +11,7 @@ import numpy as np
 from .analysis import equilibria
 from .disturbances import ExternalForce
 from .errors import ParameterError
-from .integrate import simulate
+from .integrate import simulate, substeps_for
 from .params import PlantParams
 from .plant import Plant
 from .sensors import SensorParams, measure_series
@@ -61,11 +60,6 @@ def prbs_voltage(
         sign = -sign
         i += hold
     return out
-
-
-def substeps_for(dt: float, max_step: float) -> int:
-    """RK4 sub-steps per output interval so that each step is <= max_step."""
-    return max(1, math.ceil(dt / max_step - 1e-9))
 
 
 def simulate_scenario(

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from evie_sim_node.disturbances import ExternalForce
+from evie_sim_node.integrate import substeps_for
 from evie_sim_node.params import PlantParams
-from evie_sim_node.scenario import prbs_voltage, simulate_scenario, step_schedule, substeps_for
+from evie_sim_node.scenario import prbs_voltage, simulate_scenario, step_schedule
 
 
 def test_signals_are_consistent_and_seeded():
