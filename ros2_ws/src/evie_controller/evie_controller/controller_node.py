@@ -27,11 +27,14 @@ from evie_ros_common.params import declare, merge_changes
 __all__ = ["ControllerNode", "main", "command_message"]
 
 
-def command_message(voltage: float, stamp: Any, setpoint: float) -> PumpCommand:
+def command_message(voltage: float, stamp: Any, setpoint: float,
+                    msg: PumpCommand | None = None) -> PumpCommand:
     """/evie/pump_cmd: ``voltage`` [V] stamped with the sample it answers, tracking
-    ``setpoint`` [m] (NaN when open loop or safe)."""
-    cmd = PumpCommand(voltage=float(voltage), height_setpoint=float(setpoint))
-    cmd.header.stamp = stamp
+    ``setpoint`` [m] (NaN when open loop or safe); into ``msg`` when given (a message the
+    caller keeps and publishes again)."""
+    cmd = PumpCommand() if msg is None else msg
+    cmd.voltage, cmd.height_setpoint = float(voltage), float(setpoint)
+    cmd.header.stamp.sec, cmd.header.stamp.nanosec = stamp.sec, stamp.nanosec
     return cmd
 
 # Both control topics use the loop QoS (reliable, keep-last 100: evie_ros_common.node).
@@ -75,6 +78,7 @@ class ControllerNode(Node):
         self._refused = 0
 
         self._pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", CONTROL_QOS)
+        self._msg = PumpCommand()  # refilled for every command
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(GroundEffectEstimate, "/evie/estimate", self._on_estimate,
                                  CONTROL_QOS)
@@ -135,7 +139,7 @@ class ControllerNode(Node):
                                         msg.status)
         if cmd is not None:
             self._pub.publish(command_message(cmd.output.voltage, msg.header.stamp,
-                                              cmd.setpoint))
+                                              cmd.setpoint, self._msg))
 
     def _on_watchdog_tick(self) -> None:
         cmd = self._runtime.on_tick(self._now())

@@ -30,23 +30,28 @@ from evie_estimator.observer_setup import (
 )
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
-from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns, to_stamp
+from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
 from evie_ros_common.param_table import ParameterValueError
 from evie_ros_common.params import declare, merge_changes
 
 __all__ = ["ObserverNode", "main", "estimate_message"]
 
 
+def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstimate:
+    """Set ``msg`` (one the caller keeps and publishes again) to a core estimate, stamped
+    with its sample."""
+    h, w, fg, fd = est.X.tolist()
+    nu_h, nu_w = est.innovation.tolist()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(est.stamp_ns, 1_000_000_000)
+    msg.status = int(est.status)
+    msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
+    msg.innovation_height, msg.innovation_velocity = nu_h, nu_w
+    return msg
+
+
 def estimate_message(est: Estimate) -> GroundEffectEstimate:
     """/evie/estimate of one core estimate, stamped with its sample."""
-    X = est.X
-    msg = GroundEffectEstimate(status=int(est.status), height=float(X[0]),
-                               velocity=float(X[1]), ground_force=float(X[2]),
-                               drag_force=float(X[3]),
-                               innovation_height=float(est.innovation[0]),
-                               innovation_velocity=float(est.innovation[1]))
-    msg.header.stamp = to_stamp(est.stamp_ns)
-    return msg
+    return fill_estimate(GroundEffectEstimate(), est)
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT}
@@ -92,6 +97,7 @@ class ObserverNode(Node):
                          reliability=_RELIABILITY[v["input_reliability"]])
         # Output: the loop QoS (lockstep must not lose an estimate; see LOOP_QOS).
         self._pub = self.create_publisher(GroundEffectEstimate, "/evie/estimate", LOOP_QOS)
+        self._msg = GroundEffectEstimate()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(VerticalState, "/evie/state", self._on_state, qos)
         self.create_subscription(PumpCommand, "/evie/pump_cmd", self._on_pump, qos)
@@ -205,7 +211,7 @@ class ObserverNode(Node):
         self._poll()
 
     def _publish(self, est: Estimate) -> None:
-        self._pub.publish(estimate_message(est))
+        self._pub.publish(fill_estimate(self._msg, est))  # one message, refilled
         self._published += 1
         self._last = est
         self._window.add(est)

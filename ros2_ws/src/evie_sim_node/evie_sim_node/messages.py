@@ -10,7 +10,8 @@ from evie_msgs.msg import SimTruth, VerticalState
 from .runtime import TruthSample
 from .sensors import Measurement
 
-__all__ = ["sample_stamp", "truth_message", "state_message", "clock_message"]
+__all__ = ["sample_stamp", "fill_truth", "fill_state", "truth_message", "state_message",
+           "clock_message"]
 
 
 def sample_stamp(t: float) -> Time:
@@ -19,25 +20,47 @@ def sample_stamp(t: float) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
+def _set_stamp(stamp: Time, t: float) -> None:
+    stamp.sec, stamp.nanosec = divmod(int(round(t * 1e9)), 1_000_000_000)
+
+
+def fill_truth(msg: SimTruth, s: TruthSample) -> SimTruth:
+    """Set ``msg`` (a SimTruth the caller keeps and publishes again) to one sample."""
+    _set_stamp(msg.header.stamp, s.t)
+    msg.height = s.height
+    msg.velocity = s.velocity
+    msg.ground_force = s.ground_force
+    msg.drag_force = s.drag_force
+    msg.jet_force = s.jet_force
+    msg.external_force = s.external_force
+    msg.contact_force = s.contact_force
+    msg.net_weight = s.net_weight
+    msg.pump_voltage = s.pump_voltage
+    return msg
+
+
+def fill_state(msg: VerticalState, m: Measurement) -> VerticalState:
+    """Set ``msg`` (a VerticalState the caller keeps) to one measurement."""
+    _set_stamp(msg.header.stamp, m.stamp)
+    msg.height = m.height
+    msg.velocity = m.velocity
+    msg.height_variance = m.height_variance
+    msg.velocity_variance = m.velocity_variance
+    return msg
+
+
 def truth_message(s: TruthSample, frame_id: str) -> SimTruth:
     """/evie/truth of one sample (docs/conventions.md: inputs of the step that led to it)."""
-    msg = SimTruth(height=s.height, velocity=s.velocity, ground_force=s.ground_force,
-                   drag_force=s.drag_force, jet_force=s.jet_force,
-                   external_force=s.external_force, contact_force=s.contact_force,
-                   net_weight=s.net_weight, pump_voltage=s.pump_voltage)
-    msg.header.stamp = sample_stamp(s.t)
+    msg = SimTruth()
     msg.header.frame_id = frame_id
-    return msg
+    return fill_truth(msg, s)
 
 
 def state_message(m: Measurement, frame_id: str) -> VerticalState:
     """/evie/state of one measurement, stamped with its sample time."""
-    msg = VerticalState(height=m.height, velocity=m.velocity,
-                        height_variance=m.height_variance,
-                        velocity_variance=m.velocity_variance)
-    msg.header.stamp = sample_stamp(m.stamp)
+    msg = VerticalState()
     msg.header.frame_id = frame_id
-    return msg
+    return fill_state(msg, m)
 
 
 def clock_message(stamp: Time) -> Clock:

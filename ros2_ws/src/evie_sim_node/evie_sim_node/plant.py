@@ -191,35 +191,50 @@ class Plant:
         return np.stack(np.broadcast_arrays(x[1], a))
 
     # ------------------------------------------------------------------ fast path
+    def _scalar_parts(self) -> tuple[Any, Any, Callable[[float, float], float]]:
+        """``fg(h, v_squared)``, ``fd(h, w)`` and the contact force ``fc(h, w)`` in pure
+        Python (Fg and Fd take the gap clipped at 0, as :meth:`forces` does)."""
+        if self.batch_size is not None:
+            raise TypeError("the scalar path needs a single-parameter-set plant")
+        k = float(self.contact_stiffness)
+        c = float(self.contact_damping)
+        lim = None if self.travel_limit is None else float(self.travel_limit)
+
+        def fc(h: float, w: float) -> float:
+            f = 0.0
+            if h <= 0.0:
+                f = -k * h - c * w
+                if f < 0.0:
+                    f = 0.0
+            if lim is not None and h > lim:
+                ft = -k * (h - lim) - c * w
+                if ft < 0.0:
+                    f += ft
+            return f
+        return self.ground.scalar(), self.drag.scalar(), fc
+
     def scalar_accel(self) -> ScalarAccel:
         """A pure-Python ``acc(h, w, v_squared, f_ext)`` for one trajectory.
 
         Same model as :meth:`accel` (tests check they agree to rounding), about 30x faster
         than numpy on scalars; ``v_squared`` is the squared voltage after the limits.
         """
-        if self.batch_size is not None:
-            raise TypeError("scalar_accel needs a single-parameter-set plant")
-        fg = self.ground.scalar()
-        fd = self.drag.scalar()
+        fg, fd, fc = self._scalar_parts()
         kt = float(self.k_thrust)
         wn = float(self.net_weight)
         isz = 1.0 / float(self.sz)
-        k = float(self.contact_stiffness)
-        c = float(self.contact_damping)
-        lim = None if self.travel_limit is None else float(self.travel_limit)
 
         def acc(h: float, w: float, vsq: float, fext: float) -> float:
-            if h > 0.0:
-                hp = h
-                fc = 0.0
-            else:
-                hp = 0.0
-                fc = -k * h - c * w
-                if fc < 0.0:
-                    fc = 0.0
-            if lim is not None and h > lim:
-                ft = -k * (h - lim) - c * w
-                if ft < 0.0:
-                    fc += ft
-            return (kt * vsq + fg(hp, vsq) + fd(hp, w) + fc + fext - wn) * isz
+            hp = h if h > 0.0 else 0.0
+            return (kt * vsq + fg(hp, vsq) + fd(hp, w) + fc(h, w) + fext - wn) * isz
         return acc
+
+    def scalar_forces(self) -> Callable[[float, float, float], tuple[float, float, float]]:
+        """A pure-Python ``forces(h, w, v_squared) -> (Fg, Fd, Fc)`` [N] for one trajectory,
+        the state-dependent part of :meth:`forces` (tests check they agree to rounding)."""
+        fg, fd, fc = self._scalar_parts()
+
+        def forces(h: float, w: float, vsq: float) -> tuple[float, float, float]:
+            hp = h if h > 0.0 else 0.0
+            return fg(hp, vsq), fd(hp, w), fc(h, w)
+        return forces

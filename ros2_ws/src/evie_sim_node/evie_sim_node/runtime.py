@@ -147,6 +147,7 @@ class SimRuntime:
         self.params = params
         self.plant = Plant(params)
         self._acc = self.plant.scalar_accel()
+        self._forces = self.plant.scalar_forces()
 
     # ------------------------------------------------------------------ inputs
     def command(self, voltage: float) -> str:
@@ -231,21 +232,22 @@ class SimRuntime:
 
     def truth(self) -> TruthSample:
         """Truth at the current time: the state now, the inputs of the step that led here."""
-        x = np.array([self.h, self.w])
-        fb = self.plant.forces(x, np.array([self.applied_voltage, self.step_external]))
-        ground = float(fb.ground)
+        v = self.applied_voltage
+        vsq = v * v
+        ground, drag, contact = self._forces(self.h, self.w, vsq)
+        jet = float(self.plant.k_thrust) * vsq
         return TruthSample(
             t=self.t,
             height=self.h,
             velocity=self.w,
             ground_force=ground,
-            drag_force=float(fb.drag),
-            jet_force=float(fb.jet),
-            external_force=float(fb.external),
-            contact_force=float(fb.contact),
-            net_weight=float(fb.net_weight),
-            pump_voltage=float(fb.voltage),
-            regime=regime(ground, self.h, float(fb.jet)),
+            drag_force=drag,
+            jet_force=jet,
+            external_force=self.step_external,
+            contact_force=contact,
+            net_weight=float(self.plant.net_weight),
+            pump_voltage=v,
+            regime=regime(ground, self.h, jet),
         )
 
     def initial_measurement(self) -> Measurement:

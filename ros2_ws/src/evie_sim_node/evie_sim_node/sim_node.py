@@ -23,7 +23,7 @@ from evie_ros_common.param_table import ParameterValueError
 from evie_ros_common.params import declare, merge_changes
 
 from .errors import SimError
-from .messages import clock_message, sample_stamp, state_message, truth_message
+from .messages import clock_message, fill_state, fill_truth, sample_stamp
 from .runtime import SimRuntime, TruthSample
 from .sensors import Measurement
 from .sim_config import (
@@ -112,6 +112,9 @@ class SimNode(Node):
         self.last_diagnostics: dict[str, str] = {}
         self._last_state: VerticalState | None = None
         self._last_truth: SimTruth | None = None
+        self._truth_msg, self._state_msg, self._clock_msg = SimTruth(), VerticalState(), ClockMsg()
+        for msg in (self._truth_msg, self._state_msg):
+            msg.header.frame_id = self._frame
         self._started = False
         self._regime = self._runtime.truth().regime
         self._gate = StartGate((*_OUTPUTS, PUMP_TOPIC), v["start_settle"],
@@ -303,8 +306,11 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ messages
     def _publish_truth(self, s: TruthSample) -> None:
-        msg = truth_message(s, self._frame)
-        self._clock_pub.publish(clock_message(msg.header.stamp))
+        # One message object per topic, refilled each step (publish serialises at once):
+        # building three messages a step cost more than the plant's step itself.
+        msg = fill_truth(self._truth_msg, s)
+        self._clock_msg.clock = msg.header.stamp
+        self._clock_pub.publish(self._clock_msg)
         self._truth_pub.publish(msg)
         self._last_truth = msg
         self._regime = s.regime
@@ -312,7 +318,7 @@ class SimNode(Node):
 
     def _publish_state(self, due: list[Measurement]) -> None:
         for m in due:
-            msg = state_message(m, self._frame)
+            msg = fill_state(self._state_msg, m)
             self._state_pub.publish(msg)
             self._last_state = msg
 

@@ -72,10 +72,15 @@ class TestScalarPath:
     def test_scalar_matches_numpy(self, params):
         plant = Plant(params)
         acc = plant.scalar_accel()
+        forces = plant.scalar_forces()
         for h, w, v, fe in [(-2e-5, -0.01, 12.0, -5.0), (1e-3, 0.02, 10.0, 0.0),
                             (8e-3, -0.1, 14.0, 0.3), (0.03, 0.05, 0.0, 0.0)]:
             ref = float(plant.accel(h, w, v, fe))
             assert acc(h, w, v * v, fe) == pytest.approx(ref, rel=1e-12, abs=1e-12)
+            fb = plant.forces(np.array([h, w]), np.array([v, fe]))
+            np.testing.assert_allclose(forces(h, w, v * v),
+                                       [float(fb.ground), float(fb.drag), float(fb.contact)],
+                                       rtol=1e-12, atol=1e-15)
 
     def test_batch_plant_broadcasts_parameters(self):
         ps = [PlantParams(net_weight=w) for w in (0.2, 0.4, 0.6)]
