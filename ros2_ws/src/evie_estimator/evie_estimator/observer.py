@@ -328,6 +328,7 @@ def kalman_gains(
             "identified cross-covariance S is inconsistent with Q and R"
         )
     Qt = (V * np.clip(w, 0.0, None)) @ V.T
+    Qt = 0.5 * (Qt + Qt.T)  # the product is symmetric only to round-off (dlqe checks)
     try:
         Lt, P, _ = control.dlqe(Al - K @ Cl, np.eye(n), Cl, Qt, Rm)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:

@@ -1,0 +1,368 @@
+"""Steady-state Kalman observer on the dictionary-lifted model: Fg, Fd from measured h, w, T.
+
+The model (``evie_estimator.dictionary_model``) is linear in ``X = [h, w, Fg, Fd, g]``; the
+observer measures every state but the two forces, computing the observables from the
+measured height and velocity and the thrust of the sample (docs/conventions.md),
+
+    m[k] = [h_m, w_m, g(h_m, w_m, T[k])] = Cm X[k] + v[k],    cov(v) = R (sensor noise
+                                                              through the dictionary).
+
+With ``dX = X - x0``, ``du = u - u0`` and the prior of sample k written ``dX-[k] = z[k] +
+D du[k] + e[k-1] F[k]`` (z holds everything known before the input of sample k; ``e[k-1] =
+E r(h_m[k-1]) / F_s`` turns the push of sample k into the model's input observables
+``v[k] = r(h[k-1]) F[k] / F_s``, with the RBFs of the measured height of the sample before),
+one update is
+
+    nu[k]   = m[k] - x0_m - Cm dX-[k]                          (innovation)
+    dX^[k]  = dX-[k] + M nu[k]                                 (estimate published at k)
+    z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0             (prior part for k+1)
+    e[k]    = E r(h_m[k]) / F_s
+
+with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain (``observer.kalman_gains``:
+``control.dlqe`` on (Al, Cm, Q, R)), designed once; the error dynamics ``Al - Al M Cm`` must be
+stable. All of it is folded into one matrix G, so an update is the dictionary evaluation
+(``RbfDictionary.measurer``) and one matrix-vector product ``[nu_hw; X^; z+] = G [z; m; u; 1]``.
+
+Gating: a measurement with a NaN or infinite height or velocity is not used (the sample is
+predicted, ``gated`` counts it), and a non-finite input is replaced by the operating point,
+so a NaN never enters the state. A height outside the dictionary's identified range is
+clamped to it for the observables and reported: ``out_of_range`` is True after such an
+update (``ObserverRuntime`` makes that estimate DEGRADED and counts it).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from evie_estimator.dictionary_model import DictionaryModel
+from evie_estimator.lifted import OUTPUTS, check_observable
+from evie_estimator.observer import ObserverConfig, ObserverGains, kalman_gains
+from evie_estimator.observer_errors import ObserverDesignError, ObserverModelError
+
+__all__ = ["DictionaryObserver", "R_FLOOR"]
+
+#: Relative floor on the diagonal of R: the Jacobian average is (numerically) rank deficient
+#: where observables barely move with the sensor noise, and the Riccati equation needs R > 0.
+R_FLOOR = 1e-6
+_NOUT = len(OUTPUTS)
+
+
+def _finite_matrix(value: Any, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
+    arr = np.array(value, dtype=float)
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ObserverModelError(f"{name} must be finite of shape {shape}, got {arr.shape}")
+    return arr
+
+
+class DictionaryObserver:
+    """Constant-gain Kalman observer of ``[h, w, Fg, Fd]`` on a ``DictionaryModel``.
+
+    Satisfies ``evie_estimator.observer_runtime.Estimator``.
+
+    Parameters
+    ----------
+    model : DictionaryModel
+        Needs ``Q`` and the sensor-noise propagation ``R_height``, ``R_velocity`` (or a
+        ``process_noise`` override for Q).
+    config : ObserverConfig, optional
+        ``height_sigma``, ``velocity_sigma`` (the sensor noise R is designed for),
+        ``process_noise`` (None, or n variances, or n * n values row-major, replacing Q).
+        ``gain`` must be ``kalman``; ``feedthrough`` must be None or True (the form is the
+        model's).
+
+    Raises
+    ------
+    ObserverModelError
+        Not a DictionaryModel, or non-finite matrices.
+    evie_estimator.errors.UnobservableError
+        ``(Al, Cm)`` is not observable (the forces do not act on the measured states).
+    ObserverDesignError, UnstableObserverError
+        The gain cannot be designed or its error dynamics are unstable (eigenvalues given).
+    """
+
+    def __init__(self, model: DictionaryModel, config: ObserverConfig | None = None) -> None:
+        if not isinstance(model, DictionaryModel):
+            raise ObserverModelError(f"DictionaryObserver needs a DictionaryModel, got "
+                                     f"{type(model).__name__}")
+        cfg = config or ObserverConfig()
+        if cfg.gain != "kalman":
+            raise ObserverDesignError(f"the dictionary form has the steady-state Kalman gain "
+                                      f"only, got gain {cfg.gain!r}")
+        if cfg.feedthrough is False:
+            raise ObserverDesignError("the dictionary form has no D = 0 variant (feedthrough "
+                                      "false is the paper's form of a lifted N4SID model)")
+        for name in ("height_sigma", "velocity_sigma"):
+            s = getattr(cfg, name)
+            if not (math.isfinite(s) and s > 0):
+                raise ObserverDesignError(f"{name} must be positive and finite, got {s}")
+        self._model, self._config = model, cfg
+        n, m = model.n_states, model.n_inputs
+        self._n, self._m = n, m
+        idx = np.array(model.measured)
+        self._nm = idx.size
+        Cm = np.eye(n)[idx]
+        Al = _finite_matrix(model.Al, (n, n), "Al")
+        check_observable(Al, Cm, model.measured_names)
+        Q = self._process_noise(model, cfg)
+        R = model.measurement_noise(cfg.height_sigma, cfg.velocity_sigma)
+        R = R + R_FLOOR * np.diag(np.diag(R)) + 1e-300 * np.eye(self._nm)
+        self._gains = kalman_gains(Al, Q, R, Cl=Cm)
+        S_hw = self._gains.innovation_cov[:2, :2]
+        self._Sinv = np.linalg.inv(S_hw)
+        self._x0 = model.x0.copy()
+        self._u0 = model.u0.copy()
+        self._D = model.D.copy()
+        self._Al = Al
+        self._Bl1 = model.Bl1
+        self._it = model.thrust_index
+        d = model.dictionary
+        self._Es = model.E / d.force_scale if d.input_size else None
+        self._fi = model.force_index
+        self._Ev0 = model.E @ model.v0
+        self._G = self._step_matrix(Cm, idx)
+        # x = [z (n) | m (nm) | u (m) | 1]: the operand of G, reused from step to step.
+        self._x = np.zeros(n + self._nm + m + 1)
+        self._x[-1] = 1.0
+        self._measure = model.dictionary.measurer(self._x[n:n + self._nm])
+        self._xu = self._x[n + self._nm:-1]
+        self._lo, self._hi = model.dictionary.height_range
+        self._z = np.zeros(n)
+        self._e = np.zeros(n)
+        self._nu = np.zeros(2)
+        self._oor = False
+        self.out_of_range_count = 0
+        self.gated_count = 0
+        self.reset()
+
+    @staticmethod
+    def _process_noise(model: DictionaryModel, cfg: ObserverConfig) -> NDArray[np.float64]:
+        n = model.n_states
+        if cfg.process_noise is not None:
+            q = np.asarray(cfg.process_noise, dtype=float).ravel()
+            if q.size == n:
+                return np.diag(q)
+            if q.size == n * n:
+                return q.reshape(n, n)
+            raise ObserverDesignError(f"process_noise needs {n} (diagonal) or {n * n} values "
+                                      f"for this {n}-state dictionary model, got {q.size}")
+        if model.Q is None:
+            raise ObserverDesignError("the model has no identified process noise Q: give "
+                                      "process_noise")
+        if model.R_height is None:
+            raise ObserverDesignError("the model has no sensor-noise propagation (R_height, "
+                                      "R_velocity): re-identify it")
+        return np.array(model.Q)
+
+    def _step_matrix(self, Cm: NDArray[np.float64], idx: NDArray[np.intp]
+                     ) -> NDArray[np.float64]:
+        """G with ``[nu_hw; X^ (4, absolute); z+] = G [z; m; u; 1]`` (module docstring)."""
+        n, nm, m = self._n, self._nm, self._m
+        D, u0, x0, M = self._D, self._u0, self._x0, self._gains.M
+        cols = n + nm + m + 1
+        # prior dX- = [I, 0, D, -D u0] x
+        Xp = np.zeros((n, cols))
+        Xp[:, :n] = np.eye(n)
+        Xp[:, n + nm:n + nm + m] = D
+        Xp[:, -1] = -D @ u0
+        # nu = m - x0_m - Cm dX-
+        Nu = -Cm @ Xp
+        Nu[:, n:n + nm] += np.eye(nm)
+        Nu[:, -1] -= x0[idx]
+        Xh = Xp + M @ Nu  # dX^
+        Zn = self._Al @ Xh
+        Zn[:, n + nm:n + nm + m] += self._Bl1
+        Zn[:, -1] -= self._Bl1 @ u0 + self._Ev0
+        out4 = Xh[:_NOUT].copy()
+        out4[:, -1] += x0[:_NOUT]
+        return np.vstack([Nu[:2], out4, Zn])
+
+    # -- read-only views -------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Sample time of the model [s]."""
+        return self._model.dt
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """Input names, in the order ``u`` must have."""
+        return self._model.inputs
+
+    @property
+    def u0(self) -> NDArray[np.float64]:
+        """The model's operating-point input."""
+        return self._u0.copy()
+
+    @property
+    def model(self) -> DictionaryModel:
+        """The model observed."""
+        return self._model
+
+    @property
+    def config(self) -> ObserverConfig:
+        """The design configuration."""
+        return self._config
+
+    @property
+    def gains(self) -> ObserverGains:
+        """The constant gains (``M`` n x (2 + p), ``poles`` of ``Al - L Cm``)."""
+        return self._gains
+
+    @property
+    def innovation(self) -> NDArray[np.float64]:
+        """Height and velocity part of the last innovation [m, m/s]."""
+        return self._nu.copy()
+
+    @property
+    def nis(self) -> float:
+        """``nu_hw^T S_hw^-1 nu_hw`` of the last update (chi^2, 2 dof, as the lifted
+        observer's, so one DEGRADED threshold serves both)."""
+        nu = self._nu
+        return float(nu @ self._Sinv @ nu)
+
+    @property
+    def out_of_range(self) -> bool:
+        """True if the last update clamped the measured height to the dictionary's range."""
+        return self._oor
+
+    # -- state -----------------------------------------------------------------------------
+    def _full(self, X0: ArrayLike, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        X0 = np.asarray(X0, dtype=float).ravel()
+        if X0.size == self._n:
+            return X0.copy()
+        if X0.size != _NOUT:
+            raise ObserverModelError(f"X0 needs {_NOUT} or {self._n} values, got {X0.size}")
+        g = self._model.dictionary.evaluate([X0[0]], [X0[1]], [u[self._it]])[0]
+        return np.concatenate([X0, g])
+
+    def _safe_u(self, u: ArrayLike | None) -> NDArray[np.float64]:
+        if u is None:
+            return self._u0.copy()
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self._m,):
+            raise ObserverModelError(f"u must have {self._m} values, got shape {u.shape}")
+        if not np.all(np.isfinite(u)):
+            u = np.where(np.isfinite(u), u, self._u0)
+        return u
+
+    def reset(self, X0: ArrayLike | None = None, u: ArrayLike | None = None) -> None:
+        """Set the prior so that the estimate at the next step is ``X0`` under input ``u``.
+
+        ``X0`` is ``[h, w, Fg, Fd]`` (the observables follow from h, w and the thrust of
+        ``u``) or the whole lifted state; default the operating point ``x0``; ``u``
+        defaults to ``u0``.
+        """
+        uu = self._safe_u(u)
+        X = self._x0 if X0 is None else self._full(X0, uu)
+        # X is the prior of the coming sample with its own push in it: no e term.
+        self._z = X - self._x0 - self._D @ (uu - self._u0)
+        self._e = np.zeros(self._n)
+        self._nu = np.zeros(2)
+        self._oor = False
+
+    def snapshot(self) -> tuple:
+        """The filter state, for ``restore`` (its arrays are never modified in place)."""
+        return self._z, self._e, self._nu, self._oor
+
+    def restore(self, snapshot: tuple) -> None:
+        """Go back to a state taken with ``snapshot``."""
+        self._z, self._e, self._nu, self._oor = snapshot
+
+    def _prior_dev(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        dX = self._z + self._D @ (u - self._u0)
+        if self._fi is not None:
+            dX = dX + self._e * u[self._fi]
+        return dX
+
+    def prior(self, u: ArrayLike) -> NDArray[np.float64]:
+        """The estimate ``[h, w, Fg, Fd]`` of the coming sample before its measurement."""
+        return self._x0[:_NOUT] + self._prior_dev(self._safe_u(u))[:_NOUT]
+
+    def prior_state(self, u: ArrayLike) -> NDArray[np.float64]:
+        """The whole lifted prior ``X-`` (n,) of the coming sample under input ``u``."""
+        return self._x0 + self._prior_dev(self._safe_u(u))
+
+    def update(self, ym: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """Use measurement ``ym = [h, w]`` [m, m/s] of the sample whose input is ``u``.
+
+        Returns ``X^ = [h, w, Fg, Fd]`` [m, m/s, N, N] and advances to the next sample. A
+        non-finite h or w is gated (prediction only, ``gated_count``).
+        """
+        h, w = float(ym[0]), float(ym[1])
+        if not (math.isfinite(h) and math.isfinite(w)):
+            self.gated_count += 1
+            return self.predict(u)
+        x = self._x
+        xu = self._xu
+        xu[:] = u
+        for i in range(self._m):  # scalar checks: cheaper than numpy on two values
+            if not math.isfinite(xu[i]):
+                xu[i] = self._u0[i]
+        n = self._n
+        x[:n] = self._z
+        if self._Es is not None:
+            x[:n] += self._e * xu[self._fi]
+        _, oor = self._measure(h, w, xu[self._it])
+        out = self._G @ x
+        self._nu, self._z = out[:2], out[6:]
+        if self._Es is not None:
+            self._e = self._Es @ self._measure.rbf
+        self._oor = oor
+        if oor:
+            self.out_of_range_count += 1
+        return out[2:6]
+
+    def predict(self, u: ArrayLike) -> NDArray[np.float64]:
+        """Step without a measurement; returns ``X-[k]`` and advances to ``k + 1``."""
+        uu = self._safe_u(u)
+        uc = uu - self._u0
+        dX = self._prior_dev(uu)
+        self._z = self._Al @ dX + self._Bl1 @ uc - self._Ev0
+        if self._Es is not None:  # the RBFs of the predicted height
+            self._e = self._Es @ self._model.dictionary.rbf([self._x0[0] + dX[0]])[0]
+        self._oor = False
+        return self._x0[:_NOUT] + dX[:_NOUT]
+
+    def run(self, Ym: ArrayLike, U: ArrayLike, X0: ArrayLike | None = None
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Filter a whole record sample by sample (as ``LiftedObserver.run``).
+
+        Parameters
+        ----------
+        Ym : array_like, shape (N, 2)
+            Measured height [m] and velocity [m/s]; a row with a NaN is predicted.
+        U : array_like, shape (N, m)
+            Inputs of each sample [N].
+        X0 : array_like, shape (4,) or (n,), optional
+            First estimate; default the operating point with the first row's measured h, w
+            (as ``ObserverRuntime`` starts).
+
+        Returns
+        -------
+        X : ndarray, shape (N, 4)
+        innovations : ndarray, shape (N, 2), NaN where the sample was predicted.
+        """
+        Ym = np.asarray(Ym, dtype=float)
+        U = np.asarray(U, dtype=float)
+        N = Ym.shape[0]
+        if Ym.shape != (N, 2) or U.shape != (N, self._m):
+            raise ObserverModelError(f"run needs Ym (N, 2) and U (N, {self._m}), got "
+                                     f"{Ym.shape}, {U.shape}")
+        if X0 is None and N:
+            self.reset()
+            X0 = self.prior(U[0])
+            if np.all(np.isfinite(Ym[0])):
+                X0[:2] = Ym[0]
+        self.reset(X0, U[0] if N else None)
+        X = np.empty((N, _NOUT))
+        nu = np.full((N, 2), np.nan)
+        for k in range(N):
+            if np.all(np.isfinite(Ym[k])):
+                X[k] = self.update(Ym[k], U[k])
+                nu[k] = self._nu
+            else:
+                X[k] = self.predict(U[k])
+        return X, nu
