@@ -19,6 +19,10 @@ node clock is a whole step past it, STALE after ``sensor_timeout``; a measuremen
 after its sample's prediction was published is filtered but not published again, so
 published stamps only increase.
 
+An estimator may say that its last update left the region it was identified on (an
+``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
+height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
+
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
 that lie on a time line of their own (each a little after the previous) start a new time line
@@ -66,6 +70,8 @@ class Estimator(Protocol):
 
     ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``update`` and
     ``predict`` return the estimate ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``.
+    Optionally an estimator has a bool attribute ``out_of_range``, read after each update
+    (True: that update left the estimator's identified region).
     """
 
     @property
@@ -187,6 +193,7 @@ class _Counters:
     late_inputs: int = 0
     late_measurements: int = 0
     new_timelines: int = 0
+    out_of_range: int = 0
     drops: dict[str, int] = field(
         default_factory=lambda: {f"{s}.{r}": 0 for s in INPUT_STREAMS for r in DROP_REASONS}
     )
@@ -232,6 +239,7 @@ class ObserverRuntime:
         self._stale_events = 0
         self._was_stale = False
         self._X_anchor = np.zeros(4)
+        self._out_of_range = False  # the last filtered update left the identified region
 
     def _set_observer(self, observer: Estimator) -> None:
         names = tuple(observer.inputs)
@@ -261,7 +269,8 @@ class ObserverRuntime:
     @property
     def counts(self) -> dict[str, int]:
         """Accepted, superseded and late measurements, late inputs, open-loop predicted
-        steps, new time lines and STALE episodes."""
+        steps, new time lines, STALE episodes, and updates out of the estimator's
+        identified range."""
         return {
             "accepted": self._n.accepted,
             "superseded": self._n.superseded,
@@ -270,6 +279,7 @@ class ObserverRuntime:
             "predicted_steps": self._n.predicted_steps,
             "new_timelines": self._n.new_timelines,
             "stale_episodes": self._stale_events,
+            "out_of_range": self._n.out_of_range,
         }
 
     @property
@@ -354,6 +364,7 @@ class ObserverRuntime:
         if self._external is not None:
             self._external.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
+        self._out_of_range = False
 
     def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
         newest = self._timeline.newest
@@ -434,6 +445,8 @@ class ObserverRuntime:
         self._t_anchor = stamp
         self._n.accepted += 1
         self._X_anchor = X
+        self._out_of_range = bool(getattr(obs, "out_of_range", False))
+        self._n.out_of_range += self._out_of_range
 
     def _stale(self, now_ns: int) -> bool:
         return self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9
@@ -441,13 +454,14 @@ class ObserverRuntime:
     def _quality(self, now_ns: int, nis: float) -> Status:
         recent_drop = (self._last_drop is not None
                        and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
-        bad = recent_drop or nis > self._cfg.innovation_threshold
+        bad = recent_drop or nis > self._cfg.innovation_threshold or self._out_of_range
         return Status.DEGRADED if bad else Status.OK
 
     def status(self, now_ns: int) -> Status:
         """Status at node time ``now_ns``: STALE without an accepted measurement for
-        ``sensor_timeout``, else DEGRADED (an input dropped within ``degraded_hold``, or the
-        last innovation above ``innovation_threshold``), else OK."""
+        ``sensor_timeout``, else DEGRADED (an input dropped within ``degraded_hold``, the
+        last innovation above ``innovation_threshold``, or the last update out of the
+        estimator's identified range), else OK."""
         return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
 
     def wall_status(self, now_ns: int, wall_ns: int) -> Status:
