@@ -1,4 +1,10 @@
-"""The lifted-model file: readable YAML, written atomically, safe-loaded and schema-checked."""
+"""The model file: readable YAML, written atomically, safe-loaded and schema-checked.
+
+Format version 2 holds one model of either kind (``kind: lifted``, the N4SID model lifted to
+``[h, w, Fg, Fd]``, in the feedthrough or the paper's form; ``kind: dictionary``, the
+dictionary-lifted model with the full description of its dictionary); version 1 files
+(lifted models, written before the dictionary form existed) still load.
+"""
 
 from __future__ import annotations
 
@@ -12,11 +18,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .dictionary import RbfDictionary
+from .dictionary_model import DictionaryModel
 from .errors import ModelError, ModelFileError
 from .lifted import LiftedModel
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "KT_KEYS", "save_model", "load_model", "model_to_dict",
-           "resolve_model_path", "thrust_coefficient"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "KINDS", "KT_KEYS", "save_model", "load_model",
+           "model_to_dict", "resolve_model_path", "thrust_coefficient"]
 
 #: Keys under which a model's ``source`` (or ``source["plant"]``) records the pump's k_T
 #: [N/V^2]; the identification writes ``k_thrust``.
@@ -48,7 +56,10 @@ def thrust_coefficient(source: Mapping, fallback: float) -> tuple[float, str]:
     return float(fallback), "parameter"
 
 FORMAT = "evie_lifted_model"
-FORMAT_VERSION = 1
+#: Version written; versions 1 (lifted models only, no ``kind``) and 2 are read.
+FORMAT_VERSION = 2
+#: Model kinds of a version-2 file.
+KINDS = ("lifted", "dictionary")
 
 _HEADER = """\
 # EVIE lifted ground-effect model (evie_estimator.model_file, format version {version}).
@@ -60,13 +71,30 @@ _HEADER = """\
 #            feedthrough: false  X[k+1] = Al X[k] + Bl du[k]           (the paper's form)
 # noise: latent process (Q), output (R) and cross (S) covariances; fit: validation % NRMSE.
 """
+_HEADER_DICTIONARY = """\
+# EVIE dictionary-lifted ground-effect model (evie_estimator.model_file, format version
+# {version}, kind dictionary). SI units: height m, velocity m/s, forces N, time s.
+# State X = [height, velocity, ground_force, drag_force, g(h, w, T)] (names: states), g the
+# observables of `dictionary` (its equation, centres, widths, products and scales rebuild
+# it; `check` is one evaluation to verify a rebuild). T[k] is the thrust of the step that
+# ends at sample k. In deviations dX = X - x0, du = u - u0 (operating_point),
+#   dX[k+1] = Al dX[k] + (Bl - Al D) du[k] + D du[k+1] + E (v[k+1] - v0)
+# with the input observables v[k+1] = r(h[k]) F_ext[k+1] / force_scale (the dictionary's
+# RBFs of the sample a step starts from times the push over the step).
+# noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
+# noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
+"""
 
 _REQUIRED = ("format", "version", "dt", "inputs", "outputs", "feedthrough", "operating_point",
              "A", "B", "C", "D", "Al", "Bl")
 _OPTIONAL = ("noise", "fit", "source")
-# Where each LiftedModel field lives in the file (for error messages).
+_REQUIRED_DICT = ("format", "version", "kind", "dt", "inputs", "outputs", "method",
+                  "dictionary", "states", "operating_point", "Al", "Bl", "D", "E")
+# Where each LiftedModel / DictionaryModel field lives in the file (for error messages).
 _FILE_KEY = {"u0": "operating_point.u0", "y0": "operating_point.y0", "Q": "noise.Q",
-             "R": "noise.R", "S": "noise.S", "Q/R/S": "noise"}
+             "R": "noise.R", "S": "noise.S", "Q/R/S": "noise", "x0": "operating_point.x0",
+             "v0": "operating_point.v0", "R_height": "noise.R_height",
+             "R_velocity": "noise.R_velocity", "R_height/R_velocity": "noise"}
 
 
 def _matrix_rows(M: np.ndarray) -> list:
@@ -102,10 +130,40 @@ def _plain(key: str, value):
     raise ModelFileError(key, f"{type(value).__name__} cannot be stored in YAML: {value!r}")
 
 
-def model_to_dict(model: LiftedModel) -> dict:
+def _dictionary_to_dict(model: DictionaryModel) -> dict:
+    noise = None
+    if model.Q is not None or model.R_height is not None:
+        noise = {k: None if getattr(model, k) is None else _matrix_rows(getattr(model, k))
+                 for k in ("Q", "R_height", "R_velocity")}
+    return {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "kind": "dictionary",
+        "dt": float(model.dt),
+        "inputs": list(model.inputs),
+        "outputs": list(model.outputs),
+        "method": model.method,
+        "dictionary": _plain("dictionary", model.dictionary.to_dict()),
+        "states": list(model.state_names),
+        "operating_point": {"u0": _matrix_rows(model.u0), "x0": _matrix_rows(model.x0),
+                            "v0": _matrix_rows(model.v0)},
+        "Al": _matrix_rows(model.Al),
+        "Bl": _matrix_rows(model.Bl),
+        "D": _matrix_rows(model.D),
+        "E": _matrix_rows(model.E),
+        "noise": noise,
+        "fit": {str(k): float(v) for k, v in model.fit.items()},
+        "source": _plain("source", model.source),
+    }
+
+
+def model_to_dict(model: LiftedModel | DictionaryModel) -> dict:
     """The file's content as plain Python data (what :func:`save_model` dumps)."""
+    if isinstance(model, DictionaryModel):
+        return _dictionary_to_dict(model)
     if not isinstance(model, LiftedModel):
-        raise ModelFileError("<model>", f"expected a LiftedModel, got {type(model).__name__}")
+        raise ModelFileError("<model>", f"expected a LiftedModel or DictionaryModel, got "
+                                        f"{type(model).__name__}")
     noise = None
     if model.Q is not None:
         noise = {"Q": _matrix_rows(model.Q), "R": _matrix_rows(model.R),
@@ -113,6 +171,7 @@ def model_to_dict(model: LiftedModel) -> dict:
     return {
         "format": FORMAT,
         "version": FORMAT_VERSION,
+        "kind": "lifted",
         "dt": float(model.dt),
         "inputs": list(model.inputs),
         "outputs": list(model.outputs),
@@ -130,7 +189,7 @@ def model_to_dict(model: LiftedModel) -> dict:
     }
 
 
-def save_model(model: LiftedModel, path: str | os.PathLike) -> Path:
+def save_model(model: LiftedModel | DictionaryModel, path: str | os.PathLike) -> Path:
     """Write ``model`` as YAML to ``path`` atomically (temp file in the same folder, fsync,
     ``os.replace``): a failure never leaves a half-written file or clobbers the old one.
 
@@ -144,10 +203,11 @@ def save_model(model: LiftedModel, path: str | os.PathLike) -> Path:
     Raises
     ------
     ModelFileError
-        Not a LiftedModel, a ``source`` value YAML cannot hold, or the file cannot be written.
+        Not a model, a ``source`` value YAML cannot hold, or the file cannot be written.
     """
     path = Path(path)
-    text = _HEADER.format(version=FORMAT_VERSION) + yaml.safe_dump(
+    header = _HEADER_DICTIONARY if isinstance(model, DictionaryModel) else _HEADER
+    text = header.format(version=FORMAT_VERSION) + yaml.safe_dump(
         model_to_dict(model), sort_keys=False, default_flow_style=None, width=100
     )
     parent = path.parent if str(path.parent) else Path(".")
@@ -186,17 +246,25 @@ def _numeric_tree(key: str, value, file: str, where: str = "") -> None:
         )
 
 
-def load_model(path: str | os.PathLike) -> LiftedModel:
+def load_model(path: str | os.PathLike) -> LiftedModel | DictionaryModel:
     """Read a model file written by :func:`save_model` (``yaml.safe_load``, schema-checked).
 
     Checks: format name and version, required and unknown keys, names, matrix shapes against
-    the number of inputs and outputs, finite numbers, dt > 0, symmetric PSD Q and R, and that
-    Al = C A C^-1 and Bl = C B.
+    the number of inputs and outputs, finite numbers, dt > 0, symmetric PSD covariances, and
+    that Al = C A C^-1 and Bl = C B (lifted), or that the dictionary rebuilds from its
+    description, its names and check evaluation agree, and its size matches the matrices
+    (dictionary).
+
+    Returns
+    -------
+    LiftedModel or DictionaryModel
+        By the file's ``kind`` (version 1 files are lifted).
 
     Raises
     ------
     ModelFileError
-        With ``.key`` (e.g. ``"Al"``, ``"operating_point.u0"``) and ``.reason``.
+        With ``.key`` (e.g. ``"Al"``, ``"operating_point.u0"``, ``"dictionary"``) and
+        ``.reason``; its message is one line naming the file, the key and the mismatch.
     """
     spath = str(path)
     try:
@@ -213,20 +281,31 @@ def load_model(path: str | os.PathLike) -> LiftedModel:
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(key, reason, spath)
 
-    missing = [k for k in _REQUIRED if k not in doc]
-    if missing:
-        raise fail(missing[0], f"missing (required keys: {', '.join(_REQUIRED)})")
-    unknown = sorted(str(k) for k in doc if k not in _REQUIRED + _OPTIONAL)
-    if unknown:
-        raise fail(unknown[0], f"unknown key (known: {', '.join(_REQUIRED + _OPTIONAL)})")
+    for key in ("format", "version"):
+        if key not in doc:
+            raise fail(key, f"missing (required keys: {', '.join(_REQUIRED)})")
     if doc["format"] != FORMAT:
         raise fail("format", f"must be {FORMAT!r}, got {doc['format']!r}")
     version = doc["version"]
     if isinstance(version, bool) or not isinstance(version, int):
         raise fail("version", f"must be an integer, got {version!r}")
-    if version != FORMAT_VERSION:
+    if version not in (1, FORMAT_VERSION):
         newer = " (written by a newer evie_estimator)" if version > FORMAT_VERSION else ""
-        raise fail("version", f"is {version}, this reader knows {FORMAT_VERSION}{newer}")
+        raise fail("version", f"is {version}, this reader knows 1 and {FORMAT_VERSION}{newer}")
+    kind = doc.get("kind", "lifted") if version >= 2 else "lifted"
+    if version >= 2 and "kind" not in doc:
+        raise fail("kind", f"missing: one of {', '.join(KINDS)} (format version 2)")
+    if kind not in KINDS:
+        raise fail("kind", f"must be one of {', '.join(KINDS)}, got {kind!r}")
+    if kind == "dictionary":
+        return _load_dictionary(doc, spath)
+    required = _REQUIRED + (("kind",) if version >= 2 else ())
+    missing = [k for k in required if k not in doc]
+    if missing:
+        raise fail(missing[0], f"missing (required keys: {', '.join(required)})")
+    unknown = sorted(str(k) for k in doc if k not in required + _OPTIONAL)
+    if unknown:
+        raise fail(unknown[0], f"unknown key (known: {', '.join(required + _OPTIONAL)})")
     dt = doc["dt"]
     if isinstance(dt, bool) or not isinstance(dt, int | float):
         raise fail("dt", f"must be a number of seconds, got {dt!r}")
@@ -262,3 +341,54 @@ def load_model(path: str | os.PathLike) -> LiftedModel:
         raise
     except ModelError as exc:
         raise fail(_FILE_KEY.get(exc.key, exc.key), exc.reason) from None
+
+
+def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
+    """The ``kind: dictionary`` part of :func:`load_model`."""
+
+    def fail(key: str, reason: str) -> ModelFileError:
+        return ModelFileError(key, reason, spath)
+
+    optional = ("noise", "fit", "source")
+    missing = [k for k in _REQUIRED_DICT if k not in doc]
+    if missing:
+        raise fail(missing[0], f"missing (required keys: {', '.join(_REQUIRED_DICT)})")
+    unknown = sorted(str(k) for k in doc if k not in _REQUIRED_DICT + optional)
+    if unknown:
+        raise fail(unknown[0], f"unknown key (known: {', '.join(_REQUIRED_DICT + optional)})")
+    dt = doc["dt"]
+    if isinstance(dt, bool) or not isinstance(dt, int | float):
+        raise fail("dt", f"must be a number of seconds, got {dt!r}")
+    op = doc["operating_point"]
+    if not isinstance(op, dict) or set(op) != {"u0", "x0", "v0"}:
+        raise fail("operating_point", f"must be a mapping with u0, x0 and v0, got {op!r}")
+    noise = doc.get("noise")
+    keys = {"Q", "R_height", "R_velocity"}
+    if noise is not None and (not isinstance(noise, dict) or set(noise) != keys):
+        raise fail("noise", "must be null or a mapping with Q, R_height and R_velocity")
+    noise = noise or dict.fromkeys(keys)
+    arrays = {"Al": doc["Al"], "Bl": doc["Bl"], "D": doc["D"], "E": doc["E"],
+              "u0": op["u0"], "x0": op["x0"], "v0": op["v0"], **noise}
+    for key, value in arrays.items():
+        if value is not None:
+            _numeric_tree(_FILE_KEY.get(key, key), value, spath)
+    fit = doc.get("fit") or {}
+    source = doc.get("source") or {}
+    if not isinstance(fit, dict):
+        raise fail("fit", "must be a mapping of names to % figures")
+    if not isinstance(source, dict):
+        raise fail("source", "must be a mapping")
+    try:
+        dictionary = RbfDictionary.from_dict(doc["dictionary"])
+        model = DictionaryModel(dt=dt, inputs=doc["inputs"], outputs=doc["outputs"],
+                                dictionary=dictionary, method=doc["method"], fit=fit,
+                                source=source, **arrays)
+    except ModelError as exc:
+        raise fail(_FILE_KEY.get(exc.key, exc.key), exc.reason) from None
+    states = doc["states"]
+    if not isinstance(states, list) or tuple(states) != model.state_names:
+        n = len(states) if isinstance(states, list) else "?"
+        raise fail("states", f"list {n} names, the outputs and the dictionary's observables "
+                             f"are {model.n_states}: the state names do not match the "
+                             "dictionary")
+    return model

@@ -72,7 +72,7 @@ class TestRoundTrip:
         assert "feedthrough: true   X[k+1] = Al X[k] + (Bl - Al D) du[k] + D du[k+1]" in text
         assert "outputs: [height, velocity, ground_force, drag_force]" in text
         doc = yaml.safe_load(text)
-        assert list(doc)[:5] == ["format", "version", "dt", "inputs", "outputs"]
+        assert list(doc)[:6] == ["format", "version", "kind", "dt", "inputs", "outputs"]
         assert doc["format"] == FORMAT and len(doc["A"]) == 4 and len(doc["A"][0]) == 4
 
     def test_loaded_model_steps_like_the_original(self, tmp_path):
@@ -151,7 +151,7 @@ def _mutations():
         ("missing-A", drop("A"), "A", "missing"),
         ("unknown-key", set_("Aa", 1), "Aa", "unknown key"),
         ("format", set_("format", "pickle"), "format", "must be 'evie_lifted_model'"),
-        ("version-newer", set_("version", 2), "version", "newer"),
+        ("version-newer", set_("version", 3), "version", "newer"),
         ("version-text", set_("version", "1"), "version", "integer"),
         ("dt-zero", set_("dt", 0.0), "dt", "> 0"),
         ("dt-negative", set_("dt", -0.01), "dt", "> 0"),
