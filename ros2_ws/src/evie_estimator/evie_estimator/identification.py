@@ -1,4 +1,8 @@
-"""Identification pipeline without ROS: bag -> aligned arrays -> N4SID -> lifted model -> fit.
+"""Identification pipeline without ROS: bag -> aligned arrays -> models of every form -> fit.
+
+Three forms from the same records: the lifted N4SID model with feedthrough D, the paper's
+D = 0 form (both ``evie_estimator.lifted``), and the dictionary-lifted model
+(``evie_estimator.dictionary_fit``, EDMDc or N4SID on the outputs and the observables).
 
 Alignment (docs/conventions.md; ``source["input_delay"] = 1``): the model input of sample k
 is the input over the step that ends at it, ``[t_(k-1), t_k)``,
@@ -21,11 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .dictionary_model import METHODS, DictionaryModel
 from .errors import DataShapeError, DataTooShortError, IdentificationError
 from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 from .n4sid import N4SIDResult, n4sid
 
 __all__ = [
+    "LIFTINGS",
     "TRUTH_TOPIC",
     "PUMP_TOPIC",
     "DEFAULT_K_THRUST",
@@ -45,6 +51,9 @@ PUMP_TOPIC = "/evie/pump_cmd"
 #: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (DESIGN.md).
 DEFAULT_K_THRUST = 2.43e-3
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
+#: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted
+#: N4SID model with feedthrough, the paper's D = 0 form.
+LIFTINGS: tuple[str, ...] = ("dictionary", "feedthrough", "paper")
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,25 +261,31 @@ def _pooled_fit(truth: list[np.ndarray], pred: list[np.ndarray]) -> np.ndarray:
         return np.where(den > 0, 100.0 * (1.0 - np.linalg.norm(e, axis=0) / den), np.nan)
 
 
-def evaluate(model: LiftedModel, records: Sequence[Record], observer_config=None) -> dict:
-    """Fit figures [% NRMSE] of a lifted model on validation records.
+def evaluate(model: LiftedModel | DictionaryModel, records: Sequence[Record],
+             observer_config=None) -> dict:
+    """Fit figures [% NRMSE] of a lifted or dictionary model on validation records.
 
-    Keys ``one_step/<output>`` (``X[k+1]`` predicted from the true ``y[k]``, ``u[k]``,
-    ``u[k+1]``), ``sim/<output>`` (free run from the true ``y[0]``) and
-    ``observer/<output>`` (the steady-state Kalman observer of ``evie_estimator.observer``
-    fed the true height and velocity only, in the model's form).
+    Keys ``one_step/<output>`` (``X[k+1]`` predicted from the true ``X[k]``, ``u[k]``,
+    ``u[k+1]``; for the dictionary model X is lifted from the true outputs), ``sim/<output>``
+    (free run from the true ``X[0]``) and ``observer/<output>`` (the model's steady-state
+    Kalman observer, ``evie_estimator.observers.make_observer``, fed the true height and
+    velocity only).
     """
-    from .observer import LiftedObserver, ObserverConfig
+    from .observer import ObserverConfig
+    from .observers import make_observer
 
-    obs = LiftedObserver(model, observer_config or ObserverConfig())
+    obs = make_observer(model, observer_config or ObserverConfig())
+    lifted = isinstance(model, DictionaryModel)
+    n_out = len(OUTPUTS)
     t1, p1, ts, ps, to, po = [], [], [], [], [], []
     for rec in records:
         if len(rec) < 3:
             continue
+        X = model.lift(rec.y, rec.u) if lifted else rec.y
         t1.append(rec.y[1:])
-        p1.append(model.step(rec.y[:-1], rec.u[:-1], rec.u[1:]))
+        p1.append(model.step(X[:-1], rec.u[:-1], rec.u[1:])[:, :n_out])
         ts.append(rec.y)
-        ps.append(model.simulate(rec.u, rec.y[0]))
+        ps.append(model.simulate(rec.u, X[0])[:, :n_out])
         X, _ = obs.run(rec.y[:, :2], rec.u)
         to.append(rec.y)
         po.append(X)
@@ -288,11 +303,11 @@ def evaluate(model: LiftedModel, records: Sequence[Record], observer_config=None
 class Identification:
     """What :func:`identify` produced: the model to save and what the report shows.
 
-    ``model`` is the requested form with its ``fit`` and ``source``; ``exact_*`` and
-    ``paper_*`` are the feedthrough form and the paper's D = 0 form, both identified.
+    ``model`` is the requested form (``lifting``) with its ``fit`` and ``source``;
+    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified.
     """
 
-    model: LiftedModel
+    model: LiftedModel | DictionaryModel
     exact_model: LiftedModel
     exact_result: N4SIDResult
     exact_fit: dict
@@ -302,11 +317,23 @@ class Identification:
     estimation: tuple[Record, ...]
     validation: tuple[Record, ...]
     source: dict = field(default_factory=dict)
+    dictionary_model: DictionaryModel | None = None
+    dictionary_fit: dict = field(default_factory=dict)
+    lifting: str = "feedthrough"
 
     @property
     def result(self) -> N4SIDResult:
-        """The N4SID result behind ``model``."""
-        return self.exact_result if self.model.feedthrough else self.paper_result
+        """The N4SID result of the lifted form behind ``model`` (the feedthrough one for the
+        dictionary form)."""
+        return self.paper_result if self.lifting == "paper" else self.exact_result
+
+    @property
+    def forms(self) -> dict[str, tuple[LiftedModel | DictionaryModel, dict]]:
+        """Every identified form and its validation fit, keyed by ``LIFTINGS`` names."""
+        out = {"dictionary": (self.dictionary_model, self.dictionary_fit),
+               "feedthrough": (self.exact_model, self.exact_fit),
+               "paper": (self.paper_model, self.paper_fit)}
+        return {k: v for k, v in out.items() if v[0] is not None}
 
 
 def identify(
@@ -315,19 +342,24 @@ def identify(
     dt: float = 0.01,
     order: int = len(OUTPUTS),
     horizon: int | None = None,
-    feedthrough: bool = True,
+    feedthrough: bool | None = None,
+    lifting: str = "dictionary",
+    method: str = "edmdc",
+    dictionary_options: dict | None = None,
     holdout: float = 0.25,
     validation: Sequence[Record] | None = None,
     k_thrust: float = DEFAULT_K_THRUST,
     source: dict | None = None,
     observer_config=None,
 ) -> Identification:
-    """Resample, hold out, fit both lifted forms, evaluate, and build the model to save.
+    """Resample, hold out, fit every form, evaluate, and build the model to save.
 
-    Both forms are identified the same way: the exact one (N4SID with D, lifted with
-    feedthrough) and the paper's (N4SID with D = 0, lifted without D). The model returned
-    is the requested form; its ``fit`` holds its own figures and the other form's under
-    ``paper/...`` (or ``feedthrough/...``), so the comparison travels with the file.
+    The lifted forms are identified the same way: the exact one (N4SID with D, lifted with
+    feedthrough) and the paper's (N4SID with D = 0, lifted without D); the dictionary form
+    by ``evie_estimator.dictionary_fit.identify_dictionary`` with ``method``. The model
+    returned is the requested form (``lifting``); its ``fit`` holds its own figures and the
+    other forms' under ``<form>/...`` (e.g. ``paper/observer/drag_force``), so the
+    comparison travels with the file.
 
     Parameters
     ----------
@@ -337,8 +369,16 @@ def identify(
         Model sample time [s].
     order, horizon : int
         N4SID order (must equal the number of outputs to lift) and horizon (None: auto).
-    feedthrough : bool
-        Form of the model returned.
+    feedthrough : bool, optional
+        Former switch between the lifted forms: True is ``lifting="feedthrough"``, False
+        ``lifting="paper"`` (overrides ``lifting`` when given).
+    lifting : {"dictionary", "feedthrough", "paper"}
+        Form of the model returned (``LIFTINGS``).
+    method : {"edmdc", "n4sid"}
+        Identification of the dictionary form.
+    dictionary_options : dict, optional
+        Keyword arguments of ``identify_dictionary`` (``n_rbf``, ``offset``, ``ridge``,
+        ``q_folds``, ``horizon``, ``dictionary``).
     holdout : float
         Fraction held out from the end of every record when ``validation`` is None.
     validation : sequence of Record, optional
@@ -348,6 +388,16 @@ def identify(
     source : dict, optional
         Extra provenance merged into the model's ``source``.
     """
+    from .dictionary_fit import identify_dictionary
+
+    if feedthrough is not None:
+        lifting = "feedthrough" if feedthrough else "paper"
+    if lifting not in LIFTINGS:
+        raise IdentificationError(f"lifting must be one of {', '.join(LIFTINGS)}, got "
+                                  f"{lifting!r}")
+    if method not in METHODS:
+        raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
+                                  f"{method!r}")
     recs = [resample(r, dt) for r in records]
     if validation is None:
         est, val = split_holdout(recs, holdout)
@@ -364,11 +414,13 @@ def identify(
 
     exact_result, exact_model, exact_fit = fit_form(True)
     paper_result, paper_model, paper_fit = fit_form(False)
-    own, other, other_name = ((exact_model, exact_result, exact_fit), paper_fit, "paper") \
-        if feedthrough else ((paper_model, paper_result, paper_fit), exact_fit, "feedthrough")
-    model, result, fit = own
-    stored_fit = {**fit, **{f"{other_name}/{k}": v for k, v in other.items()}}
-    meta = {
+    dict_model = identify_dictionary(est, dt=dt, method=method, inputs=INPUTS,
+                                     **(dictionary_options or {}))
+    dict_fit = evaluate(dict_model, val, observer_config)
+    fits = {"dictionary": dict_fit, "feedthrough": exact_fit, "paper": paper_fit}
+    models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
+    results = {"feedthrough": exact_result, "paper": paper_result}
+    common = {
         "generator": "evie_estimator.identification.identify",
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "dt": float(dt),
@@ -381,22 +433,36 @@ def identify(
                     "validation": int(sum(len(r) for r in val))},
         "operating_region": {"height": [float(lo), float(hi)],
                              "voltage": [float(v_all.min()), float(v_all.max())]},
-        "order": int(result.order),
-        "horizon": int(result.horizon),
-        "algorithm": result.algorithm,
-        "weighting": result.weighting,
-        "singular_values": [float(s) for s in result.singular_values[:8]],
-        "cond_C": float(np.linalg.cond(result.C)),
-        **(source or {}),
     }
-    final = LiftedModel(
-        dt=model.dt, inputs=model.inputs, outputs=model.outputs, A=model.A, B=model.B,
-        C=model.C, D=model.D, Al=model.Al, Bl=model.Bl, feedthrough=model.feedthrough,
-        u0=model.u0, y0=model.y0, Q=model.Q, R=model.R, S=model.S,
-        fit={k: v for k, v in stored_fit.items() if math.isfinite(v)}, source=meta,
-    )
-    return Identification(final, exact_model, exact_result, exact_fit, paper_model,
-                          paper_result, paper_fit, tuple(est), tuple(val), meta)
+
+    def final(name: str) -> LiftedModel | DictionaryModel:
+        """The form ``name`` with every form's fit and its provenance."""
+        fit = dict(fits[name])
+        for other, f in fits.items():
+            if other != name:
+                fit.update({f"{other}/{k}": v for k, v in f.items()})
+        fit = {k: v for k, v in fit.items() if math.isfinite(v)}
+        mdl = models[name]
+        if name == "dictionary":
+            meta = {**common, "lifting": name, **mdl.source, **(source or {})}
+            return mdl.with_(fit=fit, source=meta)
+        res = results[name]
+        meta = {**common, "lifting": name, "order": int(res.order),
+                "horizon": int(res.horizon), "algorithm": res.algorithm,
+                "weighting": res.weighting,
+                "singular_values": [float(x) for x in res.singular_values[:8]],
+                "cond_C": float(np.linalg.cond(res.C)), **(source or {})}
+        return LiftedModel(
+            dt=mdl.dt, inputs=mdl.inputs, outputs=mdl.outputs, A=mdl.A, B=mdl.B, C=mdl.C,
+            D=mdl.D, Al=mdl.Al, Bl=mdl.Bl, feedthrough=mdl.feedthrough, u0=mdl.u0,
+            y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
+
+    finals = {name: final(name) for name in LIFTINGS}
+    return Identification(finals[lifting], finals["feedthrough"], exact_result, exact_fit,
+                          finals["paper"], paper_result, paper_fit, tuple(est), tuple(val),
+                          dict(finals[lifting].source),
+                          dictionary_model=finals["dictionary"], dictionary_fit=dict_fit,
+                          lifting=lifting)
 
 
 def format_report(ident: Identification) -> str:
