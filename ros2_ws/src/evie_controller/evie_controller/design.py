@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from .errors import DesignError, SetpointError, UnstableDesignError
 
 __all__ = [
+    "REDUCTIONS",
     "LiftedLike",
     "LiftedPlant",
     "Equilibrium",
@@ -26,6 +27,8 @@ __all__ = [
 ]
 
 STATE_NAMES = ("height", "velocity", "ground_force", "drag_force")
+#: How a dictionary-lifted model becomes a design plant (see `LiftedPlant.from_lifted`).
+REDUCTIONS = ("outputs", "full")
 
 FloatArray = NDArray[np.float64]
 
@@ -104,6 +107,10 @@ class LiftedPlant:
         Thrust at the operating point [N].
     Bd : ndarray, shape (n,)
         Column of ``Bl`` for the external force, zeros when the model has no such input.
+    observables : callable or None
+        For a plant on the whole dictionary-lifted state (n = 4 + p): ``g(h, w, thrust)``,
+        the dictionary, which lifts a 4-value estimate ``[h, w, Fg, Fd]`` to the state
+        (see `xi`). None for a 4-state plant.
     """
 
     dt: float
@@ -113,16 +120,32 @@ class LiftedPlant:
     y0: FloatArray
     u0: float
     Bd: FloatArray = field(default_factory=lambda: np.zeros(4))
+    observables: Any = None
 
     @classmethod
-    def from_lifted(cls, model: LiftedLike, thrust_input: str = "thrust") -> LiftedPlant:
+    def from_lifted(cls, model: LiftedLike, thrust_input: str = "thrust",
+                    reduction: str = "full") -> LiftedPlant:
         """Take the thrust channel of a lifted model, checking names, shapes and values.
+
+        A dictionary-lifted model (``evie_estimator.dictionary_model.DictionaryModel``, state
+        ``[h, w, Fg, Fd, g]``) gives, by `reduction`:
+
+        ``"outputs"`` (default)
+            Its 4-output part on the dictionary: with the observables written as the
+            dictionary linearised at the operating point (``g ~ g* + G_h dh + G_w dw +
+            G_T du_T``), the output rows of the lifted model become a 4-state model
+            ``dy+ = (A_yy + A_yg G) dy + (Bl1_y + A_yg G_T) du + D_y du+ + A_yg c``, whose
+            constant ``c = g* - x0_g`` is absorbed into the operating point
+            (``y0 + (I - A)^-1 A_yg c``). The law then works on ``[h, w, Fg, Fd]``.
+        ``"full"``
+            The whole n-state model; `xi` lifts each estimate through the dictionary with
+            the thrust it was formed with.
 
         Raises
         ------
         DesignError
             Outputs not ``[h, w, Fg, Fd]``, no input named `thrust_input`, wrong shapes,
-            non-finite entries or ``dt <= 0``.
+            non-finite entries, ``dt <= 0`` or an unknown `reduction`.
         """
         outputs = tuple(model.outputs)
         if outputs != STATE_NAMES:
@@ -130,24 +153,36 @@ class LiftedPlant:
         inputs = tuple(model.inputs)
         if thrust_input not in inputs:
             raise DesignError(f"model has no input {thrust_input!r} (inputs: {list(inputs)})")
+        if reduction not in REDUCTIONS:
+            raise DesignError(f"reduction must be one of {list(REDUCTIONS)}, got "
+                              f"{reduction!r}")
         j = inputs.index(thrust_input)
-        n, m = len(outputs), len(inputs)
+        dictionary = getattr(model, "dictionary", None)
+        n = len(outputs) + (dictionary.size if dictionary is not None else 0)
+        m = len(inputs)
         Al = _matrix(model.Al, (n, n), "Al")
         Bl = _matrix(model.Bl, (n, m), "Bl")
         D = _matrix(model.D, (n, m), "D") if model.feedthrough else np.zeros((n, m))
         u0 = _matrix(model.u0, (m,), "u0")
-        y0 = _matrix(model.y0, (n,), "y0")
+        y0 = _matrix(model.x0 if dictionary is not None else model.y0, (n,), "y0")
         dt = float(model.dt)
         if not (np.isfinite(dt) and dt > 0.0):
             raise DesignError(f"model dt must be > 0, got {dt}")
+        observables = None
+        if dictionary is not None:
+            if reduction == "outputs":
+                Al, Bl, D, y0 = _outputs_part(Al, Bl, D, y0, u0, j, dictionary)
+            else:
+                def observables(h: float, w: float, thrust: float) -> FloatArray:
+                    return dictionary.evaluate([h], [w], [thrust])[0]
         others = [k for k in range(m) if k != j]
-        Bd = Bl[:, others[0]].copy() if others else np.zeros(n)
+        Bd = Bl[:, others[0]].copy() if others else np.zeros(Al.shape[0])
         return cls(dt=dt, A=Al, B=Bl[:, j].copy(), D=D[:, j].copy(), y0=y0, u0=float(u0[j]),
-                   Bd=Bd)
+                   Bd=Bd, observables=observables)
 
     @property
     def n(self) -> int:
-        """State dimension (4)."""
+        """State dimension (4, or 4 + p on a whole dictionary-lifted model)."""
         return self.A.shape[0]
 
     def xi(self, X: FloatArray, thrust: float) -> FloatArray:
@@ -155,12 +190,17 @@ class LiftedPlant:
 
         Parameters
         ----------
-        X : ndarray, shape (4,)
-            Lifted estimate ``[h, w, Fg, Fd]`` (absolute SI).
+        X : ndarray, shape (4,) or (n,)
+            Lifted estimate ``[h, w, Fg, Fd]`` (absolute SI); on a whole dictionary-lifted
+            plant it is extended by the observables ``g(h, w, thrust)``.
         thrust : float
-            Thrust [N] that the feedthrough part of `X` was formed with.
+            Thrust [N] that the feedthrough part of `X` was formed with (the thrust of the
+            step that ended at the sample, which the observables use too).
         """
-        return np.asarray(X, dtype=float) - self.y0 - self.D * (thrust - self.u0)
+        X = np.asarray(X, dtype=float)
+        if self.observables is not None and X.shape[0] != self.n:
+            X = np.concatenate([X, self.observables(float(X[0]), float(X[1]), thrust)])
+        return X - self.y0 - self.D * (thrust - self.u0)
 
     def output(self, xi: FloatArray, thrust: float) -> FloatArray:
         """Lifted output ``X = y0 + xi + D (thrust - u0)`` (absolute SI)."""
@@ -359,7 +399,8 @@ def _weights(plant: LiftedPlant, weights: LqrWeights, delay: int
              ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(Q, R, N) on ``(s, v)`` equal to the cost on the lifted output, z, level and rate."""
     n = plant.n
-    Qx = weights.q_matrix
+    Qx = np.zeros((n, n))  # weights on the outputs; none on observables (a whole lifted plant)
+    Qx[:4, :4] = weights.q_matrix
     M = np.zeros((n, n + 2))  # lifted output deviation dX = M s (+ D v without delay)
     M[:, :n] = np.eye(n)
     N = np.zeros((n + 2, 1))
@@ -440,6 +481,28 @@ def check_closed_loop(plant: LiftedPlant, K: FloatArray, delay: int = 1,
 
 def _format_eigs(eig: NDArray[np.complex128]) -> str:
     return "[" + ", ".join(f"{z.real:.4f}{z.imag:+.4f}j" for z in np.sort_complex(eig)) + "]"
+
+
+def _outputs_part(Al: FloatArray, Bl: FloatArray, D: FloatArray, x0: FloatArray,
+                  u0: FloatArray, j: int, dictionary: Any
+                  ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The 4-output part of a dictionary-lifted model (see `LiftedPlant.from_lifted`)."""
+    q = len(STATE_NAMES)
+    h0, w0, T0 = float(x0[0]), float(x0[1]), float(u0[j])
+    g0 = dictionary.evaluate([h0], [w0], [T0])[0]
+    J = dictionary.jacobian([h0], [w0], [T0])[0]  # (p, 2): d/dh, d/dw
+    dT = 1e-3 * max(abs(T0), 1e-3)  # g is affine in the thrust: the difference is exact
+    GT = (dictionary.evaluate([h0], [w0], [T0 + dT])[0] - g0) / dT
+    G = np.zeros((J.shape[0], q))
+    G[:, :2] = J
+    Ayy, Ayg = Al[:q, :q], Al[:q, q:]
+    A4 = Ayy + Ayg @ G
+    B1 = Bl[:q] - Al[:q] @ D  # input matrix of u[k] (rows of the outputs)
+    B1[:, j] += Ayg @ GT
+    D4 = D[:q].copy()
+    c = g0 - x0[q:]
+    shift = np.linalg.solve(np.eye(q) - A4, Ayg @ c)
+    return A4, B1 + A4 @ D4, D4, x0[:q] + shift
 
 
 def _matrix(value: Any, shape: tuple[int, ...], name: str) -> FloatArray:

@@ -56,6 +56,14 @@ class ClosedLoopRun:
         Mean external force over the step that ends at ``t`` [N].
     limited : list of str
         The law's limit flag per sample.
+    measured : ndarray, shape (N, 2)
+        The sensor's height and velocity at ``t`` (what the observer was given) [m, m/s].
+    sample_voltage : ndarray
+        Voltage command in effect over the step that ends at ``t`` (the sample's input, the
+        previous command) [V].
+    ground_force, drag_force : ndarray
+        True ground force (with the voltage of the step that ends at ``t``) and drag at ``t``
+        [N], as /evie/truth reports them.
     """
 
     t: FloatArray
@@ -66,6 +74,10 @@ class ClosedLoopRun:
     setpoint: FloatArray
     external: FloatArray
     limited: list[str] = field(default_factory=list)
+    measured: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    sample_voltage: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ground_force: FloatArray = field(default_factory=lambda: np.zeros(0))
+    drag_force: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def error(self) -> FloatArray:
         """Height error ``h - setpoint`` [m]."""
@@ -87,15 +99,17 @@ def run_closed_loop(
     known_external: bool = False,
     max_step: float = 1e-3,
     stop_height: float = 0.15,
+    observer: Any = None,
 ) -> ClosedLoopRun:
-    """Simulate plant + observer + law for `duration` seconds at the model's ``dt``.
+    """Simulate plant + observer + law for `duration` seconds at the observer's ``dt``.
 
     Parameters
     ----------
     params : evie_sim_node.params.PlantParams
         The true plant.
-    model : evie_estimator.lifted.LiftedModel
-        Model the observer runs (and the law was designed on).
+    model : evie_estimator.lifted.LiftedModel or DictionaryModel or None
+        Model the observer runs (and the law was designed on); None when `observer` is
+        given.
     law : ControlLaw
         The controller (its setpoint is changed by `setpoints`).
     duration : float
@@ -119,15 +133,21 @@ def run_closed_loop(
         Largest RK4 step [s].
     stop_height : float
         Stop early once the body is this far out [m] (an escape; the rest is free stream).
+    observer : evie_estimator.observer_runtime.Estimator, optional
+        The estimator to run (a lifted or dictionary observer, the physics EKF); default the
+        model's own observer (``evie_estimator.observers.make_observer``) with
+        `observer_config`. Its ``inputs`` say what it is fed: ``thrust`` (k_T V^2),
+        ``voltage`` and ``external_force``.
     """
-    from evie_estimator.observer import LiftedObserver, ObserverConfig
+    from evie_estimator.observer import ObserverConfig
+    from evie_estimator.observers import make_observer
     from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.integrate import integrate_step
     from evie_sim_node.plant import Plant
     from evie_sim_node.scenario import substeps_for
     from evie_sim_node.sensors import Sensor, SensorParams
 
-    dt = float(model.dt)
+    dt = float(model.dt if observer is None else observer.dt)
     plant = Plant(params)
     ext = external if external is not None else ExternalForce()
     sensor = sensor or SensorParams()
@@ -135,14 +155,15 @@ def run_closed_loop(
     # The observer node's defaults: its sensor sigmas are the simulator's sensor noise.
     config = observer_config or ObserverConfig(height_sigma=sensor.height_noise,
                                                velocity_sigma=sensor.velocity_noise)
-    obs = LiftedObserver(model, config)
-    inputs = tuple(model.inputs)
-    i_thrust = inputs.index("thrust")
+    obs = make_observer(model, config) if observer is None else observer
+    inputs = tuple(obs.inputs)
+    i_thrust = inputs.index("thrust") if "thrust" in inputs else None
+    i_volt = inputs.index("voltage") if "voltage" in inputs else None
     i_ext = inputs.index("external_force") if "external_force" in inputs else None
     substeps = substeps_for(dt, max_step)
     schedule = sorted(setpoints)
     n = int(round(duration / dt)) + 1
-    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f")}
+    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f", "mh", "mw", "vs")}
     est = np.full((n, 4), math.nan)
     limited: list[str] = []
     setpoint = getattr(law, "setpoint", math.nan)
@@ -151,7 +172,7 @@ def run_closed_loop(
     k_thrust = float(params.k_thrust)
     acc = plant.scalar_accel()
     f_step = 0.0  # mean external force over the step that led to the current sample
-    u = np.array(model.u0, dtype=float)
+    u = np.array(obs.u0, dtype=float)
     started = False
     last = n
     for k in range(n):
@@ -159,7 +180,10 @@ def run_closed_loop(
         while schedule and schedule[0][0] <= t + 1e-9:
             _, height = schedule.pop(0)
             law.set_setpoint(height)
-        u[i_thrust] = k_thrust * v_prev * v_prev
+        if i_thrust is not None:
+            u[i_thrust] = k_thrust * v_prev * v_prev
+        if i_volt is not None:
+            u[i_volt] = v_prev
         if i_ext is not None:
             u[i_ext] = f_step if known_external else 0.0
         (m,) = sens.step(t, h, w)
@@ -176,6 +200,7 @@ def run_closed_loop(
         else:
             v, flag = float(law(X)), ""
         out["h"][k], out["w"][k], out["v"][k], out["r"][k], out["f"][k] = h, w, v, setpoint, f_step
+        out["mh"][k], out["mw"][k], out["vs"][k] = m.height, m.velocity, v_prev
         est[k] = X
         limited.append(flag)
         if k == n - 1 or h > stop_height:
@@ -185,9 +210,14 @@ def run_closed_loop(
         h, w, f_step = integrate_step(acc, h, w, vc * vc, ext, t, (k + 1) * dt, substeps)
         v_prev = v
     sl = slice(0, last)
+    truth = plant.forces(np.vstack([out["h"][sl], out["w"][sl]]),
+                         np.vstack([out["vs"][sl], out["f"][sl]]))
     return ClosedLoopRun(t=np.arange(n)[sl] * dt, height=out["h"][sl], velocity=out["w"][sl],
                          voltage=out["v"][sl], estimate=est[sl], setpoint=out["r"][sl],
-                         external=out["f"][sl], limited=limited)
+                         external=out["f"][sl], limited=limited,
+                         measured=np.column_stack([out["mh"][sl], out["mw"][sl]]),
+                         sample_voltage=out["vs"][sl],
+                         ground_force=np.array(truth.ground), drag_force=np.array(truth.drag))
 
 
 def settling_time(t: FloatArray, error: FloatArray, t_from: float, band: float) -> float:
