@@ -53,16 +53,22 @@ BANDED_MEMORY = 0.01
 MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 
 
-def excitation_run(dt: float) -> dict:
-    """The excitation scenario simulated at sample time ``dt`` [s] (core, no ROS)."""
-    sc = load_scenario(SCENARIO)
+def plant_params(scenario) -> PlantParams:
+    """The plant of a scenario: its ``sim`` parameters that are PlantParams fields."""
+    fields = set(PlantParams.field_names())
+    return PlantParams.from_dict({k: v for k, v in scenario.sim.items() if k in fields})
+
+
+def excitation_run(dt: float, path: Path = SCENARIO) -> dict:
+    """The excitation scenario (default: the shipped one) simulated at sample time ``dt``
+    [s] (core, no ROS)."""
+    sc = load_scenario(path)
     volts = excitation_voltage(sc)  # one command per scenario sample, held to the next
     hold = max(1, int(round((1.0 / sc.rate_hz) / dt)))
     n = int(round(sc.duration / dt)) + 1
     schedule = np.repeat(volts, hold)[:n]
     schedule = np.pad(schedule, (0, n - schedule.size), mode="edge")
-    fields = set(PlantParams.field_names())
-    params = PlantParams.from_dict({k: v for k, v in sc.sim.items() if k in fields})
+    params = plant_params(sc)
     pushes = ExternalForce([Push(p.time, p.duration, p.force) for p in sc.pushes])
     x0 = (sc.sim["initial_height"], 0.0) if "initial_height" in sc.sim else None
     return simulate_scenario(params, dt, sc.duration, schedule, pushes, seed=sc.seed, x0=x0)
@@ -150,7 +156,7 @@ def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) ->
     y = np.column_stack([run[name] for name in OUTPUTS])
     # Sample-indexed as /evie/truth (docs/conventions.md): identify reads them as they are.
     recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y)
-    ident = identify(recs, dt=dt, holdout=HOLDOUT)
+    ident = identify(recs, dt=dt, holdout=HOLDOUT, lifting="feedthrough")
     est, val = ident.estimation[0], ident.validation[0]
     meas = (np.column_stack([run["meas_height"], run["meas_velocity"]]) if noisy
             else y[:, :2])
