@@ -18,7 +18,9 @@
 #
 # Status of each estimate: OK; STALE when no measurement was accepted for sensor_timeout
 # (prediction only, back to OK with the next good sample); DEGRADED for 1 s after a dropped
-# input, or while the normalised innovation exceeds innovation_threshold.
+# input, while the normalised innovation exceeds innovation_threshold, or (dictionary form)
+# after a measured height outside the dictionary's identified range (its observables are
+# then evaluated at the range's edge; /diagnostics counts these updates as out_of_range).
 evie_observer:
   ros__parameters:
     # Lifted model YAML (read-only). '' or 'default': share/evie_estimator/models/default.yaml.
@@ -36,10 +38,14 @@ evie_observer:
     # node refuses to start (read-only).
     period: 0.0
     # Lifted form: model (as the file says), feedthrough (exact, X+ = Al X + (CB - Al D) u
-    # + D u+), or paper (D = 0: X+ = Al X + CB u).
+    # + D u+) or paper (D = 0: X+ = Al X + CB u) of a lifted model file, or dictionary of a
+    # dictionary-lifted model file (kind: dictionary; the observables g(h, w, thrust) are
+    # computed from the measured height and velocity). A form the file does not hold stops
+    # the node with one line.
     form: model
     # Observer gain: kalman (steady-state Kalman from the model's identified noise plus the
-    # sensor noise below) or poles (Luenberger, eigenvalues `poles`).
+    # sensor noise below; the only one of the dictionary form) or poles (Luenberger,
+    # eigenvalues `poles`).
     gain: kalman
     # Discrete-time observer poles for gain 'poles': 4 real values, |p| < 1 (each at most
     # twice). Unstable poles are refused with the eigenvalues in the message.
@@ -50,7 +56,7 @@ evie_observer:
     # (docs/conventions.md and evie_sim_node.sensors.slope_noise: 1.939 mm/s).
     velocity_sigma: 1.939e-3
     # Lifted process-noise variances [m^2, m^2/s^2, N^2, N^2] for the Kalman gain;
-    # all zeros = the model's identified C Q C^T.
+    # all zeros = the model's identified C Q C^T (the dictionary form always uses its Q).
     process_noise: [0.0, 0.0, 0.0, 0.0]
     # [s] No accepted measurement for this long: predict only, status STALE.
     sensor_timeout: 0.1

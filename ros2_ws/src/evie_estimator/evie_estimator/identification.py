@@ -31,6 +31,7 @@ from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 from .n4sid import N4SIDResult, n4sid
 
 __all__ = [
+    "FORM_LABELS",
     "LIFTINGS",
     "TRUTH_TOPIC",
     "PUMP_TOPIC",
@@ -465,8 +466,14 @@ def identify(
                           lifting=lifting)
 
 
+#: How the report names each form.
+FORM_LABELS = {"dictionary": "dictionary", "feedthrough": "exact (D)",
+               "paper": "paper (D = 0)"}
+
+
 def format_report(ident: Identification) -> str:
-    """Human-readable fit report: fits of both forms, singular values, eigenvalues, cond(C)."""
+    """Human-readable fit report: every form side by side (one-step, free run, observer),
+    the dictionary, singular values, eigenvalues, cond(C)."""
     m = ident.model
     lines = []
     src = ident.source
@@ -475,23 +482,42 @@ def format_report(ident: Identification) -> str:
                  f"{len(ident.estimation)} record(s); validation: "
                  f"{src['samples']['validation']} samples ({held})")
     hr = src["operating_region"]["height"]
-    lines.append(f"dt {m.dt:g} s, order {src['order']}, horizon {src['horizon']}, "
+    res = ident.exact_result
+    lines.append(f"dt {m.dt:g} s, N4SID order {res.order}, horizon {res.horizon}, "
                  f"heights {hr[0] * 1e3:.2f}..{hr[1] * 1e3:.2f} mm (2nd..98th pct), "
-                 f"k_T {src['k_thrust']:.4g} N/V^2")
+                 f"k_T {src['k_thrust']:.4g} N/V^2; model written: {ident.lifting} form")
     lines.append("")
-    lines.append(f"{'fit % NRMSE, validation':<29}" + "".join(f"{o:>14}" for o in OUTPUTS))
-    for label, fit in (("exact (D)", ident.exact_fit), ("paper (D = 0)", ident.paper_fit)):
-        for kind in ("one_step", "sim", "observer"):
-            row = [fit[f"{kind}/{o}"] for o in OUTPUTS]
-            lines.append(f"  {label:<14} {kind:<12}" + "".join(f"{v:14.1f}" for v in row))
-    lines.append("  (observer: Kalman observer fed true height and velocity only)")
+    forms = ident.forms
+    lines.append(f"{'fit % NRMSE, validation':<32}"
+                 + "".join(f"{FORM_LABELS[f]:>15}" for f in forms))
+    for kind in ("one_step", "sim", "observer"):
+        for o in OUTPUTS:
+            row = [fit.get(f"{kind}/{o}", math.nan) for _, fit in forms.values()]
+            lines.append(f"  {kind:<10} {o:<19}" + "".join(f"{v:15.1f}" for v in row))
+    lines.append("  (observer: the form's Kalman observer fed the true height and velocity "
+                 "only; sim: free run from the first sample)")
+    dm = ident.dictionary_model
+    if dm is not None:
+        d = dm.dictionary
+        lo, hi = d.height_range
+        lines.append("")
+        lines.append(f"dictionary ({dm.method}): {d.n_rbf} Gaussian RBFs in height, centres "
+                     f"{d.centres[0] * 1e3:.3f}..{d.centres[-1] * 1e3:.3f} mm, times "
+                     f"{'/'.join(d.products)}, plus {'/'.join(d.extras) or 'nothing'}; input "
+                     f"products {'/'.join(d.input_products) or 'none'}; n = {dm.n_states} "
+                     f"states; identified heights {lo * 1e3:.3f}..{hi * 1e3:.3f} mm")
+        rho = float(np.max(np.abs(np.linalg.eigvals(dm.Al))))
+        lines.append(f"  spectral radius of Al {rho:.4f} (tau {_tau(rho, dm.dt)})")
     lines.append("")
     sv = ident.result.singular_values
-    lines.append("singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
-    eig = np.linalg.eigvals(m.Al)
-    lines.append("eigenvalues of Al: " + ", ".join(
-        f"{z.real:.4f}{z.imag:+.4f}j (|z| {abs(z):.4f}, tau {_tau(z, m.dt)})" for z in eig))
-    lines.append(f"cond(C) = {np.linalg.cond(m.C):.3g}")
+    lines.append("N4SID singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
+    lifted = "paper" if ident.lifting == "paper" else "feedthrough"
+    lm = ident.paper_model if lifted == "paper" else ident.exact_model
+    eig = np.linalg.eigvals(lm.Al)
+    lines.append(f"eigenvalues of Al ({FORM_LABELS[lifted]}): "
+                 + ", ".join(f"{z.real:.4f}{z.imag:+.4f}j (|z| {abs(z):.4f}, tau "
+                             f"{_tau(z, lm.dt)})" for z in eig))
+    lines.append(f"cond(C) = {np.linalg.cond(lm.C):.3g}")
     return "\n".join(lines)
 
 

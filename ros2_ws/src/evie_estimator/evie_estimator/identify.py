@@ -11,19 +11,23 @@ from pathlib import Path
 __all__ = ["main", "build_parser", "write_plots"]
 
 _DESCRIPTION = """\
-Identify the lifted ground-effect model from bags: /evie/truth gives the outputs
+Identify the ground-effect model from bags: /evie/truth gives the outputs
 [height, velocity, ground_force, drag_force] and the external force, /evie/pump_cmd the pump
-voltage (thrust input k_T V^2). The data are resampled to --dt, the last --holdout of each
-bag is kept for validation (or --validate BAG is used), N4SID (order 4) fits the latent
-model, it is lifted to output coordinates and written to -o MODEL.yaml. The report gives the
-fit per output for one-step prediction, free simulation and the observer (true height and
-velocity in, ground and drag force out), for the exact form with D and the paper's D = 0
-form, plus singular values, eigenvalues and cond(C)."""
+voltage (thrust input k_T V^2). The data are resampled to --dt and the last --holdout of each
+bag is kept for validation (or --validate BAG is used). Every form is identified from the
+same data: the dictionary-lifted model (state [h, w, Fg, Fd, g(h, w, thrust)] with a generic
+dictionary of Gaussian RBFs in height times {1, thrust, velocity}; EDMDc least squares or
+N4SID, --method), the lifted N4SID model (order 4) with feedthrough D, and the paper's D = 0
+form. The form --lifting asks for is written to -o MODEL.yaml. The report gives the fit per
+output for one-step prediction, free simulation and the observer (true height and velocity
+in, ground and drag force out) of every form side by side, the dictionary, singular values,
+eigenvalues and cond(C)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    from .identification import DEFAULT_K_THRUST
+    from .dictionary_model import METHODS
+    from .identification import DEFAULT_K_THRUST, LIFTINGS
 
     p = argparse.ArgumentParser(prog="identify", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -35,8 +39,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.01, help="model sample time [s] (0.01)")
     p.add_argument("--horizon", type=int, default=None,
                    help="N4SID block rows i (default: chosen from the data)")
-    p.add_argument("--feedthrough", action=argparse.BooleanOptionalAction, default=True,
-                   help="exact lifted form with D (default) or the paper's D = 0 form")
+    p.add_argument("--lifting", choices=LIFTINGS, default=None,
+                   help="form written: dictionary (default), feedthrough (lifted N4SID with "
+                        "D) or paper (D = 0)")
+    p.add_argument("--method", choices=METHODS, default="edmdc",
+                   help="identification of the dictionary form: edmdc (least squares, "
+                        "default) or n4sid (observables as extra outputs)")
+    p.add_argument("--n-rbf", type=int, default=10,
+                   help="RBFs of the dictionary (default 10)")
+    p.add_argument("--feedthrough", action=argparse.BooleanOptionalAction, default=None,
+                   help="former switch between the lifted forms: --feedthrough is "
+                        "--lifting feedthrough, --no-feedthrough --lifting paper")
     p.add_argument("--validate", nargs="+", metavar="BAG", default=None,
                    help="validation bag(s) instead of holding out part of the data")
     p.add_argument("--holdout", type=float, default=0.25,
@@ -74,13 +87,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             "validation_bags": [str(Path(b)) for b in args.validate or []],
             "voltage_source": args.voltage_source,
         }
+        lifting = args.lifting
+        if lifting is None:
+            lifting = ("dictionary" if args.feedthrough is None
+                       else "feedthrough" if args.feedthrough else "paper")
         ident = identify(records, dt=args.dt, order=args.order, horizon=args.horizon,
-                         feedthrough=args.feedthrough, holdout=args.holdout,
+                         lifting=lifting, method=args.method,
+                         dictionary_options={"n_rbf": args.n_rbf}, holdout=args.holdout,
                          validation=validation, k_thrust=args.k_thrust, source=source)
         save_model(ident.model, args.output)
         print(format_report(ident))
-        print(f"\nmodel written to {args.output} "
-              f"({'feedthrough' if args.feedthrough else 'paper'} form)")
+        print(f"\nmodel written to {args.output} ({lifting} form)")
         if args.plot:
             for path in write_plots(ident, Path(args.plot)):
                 print(f"plot {path}")
@@ -95,7 +112,7 @@ def write_plots(ident, folder: Path) -> list[Path]:
     """PNG plots of an :class:`~evie_estimator.identification.Identification` into ``folder``.
 
     ``observer.png``: validation ground and drag force, truth and the observer estimate of
-    both forms; ``simulation.png``: all four outputs, truth and free run (exact form);
+    every form; ``simulation.png``: all four outputs, truth and free run (exact form);
     ``singular_values.png`` and ``eigenvalues.png``.
     """
     import matplotlib
@@ -104,8 +121,9 @@ def write_plots(ident, folder: Path) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from .identification import FORM_LABELS
     from .lifted import OUTPUTS
-    from .observer import LiftedObserver
+    from .observers import make_observer
 
     folder.mkdir(parents=True, exist_ok=True)
     rec = max(ident.validation, key=len)
@@ -113,9 +131,8 @@ def write_plots(ident, folder: Path) -> list[Path]:
     paths = []
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    est = {name: LiftedObserver(m).run(rec.y[:, :2], rec.u)[0]
-           for name, m in (("exact (D)", ident.exact_model), ("paper (D = 0)",
-                                                             ident.paper_model))}
+    est = {FORM_LABELS[name]: make_observer(m).run(rec.y[:, :2], rec.u)[0]
+           for name, (m, _) in ident.forms.items()}
     for ax, k, unit in ((axes[0], 2, "ground force [N]"), (axes[1], 3, "drag force [N]")):
         ax.plot(t, rec.y[:, k], "k", lw=1.2, label="truth")
         for name, X in est.items():

@@ -21,17 +21,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from evie_estimator.dictionary_model import DictionaryModel
+from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.model_file import resolve_model_path, thrust_coefficient
 from evie_estimator.observer import LiftedObserver, ObserverConfig
 from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimate, ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observers import make_observer
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_sim_node.node_support import LOOP_QOS, run_node, stamp_ns
 
 __all__ = ["ObserverNode", "main", "PARAMETERS"]
 
 _ESTIMATORS = ("lifted", "ekf")
-_FORMS = ("model", "feedthrough", "paper")
+_FORMS = ("model", "feedthrough", "paper", "dictionary")
 _GAINS = ("kalman", "poles")
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT}
@@ -65,7 +68,8 @@ PARAMETERS: dict[str, _Param] = {
     "period": _Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
                      "the model's dt, or the node does not start", (0.0, 10.0), True),
     "form": _Param("model", "lifted form: model (the file's), feedthrough (exact, with D) or "
-                   "paper (D = 0)", choices=_FORMS),
+                   "paper (D = 0) of a lifted model file, dictionary of a dictionary-lifted "
+                   "one", choices=_FORMS),
     "gain": _Param("kalman", "kalman (steady-state, identified noise) or poles (placement)",
                    choices=_GAINS),
     "poles": _Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
@@ -113,7 +117,7 @@ _DESIGN = ("form", "gain", "poles", "height_sigma", "velocity_sigma", "process_n
 class ObserverNode(Node):
     """Node ``evie_observer``: ``/evie/state`` + ``/evie/pump_cmd`` in, ``/evie/estimate`` out.
 
-    A timer at the model's dt steps the core (``ObserverRuntime`` around ``LiftedObserver``);
+    A timer at the model's dt steps the core (``ObserverRuntime`` around the model's observer);
     callbacks only convert messages. Keyword arguments go to ``Node`` (tests pass
     ``context=`` and ``parameter_overrides=``).
 
@@ -205,13 +209,22 @@ class ObserverNode(Node):
             return PhysicsEKF(Plant(params), self.model.dt, EKFConfig(
                 height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
                 disturbance=v["ekf_disturbance"]))
-        form = {"model": None, "feedthrough": True, "paper": False}[v["form"]]
+        dictionary = isinstance(self.model, DictionaryModel)
+        if (v["form"] == "dictionary") != dictionary and v["form"] != "model":
+            have = "a dictionary-lifted" if dictionary else "a lifted (N4SID, 4-state)"
+            raise ObserverModelError(f"form {v['form']!r} needs another model: "
+                                     f"{self.model_path} holds {have} model")
+        form = {"model": None, "feedthrough": True, "paper": False, "dictionary": None}[
+            v["form"]]
         q = tuple(float(x) for x in v["process_noise"])
         cfg = ObserverConfig(
             gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
             height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
-            feedthrough=form, process_noise=None if not any(q) else q)
-        return LiftedObserver(self.model, cfg)
+            feedthrough=form, process_noise=None if not any(q) or dictionary else q)
+        if dictionary and any(q):
+            raise ObserverModelError("process_noise (4 variances) is for the 4-state lifted "
+                                     "forms; the dictionary form uses the model's Q")
+        return make_observer(self.model, cfg)
 
     def _runtime_config(self, v: dict[str, Any]) -> RuntimeConfig:
         for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):
@@ -230,6 +243,9 @@ class ObserverNode(Node):
             form = "feedthrough" if est.feedthrough else "paper (D = 0)"
             poles = ", ".join(f"{abs(p):.4f}" for p in est.gains.poles)
             return f"{form} form, {est.gains.method} gain, |poles| {poles}"
+        if isinstance(est, DictionaryObserver):
+            return (f"dictionary form ({est.model.method}, {est.model.n_states} states), "
+                    f"kalman gain, |poles| max {max(abs(p) for p in est.gains.poles):.4f}")
         return "physics EKF baseline"
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
@@ -363,7 +379,8 @@ class ObserverNode(Node):
             status = rt.wall_status(self._now(), time.monotonic_ns())
             level = _LEVEL[status]
             message = {Status.OK: "estimating", Status.STALE: "no measurement: predicting",
-                       Status.DEGRADED: "inputs dropped or large innovations"}[status]
+                       Status.DEGRADED: "inputs dropped, large innovations or out of "
+                                        "range"}[status]
         values = {
             "status": status.name,
             "estimator": self._describe(),
