@@ -1,17 +1,23 @@
-"""Benchmark of the lifted observer: per-tick core cost and the node's CPU share.
+"""Benchmark of the observers: per-tick core cost and the node's CPU share, lifted and
+dictionary form.
 
-1. Core cost per tick [us], best of several repeats of many ticks:
-   ``LiftedObserver.update`` (the filter arithmetic), one full runtime period
-   (``add_pump_voltage`` + ``add_measurement`` + ``tick``: what the node's callbacks call),
-   and the physics EKF baseline's update for comparison.
+1. Core cost per tick [us], best of several repeats of many ticks: ``update`` of the lifted
+   observer and of the dictionary observer (the filter arithmetic, with the dictionary's
+   evaluation), one full runtime period of each (``add_pump_voltage`` +
+   ``add_measurement`` + ``poll``: what the node's callbacks call), and the physics EKF
+   baseline's update for comparison.
 2. Node CPU share: ``observer_node`` runs as its own process (``python -m
    evie_estimator.observer_node``, its EventsExecutor) on a model with dt = 10 ms and one with
-   dt = 1 ms; this process feeds /evie/state and /evie/pump_cmd at the same rate (wall
-   clock) and counts the estimates that come back. The share is the node process's
-   utime + stime over a measurement window divided by the window (1.0 = one full core).
+   dt = 1 ms, of each form; this process feeds /evie/state and /evie/pump_cmd at the same
+   rate (wall clock) and counts the estimates that come back. The share is the node
+   process's utime + stime over a measurement window divided by the window (1.0 = one full
+   core); the ratio dictionary / lifted of the same rate is printed (issue 13: within 1.3).
 
-The models are synthetic (random stable lifted models of the right shapes): the cost of a
-tick does not depend on the values. Run: python benchmarks/bench_observer.py [--window S]
+The lifted models are synthetic (random stable lifted models of the right shapes): the cost
+of a tick does not depend on the values. The dictionary model is identified (EDMDc, the
+default dictionary of 35 states) from 60 s of the simulator core's excitation at 10 ms and
+given the other dt for the 1 kHz run (its values do not change the cost either).
+Run: python benchmarks/bench_observer.py [--window S] [--skip-node]
 """
 
 from __future__ import annotations
@@ -64,19 +70,24 @@ def _best_us(fn, n: int, repeats: int = 5) -> float:
     return best * 1e6
 
 
-def core_costs(n: int = 20000) -> dict[str, float]:
-    model = synthetic_model(0.01)
-    rng = np.random.default_rng(0)
-    ym = model.y0[:2] + rng.normal(size=(n, 2)) * [5e-5, 2e-3]
-    u = np.array([KT * 144.0, 0.0])
+def dictionary_model(dt: float):
+    """A dictionary-lifted model of the simulator's plant (60 s of excitation at 10 ms)."""
+    from evie_controller.evaluation import identification_data
+    from evie_estimator.dictionary_fit import identify_dictionary
+    from evie_estimator.identification import Record
+    from evie_sim_node.params import PlantParams
 
-    obs = LiftedObserver(model)
+    u, y = identification_data(PlantParams(net_weight=0.315), 0.01, 60.0,
+                               np.random.default_rng(3))
+    t = np.arange(len(u)) * 0.01
+    rec = Record(t, u, y, "bench", np.sqrt(u[:, 0] / KT))
+    model = identify_dictionary([rec], dt=0.01, source={"thrust_coefficient": KT})
+    return model.with_(dt=dt)
 
-    def filt(m: int) -> None:
-        for k in range(m):
-            obs.update(ym[k], u)
 
-    rt = ObserverRuntime(LiftedObserver(model), RuntimeConfig(height_range=(-1, 1)))
+def _runtime_period(make, ym: np.ndarray):
+    rt = ObserverRuntime(make(), RuntimeConfig(height_range=(-1, 1)))
+    n = len(ym)
     state = {"k": 0}
 
     def period(m: int) -> None:
@@ -84,9 +95,27 @@ def core_costs(n: int = 20000) -> dict[str, float]:
         for k in range(k0, k0 + m):
             t = (k + 1) * 10_000_000
             rt.add_pump_voltage(t - 5_000_000, 12.0, t)
-            rt.add_measurement(t, ym[k % n, 0], ym[k % n, 1], t)
-            rt.tick(t, wait=True)
+            rt.add_measurement(t, ym[k % n, 0], ym[k % n, 1], t, t)
+            rt.poll(t, t)
         state["k"] = k0 + m
+    return period
+
+
+def core_costs(n: int = 20000) -> dict[str, float]:
+    from evie_estimator.dictionary_observer import DictionaryObserver
+
+    model = synthetic_model(0.01)
+    dmodel = dictionary_model(0.01)
+    rng = np.random.default_rng(0)
+    ym = 2.5e-3 + rng.normal(size=(n, 2)) * [5e-5, 2e-3]
+    ym[:, 1] -= 2.5e-3
+    u = np.array([KT * 144.0, 0.0])
+
+    def filt(obs):
+        def run(m: int) -> None:
+            for k in range(m):
+                obs.update(ym[k], u)
+        return run
 
     from evie_estimator.ekf import PhysicsEKF
     from evie_sim_node.params import PlantParams
@@ -101,8 +130,12 @@ def core_costs(n: int = 20000) -> dict[str, float]:
             ekf.update(ye[k], (12.0, 0.0))
 
     return {
-        "LiftedObserver.update": _best_us(filt, n),
-        "runtime period (2 inputs + tick)": _best_us(period, n),
+        "LiftedObserver.update": _best_us(filt(LiftedObserver(model)), n),
+        "DictionaryObserver.update": _best_us(filt(DictionaryObserver(dmodel)), n),
+        "runtime period, lifted (2 inputs + poll)": _best_us(
+            _runtime_period(lambda: LiftedObserver(model), ym), n),
+        "runtime period, dictionary": _best_us(
+            _runtime_period(lambda: DictionaryObserver(dmodel), ym), n),
         "PhysicsEKF.update (baseline)": _best_us(ekf_step, n // 10),
     }
 
@@ -137,9 +170,11 @@ class Feeder(Node):
         self.sent += 1
 
 
-def node_share(rate_hz: float, window: float, workdir: Path) -> dict[str, float]:
-    path = workdir / f"model_{int(rate_hz)}hz.yaml"
-    save_model(synthetic_model(1.0 / rate_hz), path)
+def node_share(rate_hz: float, window: float, workdir: Path, form: str = "lifted"
+               ) -> dict[str, float]:
+    path = workdir / f"model_{form}_{int(rate_hz)}hz.yaml"
+    model = (synthetic_model if form == "lifted" else dictionary_model)(1.0 / rate_hz)
+    save_model(model, path)
     domain = str(90 + int(rate_hz) % 7)
     env = {**os.environ, "ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     # The feeder stamps with wall time, so sensor_timeout is in wall seconds here.
@@ -192,9 +227,15 @@ def main() -> int:
     print(f"node CPU share (observer_node process, {args.window:.0f} s window; 1.0 = one core):")
     with tempfile.TemporaryDirectory() as d:
         for rate in (100.0, 1000.0):
-            r = node_share(rate, args.window, Path(d))
-            print(f"  {rate:6.0f} Hz: CPU {100 * r['cpu_share']:5.1f} % of a core; samples fed "
-                  f"{r['state_rate']:7.1f} /s, estimates back {r['estimate_rate']:7.1f} /s")
+            share = {}
+            for form in ("lifted", "dictionary"):
+                r = node_share(rate, args.window, Path(d), form)
+                share[form] = r["cpu_share"]
+                print(f"  {rate:6.0f} Hz, {form:10s}: CPU {100 * r['cpu_share']:5.1f} % of a "
+                      f"core; samples fed {r['state_rate']:7.1f} /s, estimates back "
+                      f"{r['estimate_rate']:7.1f} /s")
+            print(f"  {rate:6.0f} Hz: dictionary / lifted CPU "
+                  f"{share['dictionary'] / share['lifted']:.2f}")
     print(f"  (machine: {os.cpu_count()} cores, shared; wall-clock timers)")
     return 0
 

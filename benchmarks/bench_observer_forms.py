@@ -41,10 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fit_ceiling as fc  # noqa: E402 (the peer benchmark's helpers)
 
 from evie_bringup.scenario import load_scenario  # noqa: E402
-from evie_controller.design import LiftedPlant  # noqa: E402
-from evie_controller.evaluation import run_closed_loop  # noqa: E402
-from evie_controller.factory import ControllerConfig, build_law  # noqa: E402
-from evie_controller.metadata import usable_setpoints  # noqa: E402
+from evie_controller.evaluation import run_scenario  # noqa: E402
 from evie_estimator.dictionary_fit import identify_dictionary  # noqa: E402
 from evie_estimator.ekf import PhysicsEKF  # noqa: E402
 from evie_estimator.errors import IdentificationError  # noqa: E402
@@ -53,7 +50,6 @@ from evie_estimator.lifted import OUTPUTS  # noqa: E402
 from evie_estimator.linsys import nrmse_fit  # noqa: E402
 from evie_estimator.observer import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig  # noqa: E402
 from evie_estimator.observers import make_observer  # noqa: E402
-from evie_sim_node.disturbances import ExternalForce  # noqa: E402
 from evie_sim_node.plant import Plant  # noqa: E402
 
 CLOSED_LOOP = fc.SCENARIO.parent / "closed_loop.yaml"
@@ -115,23 +111,7 @@ def estimator_runs(models: dict, params, y: np.ndarray, meas: np.ndarray, u: np.
 
 def closed_loop(model, observer=None) -> tuple:
     """The shipped closed-loop scenario with ``model``'s observer (or ``observer``) and LQR."""
-    sc = load_scenario(CLOSED_LOOP)
-    params = fc.plant_params(sc)
-    ext = ExternalForce()
-    for p in sc.pushes:
-        ext.add_push(p.time, p.duration, p.force)
-    for b in sc.buoyancy_changes:
-        ext.add_offset(b.time, -b.delta)
-    steps = [(s.time, s.height) for s in sc.setpoints]
-    config = ControllerConfig(height_setpoint=steps[0][1],
-                              setpoints=usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0])
-    law = build_law(config, LiftedPlant.from_lifted(model))
-    run = run_closed_loop(params, model, law, sc.duration, external=ext,
-                          setpoints=steps[1:], x0=(sc.sim.get("initial_height", steps[0][1]),
-                                                   0.0),
-                          seed=sc.seed, known_external=bool(sc.observer.get(
-                              "external_force_topic")), observer=observer)
-    return run, params
+    return run_scenario(load_scenario(CLOSED_LOOP), model, observer=observer)
 
 
 def update_cost(models: dict, meas: np.ndarray, u: np.ndarray) -> dict[str, float]:

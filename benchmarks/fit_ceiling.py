@@ -35,13 +35,12 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from evie_bringup.scenario import excitation_voltage, load_scenario
+from evie_controller.evaluation import scenario_excitation, scenario_params
 from evie_estimator.identification import identify, records_from_arrays
 from evie_estimator.lifted import OUTPUTS
 from evie_estimator.linsys import nrmse_fit
 from evie_estimator.observer import LiftedObserver
-from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.params import PlantParams
-from evie_sim_node.scenario import simulate_scenario
 
 SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"
             / "scenarios" / "excitation.yaml")
@@ -54,24 +53,15 @@ MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 
 
 def plant_params(scenario) -> PlantParams:
-    """The plant of a scenario: its ``sim`` parameters that are PlantParams fields."""
-    fields = set(PlantParams.field_names())
-    return PlantParams.from_dict({k: v for k, v in scenario.sim.items() if k in fields})
+    """The plant of a scenario (``evie_controller.evaluation.scenario_params``)."""
+    return scenario_params(scenario)
 
 
 def excitation_run(dt: float, path: Path = SCENARIO) -> dict:
     """The excitation scenario (default: the shipped one) simulated at sample time ``dt``
     [s] (core, no ROS)."""
     sc = load_scenario(path)
-    volts = excitation_voltage(sc)  # one command per scenario sample, held to the next
-    hold = max(1, int(round((1.0 / sc.rate_hz) / dt)))
-    n = int(round(sc.duration / dt)) + 1
-    schedule = np.repeat(volts, hold)[:n]
-    schedule = np.pad(schedule, (0, n - schedule.size), mode="edge")
-    params = plant_params(sc)
-    pushes = ExternalForce([Push(p.time, p.duration, p.force) for p in sc.pushes])
-    x0 = (sc.sim["initial_height"], 0.0) if "initial_height" in sc.sim else None
-    return simulate_scenario(params, dt, sc.duration, schedule, pushes, seed=sc.seed, x0=x0)
+    return scenario_excitation(sc, excitation_voltage(sc), dt)
 
 
 def _fit_from_residuals(ss_res: np.ndarray, y: np.ndarray) -> np.ndarray:

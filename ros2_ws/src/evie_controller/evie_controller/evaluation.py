@@ -26,9 +26,13 @@ from .law import ControlLaw
 
 __all__ = [
     "ClosedLoopRun",
+    "default_law",
     "run_closed_loop",
+    "run_scenario",
     "identification_data",
     "identify_from_plant",
+    "scenario_params",
+    "scenario_excitation",
     "settling_time",
 ]
 
@@ -220,6 +224,71 @@ def run_closed_loop(
                          ground_force=np.array(truth.ground), drag_force=np.array(truth.drag))
 
 
+def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
+    """The controller node's law with its default parameters (config/controller.yaml) on
+    ``model``: setpoints limited to the model's operating region within 0.5 to 20 mm with
+    1 V of margin, k_T and the input delay from the model's ``source``.
+
+    Parameters
+    ----------
+    model : LiftedModel or DictionaryModel
+    setpoint : float
+        Initial height setpoint [m].
+    mode : {"lqr", "pid", "constant"}
+    """
+    from evie_estimator.model_file import thrust_coefficient
+
+    from .design import LiftedPlant
+    from .factory import ControllerConfig, build_law
+    from .law import ActuatorLimits
+    from .metadata import input_delay, usable_setpoints
+
+    defaults = ControllerConfig()
+    k_t = thrust_coefficient(model.source, defaults.limits.k_thrust)[0]
+    limits = ActuatorLimits(k_thrust=k_t, v_min=defaults.limits.v_min,
+                            v_max=defaults.limits.v_max, slew_rate=defaults.limits.slew_rate)
+    config = defaults.with_(
+        mode=mode, height_setpoint=setpoint, limits=limits,
+        setpoints=usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0],
+        input_delay=input_delay(model.source, 1)[0])
+    return build_law(config, LiftedPlant.from_lifted(model))
+
+
+def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
+                 seed: int | None = None) -> tuple[ClosedLoopRun, Any]:
+    """A closed-loop scenario (``evie_bringup.scenario.Scenario``) run by `run_closed_loop`.
+
+    The scenario's plant (its ``sim`` parameters that are PlantParams fields), initial
+    height, pushes, buoyancy changes (an external force of ``-delta`` from their time on),
+    setpoints and sensor seed; the observer fed the known push when the scenario gives the
+    observer an ``external_force_topic``; the controller node's default law
+    (`default_law`, the scenario's ``controller_mode``) on `model`.
+
+    Returns
+    -------
+    ClosedLoopRun
+    evie_sim_node.params.PlantParams
+        The plant it ran.
+    """
+    from evie_sim_node.disturbances import ExternalForce
+
+    params = scenario_params(scenario)
+    ext = ExternalForce()
+    for p in scenario.pushes:
+        ext.add_push(p.time, p.duration, p.force)
+    for b in scenario.buoyancy_changes:
+        ext.add_offset(b.time, -b.delta)
+    steps = [(s.time, s.height) for s in scenario.setpoints]
+    h0 = steps[0][1] if steps else 3.0e-3
+    law = default_law(model, h0, scenario.controller_mode)
+    run = run_closed_loop(
+        params, model, law, scenario.duration, external=ext, setpoints=steps[1:],
+        x0=(scenario.sim.get("initial_height", h0), 0.0),
+        seed=scenario.seed if seed is None else seed,
+        known_external=bool(scenario.observer.get("external_force_topic")), observer=observer)
+    return run, params
+
+
 def settling_time(t: FloatArray, error: FloatArray, t_from: float, band: float) -> float:
     """Time after `t_from` [s] from which ``|error| <= band`` holds to the end [s].
 
@@ -285,24 +354,76 @@ def identification_data(params: Any, dt: float, duration: float,
     return u, y
 
 
-def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
-                        **excitation: Any) -> Any:
-    """A lifted model of the true plant: `identification_data` -> N4SID (order 4, with
-    feedthrough) -> lift, with the identified height range (2nd to 98th percentile) stored
-    as ``source["operating_region"]["height"]``.
+def scenario_params(scenario: Any) -> Any:
+    """The plant of a scenario (``evie_bringup.scenario.Scenario``): its ``sim`` parameters
+    that are PlantParams fields (the others, e.g. ``initial_height``, are the node's)."""
+    from evie_sim_node.params import PlantParams
+
+    fields = set(PlantParams.field_names())
+    return PlantParams.from_dict({k: v for k, v in scenario.sim.items() if k in fields})
+
+
+def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
+    """An open-loop scenario run by the simulator core (``simulate_scenario``) at ``dt``.
+
+    Parameters
+    ----------
+    scenario : evie_bringup.scenario.Scenario
+        Its plant, pushes, initial height, sensor seed and duration.
+    voltages : array_like
+        One command per scenario sample (``evie_bringup.scenario.excitation_voltage``),
+        each held until the next (repeated to ``dt`` when the model is faster).
+    dt : float
+        Sample time [s].
 
     Returns
     -------
-    evie_estimator.lifted.LiftedModel
+    dict
+        ``simulate_scenario``'s signals (sample-indexed as /evie/truth).
+    """
+    from evie_sim_node.disturbances import ExternalForce, Push
+    from evie_sim_node.scenario import simulate_scenario
+
+    hold = max(1, int(round((1.0 / scenario.rate_hz) / dt)))
+    n = int(round(scenario.duration / dt)) + 1
+    schedule = np.repeat(np.asarray(voltages, dtype=float), hold)[:n]
+    schedule = np.pad(schedule, (0, n - schedule.size), mode="edge")
+    pushes = ExternalForce([Push(p.time, p.duration, p.force) for p in scenario.pushes])
+    x0 = (scenario.sim["initial_height"], 0.0) if "initial_height" in scenario.sim else None
+    return simulate_scenario(scenario_params(scenario), dt, scenario.duration, schedule,
+                             pushes, seed=scenario.seed, x0=x0)
+
+
+def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
+                        lifting: str = "feedthrough", **excitation: Any) -> Any:
+    """A model of the true plant from `identification_data`, with the identified height
+    range (2nd to 98th percentile) stored as ``source["operating_region"]["height"]``.
+
+    ``lifting="feedthrough"``: N4SID (order 4, with feedthrough) -> lift, a ``LiftedModel``;
+    ``lifting="dictionary"``: the dictionary-lifted model (EDMDc,
+    ``evie_estimator.dictionary_fit.identify_dictionary``), a ``DictionaryModel``.
+
+    Returns
+    -------
+    evie_estimator.lifted.LiftedModel or evie_estimator.dictionary_model.DictionaryModel
     """
     from evie_estimator.lifted import lift_identified
     from evie_estimator.n4sid import n4sid
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
-    result = n4sid(u, y, order=4, feedthrough=True)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])
     source = {"generator": "evie_controller.evaluation.identify_from_plant",
               "seed": int(seed), "duration": float(duration), "samples": int(u.shape[0]),
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}
+    if lifting == "dictionary":
+        from evie_estimator.dictionary_fit import identify_dictionary
+        from evie_estimator.identification import Record
+
+        volts = np.sqrt(u[:, 0] / float(params.k_thrust))
+        rec = Record(np.arange(len(u)) * dt, u, y, "plant", volts)
+        return identify_dictionary([rec], dt=dt, source=source)
+    if lifting != "feedthrough":
+        raise ValueError(f"lifting must be 'feedthrough' or 'dictionary', got {lifting!r}")
+    result = n4sid(u, y, order=4, feedthrough=True)
     return lift_identified(result, dt=dt, source=source)

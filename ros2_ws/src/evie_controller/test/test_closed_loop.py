@@ -1,7 +1,8 @@
 """Closed loop without ROS: the simulator's plant core + the observer core + the controller law.
 
 The model is identified in the test from the plant simulator (evie_controller.evaluation:
-open-loop excitation like the stack's excitation scenario -> N4SID -> lift), on the stack's
+open-loop excitation like the stack's excitation scenario -> N4SID -> lift, and the
+dictionary-lifted model from the same data: every test runs with both), on the stack's
 plant: W_net = 0.315 N (beta = 0.9 at 12 V), so 3 mm needs about 12.9 V and a push away can
 make the constant-voltage robot escape past the unstable equilibrium (about 23 mm).
 """
@@ -31,9 +32,10 @@ RATE = 0.002  # [m/s] the node's default setpoint_rate
 LIMITS = ActuatorLimits(k_thrust=PARAMS.k_thrust, v_min=0.0, v_max=15.0, slew_rate=400.0)
 
 
-@pytest.fixture(scope="module")
-def model():
-    return identify_from_plant(PARAMS, duration=60.0, seed=1)
+@pytest.fixture(scope="module", params=["feedthrough", "dictionary"])
+def model(request):
+    """The lifted N4SID model and the dictionary-lifted one (issue 13), same data."""
+    return identify_from_plant(PARAMS, duration=60.0, seed=1, lifting=request.param)
 
 
 @pytest.fixture(scope="module")

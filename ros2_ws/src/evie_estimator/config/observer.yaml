@@ -37,11 +37,11 @@ evie_observer:
     # [s] Timer period; 0 = the model's dt. Anything else must equal the model's dt, or the
     # node refuses to start (read-only).
     period: 0.0
-    # Lifted form: model (as the file says), feedthrough (exact, X+ = Al X + (CB - Al D) u
-    # + D u+) or paper (D = 0: X+ = Al X + CB u) of a lifted model file, or dictionary of a
-    # dictionary-lifted model file (kind: dictionary; the observables g(h, w, thrust) are
-    # computed from the measured height and velocity). A form the file does not hold stops
-    # the node with one line.
+    # Form: model (as the file says), dictionary (a dictionary-lifted model file, kind:
+    # dictionary; the observables g(h, w, thrust) are computed from the measured height and
+    # velocity), or feedthrough (exact, X+ = Al X + (CB - Al D) u + D u+) or paper (D = 0:
+    # X+ = Al X + CB u) of the lifted N4SID model: the file's, or the one a dictionary file
+    # carries along. A form the file does not hold stops the node with one line.
     form: model
     # Observer gain: kalman (steady-state Kalman from the model's identified noise plus the
     # sensor noise below; the only one of the dictionary form) or poles (Luenberger,

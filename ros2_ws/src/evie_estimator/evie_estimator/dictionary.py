@@ -305,12 +305,14 @@ class RbfDictionary:
     def to_dict(self) -> dict:
         """Plain YAML-able description; :meth:`from_dict` rebuilds the same dictionary.
 
-        Includes ``names`` and a ``check`` evaluation at one point, so a reader who rebuilds
-        g from the numbers can verify the result.
+        Includes ``names`` and a ``check`` evaluation at the heights ``c_i + s_i / 2`` (each
+        RBF on its slope there, so every centre and width shows), so a reader who rebuilds g
+        from the numbers can verify the result.
         """
         lo, hi = self.height_range
-        h = float(self.centres[min(1, self.n_rbf - 1)])
-        w, T = 0.5 * self.velocity_scale, 1.1 * self.thrust_scale
+        h = [float(x) for x in np.clip(self.centres + 0.5 * self.widths, lo, hi)]
+        w = [0.5 * self.velocity_scale] * len(h)
+        T = [1.1 * self.thrust_scale] * len(h)
         return {
             "kind": KIND,
             "equation": _EQUATION,
@@ -326,7 +328,7 @@ class RbfDictionary:
             "names": list(self.names),
             "input_names": list(self.input_names),
             "check": {"height": h, "velocity": w, "thrust": T,
-                      "values": [float(x) for x in self.evaluate([h], [w], [T])[0]]},
+                      "values": [[float(x) for x in row] for row in self.evaluate(h, w, T)]},
         }
 
     @classmethod
@@ -371,17 +373,19 @@ class RbfDictionary:
             raise ModelError(key, "must map height, velocity, thrust and values")
         try:
             values = np.array(check["values"], dtype=float)
-            g = self.evaluate([check["height"]], [check["velocity"]], [check["thrust"]])[0]
-        except (TypeError, ValueError) as exc:
-            raise ModelError(key, f"is not numeric: {exc}") from None
+            g = self.evaluate(check["height"], check["velocity"], check["thrust"])
+        except (TypeError, ValueError, DataShapeError) as exc:
+            raise ModelError(key, f"is not numeric or not one value per point: {exc}") from None
         if values.shape != g.shape:
-            raise ModelError(key, f"has {values.size} values, the dictionary {g.size}")
-        err = float(np.max(np.abs(values - g)))
-        if not err <= 1e-9 * max(1.0, float(np.max(np.abs(g)))):
-            i = int(np.argmax(np.abs(values - g)))
-            raise ModelError(key, f"observable {self.names[i]} evaluates to {g[i]:.12g}, the "
-                                  f"file says {values[i]:.12g}: the numbers do not rebuild "
-                                  "the dictionary the model was identified with")
+            raise ModelError(key, f"has values of shape {values.shape}, the dictionary gives "
+                                  f"{g.shape}")
+        err = np.abs(values - g)
+        if not float(err.max()) <= 1e-9 * max(1.0, float(np.max(np.abs(g)))):
+            k, i = np.unravel_index(int(np.argmax(err)), err.shape)
+            raise ModelError(key, f"observable {self.names[i]} at {check['height'][k]:.6g} m "
+                                  f"evaluates to {g[k, i]:.12g}, the file says "
+                                  f"{values[k, i]:.12g}: the numbers do not rebuild the "
+                                  "dictionary the model was identified with")
 
 
 class _Measurer:

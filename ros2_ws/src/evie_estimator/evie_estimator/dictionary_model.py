@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .dictionary import RbfDictionary
 from .errors import DataShapeError, ModelError
-from .lifted import MEASURED, OUTPUTS, _covariance, _matrix, _names
+from .lifted import MEASURED, OUTPUTS, LiftedModel, _covariance, _matrix, _names
 
 __all__ = ["DictionaryModel", "METHODS"]
 
@@ -79,6 +79,10 @@ class DictionaryModel:
         Validation fit [% NRMSE], keyed like ``"observer/ground_force"``.
     source : dict
         Provenance (plain YAML values).
+    lifted : evie_estimator.lifted.LiftedModel or None
+        The 4-state lifted N4SID model identified from the same data, carried along so that
+        one model file serves the feedthrough and the paper's forms too (the observer node's
+        ``form``); None when not given.
     """
 
     dt: float
@@ -98,6 +102,7 @@ class DictionaryModel:
     method: str = "edmdc"
     fit: dict[str, float] = field(default_factory=dict)
     source: dict = field(default_factory=dict)
+    lifted: LiftedModel | None = None
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -171,6 +176,13 @@ class DictionaryModel:
         if not isinstance(self.source, Mapping):
             raise ModelError("source", "must be a mapping (files, commands, dates, samples)")
         setf(self, "source", dict(self.source))
+        if self.lifted is not None:
+            if not isinstance(self.lifted, LiftedModel):
+                raise ModelError("lifted", f"must be a LiftedModel, got "
+                                           f"{type(self.lifted).__name__}")
+            if (self.lifted.inputs, self.lifted.outputs) != (inputs, outputs) or not \
+                    math.isclose(self.lifted.dt, dt, rel_tol=1e-12):
+                raise ModelError("lifted", "must have the same dt, inputs and outputs")
 
     # -- shape and names -------------------------------------------------------------------
     @property

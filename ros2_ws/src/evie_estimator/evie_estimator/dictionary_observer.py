@@ -8,20 +8,28 @@ measured height and velocity and the thrust of the sample (docs/conventions.md),
                                                               through the dictionary).
 
 With ``dX = X - x0``, ``du = u - u0`` and the prior of sample k written ``dX-[k] = z[k] +
-D du[k] + e[k-1] F[k]`` (z holds everything known before the input of sample k; ``e[k-1] =
-E r(h_m[k-1]) / F_s`` turns the push of sample k into the model's input observables
-``v[k] = r(h[k-1]) F[k] / F_s``, with the RBFs of the measured height of the sample before),
-one update is
+D du[k] + E r(h_m[k-1]) F[k] / F_s`` (z holds everything known before the input of sample
+k; the last term is the model's input observables ``v[k] = r(h[k-1]) F[k] / F_s``, formed
+with the RBFs of the measured height of the sample before, and is zero without a push), one
+update is
 
     nu[k]   = m[k] - x0_m - Cm dX-[k]                          (innovation)
     dX^[k]  = dX-[k] + M nu[k]                                 (estimate published at k)
     z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0             (prior part for k+1)
-    e[k]    = E r(h_m[k]) / F_s
 
 with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain (``observer.kalman_gains``:
 ``control.dlqe`` on (Al, Cm, Q, R)), designed once; the error dynamics ``Al - Al M Cm`` must be
 stable. All of it is folded into one matrix G, so an update is the dictionary evaluation
 (``RbfDictionary.measurer``) and one matrix-vector product ``[nu_hw; X^; z+] = G [z; m; u; 1]``.
+
+An unknown external force (a push the observer is not told of, a change of buoyancy) is
+not in the model; without help the filter would explain it by a biased height (the
+observables pin the forces to the measured h, w: 0.13 mm under a 30 % change of the net
+weight). So the observer also estimates it, ``d`` [N], a random walk of intensity
+``disturbance_rate`` that acts as the model's external-force input does (``b_d = (Bl1 + D)``
+column plus its input observables at the operating point's height), and the error dynamics
+above are those of the augmented pair ``([[Al, b_d], [0, 1]], [Cm, 0])``; ``disturbance`` is
+its estimate.
 
 Gating: a measurement with a NaN or infinite height or velocity is not used (the sample is
 predicted, ``gated`` counts it), and a non-finite input is replaced by the operating point,
@@ -43,11 +51,13 @@ from evie_estimator.lifted import OUTPUTS, check_observable
 from evie_estimator.observer import ObserverConfig, ObserverGains, kalman_gains
 from evie_estimator.observer_errors import ObserverDesignError, ObserverModelError
 
-__all__ = ["DictionaryObserver", "R_FLOOR"]
+__all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 
 #: Relative floor on the diagonal of R: the Jacobian average is (numerically) rank deficient
 #: where observables barely move with the sensor noise, and the Riccati equation needs R > 0.
 R_FLOOR = 1e-6
+#: Default random-walk intensity of the unknown external force [N/sqrt(s)].
+DISTURBANCE_RATE = 0.01
 _NOUT = len(OUTPUTS)
 
 
@@ -99,39 +109,62 @@ class DictionaryObserver:
             s = getattr(cfg, name)
             if not (math.isfinite(s) and s > 0):
                 raise ObserverDesignError(f"{name} must be positive and finite, got {s}")
+        rate = DISTURBANCE_RATE if cfg.disturbance_rate is None else cfg.disturbance_rate
+        if not (math.isfinite(rate) and rate >= 0):
+            raise ObserverDesignError(f"disturbance_rate must be finite and >= 0, got {rate}")
         self._model, self._config = model, cfg
         n, m = model.n_states, model.n_inputs
-        self._n, self._m = n, m
+        self._fi = model.force_index
+        nd = 1 if rate > 0 and self._fi is not None else 0
+        self._n, self._m, self._nd = n, m, nd
+        na = n + nd
         idx = np.array(model.measured)
         self._nm = idx.size
-        Cm = np.eye(n)[idx]
         Al = _finite_matrix(model.Al, (n, n), "Al")
-        check_observable(Al, Cm, model.measured_names)
-        Q = self._process_noise(model, cfg)
+        self._Bl1 = model.Bl1
+        d = model.dictionary
+        self._Es = model.E / d.force_scale if d.input_size else None
+        # The unknown force acts as the external-force input of this and the next sample,
+        # its input observables taken at the operating point's height (a slow, small force:
+        # the height-dependent part is the known push's, ``_push_term``).
+        self._bd = np.zeros(n)
+        if nd:
+            self._bd = (self._Bl1 + model.D)[:, self._fi]
+            if self._Es is not None:
+                self._bd = self._bd + self._Es @ d.rbf([model.x0[0]])[0]
+        Aa = np.zeros((na, na))
+        Aa[:n, :n] = Al
+        Qa = np.zeros((na, na))
+        Qa[:n, :n] = self._process_noise(model, cfg)
+        if nd:
+            Aa[:n, n] = self._bd
+            Aa[n, n] = 1.0
+            Qa[n, n] = rate**2 * model.dt
+        Cm = np.eye(na)[idx]
+        names = model.measured_names
+        check_observable(Aa, Cm, names)
         R = model.measurement_noise(cfg.height_sigma, cfg.velocity_sigma)
         R = R + R_FLOOR * np.diag(np.diag(R)) + 1e-300 * np.eye(self._nm)
-        self._gains = kalman_gains(Al, Q, R, Cl=Cm)
+        self._gains = kalman_gains(Aa, Qa, R, Cl=Cm)
         S_hw = self._gains.innovation_cov[:2, :2]
         self._Sinv = np.linalg.inv(S_hw)
         self._x0 = model.x0.copy()
         self._u0 = model.u0.copy()
         self._D = model.D.copy()
         self._Al = Al
-        self._Bl1 = model.Bl1
         self._it = model.thrust_index
-        d = model.dictionary
-        self._Es = model.E / d.force_scale if d.input_size else None
-        self._fi = model.force_index
         self._Ev0 = model.E @ model.v0
-        self._G = self._step_matrix(Cm, idx)
-        # x = [z (n) | m (nm) | u (m) | 1]: the operand of G, reused from step to step.
-        self._x = np.zeros(n + self._nm + m + 1)
+        self._G = self._step_matrix(Cm[:, :n], idx)
+        # x = [z (n + nd) | m (nm) | u (m) | 1]: the operand of G, reused from step to step.
+        self._x = np.zeros(na + self._nm + m + 1)
         self._x[-1] = 1.0
-        self._measure = model.dictionary.measurer(self._x[n:n + self._nm])
-        self._xu = self._x[n + self._nm:-1]
+        self._measure = model.dictionary.measurer(self._x[na:na + self._nm])
+        self._xu = self._x[na + self._nm:-1]
         self._lo, self._hi = model.dictionary.height_range
-        self._z = np.zeros(n)
-        self._e = np.zeros(n)
+        self._z = np.zeros(na)
+        # r(h_m) of the last sample (clamped measured height), for the input observables of
+        # the coming step; None after a reset (the prior holds them already)
+        self._rp: NDArray[np.float64] | None = None
         self._nu = np.zeros(2)
         self._oor = False
         self.out_of_range_count = 0
@@ -159,26 +192,31 @@ class DictionaryObserver:
 
     def _step_matrix(self, Cm: NDArray[np.float64], idx: NDArray[np.intp]
                      ) -> NDArray[np.float64]:
-        """G with ``[nu_hw; X^ (4, absolute); z+] = G [z; m; u; 1]`` (module docstring)."""
-        n, nm, m = self._n, self._nm, self._m
+        """G with ``[nu_hw; X^ (4, absolute); z+] = G [z; m; u; 1]`` (module docstring);
+        ``z = [z_X; d]`` with the unknown force's prior when it is estimated."""
+        n, nd, nm, m = self._n, self._nd, self._nm, self._m
+        na = n + nd
         D, u0, x0, M = self._D, self._u0, self._x0, self._gains.M
-        cols = n + nm + m + 1
-        # prior dX- = [I, 0, D, -D u0] x
-        Xp = np.zeros((n, cols))
-        Xp[:, :n] = np.eye(n)
-        Xp[:, n + nm:n + nm + m] = D
-        Xp[:, -1] = -D @ u0
+        cols = na + nm + m + 1
+        iu = slice(na + nm, na + nm + m)
+        # prior dX- = z_X + D (u - u0); d- = z_d
+        Xp = np.zeros((na, cols))
+        Xp[:, :na] = np.eye(na)
+        Xp[:n, iu] = D
+        Xp[:n, -1] = -D @ u0
         # nu = m - x0_m - Cm dX-
-        Nu = -Cm @ Xp
-        Nu[:, n:n + nm] += np.eye(nm)
+        Nu = -Cm @ Xp[:n]
+        Nu[:, na:na + nm] += np.eye(nm)
         Nu[:, -1] -= x0[idx]
-        Xh = Xp + M @ Nu  # dX^
-        Zn = self._Al @ Xh
-        Zn[:, n + nm:n + nm + m] += self._Bl1
+        Xh = Xp + M @ Nu  # [dX^; d^]
+        Zn = self._Al @ Xh[:n]
+        if nd:
+            Zn += np.outer(self._bd, Xh[n])
+        Zn[:, iu] += self._Bl1
         Zn[:, -1] -= self._Bl1 @ u0 + self._Ev0
         out4 = Xh[:_NOUT].copy()
         out4[:, -1] += x0[:_NOUT]
-        return np.vstack([Nu[:2], out4, Zn])
+        return np.vstack([Nu[:2], out4, Zn, Xh[n:]])
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -208,7 +246,8 @@ class DictionaryObserver:
 
     @property
     def gains(self) -> ObserverGains:
-        """The constant gains (``M`` n x (2 + p), ``poles`` of ``Al - L Cm``)."""
+        """The constant gains (``M`` (n + 1) x (2 + p) with the unknown force, ``poles`` of
+        the augmented ``Aa - L Cm``)."""
         return self._gains
 
     @property
@@ -222,6 +261,11 @@ class DictionaryObserver:
         observer's, so one DEGRADED threshold serves both)."""
         nu = self._nu
         return float(nu @ self._Sinv @ nu)
+
+    @property
+    def disturbance(self) -> float:
+        """Estimate of the unknown external force [N] (0 when it is not estimated)."""
+        return float(self._z[self._n]) if self._nd else 0.0
 
     @property
     def out_of_range(self) -> bool:
@@ -257,24 +301,33 @@ class DictionaryObserver:
         """
         uu = self._safe_u(u)
         X = self._x0 if X0 is None else self._full(X0, uu)
-        # X is the prior of the coming sample with its own push in it: no e term.
-        self._z = X - self._x0 - self._D @ (uu - self._u0)
-        self._e = np.zeros(self._n)
+        # X is the prior of the coming sample with its push in it already: no v term.
+        self._z = np.concatenate([X - self._x0 - self._D @ (uu - self._u0), np.zeros(self._nd)])
+        self._rp = None
         self._nu = np.zeros(2)
         self._oor = False
 
     def snapshot(self) -> tuple:
         """The filter state, for ``restore`` (its arrays are never modified in place)."""
-        return self._z, self._e, self._nu, self._oor
+        return self._z, self._rp, self._nu, self._oor
 
     def restore(self, snapshot: tuple) -> None:
         """Go back to a state taken with ``snapshot``."""
-        self._z, self._e, self._nu, self._oor = snapshot
+        self._z, self._rp, self._nu, self._oor = snapshot
+
+    def _push_term(self, force: float) -> NDArray[np.float64] | None:
+        """``E r(h_m[k-1]) F[k] / F_s`` of the coming sample (the input observables of the
+        known push), None when it is zero."""
+        if self._rp is None or force == 0.0:
+            return None
+        return (self._Es @ self._rp) * force
 
     def _prior_dev(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        dX = self._z + self._D @ (u - self._u0)
+        dX = self._z[:self._n] + self._D @ (u - self._u0)
         if self._fi is not None:
-            dX = dX + self._e * u[self._fi]
+            push = self._push_term(float(u[self._fi]))
+            if push is not None:
+                dX = dX + push
         return dX
 
     def prior(self, u: ArrayLike) -> NDArray[np.float64]:
@@ -302,14 +355,15 @@ class DictionaryObserver:
             if not math.isfinite(xu[i]):
                 xu[i] = self._u0[i]
         n = self._n
-        x[:n] = self._z
-        if self._Es is not None:
-            x[:n] += self._e * xu[self._fi]
+        push = self._push_term(xu[self._fi]) if self._fi is not None else None
+        x[:n + self._nd] = self._z
+        if push is not None:  # a known push: its input observables (else none to add)
+            x[:n] += push
         _, oor = self._measure(h, w, xu[self._it])
         out = self._G @ x
         self._nu, self._z = out[:2], out[6:]
         if self._Es is not None:
-            self._e = self._Es @ self._measure.rbf
+            self._rp = self._measure.rbf.copy()
         self._oor = oor
         if oor:
             self.out_of_range_count += 1
@@ -320,9 +374,12 @@ class DictionaryObserver:
         uu = self._safe_u(u)
         uc = uu - self._u0
         dX = self._prior_dev(uu)
-        self._z = self._Al @ dX + self._Bl1 @ uc - self._Ev0
+        z = self._Al @ dX + self._Bl1 @ uc - self._Ev0
+        if self._nd:
+            z = np.concatenate([z + self._bd * self._z[self._n], self._z[self._n:]])
+        self._z = z
         if self._Es is not None:  # the RBFs of the predicted height
-            self._e = self._Es @ self._model.dictionary.rbf([self._x0[0] + dX[0]])[0]
+            self._rp = self._model.dictionary.rbf([self._x0[0] + dX[0]])[0]
         self._oor = False
         return self._x0[:_NOUT] + dX[:_NOUT]
 

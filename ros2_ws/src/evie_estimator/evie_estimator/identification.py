@@ -459,6 +459,8 @@ def identify(
             y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
 
     finals = {name: final(name) for name in LIFTINGS}
+    # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
+    finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
     return Identification(finals[lifting], finals["feedthrough"], exact_result, exact_fit,
                           finals["paper"], paper_result, paper_fit, tuple(est), tuple(val),
                           dict(finals[lifting].source),

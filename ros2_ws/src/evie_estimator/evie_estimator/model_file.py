@@ -154,6 +154,9 @@ def _dictionary_to_dict(model: DictionaryModel) -> dict:
         "noise": noise,
         "fit": {str(k): float(v) for k, v in model.fit.items()},
         "source": _plain("source", model.source),
+        "lifted": None if model.lifted is None else {
+            k: v for k, v in model_to_dict(model.lifted).items()
+            if k not in ("format", "version", "kind", "source", "fit")},
     }
 
 
@@ -300,6 +303,19 @@ def load_model(path: str | os.PathLike) -> LiftedModel | DictionaryModel:
     if kind == "dictionary":
         return _load_dictionary(doc, spath)
     required = _REQUIRED + (("kind",) if version >= 2 else ())
+    return _load_lifted(doc, spath, required)
+
+
+def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str = ""
+                 ) -> LiftedModel:
+    """The lifted model in ``doc`` (a whole file, or a dictionary file's ``lifted`` part,
+    whose keys are named with ``prefix``)."""
+
+    def fail(key: str, reason: str) -> ModelFileError:
+        return ModelFileError(prefix + key, reason, spath)
+
+    if not isinstance(doc, dict):
+        raise fail("<top>", "must be a mapping of model fields")
     missing = [k for k in required if k not in doc]
     if missing:
         raise fail(missing[0], f"missing (required keys: {', '.join(required)})")
@@ -325,7 +341,7 @@ def load_model(path: str | os.PathLike) -> LiftedModel | DictionaryModel:
               "Bl": doc["Bl"], "u0": op["u0"], "y0": op["y0"], **noise}
     for key, value in arrays.items():
         if value is not None:
-            _numeric_tree(_FILE_KEY.get(key, key), value, spath)
+            _numeric_tree(prefix + _FILE_KEY.get(key, key), value, spath)
     fit = doc.get("fit") or {}
     source = doc.get("source") or {}
     if not isinstance(fit, dict):
@@ -349,7 +365,7 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(key, reason, spath)
 
-    optional = ("noise", "fit", "source")
+    optional = ("noise", "fit", "source", "lifted")
     missing = [k for k in _REQUIRED_DICT if k not in doc]
     if missing:
         raise fail(missing[0], f"missing (required keys: {', '.join(_REQUIRED_DICT)})")
@@ -378,11 +394,15 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
         raise fail("fit", "must be a mapping of names to % figures")
     if not isinstance(source, dict):
         raise fail("source", "must be a mapping")
+    lifted = None
+    if doc.get("lifted") is not None:
+        lifted = _load_lifted(doc["lifted"], spath, tuple(k for k in _REQUIRED if k not in (
+            "format", "version")), prefix="lifted.")
     try:
         dictionary = RbfDictionary.from_dict(doc["dictionary"])
         model = DictionaryModel(dt=dt, inputs=doc["inputs"], outputs=doc["outputs"],
                                 dictionary=dictionary, method=doc["method"], fit=fit,
-                                source=source, **arrays)
+                                source=source, lifted=lifted, **arrays)
     except ModelError as exc:
         raise fail(_FILE_KEY.get(exc.key, exc.key), exc.reason) from None
     states = doc["states"]

@@ -95,6 +95,11 @@ class ObserverConfig:
         Override of the lifted process-noise covariance: 4 variances (diagonal) or 16 values
         (row-major 4x4) in output units [m^2, m^2/s^2, N^2, N^2]. None uses the model's
         identified ``C Q C^T``.
+    disturbance_rate : float or None
+        Dictionary form only (``evie_estimator.dictionary_observer``): random-walk intensity
+        [N/sqrt(s)] of an unknown external force the observer estimates as an extra state
+        (its variance grows by ``disturbance_rate^2 dt`` per step); 0 for none, None for that
+        form's default (``dictionary_observer.DISTURBANCE_RATE``).
     """
 
     gain: Literal["kalman", "poles"] = "kalman"
@@ -103,6 +108,7 @@ class ObserverConfig:
     velocity_sigma: float = VELOCITY_SIGMA
     feedthrough: bool | None = None
     process_noise: tuple[float, ...] | None = None
+    disturbance_rate: float | None = None
 
 
 @dataclass(frozen=True)

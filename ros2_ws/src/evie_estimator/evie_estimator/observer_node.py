@@ -67,9 +67,10 @@ PARAMETERS: dict[str, _Param] = {
                              "simulator's defaults", read_only=True),
     "period": _Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
                      "the model's dt, or the node does not start", (0.0, 10.0), True),
-    "form": _Param("model", "lifted form: model (the file's), feedthrough (exact, with D) or "
-                   "paper (D = 0) of a lifted model file, dictionary of a dictionary-lifted "
-                   "one", choices=_FORMS),
+    "form": _Param("model", "form: model (the file's), dictionary (a dictionary-lifted "
+                   "model file), feedthrough (exact, with D) or paper (D = 0) of the lifted "
+                   "model (the file's, or the one a dictionary file carries)",
+                   choices=_FORMS),
     "gain": _Param("kalman", "kalman (steady-state, identified noise) or poles (placement)",
                    choices=_GAINS),
     "poles": _Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
@@ -209,22 +210,27 @@ class ObserverNode(Node):
             return PhysicsEKF(Plant(params), self.model.dt, EKFConfig(
                 height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
                 disturbance=v["ekf_disturbance"]))
-        dictionary = isinstance(self.model, DictionaryModel)
-        if (v["form"] == "dictionary") != dictionary and v["form"] != "model":
-            have = "a dictionary-lifted" if dictionary else "a lifted (N4SID, 4-state)"
-            raise ObserverModelError(f"form {v['form']!r} needs another model: "
-                                     f"{self.model_path} holds {have} model")
+        model = self.model
+        if isinstance(model, DictionaryModel) and v["form"] in ("feedthrough", "paper"):
+            model = model.lifted  # the lifted N4SID model the file carries along
+            if model is None:
+                raise ObserverModelError(f"form {v['form']!r}: {self.model_path} holds a "
+                                         "dictionary-lifted model without a lifted one")
+        elif not isinstance(model, DictionaryModel) and v["form"] == "dictionary":
+            raise ObserverModelError(f"form 'dictionary': {self.model_path} holds a lifted "
+                                     "(N4SID, 4-state) model, no dictionary")
         form = {"model": None, "feedthrough": True, "paper": False, "dictionary": None}[
             v["form"]]
         q = tuple(float(x) for x in v["process_noise"])
-        cfg = ObserverConfig(
-            gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
-            height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
-            feedthrough=form, process_noise=None if not any(q) or dictionary else q)
+        dictionary = isinstance(model, DictionaryModel)
         if dictionary and any(q):
             raise ObserverModelError("process_noise (4 variances) is for the 4-state lifted "
                                      "forms; the dictionary form uses the model's Q")
-        return make_observer(self.model, cfg)
+        cfg = ObserverConfig(
+            gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
+            height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
+            feedthrough=form, process_noise=None if not any(q) else q)
+        return make_observer(model, cfg)
 
     def _runtime_config(self, v: dict[str, Any]) -> RuntimeConfig:
         for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from evie_estimator.errors import ModelFileError
-from evie_estimator.lifted import lift
+from evie_estimator.lifted import OUTPUTS, lift
 from evie_estimator.model_file import FORMAT, load_model, model_to_dict, save_model
 
 ARRAYS = ("A", "B", "C", "D", "Al", "Bl", "u0", "y0")
@@ -250,3 +250,97 @@ class TestModelMetadata:
         assert default.parts[-3:] == ("evie_estimator", "models", "default.yaml")
         assert default.is_file()
         assert resolve_model_path(str(tmp_path / "m.yaml")) == tmp_path / "m.yaml"
+
+
+def make_dictionary_model(seed: int = 3, lifted: bool = True):
+    """A synthetic dictionary-lifted model (values random, shapes and structure real)."""
+    from evie_estimator.dictionary import RbfDictionary
+    from evie_estimator.dictionary_model import DictionaryModel
+
+    d = RbfDictionary(centres=[0.0, 1e-3, 3e-3], widths=[5e-4, 1e-3, 2e-3],
+                      products=("one", "thrust", "velocity"),
+                      extras=("velocity_abs_velocity",), thrust_scale=0.35,
+                      velocity_scale=0.01, height_range=(-2e-4, 5e-3),
+                      input_products=("external_force",), force_scale=5.0)
+    rng = np.random.default_rng(seed)
+    n, m = 4 + d.size, 2
+    A = rng.standard_normal((n, n))
+    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
+    G = rng.standard_normal((n, n)) * 1e-3
+    J = rng.standard_normal((n - 2, n - 2)) * 1e-2
+    return DictionaryModel(
+        dt=0.01, inputs=("thrust", "external_force"), outputs=OUTPUTS, dictionary=d, Al=A,
+        Bl=rng.standard_normal((n, m)), D=rng.standard_normal((n, m)), u0=np.array([0.35, 0.0]),
+        x0=rng.standard_normal(n), E=rng.standard_normal((n, d.input_size)),
+        v0=rng.standard_normal(d.input_size), Q=G @ G.T, R_height=J @ J.T,
+        R_velocity=J.T @ J, method="edmdc", fit={"observer/drag_force": 80.5},
+        source={"command": "identify run.mcap -o m.yaml", "k_thrust": 2.43e-3},
+        lifted=make_model() if lifted else None)
+
+
+class TestDictionaryFile:
+    DICT_ARRAYS = ("Al", "Bl", "D", "E", "u0", "x0", "v0", "Q", "R_height", "R_velocity")
+
+    @pytest.mark.parametrize("lifted", [True, False])
+    def test_round_trip_is_exact(self, tmp_path, lifted):
+        from evie_estimator.dictionary_model import DictionaryModel
+
+        model = make_dictionary_model(lifted=lifted)
+        loaded = load_model(save_model(model, tmp_path / "dict.yaml"))
+        assert isinstance(loaded, DictionaryModel)
+        for key in self.DICT_ARRAYS:
+            np.testing.assert_array_equal(getattr(loaded, key), getattr(model, key))
+        for key in ("centres", "widths"):
+            np.testing.assert_array_equal(getattr(loaded.dictionary, key),
+                                          getattr(model.dictionary, key))
+        assert loaded.state_names == model.state_names and loaded.method == "edmdc"
+        assert loaded.fit == model.fit and loaded.source == model.source
+        if lifted:  # the lifted model rides along without fit and source (the parent's)
+            assert_same(loaded.lifted, model.lifted.__class__(
+                **{**model.lifted.__dict__, "fit": {}, "source": {}}))
+        else:
+            assert loaded.lifted is None
+        text = (tmp_path / "dict.yaml").read_text()
+        assert text.startswith("# EVIE dictionary-lifted ground-effect model")
+        assert "kind: dictionary" in text and "kind: gaussian_rbf_products" in text
+
+    @pytest.mark.parametrize(("edit", "key", "reason"), [
+        # one RBF fewer in the description than the matrices were identified with
+        (lambda d: [d["dictionary"][k].pop() for k in ("centres", "widths")]
+         + [d["dictionary"].pop(k) for k in ("names", "input_names", "check")],
+         "dictionary", "describes 7 observables"),
+        (lambda d: d["dictionary"]["widths"].__setitem__(2, 2.1e-3), "dictionary.check",
+         "do not rebuild"),
+        (lambda d: d["dictionary"].__setitem__("extras", []), "dictionary.names",
+         "the description builds 9"),
+        (lambda d: d["states"].reverse(), "states", "do not match the dictionary"),
+        (lambda d: d["E"].pop(), "E", "shape"),
+        (lambda d: d["operating_point"].pop("v0"), "operating_point", "v0"),
+        (lambda d: d.pop("kind"), "kind", "missing"),
+        (lambda d: d["lifted"].pop("Al"), "lifted.Al", "missing"),
+    ])
+    def test_mismatch_is_one_named_line(self, tmp_path, edit, key, reason):
+        doc = model_to_dict(make_dictionary_model())
+        edit(doc)
+        path = tmp_path / "bad.yaml"
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        with pytest.raises(ModelFileError) as info:
+            load_model(path)
+        assert info.value.key == key
+        assert reason in info.value.reason
+        message = str(info.value)
+        assert "\n" not in message and str(path) in message and key in message
+
+    def test_version_1_lifted_file_still_loads(self, tmp_path):
+        model = make_model()
+        doc = model_to_dict(model)
+        doc["version"] = 1
+        del doc["kind"]
+        path = tmp_path / "v1.yaml"
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        assert_same(load_model(path), model)
+        doc["kind"] = "lifted"  # no kind in version 1
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        with pytest.raises(ModelFileError, match="unknown key") as info:
+            load_model(path)
+        assert info.value.key == "kind"
