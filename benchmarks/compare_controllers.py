@@ -12,6 +12,13 @@ the plant's unstable equilibrium of the law's final voltage (or in free stream).
 
     python benchmarks/compare_controllers.py [--cases 60] [--seed 7] [--model FILE]
                                              [--lqr Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D]
+                                             [--lifting feedthrough|dictionary]
+                                             [--reduction full|outputs]
+
+``--lifting dictionary`` identifies the dictionary-lifted model (issue 13) from the same
+60 s and runs its observer; ``--reduction`` says what the LQR is designed on then: the whole
+lifted state (``full``, the estimate lifted through the dictionary) or its 4-output part
+linearised at the operating point (``outputs``; ``LiftedPlant.from_lifted``).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evie_controller.design import LiftedPlant, LqrWeights, design_lqr
+from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
 from evie_controller.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
@@ -123,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lqr", metavar="Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D",
                     help="LQR weights (default: the node's defaults, design.LqrWeights)")
     ap.add_argument("--per-case", action="store_true", help="print every case")
+    ap.add_argument("--lifting", choices=("feedthrough", "dictionary"), default="feedthrough",
+                    help="model identified here (without --model)")
+    ap.add_argument("--reduction", choices=REDUCTIONS, default="full",
+                    help="design plant of a dictionary-lifted model (default full)")
     args = ap.parse_args(argv)
 
     params = PlantParams(net_weight=args.net_weight)
@@ -132,9 +143,10 @@ def main(argv: list[str] | None = None) -> int:
 
         model, origin = load_model(args.model), args.model
     else:
-        model = identify_from_plant(params, duration=60.0, seed=1)
-        origin = "identify_from_plant(60 s, seed 1)"
-    plant = LiftedPlant.from_lifted(model)
+        model = identify_from_plant(params, duration=60.0, seed=1, lifting=args.lifting)
+        origin = f"identify_from_plant(60 s, seed 1, {args.lifting})"
+    plant = LiftedPlant.from_lifted(model, reduction=args.reduction)
+    origin += f", design on {plant.n} states"
     k_t = thrust_coefficient(model.source, params.k_thrust)[0]
     limits = ActuatorLimits(k_thrust=k_t, v_min=0.0, v_max=15.0, slew_rate=400.0)
     setpoints = usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0]
