@@ -246,14 +246,15 @@ def test_config_file_documents_every_parameter_with_its_default(ros_context):
     import yaml
 
     from evie_sim_node.params import PlantParams
-    from evie_sim_node.sim_node import NODE_PARAMETERS
+    from evie_sim_node.sim_config import parameter_table
 
     path = Path(__file__).resolve().parents[1] / "ros2_ws/src/evie_sim_node/config/sim.yaml"
     text = path.read_text()
     values = yaml.safe_load(text)["evie_sim"]["ros__parameters"]
-    assert set(values) == set(NODE_PARAMETERS) | set(PlantParams.field_names())
-    for name, (default, *_rest) in NODE_PARAMETERS.items():
-        assert values[name] == default, name
+    table = parameter_table()  # the node's own parameters and PlantParams' fields
+    assert set(values) == set(table)
+    for name, spec in table.items():
+        assert values[name] == pytest.approx(spec.default), name
     lines = text.splitlines()
     for i, line in enumerate(lines):  # every parameter has a comment line above it
         if line.startswith("    ") and not line.lstrip().startswith("#") and ":" in line:
@@ -288,3 +289,74 @@ def test_a_paused_simulator_starts_on_request_and_stops_at_end_time(rig, spin_un
     assert max(m.header.stamp.nanosec for m in probe.truth) == 50_000_000
     assert spin_until(ex, lambda: sim.last_diagnostics.get("commands_ignored", "0") != "0",
                       3.0)
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
+def test_truth_impulse_equals_the_applied_impulse_through_the_node(rig, spin_until, rate_hz):
+    """Pushes of 13, 25 and 137 ms, started inside steps: the sum of external_force * dt
+    over the truth equals the applied impulse (docs/conventions.md: each sample reports the
+    mean force over the step that led to it)."""
+    ex, sim, probe = rig(mode="lockstep", rate_hz=rate_hz, pump_timeout=0.0,
+                         lockstep_republish_period=0.0, autostart=False, start_settle=0.0)
+    assert probe.push.wait_for_service(timeout_sec=5.0)
+    dt = 1.0 / rate_hz
+    pushes = [(0.0213, -2.0, 0.013), (0.1057, 1.0, 0.025), (0.2031, -1.0, 0.137)]
+    for start, force, duration in pushes:
+        fut = probe.push.call_async(ApplyForce.Request(force=force, duration=duration,
+                                                       start_time=start))
+        assert spin_until(ex, fut.done, 3.0) and fut.result().accepted, fut.result().message
+    # overlapping pushes are limited in sum: 49 N more would exceed 50 N over the third push
+    fut = probe.push.call_async(ApplyForce.Request(force=-49.5, duration=0.01, start_time=0.25))
+    assert spin_until(ex, fut.done, 3.0) and not fut.result().accepted
+    assert "max_push_force" in fut.result().message
+    sim.request_start()
+    steps = int(round(0.5 * rate_hz))
+    answered = 0
+
+    def answer() -> bool:
+        nonlocal answered
+        for m in probe.state[answered:]:
+            answered += 1
+            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+        return len(probe.truth) >= steps + 1
+
+    assert spin_until(ex, answer, 30.0)
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in probe.truth]
+    assert len(set(stamps)) == len(stamps)  # each sample once
+    impulse = sum(m.external_force for m in probe.truth) * dt
+    applied = sum(force * duration for _, force, duration in pushes)
+    assert impulse == pytest.approx(applied, abs=1e-9)
+
+
+def test_a_diverged_simulation_stops_and_goes_on_once_good_values_are_set(rig, spin_until):
+    """A contact spring too stiff for the RK4 step (both values in range) blows the
+    integration up: the simulator stops and says so, and once the values are set back it
+    restarts the body from its initial state (it stayed stopped for good before)."""
+    ex, sim, probe = rig(mode="lockstep", rate_hz=100.0, lockstep_republish_period=0.0,
+                         autostart=False, start_settle=0.0, pump_timeout=0.0,
+                         diagnostics_period=0.1)
+    sim.request_start()
+    answered = 0
+
+    def answer() -> None:
+        nonlocal answered
+        for m in probe.state[answered:]:
+            answered += 1
+            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+
+    assert spin_until(ex, lambda: answer() or len(probe.truth) > 20, 10.0)
+    result = sim.set_parameters_atomically([
+        Parameter("contact_stiffness", value=1e8), Parameter("max_step", value=2e-3),
+        Parameter("net_weight", value=50.0)])
+    assert result.successful
+    assert spin_until(ex, lambda: answer() or any(
+        "diverged" in d.status[0].message for d in probe.diag[-3:]), 20.0)
+    stopped = len(probe.truth)
+    result = sim.set_parameters_atomically([
+        Parameter("contact_stiffness", value=5e4), Parameter("max_step", value=1e-3),
+        Parameter("net_weight", value=0.56)])
+    assert result.successful
+    assert spin_until(ex, lambda: answer() or len(probe.truth) > stopped + 20, 10.0)
+    heights = [m.height for m in probe.truth]
+    assert all(math.isfinite(h) and abs(h) <= 100.0 for h in heights)
+    assert abs(heights[-1]) < 0.05  # restarted from the film, not from the blow-up
