@@ -15,7 +15,7 @@ update is
 
     nu[k]   = m[k] - x0_m - Cm dX-[k]                          (innovation)
     dX^[k]  = dX-[k] + M nu[k]                                 (estimate published at k)
-    z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0             (prior part for k+1)
+    z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0 (+ b_d d^)  (prior part for k+1)
 
 with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain (``observer.kalman_gains``:
 ``control.dlqe`` on (Al, Cm, Q, R)), designed once; the error dynamics ``Al - Al M Cm`` must be
@@ -32,7 +32,7 @@ above are those of the augmented pair ``([[Al, b_d], [0, 1]], [Cm, 0])``; ``dist
 its estimate.
 
 Gating: a measurement with a NaN or infinite height or velocity is not used (the sample is
-predicted, ``gated`` counts it), and a non-finite input is replaced by the operating point,
+predicted, ``gated_count`` counts it), and a non-finite input is replaced by the operating point,
 so a NaN never enters the state. A height outside the dictionary's identified range is
 clamped to it for the observables and reported: ``out_of_range`` is True after such an
 update (``ObserverRuntime`` makes that estimate DEGRADED and counts it).
@@ -56,7 +56,10 @@ __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 #: Relative floor on the diagonal of R: the Jacobian average is (numerically) rank deficient
 #: where observables barely move with the sensor noise, and the Riccati equation needs R > 0.
 R_FLOOR = 1e-6
-#: Default random-walk intensity of the unknown external force [N/sqrt(s)].
+#: Default random-walk intensity of the unknown external force [N/sqrt(s)]. Measured
+#: (benchmarks/bench_observer_forms.py and a 30 % unknown change of the net weight under the
+#: LQR): 0.01 takes the height bias from 0.13 to 0.003 mm at no cost in fit; larger rates let
+#: d absorb model error too (0.3: excitation Fg -0.7, Fd -4.5 points).
 DISTURBANCE_RATE = 0.01
 _NOUT = len(OUTPUTS)
 
