@@ -28,7 +28,6 @@ for any sensor sigmas.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +35,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from .dictionary import RbfDictionary
 from .errors import DataShapeError, ModelError
-from .lifted import MEASURED, OUTPUTS, LiftedModel, _covariance, _matrix, _names
+from .lifted import (
+    MEASURED,
+    OUTPUTS,
+    LiftedModel,
+    _covariance,
+    _fit_figures,
+    _matrix,
+    _names,
+    _seconds,
+    _source,
+)
 
 __all__ = ["DictionaryModel", "METHODS"]
 
@@ -106,12 +115,7 @@ class DictionaryModel:
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
-        try:
-            dt = float(self.dt)
-        except (TypeError, ValueError):
-            raise ModelError("dt", f"must be a number of seconds, got {self.dt!r}") from None
-        if not (math.isfinite(dt) and dt > 0):
-            raise ModelError("dt", f"must be a finite sample time > 0 s, got {self.dt!r}")
+        dt = _seconds(self.dt)
         setf(self, "dt", dt)
         inputs, outputs = _names("inputs", self.inputs), _names("outputs", self.outputs)
         if outputs != OUTPUTS:
@@ -164,18 +168,8 @@ class DictionaryModel:
             setf(self, "R_height", _covariance("R_height", self.R_height, (nm, nm), True))
             setf(self, "R_velocity", _covariance("R_velocity", self.R_velocity, (nm, nm),
                                                  True))
-        if not isinstance(self.fit, Mapping):
-            raise ModelError("fit", "must be a mapping of names to % figures")
-        fit = {}
-        for k, v in self.fit.items():
-            if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
-                raise ModelError("fit", f"entry {k!r}: {v!r} must map a name to a number (%)")
-            if math.isfinite(v):
-                fit[k] = float(v)
-        setf(self, "fit", fit)
-        if not isinstance(self.source, Mapping):
-            raise ModelError("source", "must be a mapping (files, commands, dates, samples)")
-        setf(self, "source", dict(self.source))
+        setf(self, "fit", _fit_figures(self.fit))
+        setf(self, "source", _source(self.source))
         if self.lifted is not None:
             if not isinstance(self.lifted, LiftedModel):
                 raise ModelError("lifted", f"must be a LiftedModel, got "

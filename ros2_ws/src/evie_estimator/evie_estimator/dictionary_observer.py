@@ -48,7 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.lifted import OUTPUTS, check_observable
-from evie_estimator.observer import ObserverConfig, ObserverGains, kalman_gains
+from evie_estimator.observer import ObserverConfig, ObserverGains, filter_record, kalman_gains
 from evie_estimator.observer_errors import ObserverDesignError, ObserverModelError
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
@@ -405,24 +405,4 @@ class DictionaryObserver:
         X : ndarray, shape (N, 4)
         innovations : ndarray, shape (N, 2), NaN where the sample was predicted.
         """
-        Ym = np.asarray(Ym, dtype=float)
-        U = np.asarray(U, dtype=float)
-        N = Ym.shape[0]
-        if Ym.shape != (N, 2) or U.shape != (N, self._m):
-            raise ObserverModelError(f"run needs Ym (N, 2) and U (N, {self._m}), got "
-                                     f"{Ym.shape}, {U.shape}")
-        if X0 is None and N:
-            self.reset()
-            X0 = self.prior(U[0])
-            if np.all(np.isfinite(Ym[0])):
-                X0[:2] = Ym[0]
-        self.reset(X0, U[0] if N else None)
-        X = np.empty((N, _NOUT))
-        nu = np.full((N, 2), np.nan)
-        for k in range(N):
-            if np.all(np.isfinite(Ym[k])):
-                X[k] = self.update(Ym[k], U[k])
-                nu[k] = self._nu
-            else:
-                X[k] = self.predict(U[k])
-        return X, nu
+        return filter_record(self, Ym, U, X0)

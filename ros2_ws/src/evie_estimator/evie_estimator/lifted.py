@@ -83,6 +83,38 @@ def _covariance(key: str, value, shape: tuple[int, int], symmetric: bool) -> np.
     return arr
 
 
+def _seconds(value) -> float:
+    """A model's sample time [s]: a finite number > 0, else ModelError("dt")."""
+    try:
+        dt = float(value)
+    except (TypeError, ValueError):
+        raise ModelError("dt", f"must be a number of seconds, got {value!r}") from None
+    if not (math.isfinite(dt) and dt > 0):
+        raise ModelError("dt", f"must be a finite sample time > 0 s, got {value!r}")
+    return dt
+
+
+def _fit_figures(value) -> dict[str, float]:
+    """A model's fit mapping, names to finite % figures, else ModelError("fit")."""
+    if not isinstance(value, Mapping):
+        raise ModelError("fit", "must be a mapping of names to % figures")
+    fit = {}
+    for k, v in value.items():
+        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
+            raise ModelError("fit", f"entry {k!r}: {v!r} must map a name to a number (%)")
+        if not math.isfinite(v):
+            raise ModelError("fit", f"entry {k!r} is not finite ({v!r})")
+        fit[k] = float(v)
+    return fit
+
+
+def _source(value) -> dict:
+    """A model's provenance mapping (a copy), else ModelError("source")."""
+    if not isinstance(value, Mapping):
+        raise ModelError("source", "must be a mapping (files, commands, dates, samples)")
+    return dict(value)
+
+
 def _close(a: np.ndarray, b: np.ndarray) -> tuple[bool, float]:
     diff = float(np.max(np.abs(a - b))) if a.size else 0.0
     scale = max(float(np.max(np.abs(a))) if a.size else 0.0, float(np.max(np.abs(b))), 1e-300)
@@ -141,12 +173,7 @@ class LiftedModel:
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
-        try:
-            dt = float(self.dt)
-        except (TypeError, ValueError):
-            raise ModelError("dt", f"must be a number of seconds, got {self.dt!r}") from None
-        if not (math.isfinite(dt) and dt > 0):
-            raise ModelError("dt", f"must be a finite sample time > 0 s, got {self.dt!r}")
+        dt = _seconds(self.dt)
         setf(self, "dt", dt)
         inputs = _names("inputs", self.inputs)
         outputs = _names("outputs", self.outputs)
@@ -173,19 +200,8 @@ class LiftedModel:
         ok, rel = _close(self.Bl, self.C @ self.B)
         if not ok:
             raise ModelError("Bl", f"is not C B (relative mismatch {rel:.3g})")
-        if not isinstance(self.fit, Mapping):
-            raise ModelError("fit", "must be a mapping of names to % figures")
-        fit = {}
-        for k, v in self.fit.items():
-            if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
-                raise ModelError("fit", f"entry {k!r}: {v!r} must map a name to a number (%)")
-            if not math.isfinite(v):
-                raise ModelError("fit", f"entry {k!r} is not finite ({v!r})")
-            fit[k] = float(v)
-        setf(self, "fit", fit)
-        if not isinstance(self.source, Mapping):
-            raise ModelError("source", "must be a mapping (files, commands, dates, samples)")
-        setf(self, "source", dict(self.source))
+        setf(self, "fit", _fit_figures(self.fit))
+        setf(self, "source", _source(self.source))
 
     @property
     def n_states(self) -> int:

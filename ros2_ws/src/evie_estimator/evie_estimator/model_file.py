@@ -325,6 +325,17 @@ def load_model(path: str | os.PathLike) -> LiftedModel | DictionaryModel:
     return _load_lifted(doc, spath, required)
 
 
+def _fit_and_source(doc: dict, fail) -> tuple[dict, dict]:
+    """The optional ``fit`` and ``source`` mappings of a model document."""
+    fit = doc.get("fit") or {}
+    source = doc.get("source") or {}
+    if not isinstance(fit, dict):
+        raise fail("fit", "must be a mapping of names to % figures")
+    if not isinstance(source, dict):
+        raise fail("source", "must be a mapping")
+    return fit, source
+
+
 def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str = ""
                  ) -> LiftedModel:
     """The lifted model in ``doc`` (a whole file, or a dictionary file's ``lifted`` part,
@@ -361,12 +372,7 @@ def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str =
     for key, value in arrays.items():
         if value is not None:
             _numeric_tree(prefix + _FILE_KEY.get(key, key), value, spath)
-    fit = doc.get("fit") or {}
-    source = doc.get("source") or {}
-    if not isinstance(fit, dict):
-        raise fail("fit", "must be a mapping of names to % figures")
-    if not isinstance(source, dict):
-        raise fail("source", "must be a mapping")
+    fit, source = _fit_and_source(doc, fail)
     try:
         return LiftedModel(
             dt=dt, inputs=doc["inputs"], outputs=doc["outputs"],
@@ -407,12 +413,7 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
     for key, value in arrays.items():
         if value is not None:
             _numeric_tree(_FILE_KEY.get(key, key), value, spath)
-    fit = doc.get("fit") or {}
-    source = doc.get("source") or {}
-    if not isinstance(fit, dict):
-        raise fail("fit", "must be a mapping of names to % figures")
-    if not isinstance(source, dict):
-        raise fail("source", "must be a mapping")
+    fit, source = _fit_and_source(doc, fail)
     lifted = None
     if doc.get("lifted") is not None:
         lifted = _load_lifted(doc["lifted"], spath, tuple(k for k in _REQUIRED if k not in (

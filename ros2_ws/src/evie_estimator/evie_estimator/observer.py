@@ -58,6 +58,7 @@ __all__ = [
     "kalman_gains",
     "pole_placement_gains",
     "design_gains",
+    "filter_record",
 ]
 
 #: Measurement matrix of the lifted state: height and velocity are measured.
@@ -610,28 +611,56 @@ class LiftedObserver:
         innovations : ndarray, shape (N, 2)
             ``ym - Cl X-``; NaN where the sample was missing.
         """
-        Ym = np.asarray(Ym, dtype=float)
-        U = np.asarray(U, dtype=float)
-        if U.ndim == 1:
-            U = U[:, None]
-        N = Ym.shape[0]
-        if Ym.shape != (N, 2) or U.shape != (N, self._u0.size):
-            raise ObserverModelError(
-                f"run needs Ym (N, 2) and U (N, {self._u0.size}), got {Ym.shape}, {U.shape}"
-            )
-        if X0 is None and N:
-            # As ObserverRuntime starts: the operating point, measured h and w.
-            self.reset()
-            X0 = self.prior(U[0])
-            if np.all(np.isfinite(Ym[0])):
-                X0[:2] = Ym[0]
-        self.reset(X0, U[0] if N else None)
-        X = np.empty((N, 4))
-        nu = np.full((N, 2), np.nan)
-        for k in range(N):
-            if np.all(np.isfinite(Ym[k])):
-                X[k] = self.update(Ym[k], U[k])
-                nu[k] = self._nu
-            else:
-                X[k] = self.predict(U[k])
-        return X, nu
+        return filter_record(self, Ym, U, X0)
+
+
+def filter_record(obs: Any, Ym: ArrayLike, U: ArrayLike, X0: ArrayLike | None = None
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Filter a whole record sample by sample with an observer (``Estimator``): the ``run``
+    of the lifted and the dictionary observers.
+
+    Parameters
+    ----------
+    obs : LiftedObserver or DictionaryObserver
+    Ym : array_like, shape (N, 2)
+        Measured height [m] and velocity [m/s]; a row with a NaN is a missing sample
+        (prediction only).
+    U : array_like, shape (N, m)
+        Inputs in effect at each sample [N].
+    X0 : array_like, optional
+        Initial estimate; default: the observer's prior of the operating point under the
+        first input with the measured ``h, w`` of the first row, as ``ObserverRuntime``
+        starts.
+
+    Returns
+    -------
+    X : ndarray, shape (N, 4)
+    innovations : ndarray, shape (N, 2)
+        NaN where the sample was missing.
+    """
+    Ym = np.asarray(Ym, dtype=float)
+    U = np.asarray(U, dtype=float)
+    if U.ndim == 1:
+        U = U[:, None]
+    N = Ym.shape[0]
+    m = np.asarray(obs.u0).size
+    if Ym.shape != (N, 2) or U.shape != (N, m):
+        raise ObserverModelError(
+            f"run needs Ym (N, 2) and U (N, {m}), got {Ym.shape}, {U.shape}"
+        )
+    if X0 is None and N:
+        # As ObserverRuntime starts: the operating point, measured h and w.
+        obs.reset()
+        X0 = obs.prior(U[0])
+        if np.all(np.isfinite(Ym[0])):
+            X0[:2] = Ym[0]
+    obs.reset(X0, U[0] if N else None)
+    X = np.empty((N, 4))
+    nu = np.full((N, 2), np.nan)
+    for k in range(N):
+        if np.all(np.isfinite(Ym[k])):
+            X[k] = obs.update(Ym[k], U[k])
+            nu[k] = obs.innovation
+        else:
+            X[k] = obs.predict(U[k])
+    return X, nu
