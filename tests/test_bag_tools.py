@@ -97,10 +97,14 @@ class TestRoundTrip:
             np.testing.assert_array_equal(rb.t, ra.t)
             np.testing.assert_array_equal(rb.u, ra.u)
             np.testing.assert_array_equal(rb.y, ra.y)
-        ma, mb = identify(a).model, identify(b).model
-        for name in MATRICES:
-            np.testing.assert_allclose(getattr(mb, name), getattr(ma, name), rtol=0,
-                                       atol=1e-9, err_msg=name)
+        ia, ib = identify(a), identify(b)
+        for name in MATRICES:  # the lifted N4SID model
+            np.testing.assert_allclose(getattr(ib.exact_model, name),
+                                       getattr(ia.exact_model, name), rtol=0, atol=1e-9,
+                                       err_msg=name)
+        for name in ("Al", "Bl", "D", "E", "x0", "Q"):  # the dictionary-lifted one (default)
+            np.testing.assert_allclose(getattr(ib.model, name), getattr(ia.model, name),
+                                       rtol=0, atol=1e-9, err_msg=f"dictionary {name}")
 
     def test_imported_channels_are_written_as_the_recorder_writes_them(self, sim_bag,
                                                                        imported):
@@ -324,7 +328,7 @@ class TestImport:
             "/clock": 3001, "/evie/truth": 3001, "/evie/state": 3001, "/evie/pump_cmd": 3001}
         assert samples.notes["velocity"].startswith("derived from height: Savitzky-Golay")
         ident = identify(read_bag(tmp_path / "example.mcap"))
-        assert ident.model.Al.shape == (4, 4)
+        assert ident.exact_model.Al.shape == (4, 4) and ident.model.n_states == 35
         assert ident.exact_fit["observer/height"] > 95.0  # 98.6 %
         assert ident.exact_fit["observer/ground_force"] > 50.0  # 61.3 % (a short run)
 

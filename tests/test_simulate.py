@@ -86,10 +86,13 @@ def test_open_loop_truth_is_identical_to_the_lockstep_stack(excitation_bags):
 def test_identify_builds_the_same_model_from_either_bag(excitation_bags):
     from evie_estimator.identification import identify, read_bag
 
-    a, b = (identify(read_bag(bag)).model for bag in excitation_bags)
-    for name in ("A", "B", "C", "D", "Al", "Bl"):
-        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-9,
-                                   err_msg=name)
+    a, b = (identify(read_bag(bag)) for bag in excitation_bags)
+    for name in ("A", "B", "C", "D", "Al", "Bl"):  # the lifted N4SID model
+        np.testing.assert_allclose(getattr(b.exact_model, name), getattr(a.exact_model, name),
+                                   rtol=0, atol=1e-9, err_msg=name)
+    for name in ("Al", "Bl", "D", "E", "x0", "Q"):  # the dictionary-lifted one (the default)
+        np.testing.assert_allclose(getattr(b.model, name), getattr(a.model, name), rtol=0,
+                                   atol=1e-9, err_msg=f"dictionary {name}")
 
 
 def test_closed_loop_agrees_with_the_stack(tmp_path):

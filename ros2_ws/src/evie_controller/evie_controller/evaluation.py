@@ -26,9 +26,13 @@ from .law import ControlLaw
 
 __all__ = [
     "ClosedLoopRun",
+    "default_law",
     "run_closed_loop",
+    "run_scenario",
     "identification_data",
     "identify_from_plant",
+    "scenario_params",
+    "scenario_excitation",
     "settling_time",
 ]
 
@@ -56,6 +60,14 @@ class ClosedLoopRun:
         Mean external force over the step that ends at ``t`` [N].
     limited : list of str
         The law's limit flag per sample.
+    measured : ndarray, shape (N, 2)
+        The sensor's height and velocity at ``t`` (what the observer was given) [m, m/s].
+    sample_voltage : ndarray
+        Voltage command in effect over the step that ends at ``t`` (the sample's input, the
+        previous command) [V].
+    ground_force, drag_force : ndarray
+        True ground force (with the voltage of the step that ends at ``t``) and drag at ``t``
+        [N], as /evie/truth reports them.
     """
 
     t: FloatArray
@@ -66,6 +78,10 @@ class ClosedLoopRun:
     setpoint: FloatArray
     external: FloatArray
     limited: list[str] = field(default_factory=list)
+    measured: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    sample_voltage: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ground_force: FloatArray = field(default_factory=lambda: np.zeros(0))
+    drag_force: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def error(self) -> FloatArray:
         """Height error ``h - setpoint`` [m]."""
@@ -87,15 +103,17 @@ def run_closed_loop(
     known_external: bool = False,
     max_step: float = 1e-3,
     stop_height: float = 0.15,
+    observer: Any = None,
 ) -> ClosedLoopRun:
-    """Simulate plant + observer + law for `duration` seconds at the model's ``dt``.
+    """Simulate plant + observer + law for `duration` seconds at the observer's ``dt``.
 
     Parameters
     ----------
     params : evie_sim_node.params.PlantParams
         The true plant.
-    model : evie_estimator.lifted.LiftedModel
-        Model the observer runs (and the law was designed on).
+    model : evie_estimator.lifted.LiftedModel or DictionaryModel or None
+        Model the observer runs (and the law was designed on); None when `observer` is
+        given.
     law : ControlLaw
         The controller (its setpoint is changed by `setpoints`).
     duration : float
@@ -119,14 +137,20 @@ def run_closed_loop(
         Largest RK4 step [s].
     stop_height : float
         Stop early once the body is this far out [m] (an escape; the rest is free stream).
+    observer : evie_estimator.observer_runtime.Estimator, optional
+        The estimator to run (a lifted or dictionary observer, the physics EKF); default the
+        model's own observer (``evie_estimator.observers.make_observer``) with
+        `observer_config`. Its ``inputs`` say what it is fed: ``thrust`` (k_T V^2),
+        ``voltage`` and ``external_force``.
     """
-    from evie_estimator.observer import LiftedObserver, ObserverConfig
+    from evie_estimator.observer import ObserverConfig
+    from evie_estimator.observers import make_observer
     from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.integrate import integrate_step, substeps_for
     from evie_sim_node.plant import Plant
     from evie_sim_node.sensors import Sensor, SensorParams
 
-    dt = float(model.dt)
+    dt = float(model.dt if observer is None else observer.dt)
     plant = Plant(params)
     ext = external if external is not None else ExternalForce()
     sensor = sensor or SensorParams()
@@ -134,14 +158,15 @@ def run_closed_loop(
     # The observer node's defaults: its sensor sigmas are the simulator's sensor noise.
     config = observer_config or ObserverConfig(height_sigma=sensor.height_noise,
                                                velocity_sigma=sensor.velocity_noise)
-    obs = LiftedObserver(model, config)
-    inputs = tuple(model.inputs)
-    i_thrust = inputs.index("thrust")
+    obs = make_observer(model, config) if observer is None else observer
+    inputs = tuple(obs.inputs)
+    i_thrust = inputs.index("thrust") if "thrust" in inputs else None
+    i_volt = inputs.index("voltage") if "voltage" in inputs else None
     i_ext = inputs.index("external_force") if "external_force" in inputs else None
     substeps = substeps_for(dt, max_step)
     schedule = sorted(setpoints)
     n = int(round(duration / dt)) + 1
-    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f")}
+    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f", "mh", "mw", "vs")}
     est = np.full((n, 4), math.nan)
     limited: list[str] = []
     setpoint = getattr(law, "setpoint", math.nan)
@@ -150,7 +175,7 @@ def run_closed_loop(
     k_thrust = float(params.k_thrust)
     acc = plant.scalar_accel()
     f_step = 0.0  # mean external force over the step that led to the current sample
-    u = np.array(model.u0, dtype=float)
+    u = np.array(obs.u0, dtype=float)
     started = False
     last = n
     for k in range(n):
@@ -158,7 +183,10 @@ def run_closed_loop(
         while schedule and schedule[0][0] <= t + 1e-9:
             _, height = schedule.pop(0)
             law.set_setpoint(height)
-        u[i_thrust] = k_thrust * v_prev * v_prev
+        if i_thrust is not None:
+            u[i_thrust] = k_thrust * v_prev * v_prev
+        if i_volt is not None:
+            u[i_volt] = v_prev
         if i_ext is not None:
             u[i_ext] = f_step if known_external else 0.0
         (m,) = sens.step(t, h, w)
@@ -175,6 +203,7 @@ def run_closed_loop(
         else:
             v, flag = float(law(X)), ""
         out["h"][k], out["w"][k], out["v"][k], out["r"][k], out["f"][k] = h, w, v, setpoint, f_step
+        out["mh"][k], out["mw"][k], out["vs"][k] = m.height, m.velocity, v_prev
         est[k] = X
         limited.append(flag)
         if k == n - 1 or h > stop_height:
@@ -184,9 +213,79 @@ def run_closed_loop(
         h, w, f_step = integrate_step(acc, h, w, vc * vc, ext, t, (k + 1) * dt, substeps)
         v_prev = v
     sl = slice(0, last)
+    truth = plant.forces(np.vstack([out["h"][sl], out["w"][sl]]),
+                         np.vstack([out["vs"][sl], out["f"][sl]]))
     return ClosedLoopRun(t=np.arange(n)[sl] * dt, height=out["h"][sl], velocity=out["w"][sl],
                          voltage=out["v"][sl], estimate=est[sl], setpoint=out["r"][sl],
-                         external=out["f"][sl], limited=limited)
+                         external=out["f"][sl], limited=limited,
+                         measured=np.column_stack([out["mh"][sl], out["mw"][sl]]),
+                         sample_voltage=out["vs"][sl],
+                         ground_force=np.array(truth.ground), drag_force=np.array(truth.drag))
+
+
+def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
+    """The controller node's law with its default parameters (config/controller.yaml) on
+    ``model``: setpoints limited to the model's operating region within 0.5 to 20 mm with
+    1 V of margin, k_T and the input delay from the model's ``source``.
+
+    Parameters
+    ----------
+    model : LiftedModel or DictionaryModel
+    setpoint : float
+        Initial height setpoint [m].
+    mode : {"lqr", "pid", "constant"}
+    """
+    from evie_estimator.model_file import thrust_coefficient
+
+    from .design import LiftedPlant
+    from .factory import ControllerConfig, build_law
+    from .law import ActuatorLimits
+    from .metadata import input_delay, usable_setpoints
+
+    defaults = ControllerConfig()
+    k_t = thrust_coefficient(model.source, defaults.limits.k_thrust)[0]
+    limits = ActuatorLimits(k_thrust=k_t, v_min=defaults.limits.v_min,
+                            v_max=defaults.limits.v_max, slew_rate=defaults.limits.slew_rate)
+    config = defaults.with_(
+        mode=mode, height_setpoint=setpoint, limits=limits,
+        setpoints=usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0],
+        input_delay=input_delay(model.source, 1)[0])
+    return build_law(config, LiftedPlant.from_lifted(model))
+
+
+def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
+                 seed: int | None = None) -> tuple[ClosedLoopRun, Any]:
+    """A closed-loop scenario (``evie_bringup.scenario.Scenario``) run by `run_closed_loop`.
+
+    The scenario's plant (its ``sim`` parameters that are PlantParams fields), initial
+    height, pushes, buoyancy changes (an external force of ``-delta`` from their time on),
+    setpoints and sensor seed; the observer fed the known push when the scenario gives the
+    observer an ``external_force_topic``; the controller node's default law
+    (`default_law`, the scenario's ``controller_mode``) on `model`.
+
+    Returns
+    -------
+    ClosedLoopRun
+    evie_sim_node.params.PlantParams
+        The plant it ran.
+    """
+    from evie_sim_node.disturbances import ExternalForce
+
+    params = scenario_params(scenario)
+    ext = ExternalForce()
+    for p in scenario.pushes:
+        ext.add_push(p.time, p.duration, p.force)
+    for b in scenario.buoyancy_changes:
+        ext.add_offset(b.time, -b.delta)
+    steps = [(s.time, s.height) for s in scenario.setpoints]
+    h0 = steps[0][1] if steps else 3.0e-3
+    law = default_law(model, h0, scenario.controller_mode)
+    run = run_closed_loop(
+        params, model, law, scenario.duration, external=ext, setpoints=steps[1:],
+        x0=(scenario.sim.get("initial_height", h0), 0.0),
+        seed=scenario.seed if seed is None else seed,
+        known_external=bool(scenario.observer.get("external_force_topic")), observer=observer)
+    return run, params
 
 
 def settling_time(t: FloatArray, error: FloatArray, t_from: float, band: float) -> float:
@@ -254,24 +353,76 @@ def identification_data(params: Any, dt: float, duration: float,
     return u, y
 
 
-def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
-                        **excitation: Any) -> Any:
-    """A lifted model of the true plant: `identification_data` -> N4SID (order 4, with
-    feedthrough) -> lift, with the identified height range (2nd to 98th percentile) stored
-    as ``source["operating_region"]["height"]``.
+def scenario_params(scenario: Any) -> Any:
+    """The plant of a scenario (``evie_bringup.scenario.Scenario``): its ``sim`` parameters
+    that are PlantParams fields (the others, e.g. ``initial_height``, are the node's)."""
+    from evie_sim_node.params import PlantParams
+
+    fields = set(PlantParams.field_names())
+    return PlantParams.from_dict({k: v for k, v in scenario.sim.items() if k in fields})
+
+
+def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
+    """An open-loop scenario run by the simulator core (``simulate_scenario``) at ``dt``.
+
+    Parameters
+    ----------
+    scenario : evie_bringup.scenario.Scenario
+        Its plant, pushes, initial height, sensor seed and duration.
+    voltages : array_like
+        One command per scenario sample (``evie_bringup.scenario.excitation_voltage``),
+        each held until the next (repeated to ``dt`` when the model is faster).
+    dt : float
+        Sample time [s].
 
     Returns
     -------
-    evie_estimator.lifted.LiftedModel
+    dict
+        ``simulate_scenario``'s signals (sample-indexed as /evie/truth).
+    """
+    from evie_sim_node.disturbances import ExternalForce, Push
+    from evie_sim_node.scenario import simulate_scenario
+
+    hold = max(1, int(round((1.0 / scenario.rate_hz) / dt)))
+    n = int(round(scenario.duration / dt)) + 1
+    schedule = np.repeat(np.asarray(voltages, dtype=float), hold)[:n]
+    schedule = np.pad(schedule, (0, n - schedule.size), mode="edge")
+    pushes = ExternalForce([Push(p.time, p.duration, p.force) for p in scenario.pushes])
+    x0 = (scenario.sim["initial_height"], 0.0) if "initial_height" in scenario.sim else None
+    return simulate_scenario(scenario_params(scenario), dt, scenario.duration, schedule,
+                             pushes, seed=scenario.seed, x0=x0)
+
+
+def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
+                        lifting: str = "feedthrough", **excitation: Any) -> Any:
+    """A model of the true plant from `identification_data`, with the identified height
+    range (2nd to 98th percentile) stored as ``source["operating_region"]["height"]``.
+
+    ``lifting="feedthrough"``: N4SID (order 4, with feedthrough) -> lift, a ``LiftedModel``;
+    ``lifting="dictionary"``: the dictionary-lifted model (EDMDc,
+    ``evie_estimator.dictionary_fit.identify_dictionary``), a ``DictionaryModel``.
+
+    Returns
+    -------
+    evie_estimator.lifted.LiftedModel or evie_estimator.dictionary_model.DictionaryModel
     """
     from evie_estimator.lifted import lift_identified
     from evie_estimator.n4sid import n4sid
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
-    result = n4sid(u, y, order=4, feedthrough=True)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])
     source = {"generator": "evie_controller.evaluation.identify_from_plant",
               "seed": int(seed), "duration": float(duration), "samples": int(u.shape[0]),
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}
+    if lifting == "dictionary":
+        from evie_estimator.dictionary_fit import identify_dictionary
+        from evie_estimator.identification import Record
+
+        volts = np.sqrt(u[:, 0] / float(params.k_thrust))
+        rec = Record(np.arange(len(u)) * dt, u, y, "plant", volts)
+        return identify_dictionary([rec], dt=dt, source=source)
+    if lifting != "feedthrough":
+        raise ValueError(f"lifting must be 'feedthrough' or 'dictionary', got {lifting!r}")
+    result = n4sid(u, y, order=4, feedthrough=True)
     return lift_identified(result, dt=dt, source=source)

@@ -1,4 +1,8 @@
-"""Identification pipeline without ROS: bag -> aligned arrays -> N4SID -> lifted model -> fit.
+"""Identification pipeline without ROS: bag -> aligned arrays -> models of every form -> fit.
+
+Three forms from the same records: the lifted N4SID model with feedthrough D, the paper's
+D = 0 form (both ``evie_estimator.lifted``), and the dictionary-lifted model
+(``evie_estimator.dictionary_fit``, EDMDc or N4SID on the outputs and the observables).
 
 Alignment (docs/conventions.md; ``source["input_delay"] = 1``): the model input of sample k
 is the input over the step that ends at it, ``[t_(k-1), t_k)``,
@@ -21,11 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .dictionary_model import METHODS, DictionaryModel
 from .errors import DataShapeError, DataTooShortError, IdentificationError
 from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 from .n4sid import N4SIDResult, n4sid
 
 __all__ = [
+    "FORM_LABELS",
+    "LIFTINGS",
     "TRUTH_TOPIC",
     "PUMP_TOPIC",
     "DEFAULT_K_THRUST",
@@ -45,6 +52,9 @@ PUMP_TOPIC = "/evie/pump_cmd"
 #: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (DESIGN.md).
 DEFAULT_K_THRUST = 2.43e-3
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
+#: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted
+#: N4SID model with feedthrough, the paper's D = 0 form.
+LIFTINGS: tuple[str, ...] = ("dictionary", "feedthrough", "paper")
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,25 +271,31 @@ def _pooled_fit(truth: list[np.ndarray], pred: list[np.ndarray]) -> np.ndarray:
         return np.where(den > 0, 100.0 * (1.0 - np.linalg.norm(e, axis=0) / den), np.nan)
 
 
-def evaluate(model: LiftedModel, records: Sequence[Record], observer_config=None) -> dict:
-    """Fit figures [% NRMSE] of a lifted model on validation records.
+def evaluate(model: LiftedModel | DictionaryModel, records: Sequence[Record],
+             observer_config=None) -> dict:
+    """Fit figures [% NRMSE] of a lifted or dictionary model on validation records.
 
-    Keys ``one_step/<output>`` (``X[k+1]`` predicted from the true ``y[k]``, ``u[k]``,
-    ``u[k+1]``), ``sim/<output>`` (free run from the true ``y[0]``) and
-    ``observer/<output>`` (the steady-state Kalman observer of ``evie_estimator.observer``
-    fed the true height and velocity only, in the model's form).
+    Keys ``one_step/<output>`` (``X[k+1]`` predicted from the true ``X[k]``, ``u[k]``,
+    ``u[k+1]``; for the dictionary model X is lifted from the true outputs), ``sim/<output>``
+    (free run from the true ``X[0]``) and ``observer/<output>`` (the model's steady-state
+    Kalman observer, ``evie_estimator.observers.make_observer``, fed the true height and
+    velocity only).
     """
-    from .observer import LiftedObserver, ObserverConfig
+    from .observer import ObserverConfig
+    from .observers import make_observer
 
-    obs = LiftedObserver(model, observer_config or ObserverConfig())
+    obs = make_observer(model, observer_config or ObserverConfig())
+    lifted = isinstance(model, DictionaryModel)
+    n_out = len(OUTPUTS)
     t1, p1, ts, ps, to, po = [], [], [], [], [], []
     for rec in records:
         if len(rec) < 3:
             continue
+        X = model.lift(rec.y, rec.u) if lifted else rec.y
         t1.append(rec.y[1:])
-        p1.append(model.step(rec.y[:-1], rec.u[:-1], rec.u[1:]))
+        p1.append(model.step(X[:-1], rec.u[:-1], rec.u[1:])[:, :n_out])
         ts.append(rec.y)
-        ps.append(model.simulate(rec.u, rec.y[0]))
+        ps.append(model.simulate(rec.u, X[0])[:, :n_out])
         X, _ = obs.run(rec.y[:, :2], rec.u)
         to.append(rec.y)
         po.append(X)
@@ -297,11 +313,11 @@ def evaluate(model: LiftedModel, records: Sequence[Record], observer_config=None
 class Identification:
     """What :func:`identify` produced: the model to save and what the report shows.
 
-    ``model`` is the requested form with its ``fit`` and ``source``; ``exact_*`` and
-    ``paper_*`` are the feedthrough form and the paper's D = 0 form, both identified.
+    ``model`` is the requested form (``lifting``) with its ``fit`` and ``source``;
+    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified.
     """
 
-    model: LiftedModel
+    model: LiftedModel | DictionaryModel
     exact_model: LiftedModel
     exact_result: N4SIDResult
     exact_fit: dict
@@ -311,11 +327,23 @@ class Identification:
     estimation: tuple[Record, ...]
     validation: tuple[Record, ...]
     source: dict = field(default_factory=dict)
+    dictionary_model: DictionaryModel | None = None
+    dictionary_fit: dict = field(default_factory=dict)
+    lifting: str = "feedthrough"
 
     @property
     def result(self) -> N4SIDResult:
-        """The N4SID result behind ``model``."""
-        return self.exact_result if self.model.feedthrough else self.paper_result
+        """The N4SID result of the lifted form behind ``model`` (the feedthrough one for the
+        dictionary form)."""
+        return self.paper_result if self.lifting == "paper" else self.exact_result
+
+    @property
+    def forms(self) -> dict[str, tuple[LiftedModel | DictionaryModel, dict]]:
+        """Every identified form and its validation fit, keyed by ``LIFTINGS`` names."""
+        out = {"dictionary": (self.dictionary_model, self.dictionary_fit),
+               "feedthrough": (self.exact_model, self.exact_fit),
+               "paper": (self.paper_model, self.paper_fit)}
+        return {k: v for k, v in out.items() if v[0] is not None}
 
 
 def identify(
@@ -324,19 +352,24 @@ def identify(
     dt: float = 0.01,
     order: int = len(OUTPUTS),
     horizon: int | None = None,
-    feedthrough: bool = True,
+    feedthrough: bool | None = None,
+    lifting: str = "dictionary",
+    method: str = "edmdc",
+    dictionary_options: dict | None = None,
     holdout: float = 0.25,
     validation: Sequence[Record] | None = None,
     k_thrust: float = DEFAULT_K_THRUST,
     source: dict | None = None,
     observer_config=None,
 ) -> Identification:
-    """Resample, hold out, fit both lifted forms, evaluate, and build the model to save.
+    """Resample, hold out, fit every form, evaluate, and build the model to save.
 
-    Both forms are identified the same way: the exact one (N4SID with D, lifted with
-    feedthrough) and the paper's (N4SID with D = 0, lifted without D). The model returned
-    is the requested form; its ``fit`` holds its own figures and the other form's under
-    ``paper/...`` (or ``feedthrough/...``), so the comparison travels with the file.
+    The lifted forms are identified the same way: the exact one (N4SID with D, lifted with
+    feedthrough) and the paper's (N4SID with D = 0, lifted without D); the dictionary form
+    by ``evie_estimator.dictionary_fit.identify_dictionary`` with ``method``. The model
+    returned is the requested form (``lifting``); its ``fit`` holds its own figures and the
+    other forms' under ``<form>/...`` (e.g. ``paper/observer/drag_force``), so the
+    comparison travels with the file.
 
     Parameters
     ----------
@@ -346,8 +379,16 @@ def identify(
         Model sample time [s].
     order, horizon : int
         N4SID order (must equal the number of outputs to lift) and horizon (None: auto).
-    feedthrough : bool
-        Form of the model returned.
+    feedthrough : bool, optional
+        Former switch between the lifted forms: True is ``lifting="feedthrough"``, False
+        ``lifting="paper"`` (overrides ``lifting`` when given).
+    lifting : {"dictionary", "feedthrough", "paper"}
+        Form of the model returned (``LIFTINGS``).
+    method : {"edmdc", "n4sid"}
+        Identification of the dictionary form.
+    dictionary_options : dict, optional
+        Keyword arguments of ``identify_dictionary`` (``n_rbf``, ``offset``, ``ridge``,
+        ``q_folds``, ``horizon``, ``dictionary``).
     holdout : float
         Fraction held out from the end of every record when ``validation`` is None.
     validation : sequence of Record, optional
@@ -357,6 +398,16 @@ def identify(
     source : dict, optional
         Extra provenance merged into the model's ``source``.
     """
+    from .dictionary_fit import identify_dictionary
+
+    if feedthrough is not None:
+        lifting = "feedthrough" if feedthrough else "paper"
+    if lifting not in LIFTINGS:
+        raise IdentificationError(f"lifting must be one of {', '.join(LIFTINGS)}, got "
+                                  f"{lifting!r}")
+    if method not in METHODS:
+        raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
+                                  f"{method!r}")
     recs = [resample(r, dt) for r in records]
     if validation is None:
         est, val = split_holdout(recs, holdout)
@@ -373,11 +424,13 @@ def identify(
 
     exact_result, exact_model, exact_fit = fit_form(True)
     paper_result, paper_model, paper_fit = fit_form(False)
-    own, other, other_name = ((exact_model, exact_result, exact_fit), paper_fit, "paper") \
-        if feedthrough else ((paper_model, paper_result, paper_fit), exact_fit, "feedthrough")
-    model, result, fit = own
-    stored_fit = {**fit, **{f"{other_name}/{k}": v for k, v in other.items()}}
-    meta = {
+    dict_model = identify_dictionary(est, dt=dt, method=method, inputs=INPUTS,
+                                     **(dictionary_options or {}))
+    dict_fit = evaluate(dict_model, val, observer_config)
+    fits = {"dictionary": dict_fit, "feedthrough": exact_fit, "paper": paper_fit}
+    models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
+    results = {"feedthrough": exact_result, "paper": paper_result}
+    common = {
         "generator": "evie_estimator.identification.identify",
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "dt": float(dt),
@@ -390,26 +443,48 @@ def identify(
                     "validation": int(sum(len(r) for r in val))},
         "operating_region": {"height": [float(lo), float(hi)],
                              "voltage": [float(v_all.min()), float(v_all.max())]},
-        "order": int(result.order),
-        "horizon": int(result.horizon),
-        "algorithm": result.algorithm,
-        "weighting": result.weighting,
-        "singular_values": [float(s) for s in result.singular_values[:8]],
-        "cond_C": float(np.linalg.cond(result.C)),
-        **(source or {}),
     }
-    final = LiftedModel(
-        dt=model.dt, inputs=model.inputs, outputs=model.outputs, A=model.A, B=model.B,
-        C=model.C, D=model.D, Al=model.Al, Bl=model.Bl, feedthrough=model.feedthrough,
-        u0=model.u0, y0=model.y0, Q=model.Q, R=model.R, S=model.S,
-        fit={k: v for k, v in stored_fit.items() if math.isfinite(v)}, source=meta,
-    )
-    return Identification(final, exact_model, exact_result, exact_fit, paper_model,
-                          paper_result, paper_fit, tuple(est), tuple(val), meta)
+
+    def final(name: str) -> LiftedModel | DictionaryModel:
+        """The form ``name`` with every form's fit and its provenance."""
+        fit = dict(fits[name])
+        for other, f in fits.items():
+            if other != name:
+                fit.update({f"{other}/{k}": v for k, v in f.items()})
+        fit = {k: v for k, v in fit.items() if math.isfinite(v)}
+        mdl = models[name]
+        if name == "dictionary":
+            meta = {**common, "lifting": name, **mdl.source, **(source or {})}
+            return mdl.with_(fit=fit, source=meta)
+        res = results[name]
+        meta = {**common, "lifting": name, "order": int(res.order),
+                "horizon": int(res.horizon), "algorithm": res.algorithm,
+                "weighting": res.weighting,
+                "singular_values": [float(x) for x in res.singular_values[:8]],
+                "cond_C": float(np.linalg.cond(res.C)), **(source or {})}
+        return LiftedModel(
+            dt=mdl.dt, inputs=mdl.inputs, outputs=mdl.outputs, A=mdl.A, B=mdl.B, C=mdl.C,
+            D=mdl.D, Al=mdl.Al, Bl=mdl.Bl, feedthrough=mdl.feedthrough, u0=mdl.u0,
+            y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
+
+    finals = {name: final(name) for name in LIFTINGS}
+    # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
+    finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
+    return Identification(finals[lifting], finals["feedthrough"], exact_result, exact_fit,
+                          finals["paper"], paper_result, paper_fit, tuple(est), tuple(val),
+                          dict(finals[lifting].source),
+                          dictionary_model=finals["dictionary"], dictionary_fit=dict_fit,
+                          lifting=lifting)
+
+
+#: How the report names each form.
+FORM_LABELS = {"dictionary": "dictionary", "feedthrough": "exact (D)",
+               "paper": "paper (D = 0)"}
 
 
 def format_report(ident: Identification) -> str:
-    """Human-readable fit report: fits of both forms, singular values, eigenvalues, cond(C)."""
+    """Human-readable fit report: every form side by side (one-step, free run, observer),
+    the dictionary, singular values, eigenvalues, cond(C)."""
     m = ident.model
     lines = []
     src = ident.source
@@ -418,23 +493,42 @@ def format_report(ident: Identification) -> str:
                  f"{len(ident.estimation)} record(s); validation: "
                  f"{src['samples']['validation']} samples ({held})")
     hr = src["operating_region"]["height"]
-    lines.append(f"dt {m.dt:g} s, order {src['order']}, horizon {src['horizon']}, "
+    res = ident.exact_result
+    lines.append(f"dt {m.dt:g} s, N4SID order {res.order}, horizon {res.horizon}, "
                  f"heights {hr[0] * 1e3:.2f}..{hr[1] * 1e3:.2f} mm (2nd..98th pct), "
-                 f"k_T {src['k_thrust']:.4g} N/V^2")
+                 f"k_T {src['k_thrust']:.4g} N/V^2; model written: {ident.lifting} form")
     lines.append("")
-    lines.append(f"{'fit % NRMSE, validation':<29}" + "".join(f"{o:>14}" for o in OUTPUTS))
-    for label, fit in (("exact (D)", ident.exact_fit), ("paper (D = 0)", ident.paper_fit)):
-        for kind in ("one_step", "sim", "observer"):
-            row = [fit[f"{kind}/{o}"] for o in OUTPUTS]
-            lines.append(f"  {label:<14} {kind:<12}" + "".join(f"{v:14.1f}" for v in row))
-    lines.append("  (observer: Kalman observer fed true height and velocity only)")
+    forms = ident.forms
+    lines.append(f"{'fit % NRMSE, validation':<32}"
+                 + "".join(f"{FORM_LABELS[f]:>15}" for f in forms))
+    for kind in ("one_step", "sim", "observer"):
+        for o in OUTPUTS:
+            row = [fit.get(f"{kind}/{o}", math.nan) for _, fit in forms.values()]
+            lines.append(f"  {kind:<10} {o:<19}" + "".join(f"{v:15.1f}" for v in row))
+    lines.append("  (observer: the form's Kalman observer fed the true height and velocity "
+                 "only; sim: free run from the first sample)")
+    dm = ident.dictionary_model
+    if dm is not None:
+        d = dm.dictionary
+        lo, hi = d.height_range
+        lines.append("")
+        lines.append(f"dictionary ({dm.method}): {d.n_rbf} Gaussian RBFs in height, centres "
+                     f"{d.centres[0] * 1e3:.3f}..{d.centres[-1] * 1e3:.3f} mm, times "
+                     f"{'/'.join(d.products)}, plus {'/'.join(d.extras) or 'nothing'}; input "
+                     f"products {'/'.join(d.input_products) or 'none'}; n = {dm.n_states} "
+                     f"states; identified heights {lo * 1e3:.3f}..{hi * 1e3:.3f} mm")
+        rho = float(np.max(np.abs(np.linalg.eigvals(dm.Al))))
+        lines.append(f"  spectral radius of Al {rho:.4f} (tau {_tau(rho, dm.dt)})")
     lines.append("")
     sv = ident.result.singular_values
-    lines.append("singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
-    eig = np.linalg.eigvals(m.Al)
-    lines.append("eigenvalues of Al: " + ", ".join(
-        f"{z.real:.4f}{z.imag:+.4f}j (|z| {abs(z):.4f}, tau {_tau(z, m.dt)})" for z in eig))
-    lines.append(f"cond(C) = {np.linalg.cond(m.C):.3g}")
+    lines.append("N4SID singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
+    lifted = "paper" if ident.lifting == "paper" else "feedthrough"
+    lm = ident.paper_model if lifted == "paper" else ident.exact_model
+    eig = np.linalg.eigvals(lm.Al)
+    lines.append(f"eigenvalues of Al ({FORM_LABELS[lifted]}): "
+                 + ", ".join(f"{z.real:.4f}{z.imag:+.4f}j (|z| {abs(z):.4f}, tau "
+                             f"{_tau(z, lm.dt)})" for z in eig))
+    lines.append(f"cond(C) = {np.linalg.cond(lm.C):.3g}")
     return "\n".join(lines)
 
 

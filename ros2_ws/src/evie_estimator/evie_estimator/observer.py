@@ -58,6 +58,7 @@ __all__ = [
     "kalman_gains",
     "pole_placement_gains",
     "design_gains",
+    "filter_record",
 ]
 
 #: Measurement matrix of the lifted state: height and velocity are measured.
@@ -95,6 +96,11 @@ class ObserverConfig:
         Override of the lifted process-noise covariance: 4 variances (diagonal) or 16 values
         (row-major 4x4) in output units [m^2, m^2/s^2, N^2, N^2]. None uses the model's
         identified ``C Q C^T``.
+    disturbance_rate : float or None
+        Dictionary form only (``evie_estimator.dictionary_observer``): random-walk intensity
+        [N/sqrt(s)] of an unknown external force the observer estimates as an extra state
+        (its variance grows by ``disturbance_rate^2 dt`` per step); 0 for none, None for that
+        form's default (``dictionary_observer.DISTURBANCE_RATE``).
     """
 
     gain: Literal["kalman", "poles"] = "kalman"
@@ -103,6 +109,7 @@ class ObserverConfig:
     velocity_sigma: float = VELOCITY_SIGMA
     feedthrough: bool | None = None
     process_noise: tuple[float, ...] | None = None
+    disturbance_rate: float | None = None
 
 
 @dataclass(frozen=True)
@@ -328,6 +335,7 @@ def kalman_gains(
             "identified cross-covariance S is inconsistent with Q and R"
         )
     Qt = (V * np.clip(w, 0.0, None)) @ V.T
+    Qt = 0.5 * (Qt + Qt.T)  # the product is symmetric only to round-off (dlqe checks)
     try:
         Lt, P, _ = control.dlqe(Al - K @ Cl, np.eye(n), Cl, Qt, Rm)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
@@ -603,28 +611,56 @@ class LiftedObserver:
         innovations : ndarray, shape (N, 2)
             ``ym - Cl X-``; NaN where the sample was missing.
         """
-        Ym = np.asarray(Ym, dtype=float)
-        U = np.asarray(U, dtype=float)
-        if U.ndim == 1:
-            U = U[:, None]
-        N = Ym.shape[0]
-        if Ym.shape != (N, 2) or U.shape != (N, self._u0.size):
-            raise ObserverModelError(
-                f"run needs Ym (N, 2) and U (N, {self._u0.size}), got {Ym.shape}, {U.shape}"
-            )
-        if X0 is None and N:
-            # As ObserverRuntime starts: the operating point, measured h and w.
-            self.reset()
-            X0 = self.prior(U[0])
-            if np.all(np.isfinite(Ym[0])):
-                X0[:2] = Ym[0]
-        self.reset(X0, U[0] if N else None)
-        X = np.empty((N, 4))
-        nu = np.full((N, 2), np.nan)
-        for k in range(N):
-            if np.all(np.isfinite(Ym[k])):
-                X[k] = self.update(Ym[k], U[k])
-                nu[k] = self._nu
-            else:
-                X[k] = self.predict(U[k])
-        return X, nu
+        return filter_record(self, Ym, U, X0)
+
+
+def filter_record(obs: Any, Ym: ArrayLike, U: ArrayLike, X0: ArrayLike | None = None
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Filter a whole record sample by sample with an observer (``Estimator``): the ``run``
+    of the lifted and the dictionary observers.
+
+    Parameters
+    ----------
+    obs : LiftedObserver or DictionaryObserver
+    Ym : array_like, shape (N, 2)
+        Measured height [m] and velocity [m/s]; a row with a NaN is a missing sample
+        (prediction only).
+    U : array_like, shape (N, m)
+        Inputs in effect at each sample [N].
+    X0 : array_like, optional
+        Initial estimate; default: the observer's prior of the operating point under the
+        first input with the measured ``h, w`` of the first row, as ``ObserverRuntime``
+        starts.
+
+    Returns
+    -------
+    X : ndarray, shape (N, 4)
+    innovations : ndarray, shape (N, 2)
+        NaN where the sample was missing.
+    """
+    Ym = np.asarray(Ym, dtype=float)
+    U = np.asarray(U, dtype=float)
+    if U.ndim == 1:
+        U = U[:, None]
+    N = Ym.shape[0]
+    m = np.asarray(obs.u0).size
+    if Ym.shape != (N, 2) or U.shape != (N, m):
+        raise ObserverModelError(
+            f"run needs Ym (N, 2) and U (N, {m}), got {Ym.shape}, {U.shape}"
+        )
+    if X0 is None and N:
+        # As ObserverRuntime starts: the operating point, measured h and w.
+        obs.reset()
+        X0 = obs.prior(U[0])
+        if np.all(np.isfinite(Ym[0])):
+            X0[:2] = Ym[0]
+    obs.reset(X0, U[0] if N else None)
+    X = np.empty((N, 4))
+    nu = np.full((N, 2), np.nan)
+    for k in range(N):
+        if np.all(np.isfinite(Ym[k])):
+            X[k] = obs.update(Ym[k], U[k])
+            nu[k] = obs.innovation
+        else:
+            X[k] = obs.predict(U[k])
+    return X, nu

@@ -15,6 +15,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.model_file import resolve_model_path, thrust_coefficient
 from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_errors import ObserverModelError
@@ -136,6 +137,9 @@ class ObserverNode(Node):
             form = "feedthrough" if est.feedthrough else "paper (D = 0)"
             poles = ", ".join(f"{abs(p):.4f}" for p in est.gains.poles)
             return f"{form} form, {est.gains.method} gain, |poles| {poles}"
+        if isinstance(est, DictionaryObserver):
+            return (f"dictionary form ({est.model.method}, {est.model.n_states} states), "
+                    f"kalman gain, |poles| max {max(abs(p) for p in est.gains.poles):.4f}")
         return "physics EKF baseline"
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
@@ -248,7 +252,8 @@ class ObserverNode(Node):
             status = rt.wall_status(self._now(), time.monotonic_ns())
             level = _LEVEL[status]
             message = {Status.OK: "estimating", Status.STALE: "no measurement: predicting",
-                       Status.DEGRADED: "inputs dropped or large innovations"}[status]
+                       Status.DEGRADED: "inputs dropped, large innovations or out of "
+                                        "range"}[status]
         values = {
             "status": status.name,
             "estimator": self._describe(),

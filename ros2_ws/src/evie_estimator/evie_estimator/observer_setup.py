@@ -7,11 +7,13 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.lifted import LiftedModel
 from evie_estimator.model_file import check_node_dt
-from evie_estimator.observer import LiftedObserver, ObserverConfig
+from evie_estimator.observer import ObserverConfig
 from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimator, RuntimeConfig
+from evie_estimator.observers import make_observer
 from evie_ros_common.param_table import Param, ParameterValueError, resolve
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
@@ -19,7 +21,7 @@ __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "P
            "external_kind", "check_period"]
 
 ESTIMATORS = ("lifted", "ekf")
-FORMS = ("model", "feedthrough", "paper")
+FORMS = ("model", "feedthrough", "paper", "dictionary")
 GAINS = ("kalman", "poles")
 RELIABILITIES = ("reliable", "best_effort")
 EXTERNAL_TYPES = ("evie_msgs/msg/SimTruth", "geometry_msgs/msg/WrenchStamped")
@@ -39,8 +41,9 @@ PARAMETERS: dict[str, Param] = {
                              "simulator's defaults", read_only=True),
     "period": Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
                      "the model's dt, or the node does not start", (0.0, 10.0), True),
-    "form": Param("model", "lifted form: model (the file's), feedthrough (exact, with D) or "
-                   "paper (D = 0)", choices=FORMS),
+    "form": Param("model", "form: model (the file's), dictionary (a dictionary-lifted "
+                  "model file), feedthrough (exact, with D) or paper (D = 0) of the lifted "
+                  "model (the file's, or the one a dictionary file carries)", choices=FORMS),
     "gain": Param("kalman", "kalman (steady-state, identified noise) or poles (placement)",
                    choices=GAINS),
     "poles": Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
@@ -108,16 +111,19 @@ def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
     return v
 
 
-def make_estimator(v: Mapping[str, Any], model: LiftedModel) -> Estimator:
+def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> Estimator:
     """The estimator the parameters ask for, designed on ``model``.
 
     ``estimator: ekf`` needs the simulator's physics (``evie_sim_node``, not a dependency of
-    this package: the EKF is a baseline for simulated runs).
+    this package: the EKF is a baseline for simulated runs). ``form``: ``model`` is the
+    file's own form, ``dictionary`` needs a dictionary-lifted model, ``feedthrough`` and
+    ``paper`` run the lifted model (the file's, or the one a dictionary file carries).
 
     Raises
     ------
     ValueError
-        (named subclasses) a design the model cannot carry: unobservable, unstable poles.
+        (named subclasses) a design the model cannot carry: unobservable, unstable poles, a
+        form the model file does not hold.
     """
     if v["estimator"] == "ekf":
         try:
@@ -134,13 +140,25 @@ def make_estimator(v: Mapping[str, Any], model: LiftedModel) -> Estimator:
         return PhysicsEKF(Plant(params), model.dt, EKFConfig(
             height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
             disturbance=v["ekf_disturbance"]))
-    form = {"model": None, "feedthrough": True, "paper": False}[v["form"]]
+    if isinstance(model, DictionaryModel) and v["form"] in ("feedthrough", "paper"):
+        if model.lifted is None:
+            raise ObserverModelError(f"form {v['form']!r}: the model file holds a "
+                                     "dictionary-lifted model without a lifted one")
+        model = model.lifted  # the lifted N4SID model the file carries along
+    elif not isinstance(model, DictionaryModel) and v["form"] == "dictionary":
+        raise ObserverModelError("form 'dictionary': the model file holds a lifted (N4SID, "
+                                 "4-state) model, no dictionary")
+    form = {"model": None, "feedthrough": True, "paper": False, "dictionary": None}[
+        v["form"]]
     q = tuple(float(x) for x in v["process_noise"])
+    if isinstance(model, DictionaryModel) and any(q):
+        raise ObserverModelError("process_noise (4 variances) is for the 4-state lifted "
+                                 "forms; the dictionary form uses the model's Q")
     cfg = ObserverConfig(
         gain=v["gain"], poles=tuple(float(p) for p in v["poles"]),
         height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
         feedthrough=form, process_noise=None if not any(q) else q)
-    return LiftedObserver(model, cfg)
+    return make_observer(model, cfg)
 
 
 def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeConfig:
@@ -160,7 +178,7 @@ def external_kind(v: Mapping[str, Any]) -> str | None:
     return "sample" if v["external_force_topic"] else None
 
 
-def check_period(v: Mapping[str, Any], model: LiftedModel) -> None:
+def check_period(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> None:
     """The model's dt must be one the node can run, and ``period`` 0 or that dt.
 
     Raises

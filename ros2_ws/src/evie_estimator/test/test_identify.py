@@ -158,12 +158,12 @@ class TestOneAlignment:
         exactly the observer fit identify reports: both use evie_estimator.timebase, so no
         module can shift inputs by itself without this failing."""
         from evie_estimator.linsys import nrmse_fit
-        from evie_estimator.observer import LiftedObserver
         from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
+        from evie_estimator.observers import make_observer
 
-        ident = identify(read_bag(wide_bag))
+        ident = identify(read_bag(wide_bag))  # the default form: the dictionary-lifted one
         (val,) = ident.validation
-        rt = ObserverRuntime(LiftedObserver(ident.model), RuntimeConfig(
+        rt = ObserverRuntime(make_observer(ident.model), RuntimeConfig(
             height_range=(-1.0, 1.0), velocity_range=(-10.0, 10.0), stamp_jump=10.0),
             external="sample")
         stamps = np.round(wide_run["t"] * 1e9).astype(np.int64)
