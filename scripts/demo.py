@@ -4,7 +4,8 @@
 2. N4SID identification of the lifted model from that bag;
 3. closed-loop run (observer + LQR controller on the new model) with pushes, setpoint steps
    and a buoyancy change, recorded;
-4. report of the closed-loop bag (plots and a markdown summary).
+4. report of the closed-loop bag (plots and a markdown summary), with the paper's lifted form
+   run over the same samples beside the shipped dictionary form.
 
 It ends by printing where the bags, the model and the report are, and a short table.
 """
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"   {excitation.sim_time:.0f} s simulated in {excitation.wall_time:.1f} s -> "
           f"{excitation.bag}")
 
-    _step(2, "N4SID identification of the lifted model")
+    _step(2, "identification of the dictionary-lifted model (and the paper's lifted form)")
     model = out / "model.yaml"
     code = identify_main([str(excitation.bag), "-o", str(model)])
     if code != 0:
@@ -56,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     loop = run(closed, out)
     print(f"   {loop.sim_time:.0f} s simulated in {loop.wall_time:.1f} s -> {loop.bag}")
 
-    _step(4, "report")
-    metrics, paths = write_report(loop.bag, out / "report")
+    _step(4, "report (the paper's form replayed over the same samples, beside the run's)")
+    paper = {"model_file": str(model), "form": "paper", **closed.observer}
+    metrics, paths = write_report(loop.bag, out / "report", compare={"paper form": paper})
     print(f"\nEVIE demo finished in {time.monotonic() - start:.0f} s")
     print(f"  excitation bag   {excitation.bag}")
     print(f"  identified model {model}")

@@ -324,12 +324,14 @@ class TestParameters:
 
     def test_a_set_is_applied_whole_or_not_at_all(self, loop):
         lp = loop()
-        before = lp.observer.runtime.observer.gains.method
+        before = lp.observer.runtime.observer
         result = lp.observer.set_parameters_atomically(
-            [Parameter("gain", value="poles"), Parameter("poles", value=[1.2, 0.5, 0.5, 0.5])])
+            [Parameter("form", value="feedthrough"), Parameter("gain", value="poles"),
+             Parameter("poles", value=[1.2, 0.5, 0.5, 0.5])])
         assert not result.successful and "1.2" in result.reason
-        assert lp.observer.runtime.observer.gains.method == before == "kalman"
+        assert lp.observer.runtime.observer is before  # neither the form nor the gain moved
         assert lp.observer.get_parameter("gain").value == "kalman"
+        assert lp.observer.get_parameter("form").value == "model"
 
 
 

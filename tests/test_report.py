@@ -92,3 +92,34 @@ def test_report_command_fails_in_one_line_on_a_bad_bag(tmp_path):
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("report: error:"), result.stderr
+
+
+def test_reobserving_the_bag_with_the_runs_own_parameters_gives_the_recorded_estimates(
+        closed_loop_bag):
+    """The observer core over the bag's samples, with the parameters the stack gave the
+    observer node, is that node: the same estimates, sample by sample (so another form run
+    this way is what its node would have published)."""
+    from evie_bringup.reobserve import reobserve
+    from evie_bringup.scenario import OBSERVER, node_parameters
+
+    arrays = read_arrays(closed_loop_bag)
+    scenario_path = closed_loop_bag.parent / "s.yaml"
+    params = node_parameters(load_scenario(scenario_path))[OBSERVER]
+    again = reobserve(arrays, params)
+    est = arrays["/evie/estimate"]
+    np.testing.assert_array_equal(again.stamp_ns, est.stamp_ns)
+    for name in ("height", "velocity", "ground_force", "drag_force"):
+        np.testing.assert_allclose(again[name], est[name], rtol=1e-12, atol=1e-15,
+                                   err_msg=name)
+
+
+def test_report_compares_another_form_side_by_side(closed_loop_bag, tmp_path):
+    from evie_estimator.model_file import resolve_model_path
+
+    paper = {"model_file": str(resolve_model_path("default")), "form": "paper",
+             "external_force_topic": "/evie/truth"}
+    metrics, paths = write_report(closed_loop_bag, tmp_path / "r", compare={"paper form": paper})
+    fg, fd = metrics.compared["paper form"]
+    assert 0.0 < fg < metrics.ground_force_fit and fd < metrics.drag_force_fit
+    assert "Fg estimate fit, paper form" in metrics.table()
+    assert (tmp_path / "r" / "forces.png").stat().st_size > 10_000

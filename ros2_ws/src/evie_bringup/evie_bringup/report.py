@@ -13,8 +13,10 @@ import math
 import os
 import sys
 import tempfile
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,6 +63,7 @@ class RunMetrics:
     max_height: float
     escape_height: float
     complete: bool
+    compared: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def table(self) -> str:
         """The metrics as a markdown table."""
@@ -68,8 +71,14 @@ class RunMetrics:
             ("duration", f"{self.duration:.2f} s"),
             ("height error RMS", _mm(self.height_rms_error)),
             ("height error max", _mm(self.height_max_error)),
-            ("Fg estimate fit", _pct(self.ground_force_fit)),
-            ("Fd estimate fit", _pct(self.drag_force_fit)),
+        ]
+        own = ", the run's observer" if self.compared else ""
+        rows += [(f"Fg estimate fit{own}", _pct(self.ground_force_fit)),
+                 (f"Fd estimate fit{own}", _pct(self.drag_force_fit))]
+        for label, (fg, fd) in self.compared.items():
+            rows += [(f"Fg estimate fit, {label}", _pct(fg)),
+                     (f"Fd estimate fit, {label}", _pct(fd))]
+        rows += [
             ("height estimate fit", _pct(self.height_fit)),
             (f"escapes (h > {self.escape_height * 1e3:.0f} mm)", str(self.escapes)),
             ("max height", _mm(self.max_height)),
@@ -104,8 +113,10 @@ def _matched(truth_ns: np.ndarray, est_ns: np.ndarray) -> tuple[np.ndarray, np.n
     return ti, ei
 
 
-def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT) -> RunMetrics:
-    """Compute :class:`RunMetrics` from :func:`evie_bag.read_arrays` output."""
+def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
+                compare: Mapping[str, Any] | None = None) -> RunMetrics:
+    """Compute :class:`RunMetrics` from :func:`evie_bag.read_arrays` output (and the
+    estimates of other observers on the same run, by label)."""
     nan = math.nan
     truth = arrays.get(TRUTH)
     messages = {topic: len(a) for topic, a in arrays.items()}
@@ -135,11 +146,17 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT) -> RunMetrics:
                 fg = _fit(truth["ground_force"][ti], est["ground_force"][ei])
                 fd = _fit(truth["drag_force"][ti], est["drag_force"][ei])
                 fh = _fit(h[ti], est["height"][ei])
+    compared = {}
+    for label, other in (compare or {}).items():
+        ti, ei = _matched(truth.stamp_ns, other.stamp_ns) if truth is not None else ([], [])
+        compared[label] = ((_fit(truth["ground_force"][ti], other["ground_force"][ei]),
+                            _fit(truth["drag_force"][ti], other["drag_force"][ei]))
+                           if len(ti) else (nan, nan))
     return RunMetrics(duration, messages, rms, emax, fg, fd, fh, escapes, hmax, escape_height,
-                      bool(arrays.complete))
+                      bool(arrays.complete), compared)
 
 
-def _plot(arrays, out_dir: Path) -> list[Path]:
+def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -184,10 +201,14 @@ def _plot(arrays, out_dir: Path) -> list[Path]:
     plt.close(fig)
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    for ax, field, label in ((axes[0], "ground_force", "Fg [N]"),
+    for ax, force, label in ((axes[0], "ground_force", "Fg [N]"),
                              (axes[1], "drag_force", "Fd [N]")):
-        line(ax, TRUTH, field, color="k", lw=1.2, label="true")
-        line(ax, ESTIMATE, field, color="tab:blue", lw=0.9, ls="--", label="estimated")
+        line(ax, TRUTH, force, color="k", lw=1.2, label="true")
+        line(ax, ESTIMATE, force, color="tab:blue", lw=0.9, ls="--", label="estimated")
+        for (name, other), color in zip((compare or {}).items(),
+                                        ("tab:orange", "tab:green", "tab:red"), strict=False):
+            ax.plot(other.time(origin), other[force], color=color, lw=0.8, ls=":",
+                    label=f"estimated, {name}")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         if ax.get_lines():
@@ -217,8 +238,12 @@ def _save(fig, path: Path) -> Path:
 
 
 def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ESCAPE_HEIGHT,
-                 accept_damaged: bool = False) -> tuple[RunMetrics, list[Path]]:
+                 accept_damaged: bool = False, compare: Mapping[str, Mapping] | None = None
+                 ) -> tuple[RunMetrics, list[Path]]:
     """Read ``bag`` and write plots and ``summary.md`` to ``out_dir``; return the metrics.
+
+    ``compare`` maps a label to observer node parameters: that observer is run over the
+    bag's samples (``evie_bringup.reobserve``) and shown beside the recorded one.
 
     Everything is made in a temporary folder beside ``out_dir`` and moved in at the end, so
     a failure leaves nothing behind (not even an empty ``out_dir``).
@@ -238,12 +263,15 @@ def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ES
                                if t in _topics(bag)])
     if not arrays.complete and not accept_damaged:
         raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged reports on it")
-    metrics = run_metrics(arrays, escape_height)
+    from evie_bringup.reobserve import reobserve
+
+    others = {label: reobserve(arrays, params) for label, params in (compare or {}).items()}
+    metrics = run_metrics(arrays, escape_height, others)
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.report-"))
     try:
-        made = _plot(arrays, tmp)
+        made = _plot(arrays, tmp, others)
         counts = "\n".join(f"| `{t}` | {n} |" for t, n in sorted(metrics.messages.items()))
         text = (f"# Run report: {Path(bag).name}\n\n{metrics.table()}\n\n"
                 f"## Messages\n\n| topic | messages |\n|---|---|\n{counts}\n\n"
