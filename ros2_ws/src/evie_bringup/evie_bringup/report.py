@@ -204,7 +204,8 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
     for ax, force, label in ((axes[0], "ground_force", "Fg [N]"),
                              (axes[1], "drag_force", "Fd [N]")):
         line(ax, TRUTH, force, color="k", lw=1.2, label="true")
-        line(ax, ESTIMATE, force, color="tab:blue", lw=0.9, ls="--", label="estimated")
+        line(ax, ESTIMATE, force, color="tab:blue", lw=0.9, ls="--",
+             label="estimated, the run's observer" if compare else "estimated")
         for (name, other), color in zip((compare or {}).items(),
                                         ("tab:orange", "tab:green", "tab:red"), strict=False):
             ax.plot(other.time(origin), other[force], color=color, lw=0.8, ls=":",
