@@ -38,8 +38,9 @@ import time
 from pathlib import Path
 from types import ModuleType
 
-import domain_coordinator
 import numpy as np
+
+from evie_ros_common.processes import reserve_domain
 
 #: The last commit whose evie_bag parsed MCAP by hand (struct, zlib, mmap).
 OLD_READER_COMMIT = "8e4cb951dc381ef20606330b49070288a84e193d"
@@ -319,7 +320,7 @@ def main() -> int:
         print(read_table(read))
         return 0
 
-    with domain_coordinator.domain_id() as domain, tempfile.TemporaryDirectory() as tmp:
+    with reserve_domain() as domain, tempfile.TemporaryDirectory() as tmp:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         workdir = Path(tmp)

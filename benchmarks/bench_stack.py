@@ -1,6 +1,6 @@
 """Benchmark of the EVIE stack: rate, lost messages, sample-to-command latency, CPU, lockstep RTF.
 
-What runs (each on a fresh ROS_DOMAIN_ID from domain_coordinator, discovery on this host):
+What runs (each on a fresh ROS_DOMAIN_ID, reserve_domain's, discovery on this host):
 
 1. The stack (``evie_bringup.stack.run``: sim, observer, controller, recorder to MCAP,
    director) in realtime mode at 100 Hz and at 1 kHz, in one process (every node in one
@@ -40,10 +40,16 @@ stamps) after the loop closed (first estimate and first pump command seen) and l
   one process the whole stack process, and its executor thread apart from the DDS threads),
   in % of one core.
 
-Targets (issue 8): 0 lost at 1 kHz; latency within 1.3x of the bare relay chain (median and
-p99); lockstep >= 10x real time at 100 Hz.
+Targets (issue 17), each printed with PASS or MISS against the relay chain of the same run:
+lockstep per-step wall cost <= 2x the relay's loop (its median state-to-command latency, in
+one process and across processes); realtime 1 kHz in one process achieved with 0 lost; realtime
+100 Hz latency median <= 1.5x the relay's; at 100 Hz across processes each node's CPU <= 2x a
+relay node's (the mean of its three).
 
-Run: python benchmarks/bench_stack.py [--seconds 60] [--keep DIR]
+The models are of the form ``identify`` ships by default (``--lifting dictionary``), or the
+lifted N4SID form (``--lifting feedthrough``).
+
+Run: python benchmarks/bench_stack.py [--seconds 60] [--lifting dictionary] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -65,6 +71,8 @@ from typing import Any
 
 import numpy as np
 
+from evie_ros_common.processes import reserve_domain
+
 HERE = Path(__file__).resolve().parent
 PROBE = HERE / "stack_probe.py"
 W_NET = 0.315          # [N] the stack scenarios' net weight (beta = 0.9 at 12 V)
@@ -73,14 +81,15 @@ STARTUP_SLACK = {"single": 0.5, "multi": 15.0}  # [s] sim time for start-up befo
 TOPICS = ("/evie/state", "/evie/estimate", "/evie/pump_cmd", "/evie/truth", "/clock")
 SHORT = {"/evie/state": "st", "/evie/estimate": "est", "/evie/pump_cmd": "cmd",
          "/evie/truth": "tru", "/clock": "clk"}
-LATENCY_RATIO = 1.3
-RTF_TARGET = 10.0
-LOCKSTEP_SIM_PER_SECOND = RTF_TARGET  # lockstep runs simulate this many s per --seconds
+LATENCY_RATIO = 1.5  # realtime 100 Hz latency median against the relay's
+STEP_RATIO = 2.0  # lockstep per-step wall cost against the relay's loop
+CPU_RATIO = 2.0  # a node's CPU at 100 Hz against a relay node's
+LOCKSTEP_SIM_PER_SECOND = 10.0  # lockstep runs simulate this many s per --seconds
 _STAMP = struct.Struct("<iI")
 
 
 # ------------------------------------------------------------------------------ models
-def build_models(workdir: Path) -> dict[float, Path]:
+def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
     from evie_controller.evaluation import identify_from_plant
     from evie_estimator.model_file import save_model
@@ -90,7 +99,8 @@ def build_models(workdir: Path) -> dict[float, Path]:
     paths = {}
     for rate in (100.0, 1000.0):
         t0 = time.perf_counter()
-        model = identify_from_plant(params, dt=1.0 / rate, duration=60.0, seed=1)
+        model = identify_from_plant(params, dt=1.0 / rate, duration=60.0, seed=1,
+                                    lifting=lifting)
         paths[rate] = save_model(model, workdir / f"model_{int(rate)}hz.yaml")
         lo, hi = model.source["operating_region"]["height"]
         print(f"model dt = {model.dt:g} s: identified from {model.source['samples']} samples "
@@ -292,8 +302,6 @@ def _scenario(rate: float, process: str, mode: str, duration: float, model: Path
 def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: float,
                   model: Path, workdir: Path) -> Measured:
     """One stack run with the probe; bag in ``workdir``."""
-    import domain_coordinator
-
     from evie_bringup.stack import run
 
     if mode == "realtime":
@@ -303,7 +311,7 @@ def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: 
         duration = LOCKSTEP_SIM_PER_SECOND * seconds
         window = duration
     m = Measured(f"stack {mode} {process}", rate)
-    with domain_coordinator.domain_id() as domain:
+    with reserve_domain() as domain:
         load0 = os.getloadavg()[0]
         probe = Probe(domain, workdir / f"probe_{mode}_{int(rate)}_{process}.npz", duration,
                       window, warmup)
@@ -324,13 +332,11 @@ def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: 
 def measure_relay(rate: float, process: str, seconds: float, warmup: float,
                   workdir: Path, executor: str = "events") -> Measured:
     """The bare relay chain at ``rate``, in one process or three, with the probe."""
-    import domain_coordinator
-
     duration = warmup + seconds + 1.5
     m = Measured(f"relay {process}" + ("" if executor == "events" else f" ({executor})"),
                  rate)
     roles = ["all"] if process == "single" else ["command", "estimate", "source"]
-    with domain_coordinator.domain_id() as domain:
+    with reserve_domain() as domain:
         load0 = os.getloadavg()[0]
         probe = Probe(domain, workdir / f"probe_relay_{int(rate)}_{process}.npz", duration,
                       seconds, warmup)
@@ -379,23 +385,42 @@ def _cpu(m: Measured) -> str:
     return " ".join(parts)
 
 
-def _verdicts(m: Measured, ref: Measured | None) -> list[str]:
+def _verdicts(m: Measured, ref: Measured | None,
+              relays: dict[tuple[float, str], Measured]) -> list[str]:
+    """This row's issue-17 targets: ``ref`` is the relay of the same configuration, ``relays``
+    every relay of the run (the lockstep rows compare with the 100 Hz ones)."""
     out = ["OBSERVER STALLED"] if "STALLED" in m.note else []
-    if m.label.startswith("stack realtime") and m.rate == 1000.0:
+    process = "multi" if m.label.endswith("multi") else "single"
+    if m.label.startswith("stack realtime") and m.rate == 1000.0 and process == "single":
         total = sum(m.lost.values())  # the bag against the step counter
-        out.append(f"0 lost: {'PASS' if total == 0 else 'MISS'}")
-    if ref is not None:
+        ok = total == 0 and m.achieved >= 0.99 * m.rate
+        out.append(f"{m.achieved:.0f} Hz, {total} lost: {'PASS' if ok else 'MISS'}")
+    if ref is not None and m.rate == 100.0:
         r50 = m.lat(50) / ref.lat(50)
-        r99 = m.lat(99) / ref.lat(99)
-        ok = r50 <= LATENCY_RATIO and r99 <= LATENCY_RATIO
-        out.append(f"lat x{r50:.2f}/x{r99:.2f}: {'PASS' if ok else 'MISS'}")
+        out.append(f"lat x{r50:.2f}: {'PASS' if r50 <= LATENCY_RATIO else 'MISS'}")
+    if ref is not None and m.rate == 100.0 and process == "multi":
+        hops = [ref.cpu[k] for k in ("source", "hop 1", "hop 2") if k in ref.cpu]
+        if hops:
+            relay_node = sum(hops) / len(hops)
+            worst = max((m.cpu[k] / relay_node, k) for k in ("sim", "observer", "controller")
+                        if k in m.cpu)
+            out.append(f"CPU x{worst[0]:.1f} ({worst[1]}): "
+                       f"{'PASS' if worst[0] <= CPU_RATIO else 'MISS'}")
+    loop = relays.get((100.0, process))
     if m.label.startswith("stack lockstep"):
-        rtf = m.achieved / m.rate
-        out.append(f"RTF {rtf:.1f}x: {'PASS' if rtf >= RTF_TARGET else 'MISS'}")
+        step_ms = 1e3 / m.achieved
+        if loop is not None and loop.latency.size:
+            ratio = step_ms / (loop.lat(50) * 1e3)
+            out.append(f"step {step_ms:.2f} ms = x{ratio:.1f} relay loop: "
+                       f"{'PASS' if ratio <= STEP_RATIO else 'MISS'}")
+        else:
+            out.append(f"step {step_ms:.2f} ms ({m.achieved / m.rate:.1f}x RT)")
     return out
 
 
 def print_table(rows: list[tuple[Measured, Measured | None]]) -> None:
+    relays = {(r.rate, "multi" if m.label.endswith("multi") else "single"): r
+              for m, r in rows if r is not None}
     head = ("configuration", "target Hz", "achieved Hz", "lost st/est/cmd/tru/clk",
             "lat med/p99 ms", "CPU % core", "load1 start>end", "relay: achieved Hz",
             "lost st/est/cmd", "lat med/p99 ms", "CPU % core", "load1 start>end", "targets")
@@ -413,7 +438,7 @@ def print_table(rows: list[tuple[Measured, Measured | None]]) -> None:
                     f"{r.load[0]:.2f}>{r.load[1]:.2f}"]
         else:
             row += ["-"] * 5
-        row.append("; ".join(_verdicts(m, r)) or "-")
+        row.append("; ".join(_verdicts(m, r, relays)) or "-")
         table.append(row)
     widths = [max(len(h), *(len(row[i]) for row in table)) for i, h in enumerate(head)]
     line = " | ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))
@@ -469,6 +494,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="realtime configurations to run, e.g. 1000:multi (default: all); "
                          "lockstep runs unless --no-lockstep")
     ap.add_argument("--no-lockstep", action="store_true")
+    ap.add_argument("--lifting", choices=("dictionary", "feedthrough"), default="dictionary",
+                    help="the models' form (default dictionary: what identify ships)")
     ap.add_argument("--relay-executor", choices=("events", "single_threaded"),
                     default="events", help="executor of the relay chain's processes "
                     "(default events; single_threaded is what rclpy.spin uses)")
@@ -484,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.seconds:g}; messages: {_message_sizes()}")
     t_start = time.monotonic()
     try:
-        models = build_models(workdir)
+        models = build_models(workdir, args.lifting)
         rows: list[tuple[Measured, Measured | None]] = []
         for rate, process in configs:
             for what in ("stack", "relay"):

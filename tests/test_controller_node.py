@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -29,6 +28,7 @@ from evie_controller.evaluation import identify_from_plant, settling_time
 from evie_estimator.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce
+from evie_ros_common.node import to_stamp
 from evie_sim_node.params import PlantParams
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -42,11 +42,6 @@ def model_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("controller") / "identified.yaml"
     save_model(identify_from_plant(PlantParams(net_weight=W_NET), duration=60.0, seed=1), path)
     return path
-
-
-def _stamp(t: float) -> Time:
-    sec, nsec = divmod(int(round(t * 1e9)), 1_000_000_000)
-    return Time(sec=sec, nanosec=nsec)
 
 
 def _t(msg) -> float:
@@ -74,7 +69,7 @@ class Driver(Node):
         msg = GroundEffectEstimate(height=float(X[0]), velocity=float(X[1]),
                                    ground_force=float(X[2]), drag_force=float(X[3]),
                                    status=status)
-        msg.header.stamp = _stamp(t)
+        msg.header.stamp = to_stamp(round(t * 1e9))
         self.pub.publish(msg)
 
 
@@ -111,17 +106,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig(ros_context, spin_until, model_file):
-    rigs = []
-
-    def make(**params):
-        r = Rig(ros_context, spin_until, model_file, **params)
-        rigs.append(r)
-        return r
-
-    yield make
-    for r in rigs:
-        r.close()
+def rig(ros_context, spin_until, model_file, closing):
+    return lambda **params: closing(Rig(ros_context, spin_until, model_file, **params))
 
 
 class TestMessages:
@@ -322,17 +308,11 @@ class Loop:
 
 
 @pytest.fixture
-def loop(ros_context, spin_until, model_file):
-    loops = []
-
+def loop(ros_context, spin_until, model_file, closing):
     def make(model_file=model_file, **kw):
-        lp = Loop(ros_context, spin_until, model_file, **kw)
-        loops.append(lp)
-        return lp
+        return closing(Loop(ros_context, spin_until, model_file, **kw))
 
-    yield make
-    for lp in loops:
-        lp.close()
+    return make
 
 
 class TestLockstepLoop:

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -32,6 +31,7 @@ from evie_estimator.model_file import save_model
 from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_node import ObserverNode
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
+from evie_ros_common.node import to_stamp
 
 DT = 0.01
 DT_NS = 10_000_000
@@ -62,11 +62,6 @@ def model_file(tmp_path_factory) -> Path:
     return path
 
 
-def _stamp(t_ns: int) -> Time:
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nsec)
-
-
 class Driver(Node):
     """Publishes /clock and the observer's inputs; collects estimates and diagnostics."""
 
@@ -83,21 +78,21 @@ class Driver(Node):
         self.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
 
     def clock(self, t_ns: int) -> None:
-        self.clock_pub.publish(Clock(clock=_stamp(t_ns)))
+        self.clock_pub.publish(Clock(clock=to_stamp(t_ns)))
 
     def state(self, t_ns: int, h: float, w: float) -> None:
         msg = VerticalState(height=float(h), velocity=float(w))
-        msg.header.stamp = _stamp(t_ns)
+        msg.header.stamp = to_stamp(t_ns)
         self.state_pub.publish(msg)
 
     def pump(self, t_ns: int, v: float) -> None:
         msg = PumpCommand(voltage=float(v))
-        msg.header.stamp = _stamp(t_ns)
+        msg.header.stamp = to_stamp(t_ns)
         self.pump_pub.publish(msg)
 
     def truth(self, t_ns: int, f_ext: float) -> None:
         msg = SimTruth(external_force=float(f_ext))
-        msg.header.stamp = _stamp(t_ns)
+        msg.header.stamp = to_stamp(t_ns)
         self.truth_pub.publish(msg)
 
 
@@ -192,17 +187,8 @@ def _diag_values(array: DiagnosticArray) -> dict[str, str]:
 
 
 @pytest.fixture
-def rig(ros_context, spin_until, model_file):
-    rigs = []
-
-    def make(**params):
-        r = Rig(ros_context, spin_until, model_file, **params)
-        rigs.append(r)
-        return r
-
-    yield make
-    for r in rigs:
-        r.close()
+def rig(ros_context, spin_until, model_file, closing):
+    return lambda **params: closing(Rig(ros_context, spin_until, model_file, **params))
 
 
 def _record(model, N=300, seed=2):
@@ -626,7 +612,7 @@ class LockstepRun:
                 fut = self.push.call_async(self.ApplyForce.Request(force=force, duration=dur))
                 assert self.spin_until(self.executor, fut.done, 5.0) and fut.result().accepted
             msg = PumpCommand(voltage=float(voltage(t)))
-            msg.header.stamp = _stamp(t_ns)
+            msg.header.stamp = to_stamp(t_ns)
             self.cmd.publish(msg)
             done += 1
         # the last estimates

@@ -115,17 +115,8 @@ class Loop:
 
 
 @pytest.fixture
-def loop(ros_context, spin_until):
-    made = []
-
-    def make(**kw) -> Loop:
-        lp = Loop(ros_context, spin_until, **kw)
-        made.append(lp)
-        return lp
-
-    yield make
-    for lp in made:
-        lp.close()
+def loop(ros_context, spin_until, closing):
+    return lambda **kw: closing(Loop(ros_context, spin_until, **kw))
 
 
 def _stamps(msgs) -> np.ndarray:
@@ -334,11 +325,12 @@ class TestParameters:
         assert lp.observer.get_parameter("form").value == "model"
 
 
-
-
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
-    """A simulated excitation bag, the same cut at 60 %, and one with undecodable states."""
+    """A simulated excitation bag, the same cut inside its last chunk (no summary, earlier
+    chunks whole), and one with undecodable states."""
+    from mcap.reader import make_reader
+
     from evie_bringup.scenario import load_scenario
     from evie_bringup.simulate import simulate_to_bag
 
@@ -354,7 +346,11 @@ def bags(tmp_path_factory):
     whole = tmp / "ex.mcap"
     simulate_to_bag(load_scenario(scenario), whole, progress=False)
     cut = tmp / "cut.mcap"
-    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.6)])
+    with open(whole, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 2  # something to recover and something to lose
+    last = chunks[-1]
+    cut.write_bytes(whole.read_bytes()[: last.chunk_start_offset + last.chunk_length // 2])
     garbled = tmp / "garbled.mcap"
     _write_garbled(garbled)
     return whole, cut, garbled

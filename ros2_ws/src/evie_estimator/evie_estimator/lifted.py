@@ -20,9 +20,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from .errors import DataShapeError, IllConditionedError, ModelError, UnobservableError
-from .linsys import observability_matrix, simulate
+from .linsys import simulate
 from .n4sid import N4SIDResult
 
 __all__ = [
@@ -41,9 +42,9 @@ MEASURED: tuple[str, ...] = ("height", "velocity")
 
 # Largest cond(C) accepted: inverting C loses about log10(cond) of float64's 16 digits.
 MAX_COND_C = 1e8
-# Observability: smallest/largest singular value of the column-normalised observability
-# matrix below this counts as rank deficient.
-_OBSERVABILITY_TOL = 1e-9
+# Observability: a PBH margin (check_observable) below this counts as an unobservable mode;
+# an exactly hidden mode shows the eigenvalue's rounding (1e-15..1e-10), real ones 1e-4+.
+_OBSERVABILITY_TOL = 1e-8
 # Relative tolerance of the consistency checks Al C = C A and Bl = C B.
 _CONSISTENCY_RTOL = 1e-6
 
@@ -291,27 +292,37 @@ def check_observable(
 ) -> float:
     """Raise UnobservableError unless (Al, Cl) is observable; returns the rank margin.
 
-    The test is the rank of ``[Cl; Cl Al; ...; Cl Al^(n-1)]`` with its columns normalised
-    (so state units do not decide it). The margin is its smallest / largest singular value
-    (or the smallest / largest column norm when a column is numerically zero).
+    The Popov-Belevitch-Hautus test: (A, C) is observable iff ``[A - lambda I; C]`` has full
+    column rank at every eigenvalue ``lambda`` of A. It is taken after balancing A (a
+    diagonal similarity, ``scipy.linalg.matrix_balance``, so state units do not decide it)
+    and with the rows of C normalised; the margin is the smallest, over the eigenvalues, of
+    ``sigma_min([A - lambda I; C]) / ||[A; C]||``. Unlike the rank of
+    ``[C; C A; ...; C A^(n-1)]``, it stays meaningful for large lifted states: with 36
+    states and a spectral radius of 1.8 the powers span ten decades and that matrix looked
+    rank-deficient (margin 6e-12) for a model whose every mode the measurements see
+    (PBH margin 2e-3).
     """
-    n = Al.shape[0]
-    Ob = observability_matrix(Al, Cl, n)
-    norms = np.linalg.norm(Ob, axis=0)
-    if np.min(norms) <= _OBSERVABILITY_TOL * np.max(norms):
-        # A state that (numerically) never reaches the measurements; normalising its column
-        # would only blow up rounding noise.
-        margin = float(np.min(norms) / max(np.max(norms), 1e-300))
-    else:
-        s = np.linalg.svd(Ob / norms, compute_uv=False)
-        margin = float(s[-1] / s[0])
+    A = np.asarray(Al, dtype=float)
+    n = A.shape[0]
+    Ab, scale = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    T = scale[0]  # Ab = T^-1 A T, T = diag(scale)
+    Cb = np.asarray(Cl, dtype=float) * T
+    rows = np.linalg.norm(Cb, axis=1)
+    Cb = Cb / np.where(rows > 0, rows, 1.0)[:, None]
+    norm = max(float(np.linalg.norm(np.vstack([Ab, Cb]), 2)), 1e-300)
+    eig = np.linalg.eigvals(Ab)
+    margins = np.array([
+        np.linalg.svd(np.vstack([Ab - lam * np.eye(n), Cb]), compute_uv=False)[-1] / norm
+        for lam in eig
+    ])
+    margin = float(margins.min()) if n else 1.0
     if margin < _OBSERVABILITY_TOL:
-        s_raw = np.linalg.svd(Ob, compute_uv=False)
-        rank = int(np.sum(s_raw > _OBSERVABILITY_TOL * s_raw[0]))
+        hidden = int(np.sum(margins < _OBSERVABILITY_TOL))
         raise UnobservableError(
-            f"(Al, Cl) is not observable from {tuple(measured)}: observability rank {rank} of "
-            f"{n} (margin {margin:.3g}); the other outputs do not act on the measured ones in "
-            "this model: re-identify with excitation that couples them, or measure more outputs"
+            f"(Al, Cl) is not observable from {tuple(measured)}: observability rank "
+            f"{n - hidden} of {n} (PBH margin {margin:.3g}); the other outputs do not act on "
+            "the measured ones in this model: re-identify with excitation that couples them, "
+            "or measure more outputs"
         )
     return margin
 
