@@ -16,6 +16,11 @@ What runs (each on a fresh ROS_DOMAIN_ID, reserve_domain's, discovery on this ho
    PumpCommand) with the same QoS, at the same rate, in one process (one EventsExecutor) or
    in three (an EventsExecutor each); see benchmarks/stack_probe.py.
 3. The stack in lockstep mode at 100 Hz, in one process and in several: the real-time factor.
+4. The floor of a lockstep step (stack_probe.py ring): the bare relay closed into a ring, and
+   the stack's whole graph (its topics, subscriptions, sim-time clocks, recorder and director)
+   with callbacks that do nothing, in one process, each for as many steps as the lockstep
+   runs; the stack's step against both says how much of it is the graph and how much the
+   stack's own work.
 
 How it is measured: a probe process (benchmarks/stack_probe.py) subscribes to /evie/state,
 /evie/estimate and /evie/pump_cmd and records each message's header stamp and the system
@@ -361,6 +366,22 @@ def measure_relay(rate: float, process: str, seconds: float, warmup: float,
     return m
 
 
+def measure_ring(graph: str, steps: int, workdir: Path) -> float:
+    """Wall time per lockstep step [s] of the do-nothing ring (stack_probe.py ring) of
+    ``graph`` in one process, with the probe attached as in the stack's runs."""
+    with reserve_domain() as domain:
+        probe = Probe(domain, workdir / f"probe_ring_{graph}.npz", steps * 0.01, steps * 0.01,
+                      0.0)
+        try:
+            res = subprocess.run([sys.executable, str(PROBE), "ring", "--graph", graph,
+                                  "--steps", str(steps), "--readers", "1"],
+                                 env=_env(domain), capture_output=True, text=True,
+                                 timeout=600, check=True)
+        finally:
+            probe.stop()
+    return float(json.loads(res.stdout.strip().splitlines()[-1])["per_step_s"])
+
+
 # ------------------------------------------------------------------------------ report
 def _ms(x: float) -> str:
     return "-" if math.isnan(x) else f"{x * 1e3:.2f}"
@@ -471,6 +492,23 @@ def print_details(rows: list[tuple[Measured, Measured | None]]) -> None:
                   + (f"; {r.note}" if r.note else ""))
 
 
+def print_floors(rows: list[tuple[Measured, Measured | None]], floors: dict[str, float]
+                 ) -> None:
+    """The lockstep step against the do-nothing rings of this run (what the graph costs)."""
+    bare, graph = floors["bare"], floors["stack"]
+    print(f"lockstep floor, one process, callbacks that only pass the stamp on: bare ring "
+          f"(state -> estimate -> command -> state) {bare * 1e3:.2f} ms/step; the stack's "
+          f"graph (5 topics, recorder, director, 3 sim-time clocks) {graph * 1e3:.2f} ms/step "
+          f"(x{graph / bare:.1f} the bare ring)")
+    for m, _ in rows:
+        if m.label == "stack lockstep single" and m.achieved > 0:
+            step = 1.0 / m.achieved
+            print(f"  stack lockstep single {step * 1e3:.2f} ms/step = x{step / graph:.2f} its "
+                  f"graph's floor, x{step / bare:.1f} the bare ring; the stack's own work "
+                  f"(plant, observer, controller, bag writing) {(step - graph) * 1e3:.2f} "
+                  "ms/step")
+
+
 def _message_sizes() -> str:
     from rclpy.serialization import serialize_message
 
@@ -530,10 +568,20 @@ def main(argv: list[str] | None = None) -> int:
                       "...", flush=True)
                 rows.append((measure_stack(100.0, process, "lockstep", args.seconds,
                                            args.warmup, models[100.0], workdir), None))
+        floors: dict[str, float] = {}
+        if not args.no_lockstep:
+            steps = int(LOCKSTEP_SIM_PER_SECOND * args.seconds * 100.0)
+            for graph in ("bare", "stack"):
+                print(f"[{time.monotonic() - t_start:6.0f} s] floor: {graph} ring, {steps} "
+                      "lockstep steps ...", flush=True)
+                floors[graph] = measure_ring(graph, steps, workdir)
         print()
         print_table(rows)
         print()
         print_details(rows)
+        if floors:
+            print()
+            print_floors(rows, floors)
         print(f"\nload average {' '.join(f'{x:.2f}' for x in os.getloadavg())} at end; "
               f"total {time.monotonic() - t_start:.0f} s; latency = system clock at the probe, "
               "pump command minus its state sample; CPU in % of one core over the window")

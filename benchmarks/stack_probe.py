@@ -20,6 +20,18 @@ single_threaded`` for rclpy.spin's SingleThreadedExecutor instead, to compare). 
 ticks on a steady-clock timer at the rate, as the simulator does in realtime mode, stamping
 sample k with k / rate, and starts once the whole chain and the probe are matched; it sends
 ``seconds * rate`` samples and exits.
+
+``python benchmarks/stack_probe.py ring --graph bare|stack --steps N`` is the floor of a
+lockstep step, in one process (one EventsExecutor): a ring whose source publishes the next
+sample when it receives the command answering the last one, as the lockstep simulator does,
+with callbacks that only copy the stamp along. ``bare`` is the relay's three nodes closed
+into a ring (state -> estimate -> command -> state). ``stack`` is the stack's graph with the
+same do-nothing callbacks: the source publishes /clock, /evie/truth and /evie/state each
+step; the observer also subscribes /evie/truth and /evie/pump_cmd and has a sim-time timer at
+the step; observer, controller and recorder run on sim time (each its own /clock
+subscription, rclpy's TimeSource); a recorder takes the five topics raw (keeping only their
+sizes) and a director subscribes /clock. It prints one JSON line: the wall time per step
+over the steps after the first tenth.
 """
 
 from __future__ import annotations
@@ -283,8 +295,145 @@ def _relay(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- ring
+def _ring(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
+
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    stack = args.graph == "stack"
+    sim_time = [Parameter("use_sim_time", value=True)] if stack else []
+    dt_ns = 10_000_000
+
+    class Source(Node):
+        """Publishes sample k + 1 when the command stamped k arrives (lockstep)."""
+
+        def __init__(self, steps: int) -> None:
+            super().__init__("ring_sim")
+            self._state = self.create_publisher(VerticalState, "/evie/state", qos)
+            if stack:
+                self._clock = self.create_publisher(Clock, "/clock", qos)
+                self._truth = self.create_publisher(SimTruth, "/evie/truth", qos)
+            self.create_subscription(PumpCommand, "/evie/pump_cmd", self._on_cmd, qos)
+            self.steps, self.k, self.times = steps, 0, []
+            self.done = False
+
+        def publish_sample(self) -> None:
+            sec, nsec = divmod(self.k * dt_ns, 1_000_000_000)
+            if stack:
+                clk = Clock()
+                clk.clock.sec, clk.clock.nanosec = sec, nsec
+                self._clock.publish(clk)
+                truth = SimTruth()
+                truth.header.stamp = clk.clock
+                truth.header.frame_id = "surface"
+                self._truth.publish(truth)
+            msg = VerticalState()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+            msg.header.frame_id = "surface"
+            msg.height, msg.velocity = 3e-3, 0.0
+            self._state.publish(msg)
+            self.times.append(time.perf_counter())
+
+        def _on_cmd(self, msg: PumpCommand) -> None:
+            if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec != \
+                    self.k * dt_ns:
+                return
+            self.k += 1
+            if self.k > self.steps:
+                self.done = True
+                return
+            self.publish_sample()
+
+    class ToEstimate(Node):
+        def __init__(self) -> None:
+            super().__init__("ring_observer", parameter_overrides=sim_time)
+            self._pub = self.create_publisher(GroundEffectEstimate, "/evie/estimate", qos)
+            self.create_subscription(VerticalState, "/evie/state", self._on, qos)
+            if stack:
+                self.create_subscription(SimTruth, "/evie/truth", lambda _m: None, qos)
+                self.create_subscription(PumpCommand, "/evie/pump_cmd", lambda _m: None, qos)
+                self.create_timer(dt_ns * 1e-9, lambda: None)  # on sim time
+
+        def _on(self, msg: VerticalState) -> None:
+            out = GroundEffectEstimate()
+            out.header.stamp = msg.header.stamp
+            out.height, out.velocity = msg.height, msg.velocity
+            self._pub.publish(out)
+
+    class ToCommand(Node):
+        def __init__(self) -> None:
+            super().__init__("ring_controller", parameter_overrides=sim_time)
+            self._pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", qos)
+            self.create_subscription(GroundEffectEstimate, "/evie/estimate", self._on, qos)
+
+        def _on(self, msg: GroundEffectEstimate) -> None:
+            out = PumpCommand()
+            out.header.stamp = msg.header.stamp
+            out.voltage, out.height_setpoint = 12.0, 3e-3
+            self._pub.publish(out)
+
+    class Recorder(Node):
+        """Raw subscriptions to the five topics; each message's log time read from the
+        node clock (sim time), as the recorder does, and its size kept."""
+
+        def __init__(self) -> None:
+            super().__init__("ring_recorder", parameter_overrides=sim_time)
+            self.kept: list[tuple[int, int]] = []
+            clock = self.get_clock()
+
+            def on_message(data: bytes) -> None:
+                self.kept.append((clock.now().nanoseconds, len(data)))
+
+            for cls, topic in ((Clock, "/clock"), (SimTruth, "/evie/truth"),
+                               (VerticalState, "/evie/state"),
+                               (GroundEffectEstimate, "/evie/estimate"),
+                               (PumpCommand, "/evie/pump_cmd")):
+                self.create_subscription(cls, topic, on_message, qos, raw=True)
+
+    class Director(Node):
+        def __init__(self) -> None:
+            super().__init__("ring_director")
+            self.create_subscription(Clock, "/clock", lambda _m: None, qos)
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    source = Source(args.steps)
+    nodes: list[Node] = [source, ToEstimate(), ToCommand()]
+    if stack:
+        nodes += [Recorder(), Director()]
+    executor = EventsExecutor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        # the ring's readers of /evie/state (observer, + recorder) and --readers more
+        need = (2 if stack else 1) + args.readers
+        deadline = time.monotonic() + 30.0
+        while source.count_subscribers("/evie/state") < need and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        source.publish_sample()
+        while not source.done and time.monotonic() < deadline + 600.0:
+            executor.spin_once(timeout_sec=1.0)
+    finally:
+        executor.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    t = source.times
+    skip = len(t) // 10
+    per_step = (t[-1] - t[skip]) / max(len(t) - 1 - skip, 1)
+    print(json.dumps({"graph": args.graph, "steps": len(t) - 1, "per_step_s": per_step}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Command line: ``stack_probe.py probe ...`` or ``stack_probe.py relay ...``."""
+    """Command line: ``stack_probe.py probe|relay|ring ...``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("probe")
@@ -299,8 +448,13 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--rate", type=float, required=True, help="[Hz]")
     r.add_argument("--seconds", type=float, required=True, help="[s] samples / rate")
     r.add_argument("--executor", choices=("events", "single_threaded"), default="events")
+    g = sub.add_parser("ring")
+    g.add_argument("--graph", choices=("bare", "stack"), required=True)
+    g.add_argument("--steps", type=int, default=3000)
+    g.add_argument("--readers", type=int, default=0,
+                   help="readers of /evie/state outside this process to wait for (a probe)")
     args = ap.parse_args(argv)
-    return _probe(args) if args.cmd == "probe" else _relay(args)
+    return {"probe": _probe, "relay": _relay, "ring": _ring}[args.cmd](args)
 
 
 if __name__ == "__main__":

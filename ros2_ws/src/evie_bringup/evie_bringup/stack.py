@@ -15,6 +15,7 @@ import contextlib
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -122,7 +123,9 @@ class Director(Node):
 
             self._param_client = self.create_client(SetParameters,
                                                     f"/{CONTROLLER}/set_parameters")
-        self.create_subscription(Clock, "/clock", self._on_clock, 10)
+        # Raw: the director reads two integers of every /clock message; taking it as CDR
+        # spares building a message object each step.
+        self.create_subscription(Clock, "/clock", self._on_clock, 10, raw=True)
 
     def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
                         timeout: float = 15.0) -> None:
@@ -158,8 +161,11 @@ class Director(Node):
                 raise StackError(f"{SIM} refused the force at t = {request.start_time:g} s: "
                                  f"{future.result().message}")
 
-    def _on_clock(self, msg: Clock) -> None:
-        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+    def _on_clock(self, data: bytes) -> None:
+        if len(data) < _CLOCK_CDR.size:
+            return
+        sec, nanosec = _CLOCK_CDR.unpack_from(data)
+        self.sim_time = sec + nanosec * 1e-9
         self.steps += 1
         while self._events and self._events[0][0] <= self.sim_time + 1e-9:
             self._set_setpoint(self._events.pop(0)[1])
@@ -336,6 +342,8 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
 
 
 _SIM_TOPICS = {"/clock", "/evie/state", "/evie/truth", "/diagnostics"}
+# rosgraph_msgs/Clock in CDR: the 4-byte encapsulation header, then int32 sec, uint32 nanosec.
+_CLOCK_CDR = struct.Struct("<4xiI")
 
 
 def _expected_topics(params: dict[str, dict[str, Any]]) -> set[str]:

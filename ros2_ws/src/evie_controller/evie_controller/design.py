@@ -130,14 +130,14 @@ class LiftedPlant:
         A dictionary-lifted model (``evie_estimator.dictionary_model.DictionaryModel``, state
         ``[h, w, Fg, Fd, g]``) gives, by `reduction`:
 
-        ``"outputs"`` (default)
+        ``"outputs"``
             Its 4-output part on the dictionary: with the observables written as the
             dictionary linearised at the operating point (``g ~ g* + G_h dh + G_w dw +
             G_T du_T``), the output rows of the lifted model become a 4-state model
             ``dy+ = (A_yy + A_yg G) dy + (Bl1_y + A_yg G_T) du + D_y du+ + A_yg c``, whose
             constant ``c = g* - x0_g`` is absorbed into the operating point
             (``y0 + (I - A)^-1 A_yg c``). The law then works on ``[h, w, Fg, Fd]``.
-        ``"full"``
+        ``"full"`` (default)
             The whole n-state model; `xi` lifts each estimate through the dictionary with
             the thrust it was formed with.
 
@@ -173,8 +173,12 @@ class LiftedPlant:
             if reduction == "outputs":
                 Al, Bl, D, y0 = _outputs_part(Al, Bl, D, y0, u0, j, dictionary)
             else:
+                # The one-sample evaluator the observer uses (same clamping as evaluate):
+                # the batch path costs 50 us a call, this one under 10.
+                measure = dictionary.measurer()
+
                 def observables(h: float, w: float, thrust: float) -> FloatArray:
-                    return dictionary.evaluate([h], [w], [thrust])[0]
+                    return measure(h, w, thrust)[0][2:]
         others = [k for k in range(m) if k != j]
         Bd = Bl[:, others[0]].copy() if others else np.zeros(Al.shape[0])
         return cls(dt=dt, A=Al, B=Bl[:, j].copy(), D=D[:, j].copy(), y0=y0, u0=float(u0[j]),

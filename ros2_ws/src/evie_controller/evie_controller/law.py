@@ -295,7 +295,7 @@ class ControlLaw(ABC):
         """One step: estimate ``X = [h, w, Fg, Fd]`` (absolute SI) to a limited voltage."""
         X = np.asarray(X, dtype=float)
         step = self.setpoint_rate * self.plant.dt
-        self._reference += float(np.clip(self._target.height - self._reference, -step, step))
+        self._reference += min(max(self._target.height - self._reference, -step), step)
         request, integral_effect = self._request(X)
         out = self.actuator.command(request)
         if not self.integrates:
@@ -336,15 +336,18 @@ class LqrLaw(ControlLaw):
                  setpoint_rate: float = math.inf) -> None:
         self.design = design
         super().__init__(design.plant, limits, setpoints, setpoint, voltage, setpoint_rate)
+        # The gains, and K xi* = K xi*_a + K xi*_b r (affine in the reference), once.
+        self._k = design.k_state.copy()
+        self._k_prev, self._k_int = design.k_previous, design.k_integral
+        self._k_xi_a, self._k_xi_b = float(self._k @ self._xi_a), float(self._k @ self._xi_b)
 
     def _request(self, X: FloatArray) -> tuple[float, float]:
         u_prev = self.thrust
-        xi = self.plant.xi(X, u_prev)
-        xi_s, u_s = self.reference_equilibrium()
-        d = self.design
-        u = (u_s - float(d.k_state @ (xi - xi_s)) - d.k_previous * (u_prev - u_s)
-             - d.k_integral * self.z)
-        return u, -d.k_integral * (X[0] - self._reference)
+        r = self._reference
+        u_s = self._u_a + self._u_b * r
+        k_dxi = float(self._k @ self.plant.xi(X, u_prev)) - self._k_xi_a - self._k_xi_b * r
+        u = u_s - k_dxi - self._k_prev * (u_prev - u_s) - self._k_int * self.z
+        return u, -self._k_int * (X[0] - r)
 
 
 class ConstantLaw(ControlLaw):

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-import numpy as np
 from numpy.typing import ArrayLike
 
 from evie_estimator.timebase import TimeLine
@@ -95,7 +94,7 @@ class Watchdog:
             self.counts["new_timelines"] += 1
         self._last_arrival = now
         self._timed_out = False
-        if not np.all(np.isfinite(np.asarray(X, dtype=float))):
+        if not all(map(math.isfinite, X)):
             self.counts["non_finite"] += 1
             return self._trip()
         if stale:

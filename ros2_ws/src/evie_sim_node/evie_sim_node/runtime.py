@@ -148,6 +148,14 @@ class SimRuntime:
         self.plant = Plant(params)
         self._acc = self.plant.scalar_accel()
         self._forces = self.plant.scalar_forces()
+        # the voltage limits as floats: a scalar clamp costs a tenth of np.clip's call
+        self._v_lo, self._v_hi = float(self.plant.v_min), float(self.plant.v_max)
+        self._k_thrust = float(self.plant.k_thrust)
+        self._net_weight = float(self.plant.net_weight)
+
+    def _limited(self, voltage: float) -> float:
+        """``voltage`` [V] clamped to the pump's limits."""
+        return min(max(voltage, self._v_lo), self._v_hi)
 
     # ------------------------------------------------------------------ inputs
     def command(self, voltage: float) -> str:
@@ -162,7 +170,7 @@ class SimRuntime:
             c.last_refusal = f"voltage {voltage} refused (non-finite or negative)"
             return "refused"
         self.last_command_t = self.t
-        limited = float(self.plant.voltage(voltage))
+        limited = self._limited(voltage)
         self.command_voltage = limited
         if limited != voltage:
             c.clamped += 1
@@ -214,7 +222,7 @@ class SimRuntime:
         self.timed_out = timeout
         v = self.command_voltage
         if timeout:
-            v = float(self.plant.voltage(cfg.pump_timeout_voltage))
+            v = self._limited(cfg.pump_timeout_voltage)
             self.counters.timeout_steps += 1
         t0 = self.t
         t1 = (self.counters.steps + 1) * cfg.dt  # no drift from summing dt
@@ -235,7 +243,7 @@ class SimRuntime:
         v = self.applied_voltage
         vsq = v * v
         ground, drag, contact = self._forces(self.h, self.w, vsq)
-        jet = float(self.plant.k_thrust) * vsq
+        jet = self._k_thrust * vsq
         return TruthSample(
             t=self.t,
             height=self.h,
@@ -245,7 +253,7 @@ class SimRuntime:
             jet_force=jet,
             external_force=self.step_external,
             contact_force=contact,
-            net_weight=float(self.plant.net_weight),
+            net_weight=self._net_weight,
             pump_voltage=v,
             regime=regime(ground, self.h, jet),
         )
