@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
+from evie_bringup.evaluation import identify_from_plant
 from evie_controller.design import LiftedPlant, LqrWeights, design_lqr
-from evie_controller.evaluation import identify_from_plant
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw

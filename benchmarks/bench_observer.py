@@ -72,7 +72,7 @@ def _best_us(fn, n: int, repeats: int = 5) -> float:
 
 def dictionary_model(dt: float):
     """A dictionary-lifted model of the simulator's plant (60 s of excitation at 10 ms)."""
-    from evie_controller.evaluation import identification_data
+    from evie_bringup.evaluation import identification_data
     from evie_estimator.dictionary_fit import identify_dictionary
     from evie_estimator.identification import Record
     from evie_sim_node.params import PlantParams

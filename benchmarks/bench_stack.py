@@ -6,7 +6,7 @@ What runs (each on a fresh ROS_DOMAIN_ID, reserve_domain's, discovery on this ho
    director) in realtime mode at 100 Hz and at 1 kHz, in one process (every node in one
    EventsExecutor) and as one process per node, for ``--seconds`` of measurement each. The
    models are identified here, before the runs, from offline simulator data of the stack's
-   plant (``evie_controller.evaluation.identify_from_plant``: the excitation scenario's kind
+   plant (``evie_bringup.evaluation.identify_from_plant``: the excitation scenario's kind
    of random voltage steps, dither and pushes -> N4SID order 4 -> lift), once at
    dt = 0.01 s and once at dt = 0.001 s (identified at that dt, not resampled); their
    ``source`` records k_thrust, input_delay = 1 and the identified height range, as the
@@ -91,7 +91,7 @@ _STAMP = struct.Struct("<iI")
 # ------------------------------------------------------------------------------ models
 def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
-    from evie_controller.evaluation import identify_from_plant
+    from evie_bringup.evaluation import identify_from_plant
     from evie_estimator.model_file import save_model
     from evie_sim_node.params import PlantParams
 

@@ -4,7 +4,7 @@ Each case holds a 3 mm setpoint on the simulator's plant (the stack's W_net = 0.
 --net-weight) and applies one random disturbance at t = 1 s: a push toward the surface
 (1 to 5 N, 50 to 100 ms), a push away from it (1 to 5 N, 20 to 100 ms) or a net-weight change
 (+/-10 to 30 %). Plant core + observer core + law run without ROS
-(evie_controller.evaluation); every draw and the sensor noise are seeded. The constant-voltage
+(evie_bringup.evaluation); every draw and the sensor noise are seeded. The constant-voltage
 baseline holds the plant's true 3 mm equilibrium voltage (its best case). Metrics, on the true
 height after the disturbance starts: peak |h - 3 mm|; settling time into +/-0.1 mm for good
 (inf if not settled at the end); IAE = integral of |h - 3 mm| dt; escape = the run ends past
@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evie_bringup.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
-from evie_controller.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw

@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from evie_bringup.evaluation import scenario_excitation, scenario_params
 from evie_bringup.scenario import excitation_voltage, load_scenario
-from evie_controller.evaluation import scenario_excitation, scenario_params
 from evie_estimator.identification import identify, records_from_arrays
 from evie_estimator.lifted import OUTPUTS
 from evie_estimator.linsys import nrmse_fit
@@ -53,7 +53,7 @@ MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 
 
 def plant_params(scenario) -> PlantParams:
-    """The plant of a scenario (``evie_controller.evaluation.scenario_params``)."""
+    """The plant of a scenario (``evie_bringup.evaluation.scenario_params``)."""
     return scenario_params(scenario)
 
 

@@ -23,8 +23,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from evie_bringup.evaluation import identify_from_plant, settling_time
 from evie_controller.controller_node import ControllerNode
-from evie_controller.evaluation import identify_from_plant, settling_time
 from evie_estimator.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce

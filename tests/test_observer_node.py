@@ -242,7 +242,7 @@ class TestEstimates:
 def dictionary_model_file(tmp_path_factory) -> Path:
     """A dictionary-lifted model (with the lifted one it carries) of the simulator's plant,
     identified from 60 s of excitation without ROS."""
-    from evie_controller.evaluation import identification_data
+    from evie_bringup.evaluation import identification_data
     from evie_estimator.identification import Record, identify
     from evie_sim_node.params import PlantParams
 
@@ -258,7 +258,7 @@ def dictionary_model_file(tmp_path_factory) -> Path:
 
 def _plant_record(N: int, seed: int):
     """Voltages, pushes and noisy h, w of the simulator's plant (a run the model never saw)."""
-    from evie_controller.evaluation import identification_data
+    from evie_bringup.evaluation import identification_data
     from evie_sim_node.params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, N * DT + 1.5,

@@ -29,8 +29,8 @@ DT = 0.01
 
 @pytest.fixture(scope="module")
 def excitation():
+    from evie_bringup.evaluation import scenario_excitation
     from evie_bringup.scenario import excitation_voltage, load_scenario
-    from evie_controller.evaluation import scenario_excitation
     from evie_estimator.identification import identify, records_from_arrays
 
     sc = load_scenario(SCENARIOS / "excitation.yaml")
@@ -46,8 +46,8 @@ def excitation():
 
 @pytest.fixture(scope="module")
 def closed_loop(excitation):
+    from evie_bringup.evaluation import run_scenario
     from evie_bringup.scenario import load_scenario
-    from evie_controller.evaluation import run_scenario
 
     ident, _, _ = excitation
     run, params = run_scenario(load_scenario(SCENARIOS / "closed_loop.yaml"), ident.model)

@@ -21,8 +21,6 @@
   <exec_depend>python3-control</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <!-- evaluation.py (offline closed loop for tests and benchmarks) runs the simulator core -->
-  <exec_depend>evie_sim_node</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

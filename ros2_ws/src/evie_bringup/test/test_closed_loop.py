@@ -1,6 +1,6 @@
 """Closed loop without ROS: the simulator's plant core + the observer core + the controller law.
 
-The model is identified in the test from the plant simulator (evie_controller.evaluation:
+The model is identified in the test from the plant simulator (evie_bringup.evaluation:
 open-loop excitation like the stack's excitation scenario -> N4SID -> lift, and the
 dictionary-lifted model from the same data: every test runs with both), on the stack's
 plant: W_net = 0.315 N (beta = 0.9 at 12 V), so 3 mm needs about 12.9 V and a push away can
@@ -14,9 +14,9 @@ import math
 import numpy as np
 import pytest
 
+from evie_bringup.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import LiftedPlant, design_lqr
 from evie_controller.errors import SetpointError
-from evie_controller.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw

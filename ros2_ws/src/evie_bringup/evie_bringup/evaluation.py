@@ -1,9 +1,10 @@
 """Offline closed loop without ROS: the simulator's plant core, the observer core and a law.
 
-Used by the controller's tests and by ``benchmarks/compare_controllers.py``. Every physical
-and estimation piece is the other packages' own code (``evie_sim_node`` plant, RK4, sensors
-and equilibria; ``evie_estimator`` N4SID, lifting and observer); this module only wires one
-sample period the way the ROS loop does:
+Used by the closed-loop tests and by the benchmarks (``compare_controllers.py``,
+``bench_observer_forms.py``, ...). Every physical and estimation piece is the other packages'
+own code (``evie_sim_node`` plant, RK4, sensors and equilibria; ``evie_estimator`` N4SID,
+lifting and observer; ``evie_controller`` laws); this module only wires one sample period the
+way the ROS loop does:
 
 1. the sensor samples the true ``(h, w)`` at ``t_k`` (seeded noise);
 2. the observer forms ``X^[k]`` with the inputs of sample k, those of the step that led to it
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .law import ControlLaw
+from evie_controller.law import ControlLaw
 
 __all__ = [
     "ClosedLoopRun",
@@ -235,12 +236,11 @@ def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
         Initial height setpoint [m].
     mode : {"lqr", "pid", "constant"}
     """
+    from evie_controller.design import LiftedPlant
+    from evie_controller.factory import ControllerConfig, build_law
+    from evie_controller.law import ActuatorLimits
+    from evie_controller.metadata import input_delay, usable_setpoints
     from evie_estimator.model_file import thrust_coefficient
-
-    from .design import LiftedPlant
-    from .factory import ControllerConfig, build_law
-    from .law import ActuatorLimits
-    from .metadata import input_delay, usable_setpoints
 
     defaults = ControllerConfig()
     k_t = thrust_coefficient(model.source, defaults.limits.k_thrust)[0]
@@ -411,7 +411,7 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])
-    source = {"generator": "evie_controller.evaluation.identify_from_plant",
+    source = {"generator": "evie_bringup.evaluation.identify_from_plant",
               "seed": int(seed), "duration": float(duration), "samples": int(u.shape[0]),
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}
