@@ -2,9 +2,11 @@
 
 Used by the closed-loop tests and by the benchmarks (``compare_controllers.py``,
 ``bench_observer_forms.py``, ...). Every physical and estimation piece is the other packages'
-own code (``evie_sim_node`` plant, RK4, sensors and equilibria; ``evie_estimator`` N4SID,
-lifting and observer; ``evie_controller`` laws); this module only wires one sample period the
-way the ROS loop does:
+own code (``evie_sim_node``: the simulator node's stepping core ``SimRuntime`` with its plant,
+RK4, sensor and pushes, which ``offline`` runs too; ``evie_estimator`` N4SID, lifting and
+observer; ``evie_controller`` laws). Where ``offline`` runs the three nodes' runtimes with
+their parameters and messages, this loop takes any law or estimator object and wires one
+sample period the way the ROS loop does:
 
 1. the sensor samples the true ``(h, w)`` at ``t_k`` (seeded noise);
 2. the observer forms ``X^[k]`` with the inputs of sample k, those of the step that led to it
@@ -147,15 +149,11 @@ def run_closed_loop(
     from evie_estimator.observer import ObserverConfig
     from evie_estimator.observers import make_observer
     from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.integrate import integrate_step, substeps_for
-    from evie_sim_node.plant import Plant
-    from evie_sim_node.sensors import Sensor, SensorParams
+    from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+    from evie_sim_node.sensors import SensorParams
 
     dt = float(model.dt if observer is None else observer.dt)
-    plant = Plant(params)
-    ext = external if external is not None else ExternalForce()
     sensor = sensor or SensorParams()
-    sens = Sensor(sensor, np.random.default_rng(seed), dt)
     # The observer node's defaults: its sensor sigmas are the simulator's sensor noise.
     config = observer_config or ObserverConfig(height_sigma=sensor.height_noise,
                                                velocity_sigma=sensor.velocity_noise)
@@ -164,20 +162,23 @@ def run_closed_loop(
     i_thrust = inputs.index("thrust") if "thrust" in inputs else None
     i_volt = inputs.index("voltage") if "voltage" in inputs else None
     i_ext = inputs.index("external_force") if "external_force" in inputs else None
-    substeps = substeps_for(dt, max_step)
     schedule = sorted(setpoints)
     n = int(round(duration / dt)) + 1
-    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f", "mh", "mw", "vs")}
+    out = {k: np.full(n, math.nan) for k in ("h", "w", "v", "r", "f", "mh", "mw", "vs", "fg",
+                                             "fd")}
     est = np.full((n, 4), math.nan)
     limited: list[str] = []
     setpoint = getattr(law, "setpoint", math.nan)
-    h, w = (setpoint, 0.0) if x0 is None else (float(x0[0]), float(x0[1]))
+    x_start = (setpoint, 0.0) if x0 is None else (float(x0[0]), float(x0[1]))
     v_prev = float(getattr(law, "voltage", 0.0))
+    # The simulator node's stepping core, commanded every sample (no pump timeout).
+    sim = SimRuntime(params, RuntimeConfig(dt=dt, max_step=max_step, initial_voltage=v_prev,
+                                           pump_timeout=0.0),
+                     sensor, np.random.default_rng(seed), x_start)
+    sim.external = external if external is not None else ExternalForce()
     k_thrust = float(params.k_thrust)
-    acc = plant.scalar_accel()
-    f_step = 0.0  # mean external force over the step that led to the current sample
     u = np.array(obs.u0, dtype=float)
-    started = False
+    truth, m = sim.truth(), sim.initial_measurement()
     last = n
     for k in range(n):
         t = k * dt
@@ -189,13 +190,11 @@ def run_closed_loop(
         if i_volt is not None:
             u[i_volt] = v_prev
         if i_ext is not None:
-            u[i_ext] = f_step if known_external else 0.0
-        (m,) = sens.step(t, h, w)
-        if not started:
+            u[i_ext] = truth.external_force if known_external else 0.0
+        if k == 0:
             X0 = obs.prior(u)
             X0[:2] = (m.height, m.velocity)
             obs.reset(X0, u)
-            started = True
         X = obs.update((m.height, m.velocity), u)
         if isinstance(law, ControlLaw):
             res = law.update(X)
@@ -203,25 +202,26 @@ def run_closed_loop(
             setpoint = law.setpoint
         else:
             v, flag = float(law(X)), ""
-        out["h"][k], out["w"][k], out["v"][k], out["r"][k], out["f"][k] = h, w, v, setpoint, f_step
-        out["mh"][k], out["mw"][k], out["vs"][k] = m.height, m.velocity, v_prev
+        for key, value in (("h", truth.height), ("w", truth.velocity), ("v", v),
+                           ("r", setpoint), ("f", truth.external_force), ("mh", m.height),
+                           ("mw", m.velocity), ("vs", v_prev), ("fg", truth.ground_force),
+                           ("fd", truth.drag_force)):
+            out[key][k] = value
         est[k] = X
         limited.append(flag)
-        if k == n - 1 or h > stop_height:
+        if k == n - 1 or truth.height > stop_height:
             last = k + 1
             break
-        vc = float(plant.voltage(v))
-        h, w, f_step = integrate_step(acc, h, w, vc * vc, ext, t, (k + 1) * dt, substeps)
+        sim.command(v)
+        truth, (m,) = sim.step()
         v_prev = v
     sl = slice(0, last)
-    truth = plant.forces(np.vstack([out["h"][sl], out["w"][sl]]),
-                         np.vstack([out["vs"][sl], out["f"][sl]]))
     return ClosedLoopRun(t=np.arange(n)[sl] * dt, height=out["h"][sl], velocity=out["w"][sl],
                          voltage=out["v"][sl], estimate=est[sl], setpoint=out["r"][sl],
                          external=out["f"][sl], limited=limited,
                          measured=np.column_stack([out["mh"][sl], out["mw"][sl]]),
                          sample_voltage=out["vs"][sl],
-                         ground_force=np.array(truth.ground), drag_force=np.array(truth.drag))
+                         ground_force=out["fg"][sl], drag_force=out["fd"][sl])
 
 
 def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
@@ -269,20 +269,13 @@ def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
     evie_sim_node.params.PlantParams
         The plant it ran.
     """
-    from evie_sim_node.disturbances import ExternalForce
-
     params = scenario_params(scenario)
-    ext = ExternalForce()
-    for p in scenario.pushes:
-        ext.add_push(p.time, p.duration, p.force)
-    for b in scenario.buoyancy_changes:
-        ext.add_offset(b.time, -b.delta)
     steps = [(s.time, s.height) for s in scenario.setpoints]
     h0 = steps[0][1] if steps else 3.0e-3
     law = default_law(model, h0, scenario.controller_mode)
     run = run_closed_loop(
-        params, model, law, scenario.duration, external=ext, setpoints=steps[1:],
-        x0=(scenario.sim.get("initial_height", h0), 0.0),
+        params, model, law, scenario.duration, external=_scenario_external(scenario),
+        setpoints=steps[1:], x0=(scenario.sim.get("initial_height", h0), 0.0),
         seed=scenario.seed if seed is None else seed,
         known_external=bool(scenario.observer.get("external_force_topic")), observer=observer)
     return run, params
@@ -355,11 +348,24 @@ def identification_data(params: Any, dt: float, duration: float,
 
 def scenario_params(scenario: Any) -> Any:
     """The plant of a scenario (``evie_bringup.scenario.Scenario``): its ``sim`` parameters
-    that are PlantParams fields (the others, e.g. ``initial_height``, are the node's)."""
-    from evie_sim_node.params import PlantParams
+    that are PlantParams fields (the others, e.g. ``initial_height``, are the node's), as the
+    simulator node takes them."""
+    from evie_sim_node.sim_config import build_setup
 
-    fields = set(PlantParams.field_names())
-    return PlantParams.from_dict({k: v for k, v in scenario.sim.items() if k in fields})
+    return build_setup(scenario.sim).plant
+
+
+def _scenario_external(scenario: Any) -> Any:
+    """A scenario's pushes and buoyancy changes (an external force of ``-delta`` from their
+    time on) as one ``ExternalForce``, as the stack schedules them on the simulator."""
+    from evie_sim_node.disturbances import ExternalForce
+
+    ext = ExternalForce()
+    for p in scenario.pushes:
+        ext.add_push(p.time, p.duration, p.force)
+    for b in scenario.buoyancy_changes:
+        ext.add_offset(b.time, -b.delta)
+    return ext
 
 
 def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
@@ -368,7 +374,7 @@ def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
     Parameters
     ----------
     scenario : evie_bringup.scenario.Scenario
-        Its plant, pushes, initial height, sensor seed and duration.
+        Its plant, pushes and buoyancy changes, initial height, sensor seed and duration.
     voltages : array_like
         One command per scenario sample (``evie_bringup.scenario.excitation_voltage``),
         each held until the next (repeated to ``dt`` when the model is faster).
@@ -380,17 +386,15 @@ def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
     dict
         ``simulate_scenario``'s signals (sample-indexed as /evie/truth).
     """
-    from evie_sim_node.disturbances import ExternalForce, Push
     from evie_sim_node.scenario import simulate_scenario
 
     hold = max(1, int(round((1.0 / scenario.rate_hz) / dt)))
     n = int(round(scenario.duration / dt)) + 1
     schedule = np.repeat(np.asarray(voltages, dtype=float), hold)[:n]
     schedule = np.pad(schedule, (0, n - schedule.size), mode="edge")
-    pushes = ExternalForce([Push(p.time, p.duration, p.force) for p in scenario.pushes])
     x0 = (scenario.sim["initial_height"], 0.0) if "initial_height" in scenario.sim else None
     return simulate_scenario(scenario_params(scenario), dt, scenario.duration, schedule,
-                             pushes, seed=scenario.seed, x0=x0)
+                             _scenario_external(scenario), seed=scenario.seed, x0=x0)
 
 
 def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
