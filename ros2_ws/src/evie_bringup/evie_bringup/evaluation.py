@@ -306,11 +306,13 @@ def identification_data(params: Any, dt: float, duration: float,
 
     The stack's excitation scenario in short (evie_bringup ``scenarios/excitation.yaml``):
     random voltage levels (uniform in `voltage` [V], held uniform in `hold` [s]) plus white
-    dither [V], and a push every `push_every` seconds on average, alternating toward the
-    surface (1 to 5 N for 50 to 100 ms) and away from it (1 to 3.5 N for 15 to 25 ms, short
-    enough that the open-loop robot does not escape). Sample-indexed as /evie/truth is
-    (docs/conventions.md): the input of sample k is the thrust and the mean external force
-    over ``[t_k-1, t_k)``, and the ground force at k is ``Fg(h_k)`` under that voltage.
+    dither [V] (``evie_sim_node.scenario.random_level_voltage``), and a push every
+    `push_every` seconds on average, alternating toward the surface (1 to 5 N for 50 to
+    100 ms) and away from it (1 to 3.5 N for 15 to 25 ms, short enough that the open-loop
+    robot does not escape: ``alternating_pushes``), all drawn from `rng`. Sample-indexed as
+    /evie/truth is (docs/conventions.md): the input of sample k is the thrust and the mean
+    external force over ``[t_k-1, t_k)``, and the ground force at k is ``Fg(h_k)`` under that
+    voltage.
 
     Returns
     -------
@@ -319,26 +321,11 @@ def identification_data(params: Any, dt: float, duration: float,
     y : ndarray, shape (N, 4)
         ``[h, w, Fg, Fd]`` [m, m/s, N, N].
     """
-    from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.scenario import simulate_scenario
+    from evie_sim_node.scenario import alternating_pushes, random_level_voltage, simulate_scenario
 
     n = int(round(duration / dt)) + 1
-    volts = np.empty(n)
-    i = 0
-    while i < n:
-        span = max(1, int(round(rng.uniform(*hold) / dt)))
-        volts[i:i + span] = rng.uniform(*voltage)
-        i += span
-    volts = volts + dither * rng.standard_normal(n)
-    ext = ExternalForce()
-    t, toward = 1.0, True
-    while t < duration - 0.5:
-        if toward:
-            ext.add_push(t, float(rng.uniform(0.05, 0.1)), -float(rng.uniform(1.0, 5.0)))
-        else:
-            ext.add_push(t, float(rng.uniform(0.015, 0.025)), float(rng.uniform(1.0, 3.5)))
-        toward = not toward
-        t += float(rng.uniform(0.5, 1.5)) * push_every
+    volts = random_level_voltage(n, dt, voltage, hold, dither, rng)
+    ext = alternating_pushes(duration, rng, every=push_every)
     run = simulate_scenario(params, dt, duration, volts, ext, seed=int(rng.integers(2**31)))
     u = np.column_stack([run["jet_force"], run["external_force"]])
     y = np.column_stack([run["height"], run["velocity"], run["ground_force"],

@@ -338,13 +338,10 @@ def excitation_voltage(scenario: Scenario) -> np.ndarray:
         volts[t >= step.time - 1e-12] = step.voltage
     ex = scenario.excitation
     if ex is not None:
-        rng = np.random.default_rng(ex.seed)
-        k = 0
-        while k < n:
-            hold = max(1, int(round(rng.uniform(*ex.hold) / dt)))
-            volts[k:k + hold] = rng.uniform(*ex.voltage)
-            k += hold
-        volts += rng.normal(0.0, ex.dither, n) if ex.dither > 0 else 0.0
+        from evie_sim_node.scenario import random_level_voltage
+
+        volts = random_level_voltage(n, dt, ex.voltage, ex.hold, ex.dither,
+                                     np.random.default_rng(ex.seed))
         volts = np.clip(volts, 0.0, None)
     return volts
 

@@ -36,28 +36,13 @@ def small_dictionary(**kw) -> RbfDictionary:
 def plant_record(duration: float, seed: int) -> tuple[Record, dict]:
     """The simulator's plant (beta 0.9 at 12 V) under random voltage levels with dither and
     alternating pushes, as records of the identification (docs/conventions.md)."""
-    from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.params import PlantParams
-    from evie_sim_node.scenario import simulate_scenario
+    from evie_sim_node.scenario import alternating_pushes, random_level_voltage, simulate_scenario
 
     rng = np.random.default_rng(seed)
-    n = int(round(duration / DT)) + 1
-    v = np.empty(n)
-    k = 0
-    while k < n:
-        hold = max(1, int(round(rng.uniform(0.4, 2.5) / DT)))
-        v[k:k + hold] = rng.uniform(9.0, 15.0)
-        k += hold
-    v += 0.15 * rng.standard_normal(n)
-    ext = ExternalForce()
-    t, toward = 1.0, True
-    while t < duration - 0.5:
-        if toward:
-            ext.add_push(t, rng.uniform(0.05, 0.1), -rng.uniform(1.0, 5.0))
-        else:
-            ext.add_push(t, rng.uniform(0.015, 0.025), rng.uniform(1.0, 3.5))
-        toward = not toward
-        t += rng.uniform(1.0, 3.0)
+    v = random_level_voltage(int(round(duration / DT)) + 1, DT, (9.0, 15.0), (0.4, 2.5), 0.15,
+                             rng)
+    ext = alternating_pushes(duration, rng)
     run = simulate_scenario(PlantParams(net_weight=0.315), DT, duration, v, ext, seed=seed,
                             x0=(2.7e-3, 0.0))
     y = np.column_stack([run[name] for name in OUTPUTS])

@@ -29,29 +29,15 @@ def plant_run(duration: float, seed: int, volts=(9.0, 15.0), push=(1.0, 5.0),
     """The simulator's plant under random voltage levels, dither and alternating pushes,
     sample-indexed as /evie/truth (docs/conventions.md; beta = 0.9, as evie_bringup's
     excitation scenario), with the commands that drove it (command k acts after t_k)."""
-    from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.params import PlantParams
-    from evie_sim_node.scenario import simulate_scenario
+    from evie_sim_node.scenario import alternating_pushes, random_level_voltage, simulate_scenario
 
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz
-    n = int(round(duration * rate_hz)) + 1
-    v = np.empty(n)
-    k = 0
-    while k < n:
-        hold = max(1, int(round(rng.uniform(0.4, 2.5) * rate_hz)))
-        v[k:k + hold] = rng.uniform(*volts)
-        k += hold
-    v += 0.15 * rng.standard_normal(n)
-    ext = ExternalForce()
-    t, toward = 1.0, True
-    while t < duration - 0.5:
-        if toward:
-            ext.add_push(t, rng.uniform(0.05, 0.1), -rng.uniform(*push))
-        else:
-            ext.add_push(t, rng.uniform(0.015, 0.025), rng.uniform(push[0], min(push[1], 3.5)))
-        toward = not toward
-        t += rng.uniform(0.5, 1.5) * push_every
+    v = random_level_voltage(int(round(duration * rate_hz)) + 1, dt, volts, (0.4, 2.5), 0.15,
+                             rng)
+    ext = alternating_pushes(duration, rng, toward=push, away=(push[0], min(push[1], 3.5)),
+                             every=push_every)
     params = PlantParams(net_weight=0.315)
     run = simulate_scenario(params, dt, duration, v, ext, seed=seed, x0=(2.7e-3, 0.0))
     applied = np.asarray(run["voltage"])  # over [t_(k-1), t_k), as /evie/truth reports it

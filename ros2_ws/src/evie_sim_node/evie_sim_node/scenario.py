@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import itertools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -16,7 +17,8 @@ from .params import PlantParams
 from .plant import Plant
 from .sensors import SensorParams, measure_series
 
-__all__ = ["simulate_scenario", "step_schedule", "prbs_voltage", "substeps_for"]
+__all__ = ["simulate_scenario", "step_schedule", "held_levels", "prbs_voltage",
+           "random_level_voltage", "alternating_pushes", "substeps_for"]
 
 VoltageSchedule = float | np.ndarray | Callable[[float], float] | Sequence[tuple[float, float]]
 
@@ -36,6 +38,23 @@ def step_schedule(steps: Sequence[tuple[float, float]]) -> Callable[[float], flo
     return v
 
 
+def held_levels(n: int, dt: float, hold: tuple[float, float], level: Callable[[], float],
+                rng: np.random.Generator) -> np.ndarray:
+    """A piecewise-constant signal of ``n`` samples ``dt`` [s] apart.
+
+    Each level, ``level()``, is held for a time drawn uniformly from ``hold`` [s] (at least
+    one sample); ``rng`` draws the hold before each call of ``level``, so a ``level`` that
+    draws from the same generator interleaves with it (hold, level, hold, level, ...).
+    """
+    out = np.empty(n)
+    k = 0
+    while k < n:
+        span = max(1, int(round(rng.uniform(*hold) / dt)))
+        out[k:k + span] = level()
+        k += span
+    return out
+
+
 def prbs_voltage(
     duration: float,
     dt: float,
@@ -47,19 +66,52 @@ def prbs_voltage(
 ) -> np.ndarray:
     """Random binary excitation around ``mean`` [V] for identification, one value per sample.
 
-    Levels ``mean +/- amplitude`` held for a random time in [min_hold, max_hold] [s];
-    ``rng`` defaults to ``np.random.default_rng(0)``. Length ``round(duration/dt) + 1``.
+    Levels ``mean +/- amplitude`` (alternating, ``+`` first) held for a random time in
+    [min_hold, max_hold] [s]; ``rng`` defaults to ``np.random.default_rng(0)``. Length
+    ``round(duration/dt) + 1``.
     """
     rng = np.random.default_rng(0) if rng is None else rng
-    n = int(round(duration / dt)) + 1
-    out = np.empty(n)
-    i, sign = 0, 1.0
-    while i < n:
-        hold = max(1, int(round(rng.uniform(min_hold, max_hold) / dt)))
-        out[i:i + hold] = mean + sign * amplitude
-        sign = -sign
-        i += hold
-    return out
+    signs = itertools.cycle((1.0, -1.0))
+    return held_levels(int(round(duration / dt)) + 1, dt, (min_hold, max_hold),
+                       lambda: mean + next(signs) * amplitude, rng)
+
+
+def random_level_voltage(n: int, dt: float, voltage: tuple[float, float],
+                         hold: tuple[float, float], dither: float,
+                         rng: np.random.Generator) -> np.ndarray:
+    """Random held-level pump voltage [V], ``n`` samples ``dt`` [s] apart: the excitation of
+    identification runs (evie_bringup's ``excitation`` scenarios, the offline evaluation).
+
+    Levels drawn uniformly from ``voltage`` [V], each held for a time drawn uniformly from
+    ``hold`` [s] (:func:`held_levels`), plus white Gaussian dither of standard deviation
+    ``dither`` [V] on every sample (drawn after the levels, also when ``dither`` is 0, so the
+    generator's state afterwards does not depend on it).
+    """
+    volts = held_levels(n, dt, hold, lambda: rng.uniform(*voltage), rng)
+    return volts + dither * rng.standard_normal(n)
+
+
+def alternating_pushes(duration: float, rng: np.random.Generator, *,
+                       toward: tuple[float, float] = (1.0, 5.0),
+                       away: tuple[float, float] = (1.0, 3.5),
+                       every: float = 2.0) -> ExternalForce:
+    """Random pushes of an identification run, alternating toward and away from the surface.
+
+    The first at t = 1 s, then one every ``every`` [s] on average (gaps uniform in 0.5 to 1.5
+    times it), none in the last 0.5 s of ``duration`` [s]: toward the surface ``toward`` [N]
+    (magnitude, uniform) for 50 to 100 ms, away from it ``away`` [N] for 15 to 25 ms (short
+    enough that the open-loop robot does not escape past the unstable equilibrium).
+    """
+    ext = ExternalForce()
+    t, to_surface = 1.0, True
+    while t < duration - 0.5:
+        if to_surface:
+            ext.add_push(t, float(rng.uniform(0.05, 0.1)), -float(rng.uniform(*toward)))
+        else:
+            ext.add_push(t, float(rng.uniform(0.015, 0.025)), float(rng.uniform(*away)))
+        to_surface = not to_surface
+        t += float(rng.uniform(0.5, 1.5)) * every
+    return ext
 
 
 def simulate_scenario(

@@ -6,7 +6,13 @@ import pytest
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import substeps_for
 from evie_sim_node.params import PlantParams
-from evie_sim_node.scenario import prbs_voltage, simulate_scenario, step_schedule
+from evie_sim_node.scenario import (
+    alternating_pushes,
+    prbs_voltage,
+    random_level_voltage,
+    simulate_scenario,
+    step_schedule,
+)
 
 
 def test_signals_are_consistent_and_seeded():
@@ -44,3 +50,29 @@ def test_starts_at_the_film_point_and_follows_step_schedule():
     assert d["voltage"][50] == 12.0 and d["voltage"][150] == 10.0
     assert step_schedule([(0.0, 1.0), (1.0, 2.0)])(-1.0) == 1.0
     assert substeps_for(5e-3, 1e-3) == 5 and substeps_for(1e-3, 1e-3) == 1
+
+
+def test_excitation_levels_holds_and_dither():
+    dt = 0.01
+    bare = random_level_voltage(6000, dt, (9.0, 15.0), (0.4, 2.5), 0.0,
+                                np.random.default_rng(7))
+    assert bare.min() >= 9.0 and bare.max() <= 15.0
+    steps = np.flatnonzero(np.diff(bare)) + 1
+    holds = np.diff(np.concatenate([[0], steps])) * dt
+    assert holds.min() >= 0.4 - dt / 2 and holds.max() <= 2.5 + dt / 2
+    dithered = random_level_voltage(6000, dt, (9.0, 15.0), (0.4, 2.5), 0.15,
+                                    np.random.default_rng(7))
+    assert np.std(dithered - bare) == pytest.approx(0.15, rel=0.05)  # same levels, plus dither
+    volts = prbs_voltage(2.0, 1e-3, mean=12.0, amplitude=0.5, rng=np.random.default_rng(3))
+    assert set(np.unique(volts)) == {11.5, 12.5} and volts[0] == 12.5
+
+
+def test_alternating_pushes():
+    ext = alternating_pushes(60.0, np.random.default_rng(2))
+    pushes = ext.pushes
+    assert pushes[0].start == 1.0 and pushes[-1].start < 59.5
+    assert all(p.force < 0 for p in pushes[0::2]) and all(p.force > 0 for p in pushes[1::2])
+    assert all(1.0 <= -p.force <= 5.0 and 0.05 <= p.duration <= 0.1 for p in pushes[0::2])
+    assert all(1.0 <= p.force <= 3.5 and 0.015 <= p.duration <= 0.025 for p in pushes[1::2])
+    gaps = np.diff([p.start for p in pushes])
+    assert gaps.min() >= 1.0 and gaps.max() <= 3.0
