@@ -11,7 +11,7 @@ dictionary form.
    dt = 1 ms, of each form; this process feeds /evie/state and /evie/pump_cmd at the same
    rate (wall clock) and counts the estimates that come back. The share is the node
    process's utime + stime over a measurement window divided by the window (1.0 = one full
-   core); the ratio dictionary / lifted of the same rate is printed (issue 13: within 1.3).
+   core); the ratio dictionary / lifted of the same rate is printed (the target: within 1.3).
 
 The lifted models are synthetic (random stable lifted models of the right shapes): the cost
 of a tick does not depend on the values. The dictionary model is identified (EDMDc, the

@@ -40,7 +40,7 @@ stamps) after the loop closed (first estimate and first pump command seen) and l
   one process the whole stack process, and its executor thread apart from the DDS threads),
   in % of one core.
 
-Targets (issue 17), each printed with PASS or MISS against the relay chain of the same run:
+Targets, each printed with PASS or MISS against the relay chain of the same run:
 lockstep per-step wall cost <= 2x the relay's loop (its median state-to-command latency, in
 one process and across processes); realtime 1 kHz in one process achieved with 0 lost; realtime
 100 Hz latency median <= 1.5x the relay's; at 100 Hz across processes each node's CPU <= 2x a
@@ -387,8 +387,9 @@ def _cpu(m: Measured) -> str:
 
 def _verdicts(m: Measured, ref: Measured | None,
               relays: dict[tuple[float, str], Measured]) -> list[str]:
-    """This row's issue-17 targets: ``ref`` is the relay of the same configuration, ``relays``
-    every relay of the run (the lockstep rows compare with the 100 Hz ones)."""
+    """This row's targets (the module's docstring): ``ref`` is the relay of the same
+    configuration, ``relays`` every relay of the run (the lockstep rows compare with the
+    100 Hz ones)."""
     out = ["OBSERVER STALLED"] if "STALLED" in m.note else []
     process = "multi" if m.label.endswith("multi") else "single"
     if m.label.startswith("stack realtime") and m.rate == 1000.0 and process == "single":

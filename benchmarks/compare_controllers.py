@@ -1,4 +1,4 @@
-"""LQR vs PID vs constant voltage over seeded random disturbances (issue 7's closing table).
+"""LQR vs PID vs constant voltage over seeded random disturbances.
 
 Each case holds a 3 mm setpoint on the simulator's plant (the stack's W_net = 0.315 N unless
 --net-weight) and applies one random disturbance at t = 1 s: a push toward the surface
@@ -15,8 +15,8 @@ the plant's unstable equilibrium of the law's final voltage (or in free stream).
                                              [--lifting feedthrough|dictionary]
                                              [--reduction full|outputs]
 
-``--lifting dictionary`` identifies the dictionary-lifted model (issue 13) from the same
-60 s and runs its observer; ``--reduction`` says what the LQR is designed on then: the whole
+``--lifting dictionary`` identifies the dictionary-lifted model from the same 60 s and runs
+its observer; ``--reduction`` says what the LQR is designed on then: the whole
 lifted state (``full``, the estimate lifted through the dictionary) or its 4-output part
 linearised at the operating point (``outputs``; ``LiftedPlant.from_lifted``).
 """

@@ -1,4 +1,4 @@
-"""How well can any linear observer estimate Fg and Fd on the excitation data? (issues 5, 6)
+"""How well can any linear observer estimate Fg and Fd on the excitation data?
 
 The lifted observer's estimate of ``Fg`` and ``Fd`` at sample k is a causal, time-invariant
 linear function of the measured heights and velocities and of the inputs up to k. The best

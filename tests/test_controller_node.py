@@ -2,7 +2,7 @@
 
 Two rigs. ``Driver``: the test publishes estimates itself (watchdog, parameters, diagnostics,
 message handling, on the system clock). ``Loop``: simulator (lockstep) + observer + controller
-in one executor on sim time, the loop the stack runs, for the closed-loop claims of issue 7.
+in one executor on sim time, the loop the stack runs, for the closed-loop claims.
 The model is identified from the simulator core for the stack's plant (W_net = 0.315 N) and
 written to a temporary file (the shipped default model is not needed).
 """

@@ -1,4 +1,4 @@
-"""Issue 13's estimation targets on the ROS-free cores, on fixed seeds (the benchmark's data).
+"""The estimation targets on the ROS-free cores, on fixed seeds (the benchmark's data).
 
 The shipped excitation scenario (``evie_bringup/scenarios/excitation.yaml``) is run by the
 simulator core; ``identify`` fits every form on its first 75 %. The dictionary form's
@@ -83,7 +83,7 @@ class TestTargets:
 
     def test_true_height_and_velocity_into_an_observer_designed_for_them(self, excitation,
                                                                           closed_loop):
-        # The issue's true-h, w targets, with the observer designed for a sensor ten times
+        # The true-h, w targets, with the observer designed for a sensor ten times
         # better than the simulator's (designed for the simulator's own noise and fed true
         # h, w it reaches Fd 79 % / 87 %: the benchmark's "true" rows).
         ident, val, _ = excitation

@@ -27,14 +27,14 @@ from evie_sim_node.params import PlantParams
 W_NET = 0.315
 PARAMS = PlantParams(net_weight=W_NET)
 H0 = 3.0e-3
-BAND = 1.0e-4  # the issue's +/-0.1 mm
+BAND = 1.0e-4  # [m] the +/-0.1 mm the loop must hold
 RATE = 0.002  # [m/s] the node's default setpoint_rate
 LIMITS = ActuatorLimits(k_thrust=PARAMS.k_thrust, v_min=0.0, v_max=15.0, slew_rate=400.0)
 
 
 @pytest.fixture(scope="module", params=["feedthrough", "dictionary"])
 def model(request):
-    """The lifted N4SID model and the dictionary-lifted one (issue 13), same data."""
+    """The lifted N4SID model and the dictionary-lifted one, same data."""
     return identify_from_plant(PARAMS, duration=60.0, seed=1, lifting=request.param)
 
 
