@@ -6,7 +6,7 @@ What runs (each on a fresh ROS_DOMAIN_ID, reserve_domain's, discovery on this ho
    director) in realtime mode at 100 Hz and at 1 kHz, in one process (every node in one
    EventsExecutor) and as one process per node, for ``--seconds`` of measurement each. The
    models are identified here, before the runs, from offline simulator data of the stack's
-   plant (``evie_controller.evaluation.identify_from_plant``: the excitation scenario's kind
+   plant (``evie_bringup.evaluation.identify_from_plant``: the excitation scenario's kind
    of random voltage steps, dither and pushes -> N4SID order 4 -> lift), once at
    dt = 0.01 s and once at dt = 0.001 s (identified at that dt, not resampled); their
    ``source`` records k_thrust, input_delay = 1 and the identified height range, as the
@@ -45,7 +45,7 @@ stamps) after the loop closed (first estimate and first pump command seen) and l
   one process the whole stack process, and its executor thread apart from the DDS threads),
   in % of one core.
 
-Targets (issue 17), each printed with PASS or MISS against the relay chain of the same run:
+Targets, each printed with PASS or MISS against the relay chain of the same run:
 lockstep per-step wall cost <= 2x the relay's loop (its median state-to-command latency, in
 one process and across processes); realtime 1 kHz in one process achieved with 0 lost; realtime
 100 Hz latency median <= 1.5x the relay's; at 100 Hz across processes each node's CPU <= 2x a
@@ -96,7 +96,7 @@ _STAMP = struct.Struct("<iI")
 # ------------------------------------------------------------------------------ models
 def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
-    from evie_controller.evaluation import identify_from_plant
+    from evie_bringup.evaluation import identify_from_plant
     from evie_estimator.model_file import save_model
     from evie_sim_node.params import PlantParams
 
@@ -408,8 +408,9 @@ def _cpu(m: Measured) -> str:
 
 def _verdicts(m: Measured, ref: Measured | None,
               relays: dict[tuple[float, str], Measured]) -> list[str]:
-    """This row's issue-17 targets: ``ref`` is the relay of the same configuration, ``relays``
-    every relay of the run (the lockstep rows compare with the 100 Hz ones)."""
+    """This row's targets (the module's docstring): ``ref`` is the relay of the same
+    configuration, ``relays`` every relay of the run (the lockstep rows compare with the
+    100 Hz ones)."""
     out = ["OBSERVER STALLED"] if "STALLED" in m.note else []
     process = "multi" if m.label.endswith("multi") else "single"
     if m.label.startswith("stack realtime") and m.rate == 1000.0 and process == "single":

@@ -1,6 +1,6 @@
 """Closed loop without ROS: the simulator's plant core + the observer core + the controller law.
 
-The model is identified in the test from the plant simulator (evie_controller.evaluation:
+The model is identified in the test from the plant simulator (evie_bringup.evaluation:
 open-loop excitation like the stack's excitation scenario -> N4SID -> lift, and the
 dictionary-lifted model from the same data: every test runs with both), on the stack's
 plant: W_net = 0.315 N (beta = 0.9 at 12 V), so 3 mm needs about 12.9 V and a push away can
@@ -14,9 +14,9 @@ import math
 import numpy as np
 import pytest
 
+from evie_bringup.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import LiftedPlant, design_lqr
 from evie_controller.errors import SetpointError
-from evie_controller.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
@@ -27,14 +27,14 @@ from evie_sim_node.params import PlantParams
 W_NET = 0.315
 PARAMS = PlantParams(net_weight=W_NET)
 H0 = 3.0e-3
-BAND = 1.0e-4  # the issue's +/-0.1 mm
+BAND = 1.0e-4  # [m] the +/-0.1 mm the loop must hold
 RATE = 0.002  # [m/s] the node's default setpoint_rate
 LIMITS = ActuatorLimits(k_thrust=PARAMS.k_thrust, v_min=0.0, v_max=15.0, slew_rate=400.0)
 
 
 @pytest.fixture(scope="module", params=["feedthrough", "dictionary"])
 def model(request):
-    """The lifted N4SID model and the dictionary-lifted one (issue 13), same data."""
+    """The lifted N4SID model and the dictionary-lifted one, same data."""
     return identify_from_plant(PARAMS, duration=60.0, seed=1, lifting=request.param)
 
 
