@@ -14,6 +14,7 @@ import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
 from evie_bag import read_arrays
+from evie_bag.errors import BagError
 from evie_bringup.errors import StackError
 from evie_bringup.scenario import load_scenario
 from evie_bringup.stack import run
@@ -172,17 +173,22 @@ def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_
     proc = subprocess.Popen([sys.executable, str(stack), str(scenario), "-o", str(tmp_path),
                              "--domain-id", domain], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
+    started = time.monotonic()
     bag_path = tmp_path / "loop.mcap"
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 60.0
         while not bag_path.exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
         assert bag_path.exists(), "the stack did not start recording"
         while len(_node_processes(domain)) < 3 and time.monotonic() < deadline:
             time.sleep(0.1)
         assert len(_node_processes(domain)) == 3  # sim, observer, controller: a process each
-        time.sleep(10.0)  # let it run: realtime, 10 s
-        assert proc.poll() is None, "the stack stopped by itself"
+        # Let it run until the bag's closed chunks hold 8 s of simulation (the processes may
+        # take seconds to start on a loaded machine: wait on the bag, not on the clock).
+        while _recorded_span(bag_path) < 8.0 and time.monotonic() < deadline + 60.0:
+            assert proc.poll() is None, "the stack stopped by itself"
+            time.sleep(0.5)
+        signalled = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         output, _ = proc.communicate(timeout=30)
     finally:
@@ -197,9 +203,9 @@ def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_
     assert bag.complete, bag.report.line()
     truth = bag["/evie/truth"]
     span = (truth.stamp_ns[-1] - truth.stamp_ns[0]) * 1e-9
-    # About 10 s of realtime simulation at 100 Hz; a heavily loaded 2-core machine lets the
-    # wall-clock timer fall behind (6 s seen at load 6), never ahead.
-    assert 5.0 < span < 13.0
+    # At least the 8 s waited for; realtime falls behind the wall clock under load, never
+    # ahead of it.
+    assert 8.0 <= span < signalled - started
     assert len(truth) == pytest.approx(span * 100, rel=0.02)  # no sample lost in the bag
     # The loop was closed across processes: estimates and commands flowed all along. (In
     # realtime across processes the observer's sim-time timer fires once when two /clock
@@ -210,6 +216,15 @@ def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_
     # the realtime loop skips ticks and settles later (still 0.24 mm off 2 s in, seen at load 4).
     h = truth["height"][truth.time() > truth.time()[0] + span / 2]
     assert np.max(np.abs(h - 0.003)) < 2e-4
+
+
+def _recorded_span(bag_path: Path) -> float:
+    """Seconds of /evie/truth in the closed chunks of a bag still being written."""
+    try:
+        truth = read_arrays(bag_path, ["/evie/truth"])["/evie/truth"]
+    except BagError:  # nothing readable yet (no chunk closed, no topic yet)
+        return 0.0
+    return (truth.stamp_ns[-1] - truth.stamp_ns[0]) * 1e-9 if len(truth) else 0.0
 
 
 def test_the_node_processes_die_with_a_killed_stack(tmp_path, ros_domain):
