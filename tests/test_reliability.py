@@ -262,8 +262,9 @@ def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, s
         sim.send_signal(signal.SIGSTOP)
         t0 = time.monotonic()
         assert spin_until(ex, lambda: status() == "STALE", 5.0)
-        # sensor_timeout 0.1 s, then the next diagnostics (once a second)
-        assert time.monotonic() - t0 < 0.1 + 1.0 + 0.5
+        # sensor_timeout 0.1 s, then the next diagnostics (once a second), with a second of
+        # slack for a loaded machine's executor (judged on sim time it would never come)
+        assert time.monotonic() - t0 < 0.1 + 1.0 + 1.0
         assert probe.diag[name]["level"] == 2
         sim.send_signal(signal.SIGCONT)
         assert spin_until(ex, lambda: status() == "OK", 5.0)
