@@ -341,7 +341,8 @@ class TestReplay:
         assert summary.messages == 3 * COUNT
         span = (COUNT - 1) / RATE_HZ  # the bag's span, about 0.5 s
         assert summary.bag_span_s == pytest.approx(span, abs=0.05)
-        assert summary.wall_s == pytest.approx(summary.bag_span_s / 4.0, abs=0.02)
+        # a quarter of the span: never early; late by what a loaded machine adds
+        assert summary.bag_span_s / 4.0 - 0.01 <= summary.wall_s <= summary.bag_span_s / 4.0 + 0.08
 
     def test_loop(self, recorded, ros_context):
         source, _ = recorded

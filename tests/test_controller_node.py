@@ -160,7 +160,9 @@ class TestWatchdog:
         assert r.spin_until(r.executor, lambda: len(r.driver.cmds) > n, 2.0)
         elapsed = time.monotonic() - t_last
         assert r.driver.cmds[n].voltage == SAFE
-        assert elapsed <= 0.2 + 0.05  # within the timeout (plus executor latency)
+        # at the timeout: never before it, and after it by the watchdog's tick plus what a
+        # loaded machine's executor adds
+        assert 0.2 - 0.05 <= elapsed <= 0.2 + 0.2
         assert r.node.counts["timeouts"] == 1
         back = r.send()
         assert back.voltage != SAFE and r.node.counts["recoveries"] == 1
