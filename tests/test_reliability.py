@@ -338,7 +338,7 @@ def bags(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("damaged")
     scenario = tmp / "ex.yaml"
     scenario.write_text(
-        "name: ex\nduration: 20.0\nmode: lockstep\nrate_hz: 100.0\nseed: 1\n"
+        "name: ex\nduration: 40.0\nmode: lockstep\nrate_hz: 100.0\nseed: 1\n"
         "controller_mode: excitation\n"
         "excitation: {voltage: [9.0, 15.0], hold: [0.4, 2.5], dither: 0.15, seed: 5}\n"
         "sim: {net_weight: 0.315, initial_height: 0.0027}\ncompression: none\n"
@@ -349,7 +349,9 @@ def bags(tmp_path_factory):
     cut = tmp / "cut.mcap"
     with open(whole, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes
-    assert len(chunks) >= 2  # something to recover and something to lose
+    # 40 s is about 1.6 MB: two chunks or more by size alone (768 KiB each), however fast the
+    # machine writes (chunks also close by wall time): something to recover, something to lose
+    assert len(chunks) >= 2
     last = chunks[-1]
     cut.write_bytes(whole.read_bytes()[: last.chunk_start_offset + last.chunk_length // 2])
     garbled = tmp / "garbled.mcap"
