@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from evie_estimator.model_file import check_node_dt, thrust_coefficient
-from evie_ros_common.param_table import Param, ParameterValueError, resolve
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.param_table import Param, resolve
 
 from .design import LqrWeights
 from .errors import LimitsError

@@ -47,9 +47,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.dictionary_model import DictionaryModel
+from evie_estimator.errors import ObserverDesignError, ObserverModelError
 from evie_estimator.lifted import OUTPUTS, check_observable
 from evie_estimator.observer import ObserverConfig, ObserverGains, filter_record, kalman_gains
-from evie_estimator.observer_errors import ObserverDesignError, ObserverModelError
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 

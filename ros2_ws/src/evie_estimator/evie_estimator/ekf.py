@@ -21,8 +21,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from evie_estimator.errors import ObserverDesignError
 from evie_estimator.observer import HEIGHT_SIGMA, VELOCITY_SIGMA
-from evie_estimator.observer_errors import ObserverDesignError
 
 __all__ = ["EKFConfig", "HeavePlant", "PhysicsEKF"]
 

@@ -1,8 +1,10 @@
-"""Named errors of system identification, lifting and the model file; each says what to change."""
+"""Named errors of the estimator package (identification, lifting, the model file, the
+observers and their node), under one base; each says what to change."""
 
 from __future__ import annotations
 
 __all__ = [
+    "EstimatorError",
     "IdentificationError",
     "DataShapeError",
     "DataTooShortError",
@@ -13,11 +15,19 @@ __all__ = [
     "UnobservableError",
     "ModelError",
     "ModelFileError",
+    "ObserverError",
+    "ObserverModelError",
+    "ObserverDesignError",
+    "UnstableObserverError",
 ]
 
 
-class IdentificationError(ValueError):
-    """Base class: the data or the model cannot give a trustworthy identification."""
+class EstimatorError(ValueError):
+    """Base class of every error this package raises on purpose."""
+
+
+class IdentificationError(EstimatorError):
+    """The data or the model cannot give a trustworthy identification."""
 
 
 class DataShapeError(IdentificationError):
@@ -65,3 +75,21 @@ class ModelFileError(ModelError):
         ModelError.__init__(self, key, reason)
         if path is not None:
             self.args = (f"{path}: {key}: {reason}",)
+
+
+class ObserverError(EstimatorError):
+    """An error of the observer cores, the EKF baseline or the observer node."""
+
+
+class ObserverModelError(ObserverError):
+    """The lifted model cannot drive the observer (shapes, output or input names,
+    non-finite values, dt not matching the observer's period, (Al, Cl) unobservable)."""
+
+
+class ObserverDesignError(ObserverError):
+    """The observer gain cannot be designed (bad poles, noise covariances missing or not
+    positive semi-definite, Riccati equation without a stabilising solution)."""
+
+
+class UnstableObserverError(ObserverDesignError):
+    """The observer error dynamics are not stable; the message lists the eigenvalues."""

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from evie_ros_common.files import FileRefusedError, read_text_file
+from evie_ros_common.errors import FileRefusedError
+from evie_ros_common.files import read_text_file
 
 from .dictionary import RbfDictionary
 from .dictionary_model import DictionaryModel

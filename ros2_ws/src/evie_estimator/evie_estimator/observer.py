@@ -38,12 +38,12 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.lifted import OUTPUTS, check_observable
-from evie_estimator.observer_errors import (
+from evie_estimator.errors import (
     ObserverDesignError,
     ObserverModelError,
     UnstableObserverError,
 )
+from evie_estimator.lifted import OUTPUTS, check_observable
 
 __all__ = [
     "CL",

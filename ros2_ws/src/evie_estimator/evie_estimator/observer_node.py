@@ -16,9 +16,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_estimator.dictionary_observer import DictionaryObserver
+from evie_estimator.errors import ObserverModelError
 from evie_estimator.model_file import resolve_model_path, thrust_coefficient
 from evie_estimator.observer import LiftedObserver
-from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimate, ObserverRuntime, Status
 from evie_estimator.observer_setup import (
     DESIGN_PARAMETERS,
@@ -31,8 +31,8 @@ from evie_estimator.observer_setup import (
 )
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
+from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
-from evie_ros_common.param_table import ParameterValueError
 from evie_ros_common.params import declare, merge_changes
 
 __all__ = ["ObserverNode", "main", "estimate_message"]

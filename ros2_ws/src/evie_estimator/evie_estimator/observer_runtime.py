@@ -42,7 +42,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.observer_errors import ObserverModelError
+from evie_estimator.errors import ObserverModelError
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
 
 __all__ = [

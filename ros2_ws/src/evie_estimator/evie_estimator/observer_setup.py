@@ -8,13 +8,14 @@ from collections.abc import Mapping
 from typing import Any
 
 from evie_estimator.dictionary_model import DictionaryModel
+from evie_estimator.errors import ObserverModelError
 from evie_estimator.lifted import LiftedModel
 from evie_estimator.model_file import check_node_dt
 from evie_estimator.observer import ObserverConfig
-from evie_estimator.observer_errors import ObserverModelError
 from evie_estimator.observer_runtime import Estimator, RuntimeConfig
 from evie_estimator.observers import make_observer
-from evie_ros_common.param_table import Param, ParameterValueError, resolve
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.param_table import Param, resolve
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
            "DESIGN_PARAMETERS", "resolve_values", "make_estimator", "runtime_config",

@@ -12,11 +12,10 @@ from evie_estimator.dictionary import RbfDictionary, generic_dictionary
 from evie_estimator.dictionary_fit import fit_edmdc, identify_dictionary, one_step_residuals
 from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.dictionary_observer import DictionaryObserver
-from evie_estimator.errors import ModelError, UnobservableError
+from evie_estimator.errors import ModelError, ObserverDesignError, UnobservableError
 from evie_estimator.identification import Record, evaluate, identify, records_from_arrays
 from evie_estimator.lifted import OUTPUTS
 from evie_estimator.observer import ObserverConfig
-from evie_estimator.observer_errors import ObserverDesignError
 from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
 
 DT = 0.01

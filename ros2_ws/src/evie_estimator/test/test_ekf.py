@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from evie_estimator.ekf import EKFConfig, PhysicsEKF
+from evie_estimator.errors import ObserverDesignError
 from evie_estimator.linsys import nrmse_fit
-from evie_estimator.observer_errors import ObserverDesignError
 from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.params import PlantParams

@@ -7,7 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from evie_estimator.errors import UnobservableError
+from evie_estimator.errors import (
+    ObserverDesignError,
+    ObserverModelError,
+    UnobservableError,
+    UnstableObserverError,
+)
 from evie_estimator.lifted import LiftedModel, lift
 from evie_estimator.observer import (
     CL,
@@ -16,11 +21,6 @@ from evie_estimator.observer import (
     kalman_gains,
     lifted_noise,
     pole_placement_gains,
-)
-from evie_estimator.observer_errors import (
-    ObserverDesignError,
-    ObserverModelError,
-    UnstableObserverError,
 )
 
 DT = 0.01

@@ -7,17 +7,9 @@ import os
 import stat
 from pathlib import Path
 
-__all__ = ["FileRefusedError", "read_text_file"]
+from evie_ros_common.errors import FileRefusedError
 
-
-class FileRefusedError(ValueError):
-    """A file that cannot be read as the small text file it should be; the message names the
-    path and why (``reason``), and never quotes the file."""
-
-    def __init__(self, what: str, path: Path, reason: str) -> None:
-        super().__init__(f"{what} {path}: {reason}")
-        self.path = path
-        self.reason = reason
+__all__ = ["read_text_file"]
 
 
 def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> str:

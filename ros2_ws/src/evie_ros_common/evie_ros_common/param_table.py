@@ -13,11 +13,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Param", "ParameterValueError", "coerce", "defaults", "resolve"]
+from evie_ros_common.errors import ParameterValueError
 
-
-class ParameterValueError(ValueError):
-    """A parameter value of the wrong type, outside its range or not one of its choices."""
+__all__ = ["Param", "coerce", "defaults", "resolve"]
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,10 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from evie_ros_common.param_table import Param, ParameterValueError, coerce
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.param_table import Param, coerce
 
-__all__ = ["ParameterValueError", "descriptor", "declare", "merge_changes"]
+__all__ = ["descriptor", "declare", "merge_changes"]
 
 
 def descriptor(spec: Param) -> ParameterDescriptor:

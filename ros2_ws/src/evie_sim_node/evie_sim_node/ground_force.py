@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from evie_ros_common.files import FileRefusedError, read_text_file
+from evie_ros_common.errors import FileRefusedError
+from evie_ros_common.files import read_text_file
 
 from .errors import GroundForceTableError, ParameterError
 from .params import PlantParams, param_value

@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from evie_ros_common.param_table import Param, ParameterValueError, resolve
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.param_table import Param, resolve
 
 from .analysis import equilibria
 from .errors import SimError

@@ -18,8 +18,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common import diagnostics
+from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
-from evie_ros_common.param_table import ParameterValueError
 from evie_ros_common.params import declare, merge_changes
 
 from .errors import SimError
