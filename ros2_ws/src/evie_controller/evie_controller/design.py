@@ -10,6 +10,8 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
+from evie_estimator.linsys import finite_array
+
 from .errors import DesignError, SetpointError, UnstableDesignError
 
 __all__ = [
@@ -160,11 +162,14 @@ class LiftedPlant:
         dictionary = getattr(model, "dictionary", None)
         n = len(outputs) + (dictionary.size if dictionary is not None else 0)
         m = len(inputs)
-        Al = _matrix(model.Al, (n, n), "Al")
-        Bl = _matrix(model.Bl, (n, m), "Bl")
-        D = _matrix(model.D, (n, m), "D") if model.feedthrough else np.zeros((n, m))
-        u0 = _matrix(model.u0, (m,), "u0")
-        y0 = _matrix(model.x0 if dictionary is not None else model.y0, (n,), "y0")
+
+        def read(key: str, shape: tuple[int, ...]) -> FloatArray:
+            return finite_array(getattr(model, key), shape, f"model {key}", DesignError,
+                                reshape=True)
+
+        Al, Bl, u0 = read("Al", (n, n)), read("Bl", (n, m)), read("u0", (m,))
+        D = read("D", (n, m)) if model.feedthrough else np.zeros((n, m))
+        y0 = read("x0" if dictionary is not None else "y0", (n,))
         dt = float(model.dt)
         if not (np.isfinite(dt) and dt > 0.0):
             raise DesignError(f"model dt must be > 0, got {dt}")
@@ -503,13 +508,3 @@ def _outputs_part(Al: FloatArray, Bl: FloatArray, D: FloatArray, x0: FloatArray,
     c = g0 - x0[q:]
     shift = np.linalg.solve(np.eye(q) - A4, Ayg @ c)
     return A4, B1 + A4 @ D4, D4, x0[:q] + shift
-
-
-def _matrix(value: Any, shape: tuple[int, ...], name: str) -> FloatArray:
-    try:
-        arr = np.array(value, dtype=float).reshape(shape)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"model {name} must have shape {shape}: {exc}") from exc
-    if not np.all(np.isfinite(arr)):
-        raise DesignError(f"model {name} has non-finite entries")
-    return arr

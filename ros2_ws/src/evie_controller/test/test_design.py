@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -105,6 +107,17 @@ class TestLiftedPlant:
         m = lift(A, B, C, D, dt=0.01, inputs=("pump", "external_force"))
         with pytest.raises(DesignError, match="no input 'thrust'"):
             LiftedPlant.from_lifted(m)
+
+    def test_from_lifted_refuses_bad_matrices(self, model):
+        fields = vars(model)
+        bad = SimpleNamespace(**{**fields, "Al": np.full((4, 4), np.nan)})
+        with pytest.raises(DesignError, match="model Al: contains NaN"):
+            LiftedPlant.from_lifted(bad)
+        bad = SimpleNamespace(**{**fields, "u0": np.zeros(3)})
+        with pytest.raises(DesignError, match=r"model u0: must have shape \(2,\)"):
+            LiftedPlant.from_lifted(bad)
+        row = SimpleNamespace(**{**fields, "u0": model.u0[None, :]})  # any layout of m values
+        assert LiftedPlant.from_lifted(row).u0 == LiftedPlant.from_lifted(model).u0
 
     def test_paper_form_has_no_feedthrough(self, system):
         A, B, C, D = system

@@ -41,11 +41,11 @@ from .lifted import (
     LiftedModel,
     _covariance,
     _fit_figures,
-    _matrix,
     _names,
     _seconds,
     _source,
 )
+from .linsys import finite_array
 
 __all__ = ["DictionaryModel", "METHODS"]
 
@@ -156,7 +156,7 @@ class DictionaryModel:
         shapes = {"Al": (n, n), "Bl": (n, m), "D": (n, m), "u0": (m,), "x0": (n,),
                   "E": (n, qi), "v0": (qi,)}
         for key, shape in shapes.items():
-            setf(self, key, _matrix(key, getattr(self, key), shape))
+            setf(self, key, finite_array(getattr(self, key), shape, key, readonly=True))
         if self.Q is not None:
             setf(self, "Q", _covariance("Q", self.Q, (n, n), True))
         pair = (self.R_height, self.R_velocity)

@@ -41,7 +41,6 @@ update (``ObserverRuntime`` makes that estimate DEGRADED and counts it).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.errors import ObserverDesignError, ObserverModelError
 from evie_estimator.lifted import OUTPUTS, check_observable
+from evie_estimator.linsys import finite_array
 from evie_estimator.observer import ObserverConfig, ObserverGains, filter_record, kalman_gains
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
@@ -62,13 +62,6 @@ R_FLOOR = 1e-6
 #: d absorb model error too (0.3: excitation Fg -0.7, Fd -4.5 points).
 DISTURBANCE_RATE = 0.01
 _NOUT = len(OUTPUTS)
-
-
-def _finite_matrix(value: Any, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
-    arr = np.array(value, dtype=float)
-    if arr.shape != shape or not np.all(np.isfinite(arr)):
-        raise ObserverModelError(f"{name} must be finite of shape {shape}, got {arr.shape}")
-    return arr
 
 
 class DictionaryObserver:
@@ -123,7 +116,7 @@ class DictionaryObserver:
         na = n + nd
         idx = np.array(model.measured)
         self._nm = idx.size
-        Al = _finite_matrix(model.Al, (n, n), "Al")
+        Al = finite_array(model.Al, (n, n), "Al", ObserverModelError)
         self._Bl1 = model.Bl1
         d = model.dictionary
         self._Es = model.E / d.force_scale if d.input_size else None

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import DataShapeError, IllConditionedError, ModelError, UnobservableError
-from .linsys import simulate
+from .linsys import finite_array, simulate
 from .n4sid import N4SIDResult
 
 __all__ = [
@@ -60,21 +60,8 @@ def _names(key: str, value) -> tuple[str, ...]:
     return names
 
 
-def _matrix(key: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(key, f"must be numeric of shape {shape}: {exc}") from None
-    if arr.shape != shape:
-        raise ModelError(key, f"must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ModelError(key, "contains NaN or infinite values")
-    arr.flags.writeable = False
-    return arr
-
-
 def _covariance(key: str, value, shape: tuple[int, int], symmetric: bool) -> np.ndarray:
-    arr = _matrix(key, value, shape)
+    arr = finite_array(value, shape, key, readonly=True)
     if symmetric:
         scale = max(float(np.max(np.abs(arr))), np.finfo(float).tiny)
         if np.max(np.abs(arr - arr.T)) > 1e-9 * scale:
@@ -187,7 +174,7 @@ class LiftedModel:
         shapes = {"A": (n, n), "B": (n, m), "C": (n, n), "D": (n, m), "Al": (n, n),
                   "Bl": (n, m), "u0": (m,), "y0": (n,)}
         for key, shape in shapes.items():
-            setf(self, key, _matrix(key, getattr(self, key), shape))
+            setf(self, key, finite_array(getattr(self, key), shape, key, readonly=True))
         noise = (self.Q, self.R, self.S)
         if any(x is None for x in noise) and not all(x is None for x in noise):
             raise ModelError("Q/R/S", "give all three noise covariances or none")

@@ -1,12 +1,15 @@
-"""Discrete-time state-space helpers: block simulation, Markov parameters, x0, NRMSE fit."""
+"""Discrete-time state-space helpers: matrix validation, block simulation, Markov parameters,
+x0, NRMSE fit."""
 
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from .errors import DataShapeError
+from .errors import DataShapeError, ModelError
 
 __all__ = [
+    "finite_array",
     "simulate",
     "markov_parameters",
     "observability_matrix",
@@ -17,6 +20,58 @@ __all__ = [
 # Samples per block of the block-recursive simulation (see simulate): long enough that numpy's
 # per-call cost is amortised, short enough that A**T stays tame for slightly unstable A.
 _SIM_BLOCK = 64
+
+
+def finite_array(
+    value: ArrayLike,
+    shape: tuple[int, ...],
+    name: str,
+    error: type[Exception] = ModelError,
+    *,
+    reshape: bool = False,
+    readonly: bool = False,
+) -> NDArray[np.float64]:
+    """``value`` as a new float array of ``shape`` with finite entries, else a named error.
+
+    Parameters
+    ----------
+    value : array_like
+    shape : tuple of int
+        The shape it must have.
+    name : str
+        What it is, for the message (``"Al"``, ``"model u0"``).
+    error : type
+        The error to raise: ``ModelError`` (and subclasses) as ``error(name, reason)``,
+        any other as ``error(f"{name}: {reason}")``.
+    reshape : bool
+        Accept any array of as many entries (a row for a vector, ...) and reshape it.
+    readonly : bool
+        Return the array read-only (the fields of the frozen models).
+
+    Raises
+    ------
+    error
+        ``value`` is not numeric, has another shape, or a NaN or infinite entry.
+    """
+
+    def fail(reason: str) -> Exception:
+        if issubclass(error, ModelError):
+            return error(name, reason)
+        return error(f"{name}: {reason}")
+
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise fail(f"must be numeric of shape {shape}: {exc}") from None
+    if reshape and arr.size == int(np.prod(shape)):
+        arr = arr.reshape(shape)
+    if arr.shape != shape:
+        raise fail(f"must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise fail("contains NaN or infinite values")
+    if readonly:
+        arr.flags.writeable = False
+    return arr
 
 
 def _check_abcd(A, B, C, D) -> tuple[np.ndarray, ...]:

@@ -44,6 +44,7 @@ from evie_estimator.errors import (
     UnstableObserverError,
 )
 from evie_estimator.lifted import OUTPUTS, check_observable
+from evie_estimator.linsys import finite_array
 
 __all__ = [
     "CL",
@@ -162,22 +163,11 @@ class LiftedNoise:
     Rv: NDArray[np.float64]
 
 
-def _matrix(value: Any, shape: tuple[int, int], name: str) -> NDArray[np.float64]:
-    try:
-        arr = np.array(value, dtype=float, ndmin=2)
-    except (TypeError, ValueError) as exc:
-        raise ObserverModelError(f"{name} is not a numeric matrix: {exc}") from None
-    if arr.shape != shape:
-        raise ObserverModelError(f"{name} has shape {arr.shape}, expected {shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ObserverModelError(f"{name} has non-finite entries")
-    return arr
-
-
 def _vector(value: Any, n: int, name: str) -> NDArray[np.float64]:
+    """A vector of ``n`` (zeros for None), given in any shape of ``n`` entries."""
     if value is None:
         return np.zeros(n)
-    return _matrix(np.ravel(np.asarray(value, dtype=float)), (1, n), name)[0]
+    return finite_array(value, (n,), name, ObserverModelError, reshape=True)
 
 
 def _psd(X: NDArray[np.float64], name: str) -> NDArray[np.float64]:
@@ -226,12 +216,12 @@ def lifted_noise(
     for name, s in (("height_sigma", height_sigma), ("velocity_sigma", velocity_sigma)):
         if not (np.isfinite(s) and s > 0):
             raise ObserverDesignError(f"{name} must be positive and finite, got {s}")
-    C = _matrix(model.C, (4, 4), "C")
+    C = finite_array(model.C, (4, 4), "C", ObserverModelError)
     Rv = np.zeros((4, 4))
     Nz = np.zeros((4, 2))
     R = getattr(model, "R", None)
     if R is not None:
-        Rv = _psd(_matrix(R, (4, 4), "R"), "identified output noise R")
+        Rv = _psd(finite_array(R, (4, 4), "R", ObserverModelError), "identified output noise R")
     Rm = Rv[:2, :2] + np.diag([height_sigma**2, velocity_sigma**2])
     if process_noise is not None:
         q = np.asarray(process_noise, dtype=float).ravel()
@@ -252,10 +242,10 @@ def lifted_noise(
                 "the model has no identified noise covariance Q: use gain 'poles' or give "
                 "process_noise"
             )
-        Qz = C @ _matrix(Q, (4, 4), "Q") @ C.T
+        Qz = C @ finite_array(Q, (4, 4), "Q", ObserverModelError) @ C.T
         S = getattr(model, "S", None)
         if S is not None:
-            Nz = C @ _matrix(S, (4, 4), "S") @ CL.T
+            Nz = C @ finite_array(S, (4, 4), "S", ObserverModelError) @ CL.T
     return LiftedNoise(
         Qz=_psd(Qz, "lifted process noise Qz"), Rm=_psd(Rm, "measurement noise Rm"), Nz=Nz, Rv=Rv
     )
@@ -414,7 +404,7 @@ def design_gains(model: Any, config: ObserverConfig) -> ObserverGains:
     Kalman gains need noise covariances (the model's or ``config.process_noise``); pole
     placement uses them, when present, only for the innovation covariance.
     """
-    Al = _matrix(model.Al, (4, 4), "Al")
+    Al = finite_array(model.Al, (4, 4), "Al", ObserverModelError)
     check_observable(Al, CL)  # UnobservableError (the package's) if h, w do not see X
     if config.gain == "kalman":
         nz = lifted_noise(model, config.height_sigma, config.velocity_sigma, config.process_noise)
@@ -470,9 +460,9 @@ class LiftedObserver:
         if not (np.isfinite(dt) and dt > 0):
             raise ObserverModelError(f"model dt must be positive, got {dt}")
         self._dt = dt
-        self._Al = _matrix(model.Al, (4, 4), "Al")
-        self._Bl = _matrix(model.Bl, (4, m), "Bl")
-        D = _matrix(model.D, (4, m), "D")
+        self._Al = finite_array(model.Al, (4, 4), "Al", ObserverModelError)
+        self._Bl = finite_array(model.Bl, (4, m), "Bl", ObserverModelError)
+        D = finite_array(model.D, (4, m), "D", ObserverModelError)
         feed = model.feedthrough if self._config.feedthrough is None else self._config.feedthrough
         self._feedthrough = bool(feed)
         self._D = D if self._feedthrough else np.zeros_like(D)
