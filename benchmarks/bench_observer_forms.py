@@ -48,7 +48,11 @@ from evie_estimator.errors import IdentificationError  # noqa: E402
 from evie_estimator.identification import identify, records_from_arrays  # noqa: E402
 from evie_estimator.lifted import OUTPUTS  # noqa: E402
 from evie_estimator.linsys import nrmse_fit  # noqa: E402
-from evie_estimator.observer import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig  # noqa: E402
+from evie_estimator.observer_design import (  # noqa: E402
+    HEIGHT_SIGMA,
+    VELOCITY_SIGMA,
+    ObserverConfig,
+)
 from evie_estimator.observers import make_observer  # noqa: E402
 from evie_sim_node.plant import Plant  # noqa: E402
 

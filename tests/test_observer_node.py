@@ -310,7 +310,7 @@ class TestDictionaryForm:
     def test_lifted_forms_from_the_same_file(self, ros_context, spin_until,
                                             dictionary_model_file):
         from evie_estimator.model_file import load_model
-        from evie_estimator.observer import ObserverConfig
+        from evie_estimator.observer_design import ObserverConfig
 
         model = load_model(dictionary_model_file)
         V, U, Ym = _plant_record(40, seed=9)

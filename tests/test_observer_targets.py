@@ -19,7 +19,7 @@ import pytest
 
 from evie_estimator.lifted import OUTPUTS
 from evie_estimator.linsys import nrmse_fit
-from evie_estimator.observer import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig
+from evie_estimator.observer_design import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig
 from evie_estimator.observers import make_observer
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup" / \

@@ -17,10 +17,11 @@ update is
     dX^[k]  = dX-[k] + M nu[k]                                 (estimate published at k)
     z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0 (+ b_d d^)  (prior part for k+1)
 
-with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain (``observer.kalman_gains``:
-``control.dlqe`` on (Al, Cm, Q, R)), designed once; the error dynamics ``Al - Al M Cm`` must be
-stable. All of it is folded into one matrix G, so an update is the dictionary evaluation
-(``RbfDictionary.measurer``) and one matrix-vector product ``[nu_hw; X^; z+] = G [z; m; u; 1]``.
+with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain
+(``observer_design.kalman_gains``: ``control.dlqe`` on (Al, Cm, Q, R)), designed once; the
+error dynamics ``Al - Al M Cm`` must be stable. All of it is folded into one matrix G, so an
+update is the dictionary evaluation (``RbfDictionary.measurer``) and one matrix-vector product
+``[nu_hw; X^; z+] = G [z; m; u; 1]``.
 
 An unknown external force (a push the observer is not told of, a change of buoyancy) is
 not in the model; without help the filter would explain it by a biased height (the
@@ -49,7 +50,8 @@ from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.errors import ObserverDesignError, ObserverModelError
 from evie_estimator.lifted import OUTPUTS, check_observable
 from evie_estimator.linsys import finite_array
-from evie_estimator.observer import ObserverConfig, ObserverGains, filter_record, kalman_gains
+from evie_estimator.observer import filter_record
+from evie_estimator.observer_design import ObserverConfig, ObserverGains, kalman_gains
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 

@@ -281,7 +281,7 @@ def evaluate(model: LiftedModel | DictionaryModel, records: Sequence[Record],
     Kalman observer, ``evie_estimator.observers.make_observer``, fed the true height and
     velocity only).
     """
-    from .observer import ObserverConfig
+    from .observer_design import ObserverConfig
     from .observers import make_observer
 
     obs = make_observer(model, observer_config or ObserverConfig())

@@ -37,7 +37,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -66,10 +66,14 @@ KNOWN_INPUTS: tuple[str, ...] = ("thrust", "voltage", "external_force")
 
 
 class Estimator(Protocol):
-    """What the runtime drives: the lifted observers and the physics EKF alike.
+    """What the runtime drives: the lifted observer (``observer.LiftedObserver``), the
+    dictionary observer (``dictionary_observer.DictionaryObserver``) and the physics EKF
+    (``ekf.PhysicsEKF``) alike.
 
-    ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``update`` and
-    ``predict`` return the estimate ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``.
+    ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``reset`` makes
+    ``X0`` the estimate of the coming sample; ``update`` and ``predict`` return the estimate
+    ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``; ``restore`` takes back a state that
+    ``snapshot`` gave (of the estimator's own type, opaque to the runtime).
     Optionally an estimator has a bool attribute ``out_of_range``, read after each update
     (True: that update left the estimator's identified region).
     """
@@ -89,7 +93,7 @@ class Estimator(Protocol):
     @property
     def nis(self) -> float: ...
 
-    def reset(self, X0: ArrayLike | None = None, u: ArrayLike | None = None) -> None: ...
+    def reset(self, X0: ArrayLike, u: ArrayLike | None = None) -> None: ...
 
     def prior(self, u: ArrayLike) -> NDArray[np.float64]: ...
 
@@ -97,9 +101,9 @@ class Estimator(Protocol):
 
     def predict(self, u: ArrayLike) -> NDArray[np.float64]: ...
 
-    def snapshot(self) -> object: ...
+    def snapshot(self) -> Any: ...
 
-    def restore(self, snapshot: object) -> None: ...
+    def restore(self, snapshot: Any) -> None: ...
 
 
 class Status(IntEnum):
@@ -205,7 +209,7 @@ class ObserverRuntime:
     Parameters
     ----------
     observer : Estimator
-        A lifted observer or the physics EKF.
+        The lifted or the dictionary observer, or the physics EKF.
     config : RuntimeConfig
     external : {"sample", "command"} or None
         How a known external force stream is stamped (``evie_estimator.timebase``); None:

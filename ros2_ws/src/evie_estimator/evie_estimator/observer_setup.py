@@ -11,7 +11,7 @@ from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.lifted import LiftedModel
 from evie_estimator.model_file import check_node_dt
-from evie_estimator.observer import ObserverConfig
+from evie_estimator.observer_design import ObserverConfig
 from evie_estimator.observer_runtime import Estimator, RuntimeConfig
 from evie_estimator.observers import make_observer
 from evie_ros_common.errors import ParameterValueError

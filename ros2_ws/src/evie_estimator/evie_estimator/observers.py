@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from evie_estimator.dictionary_model import DictionaryModel
-from evie_estimator.observer import ObserverConfig
+from evie_estimator.observer_design import ObserverConfig
 
 __all__ = ["make_observer"]
 

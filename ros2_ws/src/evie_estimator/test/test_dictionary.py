@@ -15,7 +15,7 @@ from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.errors import ModelError, ObserverDesignError, UnobservableError
 from evie_estimator.identification import Record, evaluate, identify, records_from_arrays
 from evie_estimator.lifted import OUTPUTS
-from evie_estimator.observer import ObserverConfig
+from evie_estimator.observer_design import ObserverConfig
 from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
 
 DT = 0.01

@@ -1,4 +1,5 @@
-"""Tests of the lifted observer core: gains against closed forms, both lifted forms, refusals."""
+"""Tests of the lifted observer core and its gain design: gains against closed forms, both
+lifted forms, refusals."""
 
 from __future__ import annotations
 
@@ -14,9 +15,9 @@ from evie_estimator.errors import (
     UnstableObserverError,
 )
 from evie_estimator.lifted import LiftedModel, lift
-from evie_estimator.observer import (
+from evie_estimator.observer import LiftedObserver
+from evie_estimator.observer_design import (
     CL,
-    LiftedObserver,
     ObserverConfig,
     kalman_gains,
     lifted_noise,
@@ -197,7 +198,7 @@ class TestPolePlacement:
         # A fixed gain that destabilises the error dynamics is reported with its eigenvalues.
         model = _random_model()
         with pytest.raises(UnstableObserverError, match=r"eigenvalues .*\|\.\|="):
-            from evie_estimator.observer import _check_stable
+            from evie_estimator.observer_design import _check_stable
 
             _check_stable(model.Al + 0.5 * np.eye(4), "test gain")
 

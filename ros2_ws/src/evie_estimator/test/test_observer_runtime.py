@@ -10,7 +10,8 @@ import pytest
 
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.lifted import LiftedModel, lift
-from evie_estimator.observer import LiftedObserver, ObserverConfig
+from evie_estimator.observer import LiftedObserver
+from evie_estimator.observer_design import ObserverConfig
 from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
 from evie_estimator.timebase import TimeLine
 
