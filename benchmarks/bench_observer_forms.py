@@ -1,4 +1,4 @@
-"""Every observer form side by side on the same held-out data, with the references (issue 13).
+"""Every observer form side by side on the same held-out data, with the references.
 
 Forms: the dictionary-lifted model (EDMDc, the default, and N4SID on the observables), the
 lifted N4SID model with feedthrough, and the paper's D = 0 form, all identified by
@@ -21,9 +21,9 @@ Columns (fit % NRMSE unless said): Fg, Fd, Fd over the samples below 0.2 mm, Fd 
 
 Rows per case: measured h, w with the simulator's sensor noise (default), and the true h, w
 (``--true``) into the same observers (designed for the sensor noise) and into observers
-designed for a sensor ten times better ("matched"). Then PASS/MISS against issue 13's
-targets, and the update cost per sample of the dictionary and the lifted observer [us]
-(best of 5 in this process, the same run).
+designed for a sensor ten times better ("matched"). Then PASS/MISS against the estimation
+targets (``tests/test_observer_targets.py``), and the update cost per sample of the
+dictionary and the lifted observer [us] (best of 5 in this process, the same run).
 
 Run: python benchmarks/bench_observer_forms.py [--method edmdc|n4sid] [--excitation FILE]
 """
@@ -59,7 +59,7 @@ from evie_sim_node.plant import Plant  # noqa: E402
 CLOSED_LOOP = fc.SCENARIO.parent / "closed_loop.yaml"
 DT = 0.01
 LOW = 2e-4  # [m] the near-surface split of Fd
-#: issue 13's targets: (case, estimate) -> least fit %
+#: The estimation targets: (case, estimate) -> least fit %
 TARGETS = {("excitation", "noisy", "Fg"): 97.0, ("excitation", "noisy", "Fd"): 70.0,
            ("closed loop", "noisy", "Fg"): 95.0, ("closed loop", "noisy", "Fd"): 78.0,
            ("excitation", "true", "Fd"): 85.0, ("closed loop", "true", "Fd"): 90.0}
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
           f" mm)")
 
     name = f"dictionary ({args.method})"
-    print("\ntargets (default form, issue 13):\n")
+    print("\ntargets (default form):\n")
     print("| target | measured | verdict |")
     print("|---|---|---|")
     for (where, case, what), goal in TARGETS.items():

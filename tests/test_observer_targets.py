@@ -1,4 +1,4 @@
-"""Issue 13's estimation targets on the ROS-free cores, on fixed seeds (the benchmark's data).
+"""The estimation targets on the ROS-free cores, on fixed seeds (the benchmark's data).
 
 The shipped excitation scenario (``evie_bringup/scenarios/excitation.yaml``) is run by the
 simulator core; ``identify`` fits every form on its first 75 %. The dictionary form's

@@ -76,8 +76,8 @@ class Equilibrium:
 class LiftedPlant:
     r"""The lifted model restricted to the thrust input, in the form the controller designs on.
 
-    The lifted feedthrough model (issue 5) in deviations from the operating point
-    ``(u0, y0)``, with ``dX = X - y0`` and ``du = u - u0``, reads
+    The lifted feedthrough model in deviations from the operating point ``(u0, y0)``, with
+    ``dX = X - y0`` and ``du = u - u0``, reads
 
     .. math:: dX(k+1) = A_l\,dX(k) + (B_l - A_l D)\,du(k) + D\,du(k+1).
 
@@ -89,7 +89,7 @@ class LiftedPlant:
               \qquad dX = \xi + D\,du,
 
     which is exactly ``xi = C x`` for the latent N4SID state x, so it needs neither
-    ``C^-1`` (whose conditioning issue 5 has to police) nor the latent matrices, and every
+    ``C^-1`` (whose conditioning the lifting has to police) nor the latent matrices, and every
     component keeps the unit of the output it belongs to (m, m/s, N, N). For the paper's
     ``D = 0`` form (``feedthrough`` false) ``xi = dX``.
 
