@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-load demo lint bench clean
+.PHONY: setup test test-fast test-load demo lint bench clean
 
 setup:
 	@bash scripts/setup.sh
@@ -12,6 +12,10 @@ test: setup
 	@# One BLAS thread: the matrices here are small and the machine has 2 cores; threads only
 	@# oversubscribe (the estimator tests take 38 s threaded, 5 s single-threaded under load).
 	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest $(PYTEST_ARGS)
+
+test-fast: setup
+	@# Every package test and the integration tests not marked slow (pytest.mark.slow).
+	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest -m "not slow" $(PYTEST_ARGS)
 
 test-load: setup
 	@# The whole suite again with two busy CPU loops beside it, started and stopped here.

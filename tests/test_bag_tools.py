@@ -209,6 +209,7 @@ class TestInfo:
 
 
 class TestExport:
+    @pytest.mark.slow
     def test_csv_mat_and_parquet_hold_the_bag_values_and_units(self, sim_bag, tmp_path):
         import pyarrow.parquet as pq
         from scipy.io import loadmat

@@ -273,6 +273,7 @@ class TestReplay:
             replayer.destroy_node()
         return path, summary
 
+    @pytest.mark.slow
     def test_record_replay_record_same_messages_and_timing(self, recorded, tmp_path,
                                                            ros_context, executor, spin_until):
         source, _ = recorded
@@ -295,6 +296,7 @@ class TestReplay:
         assert np.percentile(err, 99) <= RELATIVE_TIMING_P99_TOL, ms
         assert err.max() <= RELATIVE_TIMING_MAX_TOL, ms
 
+    @pytest.mark.slow
     def test_rate_zero_remap_and_start(self, recorded, tmp_path, ros_context, executor,
                                        spin_until):
         source, sent = recorded
@@ -486,6 +488,7 @@ class TestCommandLine:
         assert "exists" in run.stderr and "--overwrite" in run.stderr
         assert path.read_bytes() == b"precious"
 
+    @pytest.mark.slow
     def test_sigterm_closes_cleanly_and_sigkill_keeps_closed_chunks(
             self, tmp_path, ros_context, executor, spin_until):
         """One 1 kHz publisher; a recorder stopped by SIGTERM, another killed by SIGKILL."""

@@ -224,6 +224,7 @@ def _run_node(*ros_args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
 
 
+@pytest.mark.slow
 class TestStartFailures:
     def test_missing_model_file(self, tmp_path):
         res = _run_node("-p", f"model_file:={tmp_path / 'nope.yaml'}")
@@ -315,6 +316,7 @@ def loop(ros_context, spin_until, model_file, closing):
     return make
 
 
+@pytest.mark.slow
 class TestLockstepLoop:
     def test_holds_3_mm_and_recovers_from_a_push_toward_the_surface(self, loop):
         lp = loop()
@@ -366,6 +368,7 @@ class TestLockstepLoop:
         assert np.max(np.abs(tail - 2.0e-3)) < 1e-4 and h[t >= t_step].max() < H0 + 1e-4
 
 
+@pytest.mark.slow
 def test_shipped_default_model_holds_and_recovers(loop):
     """The same loop on evie_estimator's shipped default model."""
     from evie_estimator.model_file import resolve_model_path

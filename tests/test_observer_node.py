@@ -475,12 +475,14 @@ class TestStartup:
         finally:
             node.destroy_node()
 
+    @pytest.mark.slow
     def test_missing_model_file(self, tmp_path):
         res = self._run("-p", f"model_file:={tmp_path / 'nope.yaml'}")
         assert res.returncode != 0
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "nope.yaml" in lines[0] and "does not exist" in lines[0]
 
+    @pytest.mark.slow
     def test_malformed_model_file(self, tmp_path):
         bad = tmp_path / "bad.yaml"
         bad.write_text("format: evie_lifted_model\nversion: 1\ndt: [1, 2\n")
@@ -489,6 +491,7 @@ class TestStartup:
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "bad.yaml" in lines[0]
 
+    @pytest.mark.slow
     def test_dictionary_that_does_not_match_its_matrices(self, tmp_path,
                                                        dictionary_model_file):
         doc = yaml.safe_load(dictionary_model_file.read_text())

@@ -184,6 +184,7 @@ def test_forged_and_unstamped_commands_and_states_are_dropped(loop):
     assert lp.observer.runtime.counts["predicted_steps"] == 0
 
 
+@pytest.mark.slow
 def test_a_flood_of_bad_states_is_counted_whole_and_the_loop_goes_on(loop, ros_domain):
     """10,000 NaN states in about a second from another process: every one received and
     counted, and the loop runs on (the observer used to lose three quarters of them
@@ -236,6 +237,7 @@ rclpy.shutdown()
 """
 
 
+@pytest.mark.slow
 def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, spin_until,
                                                                   ros_domain):
     """SIGSTOP of a realtime simulator process: no sample, and no /clock either, so the
@@ -279,6 +281,7 @@ def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, s
         probe.destroy_node()
 
 
+@pytest.mark.slow
 def test_without_a_controller_the_pump_falls_back_to_a_voltage_that_keeps_the_film(loop):
     """The controller dies; after pump_timeout the simulator's pump driver takes its safe
     8.5 V (12 V before: a +3 N, 50 ms push then threw the robot 180 to 236 mm off)."""
@@ -356,6 +359,7 @@ def bags(tmp_path_factory):
     return whole, cut, garbled
 
 
+@pytest.mark.slow
 class TestDamagedInputs:
     """A damaged input is refused in one line that says what was recovered (a flag may
     accept it), and no failed command leaves an output behind."""

@@ -181,6 +181,7 @@ def run_lockstep(rig, spin_until, seed, steps=300):
     return dedup, states, sim
 
 
+@pytest.mark.slow
 def test_lockstep_is_bit_identical_for_the_same_seed(rig, spin_until):
     t1, s1, sim1 = run_lockstep(rig, spin_until, seed=5)
     sim1.destroy_node()

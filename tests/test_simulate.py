@@ -95,6 +95,7 @@ def test_identify_builds_the_same_model_from_either_bag(excitation_bags):
                                    atol=1e-9, err_msg=f"dictionary {name}")
 
 
+@pytest.mark.slow
 def test_closed_loop_agrees_with_the_stack(tmp_path):
     scenario = _scenario(tmp_path, CLOSED_LOOP)
     stack = read_arrays(run(scenario, tmp_path / "stack", progress=False).bag)
@@ -127,6 +128,7 @@ def _simulate(*args: str) -> subprocess.CompletedProcess:
     (("net_weight: 0.315", "net_weight: heavy"), "sim.net_weight must be a float"),
     (("seed: 5}", "seed: 5}\nobserver: {gain: magic}"), "observer.gain must be one of"),
 ])
+@pytest.mark.slow
 def test_a_scenario_it_cannot_run_gets_the_stacks_one_line_and_no_bag(tmp_path, edit,
                                                                       message):
     path = tmp_path / "bad.yaml"
@@ -146,6 +148,7 @@ def test_a_scenario_it_cannot_run_gets_the_stacks_one_line_and_no_bag(tmp_path, 
         "simulate: error: ")
 
 
+@pytest.mark.slow
 def test_command_line_run_and_progress(tmp_path):
     path = tmp_path / "ex.yaml"
     path.write_text(EXCITATION.replace("duration: 12.0", "duration: 2.0").split("pushes:")[0])
