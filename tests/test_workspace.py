@@ -1,4 +1,5 @@
-"""The workspace itself: generated interfaces, middleware round trip, `ros2 run` layout, setup."""
+"""The workspace itself: generated interfaces, middleware round trip, `ros2 run` layout and the
+nodes' shipped parameter files, setup."""
 
 from __future__ import annotations
 
@@ -11,9 +12,12 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from catkin_pkg.package import parse_package
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import parameter_value_to_python
 from rclpy.serialization import deserialize_message, serialize_message
 
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
@@ -36,6 +40,18 @@ EXECUTABLES = [
     ("evie_bringup", "export"),
     ("evie_bringup", "import"),
 ]
+
+# Each node's executable, its shipped parameter file, its node name, and one parameter with a
+# value other than the file's: (package, executable, config file, node, (name, value)).
+NODE_CONFIGS = [
+    ("evie_sim_node", "sim_node", "sim.yaml", "evie_sim", ("rate_hz", 100.0)),
+    ("evie_estimator", "observer_node", "observer.yaml", "evie_observer",
+     ("sensor_timeout", 0.2)),
+    ("evie_controller", "controller_node", "controller.yaml", "evie_controller",
+     ("estimate_timeout", 0.2)),
+]
+#: Parameters every rclpy node declares itself.
+ROS_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
 def _filled(msg_type, values: dict):
@@ -140,6 +156,74 @@ def test_ros2_run_finds_the_executable(package, executable):
     path = Path(get_package_prefix(package)) / "lib" / package / executable
     assert path.is_file(), f"{path} missing"
     assert path.stat().st_mode & stat.S_IXUSR, f"{path} not executable"
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    """A parameter file's nested ``ros__parameters`` as dotted names (``lqr.q_height``)."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("package", "executable", "config", "node_name", "changed"),
+                         NODE_CONFIGS, ids=[c[1] for c in NODE_CONFIGS])
+def test_ros2_run_with_the_shipped_params_file_declares_its_values(
+        package, executable, config, node_name, changed, tmp_path, ros_context, spin_until):
+    """The executable `ros2 run` starts, given the shipped file and a second file that changes
+    one value: the node declares every parameter the file lists, with the file's values (the
+    changed one the second file's), and no other of its own."""
+    shipped = Path(get_package_share_directory(package)) / "config" / config
+    doc = yaml.safe_load(shipped.read_text())
+    assert list(doc) == [node_name]
+    expected = _flat(doc[node_name]["ros__parameters"])
+    name, value = changed
+    assert name in expected and expected[name] != value
+    expected[name] = value
+    second = tmp_path / "changed.yaml"
+    second.write_text(yaml.safe_dump({node_name: {"ros__parameters": {name: value}}}))
+    exe = Path(get_package_prefix(package)) / "lib" / package / executable
+    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "--params-file",
+                             str(shipped), "--params-file", str(second)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    node = rclpy.create_node("params_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+
+    def call(client, request):
+        future = client.call_async(request)
+        assert spin_until(executor, future.done, 10.0), f"{client.srv_name}: no answer"
+        return future.result()
+
+    try:
+        lister = node.create_client(ListParameters, f"/{node_name}/list_parameters")
+        getter = node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        up = spin_until(executor, lambda: (proc.poll() is not None or lister.service_is_ready()
+                                           and getter.service_is_ready()), 60.0)
+        assert proc.poll() is None, f"{executable} exited: {proc.communicate()[1]}"
+        assert up, f"{executable}: no parameter services"
+        names = call(lister, ListParameters.Request()).result.names
+        assert set(names) - ROS_PARAMETERS == set(expected)
+        values = call(getter, GetParameters.Request(names=list(expected))).values
+        got = dict(zip(expected, (parameter_value_to_python(v) for v in values), strict=True))
+        for key, want in expected.items():
+            if isinstance(want, list):
+                assert list(got[key]) == pytest.approx(want), key
+            else:
+                assert got[key] == pytest.approx(want) and type(got[key]) is type(want), key
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        proc.terminate()
+        try:
+            proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
 
 
 @pytest.mark.parametrize("package", PACKAGES)

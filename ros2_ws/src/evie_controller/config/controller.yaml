@@ -79,6 +79,12 @@ evie_controller:
     # In lockstep sim time stands still while the loop computes, so the stack sets 2 s there:
     # a loaded machine's pauses must not put a safe command into a deterministic run.
     estimate_timeout: 0.1
+    # [s] an estimate stamped more than this after the last accepted one is dropped, so a
+    # forged stamp never reaches a pump command [read-only]
+    stamp_jump: 1.0
+    # estimates in a row on a time line of their own (a restarted observer) that start a new
+    # one [read-only]
+    timeline_confirm: 5
     # [V] pump voltage while the estimate is unusable. 8.5 V is a voltage at which the
     # stack's plant (W_net 0.315 N +/- 30 %, DESIGN.md's ground force) has exactly one
     # equilibrium, the stable film point (0.6 to 2.0 mm over that weight range), and no
