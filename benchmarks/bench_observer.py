@@ -41,6 +41,7 @@ from evie_estimator.model_file import save_model
 from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, VerticalState
+from evie_ros_common.processes import stop_process
 
 KT = 2.43e-3
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -203,12 +204,7 @@ def node_share(rate_hz: float, window: float, workdir: Path, form: str = "lifted
         ex.shutdown()
         feeder.destroy_node()
         rclpy.try_shutdown(context=context)
-        child.terminate()
-        try:
-            child.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
+        stop_process(child)
         log.close()
     return {"cpu_share": (c1 - c0) / (t1 - t0), "estimate_rate": (n1 - n0) / (t1 - t0),
             "state_rate": (s1 - s0) / (t1 - t0)}

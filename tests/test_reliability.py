@@ -24,6 +24,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce
 from evie_ros_common.node import LOOP_QOS, stamp_ns, to_stamp
+from evie_ros_common.processes import stop_process
 
 DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                   reliability=ReliabilityPolicy.RELIABLE)
@@ -271,11 +272,7 @@ def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, s
         assert spin_until(ex, lambda: status() == "OK", 5.0)
     finally:
         sim.send_signal(signal.SIGCONT)
-        sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
+        stop_process(sim)
         ex.shutdown()
         observer.destroy_node()
         probe.destroy_node()

@@ -22,6 +22,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce
+from evie_ros_common.processes import stop_process
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ["evie_msgs", "evie_bag", "evie_sim_node", "evie_estimator", "evie_controller",
@@ -187,9 +188,11 @@ def test_ros2_run_with_the_shipped_params_file_declares_its_values(
     second = tmp_path / "changed.yaml"
     second.write_text(yaml.safe_dump({node_name: {"ros__parameters": {name: value}}}))
     exe = Path(get_package_prefix(package)) / "lib" / package / executable
-    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "--params-file",
-                             str(shipped), "--params-file", str(second)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "node.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "--params-file",
+                                 str(shipped), "--params-file", str(second)],
+                                stdout=out, stderr=subprocess.STDOUT)
     node = rclpy.create_node("params_probe", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
@@ -204,7 +207,7 @@ def test_ros2_run_with_the_shipped_params_file_declares_its_values(
         getter = node.create_client(GetParameters, f"/{node_name}/get_parameters")
         up = spin_until(executor, lambda: (proc.poll() is not None or lister.service_is_ready()
                                            and getter.service_is_ready()), 60.0)
-        assert proc.poll() is None, f"{executable} exited: {proc.communicate()[1]}"
+        assert proc.poll() is None, f"{executable} exited: {log.read_text()}"
         assert up, f"{executable}: no parameter services"
         names = call(lister, ListParameters.Request()).result.names
         assert set(names) - ROS_PARAMETERS == set(expected)
@@ -218,12 +221,7 @@ def test_ros2_run_with_the_shipped_params_file_declares_its_values(
     finally:
         executor.shutdown()
         node.destroy_node()
-        proc.terminate()
-        try:
-            proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+        stop_process(proc)
 
 
 @pytest.mark.parametrize("package", PACKAGES)

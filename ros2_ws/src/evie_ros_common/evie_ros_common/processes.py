@@ -7,11 +7,12 @@ import contextlib
 import os
 import signal
 import socket
+import subprocess
 import sys
 import time
 from collections.abc import Iterator
 
-__all__ = ["PARENT_ENV", "reserve_domain", "discovery_range", "die_with_parent"]
+__all__ = ["PARENT_ENV", "reserve_domain", "discovery_range", "die_with_parent", "stop_process"]
 
 #: Set by the stack in its children's environment to its own pid: such a node dies with it.
 PARENT_ENV = "EVIE_PARENT_PID"
@@ -79,3 +80,16 @@ def die_with_parent() -> None:
     ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
     if os.getppid() != int(parent):  # it died before the request took effect
         raise SystemExit(0)
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0,
+                 signum: int = signal.SIGTERM) -> int:
+    """Send ``signum`` to ``proc`` unless it has exited, wait up to ``timeout`` seconds, then
+    kill it; returns its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signum)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
