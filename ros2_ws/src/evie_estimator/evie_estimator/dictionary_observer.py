@@ -17,10 +17,11 @@ update is
     dX^[k]  = dX-[k] + M nu[k]                                 (estimate published at k)
     z[k+1]  = Al dX^[k] + (Bl - Al D) du[k] - E v0 (+ b_d d^)  (prior part for k+1)
 
-with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain (``observer.kalman_gains``:
-``control.dlqe`` on (Al, Cm, Q, R)), designed once; the error dynamics ``Al - Al M Cm`` must be
-stable. All of it is folded into one matrix G, so an update is the dictionary evaluation
-(``RbfDictionary.measurer``) and one matrix-vector product ``[nu_hw; X^; z+] = G [z; m; u; 1]``.
+with ``M = P Cm^T (Cm P Cm^T + R)^-1`` the steady-state filter gain
+(``observer_design.kalman_gains``: ``control.dlqe`` on (Al, Cm, Q, R)), designed once; the
+error dynamics ``Al - Al M Cm`` must be stable. All of it is folded into one matrix G, so an
+update is the dictionary evaluation (``RbfDictionary.measurer``) and one matrix-vector product
+``[nu_hw; X^; z+] = G [z; m; u; 1]``.
 
 An unknown external force (a push the observer is not told of, a change of buoyancy) is
 not in the model; without help the filter would explain it by a biased height (the
@@ -41,15 +42,16 @@ update (``ObserverRuntime`` makes that estimate DEGRADED and counts it).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.dictionary_model import DictionaryModel
+from evie_estimator.errors import ObserverDesignError, ObserverModelError
 from evie_estimator.lifted import OUTPUTS, check_observable
-from evie_estimator.observer import ObserverConfig, ObserverGains, filter_record, kalman_gains
-from evie_estimator.observer_errors import ObserverDesignError, ObserverModelError
+from evie_estimator.linsys import finite_array
+from evie_estimator.observer import filter_record
+from evie_estimator.observer_design import ObserverConfig, ObserverGains, kalman_gains
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 
@@ -62,13 +64,6 @@ R_FLOOR = 1e-6
 #: d absorb model error too (0.3: excitation Fg -0.7, Fd -4.5 points).
 DISTURBANCE_RATE = 0.01
 _NOUT = len(OUTPUTS)
-
-
-def _finite_matrix(value: Any, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
-    arr = np.array(value, dtype=float)
-    if arr.shape != shape or not np.all(np.isfinite(arr)):
-        raise ObserverModelError(f"{name} must be finite of shape {shape}, got {arr.shape}")
-    return arr
 
 
 class DictionaryObserver:
@@ -123,7 +118,7 @@ class DictionaryObserver:
         na = n + nd
         idx = np.array(model.measured)
         self._nm = idx.size
-        Al = _finite_matrix(model.Al, (n, n), "Al")
+        Al = finite_array(model.Al, (n, n), "Al", ObserverModelError)
         self._Bl1 = model.Bl1
         d = model.dictionary
         self._Es = model.E / d.force_scale if d.input_size else None
