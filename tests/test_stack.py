@@ -144,6 +144,7 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     assert h.max() < 0.01  # never near the unstable equilibrium (27 mm at this weight)
 
 
+@pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp_path):
     # The simulator process starts only once the recorder and the loop's nodes have matched
     # its endpoints, and stops at the end; nothing is re-published, and no wall-clock
@@ -165,6 +166,7 @@ def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp
     assert np.max(np.abs(h[100:200] - 0.003)) < 1e-4  # holds 3 mm (1 to 2 s)
 
 
+@pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_domain):
     domain = str(ros_domain)
     scenario = _scenario(tmp_path, CLOSED_LOOP.format(duration=120.0, mode="realtime",
@@ -227,6 +229,7 @@ def _recorded_span(bag_path: Path) -> float:
     return (truth.stamp_ns[-1] - truth.stamp_ns[0]) * 1e-9 if len(truth) else 0.0
 
 
+@pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_the_node_processes_die_with_a_killed_stack(tmp_path, ros_domain):
     """SIGKILL leaves the stack no chance to stop its children: they go with it anyway."""
     domain = str(ros_domain)

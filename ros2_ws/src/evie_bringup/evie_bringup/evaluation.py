@@ -146,7 +146,7 @@ def run_closed_loop(
         `observer_config`. Its ``inputs`` say what it is fed: ``thrust`` (k_T V^2),
         ``voltage`` and ``external_force``.
     """
-    from evie_estimator.observer import ObserverConfig
+    from evie_estimator.observer_design import ObserverConfig
     from evie_estimator.observers import make_observer
     from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.runtime import RuntimeConfig, SimRuntime

@@ -309,7 +309,8 @@ def _node_table(key: str) -> dict:
 def _check_node_parameters(key: str, values: dict[str, Any]) -> None:
     """A node's overrides against its parameter table, before anything starts, so that stack
     and simulate refuse a bad one alike (``use_sim_time`` is rclpy's)."""
-    from evie_ros_common.param_table import ParameterValueError, coerce
+    from evie_ros_common.errors import ParameterValueError
+    from evie_ros_common.param_table import coerce
 
     table = _node_table(key)
     for name, value in values.items():
