@@ -12,8 +12,9 @@ import datetime as _dt
 import math
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -337,6 +338,26 @@ def _fit_and_source(doc: dict, fail) -> tuple[dict, dict]:
     return fit, source
 
 
+def _keys_and_dt(doc: Any, required: tuple[str, ...], optional: tuple[str, ...],
+                 fail: Callable[[str, str], ModelFileError]) -> float:
+    """Check that ``doc`` is a mapping with every ``required`` key and no key outside
+    ``required + optional``, and return its sample time ``dt`` [s] (finite, > 0)."""
+    if not isinstance(doc, dict):
+        raise fail("<top>", "must be a mapping of model fields")
+    missing = [k for k in required if k not in doc]
+    if missing:
+        raise fail(missing[0], f"missing (required keys: {', '.join(required)})")
+    unknown = sorted(str(k) for k in doc if k not in required + optional)
+    if unknown:
+        raise fail(unknown[0], f"unknown key (known: {', '.join(required + optional)})")
+    dt = doc["dt"]
+    if isinstance(dt, bool) or not isinstance(dt, int | float):
+        raise fail("dt", f"must be a number of seconds, got {dt!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise fail("dt", f"must be a finite sample time > 0 s, got {dt!r}")
+    return float(dt)
+
+
 def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str = ""
                  ) -> LiftedModel:
     """The lifted model in ``doc`` (a whole file, or a dictionary file's ``lifted`` part,
@@ -345,19 +366,7 @@ def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str =
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(prefix + key, reason, spath)
 
-    if not isinstance(doc, dict):
-        raise fail("<top>", "must be a mapping of model fields")
-    missing = [k for k in required if k not in doc]
-    if missing:
-        raise fail(missing[0], f"missing (required keys: {', '.join(required)})")
-    unknown = sorted(str(k) for k in doc if k not in required + _OPTIONAL)
-    if unknown:
-        raise fail(unknown[0], f"unknown key (known: {', '.join(required + _OPTIONAL)})")
-    dt = doc["dt"]
-    if isinstance(dt, bool) or not isinstance(dt, int | float):
-        raise fail("dt", f"must be a number of seconds, got {dt!r}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise fail("dt", f"must be a finite sample time > 0 s, got {dt!r}")
+    dt = _keys_and_dt(doc, required, _OPTIONAL, fail)
     if not isinstance(doc["feedthrough"], bool):
         raise fail("feedthrough", f"must be true or false, got {doc['feedthrough']!r}")
 
@@ -391,16 +400,7 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(key, reason, spath)
 
-    optional = ("noise", "fit", "source", "lifted")
-    missing = [k for k in _REQUIRED_DICT if k not in doc]
-    if missing:
-        raise fail(missing[0], f"missing (required keys: {', '.join(_REQUIRED_DICT)})")
-    unknown = sorted(str(k) for k in doc if k not in _REQUIRED_DICT + optional)
-    if unknown:
-        raise fail(unknown[0], f"unknown key (known: {', '.join(_REQUIRED_DICT + optional)})")
-    dt = doc["dt"]
-    if isinstance(dt, bool) or not isinstance(dt, int | float):
-        raise fail("dt", f"must be a number of seconds, got {dt!r}")
+    dt = _keys_and_dt(doc, _REQUIRED_DICT, ("noise", "fit", "source", "lifted"), fail)
     op = doc["operating_point"]
     if not isinstance(op, dict) or set(op) != {"u0", "x0", "v0"}:
         raise fail("operating_point", f"must be a mapping with u0, x0 and v0, got {op!r}")
