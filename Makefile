@@ -14,8 +14,9 @@ test: setup
 	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest $(PYTEST_ARGS)
 
 test-fast: setup
-	@# Every package test and the integration tests not marked slow (pytest.mark.slow).
-	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest -m "not slow" $(PYTEST_ARGS)
+	@# Every package test and the integration tests not marked slow (pytest.mark.slow), on both
+	@# cores: each pytest-xdist worker is its own session with its own ROS_DOMAIN_ID.
+	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest -m "not slow" -n 2 $(PYTEST_ARGS)
 
 test-load: setup
 	@# The whole suite again with two busy CPU loops beside it, started and stopped here.

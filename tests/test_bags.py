@@ -192,17 +192,23 @@ class TestRecord:
         with AnyReader([path]) as reader:
             assert {c.topic: c.msgtype for c in reader.connections} == {
                 t: f"evie_msgs/msg/{c.__name__}" for t, c in TYPES.items()}
+            store = reader.typestore
+
+            def canonical(data: bytes, msgtype: str) -> bytes:
+                # rosbags re-serialises with zeroed CDR alignment padding, which rclpy's
+                # serializer and the publishing middleware leave uninitialised
+                return bytes(store.serialize_cdr(store.deserialize_cdr(data, msgtype), msgtype))
+
             for conn, _, data in reader.messages():
                 by_rosbags[conn.topic].append(flat(reader.deserialize(data, conn.msgtype)))
-                raw_mcap[conn.topic].append(bytes(data))
+                raw_mcap[conn.topic].append(canonical(bytes(data), conn.msgtype))
         for topic in TYPES:
             assert_same_values(expected[topic], by_mcap[topic], f"mcap_ros2 {topic}")
             assert_same_values(expected[topic], by_rosbags[topic], f"rosbags {topic}")
-            # same content as rclpy's serialization; the raw bytes themselves may differ in
-            # CDR alignment padding, which the publishing middleware leaves uninitialised
-            cls = TYPES[topic]
-            assert [serialize_message(deserialize_message(r, cls)) for r in raw_mcap[topic]] == [
-                serialize_message(m) for m in sent[topic]]
+            # byte for byte the content rclpy serialises, padding aside
+            msgtype = f"evie_msgs/msg/{TYPES[topic].__name__}"
+            assert raw_mcap[topic] == [
+                canonical(serialize_message(m), msgtype) for m in sent[topic]]
             field, k = NAN_AT[topic]
             assert math.isnan(by_mcap[topic][k][field]) and math.isnan(by_rosbags[topic][k][field])
 
