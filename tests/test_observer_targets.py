@@ -70,7 +70,7 @@ class TestTargets:
     def test_excitation_held_out_with_sensor_noise(self, excitation):
         ident, val, meas = excitation
         fg, fd = _fit(val.y, make_observer(ident.model).run(meas, val.u)[0])
-        assert fg >= 97.0 and fd >= 70.0, (fg, fd)  # measured 97.7 / 75.7
+        assert fg >= 97.0 and fd >= 70.0, (fg, fd)  # measured 97.3 / 79.4
         # the lifted N4SID form on the same samples, for scale (measured 67 / 36)
         fg4, fd4 = _fit(val.y, make_observer(ident.exact_model).run(meas, val.u)[0])
         assert fg > fg4 + 20.0 and fd > fd4 + 20.0
@@ -78,7 +78,7 @@ class TestTargets:
     def test_closed_loop_scenario_never_seen_with_sensor_noise(self, closed_loop):
         run, y, _ = closed_loop
         fg, fd = _fit(y, run.estimate)
-        assert fg >= 95.0 and fd >= 78.0, (fg, fd)  # measured 95.7 / 82.7
+        assert fg >= 95.0 and fd >= 78.0, (fg, fd)  # measured 96.6 / 86.5
         assert np.sqrt(np.mean(run.error()[run.t >= 1.0] ** 2)) < 1e-3  # it held the height
 
     def test_true_height_and_velocity_into_an_observer_designed_for_them(self, excitation,
@@ -92,4 +92,4 @@ class TestTargets:
                              velocity_sigma=0.1 * VELOCITY_SIGMA)
         _, fd_exc = _fit(val.y, make_observer(ident.model, cfg).run(val.y[:, :2], val.u)[0])
         _, fd_cl = _fit(y, make_observer(ident.model, cfg).run(y[:, :2], u)[0])
-        assert fd_exc >= 85.0 and fd_cl >= 90.0, (fd_exc, fd_cl)  # measured 95.3 / 96.6
+        assert fd_exc >= 85.0 and fd_cl >= 90.0, (fd_exc, fd_cl)  # measured 96.6 / 98.0

@@ -4,7 +4,10 @@
 #   ros2 run evie_bringup stack excitation.yaml -o out && \
 #   ros2 run evie_estimator identify out/excitation.mcap -o models/default.yaml
 name: excitation
-duration: 180.0          # [s] sim time
+# 360 s, not 180: the dictionary model learns from the longer run (bench_observer_forms.py:
+# closed-loop Fd 82.7 -> 86.5 % with sensor noise, 87.3 -> 90.7 % with true h, w), while a
+# wider voltage range (5 or 0 to 15 V) pins the robot to the surface and costs 33 to 41 points
+duration: 360.0          # [s] sim time
 mode: lockstep           # deterministic, as fast as the loop allows
 rate_hz: 100.0           # [Hz] sample rate = the model's dt of 0.01 s
 process: single
@@ -67,3 +70,46 @@ pushes:
   - {time: 166.80, force: 2.76, duration: 0.018}
   - {time: 171.45, force: -3.39, duration: 0.065}
   - {time: 174.80, force: 2.8, duration: 0.016}
+  # 180 to 360 s: alternating_pushes(180, numpy.random.default_rng(6), every=4.0) + 180 s
+  - {time: 181.00, force: -2.37, duration: 0.077}
+  - {time: 184.48, force: 3.47, duration: 0.019}
+  - {time: 189.01, force: -2.32, duration: 0.084}
+  - {time: 193.73, force: 1.13, duration: 0.016}
+  - {time: 199.13, force: -4.92, duration: 0.05}
+  - {time: 204.44, force: 1.12, duration: 0.023}
+  - {time: 207.27, force: -2.73, duration: 0.092}
+  - {time: 211.78, force: 1.47, duration: 0.016}
+  - {time: 215.76, force: -3.16, duration: 0.088}
+  - {time: 218.19, force: 1.35, duration: 0.024}
+  - {time: 221.95, force: -2.28, duration: 0.079}
+  - {time: 225.62, force: 2.14, duration: 0.024}
+  - {time: 229.78, force: -2.1, duration: 0.099}
+  - {time: 235.36, force: 1.78, duration: 0.019}
+  - {time: 240.88, force: -4.47, duration: 0.053}
+  - {time: 246.20, force: 1.15, duration: 0.024}
+  - {time: 249.15, force: -2.75, duration: 0.089}
+  - {time: 251.17, force: 3.0, duration: 0.022}
+  - {time: 257.07, force: -2.01, duration: 0.058}
+  - {time: 262.43, force: 1.69, duration: 0.016}
+  - {time: 266.24, force: -3.17, duration: 0.071}
+  - {time: 271.71, force: 2.64, duration: 0.021}
+  - {time: 276.08, force: -2.8, duration: 0.061}
+  - {time: 282.03, force: 2.92, duration: 0.024}
+  - {time: 286.17, force: -3.52, duration: 0.093}
+  - {time: 289.76, force: 1.5, duration: 0.02}
+  - {time: 294.05, force: -4.13, duration: 0.066}
+  - {time: 299.36, force: 3.09, duration: 0.025}
+  - {time: 301.60, force: -4.23, duration: 0.086}
+  - {time: 307.08, force: 2.19, duration: 0.02}
+  - {time: 311.21, force: -4.83, duration: 0.058}
+  - {time: 317.16, force: 3.39, duration: 0.018}
+  - {time: 319.99, force: -3.93, duration: 0.054}
+  - {time: 325.25, force: 3.38, duration: 0.017}
+  - {time: 328.85, force: -2.2, duration: 0.059}
+  - {time: 331.30, force: 1.71, duration: 0.023}
+  - {time: 336.08, force: -1.5, duration: 0.073}
+  - {time: 340.43, force: 1.46, duration: 0.025}
+  - {time: 346.28, force: -3.31, duration: 0.056}
+  - {time: 348.97, force: 2.37, duration: 0.025}
+  - {time: 354.46, force: -2.79, duration: 0.085}
+  - {time: 357.50, force: 3.21, duration: 0.024}
