@@ -28,7 +28,7 @@ from evie_controller.controller_node import ControllerNode
 from evie_estimator.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce
-from evie_ros_common.node import to_stamp
+from evie_ros_common.stamps import to_stamp
 from evie_sim_node.params import PlantParams
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -31,7 +31,7 @@ from evie_estimator.model_file import save_model
 from evie_estimator.observer import LiftedObserver
 from evie_estimator.observer_node import ObserverNode
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
-from evie_ros_common.node import to_stamp
+from evie_ros_common.stamps import to_stamp
 
 DT = 0.01
 DT_NS = 10_000_000

@@ -23,8 +23,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce
-from evie_ros_common.node import LOOP_QOS, stamp_ns, to_stamp
+from evie_ros_common.node import LOOP_QOS
 from evie_ros_common.processes import stop_process
+from evie_ros_common.stamps import stamp_ns, to_stamp
 
 DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                   reliability=ReliabilityPolicy.RELIABLE)

@@ -131,7 +131,7 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
 
     from evie_controller.controller_node import command_message
     from evie_estimator.observer_node import estimate_message
-    from evie_ros_common.node import to_stamp
+    from evie_ros_common.stamps import to_stamp
     from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
     from evie_sim_node.sim_config import answers_sample, build_setup, make_runtime
 

@@ -40,6 +40,7 @@ from evie_bag import (
 )
 from evie_bringup.bagcli import OneLineParser, ProgressLine, format_table
 from evie_bringup.bagros import message_class, publisher_qos
+from evie_ros_common.stamps import set_stamp
 
 __all__ = ["Replayer", "ReplaySummary", "main", "parse_remaps"]
 
@@ -245,7 +246,7 @@ class Replayer(Node):
 
     def _publish_clock(self, t_ns: int) -> None:
         msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
+        set_stamp(msg.clock, t_ns)
         self._clock_pub.publish(msg)
 
     def _pass(

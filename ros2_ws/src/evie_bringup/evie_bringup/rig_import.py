@@ -65,6 +65,7 @@ def _write(samples: BagSamples, path: Path, k_thrust: float) -> WriteSummary:
     from rosgraph_msgs.msg import Clock
 
     from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
+    from evie_ros_common.stamps import set_stamp
 
     offered = recorded_loop_qos()
     custom = {"recorder": "evie_bringup import", "k_thrust": f"{k_thrust:g}",
@@ -81,7 +82,7 @@ def _write(samples: BagSamples, path: Path, k_thrust: float) -> WriteSummary:
                 bag.add_topic(topic, type_name, offered)
         for k, t_ns in enumerate(samples.stamp_ns.tolist()):
             clock = Clock()
-            clock.clock.sec, clock.clock.nanosec = divmod(t_ns, 1_000_000_000)
+            set_stamp(clock.clock, t_ns)
             truth = SimTruth(height=cols["height"][k], velocity=cols["velocity"][k],
                              ground_force=cols["ground_force"][k],
                              drag_force=cols["drag_force"][k], jet_force=cols["jet_force"][k],

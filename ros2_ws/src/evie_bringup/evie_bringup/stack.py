@@ -45,8 +45,9 @@ from evie_bringup.scenario import (
 from evie_controller.controller_node import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_ros_common.node import LOOP_QOS, stamp_ns
+from evie_ros_common.node import LOOP_QOS
 from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
+from evie_ros_common.stamps import stamp_ns
 
 __all__ = ["Director", "ExcitationDriver", "RunResult", "main", "run"]
 

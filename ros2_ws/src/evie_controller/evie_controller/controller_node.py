@@ -21,8 +21,9 @@ from evie_estimator.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
+from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
+from evie_ros_common.stamps import stamp_ns
 
 __all__ = ["ControllerNode", "main", "command_message"]
 

@@ -32,8 +32,9 @@ from evie_estimator.observer_setup import (
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
+from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
+from evie_ros_common.stamps import set_stamp, stamp_ns
 
 __all__ = ["ObserverNode", "main", "estimate_message"]
 
@@ -43,7 +44,7 @@ def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstim
     with its sample."""
     h, w, fg, fd = est.X.tolist()
     nu_h, nu_w = est.innovation.tolist()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(est.stamp_ns, 1_000_000_000)
+    set_stamp(msg.header.stamp, est.stamp_ns)
     msg.status = int(est.status)
     msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
     msg.innovation_height, msg.innovation_velocity = nu_h, nu_w

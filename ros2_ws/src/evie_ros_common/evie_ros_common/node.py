@@ -1,4 +1,4 @@
-"""A node's main and spin loop, the QoS of the loop topics, stamp conversions.
+"""A node's main and spin loop and the QoS of the loop topics.
 
 Shared by the simulator, observer, controller and the stack. The EventsExecutor holds a 1 kHz
 loop where the SingleThreadedExecutor skips ticks, but its ``spin()`` does not return on
@@ -12,10 +12,8 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import rclpy
-from builtin_interfaces.msg import Time
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -24,7 +22,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from evie_ros_common.processes import die_with_parent
 
-__all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown", "stamp_ns", "to_stamp"]
+__all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
 
 #: QoS of the loop topics (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /clock).
 #: Reliable: in lockstep the simulator advances one step per command, so a lost sample or
@@ -34,17 +32,6 @@ __all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown", "stamp_ns", "to_stamp"
 #: best-effort subscribers.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
-
-
-def stamp_ns(stamp: Any) -> int:
-    """A ``builtin_interfaces/Time`` (a header stamp) as integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def to_stamp(t_ns: int) -> Time:
-    """Integer nanoseconds as a ``builtin_interfaces/Time``."""
-    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 def spin_until_shutdown(node: Node, slice_sec: float = 0.1,

@@ -15,10 +15,10 @@ from rclpy.parameter import Parameter
 from evie_ros_common.diagnostics import WARN, diagnostic_array
 from evie_ros_common.errors import FileRefusedError, ParameterValueError
 from evie_ros_common.files import read_text_file
-from evie_ros_common.node import stamp_ns, to_stamp
 from evie_ros_common.param_table import Param, coerce, resolve
 from evie_ros_common.params import descriptor, merge_changes
 from evie_ros_common.processes import discovery_range, reserve_domain
+from evie_ros_common.stamps import stamp_ns, to_stamp
 
 REPO = Path(__file__).resolve().parents[4]
 

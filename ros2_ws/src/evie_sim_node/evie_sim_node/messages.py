@@ -6,6 +6,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 
 from evie_msgs.msg import SimTruth, VerticalState
+from evie_ros_common.stamps import set_stamp, to_stamp
 
 from .runtime import TruthSample
 from .sensors import Measurement
@@ -16,17 +17,12 @@ __all__ = ["sample_stamp", "fill_truth", "fill_state", "truth_message", "state_m
 
 def sample_stamp(t: float) -> Time:
     """The header stamp of the sample at sim time ``t`` [s] (to the nanosecond)."""
-    sec, nanosec = divmod(int(round(t * 1e9)), 1_000_000_000)
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def _set_stamp(stamp: Time, t: float) -> None:
-    stamp.sec, stamp.nanosec = divmod(int(round(t * 1e9)), 1_000_000_000)
+    return to_stamp(round(t * 1e9))
 
 
 def fill_truth(msg: SimTruth, s: TruthSample) -> SimTruth:
     """Set ``msg`` (a SimTruth the caller keeps and publishes again) to one sample."""
-    _set_stamp(msg.header.stamp, s.t)
+    set_stamp(msg.header.stamp, round(s.t * 1e9))
     msg.height = s.height
     msg.velocity = s.velocity
     msg.ground_force = s.ground_force
@@ -41,7 +37,7 @@ def fill_truth(msg: SimTruth, s: TruthSample) -> SimTruth:
 
 def fill_state(msg: VerticalState, m: Measurement) -> VerticalState:
     """Set ``msg`` (a VerticalState the caller keeps) to one measurement."""
-    _set_stamp(msg.header.stamp, m.stamp)
+    set_stamp(msg.header.stamp, round(m.stamp * 1e9))
     msg.height = m.height
     msg.velocity = m.velocity
     msg.height_variance = m.height_variance

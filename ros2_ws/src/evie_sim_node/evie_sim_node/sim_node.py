@@ -19,8 +19,9 @@ from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.node import LOOP_QOS, run_node, stamp_ns
+from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
+from evie_ros_common.stamps import stamp_ns
 
 from .errors import SimError
 from .messages import clock_message, fill_state, fill_truth, sample_stamp
