@@ -145,12 +145,7 @@ class Director(Node):
         if not requests:
             return
         deadline = time.monotonic() + timeout
-        while not self._force.service_is_ready():
-            _check_children(children, "at start")
-            if time.monotonic() > deadline:
-                raise StackError(f"{SIM}: /evie_sim/apply_force not available after "
-                                 f"{timeout:.0f} s")
-            executor.spin_once(timeout_sec=0.02)
+        _wait_for_service(executor, self._force, children, deadline, timeout)
         for request in requests:
             future = self._force.call_async(request)
             while not future.done():
@@ -400,18 +395,41 @@ def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.P
     request = StartSimulation.Request(topics=list(needs), min_matched=list(needs.values()))
     try:
         deadline = time.monotonic() + timeout
+        _wait_for_service(executor, client, children, deadline, timeout)
         future, sent = None, 0.0
         while future is None or not future.done():
             _check_children(children, "at start")
             if time.monotonic() > deadline:
                 raise StackError(f"{SIM}: no answer from /evie_sim/start after {timeout:.0f} s")
-            if client.service_is_ready() and time.monotonic() - sent > 1.0:
+            if time.monotonic() - sent > 1.0:
                 future, sent = client.call_async(request), time.monotonic()
             executor.spin_once(timeout_sec=0.02)
         if not future.result().accepted:
             raise StackError(f"{SIM}: {future.result().message}")
     finally:
         node.destroy_client(client)
+
+
+#: [s] How long a client waits after its service appears before the first call. A server
+#: drops a response (rmw "failed to send response (timeout)") when its reply writer has not
+#: yet matched the client's reply reader, which can lag the client's own view of the service
+#: under load; an apply_force call is not idempotent, so it cannot just be sent again.
+_SERVICE_SETTLE = 0.5
+
+
+def _wait_for_service(executor: Any, client: Any, children: dict[str, subprocess.Popen],
+                      deadline: float, timeout: float) -> None:
+    """Spin until ``client``'s service is ready, then ``_SERVICE_SETTLE`` more (a child that
+    exits fails, and so does passing ``deadline``, a monotonic time)."""
+    while not client.service_is_ready():
+        _check_children(children, "at start")
+        if time.monotonic() > deadline:
+            raise StackError(f"{SIM}: {client.srv_name} not available after {timeout:.0f} s")
+        executor.spin_once(timeout_sec=0.02)
+    settled = time.monotonic() + _SERVICE_SETTLE
+    while time.monotonic() < settled:
+        _check_children(children, "at start")
+        executor.spin_once(timeout_sec=0.02)
 
 
 def _check_children(children: dict[str, subprocess.Popen], when: str) -> None:
