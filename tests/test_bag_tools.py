@@ -329,9 +329,14 @@ class TestImport:
             "/clock": 3001, "/evie/truth": 3001, "/evie/state": 3001, "/evie/pump_cmd": 3001}
         assert samples.notes["velocity"].startswith("derived from height: Savitzky-Golay")
         ident = identify(read_bag(tmp_path / "example.mcap"))
-        assert ident.exact_model.Al.shape == (4, 4) and ident.model.n_states == 35
-        assert ident.exact_fit["observer/height"] > 95.0  # 98.6 %
-        assert ident.exact_fit["observer/ground_force"] > 50.0  # 61.3 % (a short run)
+        q = ident.search.chosen.n_rbf  # the dictionary chosen by validation
+        assert ident.exact_model.Al.shape == (4, 4) and ident.model.n_states == 4 + 3 * q + 1
+        # The rig's own height and velocity feed validation (the bag's /evie/state).
+        assert ident.source["validation"]["observer_fed"] == "measured"
+        assert ident.exact_fit["observer/height"] > 95.0
+        assert ident.dictionary_fit["observer/ground_force"] > 80.0
+        # 30 s: the verdict asks for more
+        assert ident.verdict[-1].startswith("verdict: record about 60 s more")
 
 
 @pytest.mark.parametrize(("module", "words"), [

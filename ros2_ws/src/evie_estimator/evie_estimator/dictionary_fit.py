@@ -17,6 +17,19 @@ in every one, where 1e-8 fell to 57 % in one.
 ``n4sid``: ``evie_estimator.n4sid`` with the observables as extra outputs (order n = 4 + p,
 so C is square), lifted to output coordinates by ``evie_estimator.lifted.lift``.
 
+Stability (``project_stable``): a least-squares fit is not stable by construction; with
+few data or many observables its ``Al`` can have eigenvalues outside the unit circle (the
+harmful models of a short excitation with many RBFs), and the observer and the controller's
+design would inherit them. When the spectral radius reaches ``STABLE_RADIUS`` the
+eigenvalues of ``Al`` are projected radially onto that circle, ``lambda' = lambda min(1,
+rho_max / |lambda|)`` (eigenvectors kept), and the input matrices ``D``, ``E`` are refitted by
+the same ridge least squares with ``Al`` fixed: the "eigenvalue projection, then refit B" of
+stable subspace and Koopman identification (as MATLAB's ``n4sid`` stabilises a model by moving
+its unstable poles, Ljung, *System Identification*, 2nd ed., sec. 10.4; a constrained least
+squares such as Lacy and Bernstein 2003 keeps the fit optimal under the constraint, at the
+cost of a semidefinite program). A stable fit is left untouched, so the method costs nothing
+on data that already give a stable model.
+
 Noise model of both: ``Q`` the covariance of the lifted one-step residuals on the
 identification data, optionally out of fold (``q_folds``: the residuals of each contiguous
 fold under the model fitted without it, which include the model's generalisation error);
@@ -39,6 +52,10 @@ from .n4sid import n4sid
 
 __all__ = [
     "DEFAULT_RIDGE",
+    "STABLE_RADIUS",
+    "spectral_radius",
+    "project_stable",
+    "solve_scaled",
     "fit_edmdc",
     "fit_n4sid",
     "one_step_residuals",
@@ -49,7 +66,76 @@ __all__ = [
 
 #: Ridge of the EDMDc least squares, relative to the number of steps (scaled columns).
 DEFAULT_RIDGE = 1e-4
+#: Largest spectral radius of ``Al`` kept as fitted; a fit at or above it is projected onto
+#: it (``project_stable``). 0.999 is a time constant of 10 s at dt = 10 ms: slower than any
+#: mode of the film (the slowest of the shipped model, 1.19 s, has |z| 0.9916).
+STABLE_RADIUS = 0.999
 FloatArray = NDArray[np.float64]
+
+
+def spectral_radius(A: FloatArray) -> float:
+    """``max |eig(A)|`` (inf when A is not finite)."""
+    if not np.all(np.isfinite(A)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def project_stable(A: FloatArray, radius: float = STABLE_RADIUS) -> FloatArray:
+    """``A`` with every eigenvalue outside the circle ``radius`` moved radially onto it.
+
+    ``A' = V diag(lambda min(1, radius / |lambda|)) V^-1`` with ``A = V diag(lambda) V^-1``;
+    complex pairs move together, so ``A'`` is real. When the eigenvectors are too close to
+    dependent for that (a defective ``A``), ``A' = A radius / rho(A)``.
+    """
+    lam, V = np.linalg.eig(A)
+    mag = np.abs(lam)
+    scale = np.where(mag > radius, radius / np.where(mag > 0, mag, 1.0), 1.0)
+    if np.linalg.cond(V) < 1e10:
+        As = np.real((V * (lam * scale)) @ np.linalg.inv(V))
+        if spectral_radius(As) <= radius * (1 + 1e-9):
+            return As
+    return A * (radius / max(spectral_radius(A), radius))
+
+
+def solve_scaled(gram: FloatArray, cross: FloatArray, count: int, ridge: float, n: int,
+                 scales: tuple[FloatArray, FloatArray], radius: float | None = STABLE_RADIUS
+                 ) -> tuple[FloatArray, float]:
+    """The EDMDc ridge solution in scaled columns, stabilised when it must be.
+
+    Parameters
+    ----------
+    gram, cross : ndarray, shapes (p, p), (p, n)
+        ``Zs^T Zs`` and ``Zs^T Ys`` of the scaled regressors ``Zs = [dX, du, dv] / s_z`` and
+        targets ``Ys = dX+ / s_y`` (sums over the steps used).
+    count : int
+        Number of steps in the sums (the ridge is ``ridge * count``).
+    n : int
+        The state columns are the first n of Z.
+    scales : (s_z, s_y)
+        Column scales, shapes (p,) and (n,).
+    radius : float or None
+        ``STABLE_RADIUS``, or None to keep an unstable fit.
+
+    Returns
+    -------
+    W : ndarray, shape (n, p)
+        ``Ys ~ Zs W^T``; ``Al = W[:, :n] s_y / s_z``.
+    rho : float
+        Spectral radius of the least-squares ``Al`` before any projection.
+    """
+    sz, sy = scales
+    p = gram.shape[0]
+    reg = float(ridge) * count * np.eye(p)
+    W = np.linalg.solve(gram + reg, cross).T
+    Al = W[:, :n] * sy[:, None] / sz[None, :n]
+    rho = spectral_radius(Al)
+    if radius is not None and rho >= radius and np.isfinite(rho):
+        Wx = project_stable(Al, radius) * sz[None, :n] / sy[:, None]
+        r = slice(n, p)
+        rhs = cross[r] - gram[r, :n] @ Wx.T
+        Wr = np.linalg.solve(gram[r, r] + reg[r, r], rhs).T if p > n else np.zeros((n, 0))
+        W = np.hstack([Wx, Wr])
+    return W, rho
 
 
 def _pairs(Xs: Sequence[FloatArray], us: Sequence[FloatArray], dictionary: RbfDictionary,
@@ -75,7 +161,8 @@ def _pairs(Xs: Sequence[FloatArray], us: Sequence[FloatArray], dictionary: RbfDi
 
 def fit_edmdc(steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
               operating_point: tuple[FloatArray, FloatArray], *,
-              ridge: float = DEFAULT_RIDGE, rows: NDArray[np.intp] | None = None
+              ridge: float = DEFAULT_RIDGE, rows: NDArray[np.intp] | None = None,
+              radius: float | None = STABLE_RADIUS, info: dict | None = None
               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """EDMDc: ``dX[k+1] = Al dX[k] + D du[k+1] + E dv[k+1]`` by ridge least squares.
 
@@ -90,6 +177,12 @@ def fit_edmdc(steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
         Ridge ``ridge * steps`` on the regressors scaled to unit variance (>= 0).
     rows : ndarray of int, optional
         Use only these steps (cross-validation); all when None.
+    radius : float or None
+        Stabilise a fit whose ``Al`` reaches this spectral radius (``solve_scaled``); None
+        keeps it as fitted.
+    info : dict, optional
+        Receives ``rho_fit`` (the spectral radius of the least-squares ``Al``) and
+        ``stabilised`` (whether it was projected).
 
     Returns
     -------
@@ -109,8 +202,10 @@ def fit_edmdc(steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     sy = Y.std(axis=0)
     sy = np.where(sy > 0, sy, 1.0)
     Zs = Z / sz
-    gram = Zs.T @ Zs + float(ridge) * len(Zs) * np.eye(Zs.shape[1])
-    W = np.linalg.solve(gram, Zs.T @ (Y / sy)).T * sy[:, None] / sz[None, :]
+    W, rho = solve_scaled(Zs.T @ Zs, Zs.T @ (Y / sy), len(Zs), ridge, n, (sz, sy), radius)
+    if info is not None:
+        info.update(rho_fit=rho, stabilised=bool(radius is not None and rho >= radius))
+    W = W * sy[:, None] / sz[None, :]
     return W[:, :n], W[:, n:n + m], W[:, n + m:], v0
 
 
@@ -204,6 +299,7 @@ def identify_dictionary(
     offset: float = 2e-4,
     width: float = 1.0,
     ridge: float = DEFAULT_RIDGE,
+    radius: float | None = STABLE_RADIUS,
     q_folds: int = 0,
     horizon: int | None = 3,
     input_products: Sequence[str] = INPUT_PRODUCTS,
@@ -224,6 +320,9 @@ def identify_dictionary(
         ``offset`` and ``width``.
     ridge : float
         EDMDc ridge (see ``fit_edmdc``).
+    radius : float or None
+        Spectral radius at which the EDMDc fit is stabilised (``project_stable``); None
+        keeps an unstable fit. ``source`` records ``rho_fit`` and ``stabilised``.
     q_folds : int
         Out-of-fold residuals for Q (``process_noise``); 0 = in-sample.
     horizon : int or None
@@ -257,8 +356,10 @@ def identify_dictionary(
     us = [np.asarray(r.u, dtype=float) for r in recs]
     x0, u0 = np.vstack(Xs).mean(axis=0), u_all.mean(axis=0)
     E = v0 = None
+    info: dict = {}
     if method == "edmdc":
-        Al, D, E, v0 = fit_edmdc(_pairs(Xs, us, dictionary, fi), (x0, u0), ridge=ridge)
+        Al, D, E, v0 = fit_edmdc(_pairs(Xs, us, dictionary, fi), (x0, u0), ridge=ridge,
+                                 radius=radius, info=info)
         Bl = Al @ D
     else:
         if dictionary.input_size:
@@ -267,7 +368,8 @@ def identify_dictionary(
         Al, Bl, D, x0, u0 = fit_n4sid(Xs, us, horizon=horizon)
     Rh, Rw = sensor_noise_basis(dictionary, y_all[:, 0], y_all[:, 1], u_all[:, it])
     meta = {"method": method, "ridge": float(ridge), "q_folds": int(q_folds),
-            **(source or {})}
+            **({"rho_fit": float(info["rho_fit"]), "stabilised": info["stabilised"]}
+               if info else {}), **(source or {})}
     if method == "n4sid":
         meta["horizon"] = horizon
     model = DictionaryModel(dt=dt, inputs=inputs, outputs=OUTPUTS, dictionary=dictionary,

@@ -399,5 +399,66 @@ class DictionaryObserver:
         -------
         X : ndarray, shape (N, 4)
         innovations : ndarray, shape (N, 2), NaN where the sample was predicted.
+
+        A record with every measurement and input finite (the usual case) is filtered in
+        one pass of array operations (``_run_finite``), the same arithmetic as ``update``
+        sample by sample (to rounding); one with gaps goes sample by sample.
         """
+        Ym = np.asarray(Ym, dtype=float)
+        U = np.asarray(U, dtype=float)
+        if (Ym.ndim == 2 and U.ndim == 2 and len(Ym) and Ym.shape == (len(U), 2)
+                and U.shape[1] == self._m and np.isfinite(Ym).all() and np.isfinite(U).all()):
+            if X0 is None:
+                self.reset()
+                X0 = self.prior(U[0])
+                X0[:2] = Ym[0]
+            self.reset(X0, U[0])
+            return self._run_finite(Ym, U)
         return filter_record(self, Ym, U, X0)
+
+    def _run_finite(self, Ym: NDArray[np.float64], U: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``update`` over a whole finite record from the current prior (``run``).
+
+        With ``c[k] = G [0; m[k]; u[k]; 1] + G_z [E r(h_m[k-1]) F[k] / F_s; 0]`` formed for
+        every sample at once (the measurements and the known pushes do not depend on the
+        estimate), an update is ``out[k] = G_z z[k] + c[k]``, ``z[k+1] = out[k][6:]``: the
+        only sequential part is the recursion ``z[k+1] = F z[k] + c[k][6:]``.
+        """
+        n, nd = self._n, self._nd
+        na = n + nd
+        N = len(Ym)
+        d = self._model.dictionary
+        lo, hi = self._lo, self._hi
+        hc = np.clip(Ym[:, 0], lo, hi)
+        g = d.evaluate(hc, Ym[:, 1], U[:, self._it], clamp=False)
+        ops = np.column_stack([Ym, g, U, np.ones(N)])
+        G = self._G
+        Gz = G[:, :na]
+        c = ops @ G[:, na:].T
+        r = None
+        if self._Es is not None:
+            r = d.rbf(hc)
+            push = np.zeros((N, n))
+            F = U[1:, self._fi]
+            push[1:] = (r[:-1] @ self._Es.T) * F[:, None]
+            if self._rp is not None:  # a prior that carries the RBFs of a sample before
+                push[0] = (self._Es @ self._rp) * U[0, self._fi]
+            c += push @ Gz[:, :n].T
+        Fz = np.ascontiguousarray(Gz[6:])
+        cz = c[:, 6:]
+        Z = np.empty((N + 1, na))
+        z = self._z.copy()
+        Z[0] = z
+        for k in range(N):
+            z = Fz @ z + cz[k]
+            Z[k + 1] = z
+        out = Z[:-1] @ Gz[:6].T + c[:, :6]
+        self._z = Z[-1].copy()
+        self._nu = out[-1, :2].copy()
+        if r is not None:
+            self._rp = r[-1].copy()
+        oor = (Ym[:, 0] < lo) | (Ym[:, 0] > hi)
+        self.out_of_range_count += int(oor.sum())
+        self._oor = bool(oor[-1])
+        return out[:, 2:6], out[:, :2]

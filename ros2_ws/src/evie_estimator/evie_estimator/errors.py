@@ -19,6 +19,8 @@ __all__ = [
     "ObserverModelError",
     "ObserverDesignError",
     "UnstableObserverError",
+    "UnstableModelError",
+    "WeakModelError",
 ]
 
 
@@ -56,6 +58,16 @@ class IllConditionedError(IdentificationError):
 
 class UnobservableError(IdentificationError):
     """The measured outputs do not observe the whole lifted state."""
+
+
+class UnstableModelError(IdentificationError):
+    """An identified model whose Al has a spectral radius at or above 1 (and that the
+    stabilisation could not fix): refused unless asked for."""
+
+
+class WeakModelError(IdentificationError):
+    """An identified model whose deployment-like validation is too poor to hand to the
+    robot: refused unless asked for."""
 
 
 class ModelError(IdentificationError):

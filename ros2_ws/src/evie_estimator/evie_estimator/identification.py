@@ -25,10 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
+from .data_verdict import coverage, verdict
+from .dictionary_fit import STABLE_RADIUS, spectral_radius
 from .dictionary_model import METHODS, DictionaryModel
-from .errors import DataShapeError, DataTooShortError, IdentificationError
+from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, dictionary_for, search_dictionary
+from .errors import DataShapeError, DataTooShortError, IdentificationError, UnstableModelError
 from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 from .n4sid import N4SIDResult, n4sid
+from .validation import (
+    DEFAULT_FOLDS,
+    HORIZON,
+    Fold,
+    cross_validate,
+    evaluate,
+    fold_scheme,
+    make_folds,
+)
 
 __all__ = [
     "FORM_LABELS",
@@ -44,11 +56,13 @@ __all__ = [
     "split_holdout",
     "evaluate",
     "identify",
+    "check_stability",
     "format_report",
 ]
 
 TRUTH_TOPIC = "/evie/truth"
 PUMP_TOPIC = "/evie/pump_cmd"
+STATE_TOPIC = "/evie/state"
 #: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (DESIGN.md).
 DEFAULT_K_THRUST = 2.43e-3
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
@@ -73,6 +87,11 @@ class Record:
         Where it came from (file and segment).
     voltage : ndarray, shape (N,)
         Pump voltage in effect before each sample [V] (for the report).
+    measured : ndarray, shape (N, 2), or None
+        ``[height, velocity]`` as the robot's sensors gave them at each sample (the bag's
+        /evie/state, with the sensor's noise; NaN where no reading had arrived) [m, m/s]:
+        what the observer node is fed, and so what validation feeds it. None when the data
+        have no measurements (validation then feeds the true h, w and says so).
     """
 
     t: np.ndarray
@@ -80,6 +99,7 @@ class Record:
     y: np.ndarray
     name: str
     voltage: np.ndarray
+    measured: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -92,7 +112,14 @@ class Record:
     def part(self, start: int, stop: int | None, suffix: str) -> Record:
         """Samples ``start:stop`` as a new record named ``name + suffix``."""
         sl = slice(start, stop)
-        return Record(self.t[sl], self.u[sl], self.y[sl], self.name + suffix, self.voltage[sl])
+        meas = None if self.measured is None else self.measured[sl]
+        return Record(self.t[sl], self.u[sl], self.y[sl], self.name + suffix, self.voltage[sl],
+                      meas)
+
+    @property
+    def observed(self) -> np.ndarray:
+        """What an observer is fed: ``measured``, or the true h, w when there is none."""
+        return self.y[:, :2] if self.measured is None else self.measured
 
 
 def records_from_arrays(
@@ -103,6 +130,7 @@ def records_from_arrays(
     *,
     k_thrust: float = DEFAULT_K_THRUST,
     name: str = "arrays",
+    measured: np.ndarray | None = None,
 ) -> list[Record]:
     """Records from sample-indexed arrays, split wherever the time step jumps.
 
@@ -119,6 +147,8 @@ def records_from_arrays(
         Outputs at each sample.
     k_thrust : float
         k_T [N/V^2] in ``thrust = k_T V^2``.
+    measured : ndarray, shape (N, 2), optional
+        The sensors' height and velocity at each sample (``Record.measured``).
     """
     t = np.asarray(t, dtype=float)
     voltage = np.asarray(voltage, dtype=float)
@@ -132,9 +162,15 @@ def records_from_arrays(
         )
     if not (math.isfinite(k_thrust) and k_thrust > 0):
         raise IdentificationError(f"k_thrust must be > 0 N/V^2, got {k_thrust}")
+    if measured is not None:
+        measured = np.asarray(measured, dtype=float)
+        if measured.shape != (n, 2):
+            raise DataShapeError(f"measured {measured.shape} must be ({n}, 2)")
     known = np.isfinite(voltage)
     first = int(np.argmax(known)) if known.any() else n
     t, voltage, fe, y = t[first:], voltage[first:], fe[first:], y[first:]
+    if measured is not None:
+        measured = measured[first:]
     n = t.shape[0]
     if n < 3:
         raise DataTooShortError(f"{name}: {n} samples with a known voltage; record longer runs")
@@ -152,7 +188,8 @@ def records_from_arrays(
         if b - a < 3:
             continue
         label = name if len(bounds) == 2 else f"{name}[{s}]"
-        out.append(Record(t[a:b], u[a:b], y[a:b], label, voltage[a:b]))
+        meas = None if measured is None else measured[a:b]
+        out.append(Record(t[a:b], u[a:b], y[a:b], label, voltage[a:b], meas))
     return out
 
 
@@ -194,8 +231,13 @@ def read_bag(
         raise IdentificationError(
             f"voltage_source must be 'command' or 'applied', got {voltage_source!r}"
         )
+    from evie_bag import TopicNotFoundError
+
     topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_source == "command" else [])
-    arrays = read_arrays(path, topics=topics)
+    try:
+        arrays = read_arrays(path, topics=[*topics, STATE_TOPIC])
+    except TopicNotFoundError:  # a bag without the sensors' stream: validated on truth
+        arrays = read_arrays(path, topics=topics)
     if not arrays.complete and not accept_damaged:
         from evie_bag import BagDamagedError
 
@@ -212,8 +254,39 @@ def read_bag(
             )
     else:
         volts = truth["pump_voltage"]
+    measured = None
+    if STATE_TOPIC in arrays:
+        measured = measurements_at(truth.stamp_ns, arrays[STATE_TOPIC])
     return records_from_arrays(truth.time("stamp"), volts, truth["external_force"], y,
-                               k_thrust=k_thrust, name=Path(path).name)
+                               k_thrust=k_thrust, name=Path(path).name, measured=measured)
+
+
+def measurements_at(sample_ns: np.ndarray, state) -> np.ndarray:
+    """The /evie/state reading of each truth sample: the one stamped at the sample [m, m/s].
+
+    The sensor stamps a reading with the time of its physical sample (docs/conventions.md),
+    so the reading of sample k is the one whose stamp equals t_k (to 1 us); a sample with
+    none (a sensor slower than the truth, or a dropped message) is NaN, which the observer
+    predicts through, as the node does.
+
+    Parameters
+    ----------
+    sample_ns : ndarray of int, shape (N,)
+        Truth stamps [ns].
+    state : evie_bag.TopicArrays
+        The bag's /evie/state.
+    """
+    stamps = np.asarray(state.stamp_ns, dtype=np.int64)
+    order = np.argsort(stamps, kind="stable")
+    stamps = stamps[order]
+    values = np.column_stack([state["height"], state["velocity"]])[order]
+    out = np.full((len(sample_ns), 2), math.nan)
+    if not len(stamps):
+        return out
+    idx = np.clip(np.searchsorted(stamps, sample_ns), 0, len(stamps) - 1)
+    near = np.abs(stamps[idx] - np.asarray(sample_ns, dtype=np.int64)) <= 1000
+    out[near] = values[idx[near]]
+    return out
 
 
 def resample(record: Record, dt: float) -> Record:
@@ -241,11 +314,14 @@ def resample(record: Record, dt: float) -> Record:
         y = decimate(record.y[:stop], r, axis=0, ftype="fir", zero_phase=True)
         u = np.vstack([record.u[:1], record.u[1:stop].reshape(n, r, -1).mean(axis=1)])
         v = np.concatenate([record.voltage[:1], record.voltage[1:stop].reshape(n, r).mean(1)])
-        return Record(record.t[:stop:r], u, y[: n + 1], record.name, v)
+        # The observer node at dt reads the sensor's sample at each of its ticks, unfiltered.
+        meas = None if record.measured is None else record.measured[:stop:r]
+        return Record(record.t[:stop:r], u, y[: n + 1], record.name, v, meas)
     grid = np.arange(record.t[0], record.t[-1] + 1e-12, dt)
     y = np.column_stack([np.interp(grid, record.t, record.y[:, k]) for k in range(4)])
     idx = np.clip(np.searchsorted(record.t, grid, side="right") - 1, 0, len(record) - 1)
-    return Record(grid, record.u[idx], y, record.name, record.voltage[idx])
+    meas = None if record.measured is None else record.measured[idx]
+    return Record(grid, record.u[idx], y, record.name, record.voltage[idx], meas)
 
 
 def split_holdout(
@@ -262,59 +338,16 @@ def split_holdout(
     return est, val
 
 
-def _pooled_fit(truth: list[np.ndarray], pred: list[np.ndarray]) -> np.ndarray:
-    """NRMSE fit per channel over several records pooled (each record's own prediction)."""
-    y = np.vstack(truth)
-    e = np.vstack([a - b for a, b in zip(truth, pred, strict=True)])
-    den = np.linalg.norm(y - y.mean(axis=0), axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(den > 0, 100.0 * (1.0 - np.linalg.norm(e, axis=0) / den), np.nan)
-
-
-def evaluate(model: LiftedModel | DictionaryModel, records: Sequence[Record],
-             observer_config=None) -> dict:
-    """Fit figures [% NRMSE] of a lifted or dictionary model on validation records.
-
-    Keys ``one_step/<output>`` (``X[k+1]`` predicted from the true ``X[k]``, ``u[k]``,
-    ``u[k+1]``; for the dictionary model X is lifted from the true outputs), ``sim/<output>``
-    (free run from the true ``X[0]``) and ``observer/<output>`` (the model's steady-state
-    Kalman observer, ``evie_estimator.observers.make_observer``, fed the true height and
-    velocity only).
-    """
-    from .observer_design import ObserverConfig
-    from .observers import make_observer
-
-    obs = make_observer(model, observer_config or ObserverConfig())
-    lifted = isinstance(model, DictionaryModel)
-    n_out = len(OUTPUTS)
-    t1, p1, ts, ps, to, po = [], [], [], [], [], []
-    for rec in records:
-        if len(rec) < 3:
-            continue
-        X = model.lift(rec.y, rec.u) if lifted else rec.y
-        t1.append(rec.y[1:])
-        p1.append(model.step(X[:-1], rec.u[:-1], rec.u[1:])[:, :n_out])
-        ts.append(rec.y)
-        ps.append(model.simulate(rec.u, X[0])[:, :n_out])
-        X, _ = obs.run(rec.y[:, :2], rec.u)
-        to.append(rec.y)
-        po.append(X)
-    if not t1:
-        raise DataTooShortError("no validation record has 3 samples or more")
-    fit = {}
-    for kind, (truth, pred) in {"one_step": (t1, p1), "sim": (ts, ps),
-                                "observer": (to, po)}.items():
-        for name, f in zip(OUTPUTS, _pooled_fit(truth, pred), strict=True):
-            fit[f"{kind}/{name}"] = float(f)
-    return fit
-
-
 @dataclass(frozen=True, eq=False)
 class Identification:
     """What :func:`identify` produced: the model to save and what the report shows.
 
     ``model`` is the requested form (``lifting``) with its ``fit`` and ``source``;
-    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified.
+    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified, with
+    their validation figures (``evie_estimator.validation``). ``estimation`` holds the
+    records the models were fitted on, ``validation`` every held-out part; ``search`` the
+    dictionary grid (None when the dictionary was given); ``verdict`` the data verdict's
+    lines; ``notes`` the one-line notices (a stabilised fit, an unstable carried form).
     """
 
     model: LiftedModel | DictionaryModel
@@ -330,6 +363,9 @@ class Identification:
     dictionary_model: DictionaryModel | None = None
     dictionary_fit: dict = field(default_factory=dict)
     lifting: str = "feedthrough"
+    search: Search | None = None
+    verdict: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
     @property
     def result(self) -> N4SIDResult:
@@ -346,6 +382,67 @@ class Identification:
         return {k: v for k, v in out.items() if v[0] is not None}
 
 
+def _plan(recs: list[Record], holdout: float | None, validation: Sequence[Record] | None,
+          dt: float, folds: int) -> tuple[list[Record], list[Fold], str]:
+    """Estimation records, validation folds and the scheme's name."""
+    if validation is not None:
+        val = [resample(r, dt) for r in validation]
+        return recs, [Fold(tuple(recs), tuple(val))], "validation records"
+    if holdout is not None:
+        est, val = split_holdout(recs, holdout)
+        return est, [Fold(tuple(est), tuple(val))], f"last {holdout:g} of each record held out"
+    fl = make_folds(recs, folds)
+    return recs, fl, f"{len(fl)}-fold {fold_scheme(recs, folds)}"
+
+
+def _choose_dictionary(est: list[Record], folds: list[Fold], options: dict, dt: float,
+                       method: str, observer_config, grids, scheme: str
+                       ) -> tuple[dict, Search | None]:
+    """``identify_dictionary`` options with the dictionary chosen by validation (the grid of
+    what the caller left open), and the search (None when nothing was open)."""
+    if method != "edmdc" or "dictionary" in options:
+        return options, None
+    n_rbfs = [options["n_rbf"]] if options.get("n_rbf") is not None else list(grids[0])
+    ridges = [options["ridge"]] if options.get("ridge") is not None else list(grids[1])
+    if len(n_rbfs) == 1 and len(ridges) == 1:
+        return {**options, "n_rbf": n_rbfs[0], "ridge": ridges[0]}, None
+    extra = {k: options[k] for k in ("offset", "width", "input_products") if k in options}
+    search = search_dictionary(est, folds, dt=dt, n_rbfs=n_rbfs, ridges=ridges,
+                               observer_config=observer_config, inputs=INPUTS,
+                               scheme=scheme, **extra)
+    return {**options, "n_rbf": search.chosen.n_rbf, "ridge": search.chosen.ridge}, search
+
+
+def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[str]:
+    """One line per stabilised or unstable form of ``models`` (keyed by ``LIFTINGS``).
+
+    Raises
+    ------
+    UnstableModelError
+        The form ``lifting`` (the one to be written) has ``rho(Al) >= 1`` and
+        ``allow_unstable`` is False.
+    """
+    notes = []
+    dm = models["dictionary"]
+    if dm.source.get("stabilised"):
+        notes.append(f"stabilised: the least-squares Al of the dictionary form had spectral "
+                     f"radius {dm.source['rho_fit']:.3f}; its eigenvalues were projected onto "
+                     f"{STABLE_RADIUS} and B refitted (dictionary_fit.project_stable)")
+    for name, mdl in models.items():
+        rho = spectral_radius(mdl.Al)
+        if rho < 1.0:
+            continue
+        if name == lifting and not allow_unstable:
+            raise UnstableModelError(
+                f"refused: the {name} form's Al has spectral radius {rho:.3f} >= 1 (an "
+                f"unstable model would drive the observer and the controller's design); "
+                f"record more data or use fewer RBFs, or --allow-unstable to write it anyway")
+        notes.append(f"unstable: the {name} form's Al has spectral radius {rho:.3f}"
+                     + (" (written: --allow-unstable)" if name == lifting else
+                        " (carried in the file; its observer form would inherit it)"))
+    return notes
+
+
 def identify(
     records: Sequence[Record],
     *,
@@ -356,17 +453,29 @@ def identify(
     lifting: str = "dictionary",
     method: str = "edmdc",
     dictionary_options: dict | None = None,
-    holdout: float = 0.25,
+    holdout: float | None = None,
     validation: Sequence[Record] | None = None,
+    folds: int = DEFAULT_FOLDS,
     k_thrust: float = DEFAULT_K_THRUST,
     source: dict | None = None,
     observer_config=None,
+    grids: tuple[Sequence[int], Sequence[float]] = (N_RBF_GRID, RIDGE_GRID),
+    allow_unstable: bool = False,
 ) -> Identification:
-    """Resample, hold out, fit every form, evaluate, and build the model to save.
+    """Resample, choose the dictionary, fit every form, validate like deployment.
+
+    Validation (``evie_estimator.validation``): by default ``folds``-fold cross-validation
+    (leave-records-out with many records, contiguous blocks of every record otherwise); each
+    form's figures are its observer's on the held-out parts, fed the measured height and
+    velocity, pooled over the folds; the models returned are fitted on all records. With
+    ``validation`` records, or a ``holdout`` fraction (the last part of every record), the
+    models are fitted on the rest and scored on those.
 
     The lifted forms are identified the same way: the exact one (N4SID with D, lifted with
     feedthrough) and the paper's (N4SID with D = 0, lifted without D); the dictionary form
-    by ``evie_estimator.dictionary_fit.identify_dictionary`` with ``method``. The model
+    by ``evie_estimator.dictionary_fit.identify_dictionary`` with ``method``, its RBF count
+    and ridge chosen on the folds by ``evie_estimator.dictionary_search`` unless
+    ``dictionary_options`` fixes them (a fixed one leaves the other searched). The model
     returned is the requested form (``lifting``); its ``fit`` holds its own figures and the
     other forms' under ``<form>/...`` (e.g. ``paper/observer/drag_force``), so the
     comparison travels with the file.
@@ -387,16 +496,30 @@ def identify(
     method : {"edmdc", "n4sid"}
         Identification of the dictionary form.
     dictionary_options : dict, optional
-        Keyword arguments of ``identify_dictionary`` (``n_rbf``, ``offset``, ``ridge``,
-        ``q_folds``, ``horizon``, ``dictionary``).
-    holdout : float
-        Fraction held out from the end of every record when ``validation`` is None.
+        Keyword arguments of ``identify_dictionary`` (``n_rbf``, ``ridge``, ``offset``,
+        ``q_folds``, ``horizon``, ``dictionary``); ``n_rbf`` and ``ridge`` None (or absent)
+        are searched.
+    holdout : float, optional
+        Hold out this fraction from the end of every record instead of cross-validating.
     validation : sequence of Record, optional
         Separate validation records (e.g. another bag).
+    folds : int
+        Cross-validation folds.
     k_thrust : float
         k_T [N/V^2] the thrust input was computed with (recorded in ``source``).
     source : dict, optional
         Extra provenance merged into the model's ``source``.
+    observer_config : ObserverConfig, optional
+        The observer design validation runs (default: the node's).
+    grids : (n_rbfs, ridges)
+        The dictionary search's grid.
+    allow_unstable : bool
+        Write a requested form whose Al is unstable instead of refusing it.
+
+    Raises
+    ------
+    UnstableModelError
+        The requested form is unstable (and ``allow_unstable`` is False).
     """
     from .dictionary_fit import identify_dictionary
 
@@ -409,27 +532,43 @@ def identify(
         raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
                                   f"{method!r}")
     recs = [resample(r, dt) for r in records]
-    if validation is None:
-        est, val = split_holdout(recs, holdout)
-    else:
-        est, val = recs, [resample(r, dt) for r in validation]
-    us, ys = [r.u for r in est], [r.y for r in est]
+    est, fold_list, scheme = _plan(recs, holdout, validation, dt, folds)
+    options = {k: v for k, v in (dictionary_options or {}).items() if v is not None}
+    options, search = _choose_dictionary(est, fold_list, options, dt, method,
+                                         observer_config, grids, scheme)
+    if search is not None and "dictionary" not in options:
+        options["dictionary"] = dictionary_for(est, options["n_rbf"], inputs=INPUTS, **{
+            k: options[k] for k in ("offset", "width", "input_products") if k in options})
+
+    def fit_lifted(ft: bool, data: Sequence[Record]) -> tuple[N4SIDResult, LiftedModel]:
+        res = n4sid([r.u for r in data], [r.y for r in data], order=order, horizon=horizon,
+                    feedthrough=ft)
+        return res, lift_identified(res, dt=dt, inputs=INPUTS, outputs=OUTPUTS,
+                                    feedthrough=ft)
+
+    def fit_dictionary(data: Sequence[Record]) -> DictionaryModel:
+        return identify_dictionary(list(data), dt=dt, method=method, inputs=INPUTS, **options)
+
+    exact_result, exact_model = fit_lifted(True, est)
+    paper_result, paper_model = fit_lifted(False, est)
+    dict_model = fit_dictionary(est)
+    cv = {"observer_config": observer_config}
+    fits = {
+        "dictionary": cross_validate(fit_dictionary, fold_list, **cv),
+        "feedthrough": cross_validate(lambda d: fit_lifted(True, d)[1], fold_list, **cv),
+        "paper": cross_validate(lambda d: fit_lifted(False, d)[1], fold_list, **cv),
+    }
+    models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
+    notes = check_stability(models, lifting, allow_unstable)
+    ys = [r.y for r in est]
     lo, hi = np.percentile(np.vstack(ys)[:, 0], [2.0, 98.0])
     v_all = np.concatenate([r.voltage for r in est])
-
-    def fit_form(ft: bool) -> tuple[N4SIDResult, LiftedModel, dict]:
-        res = n4sid(us, ys, order=order, horizon=horizon, feedthrough=ft)
-        mdl = lift_identified(res, dt=dt, inputs=INPUTS, outputs=OUTPUTS, feedthrough=ft)
-        return res, mdl, evaluate(mdl, val, observer_config)
-
-    exact_result, exact_model, exact_fit = fit_form(True)
-    paper_result, paper_model, paper_fit = fit_form(False)
-    dict_model = identify_dictionary(est, dt=dt, method=method, inputs=INPUTS,
-                                     **(dictionary_options or {}))
-    dict_fit = evaluate(dict_model, val, observer_config)
-    fits = {"dictionary": dict_fit, "feedthrough": exact_fit, "paper": paper_fit}
-    models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
-    results = {"feedthrough": exact_result, "paper": paper_result}
+    fed = ("measured" if all(r.measured is not None for f in fold_list for r in f.test)
+           else "true h, w")
+    d = dict_model.dictionary
+    cov = coverage(est, d.centres, dict_model.n_states * (dict_model.n_states + len(INPUTS)
+                                                           + d.input_size))
+    enough, verdict_lines = verdict(cov, fits[lifting])
     common = {
         "generator": "evie_estimator.identification.identify",
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -438,12 +577,18 @@ def identify(
         "input_delay": 1,
         "inputs_alignment": "u[k] in effect over [t(k-1), t(k)); thrust = k_thrust V^2",
         "records": [r.name for r in est],
-        "validation_records": [r.name for r in val],
+        "validation_records": sorted({r.name.split(" (")[0] for f in fold_list
+                                      for r in f.test}),
+        "validation": {"scheme": scheme, "folds": len(fold_list), "observer_fed": fed,
+                       "horizon_s": HORIZON},
         "samples": {"estimation": int(sum(len(r) for r in est)),
-                    "validation": int(sum(len(r) for r in val))},
+                    "validation": int(sum(len(r) for f in fold_list for r in f.test))},
         "operating_region": {"height": [float(lo), float(hi)],
                              "voltage": [float(v_all.min()), float(v_all.max())]},
+        "data_verdict": {"enough": enough, "lines": verdict_lines},
     }
+    if search is not None:
+        common["dictionary_search"] = search.to_dict()
 
     def final(name: str) -> LiftedModel | DictionaryModel:
         """The form ``name`` with every form's fit and its provenance."""
@@ -456,7 +601,7 @@ def identify(
         if name == "dictionary":
             meta = {**common, "lifting": name, **mdl.source, **(source or {})}
             return mdl.with_(fit=fit, source=meta)
-        res = results[name]
+        res = exact_result if name == "feedthrough" else paper_result
         meta = {**common, "lifting": name, "order": int(res.order),
                 "horizon": int(res.horizon), "algorithm": res.algorithm,
                 "weighting": res.weighting,
@@ -470,55 +615,57 @@ def identify(
     finals = {name: final(name) for name in LIFTINGS}
     # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
     finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
-    return Identification(finals[lifting], finals["feedthrough"], exact_result, exact_fit,
-                          finals["paper"], paper_result, paper_fit, tuple(est), tuple(val),
-                          dict(finals[lifting].source),
-                          dictionary_model=finals["dictionary"], dictionary_fit=dict_fit,
-                          lifting=lifting)
+    held = tuple(r for f in fold_list for r in f.test)
+    return Identification(finals[lifting], finals["feedthrough"], exact_result,
+                          fits["feedthrough"], finals["paper"], paper_result, fits["paper"],
+                          tuple(est), held, dict(finals[lifting].source),
+                          dictionary_model=finals["dictionary"],
+                          dictionary_fit=fits["dictionary"], lifting=lifting, search=search,
+                          verdict=tuple(verdict_lines), notes=tuple(notes))
 
 
 #: How the report names each form.
 FORM_LABELS = {"dictionary": "dictionary", "feedthrough": "exact (D)",
                "paper": "paper (D = 0)"}
+#: The report's rows: (key prefix, label, outputs shown, format).
+_ROWS = (("observer", "observer fit %", OUTPUTS, "{:15.1f}"),
+         ("observer_rms", "observer RMS", OUTPUTS[2:], "{:15.4f}"),
+         ("observer_p95", "observer p95", OUTPUTS[2:], "{:15.4f}"),
+         ("one_step", "one step fit %", OUTPUTS, "{:15.1f}"),
+         ("horizon", "1 s ahead fit %", OUTPUTS, "{:15.1f}"))
 
 
 def format_report(ident: Identification) -> str:
-    """Human-readable fit report: every form side by side (one-step, free run, observer),
-    the dictionary, singular values, eigenvalues, cond(C)."""
+    """Human-readable report: how it was validated, every form side by side (observer fed
+    the measured h, w: fit, RMS and p95 error [N]; one step; 1 s ahead), the dictionary and
+    its search, stability, the data verdict, N4SID's singular values and eigenvalues."""
     m = ident.model
-    lines = []
     src = ident.source
-    held = ", ".join(src["validation_records"])
-    lines.append(f"estimation: {src['samples']['estimation']} samples in "
-                 f"{len(ident.estimation)} record(s); validation: "
-                 f"{src['samples']['validation']} samples ({held})")
-    hr = src["operating_region"]["height"]
+    val = src["validation"]
     res = ident.exact_result
-    lines.append(f"dt {m.dt:g} s, N4SID order {res.order}, horizon {res.horizon}, "
-                 f"heights {hr[0] * 1e3:.2f}..{hr[1] * 1e3:.2f} mm (2nd..98th pct), "
-                 f"k_T {src['k_thrust']:.4g} N/V^2; model written: {ident.lifting} form")
-    lines.append("")
+    hr = src["operating_region"]["height"]
+    lines = [
+        f"estimation: {src['samples']['estimation']} samples in {len(ident.estimation)} "
+        f"record(s); validation: {val['scheme']} ({src['samples']['validation']} samples "
+        f"held out), observer fed the {val['observer_fed']}"
+        + (" (from /evie/state)" if val["observer_fed"] == "measured" else
+           " (no /evie/state in the data: the node will see noisier inputs)"),
+        f"dt {m.dt:g} s, N4SID order {res.order}, horizon {res.horizon}, heights "
+        f"{hr[0] * 1e3:.2f}..{hr[1] * 1e3:.2f} mm (2nd..98th pct), k_T "
+        f"{src['k_thrust']:.4g} N/V^2; model written: {ident.lifting} form", ""]
     forms = ident.forms
-    lines.append(f"{'fit % NRMSE, validation':<32}"
-                 + "".join(f"{FORM_LABELS[f]:>15}" for f in forms))
-    for kind in ("one_step", "sim", "observer"):
-        for o in OUTPUTS:
-            row = [fit.get(f"{kind}/{o}", math.nan) for _, fit in forms.values()]
-            lines.append(f"  {kind:<10} {o:<19}" + "".join(f"{v:15.1f}" for v in row))
-    lines.append("  (observer: the form's Kalman observer fed the true height and velocity "
-                 "only; sim: free run from the first sample)")
+    lines.append(f"{'validation':<34}" + "".join(f"{FORM_LABELS[f]:>15}" for f in forms))
+    for key, label, outs, fmt in _ROWS:
+        for o in outs:
+            row = [fit.get(f"{key}/{o}", math.nan) for _, fit in forms.values()]
+            lines.append(f"  {label:<16} {o:<15}" + "".join(fmt.format(v) for v in row))
+    lines.append("  (observer: the form's Kalman observer on held-out data, as the node runs "
+                 "it; RMS, p95: |error| [N]; 1 s ahead: free run from the true state)")
     dm = ident.dictionary_model
     if dm is not None:
-        d = dm.dictionary
-        lo, hi = d.height_range
-        lines.append("")
-        lines.append(f"dictionary ({dm.method}): {d.n_rbf} Gaussian RBFs in height, centres "
-                     f"{d.centres[0] * 1e3:.3f}..{d.centres[-1] * 1e3:.3f} mm, times "
-                     f"{'/'.join(d.products)}, plus {'/'.join(d.extras) or 'nothing'}; input "
-                     f"products {'/'.join(d.input_products) or 'none'}; n = {dm.n_states} "
-                     f"states; identified heights {lo * 1e3:.3f}..{hi * 1e3:.3f} mm")
-        rho = float(np.max(np.abs(np.linalg.eigvals(dm.Al))))
-        lines.append(f"  spectral radius of Al {rho:.4f} (tau {_tau(rho, dm.dt)})")
+        lines += ["", *_dictionary_lines(dm, ident.search)]
+    lines += ["", *ident.notes] if ident.notes else []
+    lines += ["", *ident.verdict]
     lines.append("")
     sv = ident.result.singular_values
     lines.append("N4SID singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
@@ -530,6 +677,26 @@ def format_report(ident: Identification) -> str:
                              f"{_tau(z, lm.dt)})" for z in eig))
     lines.append(f"cond(C) = {np.linalg.cond(lm.C):.3g}")
     return "\n".join(lines)
+
+
+def _dictionary_lines(dm: DictionaryModel, search: Search | None) -> list[str]:
+    d = dm.dictionary
+    lo, hi = d.height_range
+    ridge = dm.source.get("ridge", math.nan)
+    lines = [f"dictionary ({dm.method}): {d.n_rbf} Gaussian RBFs in height, centres "
+             f"{d.centres[0] * 1e3:.3f}..{d.centres[-1] * 1e3:.3f} mm, times "
+             f"{'/'.join(d.products)}, plus {'/'.join(d.extras) or 'nothing'}; input "
+             f"products {'/'.join(d.input_products) or 'none'}; ridge {ridge:g}; n = "
+             f"{dm.n_states} states; identified heights {lo * 1e3:.3f}..{hi * 1e3:.3f} mm"]
+    rho = spectral_radius(dm.Al)
+    lines.append(f"  spectral radius of Al {rho:.4f} (tau {_tau(rho, dm.dt)})")
+    if search is not None:
+        c = search.chosen
+        lines.append(f"dictionary search ({search.scheme}, observer fed the {search.fed}; "
+                     f"score = (Fg fit + Fd fit) / 2): chosen {c.n_rbf} RBFs, ridge "
+                     f"{c.ridge:g} (Fg {c.fit[0]:.1f} %, Fd {c.fit[1]:.1f} %)")
+        lines += search.table()
+    return lines
 
 
 def _tau(z: complex, dt: float) -> str:

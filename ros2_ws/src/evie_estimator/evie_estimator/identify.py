@@ -13,21 +13,30 @@ __all__ = ["main", "build_parser", "write_plots"]
 _DESCRIPTION = """\
 Identify the ground-effect model from bags: /evie/truth gives the outputs
 [height, velocity, ground_force, drag_force] and the external force, /evie/pump_cmd the pump
-voltage (thrust input k_T V^2). The data are resampled to --dt and the last --holdout of each
-bag is kept for validation (or --validate BAG is used). Every form is identified from the
-same data: the dictionary-lifted model (state [h, w, Fg, Fd, g(h, w, thrust)] with a generic
-dictionary of Gaussian RBFs in height times {1, thrust, velocity}; EDMDc least squares or
-N4SID, --method), the lifted N4SID model (order 4) with feedthrough D, and the paper's D = 0
-form. The form --lifting asks for is written to -o MODEL.yaml. The report gives the fit per
-output for one-step prediction, free simulation and the observer (true height and velocity
-in, ground and drag force out) of every form side by side, the dictionary, singular values,
-eigenvalues and cond(C)."""
+voltage (thrust input k_T V^2), /evie/state the sensors' height and velocity (what the
+observer node is fed). Every form is identified from the same data: the dictionary-lifted
+model (state [h, w, Fg, Fd, g(h, w, thrust)] with a generic dictionary of Gaussian RBFs in
+height times {1, thrust, velocity}; EDMDc least squares or N4SID, --method), the lifted N4SID
+model (order 4) with feedthrough D, and the paper's D = 0 form. The form --lifting asks for is
+written to -o MODEL.yaml.
+
+Validation is run as the node runs: each form's observer is fed the measured height and
+velocity of data it was not fitted on (--folds-fold cross-validation: whole bags held out
+when there are at least as many bags as folds, otherwise contiguous blocks of every bag), and
+the report gives its Fg and Fd fit, its error in newtons (RMS and 95th percentile), one-step
+and 1 s ahead prediction. The dictionary's RBF count and ridge are chosen by that validation
+from a grid (the table is printed) unless --n-rbf or --ridge fixes them. A least-squares fit
+whose Al is unstable is stabilised (eigenvalues projected, B refitted, one line says so); a
+written form that is still unstable is refused unless --allow-unstable. The report ends with
+a verdict on the data: what they cover and what to record when they are not enough."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     from .dictionary_model import METHODS
+    from .dictionary_search import N_RBF_GRID, RIDGE_GRID
     from .identification import DEFAULT_K_THRUST, LIFTINGS
+    from .validation import DEFAULT_FOLDS
 
     p = argparse.ArgumentParser(prog="identify", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,15 +54,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="edmdc",
                    help="identification of the dictionary form: edmdc (least squares, "
                         "default) or n4sid (observables as extra outputs)")
-    p.add_argument("--n-rbf", type=int, default=10,
-                   help="RBFs of the dictionary (default 10)")
+    p.add_argument("--n-rbf", type=int, default=None,
+                   help="RBFs of the dictionary (default: chosen by validation from "
+                        f"{', '.join(map(str, N_RBF_GRID))})")
+    p.add_argument("--ridge", type=float, default=None,
+                   help="EDMDc ridge, relative (default: chosen by validation from "
+                        f"{', '.join(f'{r:g}' for r in RIDGE_GRID)})")
     p.add_argument("--feedthrough", action=argparse.BooleanOptionalAction, default=None,
                    help="former switch between the lifted forms: --feedthrough is "
                         "--lifting feedthrough, --no-feedthrough --lifting paper")
     p.add_argument("--validate", nargs="+", metavar="BAG", default=None,
                    help="validation bag(s) instead of holding out part of the data")
-    p.add_argument("--holdout", type=float, default=0.25,
-                   help="fraction at the end of every bag kept for validation (0.25)")
+    p.add_argument("--folds", type=int, default=DEFAULT_FOLDS,
+                   help=f"cross-validation folds ({DEFAULT_FOLDS})")
+    p.add_argument("--holdout", type=float, default=None,
+                   help="validate on the last FRACTION of every bag instead of "
+                        "cross-validating (the models are then fitted on the rest)")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="write the requested form even when its Al is unstable (refused "
+                        "otherwise)")
     p.add_argument("--k-thrust", type=float, default=DEFAULT_K_THRUST,
                    help=f"pump thrust coefficient k_T [N/V^2] ({DEFAULT_K_THRUST})")
     p.add_argument("--voltage-source", choices=("command", "applied"), default="command",
@@ -95,8 +114,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                        else "feedthrough" if args.feedthrough else "paper")
         ident = identify(records, dt=args.dt, order=args.order, horizon=args.horizon,
                          lifting=lifting, method=args.method,
-                         dictionary_options={"n_rbf": args.n_rbf}, holdout=args.holdout,
-                         validation=validation, k_thrust=args.k_thrust, source=source)
+                         dictionary_options={"n_rbf": args.n_rbf, "ridge": args.ridge},
+                         holdout=args.holdout, validation=validation, folds=args.folds,
+                         k_thrust=args.k_thrust, source=source,
+                         allow_unstable=args.allow_unstable)
         save_model(ident.model, args.output)
         print(format_report(ident))
         print(f"\nmodel written to {args.output} ({lifting} form)")
@@ -133,7 +154,7 @@ def write_plots(ident, folder: Path) -> list[Path]:
     paths = []
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    est = {FORM_LABELS[name]: make_observer(m).run(rec.y[:, :2], rec.u)[0]
+    est = {FORM_LABELS[name]: make_observer(m).run(rec.observed, rec.u)[0]
            for name, (m, _) in ident.forms.items()}
     for ax, k, unit in ((axes[0], 2, "ground force [N]"), (axes[1], 3, "drag force [N]")):
         ax.plot(t, rec.y[:, k], "k", lw=1.2, label="truth")
@@ -143,7 +164,8 @@ def write_plots(ident, folder: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].set_xlabel(f"time [s] ({rec.name})")
-    fig.suptitle("Observer estimates from height and velocity (validation)")
+    fig.suptitle("Observer estimates from the measured height and velocity (the final "
+                 "models, fitted on all data)")
     paths.append(_save(fig, folder / "observer.png"))
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)

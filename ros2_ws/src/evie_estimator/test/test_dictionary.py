@@ -59,7 +59,8 @@ def data():
 @pytest.fixture(scope="module")
 def ident(data):
     est, val, _ = data
-    return identify([est], validation=[val], lifting="dictionary")
+    return identify([est], validation=[val], lifting="dictionary",
+                    dictionary_options={"n_rbf": 10, "ridge": 1e-4})
 
 
 @pytest.fixture(scope="module")
@@ -291,8 +292,9 @@ class TestObserver:
         X, nu = a.run(Ym, U)
         assert np.all(np.isfinite(X)) and np.isnan(nu[50]).all()
         b = DictionaryObserver(model)
-        b.run(Ym[:50], U[:50])
-        np.testing.assert_array_equal(b.update(Ym[50], U[50]), X[50])  # gated: predicted
+        b.run(Ym[:50], U[:50])  # finite: the array pass, the same arithmetic to rounding
+        np.testing.assert_allclose(b.update(Ym[50], U[50]), X[50], rtol=1e-12,
+                                   atol=1e-15)  # gated: predicted
         assert b.gated_count == 1 and np.all(np.isfinite(b.snapshot()[0]))
         # A non-finite input takes the operating point's value instead.
         c1, c2 = DictionaryObserver(model), DictionaryObserver(model)

@@ -147,7 +147,9 @@ class TestOneAlignment:
         from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
         from evie_estimator.observers import make_observer
 
-        ident = identify(read_bag(wide_bag))  # the default form: the dictionary-lifted one
+        # The default form (the dictionary-lifted one) validated on the last quarter; the
+        # bag has no /evie/state, so identify's observer is fed the true h, w, as here.
+        ident = identify(read_bag(wide_bag), holdout=0.25)
         (val,) = ident.validation
         rt = ObserverRuntime(make_observer(ident.model), RuntimeConfig(
             height_range=(-1.0, 1.0), velocity_range=(-10.0, 10.0), stamp_jump=10.0),
@@ -221,8 +223,9 @@ class TestIdentify:
     def test_wide_excitation_figures(self, wide_bag):
         ident = identify(read_bag(wide_bag))
         fit = ident.model.fit
-        assert set(fit) >= {f"{k}/{o}" for k in ("one_step", "sim", "observer")
+        assert set(fit) >= {f"{k}/{o}" for k in ("one_step", "horizon", "observer")
                             for o in OUTPUTS}
+        assert {f"observer_{k}/{o}" for k in ("rms", "p95") for o in OUTPUTS} <= set(fit)
         assert {f"paper/observer/{o}" for o in OUTPUTS} <= set(fit)
         # What a linear lifted model does over 0.3..9 mm (see the report's note on Fg/Fd).
         assert fit["observer/height"] >= 95.0 and fit["one_step/ground_force"] >= 85.0
@@ -231,8 +234,11 @@ class TestIdentify:
         assert src["input_delay"] == 1 and src["k_thrust"] == DEFAULT_K_THRUST
         lo, hi = src["operating_region"]["height"]
         assert 0.0 < lo < 2e-3 < hi < 0.02
-        assert src["samples"]["validation"] == pytest.approx(0.25 * len(read_bag(wide_bag)[0]),
-                                                            abs=1)
+        # Cross-validated: every sample is held out once, the model is fitted on all.
+        assert src["samples"]["validation"] == src["samples"]["estimation"] \
+            == len(read_bag(wide_bag)[0])
+        assert src["validation"] == {"scheme": "5-fold blocked", "folds": 5,
+                                     "observer_fed": "true h, w", "horizon_s": 1.0}
 
     def test_too_short(self, wide_run):
         part = slice(90, 130)  # 0.4 s around the first push

@@ -1,0 +1,256 @@
+"""The dictionary chosen by validation: a grid of RBF counts and ridges, scored like deployment.
+
+The best dictionary depends on the data (a short excitation wants few RBFs, a long one
+more), so ``identify`` does not guess it: every candidate ``(n_rbf, ridge)`` is fitted on
+each fold's training records and scored on its held-out records by its observer fed the
+measured height and velocity (``evie_estimator.validation``), and the best is chosen by
+
+    score = (fit(Fg) + fit(Fd)) / 2        [% NRMSE, pooled over the folds].
+
+It is many small least squares of the same data: for one RBF count and one fold the Gram
+matrix ``Zs^T Zs`` of the scaled regressors is formed once and every ridge is a solve of a
+p x p system with it (``dictionary_fit.solve_scaled``); the process noise Q of each fit
+follows from the same sums, ``R^T R = Ys^T Ys - W Zs^T Ys - Ys^T Zs W^T + W Zs^T Zs W^T``.
+Each fit is exactly ``identify_dictionary`` on the fold's training records with the
+candidate's dictionary (built once from all records: its centres, range and scales are a
+design of the data's extent, not a fitted quantity), stabilised like it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
+from .dictionary_fit import STABLE_RADIUS, _pairs, sensor_noise_basis, solve_scaled
+from .dictionary_model import DictionaryModel
+from .errors import IdentificationError
+from .lifted import INPUTS, OUTPUTS
+from .validation import Fold
+
+__all__ = ["N_RBF_GRID", "RIDGE_GRID", "Candidate", "Search", "search_dictionary",
+           "dictionary_for"]
+
+#: RBF counts searched by default.
+N_RBF_GRID: tuple[int, ...] = (4, 5, 6, 7, 8, 10, 12, 14)
+#: Ridges searched by default (relative to the number of steps, scaled columns).
+RIDGE_GRID: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
+_FG, _FD = OUTPUTS.index("ground_force"), OUTPUTS.index("drag_force")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One point of the grid and its validation.
+
+    Attributes
+    ----------
+    n_rbf, ridge : int, float
+        The candidate.
+    fit : (float, float)
+        Pooled observer fit of Fg and Fd [%] (NaN when it failed).
+    rms : (float, float)
+        Pooled observer RMS error of Fg and Fd [N].
+    rho_fit : float
+        Largest spectral radius of the least-squares Al over the folds (before any
+        stabilisation).
+    error : str
+        Why the candidate could not be scored ("" when it was).
+    """
+
+    n_rbf: int
+    ridge: float
+    fit: tuple[float, float] = (math.nan, math.nan)
+    rms: tuple[float, float] = (math.nan, math.nan)
+    rho_fit: float = math.nan
+    error: str = ""
+
+    @property
+    def score(self) -> float:
+        """``(fit(Fg) + fit(Fd)) / 2`` [%]; -inf when the candidate failed."""
+        s = 0.5 * (self.fit[0] + self.fit[1])
+        return s if math.isfinite(s) else -math.inf
+
+    @property
+    def stabilised(self) -> bool:
+        """True when some fold's fit had to be stabilised."""
+        return self.rho_fit >= STABLE_RADIUS
+
+
+@dataclass(frozen=True)
+class Search:
+    """Every candidate scored, and the one chosen: the best score among the candidates that
+    were stable as fitted in every fold (all of them when none was; ties: fewer RBFs)."""
+
+    candidates: tuple[Candidate, ...]
+    chosen: Candidate
+    folds: int = 0
+    scheme: str = ""
+    fed: str = "measured"
+    extra: dict = field(default_factory=dict)
+
+    def table(self) -> list[str]:
+        """The grid as text lines, the choice marked with ``*``."""
+        lines = [f"  {'n_rbf':>5} {'ridge':>8} {'Fg %':>7} {'Fd %':>7} {'Fg rms N':>9} "
+                 f"{'Fd rms N':>9} {'rho(Al) fit':>11}"]
+        for c in self.candidates:
+            mark = "*" if c is self.chosen else " "
+            if c.error:
+                lines.append(f"{mark} {c.n_rbf:>5} {c.ridge:>8.0e}  failed: {c.error}")
+                continue
+            note = " (stabilised)" if c.stabilised else ""
+            lines.append(f"{mark} {c.n_rbf:>5} {c.ridge:>8.0e} {c.fit[0]:7.1f} {c.fit[1]:7.1f} "
+                         f"{c.rms[0]:9.4f} {c.rms[1]:9.4f} {c.rho_fit:11.4f}{note}")
+        return lines
+
+    def to_dict(self) -> dict:
+        """Plain YAML values for the model file's ``source``."""
+        return {"score": "(observer fit Fg + fit Fd) / 2, pooled over the folds",
+                "folds": self.folds, "scheme": self.scheme, "fed": self.fed,
+                "chosen": {"n_rbf": self.chosen.n_rbf, "ridge": self.chosen.ridge},
+                "grid": [[c.n_rbf, c.ridge, _plain(c.fit[0]), _plain(c.fit[1])]
+                         for c in self.candidates]}
+
+
+def _plain(x: float) -> float | None:
+    return round(float(x), 2) if math.isfinite(x) else None
+
+
+def dictionary_for(records: Sequence[Any], n_rbf: int, *, offset: float = 2e-4,
+                   width: float = 1.0, input_products: Sequence[str] = INPUT_PRODUCTS,
+                   inputs: Sequence[str] = INPUTS) -> RbfDictionary:
+    """The generic dictionary of ``n_rbf`` RBFs over all ``records`` (as
+    ``identify_dictionary`` builds it)."""
+    inputs = tuple(inputs)
+    y = np.vstack([r.y for r in records])
+    u = np.vstack([r.u for r in records])
+    fi = inputs.index("external_force") if "external_force" in inputs else None
+    return generic_dictionary(y[:, 0], u[:, inputs.index("thrust")], y[:, 1], n_rbf=n_rbf,
+                              offset=offset, width=width,
+                              input_products=input_products if fi is not None else (),
+                              forces=u[:, fi] if fi is not None else None)
+
+
+class _FoldSums:
+    """The scaled normal equations of one fold's training steps for one dictionary."""
+
+    def __init__(self, d: RbfDictionary, train: Sequence[Any], inputs: tuple[str, ...]
+                 ) -> None:
+        it = inputs.index("thrust")
+        fi = inputs.index("external_force") if "external_force" in inputs else None
+        Xs = [np.column_stack([r.y, d.evaluate(r.y[:, 0], r.y[:, 1], r.u[:, it])])
+              for r in train]
+        us = [np.asarray(r.u, dtype=float) for r in train]
+        self.x0 = np.vstack(Xs).mean(axis=0)
+        self.u0 = np.vstack(us).mean(axis=0)
+        Xk, un, vn, Xn = _pairs(Xs, us, d, fi)
+        self.v0 = vn.mean(axis=0) if vn.shape[1] else np.zeros(0)
+        Z = np.hstack([Xk - self.x0, un - self.u0, vn - self.v0])
+        sz = Z.std(axis=0)
+        self.sz = np.where(sz > 0, sz, 1.0)
+        Y = Xn - self.x0
+        sy = Y.std(axis=0)
+        self.sy = np.where(sy > 0, sy, 1.0)
+        Zs, Ys = Z / self.sz, Y / self.sy
+        self.gram, self.cross, self.yy = Zs.T @ Zs, Zs.T @ Ys, Ys.T @ Ys
+        self.count = len(Zs)
+        self.n, self.m = Xk.shape[1], un.shape[1]
+        y_all, u_all = np.vstack([r.y for r in train]), np.vstack(us)
+        self.R = sensor_noise_basis(d, y_all[:, 0], y_all[:, 1], u_all[:, it])
+
+    def model(self, d: RbfDictionary, ridge: float, dt: float, inputs: tuple[str, ...]
+              ) -> tuple[DictionaryModel, float]:
+        """The fold's model for ``ridge`` and the spectral radius of its LS fit."""
+        n, m = self.n, self.m
+        W, rho = solve_scaled(self.gram, self.cross, self.count, ridge, n, (self.sz, self.sy))
+        res = self.yy - W @ self.cross - self.cross.T @ W.T + W @ self.gram @ W.T
+        Q = 0.5 * (res + res.T) / self.count * np.outer(self.sy, self.sy)
+        W = W * self.sy[:, None] / self.sz[None, :]
+        Al, D, E = W[:, :n], W[:, n:n + m], W[:, n + m:]
+        model = DictionaryModel(dt=dt, inputs=inputs, outputs=OUTPUTS, dictionary=d, Al=Al,
+                                Bl=Al @ D, D=D, u0=self.u0, x0=self.x0, E=E, v0=self.v0,
+                                Q=Q, R_height=self.R[0], R_velocity=self.R[1])
+        return model, rho
+
+
+def _score(d: RbfDictionary, sums: Sequence[_FoldSums], folds: Sequence[Fold], ridge: float,
+           dt: float, inputs: tuple[str, ...], observer_config: Any) -> Candidate:
+    from .observers import make_observer
+
+    truth, pred, rhos = [], [], []
+    try:
+        for s, fold in zip(sums, folds, strict=True):
+            model, rho = s.model(d, ridge, dt, inputs)
+            rhos.append(rho)
+            obs = make_observer(model, observer_config)
+            for rec in fold.test:
+                est, _ = obs.run(rec.observed, rec.u)
+                truth.append(rec.y[:, (_FG, _FD)])
+                pred.append(est[:, (_FG, _FD)])
+    except (ValueError, np.linalg.LinAlgError) as exc:  # the observer's design errors
+        return Candidate(d.n_rbf, ridge, rho_fit=max(rhos, default=math.nan),
+                         error=str(exc).splitlines()[0][:120])
+    y, p = np.vstack(truth), np.vstack(pred)
+    e = y - p
+    den = np.linalg.norm(y - y.mean(axis=0), axis=0)
+    fit = 100.0 * (1.0 - np.linalg.norm(e, axis=0) / np.where(den > 0, den, np.nan))
+    rms = np.sqrt(np.mean(e * e, axis=0))
+    if not np.all(np.isfinite(p)):
+        return Candidate(d.n_rbf, ridge, rho_fit=max(rhos), error="non-finite estimates")
+    return Candidate(d.n_rbf, ridge, (float(fit[0]), float(fit[1])),
+                     (float(rms[0]), float(rms[1])), float(max(rhos)))
+
+
+def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: float,
+                      n_rbfs: Sequence[int] = N_RBF_GRID,
+                      ridges: Sequence[float] = RIDGE_GRID, observer_config: Any = None,
+                      inputs: Sequence[str] = INPUTS, scheme: str = "",
+                      **dictionary_options: Any) -> Search:
+    """Score every ``(n_rbf, ridge)`` on ``folds`` and choose the best (module docstring).
+
+    Parameters
+    ----------
+    records : sequence of Record
+        All estimation records (the dictionary of each RBF count is built from them).
+    folds : sequence of Fold
+        Cross-validation folds over the same records (``validation.make_folds``).
+    dt : float
+        Sample time [s].
+    n_rbfs, ridges : sequences
+        The grid.
+    observer_config : ObserverConfig, optional
+        The observer design the candidates are scored with (the node's defaults).
+    dictionary_options
+        ``offset``, ``width``, ``input_products`` of ``dictionary_for``.
+
+    Raises
+    ------
+    IdentificationError
+        No candidate could be scored (each one's reason is in the message).
+    """
+    from .observer_design import ObserverConfig
+
+    inputs = tuple(inputs)
+    cfg = observer_config or ObserverConfig()
+    out = []
+    for q in n_rbfs:
+        d = dictionary_for(records, int(q), inputs=inputs, **dictionary_options)
+        sums = [_FoldSums(d, fold.train, inputs) for fold in folds]
+        out.extend(_score(d, sums, folds, float(r), dt, inputs, cfg) for r in ridges)
+    scored = [c for c in out if not c.error]
+    if not scored:
+        raise IdentificationError("no dictionary candidate could be validated: "
+                                  + "; ".join(f"{c.n_rbf} RBFs, ridge {c.ridge:g}: {c.error}"
+                                              for c in out[:3]))
+    # A fit that had to be stabilised in some fold generalises worse than its score says
+    # (measured: 40 s of excitation, 16 RBFs, ridge 1e-6 stabilised scored Fd 63.6 % and gave
+    # a closed loop of 1.5 %; ridge 1e-2, stable as fitted, 70.8 % and 60.6 %): such a
+    # candidate is chosen only when none is stable as fitted.
+    stable = [c for c in scored if not c.stabilised] or scored
+    best = max(stable, key=lambda c: (round(c.score, 6), -c.n_rbf, c.ridge))
+    fed = "measured" if all(r.measured is not None for f in folds for r in f.test) \
+        else "true h, w"
+    return Search(tuple(out), best, len(folds), scheme, fed)

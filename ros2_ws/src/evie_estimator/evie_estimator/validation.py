@@ -1,0 +1,204 @@
+"""Validation like deployment: folds that span every record, and a model scored as its node runs.
+
+A model is judged by what the observer node will do with it: its observer is fed the
+sensors' height and velocity (``Record.observed``: the bag's /evie/state with the sensor's
+noise, or the true h, w where a record has no measurements) and the inputs as the node sees
+them, and its ground and drag force estimates are compared with the truth. Beside the fit
+[% NRMSE], the error in newtons (RMS and 95th percentile of |e|), so that a record whose
+held-out part has little variance is not judged by a ratio alone.
+
+Folds (``make_folds``): with at least ``k`` records, whole records are held out
+(leave-records-out, records grouped into ``k`` folds of about equal length); with fewer,
+every record is cut into ``k`` contiguous blocks and fold i holds out block i of each
+record, so every fold spans every record. Each held-out part is predicted by the model
+fitted on the rest, and the figures are pooled over all folds: every sample is predicted
+once, by a model that never saw it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import DataTooShortError, IdentificationError
+from .lifted import OUTPUTS
+
+__all__ = [
+    "DEFAULT_FOLDS",
+    "HORIZON",
+    "Fold",
+    "make_folds",
+    "fold_scheme",
+    "evaluate",
+    "cross_validate",
+    "pooled_figures",
+]
+
+#: Folds of the cross-validation (fewer when the data have too few samples).
+DEFAULT_FOLDS = 5
+#: [s] horizon of the multi-step prediction figures (``horizon/<output>``).
+HORIZON = 1.0
+_HORIZON_STRIDE = 10  # a multi-step prediction starts at every 10th sample
+_MIN_PART = 20        # samples; a shorter held-out or training part is not used
+
+
+@dataclass(frozen=True)
+class Fold:
+    """One split: fit on ``train``, score on ``test`` (lists of ``Record``)."""
+
+    train: tuple
+    test: tuple
+
+
+def fold_scheme(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> str:
+    """``leave-records-out`` when there are at least ``k`` records, else ``blocked``."""
+    return "leave-records-out" if len(records) >= k else "blocked"
+
+
+def make_folds(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> list[Fold]:
+    """Cross-validation folds over ``records`` (module docstring).
+
+    Raises
+    ------
+    DataTooShortError
+        Fewer than two folds can be made (the records are too short).
+    """
+    if k < 2:
+        raise IdentificationError(f"cross-validation needs 2 folds or more, got {k}")
+    recs = [r for r in records if len(r) >= 2]
+    if fold_scheme(recs, k) == "leave-records-out":
+        groups: list[list[int]] = [[] for _ in range(k)]
+        sizes = [0] * k
+        for i in sorted(range(len(recs)), key=lambda j: -len(recs[j])):
+            g = sizes.index(min(sizes))
+            groups[g].append(i)
+            sizes[g] += len(recs[i])
+        return [Fold(tuple(recs[i] for i in range(len(recs)) if i not in g),
+                     tuple(recs[i] for i in sorted(g))) for g in groups]
+    folds = []
+    for b in range(k):
+        train, test = [], []
+        for r in recs:
+            edges = np.linspace(0, len(r), k + 1).astype(int)
+            a, e = int(edges[b]), int(edges[b + 1])
+            if e - a >= _MIN_PART:
+                test.append(r.part(a, e, f" (block {b + 1}/{k})"))
+            for lo, hi in ((0, a), (e, len(r))):
+                if hi - lo >= _MIN_PART:
+                    train.append(r.part(lo, hi, ""))
+        if train and test:
+            folds.append(Fold(tuple(train), tuple(test)))
+    if len(folds) < 2:
+        raise DataTooShortError(
+            f"{sum(len(r) for r in recs)} samples cannot make 2 validation folds of "
+            f"{_MIN_PART} samples or more: record longer runs")
+    return folds
+
+
+def _figures(truth: np.ndarray, pred: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-column fit [%], RMS and 95th-percentile absolute error (units of the data)."""
+    e = truth - pred
+    den = np.linalg.norm(truth - truth.mean(axis=0), axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = np.where(den > 0, 100.0 * (1.0 - np.linalg.norm(e, axis=0) / den), np.nan)
+    return {"fit": fit, "rms": np.sqrt(np.mean(e * e, axis=0)),
+            "p95": np.percentile(np.abs(e), 95.0, axis=0)}
+
+
+def pooled_figures(parts: dict[str, tuple[list[np.ndarray], list[np.ndarray]]]
+                   ) -> dict[str, float]:
+    """Fit figures of pooled predictions, keyed like the model file's ``fit``.
+
+    ``parts`` maps a kind (``observer``, ``one_step``, ``horizon``) to lists of truth and
+    prediction arrays (N_i, 4). Keys: ``<kind>/<output>`` [% NRMSE], and for the observer
+    also ``observer_rms/<output>`` and ``observer_p95/<output>`` [SI units].
+    """
+    out: dict[str, float] = {}
+    for kind, (truth, pred) in parts.items():
+        if not truth:
+            continue
+        f = _figures(np.vstack(truth), np.vstack(pred))
+        for j, name in enumerate(OUTPUTS):
+            out[f"{kind}/{name}"] = float(f["fit"][j])
+            if kind == "observer":
+                out[f"observer_rms/{name}"] = float(f["rms"][j])
+                out[f"observer_p95/{name}"] = float(f["p95"][j])
+    return out
+
+
+def _horizon_prediction(model: Any, X: np.ndarray, u: np.ndarray, steps: int
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Free runs of ``steps`` samples from every ``_HORIZON_STRIDE``-th true state: the
+    predicted and the true outputs at the end of each (None when the record is too short)."""
+    starts = np.arange(0, len(X) - steps, _HORIZON_STRIDE)
+    if not starts.size:
+        return None
+    S = X[starts]
+    for j in range(steps):
+        S = model.step(S, u[starts + j], u[starts + j + 1])
+    return X[starts + steps, :len(OUTPUTS)], S[:, :len(OUTPUTS)]
+
+
+def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: float
+           ) -> dict[str, tuple[list[np.ndarray], list[np.ndarray]]]:
+    """Truth and predictions of every kind over ``records`` (``evaluate``)."""
+    from .dictionary_model import DictionaryModel
+    from .observer_design import ObserverConfig
+    from .observers import make_observer
+
+    obs = make_observer(model, observer_config or ObserverConfig())
+    lifted = isinstance(model, DictionaryModel)
+    steps = max(1, int(round(horizon / model.dt)))
+    n_out = len(OUTPUTS)
+    parts: dict[str, tuple[list, list]] = {k: ([], []) for k in ("observer", "one_step",
+                                                                 "horizon")}
+    for rec in records:
+        if len(rec) < 3:
+            continue
+        X = model.lift(rec.y, rec.u) if lifted else rec.y
+        parts["one_step"][0].append(rec.y[1:])
+        parts["one_step"][1].append(model.step(X[:-1], rec.u[:-1], rec.u[1:])[:, :n_out])
+        est, _ = obs.run(rec.observed, rec.u)
+        parts["observer"][0].append(rec.y)
+        parts["observer"][1].append(est)
+        hp = _horizon_prediction(model, X, rec.u, steps)
+        if hp is not None:
+            parts["horizon"][0].append(hp[0])
+            parts["horizon"][1].append(hp[1])
+    if not parts["observer"][0]:
+        raise DataTooShortError("no validation record has 3 samples or more")
+    return parts
+
+
+def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,
+             horizon: float = HORIZON) -> dict[str, float]:
+    """Fit figures of a lifted or dictionary model on validation records.
+
+    Keys (``pooled_figures``): ``observer/<output>`` (the model's steady-state Kalman
+    observer, ``evie_estimator.observers.make_observer``, fed each record's ``observed``
+    height and velocity, as the node is) with ``observer_rms`` and ``observer_p95`` [SI];
+    ``one_step/<output>`` (``X[k+1]`` from the true ``X[k]``, ``u[k]``, ``u[k+1]``; for the
+    dictionary model X is lifted from the true outputs); ``horizon/<output>`` (the free run
+    over ``horizon`` seconds from the true state at every 10th sample, scored at its end).
+    """
+    return pooled_figures(_parts(model, records, observer_config, horizon))
+
+
+def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
+                   observer_config: Any = None, *, horizon: float = HORIZON
+                   ) -> dict[str, float]:
+    """Figures of ``evaluate`` pooled over folds: each fold's test records predicted by
+    ``fit(fold.train)``."""
+    pooled: dict[str, tuple[list, list]] = {}
+    for fold in folds:
+        parts = _parts(fit(fold.train), fold.test, observer_config, horizon)
+        for kind, (truth, pred) in parts.items():
+            pooled.setdefault(kind, ([], []))
+            pooled[kind][0].extend(truth)
+            pooled[kind][1].extend(pred)
+    figures = pooled_figures(pooled)
+    return {k: v for k, v in figures.items() if math.isfinite(v)}

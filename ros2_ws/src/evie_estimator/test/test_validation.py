@@ -1,0 +1,228 @@
+"""Validation like deployment: folds, the array-pass observer, stable fits, the dictionary
+search and the data verdict (no ROS)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evie_estimator.data_verdict import ENOUGH_SECONDS, coverage, verdict
+from evie_estimator.dictionary_fit import (
+    STABLE_RADIUS,
+    identify_dictionary,
+    project_stable,
+    solve_scaled,
+    spectral_radius,
+)
+from evie_estimator.dictionary_observer import DictionaryObserver
+from evie_estimator.dictionary_search import _FoldSums, dictionary_for, search_dictionary
+from evie_estimator.errors import DataTooShortError, UnstableModelError
+from evie_estimator.identification import (
+    Record,
+    check_stability,
+    format_report,
+    identify,
+    records_from_arrays,
+)
+from evie_estimator.lifted import INPUTS, OUTPUTS
+from evie_estimator.observer import filter_record
+from evie_estimator.validation import evaluate, make_folds
+
+DT = 0.01
+
+
+def excitation(duration: float, seed: int, volts=(9.0, 15.0), every: float = 2.0,
+               x0: float = 2.7e-3) -> Record:
+    """The simulator's plant (beta 0.9 at 12 V) under random voltage levels, dither and
+    alternating pushes, with the sensors' noisy height and velocity as ``measured``."""
+    from evie_sim_node.params import PlantParams
+    from evie_sim_node.scenario import alternating_pushes, random_level_voltage, simulate_scenario
+
+    rng = np.random.default_rng(seed)
+    v = random_level_voltage(int(round(duration / DT)) + 1, DT, volts, (0.4, 2.5), 0.15, rng)
+    ext = alternating_pushes(duration, rng, every=every)
+    run = simulate_scenario(PlantParams(net_weight=0.315), DT, duration, v, ext, seed=seed,
+                            x0=(x0, 0.0))
+    y = np.column_stack([run[name] for name in OUTPUTS])
+    meas = np.column_stack([run["meas_height"], run["meas_velocity"]])
+    (rec,) = records_from_arrays(run["t"], run["voltage"], run["external_force"], y,
+                                 measured=meas, name=f"run{seed}")
+    return rec
+
+
+@pytest.fixture(scope="module")
+def short():
+    return excitation(40.0, seed=11, volts=(8.0, 12.0))
+
+
+class TestFolds:
+    def test_one_record_is_cut_in_blocks_each_sample_held_out_once(self, short):
+        folds = make_folds([short], 5)
+        assert len(folds) == 5
+        held = np.concatenate([r.t for f in folds for r in f.test])
+        np.testing.assert_array_equal(np.sort(held), short.t)
+        for f in folds:  # the training parts are the rest, never the held-out block
+            train = np.concatenate([r.t for r in f.train])
+            assert not np.intersect1d(train, np.concatenate([r.t for r in f.test])).size
+            assert len(train) + sum(len(r) for r in f.test) == len(short)
+
+    def test_many_records_are_held_out_whole(self, short):
+        recs = [short.part(600 * i, 600 * (i + 1), f"#{i}") for i in range(6)]
+        folds = make_folds(recs, 5)
+        assert len(folds) == 5
+        names = sorted(r.name for f in folds for r in f.test)
+        assert names == sorted(r.name for r in recs)  # each record held out exactly once
+        for f in folds:
+            assert {r.name for r in f.train}.isdisjoint({r.name for r in f.test})
+
+    def test_too_short_is_refused(self, short):
+        with pytest.raises(DataTooShortError, match="cannot make 2 validation folds"):
+            make_folds([short.part(0, 30, "")], 5)
+
+
+class TestArrayObserver:
+    def test_the_array_pass_is_the_sample_by_sample_update(self, short):
+        model = identify_dictionary([short], dt=DT, n_rbf=6)
+        lo, hi = model.dictionary.height_range
+        Ym = short.measured.copy()
+        Ym[100:110, 0] = hi + 1e-3  # out of the dictionary's range: clamped and counted
+        a, b = DictionaryObserver(model), DictionaryObserver(model)
+        Xa, nua = a.run(Ym, short.u)
+        Xb, nub = filter_record(b, Ym, short.u)
+        np.testing.assert_allclose(Xa, Xb, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(nua, nub, rtol=1e-9, atol=1e-15)
+        assert a.out_of_range_count == b.out_of_range_count == 10
+        # ... and it leaves the filter where the sample loop does.
+        np.testing.assert_allclose(a.update(Ym[0], short.u[0]), b.update(Ym[0], short.u[0]),
+                                   rtol=1e-9, atol=1e-12)
+
+
+class TestStability:
+    def test_projection_moves_only_what_is_outside(self):
+        rng = np.random.default_rng(1)
+        V = rng.standard_normal((4, 4))
+        lam = np.array([1.3, 0.5, 0.9 + 0.6j, 0.9 - 0.6j])  # 1.3 and |0.9+0.6j| = 1.08 out
+        J = np.array([[1.3, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 0.9, -0.6], [0, 0, 0.6, 0.9]])
+        A = V @ J @ np.linalg.inv(V)
+        As = project_stable(A, 0.99)
+        got = np.sort_complex(np.linalg.eigvals(As))
+        want = np.sort_complex(np.array([0.99, 0.5, *(0.99 * lam[2:] / abs(lam[2]))]))
+        np.testing.assert_allclose(got, want, atol=1e-9)
+        stable = 0.5 * A / spectral_radius(A)
+        np.testing.assert_allclose(project_stable(stable, 0.99), stable, atol=1e-12)
+
+    def test_a_stabilised_fit_refits_the_inputs(self):
+        """With Al projected, the input columns are the ridge least squares given Al."""
+        rng = np.random.default_rng(2)
+        N, n, r = 500, 3, 2
+        Z = rng.standard_normal((N, n + r))
+        Y = Z @ rng.standard_normal((n + r, n)) * 2.0  # an unstable map
+        ones = (np.ones(n + r), np.ones(n))
+        W, rho = solve_scaled(Z.T @ Z, Z.T @ Y, N, 0.0, n, ones, radius=0.9)
+        assert rho > 1.0 and spectral_radius(W[:, :n]) == pytest.approx(0.9)
+        Wr = np.linalg.lstsq(Z[:, n:], Y - Z[:, :n] @ W[:, :n].T, rcond=None)[0].T
+        np.testing.assert_allclose(W[:, n:], Wr, rtol=1e-9)
+
+    def test_many_rbfs_on_short_data_are_stabilised_and_said(self):
+        short = excitation(40.0, seed=13, volts=(8.0, 12.0))
+        raw = identify_dictionary([short], dt=DT, n_rbf=16, ridge=1e-6, radius=None)
+        fixed = identify_dictionary([short], dt=DT, n_rbf=16, ridge=1e-6)
+        assert spectral_radius(raw.Al) > 1.0  # the least squares alone is unstable here
+        assert fixed.source["stabilised"] and fixed.source["rho_fit"] == pytest.approx(
+            spectral_radius(raw.Al))
+        assert spectral_radius(fixed.Al) == pytest.approx(STABLE_RADIUS, abs=1e-6)
+        models = {"dictionary": raw}
+        with pytest.raises(UnstableModelError, match=r"refused: the dictionary form's Al "
+                                                     r"has spectral radius \d\.\d+ >= 1"):
+            check_stability(models, "dictionary", allow_unstable=False)
+        (line,) = check_stability(models, "dictionary", allow_unstable=True)
+        assert line.startswith("unstable: the dictionary form") and "--allow-unstable" in line
+        (line,) = check_stability({"dictionary": fixed}, "dictionary", allow_unstable=False)
+        assert line.startswith("stabilised: ")
+
+
+class TestSearch:
+    def test_a_fold_model_is_identify_dictionary_on_the_fold(self, short):
+        """The normal equations reused across ridges give exactly the per-fold fit."""
+        folds = make_folds([short], 5)
+        d = dictionary_for([short], 6)
+        sums = _FoldSums(d, folds[2].train, INPUTS)
+        for ridge in (1e-6, 1e-2):
+            got, _ = sums.model(d, ridge, DT, INPUTS)
+            want = identify_dictionary(list(folds[2].train), dt=DT, dictionary=d, ridge=ridge)
+            for key in ("Al", "D", "E", "x0", "u0", "v0", "Q", "R_height"):
+                np.testing.assert_allclose(getattr(got, key), getattr(want, key), rtol=1e-7,
+                                           atol=1e-12, err_msg=key)
+
+    def test_the_choice_is_the_best_stable_candidate(self, short):
+        folds = make_folds([short], 5)
+        s = search_dictionary([short], folds, dt=DT, n_rbfs=(4, 16), ridges=(1e-6, 1e-2))
+        assert len(s.candidates) == 4 and s.fed == "measured"
+        stable = [c for c in s.candidates if not c.error and not c.stabilised]
+        assert stable and s.chosen is max(stable, key=lambda c: c.score)
+        assert any(c.stabilised for c in s.candidates)  # 16 RBFs, ridge 1e-6 on 40 s
+        assert s.chosen.fit[0] > 85.0 and s.chosen.fit[1] > 60.0
+        text = "\n".join(s.table())
+        assert "(stabilised)" in text and text.count("*") == 1
+
+
+class TestIdentifyValidation:
+    def test_short_excitation_is_cross_validated_on_measurements(self, short):
+        ident = identify([short], grids=((4, 6), (1e-4, 1e-2)))
+        src = ident.model.source
+        assert src["validation"]["scheme"] == "5-fold blocked"
+        assert src["validation"]["observer_fed"] == "measured"
+        chosen = src["dictionary_search"]["chosen"]
+        assert (chosen["n_rbf"], chosen["ridge"]) == (ident.search.chosen.n_rbf,
+                                                      ident.search.chosen.ridge)
+        assert ident.model.dictionary.n_rbf == chosen["n_rbf"]
+        fit = ident.model.fit
+        # Fed the sensors' noise, the figures sit below those of the true h, w.
+        true = evaluate(ident.model, [Record(short.t, short.u, short.y, "t", short.voltage)])
+        noisy = evaluate(ident.model, [short])
+        assert noisy["observer/drag_force"] < true["observer/drag_force"]
+        assert 0.0 < fit["observer_rms/drag_force"] < 0.3
+        assert fit["observer_p95/ground_force"] > fit["observer_rms/ground_force"] > 0.0
+        # 40 s: the verdict asks for more, and says how much.
+        assert src["data_verdict"]["enough"] is False
+        text = format_report(ident)
+        assert f"record about {ENOUGH_SECONDS - 40:.0f} s more" in text
+        assert "observer fed the measured (from /evie/state)" in text
+
+    def test_fixed_rbf_count_searches_the_ridge_only(self, short):
+        ident = identify([short], dictionary_options={"n_rbf": 5}, grids=((4, 6), (1e-4, 1e-2)))
+        assert {c.n_rbf for c in ident.search.candidates} == {5}
+        assert ident.model.dictionary.n_rbf == 5
+        both = identify([short], dictionary_options={"n_rbf": 5, "ridge": 1e-3})
+        assert both.search is None and both.model.source["ridge"] == 1e-3
+
+    def test_short_records_are_held_out_whole(self):
+        recs = [excitation(6.0, seed=40 + i, every=3.0) for i in range(6)]
+        ident = identify(recs, grids=((4,), (1e-3,)))
+        src = ident.model.source
+        assert src["validation"]["scheme"] == "5-fold leave-records-out"
+        assert sorted(src["validation_records"]) == sorted(r.name for r in recs)
+        assert src["samples"]["validation"] == sum(len(r) for r in recs)
+
+
+class TestVerdict:
+    def test_coverage_counts_pushes_contact_and_thin_bands(self):
+        t = np.arange(1000) * DT
+        h = np.where(t < 5.0, 3e-3, 1e-4)  # half the run in contact
+        f = np.zeros(1000)
+        f[100:110], f[300:305], f[500:] = -4.5, 2.0, -0.06  # two pushes, a buoyancy change
+        y = np.column_stack([h, np.zeros(1000), np.zeros(1000), np.zeros(1000)])
+        rec = Record(t, np.column_stack([np.full(1000, 0.35), f]), y, "r", np.full(1000, 12.0))
+        cov = coverage([rec], np.array([1e-4, 1e-3, 3e-3, 5e-3]), parameters=100)
+        assert (cov.pushes_toward, cov.pushes_away) == (1, 1)  # the offset is no push
+        assert cov.strongest_toward == pytest.approx(4.5)
+        assert cov.contact_share == pytest.approx(0.5) and cov.samples_per_parameter == 10.0
+        assert [b[:2] for b in cov.thin_bands] == [(1e-3, 3e-3)]
+        enough, lines = verdict(cov, {"observer_rms/drag_force": 0.1,
+                                      "observer_p95/drag_force": 0.2})
+        assert not enough
+        assert "Fd validation error 0.100 N RMS, 0.200 N at the 95th percentile" in lines[1]
+        assert "heights 1.00 to 3.00 mm seen in 0.0 % of samples" in lines
+        last = lines[-1]
+        assert last.startswith("verdict: record about 80 s more between 9 and 15 V")
+        assert "sits on the surface too long" in last and "between 1.0 and 3.0 mm" in last
