@@ -29,7 +29,13 @@ from .data_verdict import coverage, verdict
 from .dictionary_fit import STABLE_RADIUS, spectral_radius
 from .dictionary_model import METHODS, DictionaryModel
 from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, dictionary_for, search_dictionary
-from .errors import DataShapeError, DataTooShortError, IdentificationError, UnstableModelError
+from .errors import (
+    DataShapeError,
+    DataTooShortError,
+    IdentificationError,
+    UnstableModelError,
+    WeakModelError,
+)
 from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 from .n4sid import N4SIDResult, n4sid
 from .validation import (
@@ -57,6 +63,9 @@ __all__ = [
     "evaluate",
     "identify",
     "check_stability",
+    "check_weak",
+    "WEAK_FLOORS",
+    "SPREAD_LIMIT",
     "format_report",
 ]
 
@@ -443,6 +452,42 @@ def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[st
     return notes
 
 
+#: Least validation figures of a dictionary model written without ``allow_weak``: observer
+#: fit [%] on held-out data (measured: 40 s of excitation with 9 RBFs and more validates at
+#: Fg 68 % and below, and its closed loop estimates Fd at -18 % and below).
+WEAK_FLOORS = {"observer/ground_force": 80.0, "observer/drag_force": 50.0}
+#: Largest ``fold_spread`` of the drag and ground force estimates (``validation``) of a
+#: dictionary model written without ``allow_weak``. Measured on 40 s of excitation
+#: (benchmarks/bench_identify.py, case A): 4 to 6 RBFs spread 0.06 to 0.08 and kept Fd at
+#: 52 to 62 % in closed loop; 7 and 8 RBFs spread 0.12 and fell to 44 and 22 %; every model
+#: from 90 s or more, and the ten 6 s experiments, spread 0.03 to 0.05.
+SPREAD_LIMIT = 0.10
+
+
+def check_weak(fit: dict[str, float], allow_weak: bool, what: str) -> list[str]:
+    """Refuse (or, with ``allow_weak``, note) a dictionary model whose validation is below
+    ``WEAK_FLOORS`` or whose fold models disagree past ``SPREAD_LIMIT``.
+
+    Raises
+    ------
+    WeakModelError
+        With what failed and what to do, unless ``allow_weak``.
+    """
+    why = [f"{k.split('/')[1]} validates at {fit.get(k, math.nan):.1f} % (< {v:g} %)"
+           for k, v in WEAK_FLOORS.items() if not fit.get(k, math.nan) >= v]
+    why += [f"the fold models disagree on {o} by {fit[f'fold_spread/{o}']:.2f} of its spread "
+            f"(> {SPREAD_LIMIT:g})" for o in ("ground_force", "drag_force")
+            if fit.get(f"fold_spread/{o}", 0.0) > SPREAD_LIMIT]
+    if not why:
+        return []
+    line = (f"the dictionary model ({what}) is not determined by these data: "
+            + "; ".join(why))
+    if not allow_weak:
+        raise WeakModelError(f"refused: {line}; use fewer RBFs (the default search) or "
+                             f"record more, or --allow-weak to write it anyway")
+    return [f"weak (written: --allow-weak): {line}"]
+
+
 def identify(
     records: Sequence[Record],
     *,
@@ -461,6 +506,7 @@ def identify(
     observer_config=None,
     grids: tuple[Sequence[int], Sequence[float]] = (N_RBF_GRID, RIDGE_GRID),
     allow_unstable: bool = False,
+    allow_weak: bool = False,
 ) -> Identification:
     """Resample, choose the dictionary, fit every form, validate like deployment.
 
@@ -515,11 +561,15 @@ def identify(
         The dictionary search's grid.
     allow_unstable : bool
         Write a requested form whose Al is unstable instead of refusing it.
+    allow_weak : bool
+        Write a dictionary form that fails ``check_weak`` instead of refusing it.
 
     Raises
     ------
     UnstableModelError
         The requested form is unstable (and ``allow_unstable`` is False).
+    WeakModelError
+        The requested dictionary form fails ``check_weak`` (and ``allow_weak`` is False).
     """
     from .dictionary_fit import identify_dictionary
 
@@ -554,12 +604,17 @@ def identify(
     dict_model = fit_dictionary(est)
     cv = {"observer_config": observer_config}
     fits = {
-        "dictionary": cross_validate(fit_dictionary, fold_list, **cv),
+        "dictionary": cross_validate(fit_dictionary, fold_list, spread=len(fold_list) > 1,
+                                     **cv),
         "feedthrough": cross_validate(lambda d: fit_lifted(True, d)[1], fold_list, **cv),
         "paper": cross_validate(lambda d: fit_lifted(False, d)[1], fold_list, **cv),
     }
     models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
     notes = check_stability(models, lifting, allow_unstable)
+    if lifting == "dictionary":
+        d = dict_model.dictionary
+        what = f"{d.n_rbf} RBFs, ridge {dict_model.source['ridge']:g}"
+        notes += check_weak(fits["dictionary"], allow_weak, what)
     ys = [r.y for r in est]
     lo, hi = np.percentile(np.vstack(ys)[:, 0], [2.0, 98.0])
     v_all = np.concatenate([r.voltage for r in est])
@@ -631,6 +686,7 @@ FORM_LABELS = {"dictionary": "dictionary", "feedthrough": "exact (D)",
 _ROWS = (("observer", "observer fit %", OUTPUTS, "{:15.1f}"),
          ("observer_rms", "observer RMS", OUTPUTS[2:], "{:15.4f}"),
          ("observer_p95", "observer p95", OUTPUTS[2:], "{:15.4f}"),
+         ("fold_spread", "fold spread", OUTPUTS[2:], "{:15.3f}"),
          ("one_step", "one step fit %", OUTPUTS, "{:15.1f}"),
          ("horizon", "1 s ahead fit %", OUTPUTS, "{:15.1f}"))
 
@@ -660,7 +716,8 @@ def format_report(ident: Identification) -> str:
             row = [fit.get(f"{key}/{o}", math.nan) for _, fit in forms.values()]
             lines.append(f"  {label:<16} {o:<15}" + "".join(fmt.format(v) for v in row))
     lines.append("  (observer: the form's Kalman observer on held-out data, as the node runs "
-                 "it; RMS, p95: |error| [N]; 1 s ahead: free run from the true state)")
+                 "it; RMS, p95: |error| [N]; fold spread: how much the fold models disagree, "
+                 "relative to the output's spread; 1 s ahead: free run from the true state)")
     dm = ident.dictionary_model
     if dm is not None:
         lines += ["", *_dictionary_lines(dm, ident.search)]

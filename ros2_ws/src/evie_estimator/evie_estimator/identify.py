@@ -27,8 +27,10 @@ the report gives its Fg and Fd fit, its error in newtons (RMS and 95th percentil
 and 1 s ahead prediction. The dictionary's RBF count and ridge are chosen by that validation
 from a grid (the table is printed) unless --n-rbf or --ridge fixes them. A least-squares fit
 whose Al is unstable is stabilised (eigenvalues projected, B refitted, one line says so); a
-written form that is still unstable is refused unless --allow-unstable. The report ends with
-a verdict on the data: what they cover and what to record when they are not enough."""
+written form that is still unstable is refused unless --allow-unstable, and so is a
+dictionary model that validates below Fg 80 % or Fd 50 %, or whose fold models disagree
+(the data do not determine it), unless --allow-weak. The report ends with a verdict on the
+data: what they cover and what to record when they are not enough."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--holdout", type=float, default=None,
                    help="validate on the last FRACTION of every bag instead of "
                         "cross-validating (the models are then fitted on the rest)")
+    p.add_argument("--allow-weak", action="store_true",
+                   help="write a dictionary model whose validation is too poor or whose "
+                        "fold models disagree (refused otherwise, in one line)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="write the requested form even when its Al is unstable (refused "
                         "otherwise)")
@@ -117,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          dictionary_options={"n_rbf": args.n_rbf, "ridge": args.ridge},
                          holdout=args.holdout, validation=validation, folds=args.folds,
                          k_thrust=args.k_thrust, source=source,
-                         allow_unstable=args.allow_unstable)
+                         allow_unstable=args.allow_unstable, allow_weak=args.allow_weak)
         save_model(ident.model, args.output)
         print(format_report(ident))
         print(f"\nmodel written to {args.output} ({lifting} form)")

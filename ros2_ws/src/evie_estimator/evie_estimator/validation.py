@@ -189,16 +189,43 @@ def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,
 
 
 def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
-                   observer_config: Any = None, *, horizon: float = HORIZON
-                   ) -> dict[str, float]:
+                   observer_config: Any = None, *, horizon: float = HORIZON,
+                   spread: bool = False) -> dict[str, float]:
     """Figures of ``evaluate`` pooled over folds: each fold's test records predicted by
-    ``fit(fold.train)``."""
+    ``fit(fold.train)``.
+
+    With ``spread``, also ``fold_spread/<output>``: how much the fold models disagree,
+    each one's observer run over every held-out record of every fold,
+
+        spread = sqrt(mean_k var_j(X^_j[k])) / std(y)        [-],
+
+    the RMS over the samples of the standard deviation across the fold models, relative
+    to the output's own spread. A model the data determine changes little when a fifth of
+    them is left out (the shipped excitation: 0.03 for Fd); a large spread says the fit is
+    decided by a few samples, and then it extrapolates by chance.
+    """
+    from .observer_design import ObserverConfig
+    from .observers import make_observer
+
     pooled: dict[str, tuple[list, list]] = {}
+    models = []
     for fold in folds:
-        parts = _parts(fit(fold.train), fold.test, observer_config, horizon)
+        model = fit(fold.train)
+        models.append(model)
+        parts = _parts(model, fold.test, observer_config, horizon)
         for kind, (truth, pred) in parts.items():
             pooled.setdefault(kind, ([], []))
             pooled[kind][0].extend(truth)
             pooled[kind][1].extend(pred)
     figures = pooled_figures(pooled)
+    if spread and len(models) > 1:
+        records = [r for fold in folds for r in fold.test if len(r) >= 3]
+        runs = [np.vstack([make_observer(m, observer_config or ObserverConfig()).run(
+            r.observed, r.u)[0] for r in records]) for m in models]
+        sd = np.vstack([r.y for r in records]).std(axis=0)
+        dev = np.sqrt(np.mean(np.stack(runs).var(axis=0), axis=0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = np.where(sd > 0, dev / sd, np.nan)
+        figures.update({f"fold_spread/{o}": float(v) for o, v in zip(OUTPUTS, rel,
+                                                                      strict=True)})
     return {k: v for k, v in figures.items() if math.isfinite(v)}

@@ -16,17 +16,19 @@ from evie_estimator.dictionary_fit import (
 )
 from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.dictionary_search import _FoldSums, dictionary_for, search_dictionary
-from evie_estimator.errors import DataTooShortError, UnstableModelError
+from evie_estimator.errors import DataTooShortError, UnstableModelError, WeakModelError
 from evie_estimator.identification import (
+    SPREAD_LIMIT,
     Record,
     check_stability,
+    check_weak,
     format_report,
     identify,
     records_from_arrays,
 )
 from evie_estimator.lifted import INPUTS, OUTPUTS
 from evie_estimator.observer import filter_record
-from evie_estimator.validation import evaluate, make_folds
+from evie_estimator.validation import cross_validate, evaluate, make_folds
 
 DT = 0.01
 
@@ -198,7 +200,7 @@ class TestIdentifyValidation:
 
     def test_short_records_are_held_out_whole(self):
         recs = [excitation(6.0, seed=40 + i, every=3.0) for i in range(6)]
-        ident = identify(recs, grids=((4,), (1e-3,)))
+        ident = identify(recs, grids=((4,), (1e-3,)), allow_weak=True)  # 36 s in all
         src = ident.model.source
         assert src["validation"]["scheme"] == "5-fold leave-records-out"
         assert sorted(src["validation_records"]) == sorted(r.name for r in recs)
@@ -226,3 +228,38 @@ class TestVerdict:
         last = lines[-1]
         assert last.startswith("verdict: record about 80 s more between 9 and 15 V")
         assert "sits on the surface too long" in last and "between 1.0 and 3.0 mm" in last
+
+
+class TestWeak:
+    GOOD = {"observer/ground_force": 95.0, "observer/drag_force": 80.0,
+            "fold_spread/ground_force": 0.01, "fold_spread/drag_force": 0.05}
+
+    def test_a_model_the_data_determine_passes(self):
+        assert check_weak(self.GOOD, False, "4 RBFs") == []
+
+    @pytest.mark.parametrize(("change", "words"), [
+        ({"observer/drag_force": 41.0}, r"drag_force validates at 41\.0 % \(< 50 %\)"),
+        ({"observer/ground_force": float("nan")}, r"ground_force validates at nan %"),
+        ({"fold_spread/drag_force": 0.12}, r"the fold models disagree on drag_force by 0\.12 "),
+    ])
+    def test_a_weak_model_is_refused_in_one_line(self, change, words):
+        fit = {**self.GOOD, **change}
+        with pytest.raises(WeakModelError, match=r"^refused: the dictionary model \(9 RBFs\) "
+                                                 r"is not determined by these data: " + words):
+            check_weak(fit, False, "9 RBFs")
+        (note,) = check_weak(fit, True, "9 RBFs")
+        assert note.startswith("weak (written: --allow-weak): ") and "\n" not in note
+
+    def test_the_fold_spread_grows_with_the_dictionary(self, short):
+        """Fold models of 4 RBFs agree on 40 s of data; those of 16 RBFs with no ridge do
+        not: the spread that check_weak limits."""
+        folds = make_folds([short], 5)
+
+        def spread(q: int, ridge: float) -> float:
+            d = dictionary_for([short], q)
+            fit = cross_validate(lambda recs: identify_dictionary(
+                list(recs), dt=DT, dictionary=d, ridge=ridge), folds, spread=True)
+            return fit["fold_spread/drag_force"]
+
+        small, large = spread(4, 1e-4), spread(16, 1e-6)
+        assert small < SPREAD_LIMIT < large
