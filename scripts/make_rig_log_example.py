@@ -38,7 +38,7 @@ def main() -> int:
     from ament_index_python.packages import get_package_share_directory
 
     from evie_bag import read_arrays
-    from evie_bringup.rig_log import rig_log_columns
+    from evie_bringup.rig_log import rig_log_columns, write_rig_log
     from evie_bringup.scenario import load_scenario
     from evie_bringup.stack import run
 
@@ -54,16 +54,8 @@ def main() -> int:
     cols = rig_log_columns(truth.fields, truth.stamp_ns, pump["voltage"], pump.stamp_ns)
     if not np.array_equal(state.stamp_ns, truth.stamp_ns):
         raise SystemExit("make_rig_log_example: state and truth samples differ")
-    measured_mm = state["height"] * 1e3
     OUTPUT.parent.mkdir(parents=True, exist_ok=True)
-    with open(OUTPUT, "w") as f:
-        f.write(HEADER)
-        f.write("time [s],height [mm],pump_voltage [V],ground_force [N],drag_force [N],"
-                "external_force [N]\n")
-        for k in range(len(cols["time"])):
-            f.write(f"{cols['time'][k]:.2f},{measured_mm[k]:.4f},{cols['pump_voltage'][k]:.3f},"
-                    f"{cols['ground_force'][k]:.4f},{cols['drag_force'][k]:.4f},"
-                    f"{cols['external_force'][k]:.4f}\n")
+    write_rig_log(OUTPUT, cols, state["height"], header=HEADER)
     print(f"wrote {OUTPUT} ({len(cols['time'])} samples, {OUTPUT.stat().st_size:,} bytes)")
     return 0
 

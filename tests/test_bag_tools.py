@@ -339,6 +339,35 @@ class TestImport:
         assert ident.verdict[-1].startswith("verdict: record about 60 s more")
 
 
+@pytest.mark.slow
+def test_ten_short_experiments_identify_with_whole_records_held_out(tmp_path):
+    """The README's many-short-records path: ten 6 s rig logs (the script), imported one
+    by one, identified in one call: each log is its own record and whole logs are held
+    out, so the short records are judged on all of their samples."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_push_release_logs.py"
+    spec = importlib.util.spec_from_file_location("make_push_release_logs", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    logs = mod.write_logs(tmp_path / "drops", 10, 110)
+    assert len(logs) == 10 and all(p.read_text().startswith("# Push-and-release") for p in logs)
+    records = []
+    for log in logs:
+        import_rig_log(log, log.with_suffix(".mcap"), k_thrust=DEFAULT_K_THRUST)
+        records += read_bag(log.with_suffix(".mcap"))
+    ident = identify(records)
+    src = ident.model.source
+    assert len(ident.estimation) == 10
+    assert src["validation"]["scheme"] == "5-fold leave-records-out"
+    assert src["validation"]["observer_fed"] == "measured"
+    assert src["samples"]["validation"] == src["samples"]["estimation"] == 6000
+    # measured: Fg 97.3 %, Fd 75.8 % (0.14 N RMS) on held-out whole experiments
+    assert ident.model.fit["observer/ground_force"] >= 95.0
+    assert ident.model.fit["observer/drag_force"] >= 65.0
+    assert ident.model.fit["observer_rms/drag_force"] < 0.2
+
+
 @pytest.mark.parametrize(("module", "words"), [
     ("info", ["--json", "info_version", "recovered"]),
     ("export", ["--format", "parquet", "--accept-damaged", "--rig-log", "--start"]),

@@ -56,6 +56,7 @@ __all__ = [
     "read_rig_log",
     "rig_log_columns",
     "velocity_filter_name",
+    "write_rig_log",
 ]
 
 #: Columns of a rig log in the order ``export --rig-log`` writes them: name -> SI unit.
@@ -401,3 +402,24 @@ def rig_log_columns(truth: Mapping[str, np.ndarray], truth_stamp_ns: np.ndarray,
         elif name != "time":
             out[name] = np.asarray(truth[name], dtype=float)[rows]
     return out
+
+
+def write_rig_log(path: str | os.PathLike[str], columns: Mapping[str, np.ndarray],
+                  height: np.ndarray, *, header: str = "") -> int:
+    """Write a rig log as a laboratory rig logs a run (what ``read_rig_log`` reads).
+
+    Columns ``time [s]``, ``height [mm]`` (to 0.1 um: the sensor's reading, ``height`` [m]),
+    ``pump_voltage [V]`` and the forces [N] (to 0.1 mN) of ``columns``
+    (``rig_log_columns``); no velocity (``import`` derives it). ``header`` lines (each
+    starting with ``#``) come first. Returns the number of rows.
+    """
+    rows = len(columns["time"])
+    with open(path, "w") as f:
+        f.write(header)
+        f.write("time [s],height [mm],pump_voltage [V],ground_force [N],drag_force [N],"
+                "external_force [N]\n")
+        for k in range(rows):
+            f.write(f"{columns['time'][k]:.2f},{height[k] * 1e3:.4f},"
+                    f"{columns['pump_voltage'][k]:.3f},{columns['ground_force'][k]:.4f},"
+                    f"{columns['drag_force'][k]:.4f},{columns['external_force'][k]:.4f}\n")
+    return rows

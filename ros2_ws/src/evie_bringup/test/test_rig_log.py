@@ -14,6 +14,7 @@ from evie_bringup.rig_log import (
     derive_velocity,
     read_rig_log,
     rig_log_columns,
+    write_rig_log,
 )
 
 FULL = "time [s],height [m],pump_voltage [V],ground_force [N],drag_force [N]\n"
@@ -89,6 +90,22 @@ class TestRead:
         assert set(log.columns) == {"height"}
         with pytest.raises(RigLogError, match="column 'height': missing"):
             read_rig_log(_log(tmp_path, "time,velocity\n0,1\n"), allow_missing=True)
+
+
+class TestWrite:
+    def test_a_written_log_reads_back(self, tmp_path):
+        cols = {"time": np.array([0.0, 0.01, 0.02]), "pump_voltage": np.array([12.0, 12.5, 13.0]),
+                "ground_force": np.array([0.1, 0.2, -0.3]), "drag_force": np.zeros(3),
+                "external_force": np.array([0.0, -2.5, 0.0])}
+        path = tmp_path / "w.csv"
+        rows = write_rig_log(path, cols, np.array([2.5e-3, 2.4e-3, 2.3e-3]),
+                             header="# made by a test\n")
+        log = read_rig_log(path)
+        assert rows == 3 and path.read_text().startswith("# made by a test\n")
+        np.testing.assert_allclose(log.columns["height"], [2.5e-3, 2.4e-3, 2.3e-3], rtol=1e-12)
+        for name in ("pump_voltage", "ground_force", "external_force"):
+            np.testing.assert_allclose(log.columns[name], cols[name], rtol=1e-12)
+        assert "velocity" not in log.columns  # import derives it
 
 
 class TestTimeBase:

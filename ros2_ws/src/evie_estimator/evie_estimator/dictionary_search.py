@@ -5,7 +5,12 @@ more), so ``identify`` does not guess it: every candidate ``(n_rbf, ridge)`` is 
 each fold's training records and scored on its held-out records by its observer fed the
 measured height and velocity (``evie_estimator.validation``), and the best is chosen by
 
-    score = (fit(Fg) + fit(Fd)) / 2        [% NRMSE, pooled over the folds].
+    score = (fit(Fg) + fit(Fd)) / 2        [% NRMSE, pooled over the folds],
+
+among the candidates whose fit was stable in every fold and whose fold models agree
+(``validation.fold_spread`` within ``validation.SPREAD_LIMIT``): a high score that the data
+do not determine (the fold models, each fitted without a fifth of the data, estimating the
+forces differently) is luck, and it does not survive a closed loop.
 
 It is many small least squares of the same data: for one RBF count and one fold the Gram
 matrix ``Zs^T Zs`` of the scaled regressors is formed once and every ridge is a solve of a
@@ -20,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -30,15 +35,18 @@ from .dictionary_fit import STABLE_RADIUS, _pairs, sensor_noise_basis, solve_sca
 from .dictionary_model import DictionaryModel
 from .errors import IdentificationError
 from .lifted import INPUTS, OUTPUTS
-from .validation import Fold
+from .validation import SPREAD_LIMIT, Fold, fold_spread
 
-__all__ = ["N_RBF_GRID", "RIDGE_GRID", "Candidate", "Search", "search_dictionary",
-           "dictionary_for"]
+__all__ = ["N_RBF_GRID", "RIDGE_GRID", "SPREAD_CHECKS", "Candidate", "Search",
+           "search_dictionary", "dictionary_for"]
 
 #: RBF counts searched by default.
 N_RBF_GRID: tuple[int, ...] = (4, 5, 6, 7, 8, 10, 12, 14)
 #: Ridges searched by default (relative to the number of steps, scaled columns).
 RIDGE_GRID: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
+#: Candidates whose fold spread is checked, best score first, before the best is taken as
+#: it is (each check runs every fold model over all the data).
+SPREAD_CHECKS = 6
 _FG, _FD = OUTPUTS.index("ground_force"), OUTPUTS.index("drag_force")
 
 
@@ -59,6 +67,9 @@ class Candidate:
         stabilisation).
     error : str
         Why the candidate could not be scored ("" when it was).
+    spread : (float, float) or None
+        ``validation.fold_spread`` of Fg and Fd (None when not computed: only the best
+        candidates are checked).
     """
 
     n_rbf: int
@@ -67,12 +78,18 @@ class Candidate:
     rms: tuple[float, float] = (math.nan, math.nan)
     rho_fit: float = math.nan
     error: str = ""
+    spread: tuple[float, float] | None = None
 
     @property
     def score(self) -> float:
         """``(fit(Fg) + fit(Fd)) / 2`` [%]; -inf when the candidate failed."""
         s = 0.5 * (self.fit[0] + self.fit[1])
         return s if math.isfinite(s) else -math.inf
+
+    @property
+    def agrees(self) -> bool:
+        """True when the fold models agree (``spread`` within ``SPREAD_LIMIT``)."""
+        return self.spread is not None and max(self.spread) <= SPREAD_LIMIT
 
     @property
     def stabilised(self) -> bool:
@@ -82,8 +99,10 @@ class Candidate:
 
 @dataclass(frozen=True)
 class Search:
-    """Every candidate scored, and the one chosen: the best score among the candidates that
-    were stable as fitted in every fold (all of them when none was; ties: fewer RBFs)."""
+    """Every candidate scored, and the one chosen: among the candidates that were stable as
+    fitted in every fold (all of them when none was), the best score whose fold models
+    agree (``Candidate.agrees``; the best ``SPREAD_CHECKS`` are checked in order of score),
+    else the best score (ties: fewer RBFs)."""
 
     candidates: tuple[Candidate, ...]
     chosen: Candidate
@@ -95,15 +114,16 @@ class Search:
     def table(self) -> list[str]:
         """The grid as text lines, the choice marked with ``*``."""
         lines = [f"  {'n_rbf':>5} {'ridge':>8} {'Fg %':>7} {'Fd %':>7} {'Fg rms N':>9} "
-                 f"{'Fd rms N':>9} {'rho(Al) fit':>11}"]
+                 f"{'Fd rms N':>9} {'rho(Al) fit':>11} {'spread':>7}"]
         for c in self.candidates:
             mark = "*" if c is self.chosen else " "
             if c.error:
                 lines.append(f"{mark} {c.n_rbf:>5} {c.ridge:>8.0e}  failed: {c.error}")
                 continue
             note = " (stabilised)" if c.stabilised else ""
+            spread = f"{max(c.spread):7.3f}" if c.spread is not None else f"{'':7}"
             lines.append(f"{mark} {c.n_rbf:>5} {c.ridge:>8.0e} {c.fit[0]:7.1f} {c.fit[1]:7.1f} "
-                         f"{c.rms[0]:9.4f} {c.rms[1]:9.4f} {c.rho_fit:11.4f}{note}")
+                         f"{c.rms[0]:9.4f} {c.rms[1]:9.4f} {c.rho_fit:11.4f} {spread}{note}")
         return lines
 
     def to_dict(self) -> dict:
@@ -111,8 +131,10 @@ class Search:
         return {"score": "(observer fit Fg + fit Fd) / 2, pooled over the folds",
                 "folds": self.folds, "scheme": self.scheme, "fed": self.fed,
                 "chosen": {"n_rbf": self.chosen.n_rbf, "ridge": self.chosen.ridge},
-                "grid": [[c.n_rbf, c.ridge, _plain(c.fit[0]), _plain(c.fit[1])]
-                         for c in self.candidates]}
+                "grid": [[c.n_rbf, c.ridge, _plain(c.fit[0]), _plain(c.fit[1]),
+                          _plain(max(c.spread)) if c.spread is not None else None]
+                         for c in self.candidates],
+                "grid_columns": ["n_rbf", "ridge", "fit Fg %", "fit Fd %", "fold spread"]}
 
 
 def _plain(x: float) -> float | None:
@@ -178,6 +200,7 @@ class _FoldSums:
 
 def _score(d: RbfDictionary, sums: Sequence[_FoldSums], folds: Sequence[Fold], ridge: float,
            dt: float, inputs: tuple[str, ...], observer_config: Any) -> Candidate:
+    """The candidate's observer figures pooled over the folds."""
     from .observers import make_observer
 
     truth, pred, rhos = [], [], []
@@ -236,10 +259,12 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     inputs = tuple(inputs)
     cfg = observer_config or ObserverConfig()
     out = []
+    dictionaries, sums = {}, {}
     for q in n_rbfs:
-        d = dictionary_for(records, int(q), inputs=inputs, **dictionary_options)
-        sums = [_FoldSums(d, fold.train, inputs) for fold in folds]
-        out.extend(_score(d, sums, folds, float(r), dt, inputs, cfg) for r in ridges)
+        d = dictionaries[int(q)] = dictionary_for(records, int(q), inputs=inputs,
+                                                  **dictionary_options)
+        sums[int(q)] = [_FoldSums(d, fold.train, inputs) for fold in folds]
+        out.extend(_score(d, sums[int(q)], folds, float(r), dt, inputs, cfg) for r in ridges)
     scored = [c for c in out if not c.error]
     if not scored:
         raise IdentificationError("no dictionary candidate could be validated: "
@@ -248,9 +273,22 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     # A fit that had to be stabilised in some fold generalises worse than its score says
     # (measured: 40 s of excitation, 16 RBFs, ridge 1e-6 stabilised scored Fd 63.6 % and gave
     # a closed loop of 1.5 %; ridge 1e-2, stable as fitted, 70.8 % and 60.6 %): such a
-    # candidate is chosen only when none is stable as fitted.
+    # candidate is chosen only when none is stable as fitted. Among those, the fold models
+    # must agree (validation.SPREAD_LIMIT): a score the data do not determine is luck.
     stable = [c for c in scored if not c.stabilised] or scored
-    best = max(stable, key=lambda c: (round(c.score, 6), -c.n_rbf, c.ridge))
+    ranked = sorted(stable, key=lambda c: (-round(c.score, 6), c.n_rbf, -c.ridge))
+    checked = {}
+    held = [r for fold in folds for r in fold.test if len(r) >= 3]
+    for c in ranked[:SPREAD_CHECKS]:
+        models = [s.model(dictionaries[c.n_rbf], c.ridge, dt, inputs)[0]
+                  for s in sums[c.n_rbf]]
+        spread = fold_spread(models, held, cfg)
+        checked[id(c)] = replace(c, spread=(float(spread[_FG]), float(spread[_FD])))
+        if checked[id(c)].agrees:
+            break
+    out = [checked.get(id(c), c) for c in out]
+    chosen = [checked[id(c)] for c in ranked if id(c) in checked]
+    best = next((c for c in chosen if c.agrees), chosen[0])
     fed = "measured" if all(r.measured is not None for f in folds for r in f.test) \
         else "true h, w"
     return Search(tuple(out), best, len(folds), scheme, fed)

@@ -41,6 +41,7 @@ from .n4sid import N4SIDResult, n4sid
 from .validation import (
     DEFAULT_FOLDS,
     HORIZON,
+    SPREAD_LIMIT,
     Fold,
     cross_validate,
     evaluate,
@@ -456,12 +457,6 @@ def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[st
 #: fit [%] on held-out data (measured: 40 s of excitation with 9 RBFs and more validates at
 #: Fg 68 % and below, and its closed loop estimates Fd at -18 % and below).
 WEAK_FLOORS = {"observer/ground_force": 80.0, "observer/drag_force": 50.0}
-#: Largest ``fold_spread`` of the drag and ground force estimates (``validation``) of a
-#: dictionary model written without ``allow_weak``. Measured on 40 s of excitation
-#: (benchmarks/bench_identify.py, case A): 4 to 6 RBFs spread 0.06 to 0.08 and kept Fd at
-#: 52 to 62 % in closed loop; 7 and 8 RBFs spread 0.12 and fell to 44 and 22 %; every model
-#: from 90 s or more, and the ten 6 s experiments, spread 0.03 to 0.05.
-SPREAD_LIMIT = 0.10
 
 
 def check_weak(fit: dict[str, float], allow_weak: bool, what: str) -> list[str]:

@@ -36,12 +36,20 @@ __all__ = [
     "evaluate",
     "cross_validate",
     "pooled_figures",
+    "fold_spread",
+    "SPREAD_LIMIT",
 ]
 
 #: Folds of the cross-validation (fewer when the data have too few samples).
 DEFAULT_FOLDS = 5
 #: [s] horizon of the multi-step prediction figures (``horizon/<output>``).
 HORIZON = 1.0
+#: Largest ``fold_spread`` of the drag and ground force estimates of a dictionary model that
+#: identify writes or chooses (without ``allow_weak``). Measured on 40 s of excitation
+#: (benchmarks/bench_identify.py, case A): 4 to 6 RBFs spread 0.06 to 0.08 and kept Fd at
+#: 52 to 62 % in closed loop; 7 and 8 RBFs spread 0.12 and fell to 44 and 22 %; every model
+#: from 90 s or more, and the ten 6 s experiments, spread 0.03 to 0.05.
+SPREAD_LIMIT = 0.10
 _HORIZON_STRIDE = 10  # a multi-step prediction starts at every 10th sample
 _MIN_PART = 20        # samples; a shorter held-out or training part is not used
 
@@ -205,7 +213,6 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
     decided by a few samples, and then it extrapolates by chance.
     """
     from .observer_design import ObserverConfig
-    from .observers import make_observer
 
     pooled: dict[str, tuple[list, list]] = {}
     models = []
@@ -220,12 +227,21 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
     figures = pooled_figures(pooled)
     if spread and len(models) > 1:
         records = [r for fold in folds for r in fold.test if len(r) >= 3]
-        runs = [np.vstack([make_observer(m, observer_config or ObserverConfig()).run(
-            r.observed, r.u)[0] for r in records]) for m in models]
-        sd = np.vstack([r.y for r in records]).std(axis=0)
-        dev = np.sqrt(np.mean(np.stack(runs).var(axis=0), axis=0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rel = np.where(sd > 0, dev / sd, np.nan)
+        rel = fold_spread(models, records, observer_config or ObserverConfig())
         figures.update({f"fold_spread/{o}": float(v) for o, v in zip(OUTPUTS, rel,
                                                                       strict=True)})
     return {k: v for k, v in figures.items() if math.isfinite(v)}
+
+
+def fold_spread(models: Sequence[Any], records: Sequence[Any], observer_config: Any
+                ) -> np.ndarray:
+    """``sqrt(mean_k var_j(X^_j[k])) / std(y)`` per output (``cross_validate``): how much
+    the observers of ``models`` disagree over ``records`` (each fed ``observed``)."""
+    from .observers import make_observer
+
+    runs = [np.vstack([make_observer(m, observer_config).run(r.observed, r.u)[0]
+                       for r in records]) for m in models]
+    sd = np.vstack([r.y for r in records]).std(axis=0)
+    dev = np.sqrt(np.mean(np.stack(runs).var(axis=0), axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(sd > 0, dev / sd, np.nan)

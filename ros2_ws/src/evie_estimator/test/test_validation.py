@@ -161,7 +161,11 @@ class TestSearch:
         s = search_dictionary([short], folds, dt=DT, n_rbfs=(4, 16), ridges=(1e-6, 1e-2))
         assert len(s.candidates) == 4 and s.fed == "measured"
         stable = [c for c in s.candidates if not c.error and not c.stabilised]
-        assert stable and s.chosen is max(stable, key=lambda c: c.score)
+        agree = [c for c in stable if c.spread is not None and c.agrees]
+        # The best stable candidate whose fold models agree; those above it disagree.
+        assert s.chosen is max(agree or stable, key=lambda c: c.score)
+        above = [c for c in stable if c.score > s.chosen.score]
+        assert all(c.spread is not None and not c.agrees for c in above)
         assert any(c.stabilised for c in s.candidates)  # 16 RBFs, ridge 1e-6 on 40 s
         assert s.chosen.fit[0] > 85.0 and s.chosen.fit[1] > 60.0
         text = "\n".join(s.table())

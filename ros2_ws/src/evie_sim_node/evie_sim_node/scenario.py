@@ -18,7 +18,7 @@ from .plant import Plant
 from .sensors import SensorParams, measure_series
 
 __all__ = ["simulate_scenario", "step_schedule", "held_levels", "prbs_voltage",
-           "random_level_voltage", "alternating_pushes", "substeps_for"]
+           "random_level_voltage", "alternating_pushes", "push_and_release", "substeps_for"]
 
 VoltageSchedule = float | np.ndarray | Callable[[float], float] | Sequence[tuple[float, float]]
 
@@ -112,6 +112,30 @@ def alternating_pushes(duration: float, rng: np.random.Generator, *,
         to_surface = not to_surface
         t += float(rng.uniform(0.5, 1.5)) * every
     return ext
+
+
+def push_and_release(n: int, rng: np.random.Generator, *,
+                     voltage: tuple[float, float] = (9.0, 15.0),
+                     toward: tuple[float, float] = (2.0, 5.0),
+                     away: tuple[float, float] = (1.0, 3.0)) -> list[tuple[float, ExternalForce]]:
+    """``n`` short experiments as a rig runs them: the robot riding its film at one pump
+    level, pushed to the surface and released, then pushed away and released.
+
+    Each is a level drawn uniformly from ``voltage`` [V], a push toward the surface at 1 s
+    (``toward`` [N], magnitude, uniform; 50 to 100 ms) and one away from it at 3.5 s
+    (``away`` [N]; 15 to 25 ms, short enough not to escape the film), drawn from ``rng`` in
+    that order. Returns ``(level, pushes)`` per experiment; 6 s shows both responses die out.
+    """
+    out = []
+    for _ in range(int(n)):
+        level = float(rng.uniform(*voltage))
+        ext = ExternalForce()
+        force, duration = -float(rng.uniform(*toward)), float(rng.uniform(0.05, 0.1))
+        ext.add_push(1.0, duration, force)
+        force, duration = float(rng.uniform(*away)), float(rng.uniform(0.015, 0.025))
+        ext.add_push(3.5, duration, force)
+        out.append((level, ext))
+    return out
 
 
 def simulate_scenario(

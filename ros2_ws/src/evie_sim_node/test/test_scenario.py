@@ -9,6 +9,7 @@ from evie_sim_node.params import PlantParams
 from evie_sim_node.scenario import (
     alternating_pushes,
     prbs_voltage,
+    push_and_release,
     random_level_voltage,
     simulate_scenario,
     step_schedule,
@@ -65,6 +66,20 @@ def test_excitation_levels_holds_and_dither():
     assert np.std(dithered - bare) == pytest.approx(0.15, rel=0.05)  # same levels, plus dither
     volts = prbs_voltage(2.0, 1e-3, mean=12.0, amplitude=0.5, rng=np.random.default_rng(3))
     assert set(np.unique(volts)) == {11.5, 12.5} and volts[0] == 12.5
+
+
+def test_push_and_release_experiments():
+    runs = push_and_release(10, np.random.default_rng(3))
+    again = push_and_release(10, np.random.default_rng(3))
+    assert len(runs) == 10
+    for (level, ext), (level2, ext2) in zip(runs, again, strict=True):
+        assert 9.0 <= level <= 15.0 and level == level2 and ext.pushes == ext2.pushes
+        toward, away = ext.pushes
+        assert toward.start == 1.0 and 2.0 <= -toward.force <= 5.0
+        assert 0.05 <= toward.duration <= 0.1
+        assert away.start == 3.5 and 1.0 <= away.force <= 3.0
+        assert 0.015 <= away.duration <= 0.025
+    assert len({lv for lv, _ in runs}) == 10  # every experiment its own level
 
 
 def test_alternating_pushes():
