@@ -2,7 +2,8 @@
 
 Forms: the dictionary-lifted model (EDMDc, the default, and N4SID on the observables), the
 lifted N4SID model with feedthrough, and the paper's D = 0 form, all identified by
-``evie_estimator.identification.identify`` from the first 75 % of the shipped excitation
+``evie_estimator.identification.identify`` with its defaults (cross-validation and the
+dictionary search inside the data it is given) from the first 75 % of the shipped excitation
 run (``evie_bringup/scenarios/excitation.yaml`` made by the simulator core without ROS, as
 ``fit_ceiling.py`` makes it); references: the physics EKF (it knows the plant's equations)
 and the best estimator linear in the raw h, w, thrust and push (``fit_ceiling.fir_bound``,
@@ -46,7 +47,11 @@ from evie_bringup.scenario import load_scenario  # noqa: E402
 from evie_estimator.dictionary_fit import identify_dictionary  # noqa: E402
 from evie_estimator.ekf import PhysicsEKF  # noqa: E402
 from evie_estimator.errors import IdentificationError  # noqa: E402
-from evie_estimator.identification import identify, records_from_arrays  # noqa: E402
+from evie_estimator.identification import (  # noqa: E402
+    identify,
+    records_from_arrays,
+    split_holdout,
+)
 from evie_estimator.lifted import OUTPUTS  # noqa: E402
 from evie_estimator.linsys import nrmse_fit  # noqa: E402
 from evie_estimator.observer_design import (  # noqa: E402
@@ -82,10 +87,13 @@ def excitation_data(path: Path, method: str, options: dict) -> dict:
     """Identification on the first 75 % of an excitation run; the held-out rest."""
     run = fc.excitation_run(DT, path)
     y = np.column_stack([run[name] for name in OUTPUTS])
-    recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y)
-    ident = identify(recs, dt=DT, holdout=fc.HOLDOUT, method=method,
-                     dictionary_options=options)
-    est, val = ident.estimation[0], ident.validation[0]
+    meas_all = np.column_stack([run["meas_height"], run["meas_velocity"]])
+    recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y,
+                               measured=meas_all)
+    # identify's defaults (cross-validation, the dictionary search) on the first 75 %; the
+    # last 25 % stays unseen for the figures below.
+    (est,), (val,) = split_holdout(recs, fc.HOLDOUT)
+    ident = identify([est], dt=DT, method=method, dictionary_options=options)
     first = len(run["t"]) - len(est) - len(val)
     meas = np.column_stack([run["meas_height"], run["meas_velocity"]])[first + len(est):]
     other = "n4sid" if method == "edmdc" else "edmdc"

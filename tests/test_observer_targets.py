@@ -31,14 +31,17 @@ DT = 0.01
 def excitation():
     from evie_bringup.evaluation import scenario_excitation
     from evie_bringup.scenario import excitation_voltage, load_scenario
-    from evie_estimator.identification import identify, records_from_arrays
+    from evie_estimator.identification import identify, records_from_arrays, split_holdout
 
     sc = load_scenario(SCENARIOS / "excitation.yaml")
     run = scenario_excitation(sc, excitation_voltage(sc), DT)
     y = np.column_stack([run[name] for name in OUTPUTS])
-    recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y)
-    ident = identify(recs, dt=DT, holdout=0.25)
-    est, val = ident.estimation[0], ident.validation[0]
+    meas_all = np.column_stack([run["meas_height"], run["meas_velocity"]])
+    recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y,
+                               measured=meas_all)
+    # identify's defaults on the first 75 % (bench_observer_forms.py); the rest unseen
+    (est,), (val,) = split_holdout(recs, 0.25)
+    ident = identify([est], dt=DT)
     first = len(run["t"]) - len(est) - len(val)
     meas = np.column_stack([run["meas_height"], run["meas_velocity"]])[first + len(est):]
     return ident, val, meas
@@ -70,7 +73,7 @@ class TestTargets:
     def test_excitation_held_out_with_sensor_noise(self, excitation):
         ident, val, meas = excitation
         fg, fd = _fit(val.y, make_observer(ident.model).run(meas, val.u)[0])
-        assert fg >= 97.0 and fd >= 70.0, (fg, fd)  # measured 97.3 / 79.4
+        assert fg >= 97.0 and fd >= 70.0, (fg, fd)  # measured 97.4 / 79.2
         # the lifted N4SID form on the same samples, for scale (measured 67 / 36)
         fg4, fd4 = _fit(val.y, make_observer(ident.exact_model).run(meas, val.u)[0])
         assert fg > fg4 + 20.0 and fd > fd4 + 20.0
@@ -78,7 +81,7 @@ class TestTargets:
     def test_closed_loop_scenario_never_seen_with_sensor_noise(self, closed_loop):
         run, y, _ = closed_loop
         fg, fd = _fit(y, run.estimate)
-        assert fg >= 95.0 and fd >= 78.0, (fg, fd)  # measured 96.6 / 86.5
+        assert fg >= 95.0 and fd >= 78.0, (fg, fd)  # measured 96.4 / 86.2
         assert np.sqrt(np.mean(run.error()[run.t >= 1.0] ** 2)) < 1e-3  # it held the height
 
     def test_true_height_and_velocity_into_an_observer_designed_for_them(self, excitation,
@@ -92,4 +95,4 @@ class TestTargets:
                              velocity_sigma=0.1 * VELOCITY_SIGMA)
         _, fd_exc = _fit(val.y, make_observer(ident.model, cfg).run(val.y[:, :2], val.u)[0])
         _, fd_cl = _fit(y, make_observer(ident.model, cfg).run(y[:, :2], u)[0])
-        assert fd_exc >= 85.0 and fd_cl >= 90.0, (fd_exc, fd_cl)  # measured 96.6 / 98.0
+        assert fd_exc >= 85.0 and fd_cl >= 90.0, (fd_exc, fd_cl)  # measured 96.4 / 96.9

@@ -709,7 +709,8 @@ def format_report(ident: Identification) -> str:
     for key, label, outs, fmt in _ROWS:
         for o in outs:
             row = [fit.get(f"{key}/{o}", math.nan) for _, fit in forms.values()]
-            lines.append(f"  {label:<16} {o:<15}" + "".join(fmt.format(v) for v in row))
+            lines.append(f"  {label:<16} {o:<15}" + "".join(
+                fmt.format(v) if math.isfinite(v) else f"{'-':>15}" for v in row))
     lines.append("  (observer: the form's Kalman observer on held-out data, as the node runs "
                  "it; RMS, p95: |error| [N]; fold spread: how much the fold models disagree, "
                  "relative to the output's spread; 1 s ahead: free run from the true state)")
