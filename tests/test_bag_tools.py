@@ -37,8 +37,10 @@ from evie_bringup.scenario import load_scenario
 from evie_bringup.stack import run
 from evie_estimator.identification import DEFAULT_K_THRUST, identify, read_bag
 
-DURATION = 20.0  # [s] of the shipped excitation scenario (identification's run)
-SAMPLES = 2001  # 20 s at 100 Hz, t = 0 included
+# [s] of the shipped excitation scenario (identification's run): 30 s is about 1 MB of
+# messages, two chunks or more by size alone (768 KiB), however fast the recorder runs
+DURATION = 30.0
+SAMPLES = 3001  # 30 s at 100 Hz, t = 0 included
 EVIE = ("/evie/truth", "/evie/state", "/evie/pump_cmd")
 MATRICES = ("A", "B", "C", "D", "Al", "Bl")
 
@@ -60,7 +62,16 @@ def _one_line(stderr: str) -> str:
 
 
 def _cut(bag: Path, path: Path) -> Path:
-    path.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    """``bag`` cut inside its last chunk: the earlier chunks whole (something to recover),
+    the summary gone. The file's half, used before, fell inside the first chunk whenever
+    the recorder, fast enough, closed the run in one or two chunks (0 messages recovered)."""
+    from mcap.reader import make_reader
+
+    with open(bag, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 2, "the bag needs two chunks to lose one"
+    last = chunks[-1]
+    path.write_bytes(bag.read_bytes()[: last.chunk_start_offset + last.chunk_length // 2])
     return path
 
 
@@ -143,7 +154,7 @@ class TestImportedBagInTheTools:
     def test_report(self, imported, tmp_path):
         metrics, paths = write_report(imported, tmp_path / "report")
         assert metrics.complete and metrics.messages["/evie/truth"] == SAMPLES
-        assert metrics.duration == pytest.approx(20.0, abs=1e-9)
+        assert metrics.duration == pytest.approx(DURATION, abs=1e-9)
         assert sorted(p.name for p in paths) == ["forces.png", "overview.png", "summary.md"]
 
     def test_replay(self, imported, ros_context):
@@ -156,7 +167,7 @@ class TestImportedBagInTheTools:
         finally:
             replayer.destroy_node()
         assert summary.counts == {"/evie/state": SAMPLES, "/evie/pump_cmd": SAMPLES}
-        assert summary.bag_span_s == pytest.approx(20.0)
+        assert summary.bag_span_s == pytest.approx(DURATION)
 
 
 class TestInfo:
@@ -176,7 +187,7 @@ class TestInfo:
         truth = topics["/evie/truth"]
         assert truth["type"] == "evie_msgs/msg/SimTruth" and truth["count"] == SAMPLES
         assert truth["rate_hz"] == pytest.approx(100.0)
-        assert (truth["start_ns"], truth["end_ns"]) == (0, 20_000_000_000)
+        assert (truth["start_ns"], truth["end_ns"]) == (0, int(DURATION * 1e9))
         assert info["duration_s"] == pytest.approx(
             (info["end_ns"] - info["start_ns"]) * 1e-9)
         assert info["custom_data"] == {"recorder": "evie_bringup record"}
@@ -184,7 +195,7 @@ class TestInfo:
     def test_text_has_ros2_bag_info_lines(self, sim_bag):
         text = format_info(bag_info(sim_bag))
         assert "Storage id:        mcap" in text
-        assert ("Topic: /evie/truth | Type: evie_msgs/msg/SimTruth | Count: 2001 | "
+        assert (f"Topic: /evie/truth | Type: evie_msgs/msg/SimTruth | Count: {SAMPLES} | "
                 "Rate: 100.0 Hz | Serialization Format: cdr") in text
         assert text.splitlines()[-1] == "State:             complete"
 
@@ -194,7 +205,7 @@ class TestInfo:
         reader = BagReader(cut)
         recovered = sum(1 for _ in reader.messages())
         assert (info["complete"], info["ok"], info["messages"]) == (False, False, recovered)
-        assert 0 < recovered < 8000 and info["ros_distro"] is None
+        assert 0 < recovered < bag_info(sim_bag)["messages"] and info["ros_distro"] is None
         assert info["recovered"]["stopped_at"] == reader.report.stopped_at
         assert format_info(info).splitlines()[-1].startswith(
             f"State:             incomplete; recovered {recovered:,} messages")
