@@ -477,6 +477,14 @@ class TestStartup:
             node.destroy_node()
 
     @pytest.mark.slow
+    def test_a_start_value_outside_its_range_is_named_with_its_value(self, model_file):
+        res = self._run("-p", f"model_file:={model_file}", "-p", "sensor_timeout:=100.0")
+        assert res.returncode != 0
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1, res.stderr
+        assert lines[0].endswith("sensor_timeout = 100.0 outside [0.001, 60]"), lines[0]
+
+    @pytest.mark.slow
     def test_missing_model_file(self, tmp_path):
         res = self._run("-p", f"model_file:={tmp_path / 'nope.yaml'}")
         assert res.returncode != 0

@@ -15,7 +15,24 @@ from typing import Any
 
 from evie_ros_common.errors import ParameterValueError
 
-__all__ = ["Param", "coerce", "defaults", "resolve"]
+__all__ = ["Param", "MAX_STRING", "QUOTE_LIMIT", "quote", "coerce", "defaults", "resolve"]
+
+#: Longest string parameter [characters]: every string parameter here is a path (PATH_MAX is
+#: 4096 on Linux), a topic, a frame or a choice. A longer one is refused before it is kept.
+MAX_STRING = 4096
+#: Longest echo of a value in an error message [characters].
+QUOTE_LIMIT = 80
+
+
+def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` cut to ``limit`` characters (with how long it was), for messages: a
+    refusal never echoes a megabyte back into the log."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = f"{len(value):,} characters" if isinstance(value, str) else f"{len(text):,} " \
+        "characters as text"
+    return f"{text[:limit]}... ({size})"
 
 
 @dataclass(frozen=True)
@@ -49,9 +66,9 @@ class Param:
 
 def _number(name: str, value: Any, kind: type, spec: Param) -> float | int:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterValueError(f"{name} must be a {kind.__name__}, got {value!r}")
+        raise ParameterValueError(f"{name} must be a {kind.__name__}, got {quote(value)}")
     if kind is int and not isinstance(value, int):
-        raise ParameterValueError(f"{name} must be an integer, got {value!r}")
+        raise ParameterValueError(f"{name} must be an integer, got {quote(value)}")
     value = kind(value)
     if kind is float and not math.isfinite(value):
         raise ParameterValueError(f"{name} must be finite, got {value}")
@@ -72,16 +89,20 @@ def coerce(name: str, spec: Param, value: Any) -> Any:
     default = spec.default
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ParameterValueError(f"{name} must be true or false, got {value!r}")
+            raise ParameterValueError(f"{name} must be true or false, got {quote(value)}")
         return value
     if isinstance(default, int | float):
         return _number(name, value, type(default), spec)
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ParameterValueError(f"{name} must be a string, got {value!r}")
+            raise ParameterValueError(f"{name} must be a string, got {quote(value)}")
+        if len(value) > MAX_STRING:
+            raise ParameterValueError(f"{name} has {len(value):,} characters, more than the "
+                                      f"{MAX_STRING} a string parameter may have: "
+                                      f"{quote(value)}")
         if spec.choices and value not in spec.choices:
             raise ParameterValueError(f"{name} must be one of {', '.join(spec.choices)}, got "
-                                      f"{value!r}")
+                                      f"{quote(value)}")
         return value
     if isinstance(default, list | tuple):
         if isinstance(value, str) or not hasattr(value, "__len__"):

@@ -3,6 +3,7 @@ set of changes against it (for an on-set-parameters callback)."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -12,7 +13,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.param_table import Param, coerce
+from evie_ros_common.param_table import Param, coerce, quote
+
+_REFUSED = re.compile(r"Invalid parameter value \((.*)\) for parameter", re.DOTALL)
 
 __all__ = ["descriptor", "declare", "merge_changes"]
 
@@ -50,14 +53,20 @@ def declare(node: Node, table: Mapping[str, Param]) -> dict[str, Any]:
         try:
             value = node.declare_parameter(name, spec.default, descriptor(spec)).value
         except InvalidParameterValueException as exc:  # rclpy's own range check
-            value = exc.args[1] if len(exc.args) > 1 else "?"
             bounds = f" outside [{spec.range[0]:g}, {spec.range[1]:g}]" if spec.range else ""
-            raise ParameterValueError(f"{name} = {value!r}{bounds}") from None
+            raise ParameterValueError(f"{name} = {_refused_value(exc)}{bounds}") from None
         except InvalidParameterTypeException:
             raise ParameterValueError(f"{name} must be a {type(spec.default).__name__}, "
                                       f"got another type") from None
         values[name] = coerce(name, spec, value)
     return values
+
+
+def _refused_value(exc: InvalidParameterValueException) -> str:
+    """The value rclpy refused, as its message gives it (rclpy keeps only the parameter's
+    name in ``args``: ``Invalid parameter value (VALUE) for parameter. Reason: ...``)."""
+    match = _REFUSED.match(str(exc.args[0]) if exc.args else "")
+    return quote(match.group(1)).strip("'") if match else "(a value rclpy refused)"
 
 
 def merge_changes(table: Mapping[str, Param], current: Mapping[str, Any],

@@ -15,7 +15,7 @@ from rclpy.parameter import Parameter
 from evie_ros_common.diagnostics import WARN, diagnostic_array
 from evie_ros_common.errors import FileRefusedError, ParameterValueError
 from evie_ros_common.files import read_text_file
-from evie_ros_common.param_table import Param, coerce, resolve
+from evie_ros_common.param_table import MAX_STRING, Param, coerce, quote, resolve
 from evie_ros_common.params import descriptor, merge_changes
 from evie_ros_common.processes import discovery_range, reserve_domain
 from evie_ros_common.stamps import stamp_ns, to_stamp
@@ -52,6 +52,22 @@ class TestParamTable:
         with pytest.raises(ParameterValueError) as info:
             coerce(name, TABLE[name], value)
         assert words in str(info.value) and "\n" not in str(info.value)
+
+    def test_strings_are_bounded_and_echoes_are_short(self):
+        """A 10 MiB string (a careless ground_force_table) is refused, and the refusal
+        quotes 80 characters of it, not 10 MiB."""
+        spec = Param("", "a path")
+        assert coerce("path", spec, "x" * MAX_STRING) == "x" * MAX_STRING
+        huge = "y" * (10 * 1024 * 1024)
+        with pytest.raises(ParameterValueError) as info:
+            coerce("path", spec, huge)
+        text = str(info.value)
+        assert text.startswith("path has 10,485,760 characters, more than the 4096")
+        assert len(text) < 300 and text.endswith("... (10,485,760 characters)")
+        with pytest.raises(ParameterValueError) as info:  # any echo, e.g. a wrong choice
+            coerce("mode", TABLE["mode"], "z" * 1000)
+        assert len(str(info.value)) < 200
+        assert quote("short") == "'short'" and len(quote(list(range(1000)))) < 120
 
     def test_unknown_names_are_refused(self):
         with pytest.raises(ParameterValueError, match="unknown parameter.*speed"):
