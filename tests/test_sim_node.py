@@ -361,3 +361,34 @@ def test_a_diverged_simulation_stops_and_goes_on_once_good_values_are_set(rig, s
     heights = [m.height for m in probe.truth]
     assert all(math.isfinite(h) and abs(h) <= 100.0 for h in heights)
     assert abs(heights[-1]) < 0.05  # restarted from the film, not from the blow-up
+
+
+def test_force_steps_and_pushes_are_limited_together_through_the_node(rig, spin_until):
+    """Ten persistent +50 N steps and a 50 N push, through apply_force: one step accepted,
+    the rest refused against max_push_force (50 N), the truth's force never above it."""
+    ex, sim, probe = rig(mode="lockstep", rate_hz=100.0, pump_timeout=0.0,
+                         lockstep_republish_period=0.0, autostart=False, start_settle=0.0)
+    assert probe.push.wait_for_service(timeout_sec=5.0)
+    answers = []
+    for i in range(10):
+        fut = probe.push.call_async(ApplyForce.Request(force=50.0, start_time=0.05 + 0.01 * i,
+                                                       persistent=True))
+        assert spin_until(ex, fut.done, 3.0)
+        answers.append(fut.result())
+    fut = probe.push.call_async(ApplyForce.Request(force=50.0, duration=0.05, start_time=0.2))
+    assert spin_until(ex, fut.done, 3.0)
+    answers.append(fut.result())
+    assert [a.accepted for a in answers] == [True] + [False] * 10
+    assert all("exceeds max_push_force 50.0 N" in a.message for a in answers[1:])
+    sim.request_start()
+    answered = 0
+
+    def answer() -> bool:
+        nonlocal answered
+        for m in probe.state[answered:]:
+            answered += 1
+            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+        return len(probe.truth) >= 31
+
+    assert spin_until(ex, answer, 30.0)
+    assert max(abs(m.external_force) for m in probe.truth) == pytest.approx(50.0)

@@ -158,12 +158,14 @@ class ExternalForce:
         it (docs/conventions.md)."""
         return self.impulse(t0, t1) / (t1 - t0)
 
-    def peak_push_sum(self, t0: float, t1: float) -> float:
-        """Largest ``|sum of the pushes acting at once|`` on ``[t0, t1)`` [N] (offsets left
-        out): what a new push on that interval would add to. Overlaps shorter than 1 ns
-        (a push ending at 0.05 + 0.1 s, the next starting at 0.15 s) do not count."""
+    def peak_force_sum(self, t0: float, t1: float) -> float:
+        """Largest ``|sum of the pushes and force steps acting at once|`` on ``[t0, t1)``
+        [N] (``t1`` may be inf, for a new force step with no end; the constant is left out):
+        what a new push or step on that interval would add to. Overlaps shorter than 1 ns (a
+        push ending at 0.05 + 0.1 s, the next starting at 0.15 s) do not count."""
         cuts = [t0, *self.edges(t0, t1), t1]
-        return max((abs(sum(p.force for p in self._pushes if p.start <= a < p.end))
+        return max((abs(sum(o.force for o in self._offsets if o.start <= a)
+                        + sum(p.force for p in self._pushes if p.start <= a < p.end))
                     for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b - a > 1e-9),
                    default=0.0)
 

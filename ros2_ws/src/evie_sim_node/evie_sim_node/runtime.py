@@ -185,8 +185,10 @@ class SimRuntime:
         step after the current sample, whose truth is already out, so the next sample
         reports it. ``persistent`` makes it a force step with no end (a buoyancy change;
         ``duration`` is then ignored). Refused: non-finite values, a duration outside
-        (0, max_push_duration], and a force that would make the pushes acting at once exceed
-        max_push_force in sum.
+        (0, max_push_duration], and a force that, added to the pushes and force steps acting
+        at once anywhere on its interval (``ExternalForce.peak_force_sum``), would exceed
+        max_push_force: ten persistent steps of max_push_force each are one accepted, nine
+        refused.
         """
         cfg = self.config
         begin = self.t if start is None or start <= self.t else float(start)
@@ -196,10 +198,11 @@ class SimRuntime:
             reason = f"force {force} N / duration {duration} s / start {start} s must be finite"
         elif not persistent and not 0.0 < duration <= cfg.max_push_duration:
             reason = f"duration {duration} s must be in (0, {cfg.max_push_duration}] s"
-        elif abs(force) + (acting := 0.0 if persistent else self.external.peak_push_sum(
-                begin, end)) > cfg.max_push_force:
+        elif abs(force) + (acting := self.external.peak_force_sum(begin, end)) \
+                > cfg.max_push_force:
             reason = (f"|force| {abs(force)} N"
-                      + (f" with {acting:g} N of pushes already acting then" if acting else "")
+                      + (f" with {acting:g} N of pushes and force steps already acting then"
+                         if acting else "")
                       + f" exceeds max_push_force {cfg.max_push_force} N")
         else:
             self.external.prune(self.t)

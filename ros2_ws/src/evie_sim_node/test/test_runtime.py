@@ -70,7 +70,25 @@ def test_overlapping_pushes_are_limited_in_sum():
     ok, msg = rt.request_push(-20.0, 0.1, start=0.15)  # after the first two have ended
     assert ok, msg
     ok, msg = rt.request_push(15.0, 0.01, start=0.12)  # overlaps both groups: |-40 + 15| ok?
-    assert not ok and "40 N of pushes already acting" in msg  # the limit is on magnitudes
+    assert not ok and "40 N of pushes and force steps already acting" in msg  # magnitudes
+
+
+def test_force_steps_count_against_the_limit_with_the_pushes():
+    """Ten persistent +50 N steps and a 50 N push were all accepted (550 N): now the first
+    step takes the whole 50 N, and neither a second step nor a push fits beside it."""
+    rt = make(max_push_force=50.0)
+    steps = [rt.request_push(50.0, 0.0, start=0.1 * i, persistent=True)[0]
+             for i in range(10)]
+    assert steps == [True] + [False] * 9
+    ok, msg = rt.request_push(50.0, 0.05, start=2.0)
+    assert not ok and "with 50 N of pushes and force steps already acting" in msg
+    # a push before the step starts still fits; one that overlaps its start does not
+    rt2 = make(max_push_force=50.0)
+    assert rt2.request_push(-30.0, 0.0, start=1.0, persistent=True)[0]
+    assert rt2.request_push(-30.0, 0.1, start=0.5)[0]
+    assert not rt2.request_push(-30.0, 0.1, start=0.95)[0]
+    assert not rt2.request_push(25.0, 0.0, start=0.2, persistent=True)[0]  # 30 + 25 > 50
+    assert rt2.counters.pushes == 2 and rt2.counters.pushes_refused == 2
 
 
 @pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
