@@ -44,8 +44,12 @@ import numpy as np
 
 from evie_bringup.errors import RigLogError
 from evie_estimator.timebase import inputs_into_samples
+from evie_ros_common.errors import FileRefusedError
+from evie_ros_common.files import check_file
+from evie_ros_common.param_table import quote
 
 __all__ = [
+    "MAX_LOG_BYTES",
     "COLUMNS",
     "IDENTIFY_COLUMNS",
     "VELOCITY_FILTERS",
@@ -77,6 +81,13 @@ VELOCITY_FILTERS = ("savgol", "central")
 #: motion of constant acceleration over the window).
 SAVGOL_ORDER = 2
 
+#: Largest rig log read [bytes]: 4 million rows of six columns (11 hours at 100 Hz); a larger
+#: file is refused before it is opened, as a FIFO or a device is.
+MAX_LOG_BYTES = 256 * 1024 * 1024
+# Columns that must hold a number in every row: the time and what the sensors measured (the
+# velocity is derived from the height). A NaN elsewhere is a value the rig did not have (a
+# voltage before the first command, a force not measured); inf is never a measurement.
+_MEASURED = ("time", "height", "velocity")
 # Accepted units of each column: unit -> factor to SI. Time goes straight to nanoseconds.
 _UNITS: dict[str, dict[str, float]] = {
     "time": {"s": 1e9, "ms": 1e6},
@@ -173,13 +184,19 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
         negative, not finite or does not increase, or a log without samples.
     """
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise RigLogError(f"{path} is a directory, not a rig log")
+    if not os.path.exists(path):
+        raise RigLogError(f"{path} does not exist")
+    try:  # a FIFO would block, a device never end: refused before it is opened
+        check_file(path, MAX_LOG_BYTES, "rig log")
+    except FileRefusedError as err:
+        raise RigLogError(str(err)) from None
     try:
         with open(path, encoding="utf-8-sig", newline="") as f:
             rows = _rows(path, f)
     except FileNotFoundError:
         raise RigLogError(f"{path} does not exist") from None
-    except IsADirectoryError:
-        raise RigLogError(f"{path} is a directory, not a rig log") from None
     except UnicodeDecodeError as err:
         raise RigLogError(f"{path} is not a UTF-8 text file ({err.reason} at byte "
                           f"{err.start:,})") from None
@@ -214,7 +231,10 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
             try:
                 values[name][k] = float(cell)
             except ValueError:
-                raise _fail(path, line, name, f"'{cell}' is not a number") from None
+                raise _fail(path, line, name, f"{quote(cell)} is not a number") from None
+            v = values[name][k]
+            if math.isinf(v) or (math.isnan(v) and name in _MEASURED):
+                raise _fail(path, line, name, f"{quote(cell)} is not a finite number")
     raw_t = values.pop("time")
     lines = [line for line, _ in body]
     bad = np.flatnonzero(~np.isfinite(raw_t) | (raw_t < 0))

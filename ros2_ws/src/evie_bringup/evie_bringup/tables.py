@@ -7,7 +7,11 @@ Formats:
 
 - ``csv``: ``NAME.csv`` per table; header cells ``height [m]`` (no brackets without a unit);
   floats written in full (Python's shortest exact form, so a value reads back bit for bit;
-  ``nan``), integers as integers, booleans as 1 and 0.
+  ``nan``), integers as integers, booleans as 1 and 0. A text cell a spreadsheet would run
+  as a formula (one that begins with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return)
+  is written with a leading ``'``, and so is one that begins with ``'`` itself, so that
+  :func:`csv_text` (drop one leading ``'``) gives the text back exactly: a frame id of
+  ``=cmd|' /C calc'!A0`` is the cell ``'=cmd|' /C calc'!A0``.
 - ``mat``: one MATLAB file (``scipy.io.savemat``, format 5) with one struct per table, named
   like the CSV file; each struct has one column vector per column (dots become ``_``:
   ``header_stamp_sec``; text becomes a cell array) and ``units``, a struct of unit strings by
@@ -35,6 +39,8 @@ from evie_bringup.errors import ExportError
 
 __all__ = [
     "FORMATS",
+    "csv_cell",
+    "csv_text",
     "Column",
     "Table",
     "matlab_name",
@@ -134,9 +140,26 @@ def topic_table(name: str, topic: str, type_name: str, log_time_ns: np.ndarray,
     return Table(name, tuple(columns), topic, type_name)
 
 
+#: First characters of a text cell that a spreadsheet reads as a formula (OWASP's CSV
+#: injection list), and the quote that escapes them.
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r", "'")
+
+
+def csv_cell(text: str) -> str:
+    """``text`` as a CSV cell no spreadsheet runs: a leading ``'`` before a formula start."""
+    return "'" + text if text.startswith(_FORMULA_START) else text
+
+
+def csv_text(cell: str) -> str:
+    """The text of a cell :func:`csv_cell` wrote (the inverse: one leading ``'`` dropped)."""
+    return cell[1:] if cell.startswith("'") else cell
+
+
 def _cells(values: np.ndarray) -> list[Any]:
     if values.dtype.kind == "b":
         return values.astype(np.int8).tolist()
+    if values.dtype.kind in "USO":
+        return [csv_cell(str(v)) for v in values.tolist()]
     return values.tolist()  # Python floats print in their shortest exact form
 
 

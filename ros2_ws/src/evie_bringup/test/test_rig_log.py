@@ -68,7 +68,13 @@ class TestRead:
         (FULL + "0,1,12,0,0\n\n0.2,1,12,0,0\n0.2,1,12,0,0\n", "line 5, column 'time'",
          r"0.2 s does not increase \(the row before has 0.2 s\)"),
         (FULL + "-0.1,1,12,0,0\n", "line 2, column 'time'", "(-0.1|inf) is not a time >= 0"),
-        (FULL + "inf,1,12,0,0\n", "line 2, column 'time'", "(-0.1|inf) is not a time >= 0"),
+        (FULL + "inf,1,12,0,0\n", "line 2, column 'time'", "'inf' is not a finite number"),
+        (FULL + "0,1,12,0,0\n0.1,nan,12,0,0\n", "line 3, column 'height'",
+         "'nan' is not a finite number"),
+        (FULL + "0,1,12,0,0\n0.1,1,12,-Infinity,0\n", "line 3, column 'ground_force'",
+         "'-Infinity' is not a finite number"),  # a NaN force is "not measured", inf is not
+        (FULL + "0,1,12,0,0\n0.1," + "9" * 500 + "x,12,0,0\n", "line 3, column 'height'",
+         r"'9{79}\.\.\. \(501 characters\) is not a number"),
     ])
     def test_bad_input_is_one_line_naming_file_line_and_column(self, tmp_path, text, where,
                                                                what):
@@ -76,6 +82,21 @@ class TestRead:
         with pytest.raises(RigLogError, match=f"^{path}: {where}: {what}") as info:
             read_rig_log(path)
         assert "\n" not in str(info.value)
+
+    def test_a_fifo_or_a_huge_file_is_refused_before_it_is_opened(self, tmp_path):
+        import os
+
+        from evie_bringup.rig_log import MAX_LOG_BYTES
+
+        fifo = tmp_path / "pipe.csv"
+        os.mkfifo(fifo)  # opening it to read would block until a writer comes
+        with pytest.raises(RigLogError, match=r"rig log .*pipe.csv: not a regular file"):
+            read_rig_log(fifo)
+        big = tmp_path / "big.csv"
+        with open(big, "wb") as f:
+            f.truncate(MAX_LOG_BYTES + 1)  # sparse: no disk used
+        with pytest.raises(RigLogError, match="268,435,457 bytes, more than the 268,435,456"):
+            read_rig_log(big)
 
     def test_empty_files(self, tmp_path):
         with pytest.raises(RigLogError, match="no header row"):

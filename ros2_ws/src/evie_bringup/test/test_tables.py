@@ -64,6 +64,18 @@ class TestFormats:
         assert [r[6] for r in rows[1:]] == ["1", "0", "1"]
         assert [int(r[3]) for r in rows[1:]] == [0, 10_000_000, 0]
 
+    @pytest.mark.parametrize("text", ["=cmd|' /C calc'!A0", "+1+1", "-2+3", "@SUM(A1)",
+                                      "\tx", "'quoted", "''", "surface", "a=b", ""])
+    def test_csv_text_cells_never_run_as_formulas_and_read_back(self, tmp_path, text):
+        from evie_bringup.tables import Column, Table, csv_text
+
+        table = Table("t", (Column("frame", "", np.array([text, "plain"])),), "/t", "x/msg/T")
+        (path,) = write_tables([table], tmp_path, "csv", "bag", {})
+        with open(path, newline="") as f:
+            cell = list(csv.reader(f))[1][0]
+        assert not cell.startswith(("=", "+", "-", "@", "\t", "\r"))
+        assert csv_text(cell) == text  # the round trip is exact
+
     def test_mat_has_a_struct_per_table_with_units(self, table, tmp_path):
         from scipy.io import loadmat
 

@@ -9,14 +9,14 @@ from pathlib import Path
 
 from evie_ros_common.errors import FileRefusedError
 
-__all__ = ["read_text_file"]
+__all__ = ["check_file", "read_text_file"]
 
 
-def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> str:
-    """The text of ``path`` if it is a regular UTF-8 file of at most ``max_bytes``.
+def check_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> int:
+    """The size of ``path`` [bytes] if it is a regular file of at most ``max_bytes``.
 
     A FIFO (which would block), a device (``/dev/zero`` never ends), a directory or a file
-    larger than the limit is refused before it is read.
+    larger than the limit is refused before it is opened.
 
     Raises
     ------
@@ -33,6 +33,22 @@ def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "fi
     if st.st_size > max_bytes:
         raise FileRefusedError(what, p, f"{st.st_size:,} bytes, more than the {max_bytes:,} "
                                         f"a {what} may have")
+    return int(st.st_size)
+
+
+def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> str:
+    """The text of ``path`` if it is a regular UTF-8 file of at most ``max_bytes``.
+
+    A FIFO (which would block), a device (``/dev/zero`` never ends), a directory or a file
+    larger than the limit is refused before it is read.
+
+    Raises
+    ------
+    FileRefusedError
+        One line naming ``what``, the path and the reason.
+    """
+    p = Path(path)
+    check_file(p, max_bytes, what)
     try:
         with open(p, "rb") as fh:
             data = fh.read(max_bytes + 1)
