@@ -485,6 +485,24 @@ class TestStartup:
         assert lines[0].endswith("sensor_timeout = 100.0 outside [0.001, 60]"), lines[0]
 
     @pytest.mark.slow
+    def test_an_ekf_plant_file_that_is_a_fifo_or_huge_is_refused_at_once(self, tmp_path,
+                                                                         model_file):
+        import os
+        import time
+
+        fifo = tmp_path / "plant.yaml"
+        os.mkfifo(fifo)  # opened for reading it would block the start for ever
+        big = tmp_path / "big.yaml"
+        big.write_text("mass: 0.3\n" + "# padding\n" * 600_000)  # 6 MB
+        for path, words in ((fifo, "not a regular file"), (big, "more than the 262,144")):
+            t0 = time.perf_counter()
+            res = self._run("-p", f"model_file:={model_file}", "-p", "estimator:=ekf",
+                            "-p", f"ekf_plant_file:={path}")
+            lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+            assert res.returncode != 0 and len(lines) == 1, res.stderr
+            assert words in lines[0] and time.perf_counter() - t0 < 30.0
+
+    @pytest.mark.slow
     def test_missing_model_file(self, tmp_path):
         res = self._run("-p", f"model_file:={tmp_path / 'nope.yaml'}")
         assert res.returncode != 0

@@ -103,6 +103,22 @@ def test_a_parameter_outside_its_range_is_refused_when_the_scenario_loads(tmp_pa
         load_scenario(_scenario(tmp_path, text))
 
 
+@pytest.mark.parametrize("tool", ["stack", "simulate"])
+def test_a_scenario_too_long_is_refused_before_anything_starts(tmp_path, tool):
+    """duration 1e9 s was a traceback (a 745 GiB array) after the recorder had started,
+    leaving a 5 KB bag: now one line, exit 1, nothing written."""
+    text = EXCITATION.format(duration="1.0e+9", mode="lockstep", process="single")
+    scenario = _scenario(tmp_path, text)
+    out = tmp_path / "out"
+    exe = Path(get_package_prefix("evie_bringup")) / f"lib/evie_bringup/{tool}"
+    res = subprocess.run([sys.executable, str(exe), str(scenario), "-o", str(out)],
+                         capture_output=True, text=True, timeout=60)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 1 and len(lines) == 1, res.stderr
+    assert "duration: 1e+09 s is more than the 3600 s a scenario may have" in lines[0]
+    assert not out.exists() or not list(out.iterdir())
+
+
 CLOSED_LOOP = """
 name: loop
 duration: {duration}

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from evie_bringup.errors import ScenarioError
 
@@ -96,6 +95,16 @@ class Excitation:
     seed: int
 
 
+#: Bounds of a scenario, checked before anything is allocated or started: the file's size
+#: [bytes] (the shipped excitation, 90 pushes, is 6 KiB), the run's length [s] (an hour: at
+#: 100 Hz 360,000 samples, a zstd bag of about 60 MB), the rate (the simulator's bound), and
+#: the events of each kind.
+MAX_SCENARIO_BYTES = 1024 * 1024
+MAX_DURATION = 3600.0
+MAX_RATE_HZ = 5000.0
+MAX_EVENTS = 10_000
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One run of the stack.
@@ -155,6 +164,12 @@ class Scenario:
     def __post_init__(self) -> None:
         _positive("duration", self.duration)
         _positive("rate_hz", self.rate_hz)
+        _at_most("duration", self.duration, MAX_DURATION, "s")
+        _at_most("rate_hz", self.rate_hz, MAX_RATE_HZ, "Hz")
+        for key in ("setpoints", "pushes", "buoyancy_changes", "voltage_steps"):
+            if len(getattr(self, key)) > MAX_EVENTS:
+                raise ScenarioError(f"{key}: {len(getattr(self, key)):,} events, more than the "
+                                    f"{MAX_EVENTS:,} a scenario may have")
         _choice("mode", self.mode, MODES)
         _choice("process", self.process, PROCESSES)
         _choice("controller_mode", self.controller_mode, CONTROLLER_MODES)
@@ -190,6 +205,12 @@ class Scenario:
             return resolve_model_path("default")
         path = Path(self.model_file)
         return path if path.is_absolute() else (self.base_dir / path).resolve()
+
+
+def _at_most(key: str, value: float, limit: float, unit: str) -> None:
+    if not value <= limit:
+        raise ScenarioError(f"{key}: {value:g} {unit} is more than the {limit:g} {unit} a "
+                            f"scenario may have")
 
 
 def _finite(key: str, value: float) -> None:
@@ -256,13 +277,14 @@ def load_scenario(path: str | Path) -> Scenario:
         The file is missing or not YAML, a key is unknown, or a value is invalid; the message
         names the key.
     """
+    from evie_ros_common.errors import FileRefusedError
+    from evie_ros_common.files import read_yaml_file
+
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({exc})") from exc
+    try:  # a FIFO, a device, a huge file or an alias bomb: refused before it is parsed
+        raw = read_yaml_file(path, MAX_SCENARIO_BYTES, "scenario")
+    except FileRefusedError as exc:
+        raise ScenarioError(str(exc)) from None
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path}: a scenario must be a YAML mapping")
     unknown = set(raw) - _TOP_KEYS

@@ -61,8 +61,52 @@ def test_bad_scenarios_name_the_key(tmp_path, text, match):
 
 
 def test_missing_file_is_one_clear_error(tmp_path):
-    with pytest.raises(ScenarioError, match="cannot read scenario"):
+    with pytest.raises(ScenarioError, match=r"scenario .*nope.yaml: cannot read"):
         load_scenario(tmp_path / "nope.yaml")
+
+
+BOMB = "".join([
+    "a: &a [x, x, x, x, x, x, x, x, x]\n",
+    *(f"{chr(98 + i)}: &{chr(98 + i)} [*{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, "
+      f"*{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, "
+      f"*{chr(97 + i)}]\n" for i in range(8)),
+    "name: bomb\nduration: 1\n",
+])
+
+
+def test_file_inputs_are_bounded_before_anything_is_parsed(tmp_path):
+    """A 1 KB alias bomb (9^9 strings), /dev/zero and a FIFO are refused in one line, at
+    once, without reading more than the size cap."""
+    import os
+    import time
+
+    from evie_bringup.scenario import MAX_SCENARIO_BYTES
+
+    bomb = _write(tmp_path, BOMB)
+    assert bomb.stat().st_size < 1024
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as f:
+        f.truncate(MAX_SCENARIO_BYTES + 1)
+    for path, words in ((bomb, "YAML aliases"), (Path("/dev/zero"), "not a regular file"),
+                        (fifo, "not a regular file"), (big, "1,048,577 bytes, more than")):
+        t0 = time.perf_counter()
+        with pytest.raises(ScenarioError, match=words) as info:
+            load_scenario(path)
+        assert time.perf_counter() - t0 < 5.0 and len(str(info.value)) < 300
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("name: t\nduration: 1.0e+9\n", "duration: 1e[+]09 s is more than the 3600 s"),
+    ("name: t\nduration: 1.0e+6\n", "duration: 1e[+]06 s is more than the 3600 s"),
+    ("name: t\nduration: 10\nrate_hz: 1.0e+6\n", "rate_hz: 1e[+]06 Hz is more than the 5000"),
+    ("name: t\nduration: 10\npushes:\n" + "- {time: 1.0, force: -1.0, duration: 0.01}\n"
+     * 10_001, "pushes: 10,001 events, more than the 10,000"),
+])
+def test_sizes_of_a_run_are_bounded(tmp_path, text, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(_write(tmp_path, text))
 
 
 def test_excitation_profile_is_seeded_and_within_range(tmp_path):

@@ -6,10 +6,11 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+from typing import Any
 
 from evie_ros_common.errors import FileRefusedError
 
-__all__ = ["check_file", "read_text_file"]
+__all__ = ["check_file", "read_text_file", "read_yaml_file"]
 
 
 def check_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> int:
@@ -60,3 +61,26 @@ def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "fi
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise FileRefusedError(what, p, f"not UTF-8 text (byte {exc.start})") from None
+
+
+def read_yaml_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> Any:
+    """The YAML document of ``path``, read as :func:`read_text_file` reads a file, with no
+    aliases (``*name``: nested aliases expand exponentially, a kilobyte can ask for
+    gigabytes), by a safe loader (libyaml's when PyYAML has it).
+
+    Raises
+    ------
+    FileRefusedError
+        The file (see :func:`read_text_file`), an alias, or text that is not YAML; one line.
+    """
+    import yaml
+
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    text = read_text_file(path, max_bytes, what)
+    try:
+        if any(isinstance(e, yaml.AliasEvent) for e in yaml.parse(text, Loader=loader)):
+            raise FileRefusedError(what, Path(path), "YAML aliases (*name) are not allowed")
+        return yaml.load(text, Loader=loader)
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise FileRefusedError(what, Path(path), f"not valid YAML: {first[:200]}") from None

@@ -233,15 +233,13 @@ class PlantParams:
         PlantParams fields are taken (the node's own keys such as ``rate_hz`` are skipped);
         a flat file must contain fields only.
         """
-        import yaml
+        from evie_ros_common.errors import FileRefusedError
+        from evie_ros_common.files import read_yaml_file
 
-        try:
-            with open(path, encoding="utf-8") as fh:
-                doc = yaml.safe_load(fh)
-        except OSError as exc:
-            raise ParameterError("path", f"cannot read {path}: {exc.strerror}") from exc
-        except yaml.YAMLError as exc:
-            raise ParameterError("path", f"{path} is not valid YAML: {exc}") from exc
+        try:  # a FIFO, a device, a huge file or an alias bomb is refused before parsing
+            doc = read_yaml_file(path, MAX_PLANT_FILE_BYTES, "plant file")
+        except FileRefusedError as exc:
+            raise ParameterError("path", str(exc)) from None
         if doc is None:
             doc = {}
         if not isinstance(doc, dict):
@@ -254,6 +252,9 @@ class PlantParams:
         return cls.from_dict(doc)
 
 
+#: Largest plant parameter file [bytes]: a flat mapping of some 40 fields, or a node's params
+#: file (config/sim.yaml is about 6 KiB).
+MAX_PLANT_FILE_BYTES = 256 * 1024
 _CHOICES = {"drag_model": DRAG_MODELS, "ground_force": GROUND_FORCE_FAMILIES}
 #: Every field: its description (unit first) and the range a value must lie in. One source
 #: for the validation, the simulator node's parameter descriptors (which any ROS client sees
