@@ -8,6 +8,7 @@ __all__ = [
     "IdentificationError",
     "DataShapeError",
     "DataTooShortError",
+    "DataTooLongError",
     "NonFiniteDataError",
     "ConstantInputError",
     "OrderTooHighError",
@@ -38,6 +39,10 @@ class DataShapeError(IdentificationError):
 
 class DataTooShortError(IdentificationError):
     """An experiment is too short for the block-Hankel horizon (or there are too few columns)."""
+
+
+class DataTooLongError(IdentificationError):
+    """More data than identify takes (``identification.MAX_SAMPLES``)."""
 
 
 class NonFiniteDataError(IdentificationError):

@@ -31,6 +31,7 @@ from .dictionary_model import METHODS, DictionaryModel
 from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, dictionary_for, search_dictionary
 from .errors import (
     DataShapeError,
+    DataTooLongError,
     DataTooShortError,
     IdentificationError,
     UnstableModelError,
@@ -65,7 +66,9 @@ __all__ = [
     "identify",
     "check_stability",
     "check_weak",
+    "check_finite",
     "WEAK_FLOORS",
+    "MAX_SAMPLES",
     "SPREAD_LIMIT",
     "format_report",
 ]
@@ -453,10 +456,36 @@ def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[st
     return notes
 
 
+#: Most samples identify takes, after resampling (an hour at 100 Hz: the shipped excitation
+#: is 36,000; a million samples took 48 s and 1.9 GB before and gave a diverging model).
+MAX_SAMPLES = 360_000
+#: Figures of the written form that must be finite (a NaN one means a diverged prediction).
+_CORE_FIGURES = ("observer", "one_step", "horizon")
 #: Least validation figures of a dictionary model written without ``allow_weak``: observer
 #: fit [%] on held-out data (measured: 40 s of excitation with 9 RBFs and more validates at
 #: Fg 68 % and below, and its closed loop estimates Fd at -18 % and below).
 WEAK_FLOORS = {"observer/ground_force": 80.0, "observer/drag_force": 50.0}
+
+
+def check_finite(fit: dict[str, float], form: str, allow_unstable: bool) -> list[str]:
+    """Refuse (or, with ``allow_unstable``, note) a form with a non-finite validation figure
+    (``_CORE_FIGURES``): its prediction diverged on held-out data.
+
+    Raises
+    ------
+    UnstableModelError
+        Unless ``allow_unstable``.
+    """
+    diverged = sorted(k for k, v in fit.items()
+                      if not math.isfinite(v) and k.split("/")[0] in _CORE_FIGURES)
+    if not diverged:
+        return []
+    what = f"{', '.join(diverged[:3])}{', ...' if len(diverged) > 3 else ''}"
+    if not allow_unstable:
+        raise UnstableModelError(f"refused: the {form} form's validation is not finite "
+                                 f"({what}): its prediction diverged on held-out data; "
+                                 f"--allow-unstable writes it anyway")
+    return [f"diverged (written: --allow-unstable): the {form} form's {what} is not finite"]
 
 
 def check_weak(fit: dict[str, float], allow_weak: bool, what: str) -> list[str]:
@@ -577,6 +606,11 @@ def identify(
         raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
                                   f"{method!r}")
     recs = [resample(r, dt) for r in records]
+    total = sum(len(r) for r in recs) + sum(len(r) for r in validation or ())
+    if total > MAX_SAMPLES:
+        raise DataTooLongError(
+            f"{total:,} samples at dt {dt:g} s, more than the {MAX_SAMPLES:,} identify takes "
+            f"(an hour at 100 Hz): identify a part of the data, or a coarser --dt")
     est, fold_list, scheme = _plan(recs, holdout, validation, dt, folds)
     options = {k: v for k, v in (dictionary_options or {}).items() if v is not None}
     options, search = _choose_dictionary(est, fold_list, options, dt, method,
@@ -606,6 +640,7 @@ def identify(
     }
     models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
     notes = check_stability(models, lifting, allow_unstable)
+    notes += check_finite(fits[lifting], lifting, allow_unstable)
     if lifting == "dictionary":
         d = dict_model.dictionary
         what = f"{d.n_rbf} RBFs, ridge {dict_model.source['ridge']:g}"

@@ -17,7 +17,6 @@ once, by a model that never saw it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -200,7 +199,8 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
                    observer_config: Any = None, *, horizon: float = HORIZON,
                    spread: bool = False) -> dict[str, float]:
     """Figures of ``evaluate`` pooled over folds: each fold's test records predicted by
-    ``fit(fold.train)``.
+    ``fit(fold.train)``; a prediction that diverged gives a NaN figure, kept so that the
+    caller can refuse the model.
 
     With ``spread``, also ``fold_spread/<output>``: how much the fold models disagree,
     each one's observer run over every held-out record of every fold,
@@ -230,7 +230,7 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
         rel = fold_spread(models, records, observer_config or ObserverConfig())
         figures.update({f"fold_spread/{o}": float(v) for o, v in zip(OUTPUTS, rel,
                                                                       strict=True)})
-    return {k: v for k, v in figures.items() if math.isfinite(v)}
+    return figures
 
 
 def fold_spread(models: Sequence[Any], records: Sequence[Any], observer_config: Any

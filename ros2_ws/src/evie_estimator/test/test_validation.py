@@ -16,10 +16,17 @@ from evie_estimator.dictionary_fit import (
 )
 from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.dictionary_search import _FoldSums, dictionary_for, search_dictionary
-from evie_estimator.errors import DataTooShortError, UnstableModelError, WeakModelError
+from evie_estimator.errors import (
+    DataTooLongError,
+    DataTooShortError,
+    UnstableModelError,
+    WeakModelError,
+)
 from evie_estimator.identification import (
+    MAX_SAMPLES,
     SPREAD_LIMIT,
     Record,
+    check_finite,
     check_stability,
     check_weak,
     format_report,
@@ -267,3 +274,24 @@ class TestWeak:
 
         small, large = spread(4, 1e-4), spread(16, 1e-6)
         assert small < SPREAD_LIMIT < large
+
+
+class TestBounds:
+    def test_more_samples_than_identify_takes_are_refused_before_any_fit(self):
+        n = MAX_SAMPLES + 1
+        t = np.arange(n) * DT
+        rec = Record(t, np.ones((n, 2)), np.ones((n, 4)), "long", np.ones(n))
+        with pytest.raises(DataTooLongError, match=r"^360,001 samples at dt 0.01 s, more "
+                                                   r"than the 360,000 identify takes"):
+            identify([rec])
+
+    def test_a_diverged_validation_is_refused(self):
+        fit = {"observer/ground_force": 95.0, "horizon/height": float("nan"),
+               "horizon/velocity": float("inf"), "fold_spread/drag_force": float("nan")}
+        with pytest.raises(UnstableModelError, match=r"refused: the feedthrough form's "
+                                                     r"validation is not finite "
+                                                     r"\(horizon/height, horizon/velocity\)"):
+            check_finite(fit, "feedthrough", allow_unstable=False)
+        (note,) = check_finite(fit, "feedthrough", allow_unstable=True)
+        assert note.startswith("diverged (written: --allow-unstable)")
+        assert check_finite({"observer/height": 99.0}, "dictionary", False) == []
