@@ -34,6 +34,7 @@ import io
 import os
 import stat
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
@@ -53,12 +54,15 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.stream_reader import MAGIC_SIZE, get_chunk_data_stream, read_magic
+from mcap.stream_reader import MAGIC_SIZE, read_magic
 
 from .errors import BagDamagedError, BagError, BagFormatError, BagNotFoundError
 from .qos import QosProfile, parse_offered_qos_profiles
 
 __all__ = [
+    "MAX_CHUNK_DECOMPRESSED",
+    "MAX_BAG_DECOMPRESSED",
+    "decompress_chunk",
     "BagReader",
     "ChannelInfo",
     "RawMessage",
@@ -70,7 +74,53 @@ _RECORD_HEAD_SIZE = _RECORD_HEAD.size
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _LOG_TIME = itemgetter(0)
-_COMPRESSIONS = ("", "zstd", "lz4")  # what get_chunk_data_stream decompresses
+_COMPRESSIONS = ("", "zstd", "lz4")  # what decompress_chunk decompresses
+#: Largest decompressed chunk read [bytes]: 85 times the 768 KiB the recorder closes a chunk
+#: at (evie_bag.writer); a chunk that declares more, or decompresses to more than it
+#: declares, is skipped as corrupt before the memory is taken (a 271 KB zstd bomb declaring
+#: 3 GiB ran `info` for 76 s at 3.1 GB).
+MAX_CHUNK_DECOMPRESSED = 64 * 1024 * 1024
+#: Largest sum of decompressed chunks a bag may have [bytes]; the walk stops there.
+MAX_BAG_DECOMPRESSED = 4 * 1024 * 1024 * 1024
+
+
+def decompress_chunk(chunk: Chunk) -> bytes:
+    """The records of ``chunk``, decompressed to at most what it declares and CRC-checked.
+
+    The output is bounded twice: a declared size over ``MAX_CHUNK_DECOMPRESSED`` is refused
+    before anything is decompressed, and the decompressor is read through a stream of at
+    most the declared size plus one byte (a zstd frame can announce a size of its own,
+    which ``zstandard.decompress`` would allocate).
+
+    Raises
+    ------
+    ValueError
+        Unsupported compression, a size over the limit or unlike the declared one, a CRC
+        mismatch, or a codec error.
+    """
+    declared = int(chunk.uncompressed_size)
+    if chunk.compression not in _COMPRESSIONS:
+        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+    if declared > MAX_CHUNK_DECOMPRESSED:
+        raise ValueError(f"it declares {declared:,} bytes decompressed, more than the "
+                         f"{MAX_CHUNK_DECOMPRESSED:,} a chunk may have")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as r:
+            data = r.read(declared + 1)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=declared + 1)
+    else:
+        data = bytes(chunk.data)
+    if len(data) != declared:
+        raise ValueError(f"{len(data):,}{'+' if len(data) > declared else ''} bytes after "
+                         f"decompression, {declared:,} announced")
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError("the decompressed records do not match the chunk's CRC")
+    return data
 
 # Records whose body the walk reads; every other known record (indexes, attachments, DataEnd,
 # SummaryOffset) is skipped unread.
@@ -178,6 +228,7 @@ class ReadReport:
     problems: list[str] = field(default_factory=list)
     statistics_messages: int | None = None  # message count the writer's Statistics claims
     compressions: list[str] = field(default_factory=list)  # chunk compressions seen ("none")
+    decompressed_bytes: int = 0  # sum of the chunks' decompressed records
 
     @property
     def ok(self) -> bool:
@@ -211,6 +262,7 @@ class _Walk:
         self.reader = reader
         self.report = report
         self.strict = strict
+        self.halted = False  # the bag's decompressed bytes reached MAX_BAG_DECOMPRESSED
 
     def problem(self, text: str) -> None:
         self.report.problems.append(text)
@@ -269,6 +321,9 @@ class _Walk:
                 else:
                     if isinstance(record, Chunk):
                         yield from self.chunk(record, pos)
+                        if self.halted:
+                            report.stopped_at = pos
+                            return
                     elif isinstance(record, Message):
                         report.messages += 1
                         self.span(record.log_time, record.log_time)
@@ -294,14 +349,15 @@ class _Walk:
 
     def chunk(self, chunk: Chunk, pos: int) -> Iterator[tuple]:
         try:
-            if chunk.compression not in _COMPRESSIONS:
-                raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-            stream, size = get_chunk_data_stream(chunk, validate_crc=True)
-            if size != chunk.uncompressed_size:
-                raise ValueError(
-                    f"{size} bytes after decompression, {chunk.uncompressed_size} announced"
-                )
-            messages = self.reader._chunk_records(stream.read(size))
+            if self.report.decompressed_bytes + chunk.uncompressed_size > MAX_BAG_DECOMPRESSED:
+                self.halted = True
+                self.problem(f"the chunk at byte {pos:,} would take the bag past the "
+                             f"{MAX_BAG_DECOMPRESSED:,} decompressed bytes a bag may have; "
+                             f"stopped there")
+                return
+            data = decompress_chunk(chunk)
+            self.report.decompressed_bytes += len(data)
+            messages = self.reader._chunk_records(data)
         except Exception as err:  # noqa: BLE001  any codec error means a corrupt chunk
             self.report.bad_chunks += 1
             self.problem(f"skipped a corrupt chunk at byte {pos:,} ({type(err).__name__}: {err})")

@@ -156,3 +156,64 @@ class TestNotABag:
         reader = BagReader(path)
         assert list(reader.messages()) == []
         assert not reader.report.complete
+
+
+def _chunk_record(records: bytes, declared: int, compression: str = "zstd") -> bytes:
+    """An MCAP Chunk record (opcode 0x06) holding ``records`` compressed, declaring
+    ``declared`` decompressed bytes (no CRC)."""
+    import struct
+
+    c = compression.encode()
+    body = (struct.pack("<QQQI", 1_050, 1_099, declared, 0) + struct.pack("<I", len(c)) + c
+            + struct.pack("<Q", len(records)) + records)
+    return struct.pack("<BQ", 0x06, len(body)) + body
+
+
+def _replace_second_chunk(bag: Path, out: Path, record: bytes) -> Path:
+    import struct
+
+    data = bag.read_bytes()
+    start = _chunk_offsets(bag)[1]
+    (length,) = struct.unpack("<Q", data[start + 1:start + 9])
+    out.write_bytes(data[:start] + record + data[start + 9 + length:])
+    return out
+
+
+class TestBombs:
+    """Chunks whose decompressed size is a lie or too large are skipped before the memory is
+    taken (a 271 KB zstd bomb declaring 3 GiB ran `info` for 76 s at 3.1 GB)."""
+
+    def test_a_chunk_declaring_gigabytes_is_skipped_unread(self, chunked_bag, tmp_path):
+        import resource
+        import time
+
+        import zstandard
+
+        bomb = _chunk_record(zstandard.compress(b"\0" * 1024), 3 * 1024 ** 3)
+        bad = _replace_second_chunk(chunked_bag, tmp_path / "bomb.mcap", bomb)
+        t0 = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        reader = BagReader(bad)
+        times = [m.log_time_ns for m in reader.messages()]
+        assert time.perf_counter() - t0 < 2.0
+        assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+        assert times == list(range(1_000, 1_050)) + list(range(1_100, 1_200))
+        assert reader.report.bad_chunks == 1
+        assert "declares 3,221,225,472 bytes decompressed, more than the 67,108,864" in \
+            reader.report.line()
+
+    @pytest.mark.parametrize("compression", ["zstd", "lz4"])
+    def test_a_chunk_that_decompresses_past_its_declared_size_is_stopped(
+            self, chunked_bag, tmp_path, compression):
+        import lz4.frame
+        import zstandard
+
+        zeros = b"\0" * (200 * 1024 * 1024)  # 200 MiB in a few hundred kB
+        packed = zstandard.compress(zeros) if compression == "zstd" else \
+            lz4.frame.compress(zeros)
+        del zeros
+        bad = _replace_second_chunk(chunked_bag, tmp_path / "liar.mcap",
+                                    _chunk_record(packed, 1024, compression))
+        reader = BagReader(bad)
+        assert len(list(reader.messages())) == 150
+        assert "1,025+ bytes after decompression, 1,024 announced" in reader.report.line()
