@@ -385,3 +385,29 @@ def test_shipped_default_model_holds_and_recovers(loop):
     t, h = lp.series()
     assert np.max(np.abs(h[(t >= 1.0) & (t < t_push)] - H0)) < 1e-4
     assert settling_time(t, h - H0, t_push + 0.1, 1e-4) < 3.0
+
+
+class TestSafetyLimits:
+    """safe_voltage 15 V sat inside its declared range [0, 48]: the pump then holds a voltage
+    that can throw the robot off its film whenever the estimates stop."""
+
+    def test_an_unsafe_safe_voltage_is_refused_at_start_and_at_run_time(self, rig,
+                                                                         ros_context,
+                                                                         model_file):
+        from evie_controller.errors import ControllerError
+
+        with pytest.raises(ControllerError, match=r"safe_voltage = 15 is outside its safe "
+                                                  r"range \[0, \d\.\d+\].*W_net"):
+            ControllerNode(context=ros_context, parameter_overrides=[
+                Parameter("model_file", value=str(model_file)),
+                Parameter("safe_voltage", value=15.0)])
+        r = rig()
+        res = r.node.set_parameters([Parameter("safe_voltage", value=15.0)])[0]
+        assert not res.successful and "allow_unsafe_limits: true" in res.reason
+        assert r.node.set_parameters([Parameter("safe_voltage", value=8.0)])[0].successful
+        assert r.node.config.safe_voltage == 8.0
+
+    def test_the_override_takes_it_with_a_note(self, rig):
+        r = rig(safe_voltage=15.0, allow_unsafe_limits=True)
+        assert r.node.config.safe_voltage == 15.0
+        assert "allowed by allow_unsafe_limits" in r.node._setup.safety_note

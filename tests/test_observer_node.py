@@ -296,7 +296,10 @@ class TestDictionaryForm:
         from evie_estimator.model_file import load_model
 
         hi = load_model(dictionary_model_file).dictionary.height_range[1]
-        r = Rig(ros_context, spin_until, dictionary_model_file, innovation_threshold=1e12)
+        # the innovation test off (beyond its safety limit: the override), so that only the
+        # height's range can make the estimate DEGRADED
+        r = Rig(ros_context, spin_until, dictionary_model_file, innovation_threshold=1e12,
+                allow_unsafe_limits=True)
         try:
             before = [r.step1(h=2.5e-3, w=0.0, v=12.0) for _ in range(5)]
             out = r.step1(h=hi + 5e-3, w=0.0, v=12.0)
@@ -856,3 +859,27 @@ def _assert_same_estimates(recorded: dict, replayed: dict, min_common: int) -> N
         for f in fields:
             assert getattr(a, f) == pytest.approx(getattr(b, f), rel=1e-12, abs=1e-15), (
                 f"{f} at {s * 1e-9:.2f} s")
+
+
+def test_an_innovation_threshold_that_never_flags_is_refused_unless_overridden(
+        ros_context, spin_until, model_file):
+    """innovation_threshold 1e12 sat inside its declared range: DEGRADED could never flag a
+    model mismatch. Refused at start and at run time beyond 100, unless the override."""
+    from evie_estimator.errors import ObserverError
+
+    with pytest.raises(ObserverError, match=r"innovation_threshold = 1e\+12 is outside its "
+                                            r"safe range \[0, 100\]"):
+        ObserverNode(context=ros_context, parameter_overrides=[
+            Parameter("model_file", value=str(model_file)),
+            Parameter("innovation_threshold", value=1e12)])
+    r = Rig(ros_context, spin_until, model_file)
+    try:
+        res = r.node.set_parameters([Parameter("innovation_threshold", value=1e12)])[0]
+        assert not res.successful and "safe range" in res.reason
+        assert r.node.set_parameters([Parameter("innovation_threshold", value=50.0)])[0] \
+            .successful
+    finally:
+        r.close()
+    r = Rig(ros_context, spin_until, model_file, innovation_threshold=1e12,
+            allow_unsafe_limits=True)
+    r.close()

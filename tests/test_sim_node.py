@@ -392,3 +392,36 @@ def test_force_steps_and_pushes_are_limited_together_through_the_node(rig, spin_
 
     assert spin_until(ex, answer, 30.0)
     assert max(abs(m.external_force) for m in probe.truth) == pytest.approx(50.0)
+
+
+def test_harmful_values_inside_the_ranges_are_refused_unless_overridden(ros_context):
+    """pump_timeout_voltage 1000 V (the fallback became 15 V: a +3 N push threw the robot to
+    240 mm) and max_push_force 1e4 N sat inside their declared ranges: now refused at start
+    and at run time, in one line that names the safe range, unless the read-only
+    allow_unsafe_limits is set."""
+    from rclpy.parameter import Parameter
+
+    from evie_sim_node.errors import SimError
+
+    with pytest.raises(SimError, match=r"pump_timeout_voltage = 1000 is outside its safe range "
+                                       r"\[0, 8.923\].*allow_unsafe_limits: true"):
+        make_sim(ros_context, net_weight=0.315, pump_timeout_voltage=1000.0)
+    with pytest.raises(SimError, match=r"max_push_force = 10000 is outside its safe range"):
+        make_sim(ros_context, max_push_force=1e4)
+    sim = make_sim(ros_context, net_weight=0.315)
+    try:
+        for name, value in (("pump_timeout_voltage", 15.0), ("max_push_force", 1e4),
+                            ("net_weight", 0.2)):  # lighter: 8.5 V would throw it off
+            res = sim.set_parameters([Parameter(name, value=value)])[0]
+            assert not res.successful and "safe range" in res.reason, (name, res.reason)
+        assert sim.set_parameters([Parameter("pump_timeout_voltage", value=8.0)])[0].successful
+        res = sim.set_parameters([Parameter("allow_unsafe_limits", value=True)])[0]
+        assert not res.successful  # read-only: only at start
+    finally:
+        sim.destroy_node()
+    sim = make_sim(ros_context, net_weight=0.315, pump_timeout_voltage=15.0,
+                   allow_unsafe_limits=True)
+    try:
+        assert sim._setup.notes and "allowed by allow_unsafe_limits" in sim._setup.notes[0]
+    finally:
+        sim.destroy_node()

@@ -93,4 +93,10 @@ evie_controller:
     # escape nor stay away from the surface, and three times it (the film's cushion at
     # contact) exceeds the heaviest (0.41 N), so it rides on the film rather than on the hull.
     # For another robot: choose V with W_max / 3 < k_T V^2 < W_min / 1.15.
+    # Safety limit, enforced at start and on every change: k_T V^2 < W_min / 1.15 with W_net
+    # the model's (its operating point's force balance; 8.87 V for the shipped model), so
+    # the pump alone can never throw the robot off its film (evie_ros_common.safety).
     safe_voltage: 8.5
+    # take a safe_voltage beyond its safety limit, with a warning in the log; false refuses
+    # it in one line [read-only]
+    allow_unsafe_limits: false

@@ -97,6 +97,8 @@ class ControllerNode(Node):
             f"{self._setup.region_note}, k_T {self._config.limits.k_thrust:.4g} N/V^2 from the "
             f"{self._setup.kt_source}, input delay {self._config.input_delay} from the "
             f"{self._setup.delay_source}")
+        if self._setup.safety_note:  # a safety limit allow_unsafe_limits let through
+            self.get_logger().warning(self._setup.safety_note)
 
     # ---------------------------------------------------------------- configuration
     def _validate(self, params: list[Parameter]) -> SetParametersResult:

@@ -18,7 +18,8 @@ from .law import ActuatorLimits
 from .metadata import input_delay, usable_setpoints
 from .pid import PidGains
 
-__all__ = ["PARAMETERS", "Configured", "configure", "resolve_values"]
+__all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net_weight",
+           "check_safe_voltage"]
 
 #: Every parameter, its unit and its range (config/controller.yaml documents the defaults).
 PARAMETERS: dict[str, Param] = {
@@ -73,8 +74,11 @@ PARAMETERS: dict[str, Param] = {
     "timeline_confirm": Param(5, "estimates in a row on a time line of their own (a restarted "
                               "observer) that start a new one", (1, 1000), read_only=True),
     "safe_voltage": Param(8.5, "[V] pump voltage while estimates are stale or missing "
-                           "(config/controller.yaml says why 8.5 V)",
+                           "(config/controller.yaml says why 8.5 V; at most the model's "
+                           "escape voltage unless allow_unsafe_limits)",
                            (0.0, 48.0)),
+    "allow_unsafe_limits": Param(False, "take a safe_voltage that could throw the robot off "
+                                 "its film (evie_ros_common.safety)", read_only=True),
 }
 
 
@@ -101,6 +105,7 @@ class Configured:
     region_note: str
     kt_source: str
     delay_source: str
+    safety_note: str = ""  # a safety limit allow_unsafe_limits let through
 
 
 def configure(v: Mapping[str, Any], model: Any) -> Configured:
@@ -129,6 +134,8 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
         raise LimitsError("setpoint_min must be < setpoint_max")
     setpoints, note = usable_setpoints(source, v["setpoint_min"], v["setpoint_max"],
                                        v["voltage_margin"])
+    safety_note = check_safe_voltage(v["safe_voltage"], model, k_t,
+                                     v["allow_unsafe_limits"])
     weights = LqrWeights(height=v["lqr.q_height"], velocity=v["lqr.q_velocity"],
                          ground_force=v["lqr.q_ground_force"],
                          drag_force=v["lqr.q_drag_force"], integral=v["lqr.q_integral"],
@@ -139,4 +146,33 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
         constant_voltage=v["constant_voltage"], safe_voltage=v["safe_voltage"],
         estimate_timeout=v["estimate_timeout"], input_delay=delay)
-    return Configured(config, note, kt_source, delay_source)
+    return Configured(config, note, kt_source, delay_source, safety_note)
+
+
+def model_net_weight(model: Any) -> float:
+    """W_net [N] of the robot a model was identified on: its operating point is a mean of
+    the data, where the forces balance, ``W_net = T0 + Fg0 + Fd0 + F_ext0``."""
+    u0, y0 = dict(zip(model.inputs, model.u0, strict=True)), model.y0
+    return float(u0.get("thrust", 0.0) + y0[2] + y0[3] + u0.get("external_force", 0.0))
+
+
+def check_safe_voltage(voltage: float, model: Any, k_thrust: float, allowed: bool) -> str:
+    """The safety limit of ``safe_voltage`` (``evie_ros_common.safety``): at most the voltage
+    that cannot throw the model's robot off its film, W_net - 30 %, with DESIGN's fountain.
+
+    Raises
+    ------
+    LimitsError
+        Beyond it without ``allow_unsafe_limits``.
+    """
+    from evie_ros_common.safety import check_safe, fallback_voltage_range
+
+    w = model_net_weight(model)
+    film, escape = fallback_voltage_range(w, k_thrust)
+    try:
+        return check_safe("safe_voltage", voltage, (0.0, escape),
+                          f"above it the pump alone can throw the robot off its film, the "
+                          f"model's W_net {w:.3g} N - 30 %; it rides the film from "
+                          f"{film:.2f} V", allowed)
+    except ParameterValueError as exc:
+        raise LimitsError(str(exc)) from None

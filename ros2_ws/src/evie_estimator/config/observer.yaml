@@ -81,8 +81,13 @@ evie_observer:
     # [V] Pump commands with |V| above this are dropped and counted.
     voltage_limit: 48.0
     # Normalised innovation squared (chi^2, 2 dof) above which the status is DEGRADED;
-    # 13.8 is exceeded with probability 1e-3 when the model is right.
+    # 13.8 is exceeded with probability 1e-3 when the model is right. Safety limit 100 (a
+    # 10-sigma innovation of one measured channel: above it DEGRADED never flags a model
+    # mismatch) unless allow_unsafe_limits.
     innovation_threshold: 25.0
+    # take an innovation_threshold beyond its safety limit, with a warning in the log; false
+    # refuses it in one line [read-only]
+    allow_unsafe_limits: false
     # [N/V^2] Pump k_T, used only when the model file's `source` does not record it.
     thrust_coefficient: 2.43e-3
     # Known external force input (read-only); '' = none, so an unknown push shows up as

@@ -28,6 +28,7 @@ from evie_estimator.observer_setup import (
     make_estimator,
     resolve_values,
     runtime_config,
+    safety_note,
 )
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
@@ -130,6 +131,9 @@ class ObserverNode(Node):
         self.get_logger().info(
             f"model {self.model_path} (dt {self.model.dt} s, inputs {self.model.inputs}), "
             f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_source}")
+        note = safety_note(self._values)
+        if note:  # a safety limit allow_unsafe_limits let through
+            self.get_logger().warning(note)
 
     # ---------------------------------------------------------------- configuration
     def _describe(self) -> str:

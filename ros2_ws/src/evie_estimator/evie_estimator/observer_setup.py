@@ -70,11 +70,14 @@ PARAMETERS: dict[str, Param] = {
     "velocity_max": Param(2.0, "[m/s] highest physically possible velocity", (-100.0, 100.0)),
     "voltage_limit": Param(48.0, "[V] pump commands with |V| above are dropped", (0.0, 1e3)),
     "innovation_threshold": Param(25.0, "normalised innovation squared (chi^2, 2 dof) above "
-                                   "which the status is DEGRADED", (0.0, 1e12)),
+                                   "which the status is DEGRADED; at most 100 unless "
+                                   "allow_unsafe_limits", (0.0, 1e12)),
     "thrust_coefficient": Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
                                  "model file does not record it", (1e-9, 10.0)),
     "external_force_topic": Param("", "known external force input; '' = none (zero)",
                                    read_only=True),
+    "allow_unsafe_limits": Param(False, "take an innovation_threshold above 100 (the status "
+                                 "would no longer flag a model mismatch)", read_only=True),
     "external_force_type": Param("evie_msgs/msg/SimTruth", "message type of the external "
                                   "force topic: SimTruth (field external_force) or "
                                   "WrenchStamped (force.z)", read_only=True,
@@ -94,6 +97,10 @@ DESIGN_PARAMETERS = ("form", "gain", "poles", "height_sigma", "velocity_sigma",
                      "process_noise")
 
 
+#: Largest innovation_threshold without the override: NIS of a 10-sigma innovation.
+SAFE_INNOVATION = 100.0
+
+
 def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
     """The defaults overridden by ``values``, each coerced and the pairs checked.
 
@@ -109,7 +116,29 @@ def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
     for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):
         if not v[lo] < v[hi]:
             raise ObserverModelError(f"{lo} must be < {hi}, got {v[lo]} and {v[hi]}")
+    safety_note(v)
     return v
+
+
+def safety_note(v: Mapping[str, Any]) -> str:
+    """The observer's safety limit (``evie_ros_common.safety``): ``innovation_threshold`` at
+    most ``SAFE_INNOVATION``; "" within it, the line when ``allow_unsafe_limits`` lets it
+    through.
+
+    Raises
+    ------
+    ObserverModelError
+        Beyond it without ``allow_unsafe_limits``.
+    """
+    from evie_ros_common.safety import check_safe
+
+    try:
+        return check_safe("innovation_threshold", v["innovation_threshold"],
+                          (0.0, SAFE_INNOVATION), "a 10-sigma innovation of one measured "
+                          "channel is a fault, not noise; above it DEGRADED never flags a "
+                          "model mismatch", v["allow_unsafe_limits"])
+    except ParameterValueError as exc:
+        raise ObserverModelError(f"parameter {exc}") from None
 
 
 def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> Estimator:

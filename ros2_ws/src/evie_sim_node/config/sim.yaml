@@ -27,6 +27,10 @@ evie_sim:
     # 8.5 V as the controller's safe_voltage (see evie_controller's config/controller.yaml:
     # one stable film point and no escape over the plant's weight range). 12 V would throw
     # the robot off the surface at the first push away from it once the controller is gone.
+    # Safety limit, enforced at start and on every change: at most the voltage whose thrust
+    # times the plant's largest 1 + phi(h) beyond the film stays below W_net - 30 % (8.92 V
+    # for W_net 0.315 N, 11.90 V for this file's 0.56 N; evie_ros_common.safety), unless
+    # allow_unsafe_limits.
     pump_timeout_voltage: 8.5
     # [m] sigma of the measured gap [read-only]
     sensor_height_noise: 5.0e-05
@@ -38,10 +42,15 @@ evie_sim:
     sensor_rate_hz: 0.0
     # [s] delay of /evie/state behind the sample it stamps [read-only]
     sensor_latency: 0.0
-    # [N] largest |force| apply_force accepts, in sum over the pushes acting at once
+    # [N] largest |force| apply_force accepts, in sum over the pushes and force steps acting
+    # at once; safety limit 50 N (ten times the paper's 5 N test push) unless
+    # allow_unsafe_limits
     max_push_force: 50.0
     # [s] longest push apply_force accepts
     max_push_duration: 10.0
+    # take a pump_timeout_voltage or a max_push_force beyond its safety limit (above), with a
+    # warning in the log; false refuses them in one line [read-only]
+    allow_unsafe_limits: false
     # [s] wall time [read-only]; in lockstep, re-publish the current sample when no command
     # came for this long, for nodes that joined after it was published; 0 = never (the
     # stack sets 0: its start handshake loses no sample, and a bag holds each sample once)

@@ -45,6 +45,23 @@ def static_force(
     return plant.thrust(v) + plant.ground.force(np.maximum(h, 0.0), v) - wn
 
 
+def fallback_voltage_range(params: PlantParams | Plant) -> tuple[float, float]:
+    """The pump voltages [V] that keep this plant on its film with nobody controlling it, for
+    W_net +/- 30 % (``evie_ros_common.safety.fallback_voltage_range``), with the plant's own
+    cushion ``1 + phi(0)`` and fountain ``max 1 + phi(h)`` beyond the suction minimum
+    (``phi = Fg / T`` at 12 V: every family scales with the thrust)."""
+    from evie_ros_common.safety import fallback_voltage_range as rule
+
+    plant = _plant(params)
+    v = plant.voltage(12.0)
+    t = float(plant.thrust(v))
+    h = np.linspace(0.0, 0.2, 4001)
+    phi = np.asarray(plant.ground.force(h, v), dtype=float) / t
+    beyond = phi[int(np.argmin(phi)):]
+    return rule(plant.net_weight, t / float(v) ** 2, cushion=1.0 + float(phi[0]),
+                fountain=1.0 + float(max(0.0, beyond.max())))
+
+
 @dataclass(frozen=True)
 class Equilibrium:
     """A rest point of the heave dynamics at constant voltage.

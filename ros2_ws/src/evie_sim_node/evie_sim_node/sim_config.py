@@ -56,6 +56,9 @@ NODE_PARAMETERS: dict[str, Param] = {
     "max_push_force": Param(50.0, "[N] largest |force| apply_force accepts, in sum over the "
                             "pushes acting at once", (0.0, 1e4)),
     "max_push_duration": Param(10.0, "[s] longest push apply_force accepts", (0.0, 3600.0)),
+    "allow_unsafe_limits": Param(False, "take a pump_timeout_voltage that can throw the plant "
+                                 "off its film, or a max_push_force above 50 N "
+                                 "(evie_ros_common.safety)", read_only=True),
     "lockstep_republish_period": Param(0.5, "[s] wall time; in lockstep, re-publish the "
                                        "current sample when no command came for this long "
                                        "(for nodes that joined after it was published); 0 = "
@@ -96,6 +99,7 @@ class SimSetup:
     runtime: RuntimeConfig
     sensor: SensorParams
     values: dict[str, Any]
+    notes: tuple[str, ...] = ()  # the safety limits allow_unsafe_limits let through
 
 
 def build_setup(values: Mapping[str, Any]) -> SimSetup:
@@ -125,6 +129,10 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         max_push_force=full["max_push_force"],
         max_push_duration=full["max_push_duration"],
     )
+    try:
+        notes = safety_notes(plant, runtime, full["allow_unsafe_limits"])
+    except ParameterValueError as exc:
+        raise SimError(f"parameter {exc}") from None
     if runtime.substeps > MAX_SUBSTEPS:
         raise SimError(f"parameter max_step: {full['max_step']:g} s needs {runtime.substeps} "
                        f"RK4 sub-steps per {runtime.dt:g} s step (at most {MAX_SUBSTEPS})")
@@ -134,7 +142,40 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         rate_hz=full["sensor_rate_hz"],
         latency=full["sensor_latency"],
     )
-    return SimSetup(plant, runtime, sensor, full)
+    return SimSetup(plant, runtime, sensor, full, tuple(notes))
+
+
+#: [N] largest max_push_force without the override: ten times the paper's 5 N test push.
+SAFE_PUSH_FORCE = 50.0
+
+
+def safety_notes(plant: PlantParams, runtime: RuntimeConfig, allowed: bool) -> list[str]:
+    """The safety limits of the simulator's parameters (``evie_ros_common.safety``): the
+    pump driver's fallback voltage must not be able to throw this plant off its film with
+    nobody controlling it (``analysis.fallback_voltage_range``), and pushes stay within
+    ``SAFE_PUSH_FORCE``.
+
+    Returns the lines of the limits the override let through.
+
+    Raises
+    ------
+    ParameterValueError
+        A value beyond its limit without ``allow_unsafe_limits``.
+    """
+    from evie_ros_common.safety import check_safe
+
+    from .analysis import fallback_voltage_range
+
+    notes = []
+    if runtime.pump_timeout > 0:
+        film, escape = fallback_voltage_range(plant)
+        notes.append(check_safe(
+            "pump_timeout_voltage", runtime.pump_timeout_voltage, (0.0, escape),
+            f"above it the pump alone can throw the robot off its film, W_net "
+            f"{plant.net_weight:g} N - 30 %; it rides the film from {film:.2f} V", allowed))
+    notes.append(check_safe("max_push_force", runtime.max_push_force, (0.0, SAFE_PUSH_FORCE),
+                            "ten times the paper's 5 N test push", allowed))
+    return [n for n in notes if n]
 
 
 def initial_state(setup: SimSetup) -> tuple[float, float]:

@@ -83,6 +83,8 @@ class SimNode(Node):
         except ParameterValueError as exc:
             raise SimError(f"parameter {exc}") from None
         self._setup = build_setup(values)  # raises SimError: main() reports it in one line
+        for note in self._setup.notes:  # a safety limit the override let through
+            self.get_logger().warning(note)
         v = self._setup.values
         self._mode = v["mode"]
         self._frame = v["frame_id"]

@@ -112,3 +112,24 @@ def test_config_validation_and_substeps():
         RuntimeConfig(pump_timeout=-1.0)
     with pytest.raises(ParameterError, match="dt"):
         RuntimeConfig(dt=0.0)
+
+
+@pytest.mark.parametrize(("fallback", "escapes"), [(8.5, False), (8.92, False), (12.0, True),
+                                                   (15.0, True)])
+def test_the_safe_fallback_keeps_the_film_through_a_push_away(fallback, escapes):
+    """With nobody commanding the pump, the fallback voltage and a +3 N push for 50 ms away
+    from the surface: at or below the safety limit (8.92 V for W_net 0.315 N) the robot is
+    thrown to about 2 cm and falls back onto its film; at 12 and 15 V it leaves for good."""
+    from evie_sim_node.analysis import fallback_voltage_range
+    from evie_sim_node.params import PlantParams
+
+    params = PlantParams(net_weight=0.315)
+    assert fallback_voltage_range(params)[1] == pytest.approx(8.923, abs=1e-3)
+    rt = SimRuntime(params, RuntimeConfig(dt=0.01, pump_timeout=0.05,
+                                          pump_timeout_voltage=fallback, initial_voltage=12.0),
+                    SensorParams(), np.random.default_rng(0), (2.7e-3, 0.0))
+    assert rt.request_push(3.0, 0.05, start=1.0)[0]
+    heights = [rt.step()[0].height for _ in range(800)]  # 8 s, no command after the start
+    assert (heights[-1] > 25e-3) == escapes, heights[-1]
+    if not escapes:
+        assert heights[-1] < 2e-3 and max(heights) < 25e-3
