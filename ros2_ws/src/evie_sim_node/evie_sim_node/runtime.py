@@ -21,6 +21,11 @@ __all__ = ["RuntimeConfig", "TruthSample", "Counters", "SimRuntime"]
 _STATE_BOUND = (100.0, 1000.0)
 
 
+#: [V] highest pump command taken (the upper end of the controller's v_max range); above it a
+#: command is refused, not clamped.
+COMMAND_LIMIT = 48.0
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Stepping and safety settings of :class:`SimRuntime`.
@@ -161,13 +166,17 @@ class SimRuntime:
     def command(self, voltage: float) -> str:
         """Take a pump command [V]: ``"ok"``, ``"clamped"`` (to the limits) or ``"refused"``.
 
-        NaN, infinite and negative voltages are refused (the previous command stays).
+        NaN, infinite and negative voltages, and voltages above ``COMMAND_LIMIT``, are refused
+        (the previous command stays): no controller here sends them, so they are faults or
+        forgeries, not commands to clamp (a 1 kHz flood of 1e9 V was applied as 15 V on a
+        third of the steps).
         """
         c = self.counters
         c.commands += 1
-        if not math.isfinite(voltage) or voltage < 0.0:
+        if not math.isfinite(voltage) or voltage < 0.0 or voltage > COMMAND_LIMIT:
             c.refused += 1
-            c.last_refusal = f"voltage {voltage} refused (non-finite or negative)"
+            c.last_refusal = (f"voltage {voltage:g} refused (non-finite, negative or above "
+                              f"{COMMAND_LIMIT:g} V)")
             return "refused"
         self.last_command_t = self.t
         limited = self._limited(voltage)

@@ -43,8 +43,11 @@ def test_command_rules_and_timeout():
     assert rt.command(math.inf) == "refused"
     assert rt.command(20.0) == "clamped" and rt.command_voltage == 15.0
     assert rt.command(11.0) == "ok"
+    # a forged or faulty 1e9 V is no command to clamp: refused, the last one stays
+    assert rt.command(1e9) == "refused" and rt.command_voltage == 11.0
+    assert "above 48 V" in rt.counters.last_refusal
     c = rt.counters
-    assert (c.commands, c.refused, c.clamped) == (5, 3, 1)
+    assert (c.commands, c.refused, c.clamped) == (6, 4, 1)
     truths = [rt.step()[0] for _ in range(15)]
     assert truths[5].pump_voltage == 11.0
     assert truths[-1].pump_voltage == 10.0 and rt.timed_out  # no command for 10 ms
