@@ -39,6 +39,7 @@ class Probe:
         self.node = Node(name, context=ctx)
         self.truth: list[SimTruth] = []
         self.state: list[VerticalState] = []
+        self._answered = 0  # /evie/state messages answer_new has answered
         self.clock: list[Clock] = []
         self.diag: list[DiagnosticArray] = []
         self.node.create_subscription(SimTruth, "/evie/truth", self.truth.append, DEEP)
@@ -52,6 +53,13 @@ class Probe:
         msg = PumpCommand(voltage=voltage)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         self.cmd.publish(msg)
+
+    def answer_new(self, voltage: float) -> None:
+        """Answer every /evie/state not answered yet with ``voltage``, stamped with it (the
+        lockstep simulator waits for that answer to step)."""
+        for m in self.state[self._answered:]:
+            self._answered += 1
+            self.send(voltage, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
 
     def last_diag(self):
         return {kv.key: kv.value for kv in self.diag[-1].status[0].values}
@@ -312,16 +320,8 @@ def test_truth_impulse_equals_the_applied_impulse_through_the_node(rig, spin_unt
     assert "max_push_force" in fut.result().message
     sim.request_start()
     steps = int(round(0.5 * rate_hz))
-    answered = 0
-
-    def answer() -> bool:
-        nonlocal answered
-        for m in probe.state[answered:]:
-            answered += 1
-            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
-        return len(probe.truth) >= steps + 1
-
-    assert spin_until(ex, answer, 30.0)
+    assert spin_until(ex, lambda: probe.answer_new(12.0) or len(probe.truth) >= steps + 1,
+                      30.0)
     stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in probe.truth]
     assert len(set(stamps)) == len(stamps)  # each sample once
     impulse = sum(m.external_force for m in probe.truth) * dt
@@ -381,16 +381,7 @@ def test_force_steps_and_pushes_are_limited_together_through_the_node(rig, spin_
     assert [a.accepted for a in answers] == [True] + [False] * 10
     assert all("exceeds max_push_force 50.0 N" in a.message for a in answers[1:])
     sim.request_start()
-    answered = 0
-
-    def answer() -> bool:
-        nonlocal answered
-        for m in probe.state[answered:]:
-            answered += 1
-            probe.send(12.0, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
-        return len(probe.truth) >= 31
-
-    assert spin_until(ex, answer, 30.0)
+    assert spin_until(ex, lambda: probe.answer_new(12.0) or len(probe.truth) >= 31, 30.0)
     assert max(abs(m.external_force) for m in probe.truth) == pytest.approx(50.0)
 
 

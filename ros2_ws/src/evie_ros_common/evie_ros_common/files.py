@@ -38,10 +38,8 @@ def check_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file")
 
 
 def read_text_file(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> str:
-    """The text of ``path`` if it is a regular UTF-8 file of at most ``max_bytes``.
-
-    A FIFO (which would block), a device (``/dev/zero`` never ends), a directory or a file
-    larger than the limit is refused before it is read.
+    """The text of ``path`` if it passes :func:`check_file` and is UTF-8 (read at most
+    ``max_bytes + 1`` bytes: a file that grew since the check is refused too).
 
     Raises
     ------
