@@ -89,7 +89,7 @@ def _plant_run(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _standin_run(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Stand-in plant: Sz w' = -W + T + T phi(h) + Fd + F, phi a film/suction curve, squeeze
-    film plus quadratic drag (DESIGN.md defaults), RK4 at 1 ms, sampled every 10 ms."""
+    film plus quadratic drag (docs/design.md defaults), RK4 at 1 ms, sampled every 10 ms."""
     volts, force = _excitation(n, np.random.default_rng(seed))
     thrust = 2.43e-3 * volts**2
     sz, w_net = 1.48, 0.56

@@ -27,7 +27,7 @@ from evie_ros_common.processes import stop_process
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ["evie_msgs", "evie_bag", "evie_sim_node", "evie_estimator", "evie_controller",
             "evie_bringup"]
-# Every executable named in DESIGN.md and the issues: (package, executable).
+# Every executable named in docs/design.md: (package, executable).
 EXECUTABLES = [
     ("evie_sim_node", "sim_node"),
     ("evie_estimator", "observer_node"),

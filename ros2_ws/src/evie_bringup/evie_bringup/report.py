@@ -23,8 +23,8 @@ import numpy as np
 __all__ = ["RunMetrics", "main", "run_metrics", "write_report"]
 
 STATE, TRUTH, ESTIMATE, PUMP = "/evie/state", "/evie/truth", "/evie/estimate", "/evie/pump_cmd"
-#: Default escape threshold [m]: past the venturi region (DESIGN: suction at about 5 to 25 mm)
-#: the constant-voltage robot does not come back.
+#: Default escape threshold [m]: past the venturi region (docs/design.md: suction at about 5
+#: to 25 mm) the constant-voltage robot does not come back.
 ESCAPE_HEIGHT = 0.025
 
 

@@ -86,7 +86,7 @@ evie_controller:
     # one [read-only]
     timeline_confirm: 5
     # [V] pump voltage while the estimate is unusable. 8.5 V is a voltage at which the
-    # stack's plant (W_net 0.315 N +/- 30 %, DESIGN.md's ground force) has exactly one
+    # stack's plant (W_net 0.315 N +/- 30 %, docs/design.md's ground force) has exactly one
     # equilibrium, the stable film point (0.6 to 2.0 mm over that weight range), and no
     # unstable one: its thrust 0.176 N times the largest free-stream gain 1 + phi (1.15, the
     # fountain bump) stays below the lightest net weight (0.22 N), so the robot can neither

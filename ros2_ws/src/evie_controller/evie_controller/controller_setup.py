@@ -158,7 +158,7 @@ def model_net_weight(model: Any) -> float:
 
 def check_safe_voltage(voltage: float, model: Any, k_thrust: float, allowed: bool) -> str:
     """The safety limit of ``safe_voltage`` (``evie_ros_common.safety``): at most the voltage
-    that cannot throw the model's robot off its film, W_net - 30 %, with DESIGN's fountain.
+    that cannot throw the model's robot off its film, W_net - 30 %, with docs/design.md's fountain.
 
     Raises
     ------

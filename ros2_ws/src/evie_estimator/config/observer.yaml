@@ -50,7 +50,7 @@ evie_observer:
     # Discrete-time observer poles for gain 'poles': 4 real values, |p| < 1 (each at most
     # twice). Unstable poles are refused with the eigenvalues in the message.
     poles: [0.6, 0.6, 0.7, 0.7]
-    # [m] Height sensor noise (DESIGN: 0.05 mm accuracy).
+    # [m] Height sensor noise (docs/design.md: 0.05 mm accuracy).
     height_sigma: 5.0e-5
     # [m/s] Velocity noise: the least-squares slope of 20 gap readings at 1 kHz
     # (docs/conventions.md and evie_sim_node.sensors.slope_noise: 1.939 mm/s).

@@ -76,7 +76,7 @@ __all__ = [
 TRUTH_TOPIC = "/evie/truth"
 PUMP_TOPIC = "/evie/pump_cmd"
 STATE_TOPIC = "/evie/state"
-#: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (DESIGN.md).
+#: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (docs/design.md).
 DEFAULT_K_THRUST = 2.43e-3
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
 #: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted

@@ -47,7 +47,7 @@ __all__ = [
 
 #: Measurement matrix of the lifted state: height and velocity are measured.
 CL: NDArray[np.float64] = np.hstack([np.eye(2), np.zeros((2, 2))])
-#: Default height sensor noise [m] (DESIGN.md: distance sensor accuracy 0.05 mm).
+#: Default height sensor noise [m] (docs/design.md: distance sensor accuracy 0.05 mm).
 HEIGHT_SIGMA: float = 5.0e-5
 #: Default velocity noise [m/s]: the robot's velocity is the least-squares slope of 20 gap
 #: readings at 1 kHz, 12 sigma_h^2 / (N (N^2 - 1) T^2) = (1.939 mm/s)^2 (docs/conventions.md).

@@ -13,7 +13,7 @@ with ``f`` the largest ``1 + phi(h)`` beyond the film (the fountain bump: below 
 height away from the film holds the body) and ``c = 1 + phi(0)`` the film's cushion at
 contact. A lower voltage only lets the robot settle on the hull (the pump off is the same),
 a higher one can throw it off the film at the next push away (12 V did, to 240 mm, with a
-+3 N push). DESIGN's ground force gives c = 3.0 and f = 1.15; the simulator computes both
++3 N push). docs/design.md's ground force gives c = 3.0 and f = 1.15; the simulator computes both
 from its plant, the controller, which knows only its model, uses these.
 """
 
@@ -30,7 +30,7 @@ __all__ = ["OVERRIDE", "WEIGHT_TOLERANCE", "CUSHION", "FOUNTAIN", "fallback_volt
 OVERRIDE = "allow_unsafe_limits"
 #: Relative change of the net weight the fallback must survive (a buoyancy change, payload).
 WEIGHT_TOLERANCE = 0.3
-#: ``1 + phi(0)`` and the largest ``1 + phi(h)`` beyond the film of DESIGN's ground force.
+#: ``1 + phi(0)`` and the largest ``1 + phi(h)`` beyond the film of docs/design.md's ground force.
 CUSHION = 3.0
 FOUNTAIN = 1.15
 

@@ -54,7 +54,7 @@ class GroundForce:
 
 
 class JetGroundForce(GroundForce):
-    """Analytic jet ground force of DESIGN.md.
+    """Analytic jet ground force of docs/design.md.
 
     .. math::
 

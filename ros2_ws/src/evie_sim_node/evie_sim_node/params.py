@@ -34,8 +34,8 @@ DEFAULT_PLATE_AREA = math.pi / 4.0 * 0.200 * 0.120
 class PlantParams:
     """Parameters of ``Sz dw/dt = -W_net + Fj(V) + Fg(h, V) + Fd(h, w) + F_c + F_ext``.
 
-    All SI. Defaults are DESIGN.md's estimated defaults. Validated at construction: a bad value
-    raises :class:`~evie_sim_node.errors.ParameterError` naming the field and the rule.
+    All SI. Defaults are docs/design.md's estimated defaults. Validated at construction: a bad
+    value raises :class:`~evie_sim_node.errors.ParameterError` naming the field and the rule.
 
     Attributes
     ----------

@@ -1,4 +1,5 @@
-"""Ground-force families: DESIGN's 12 V curve, Fig. 5 (V^2 scaling), Fig. 8 (roughness), tables."""
+"""Ground-force families: docs/design.md's 12 V curve, Fig. 5 (V^2 scaling), Fig. 8
+(roughness), tables."""
 
 import numpy as np
 import pytest

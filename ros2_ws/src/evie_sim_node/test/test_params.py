@@ -1,4 +1,4 @@
-"""PlantParams: DESIGN defaults, validation naming the field, YAML and dict loading."""
+"""PlantParams: docs/design.md's defaults, validation naming the field, YAML and dict loading."""
 
 import math
 
