@@ -184,26 +184,7 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
         negative, not finite or does not increase, or a log without samples.
     """
     path = os.fspath(path)
-    if os.path.isdir(path):
-        raise RigLogError(f"{path} is a directory, not a rig log")
-    if not os.path.exists(path):
-        raise RigLogError(f"{path} does not exist")
-    try:  # a FIFO would block, a device never end: refused before it is opened
-        check_file(path, MAX_LOG_BYTES, "rig log")
-    except FileRefusedError as err:
-        raise RigLogError(str(err)) from None
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            rows = _rows(path, f)
-    except FileNotFoundError:
-        raise RigLogError(f"{path} does not exist") from None
-    except UnicodeDecodeError as err:
-        raise RigLogError(f"{path} is not a UTF-8 text file ({err.reason} at byte "
-                          f"{err.start:,})") from None
-    except OSError as err:
-        raise RigLogError(f"cannot read {path}: {err.strerror}") from None
-    except csv.Error as err:
-        raise RigLogError(f"{path} is not a CSV file ({err})") from None
+    rows = _read_rows(path)
     if not rows:
         raise RigLogError(f"{path}: no header row (the log is empty)")
     header_line, header = rows[0]
@@ -252,6 +233,32 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
     columns = {name: v * _UNITS[name][units[name] or COLUMNS[name]]
                for name, v in values.items()}
     return RigLog(path, stamp_ns, columns, units, ignored)
+
+
+def _read_rows(path: str) -> list[tuple[int, list[str]]]:
+    """The rows of the file at ``path`` (``_rows``), after the file itself is checked: a
+    directory, a FIFO (which would block), a device (which never ends) or a file over
+    ``MAX_LOG_BYTES`` is refused before it is opened."""
+    if os.path.isdir(path):
+        raise RigLogError(f"{path} is a directory, not a rig log")
+    if not os.path.exists(path):
+        raise RigLogError(f"{path} does not exist")
+    try:
+        check_file(path, MAX_LOG_BYTES, "rig log")
+    except FileRefusedError as err:
+        raise RigLogError(str(err)) from None
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            return _rows(path, f)
+    except FileNotFoundError:
+        raise RigLogError(f"{path} does not exist") from None
+    except UnicodeDecodeError as err:
+        raise RigLogError(f"{path} is not a UTF-8 text file ({err.reason} at byte "
+                          f"{err.start:,})") from None
+    except OSError as err:
+        raise RigLogError(f"cannot read {path}: {err.strerror}") from None
+    except csv.Error as err:
+        raise RigLogError(f"{path} is not a CSV file ({err})") from None
 
 
 def _rows(path: str, f) -> list[tuple[int, list[str]]]:

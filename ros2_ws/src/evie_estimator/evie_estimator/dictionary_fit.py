@@ -40,6 +40,7 @@ fold under the model fitted without it, which include the model's generalisation
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +57,9 @@ __all__ = [
     "spectral_radius",
     "project_stable",
     "solve_scaled",
+    "NormalEquations",
+    "lift_records",
+    "dictionary_for",
     "fit_edmdc",
     "fit_n4sid",
     "one_step_residuals",
@@ -159,6 +163,88 @@ def _pairs(Xs: Sequence[FloatArray], us: Sequence[FloatArray], dictionary: RbfDi
     return Xk, un, vn, Xn
 
 
+@dataclass(frozen=True)
+class NormalEquations:
+    """The EDMDc least squares of a set of steps in scaled columns: with
+    ``Z = [dX, du, dv]`` (centred on the operating point, v on its mean) and ``Y = dX+``, each
+    column divided by its standard deviation (1 where it is constant),
+
+        gram = Zs^T Zs,   cross = Zs^T Ys,   yy = Ys^T Ys   over ``count`` steps.
+
+    ``fit_edmdc`` solves them once; the dictionary search solves one set for every ridge.
+    """
+
+    gram: FloatArray
+    cross: FloatArray
+    yy: FloatArray
+    count: int
+    sz: FloatArray
+    sy: FloatArray
+    v0: FloatArray
+    n: int
+    m: int
+
+    @classmethod
+    def of(cls, steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+           operating_point: tuple[FloatArray, FloatArray],
+           rows: NDArray[np.intp] | None = None) -> NormalEquations:
+        """The sums of ``steps`` (``_pairs``), or of the steps ``rows`` of them."""
+        Xk, un, vn, Xn = steps
+        x0, u0 = operating_point
+        v0 = vn.mean(axis=0) if vn.shape[1] else np.zeros(0)
+        if rows is not None:
+            Xk, un, vn, Xn = Xk[rows], un[rows], vn[rows], Xn[rows]
+        Z = np.hstack([Xk - x0, un - u0, vn - v0])
+        Y = Xn - x0
+        sz, sy = Z.std(axis=0), Y.std(axis=0)
+        sz, sy = np.where(sz > 0, sz, 1.0), np.where(sy > 0, sy, 1.0)
+        Zs, Ys = Z / sz, Y / sy
+        return cls(Zs.T @ Zs, Zs.T @ Ys, Ys.T @ Ys, len(Zs), sz, sy, v0, Xk.shape[1],
+                   un.shape[1])
+
+    def solve(self, ridge: float, radius: float | None = STABLE_RADIUS
+              ) -> tuple[FloatArray, float]:
+        """``solve_scaled`` of these sums: the scaled solution W and rho of its LS Al."""
+        return solve_scaled(self.gram, self.cross, self.count, ridge, self.n,
+                            (self.sz, self.sy), radius)
+
+    def unscaled(self, W: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``Al, D, E`` in SI units of a scaled solution ``W``."""
+        W = W * self.sy[:, None] / self.sz[None, :]
+        n, m = self.n, self.m
+        return W[:, :n], W[:, n:n + m], W[:, n + m:]
+
+    def residual_covariance(self, W: FloatArray) -> FloatArray:
+        """Covariance of the one-step residuals of ``W`` in SI units (from the sums alone:
+        ``R^T R = yy - W cross - cross^T W^T + W gram W^T``)."""
+        res = self.yy - W @ self.cross - self.cross.T @ W.T + W @ self.gram @ W.T
+        return 0.5 * (res + res.T) / self.count * np.outer(self.sy, self.sy)
+
+
+def lift_records(records: Sequence, dictionary: RbfDictionary, inputs: Sequence[str]
+                 ) -> tuple[list[FloatArray], list[FloatArray]]:
+    """Lifted states ``X = [y, g(h, w, T)]`` and inputs of every record (``Record``)."""
+    it = tuple(inputs).index("thrust")
+    Xs = [np.column_stack([r.y, dictionary.evaluate(r.y[:, 0], r.y[:, 1], r.u[:, it])])
+          for r in records]
+    return Xs, [np.asarray(r.u, dtype=float) for r in records]
+
+
+def dictionary_for(records: Sequence, n_rbf: int, *, offset: float = 2e-4, width: float = 1.0,
+                   input_products: Sequence[str] = INPUT_PRODUCTS,
+                   inputs: Sequence[str] = INPUTS) -> RbfDictionary:
+    """The generic dictionary (``generic_dictionary``) of ``n_rbf`` RBFs over all
+    ``records``; input products only when the inputs have an external force."""
+    inputs = tuple(inputs)
+    y = np.vstack([r.y for r in records])
+    u = np.vstack([r.u for r in records])
+    fi = inputs.index("external_force") if "external_force" in inputs else None
+    return generic_dictionary(y[:, 0], u[:, inputs.index("thrust")], y[:, 1], n_rbf=n_rbf,
+                              offset=offset, width=width,
+                              input_products=input_products if fi is not None else (),
+                              forces=u[:, fi] if fi is not None else None)
+
+
 def fit_edmdc(steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
               operating_point: tuple[FloatArray, FloatArray], *,
               ridge: float = DEFAULT_RIDGE, rows: NDArray[np.intp] | None = None,
@@ -189,24 +275,11 @@ def fit_edmdc(steps: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     Al, D, E : ndarray, shapes (n, n), (n, m), (n, q_in)
     v0 : ndarray, shape (q_in,)
     """
-    Xk, un, vn, Xn = steps
-    x0, u0 = operating_point
-    v0 = vn.mean(axis=0) if vn.shape[1] else np.zeros(0)
-    if rows is not None:
-        Xk, un, vn, Xn = Xk[rows], un[rows], vn[rows], Xn[rows]
-    n, m = Xk.shape[1], un.shape[1]
-    Z = np.hstack([Xk - x0, un - u0, vn - v0])
-    sz = Z.std(axis=0)
-    sz = np.where(sz > 0, sz, 1.0)
-    Y = Xn - x0
-    sy = Y.std(axis=0)
-    sy = np.where(sy > 0, sy, 1.0)
-    Zs = Z / sz
-    W, rho = solve_scaled(Zs.T @ Zs, Zs.T @ (Y / sy), len(Zs), ridge, n, (sz, sy), radius)
+    eq = NormalEquations.of(steps, operating_point, rows)
+    W, rho = eq.solve(ridge, radius)
     if info is not None:
         info.update(rho_fit=rho, stabilised=bool(radius is not None and rho >= radius))
-    W = W * sy[:, None] / sz[None, :]
-    return W[:, :n], W[:, n:n + m], W[:, n + m:], v0
+    return (*eq.unscaled(W), eq.v0)
 
 
 def fit_n4sid(Xs: Sequence[FloatArray], us: Sequence[FloatArray], *,
@@ -347,13 +420,10 @@ def identify_dictionary(
     u_all = np.vstack([r.u for r in recs])
     fi = inputs.index("external_force") if "external_force" in inputs else None
     if dictionary is None:
-        dictionary = generic_dictionary(
-            y_all[:, 0], u_all[:, it], y_all[:, 1], n_rbf=n_rbf, offset=offset, width=width,
-            input_products=input_products if fi is not None and method == "edmdc" else (),
-            forces=u_all[:, fi] if fi is not None else None)
-    Xs = [np.column_stack([r.y, dictionary.evaluate(r.y[:, 0], r.y[:, 1], r.u[:, it])])
-          for r in recs]
-    us = [np.asarray(r.u, dtype=float) for r in recs]
+        dictionary = dictionary_for(
+            recs, n_rbf, offset=offset, width=width, inputs=inputs,
+            input_products=input_products if method == "edmdc" else ())
+    Xs, us = lift_records(recs, dictionary, inputs)
     x0, u0 = np.vstack(Xs).mean(axis=0), u_all.mean(axis=0)
     E = v0 = None
     info: dict = {}

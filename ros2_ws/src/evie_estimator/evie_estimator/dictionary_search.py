@@ -30,15 +30,22 @@ from typing import Any
 
 import numpy as np
 
-from .dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
-from .dictionary_fit import STABLE_RADIUS, _pairs, sensor_noise_basis, solve_scaled
+from .dictionary import RbfDictionary
+from .dictionary_fit import (
+    STABLE_RADIUS,
+    NormalEquations,
+    _pairs,
+    dictionary_for,
+    lift_records,
+    sensor_noise_basis,
+)
 from .dictionary_model import DictionaryModel
 from .errors import IdentificationError
 from .lifted import INPUTS, OUTPUTS
-from .validation import SPREAD_LIMIT, Fold, fold_spread
+from .validation import SPREAD_LIMIT, Fold, error_figures, fold_spread, observer_feed
 
 __all__ = ["N_RBF_GRID", "RIDGE_GRID", "SPREAD_CHECKS", "Candidate", "Search",
-           "search_dictionary", "dictionary_for"]
+           "search_dictionary"]
 
 #: RBF counts searched by default.
 N_RBF_GRID: tuple[int, ...] = (4, 5, 6, 7, 8, 10, 12, 14)
@@ -141,64 +148,35 @@ def _plain(x: float) -> float | None:
     return round(float(x), 2) if math.isfinite(x) else None
 
 
-def dictionary_for(records: Sequence[Any], n_rbf: int, *, offset: float = 2e-4,
-                   width: float = 1.0, input_products: Sequence[str] = INPUT_PRODUCTS,
-                   inputs: Sequence[str] = INPUTS) -> RbfDictionary:
-    """The generic dictionary of ``n_rbf`` RBFs over all ``records`` (as
-    ``identify_dictionary`` builds it)."""
-    inputs = tuple(inputs)
-    y = np.vstack([r.y for r in records])
-    u = np.vstack([r.u for r in records])
-    fi = inputs.index("external_force") if "external_force" in inputs else None
-    return generic_dictionary(y[:, 0], u[:, inputs.index("thrust")], y[:, 1], n_rbf=n_rbf,
-                              offset=offset, width=width,
-                              input_products=input_products if fi is not None else (),
-                              forces=u[:, fi] if fi is not None else None)
-
-
-class _FoldSums:
-    """The scaled normal equations of one fold's training steps for one dictionary."""
+class _Fold:
+    """One fold's training steps for one dictionary: their normal equations, operating
+    point and sensor-noise basis, from which every ridge's model follows."""
 
     def __init__(self, d: RbfDictionary, train: Sequence[Any], inputs: tuple[str, ...]
                  ) -> None:
         it = inputs.index("thrust")
         fi = inputs.index("external_force") if "external_force" in inputs else None
-        Xs = [np.column_stack([r.y, d.evaluate(r.y[:, 0], r.y[:, 1], r.u[:, it])])
-              for r in train]
-        us = [np.asarray(r.u, dtype=float) for r in train]
+        Xs, us = lift_records(train, d, inputs)
         self.x0 = np.vstack(Xs).mean(axis=0)
         self.u0 = np.vstack(us).mean(axis=0)
-        Xk, un, vn, Xn = _pairs(Xs, us, d, fi)
-        self.v0 = vn.mean(axis=0) if vn.shape[1] else np.zeros(0)
-        Z = np.hstack([Xk - self.x0, un - self.u0, vn - self.v0])
-        sz = Z.std(axis=0)
-        self.sz = np.where(sz > 0, sz, 1.0)
-        Y = Xn - self.x0
-        sy = Y.std(axis=0)
-        self.sy = np.where(sy > 0, sy, 1.0)
-        Zs, Ys = Z / self.sz, Y / self.sy
-        self.gram, self.cross, self.yy = Zs.T @ Zs, Zs.T @ Ys, Ys.T @ Ys
-        self.count = len(Zs)
-        self.n, self.m = Xk.shape[1], un.shape[1]
+        self.eq = NormalEquations.of(_pairs(Xs, us, d, fi), (self.x0, self.u0))
         y_all, u_all = np.vstack([r.y for r in train]), np.vstack(us)
         self.R = sensor_noise_basis(d, y_all[:, 0], y_all[:, 1], u_all[:, it])
 
     def model(self, d: RbfDictionary, ridge: float, dt: float, inputs: tuple[str, ...]
               ) -> tuple[DictionaryModel, float]:
-        """The fold's model for ``ridge`` and the spectral radius of its LS fit."""
-        n, m = self.n, self.m
-        W, rho = solve_scaled(self.gram, self.cross, self.count, ridge, n, (self.sz, self.sy))
-        res = self.yy - W @ self.cross - self.cross.T @ W.T + W @ self.gram @ W.T
-        Q = 0.5 * (res + res.T) / self.count * np.outer(self.sy, self.sy)
-        W = W * self.sy[:, None] / self.sz[None, :]
-        Al, D, E = W[:, :n], W[:, n:n + m], W[:, n + m:]
+        """The fold's model for ``ridge`` (``identify_dictionary`` on the fold, with Q from
+        the sums) and the spectral radius of its LS fit."""
+        W, rho = self.eq.solve(ridge)
+        Al, D, E = self.eq.unscaled(W)
         model = DictionaryModel(dt=dt, inputs=inputs, outputs=OUTPUTS, dictionary=d, Al=Al,
-                                Bl=Al @ D, D=D, u0=self.u0, x0=self.x0, E=E, v0=self.v0,
-                                Q=Q, R_height=self.R[0], R_velocity=self.R[1])
+                                Bl=Al @ D, D=D, u0=self.u0, x0=self.x0, E=E, v0=self.eq.v0,
+                                Q=self.eq.residual_covariance(W), R_height=self.R[0],
+                                R_velocity=self.R[1])
         return model, rho
 
 
-def _score(d: RbfDictionary, sums: Sequence[_FoldSums], folds: Sequence[Fold], ridge: float,
+def _score(d: RbfDictionary, sums: Sequence[_Fold], folds: Sequence[Fold], ridge: float,
            dt: float, inputs: tuple[str, ...], observer_config: Any) -> Candidate:
     """The candidate's observer figures pooled over the folds."""
     from .observers import make_observer
@@ -216,15 +194,12 @@ def _score(d: RbfDictionary, sums: Sequence[_FoldSums], folds: Sequence[Fold], r
     except (ValueError, np.linalg.LinAlgError) as exc:  # the observer's design errors
         return Candidate(d.n_rbf, ridge, rho_fit=max(rhos, default=math.nan),
                          error=str(exc).splitlines()[0][:120])
-    y, p = np.vstack(truth), np.vstack(pred)
-    e = y - p
-    den = np.linalg.norm(y - y.mean(axis=0), axis=0)
-    fit = 100.0 * (1.0 - np.linalg.norm(e, axis=0) / np.where(den > 0, den, np.nan))
-    rms = np.sqrt(np.mean(e * e, axis=0))
+    p = np.vstack(pred)
     if not np.all(np.isfinite(p)):
         return Candidate(d.n_rbf, ridge, rho_fit=max(rhos), error="non-finite estimates")
-    return Candidate(d.n_rbf, ridge, (float(fit[0]), float(fit[1])),
-                     (float(rms[0]), float(rms[1])), float(max(rhos)))
+    f = error_figures(np.vstack(truth), p)
+    return Candidate(d.n_rbf, ridge, (float(f["fit"][0]), float(f["fit"][1])),
+                     (float(f["rms"][0]), float(f["rms"][1])), float(max(rhos)))
 
 
 def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: float,
@@ -247,7 +222,7 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     observer_config : ObserverConfig, optional
         The observer design the candidates are scored with (the node's defaults).
     dictionary_options
-        ``offset``, ``width``, ``input_products`` of ``dictionary_for``.
+        ``offset``, ``width``, ``input_products`` of ``dictionary_fit.dictionary_for``.
 
     Raises
     ------
@@ -263,7 +238,7 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     for q in n_rbfs:
         d = dictionaries[int(q)] = dictionary_for(records, int(q), inputs=inputs,
                                                   **dictionary_options)
-        sums[int(q)] = [_FoldSums(d, fold.train, inputs) for fold in folds]
+        sums[int(q)] = [_Fold(d, fold.train, inputs) for fold in folds]
         out.extend(_score(d, sums[int(q)], folds, float(r), dt, inputs, cfg) for r in ridges)
     scored = [c for c in out if not c.error]
     if not scored:
@@ -277,6 +252,18 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     # must agree (validation.SPREAD_LIMIT): a score the data do not determine is luck.
     stable = [c for c in scored if not c.stabilised] or scored
     ranked = sorted(stable, key=lambda c: (-round(c.score, 6), c.n_rbf, -c.ridge))
+    checked = _check_spread(ranked, folds, dictionaries, sums, dt, inputs, cfg)
+    chosen = [checked[id(c)] for c in ranked if id(c) in checked]
+    best = next((c for c in chosen if c.agrees), chosen[0])
+    return Search(tuple(checked.get(id(c), c) for c in out), best, len(folds), scheme,
+                  observer_feed([r for f in folds for r in f.test]))
+
+
+def _check_spread(ranked: Sequence[Candidate], folds: Sequence[Fold], dictionaries: dict,
+                  sums: dict, dt: float, inputs: tuple[str, ...], cfg: Any
+                  ) -> dict[int, Candidate]:
+    """The ``SPREAD_CHECKS`` best candidates with their fold spread, in order of score, up to
+    the first whose fold models agree; keyed by ``id`` of the candidate checked."""
     checked = {}
     held = [r for fold in folds for r in fold.test if len(r) >= 3]
     for c in ranked[:SPREAD_CHECKS]:
@@ -286,9 +273,4 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
         checked[id(c)] = replace(c, spread=(float(spread[_FG]), float(spread[_FD])))
         if checked[id(c)].agrees:
             break
-    out = [checked.get(id(c), c) for c in out]
-    chosen = [checked[id(c)] for c in ranked if id(c) in checked]
-    best = next((c for c in chosen if c.agrees), chosen[0])
-    fed = "measured" if all(r.measured is not None for f in folds for r in f.test) \
-        else "true h, w"
-    return Search(tuple(out), best, len(folds), scheme, fed)
+    return checked

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .data_verdict import coverage, verdict
-from .dictionary_fit import STABLE_RADIUS, spectral_radius
+from .dictionary_fit import STABLE_RADIUS, dictionary_for, spectral_radius
 from .dictionary_model import METHODS, DictionaryModel
-from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, dictionary_for, search_dictionary
+from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, search_dictionary
 from .errors import (
     DataShapeError,
     DataTooLongError,
@@ -48,6 +48,7 @@ from .validation import (
     evaluate,
     fold_scheme,
     make_folds,
+    observer_feed,
 )
 
 __all__ = [
@@ -395,9 +396,27 @@ class Identification:
         return {k: v for k, v in out.items() if v[0] is not None}
 
 
+def _form(lifting: str, feedthrough: bool | None, method: str) -> str:
+    """The form to write (``feedthrough`` overrides ``lifting``), ``method`` checked."""
+    if feedthrough is not None:
+        lifting = "feedthrough" if feedthrough else "paper"
+    if lifting not in LIFTINGS:
+        raise IdentificationError(f"lifting must be one of {', '.join(LIFTINGS)}, got "
+                                  f"{lifting!r}")
+    if method not in METHODS:
+        raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
+                                  f"{method!r}")
+    return lifting
+
+
 def _plan(recs: list[Record], holdout: float | None, validation: Sequence[Record] | None,
           dt: float, folds: int) -> tuple[list[Record], list[Fold], str]:
-    """Estimation records, validation folds and the scheme's name."""
+    """Estimation records, validation folds and the scheme's name, within ``MAX_SAMPLES``."""
+    total = sum(len(r) for r in recs) + sum(len(r) for r in validation or ())
+    if total > MAX_SAMPLES:
+        raise DataTooLongError(
+            f"{total:,} samples at dt {dt:g} s, more than the {MAX_SAMPLES:,} identify takes "
+            f"(an hour at 100 Hz): identify a part of the data, or a coarser --dt")
     if validation is not None:
         val = [resample(r, dt) for r in validation]
         return recs, [Fold(tuple(recs), tuple(val))], "validation records"
@@ -423,7 +442,10 @@ def _choose_dictionary(est: list[Record], folds: list[Fold], options: dict, dt: 
     search = search_dictionary(est, folds, dt=dt, n_rbfs=n_rbfs, ridges=ridges,
                                observer_config=observer_config, inputs=INPUTS,
                                scheme=scheme, **extra)
-    return {**options, "n_rbf": search.chosen.n_rbf, "ridge": search.chosen.ridge}, search
+    c = search.chosen
+    # The dictionary the candidate was scored with: built from all estimation records.
+    chosen = dictionary_for(est, c.n_rbf, inputs=INPUTS, **extra)
+    return {**options, "n_rbf": c.n_rbf, "ridge": c.ridge, "dictionary": chosen}, search
 
 
 def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[str]:
@@ -597,27 +619,12 @@ def identify(
     """
     from .dictionary_fit import identify_dictionary
 
-    if feedthrough is not None:
-        lifting = "feedthrough" if feedthrough else "paper"
-    if lifting not in LIFTINGS:
-        raise IdentificationError(f"lifting must be one of {', '.join(LIFTINGS)}, got "
-                                  f"{lifting!r}")
-    if method not in METHODS:
-        raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
-                                  f"{method!r}")
-    recs = [resample(r, dt) for r in records]
-    total = sum(len(r) for r in recs) + sum(len(r) for r in validation or ())
-    if total > MAX_SAMPLES:
-        raise DataTooLongError(
-            f"{total:,} samples at dt {dt:g} s, more than the {MAX_SAMPLES:,} identify takes "
-            f"(an hour at 100 Hz): identify a part of the data, or a coarser --dt")
-    est, fold_list, scheme = _plan(recs, holdout, validation, dt, folds)
+    lifting = _form(lifting, feedthrough, method)
+    est, fold_list, scheme = _plan([resample(r, dt) for r in records], holdout, validation,
+                                   dt, folds)
     options = {k: v for k, v in (dictionary_options or {}).items() if v is not None}
     options, search = _choose_dictionary(est, fold_list, options, dt, method,
                                          observer_config, grids, scheme)
-    if search is not None and "dictionary" not in options:
-        options["dictionary"] = dictionary_for(est, options["n_rbf"], inputs=INPUTS, **{
-            k: options[k] for k in ("offset", "width", "input_products") if k in options})
 
     def fit_lifted(ft: bool, data: Sequence[Record]) -> tuple[N4SIDResult, LiftedModel]:
         res = n4sid([r.u for r in data], [r.y for r in data], order=order, horizon=horizon,
@@ -639,65 +646,18 @@ def identify(
         "paper": cross_validate(lambda d: fit_lifted(False, d)[1], fold_list, **cv),
     }
     models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
-    notes = check_stability(models, lifting, allow_unstable)
-    notes += check_finite(fits[lifting], lifting, allow_unstable)
-    if lifting == "dictionary":
-        d = dict_model.dictionary
-        what = f"{d.n_rbf} RBFs, ridge {dict_model.source['ridge']:g}"
-        notes += check_weak(fits["dictionary"], allow_weak, what)
-    ys = [r.y for r in est]
-    lo, hi = np.percentile(np.vstack(ys)[:, 0], [2.0, 98.0])
-    v_all = np.concatenate([r.voltage for r in est])
-    fed = ("measured" if all(r.measured is not None for f in fold_list for r in f.test)
-           else "true h, w")
+    notes = _checks(models, fits, lifting, allow_unstable, allow_weak)
     d = dict_model.dictionary
     cov = coverage(est, d.centres, dict_model.n_states * (dict_model.n_states + len(INPUTS)
                                                            + d.input_size))
     enough, verdict_lines = verdict(cov, fits[lifting])
-    common = {
-        "generator": "evie_estimator.identification.identify",
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "dt": float(dt),
-        "k_thrust": float(k_thrust),
-        "input_delay": 1,
-        "inputs_alignment": "u[k] in effect over [t(k-1), t(k)); thrust = k_thrust V^2",
-        "records": [r.name for r in est],
-        "validation_records": sorted({r.name.split(" (")[0] for f in fold_list
-                                      for r in f.test}),
-        "validation": {"scheme": scheme, "folds": len(fold_list), "observer_fed": fed,
-                       "horizon_s": HORIZON},
-        "samples": {"estimation": int(sum(len(r) for r in est)),
-                    "validation": int(sum(len(r) for f in fold_list for r in f.test))},
-        "operating_region": {"height": [float(lo), float(hi)],
-                             "voltage": [float(v_all.min()), float(v_all.max())]},
-        "data_verdict": {"enough": enough, "lines": verdict_lines},
-    }
+    common = _provenance(est, fold_list, scheme, dt, k_thrust)
+    common["data_verdict"] = {"enough": enough, "lines": verdict_lines}
     if search is not None:
         common["dictionary_search"] = search.to_dict()
-
-    def final(name: str) -> LiftedModel | DictionaryModel:
-        """The form ``name`` with every form's fit and its provenance."""
-        fit = dict(fits[name])
-        for other, f in fits.items():
-            if other != name:
-                fit.update({f"{other}/{k}": v for k, v in f.items()})
-        fit = {k: v for k, v in fit.items() if math.isfinite(v)}
-        mdl = models[name]
-        if name == "dictionary":
-            meta = {**common, "lifting": name, **mdl.source, **(source or {})}
-            return mdl.with_(fit=fit, source=meta)
-        res = exact_result if name == "feedthrough" else paper_result
-        meta = {**common, "lifting": name, "order": int(res.order),
-                "horizon": int(res.horizon), "algorithm": res.algorithm,
-                "weighting": res.weighting,
-                "singular_values": [float(x) for x in res.singular_values[:8]],
-                "cond_C": float(np.linalg.cond(res.C)), **(source or {})}
-        return LiftedModel(
-            dt=mdl.dt, inputs=mdl.inputs, outputs=mdl.outputs, A=mdl.A, B=mdl.B, C=mdl.C,
-            D=mdl.D, Al=mdl.Al, Bl=mdl.Bl, feedthrough=mdl.feedthrough, u0=mdl.u0,
-            y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
-
-    finals = {name: final(name) for name in LIFTINGS}
+    results = {"feedthrough": exact_result, "paper": paper_result}
+    finals = {name: _final_form(name, models, fits, results, common, source)
+              for name in LIFTINGS}
     # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
     finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
     held = tuple(r for f in fold_list for r in f.test)
@@ -707,6 +667,66 @@ def identify(
                           dictionary_model=finals["dictionary"],
                           dictionary_fit=fits["dictionary"], lifting=lifting, search=search,
                           verdict=tuple(verdict_lines), notes=tuple(notes))
+
+
+def _checks(models: dict, fits: dict, lifting: str, allow_unstable: bool,
+            allow_weak: bool) -> list[str]:
+    """Every refusal rule on the form to be written; the notes of what passed with a flag."""
+    notes = check_stability(models, lifting, allow_unstable)
+    notes += check_finite(fits[lifting], lifting, allow_unstable)
+    if lifting == "dictionary":
+        dm = models["dictionary"]
+        what = f"{dm.dictionary.n_rbf} RBFs, ridge {dm.source['ridge']:g}"
+        notes += check_weak(fits["dictionary"], allow_weak, what)
+    return notes
+
+
+def _provenance(est: Sequence[Record], fold_list: Sequence[Fold], scheme: str, dt: float,
+                k_thrust: float) -> dict:
+    """The ``source`` entries every form shares: data, validation, operating region."""
+    lo, hi = np.percentile(np.vstack([r.y for r in est])[:, 0], [2.0, 98.0])
+    v_all = np.concatenate([r.voltage for r in est])
+    held = [r for f in fold_list for r in f.test]
+    return {
+        "generator": "evie_estimator.identification.identify",
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "dt": float(dt),
+        "k_thrust": float(k_thrust),
+        "input_delay": 1,
+        "inputs_alignment": "u[k] in effect over [t(k-1), t(k)); thrust = k_thrust V^2",
+        "records": [r.name for r in est],
+        "validation_records": sorted({r.name.split(" (")[0] for r in held}),
+        "validation": {"scheme": scheme, "folds": len(fold_list),
+                       "observer_fed": observer_feed(held), "horizon_s": HORIZON},
+        "samples": {"estimation": int(sum(len(r) for r in est)),
+                    "validation": int(sum(len(r) for r in held))},
+        "operating_region": {"height": [float(lo), float(hi)],
+                             "voltage": [float(v_all.min()), float(v_all.max())]},
+    }
+
+
+def _final_form(name: str, models: dict, fits: dict, results: dict, common: dict,
+                source: dict | None) -> LiftedModel | DictionaryModel:
+    """The form ``name`` with every form's fit (finite ones) and its provenance."""
+    fit = dict(fits[name])
+    for other, f in fits.items():
+        if other != name:
+            fit.update({f"{other}/{k}": v for k, v in f.items()})
+    fit = {k: v for k, v in fit.items() if math.isfinite(v)}
+    mdl = models[name]
+    if name == "dictionary":
+        meta = {**common, "lifting": name, **mdl.source, **(source or {})}
+        return mdl.with_(fit=fit, source=meta)
+    res = results[name]
+    meta = {**common, "lifting": name, "order": int(res.order),
+            "horizon": int(res.horizon), "algorithm": res.algorithm,
+            "weighting": res.weighting,
+            "singular_values": [float(x) for x in res.singular_values[:8]],
+            "cond_C": float(np.linalg.cond(res.C)), **(source or {})}
+    return LiftedModel(
+        dt=mdl.dt, inputs=mdl.inputs, outputs=mdl.outputs, A=mdl.A, B=mdl.B, C=mdl.C,
+        D=mdl.D, Al=mdl.Al, Bl=mdl.Bl, feedthrough=mdl.feedthrough, u0=mdl.u0,
+        y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
 
 
 #: How the report names each form.

@@ -35,6 +35,8 @@ __all__ = [
     "evaluate",
     "cross_validate",
     "pooled_figures",
+    "error_figures",
+    "observer_feed",
     "fold_spread",
     "SPREAD_LIMIT",
 ]
@@ -106,7 +108,7 @@ def make_folds(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> list[Fold]:
     return folds
 
 
-def _figures(truth: np.ndarray, pred: np.ndarray) -> dict[str, np.ndarray]:
+def error_figures(truth: np.ndarray, pred: np.ndarray) -> dict[str, np.ndarray]:
     """Per-column fit [%], RMS and 95th-percentile absolute error (units of the data)."""
     e = truth - pred
     den = np.linalg.norm(truth - truth.mean(axis=0), axis=0)
@@ -114,6 +116,12 @@ def _figures(truth: np.ndarray, pred: np.ndarray) -> dict[str, np.ndarray]:
         fit = np.where(den > 0, 100.0 * (1.0 - np.linalg.norm(e, axis=0) / den), np.nan)
     return {"fit": fit, "rms": np.sqrt(np.mean(e * e, axis=0)),
             "p95": np.percentile(np.abs(e), 95.0, axis=0)}
+
+
+def observer_feed(records: Sequence[Any]) -> str:
+    """What validation fed the observers of ``records``: ``measured`` when every record has
+    the sensors' readings, else ``true h, w``."""
+    return "measured" if all(r.measured is not None for r in records) else "true h, w"
 
 
 def pooled_figures(parts: dict[str, tuple[list[np.ndarray], list[np.ndarray]]]
@@ -128,7 +136,7 @@ def pooled_figures(parts: dict[str, tuple[list[np.ndarray], list[np.ndarray]]]
     for kind, (truth, pred) in parts.items():
         if not truth:
             continue
-        f = _figures(np.vstack(truth), np.vstack(pred))
+        f = error_figures(np.vstack(truth), np.vstack(pred))
         for j, name in enumerate(OUTPUTS):
             out[f"{kind}/{name}"] = float(f["fit"][j])
             if kind == "observer":

@@ -9,13 +9,14 @@ import pytest
 from evie_estimator.data_verdict import ENOUGH_SECONDS, coverage, verdict
 from evie_estimator.dictionary_fit import (
     STABLE_RADIUS,
+    dictionary_for,
     identify_dictionary,
     project_stable,
     solve_scaled,
     spectral_radius,
 )
 from evie_estimator.dictionary_observer import DictionaryObserver
-from evie_estimator.dictionary_search import _FoldSums, dictionary_for, search_dictionary
+from evie_estimator.dictionary_search import _Fold, search_dictionary
 from evie_estimator.errors import (
     DataTooLongError,
     DataTooShortError,
@@ -155,7 +156,7 @@ class TestSearch:
         """The normal equations reused across ridges give exactly the per-fold fit."""
         folds = make_folds([short], 5)
         d = dictionary_for([short], 6)
-        sums = _FoldSums(d, folds[2].train, INPUTS)
+        sums = _Fold(d, folds[2].train, INPUTS)
         for ridge in (1e-6, 1e-2):
             got, _ = sums.model(d, ridge, DT, INPUTS)
             want = identify_dictionary(list(folds[2].train), dt=DT, dictionary=d, ridge=ridge)
