@@ -23,7 +23,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce
-from evie_ros_common.node import LOOP_QOS
+from evie_ros_common.node import LOOP_QOS, freeze_heap
 from evie_ros_common.processes import stop_process
 from evie_ros_common.stamps import stamp_ns, to_stamp
 
@@ -93,6 +93,7 @@ class Loop:
         self.executor = EventsExecutor(context=context)  # what the nodes spin on in a stack
         for n in self.nodes:
             self.executor.add_node(n)
+        freeze_heap()  # what a node process does before it spins
         self.spin_until = spin_until
         assert spin_until(self.executor, lambda: self.sim.request_start().startswith(
             "starting in") or self.sim.started, 10.0)
@@ -131,8 +132,15 @@ def _samples_after(lp: Loop, t: float) -> tuple[np.ndarray, np.ndarray]:
     return truth[truth > t * 1e9], est[est > t * 1e9]
 
 
+#: The nodes' input rules that admit every publisher: the tests of the content checks forge
+#: from the probe, which the default rule (lock onto the first valid publisher) would drop as
+#: foreign before the checks see it (test_forgeries_from_another_node_are_foreign).
+ANY_SOURCE = {"observer": {"state_source": "*", "pump_cmd_source": "*"},
+              "controller": {"estimate_source": "*"}}
+
+
 def test_a_state_stamped_in_the_future_blinds_nothing(loop):
-    lp = loop()
+    lp = loop(**ANY_SOURCE)
     lp.run_until(0.5)
     forged = VerticalState(height=H0, velocity=0.0)
     forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
@@ -150,7 +158,7 @@ def test_a_state_stamped_in_the_future_blinds_nothing(loop):
 
 
 def test_a_forged_estimate_never_reaches_a_pump_command(loop):
-    lp = loop()
+    lp = loop(**ANY_SOURCE)
     lp.run_until(0.5)
     forged = GroundEffectEstimate(height=H0, velocity=0.0, ground_force=0.1)
     forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
@@ -168,7 +176,8 @@ def test_a_forged_estimate_never_reaches_a_pump_command(loop):
 def test_forged_and_unstamped_commands_and_states_are_dropped(loop):
     """A pump command 1000 s ahead, and unstamped (zero) pump and state messages, with the
     observer on the system clock as when it is started by hand next to a simulator."""
-    lp = loop(observer={"use_sim_time": False})
+    lp = loop(observer={"use_sim_time": False, **ANY_SOURCE["observer"]},
+              controller=ANY_SOURCE["controller"])
     lp.run_until(0.5)
     forged = PumpCommand(voltage=12.0)
     forged.header.stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
@@ -186,57 +195,183 @@ def test_forged_and_unstamped_commands_and_states_are_dropped(loop):
     assert lp.observer.runtime.counts["predicted_steps"] == 0
 
 
+def test_forgeries_from_another_node_are_foreign(loop):
+    """Under the default rule the observer locked onto the simulator and the controller onto
+    the observer: the probe's forged state, command and estimate are counted as foreign and
+    never reach the content checks, the filter or a command; the simulator's pump input
+    locked onto the controller and drops the probe's command likewise."""
+    lp = loop()
+    lp.run_until(0.5)
+    stamp = to_stamp(round(lp.probe.sim_time * 1e9) + FUTURE_NS)
+    for pub, msg in ((lp.probe.state_pub, VerticalState(height=H0, velocity=0.0)),
+                     (lp.probe.pump_pub, PumpCommand(voltage=12.0)),
+                     (lp.probe.est_pub, GroundEffectEstimate(height=H0, ground_force=0.1))):
+        msg.header.stamp = stamp
+        pub.publish(msg)
+    lp.run_until(1.5)
+    inputs = lp.observer.inputs
+    assert inputs["state"].lock.counts.foreign == 1
+    assert inputs["pump_cmd"].lock.counts.foreign == 1
+    assert inputs["state"].lock.describe() == "locked on /evie_sim"
+    assert inputs["pump_cmd"].lock.describe() == "locked on /evie_controller"
+    assert lp.controller.estimates.lock.counts.foreign == 1
+    assert lp.controller.estimates.lock.describe() == "locked on /evie_observer"
+    assert lp.sim.pump_input.lock.counts.foreign == 1
+    assert sum(lp.observer.runtime.drops.values()) == 0
+    assert lp.controller.counts["future_stamp"] == 0
+    ahead = _stamps(lp.probe.cmds) > max(_stamps(lp.probe.truth))
+    assert ahead.sum() == 1  # the probe's own forgery: no command of the controller's
+    truth, est = _samples_after(lp, 0.6)
+    assert len(est) >= len(truth) - 1
+    for sub in (inputs["state"], inputs["pump_cmd"], lp.controller.estimates):
+        assert sub.lock.counts.lost == 0 and sub.lock.counts.locks == 1
+
+
 @pytest.mark.slow
 def test_a_flood_of_bad_states_is_counted_whole_and_the_loop_goes_on(loop, ros_domain):
-    """10,000 NaN states in about a second from another process: every one received and
-    counted, and the loop runs on (the observer used to lose three quarters of them
-    uncounted in its input queue)."""
+    """10,000 NaN states in about a second from another process: every one counted (as
+    foreign, undecoded), and the loop runs on (the observer used to lose three quarters of
+    them uncounted in its input queue)."""
     lp = loop()
     lp.run_until(0.3)
-    attacker = subprocess.Popen([sys.executable, "-c", _FLOOD, "10000"])
-
-    def flood() -> int:
-        drops = lp.observer.runtime.drops
-        return sum(drops[f"state.{r}"] for r in ("non_finite", "old_stamp", "future_stamp"))
-
+    state = lp.observer.inputs["state"].lock
+    attacker = _flood("nan", 10000, 10000.0)
     try:
-        ok = lp.spin_until(lp.executor, lambda: flood() >= 10000, 60.0)
+        ok = lp.spin_until(lp.executor, lambda: state.counts.foreign >= 10000, 60.0)
         lp.spin(0.5)  # nothing more comes
         attacker.wait(timeout=60)
     finally:
-        if attacker.poll() is None:
-            attacker.kill()
+        stop_process(attacker)
     assert ok and attacker.returncode == 0
-    assert flood() == 10000
+    assert state.counts.foreign == 10000
+    assert sum(lp.observer.runtime.drops.values()) == 0  # none reached the content checks
     t_end = lp.probe.sim_time
     lp.run_until(t_end + 1.0)
     truth, est = _samples_after(lp, t_end + 0.1)
     assert len(truth) >= 90 and len(est) >= len(truth) - 1
 
 
+class _Latency(Node):
+    """Wall time at which each sample's truth and estimate arrive [s, monotonic]."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("latency_probe", **kwargs)
+        self.truth: dict[int, float] = {}
+        self.est: dict[int, tuple[float, int]] = {}
+        self.create_subscription(SimTruth, "/evie/truth", self._on_truth, DEEP)
+        self.create_subscription(GroundEffectEstimate, "/evie/estimate", self._on_est, DEEP)
+
+    def _on_truth(self, msg: SimTruth) -> None:
+        self.truth[stamp_ns(msg.header.stamp)] = time.monotonic()
+
+    def _on_est(self, msg: GroundEffectEstimate) -> None:
+        self.est[stamp_ns(msg.header.stamp)] = (time.monotonic(), msg.status)
+
+    def lateness(self, after_ns: int) -> np.ndarray:
+        """Estimate arrival minus truth arrival of each sample after ``after_ns`` [s]."""
+        return np.array([self.est[k][0] - t for k, t in self.truth.items()
+                         if k > after_ns and k in self.est])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["valid", "nan"])
+def test_a_10_khz_flood_from_another_process_costs_the_loop_nothing(loop, ros_domain,
+                                                                     ros_context, kind):
+    """Issue 26's flood: /evie/state at 10 kHz for 5 s from another process, valid-looking
+    or NaN, into a realtime 100 Hz loop. Before, the valid flood made 621 of 707 estimates
+    DEGRADED, late by 12 ms median (p99 362 ms), and caused 56 safe commands; the NaN one 243
+    STALE estimates and 336 safe commands. Now every foreign message is counted, none is
+    decoded, and the estimates stay OK and on time."""
+    lp = loop(mode="realtime")
+    probe = _Latency(context=ros_context)
+    lp.executor.add_node(probe)
+    lp.nodes.append(probe)
+    lp.run_until(1.0)
+    state = lp.observer.inputs["state"].lock
+    t0_ns = round(lp.probe.sim_time * 1e9)
+    safe0 = lp.controller.counts["safe_commands"]
+    attacker = _flood(kind, 50000, 10000.0)
+    try:
+        ok = lp.spin_until(lp.executor, lambda: attacker.poll() is not None, 60.0)
+    finally:
+        stop_process(attacker)
+    lp.spin(0.3)
+    assert ok and attacker.returncode == 0
+    assert state.counts.foreign == 50000  # each one counted, received or lost
+    assert sum(lp.observer.runtime.drops.values()) == 0
+    assert state.counts.lost == 0 and state.describe() == "locked on /evie_sim"
+    late = probe.lateness(t0_ns)
+    print(f"flood {kind}: foreign {state.counts.foreign}, estimates {len(late)}, lateness "
+          f"median {np.median(late) * 1e3:.2f} ms, p99 {np.percentile(late, 99) * 1e3:.2f} ms")
+    assert len(late) >= 400  # 5 s of a 100 Hz loop, under the flood
+    assert np.percentile(late, 99) < 0.010, np.percentile(late, [50, 99])  # one sensor period
+    statuses = [s for k, (_, s) in probe.est.items() if k > t0_ns]
+    assert statuses.count(GroundEffectEstimate.STATUS_OK) == len(statuses)
+    assert lp.controller.counts["safe_commands"] == safe0
+    h = np.array([m.height for m in lp.probe.truth if stamp_ns(m.header.stamp) > t0_ns])
+    assert np.max(np.abs(h - H0)) < 2e-4
+
+
+def _flood(kind: str, count: int, rate_hz: float) -> subprocess.Popen:
+    """A process that publishes ``count`` messages at ``rate_hz``: /evie/state ``valid``
+    (the robot at 3 mm) or ``nan``, or ``pump`` /evie/pump_cmd of 1e9 V; stamped with the
+    wall clock."""
+    return subprocess.Popen([sys.executable, "-c", _FLOOD, kind, str(count), str(rate_hz)])
+
+
 _FLOOD = """
-import math, os, sys, time
+import math, sys, time
 import rclpy
 from rclpy.node import Node
-from evie_msgs.msg import VerticalState
+from evie_msgs.msg import PumpCommand, VerticalState
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 rclpy.init()
 node = Node("flood")
+kind, count, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+if kind == "pump":
+    topic, msg = "/evie/pump_cmd", PumpCommand(voltage=1e9)
+else:
+    topic = "/evie/state"
+    msg = VerticalState(height=math.nan if kind == "nan" else 3e-3, velocity=0.0)
 # a writer that keeps all it sends (one of depth 100 drops its own oldest when it runs ahead)
-pub = node.create_publisher(VerticalState, "/evie/state",
+pub = node.create_publisher(type(msg), topic,
                             QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
 deadline = time.monotonic() + 20
 while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
     time.sleep(0.02)
-msg = VerticalState(height=math.nan, velocity=0.0)
-for i in range(int(sys.argv[1])):
-    msg.header.stamp.sec = i  # any stamps: on the time line or not, all of them refused
+start = time.monotonic()
+for i in range(count):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
     pub.publish(msg)
-    if i % 100 == 99:
-        time.sleep(0.01)  # 10,000 in about a second
+    if i % 100 == 99:  # paced in bursts of 100
+        time.sleep(max(0.0, start + (i + 1) / rate - time.monotonic()))
 time.sleep(1.0)
 rclpy.shutdown()
 """
+
+
+@pytest.mark.slow
+def test_a_1_khz_flood_of_1e9_v_commands_never_reaches_the_pump(loop, ros_domain):
+    """Issue 26: 1e9 V pump commands at 1 kHz from another process were applied (clamped to
+    15 V) on 34 % of the steps, the height swinging 1.10 to 4.1 mm. The simulator's pump
+    input is locked on the controller: all 3,000 are foreign, none refused or applied."""
+    lp = loop(mode="realtime")
+    lp.run_until(1.0)
+    t0_ns = round(lp.probe.sim_time * 1e9)
+    attacker = _flood("pump", 3000, 1000.0)
+    try:
+        ok = lp.spin_until(lp.executor, lambda: attacker.poll() is not None, 60.0)
+    finally:
+        stop_process(attacker)
+    lp.spin(0.3)
+    assert ok and attacker.returncode == 0
+    pump = lp.sim.pump_input.lock
+    assert pump.counts.foreign == 3000 and pump.describe() == "locked on /evie_controller"
+    assert lp.sim.runtime.counters.refused == 0
+    after = [m for m in lp.probe.truth if stamp_ns(m.header.stamp) > t0_ns]
+    assert max(m.pump_voltage for m in after) < 15.0
+    h = np.array([m.height for m in after])
+    assert np.max(np.abs(h - H0)) < 2e-4
 
 
 @pytest.mark.slow

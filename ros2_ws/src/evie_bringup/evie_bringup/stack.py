@@ -45,7 +45,7 @@ from evie_bringup.scenario import (
 from evie_controller.controller_node import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_ros_common.node import LOOP_QOS
+from evie_ros_common.node import LOOP_QOS, freeze_heap
 from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
 from evie_ros_common.stamps import stamp_ns
 
@@ -314,6 +314,7 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
             for node in nodes.values():
                 executor.add_node(node)
             director.schedule_forces(executor, children)
+            freeze_heap()  # (as each node process does: no collector stall in the loop)
             if SIM in nodes:
                 nodes[SIM].request_start(_start_needs(director))
             else:

@@ -100,3 +100,8 @@ evie_controller:
     # take a safe_voltage beyond its safety limit, with a warning in the log; false refuses
     # it in one line [read-only]
     allow_unsafe_limits: false
+    # who may feed /evie/estimate: "" = lock onto the first publisher whose message is accepted
+    # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
+    # namespace); other publishers' messages are counted as foreign in /diagnostics and
+    # dropped undecoded [read-only]
+    estimate_source: ""

@@ -24,6 +24,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ControllerNode", "main", "command_message"]
 
@@ -81,8 +82,9 @@ class ControllerNode(Node):
         self._pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", CONTROL_QOS)
         self._msg = PumpCommand()  # refilled for every command
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(GroundEffectEstimate, "/evie/estimate", self._on_estimate,
-                                 CONTROL_QOS)
+        self._estimates = TrustedSubscription(self, GroundEffectEstimate, "/evie/estimate",
+                                              self._on_estimate, CONTROL_QOS,
+                                              self._values["estimate_source"])
         # Watchdog and diagnostics on the steady clock: the watchdog guards the link from the
         # observer, so a stalled (sim) clock must not stall it.
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -136,13 +138,20 @@ class ControllerNode(Node):
     def _now(self) -> float:
         return self._steady.now().nanoseconds * 1e-9
 
-    def _on_estimate(self, msg: GroundEffectEstimate) -> None:
+    def destroy_node(self) -> None:
+        destroy_trusted(self)  # the input subscriptions are Waitables rclpy does not free
+        super().destroy_node()
+
+    def _on_estimate(self, msg: GroundEffectEstimate) -> bool:
+        """Answer an estimate; return whether it was used (not dropped by the watchdog)."""
         X = (msg.height, msg.velocity, msg.ground_force, msg.drag_force)
         cmd = self._runtime.on_estimate(self._now(), stamp_ns(msg.header.stamp) * 1e-9, X,
                                         msg.status)
-        if cmd is not None:
-            self._pub.publish(command_message(cmd.output.voltage, msg.header.stamp,
-                                              cmd.setpoint, self._msg))
+        if cmd is None:
+            return False
+        self._pub.publish(command_message(cmd.output.voltage, msg.header.stamp, cmd.setpoint,
+                                          self._msg))
+        return True
 
     def _on_watchdog_tick(self) -> None:
         cmd = self._runtime.on_tick(self._now())
@@ -151,6 +160,11 @@ class ControllerNode(Node):
                                               self.get_clock().now().to_msg(), cmd.setpoint))
 
     # ---------------------------------------------------------------- introspection
+    @property
+    def estimates(self) -> TrustedSubscription:
+        """The /evie/estimate subscription (its source lock and counts)."""
+        return self._estimates
+
     @property
     def law(self) -> Any:
         """The law in use (read-only use: tests and diagnostics)."""
@@ -197,6 +211,7 @@ class ControllerNode(Node):
         if law.mode == "lqr":
             values["closed-loop spectral radius"] = f"{law.design.spectral_radius:.6f}"
         values.update({k: str(v) for k, v in self.counts.items()})
+        values.update(self._estimates.diagnostics("estimates"))
         self._diag_pub.publish(diagnostics.diagnostic_array(
             "evie_controller: control", "evie", level, message, values,
             self.get_clock().now().to_msg()))

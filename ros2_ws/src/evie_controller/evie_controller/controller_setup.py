@@ -10,6 +10,7 @@ from typing import Any
 from evie_estimator.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.sources import source_param
 
 from .design import LqrWeights
 from .errors import LimitsError
@@ -79,6 +80,7 @@ PARAMETERS: dict[str, Param] = {
                            (0.0, 48.0)),
     "allow_unsafe_limits": Param(False, "take a safe_voltage that could throw the robot off "
                                  "its film (evie_ros_common.safety)", read_only=True),
+    "estimate_source": source_param("/evie/estimate"),
 }
 
 

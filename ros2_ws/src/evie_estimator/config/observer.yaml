@@ -104,3 +104,18 @@ evie_observer:
     # queue overflows, measured with Fast DDS 2.14), and a descheduled observer loses no
     # sample at 1 kHz.
     input_depth: 1000
+    # who may feed /evie/state: "" = lock onto the first publisher whose message is accepted
+    # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
+    # namespace); other publishers' messages are counted as foreign in /diagnostics and
+    # dropped undecoded [read-only]
+    state_source: ""
+    # who may feed /evie/pump_cmd: "" = lock onto the first publisher whose message is accepted
+    # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
+    # namespace); other publishers' messages are counted as foreign in /diagnostics and
+    # dropped undecoded [read-only]
+    pump_cmd_source: ""
+    # who may feed the external force topic: "" = lock onto the first publisher whose message is accepted
+    # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
+    # namespace); other publishers' messages are counted as foreign in /diagnostics and
+    # dropped undecoded [read-only]
+    external_force_source: ""

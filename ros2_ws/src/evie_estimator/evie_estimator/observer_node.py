@@ -36,6 +36,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
 from evie_ros_common.stamps import set_stamp, stamp_ns
+from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ObserverNode", "main", "estimate_message"]
 
@@ -102,16 +103,21 @@ class ObserverNode(Node):
         self._pub = self.create_publisher(GroundEffectEstimate, "/evie/estimate", LOOP_QOS)
         self._msg = GroundEffectEstimate()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(VerticalState, "/evie/state", self._on_state, qos)
-        self.create_subscription(PumpCommand, "/evie/pump_cmd", self._on_pump, qos)
         self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
+        self._inputs = {"state": TrustedSubscription(self, VerticalState, "/evie/state",
+                                                     self._on_state, qos, v["state_source"]),
+                        "pump_cmd": TrustedSubscription(self, PumpCommand, "/evie/pump_cmd",
+                                                        self._on_pump, qos,
+                                                        v["pump_cmd_source"])}
         if self._ext_topic:
             if v["external_force_type"] == "evie_msgs/msg/SimTruth":
-                self.create_subscription(SimTruth, self._ext_topic, self._on_truth, qos)
+                ext_type, on_ext = SimTruth, self._on_truth
             else:
                 from geometry_msgs.msg import WrenchStamped
 
-                self.create_subscription(WrenchStamped, self._ext_topic, self._on_wrench, qos)
+                ext_type, on_ext = WrenchStamped, self._on_wrench
+            self._inputs["external_force"] = TrustedSubscription(
+                self, ext_type, self._ext_topic, on_ext, qos, v["external_force_source"])
         self._published = self._ticks = 0
         self._last: Estimate | None = None
         self._window = _Window()
@@ -177,30 +183,39 @@ class ObserverNode(Node):
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_state(self, msg: VerticalState) -> None:
+    def destroy_node(self) -> None:
+        destroy_trusted(self)  # the input subscriptions are Waitables rclpy does not free
+        super().destroy_node()
+
+    # Each input handler returns whether the runtime accepted the message (the trusted-source
+    # rule locks onto the first publisher with an accepted one).
+    def _on_state(self, msg: VerticalState) -> bool:
         self._rx["state"] += 1
         now = self._now()
-        self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height, msg.velocity,
-                                      now, time.monotonic_ns())
+        dropped = self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height,
+                                                msg.velocity, now, time.monotonic_ns())
         self._poll(now)
+        return dropped is None
 
-    def _on_pump(self, msg: PumpCommand) -> None:
+    def _on_pump(self, msg: PumpCommand) -> bool:
         self._rx["pump_cmd"] += 1
         now = self._now()
-        self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, now)
+        dropped = self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, now)
         self._poll(now)
+        return dropped is None
 
-    def _on_truth(self, msg: SimTruth) -> None:
+    def _on_truth(self, msg: SimTruth) -> bool:
+        return self._on_external(msg.header.stamp, msg.external_force)
+
+    def _on_wrench(self, msg: Any) -> bool:
+        return self._on_external(msg.header.stamp, msg.wrench.force.z)
+
+    def _on_external(self, stamp: Any, force: float) -> bool:
         self._rx["external_force"] += 1
         now = self._now()
-        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.external_force, now)
+        dropped = self._runtime.add_external_force(stamp_ns(stamp), force, now)
         self._poll(now)
-
-    def _on_wrench(self, msg: Any) -> None:
-        self._rx["external_force"] += 1
-        now = self._now()
-        self._runtime.add_external_force(stamp_ns(msg.header.stamp), msg.wrench.force.z, now)
-        self._poll(now)
+        return dropped is None
 
     # ---------------------------------------------------------------- estimates
     def _poll(self, now: int | None = None) -> None:
@@ -230,6 +245,11 @@ class ObserverNode(Node):
     def runtime(self) -> ObserverRuntime:
         """The core in use (read-only use: tests and diagnostics)."""
         return self._runtime
+
+    @property
+    def inputs(self) -> dict[str, TrustedSubscription]:
+        """The input subscriptions by stream (their source locks and counts)."""
+        return dict(self._inputs)
 
     @property
     def received(self) -> dict[str, int]:
@@ -276,6 +296,8 @@ class ObserverNode(Node):
         for name, n in self._rx.items():
             values[f"{name}_received"] = str(n)
             values[f"{name}_rate [Hz]"] = f"{self._window.rate(name, n):.2f}"
+        for name, sub in self._inputs.items():
+            values.update(sub.diagnostics(name))
         for key, n in rt.drops.items():
             stream, reason = key.split(".")
             values[f"{stream}_dropped_{reason}"] = str(n)

@@ -16,6 +16,7 @@ from evie_estimator.observer_runtime import Estimator, RuntimeConfig
 from evie_estimator.observers import make_observer
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.sources import source_param
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
            "DESIGN_PARAMETERS", "resolve_values", "make_estimator", "runtime_config",
@@ -90,6 +91,9 @@ PARAMETERS: dict[str, Param] = {
                          "deep enough to take a burst of 10,000 bad messages in a second "
                          "without losing one (a subscriber sees no event when its queue "
                          "overflows: measured with Fast DDS 2.14)", (1, 10000), True),
+    "state_source": source_param("/evie/state"),
+    "pump_cmd_source": source_param("/evie/pump_cmd"),
+    "external_force_source": source_param("the external force topic"),
 }
 
 #: Parameters whose change needs a new estimator (a new gain design).

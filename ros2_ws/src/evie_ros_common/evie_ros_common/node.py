@@ -8,6 +8,7 @@ shutdown through.
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -22,7 +23,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from evie_ros_common.processes import die_with_parent
 
-__all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
+__all__ = ["LOOP_QOS", "freeze_heap", "run_node", "spin_until_shutdown"]
 
 #: QoS of the loop topics (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /clock).
 #: Reliable: in lockstep the simulator advances one step per command, so a lost sample or
@@ -32,6 +33,20 @@ __all__ = ["LOOP_QOS", "run_node", "spin_until_shutdown"]
 #: best-effort subscribers.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+def freeze_heap() -> None:
+    """Exempt everything alive now (modules, the model, the nodes) from garbage collection.
+
+    A node's loop allocates as it runs, so Python's cyclic collector now and then scans the
+    whole heap: 21 to 32 ms for an observer and a controller process (129,000 objects,
+    measured here), 45 to 70 ms in a test process, a stall in which a 100 Hz loop misses its
+    samples and the controller's watchdog sends safe commands (a 10 kHz flood of foreign
+    messages made it happen within seconds). After ``gc.freeze()`` a full collection scans
+    only what was allocated since: 0.0 ms.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def spin_until_shutdown(node: Node, slice_sec: float = 0.1,
@@ -46,6 +61,7 @@ def spin_until_shutdown(node: Node, slice_sec: float = 0.1,
     context = node.context
     executor = EventsExecutor(context=context)
     executor.add_node(node)
+    freeze_heap()
     try:
         while context.ok() and not (stop is not None and stop.is_set()):
             executor.spin_once(timeout_sec=slice_sec)

@@ -9,7 +9,7 @@ them), and both coerce values with :func:`coerce`. This module never imports rcl
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,6 +52,9 @@ class Param:
         Set at start only.
     choices : tuple of str
         The allowed values of a string.
+    check : callable, optional
+        ``check(name, value)``, called after the type and range checks: returns the value or
+        raises ``ParameterValueError`` (a string with a grammar, such as a source rule).
     """
 
     default: Any
@@ -59,6 +62,7 @@ class Param:
     range: tuple[float, float] | None = None
     read_only: bool = False
     choices: tuple[str, ...] = ()
+    check: Callable[[str, Any], Any] | None = None
 
     def __post_init__(self) -> None:
         coerce("default", self, self.default)  # a table that contradicts itself fails early
@@ -79,13 +83,19 @@ def _number(name: str, value: Any, kind: type, spec: Param) -> float | int:
 
 
 def coerce(name: str, spec: Param, value: Any) -> Any:
-    """``value`` as ``spec``'s type, checked against its range or choices.
+    """``value`` as ``spec``'s type, checked against its range or choices (and its
+    ``check``).
 
     Raises
     ------
     ParameterValueError
         One line naming the parameter and what is wrong.
     """
+    value = _typed(name, spec, value)
+    return spec.check(name, value) if spec.check is not None else value
+
+
+def _typed(name: str, spec: Param, value: Any) -> Any:
     default = spec.default
     if isinstance(default, bool):
         if not isinstance(value, bool):

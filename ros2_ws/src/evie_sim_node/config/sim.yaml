@@ -59,6 +59,11 @@ evie_sim:
     diagnostics_period: 1.0
     # header frame_id of published messages [read-only]
     frame_id: "surface"
+    # who may feed /evie/pump_cmd: "" = lock onto the first publisher whose message is accepted
+    # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
+    # namespace); other publishers' messages are counted as foreign in /diagnostics and
+    # dropped undecoded [read-only]
+    pump_cmd_source: ""
     # start stepping at once; false = publish nothing and ignore pump commands until /evie_sim/start (evie_msgs/StartSimulation), then start once the endpoints it names have matched [read-only]
     autostart: true
     # [s] sim time of the last step: the plant stops there and ignores pump commands from then on; 0 = never [read-only]

@@ -12,6 +12,7 @@ import numpy as np
 
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.sources import source_param
 
 from .analysis import equilibria
 from .errors import SimError
@@ -68,6 +69,7 @@ NODE_PARAMETERS: dict[str, Param] = {
     "diagnostics_period": Param(1.0, "[s] wall time between /diagnostics messages",
                                 (0.05, 60.0), read_only=True),
     "frame_id": Param("surface", "header frame_id of published messages", read_only=True),
+    "pump_cmd_source": source_param("/evie/pump_cmd"),
     "autostart": Param(True, "start stepping at once; false = publish nothing and ignore pump "
                        "commands until /evie_sim/start (evie_msgs/StartSimulation), then "
                        "start once the endpoints it names have matched", read_only=True),

@@ -22,6 +22,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 from .errors import SimError
 from .messages import clock_message, fill_state, fill_truth, sample_stamp
@@ -98,8 +99,8 @@ class SimNode(Node):
         self._truth_pub = self.create_publisher(SimTruth, "/evie/truth", QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self._pump_sub = self.create_subscription(PumpCommand, PUMP_TOPIC,
-                                                  self._on_pump_cmd, QOS)
+        self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC, self._on_pump_cmd,
+                                             QOS, v["pump_cmd_source"])
         self.create_service(ApplyForce, "/evie_sim/apply_force", self._on_apply_force)
         self.create_service(StartSimulation, "/evie_sim/start", self._on_start)
         self._outputs = dict(zip(_OUTPUTS, (self._state_pub, self._truth_pub,
@@ -237,25 +238,32 @@ class SimNode(Node):
         self._publish_truth(self._runtime.truth())
         self._publish_state([self._runtime.initial_measurement()])
 
+    def destroy_node(self) -> None:
+        destroy_trusted(self)  # the input subscriptions are Waitables rclpy does not free
+        super().destroy_node()
+
     # ------------------------------------------------------------------ callbacks
-    def _on_pump_cmd(self, msg: PumpCommand) -> None:
+    def _on_pump_cmd(self, msg: PumpCommand) -> bool:
+        """Take a pump command; return whether it was applied (the trusted-source rule locks
+        onto the first publisher with an applied one)."""
         if not self._started or self._ended():
             self._ignored += 1
-            return
+            return False
         # The current sample is the last /evie/state published (there is one once started).
         if self._mode == "lockstep" and not answers_sample(
                 stamp_ns(msg.header.stamp), stamp_ns(self._last_state.header.stamp)):
             self._duplicates += 1
-            return
+            return False
         status = self._runtime.command(float(msg.voltage))
         if status == "refused":
             self.get_logger().warn(self._runtime.counters.last_refusal,
                                    throttle_duration_sec=1.0)
             if self._mode == "realtime":
-                return
+                return False
         self._last_cmd_wall = time.monotonic()
         if self._mode == "lockstep":
             self._advance_until_state()
+        return status != "refused"
 
     def _on_apply_force(self, request: ApplyForce.Request,
                         response: ApplyForce.Response) -> ApplyForce.Response:
@@ -371,10 +379,16 @@ class SimNode(Node):
             "pushes_refused": c.pushes_refused,
             "republished": self._republished,
             "last_refusal": c.last_refusal,
+            **self._pump_sub.diagnostics("commands"),
         }
         self.last_diagnostics = {k: str(v) for k, v in fields.items()}
         self._diag_pub.publish(diagnostics.diagnostic_array(
             "evie_sim: plant", "evie_sim", level, message, fields, sample_stamp(rt.t)))
+
+    @property
+    def pump_input(self) -> TrustedSubscription:
+        """The /evie/pump_cmd subscription (its source lock and counts)."""
+        return self._pump_sub
 
     @property
     def runtime(self) -> SimRuntime:
