@@ -4,7 +4,7 @@ The benchmark makes its own identification data with its own seeds (never the sh
 scenarios' seeds): excitation scenarios written as YAML in the output folder, loaded with
 ``evie_bringup.scenario.load_scenario`` and run to bags by ``simulate``'s ROS-free cores
 (``evie_bringup.simulate.simulate_to_bag``). Each case identifies its bags with the
-``identify`` command's shipped defaults (``evie_estimator.identify.main``, in-process; a
+``identify`` command's shipped defaults (``evie_estimator.identification.cli.main``, in-process; a
 non-zero exit is a refusal, a legitimate outcome), then runs the model in the shipped
 closed-loop scenario (``scenarios/closed_loop.yaml`` with ``model_file`` set to it) through
 the same cores and scores the recorded ``/evie/estimate`` against ``/evie/truth``.
@@ -236,7 +236,7 @@ class Result:
 def identify(bags: Sequence[Path], model: Path, options: Sequence[str]) -> tuple[int, str,
                                                                                   str, float]:
     """``identify BAGS -o MODEL OPTIONS`` in-process: (exit code, stdout, stderr, wall [s])."""
-    from evie_estimator.identify import main as identify_main
+    from evie_estimator.identification.cli import main as identify_main
 
     out, err = io.StringIO(), io.StringIO()
     t0 = time.perf_counter()
@@ -256,7 +256,7 @@ def last_line(text: str) -> str:
 def report_figures(model: Path) -> tuple[dict[str, float], dict[str, str]]:
     """The report's observer figures from the model file (REPORT_FG, REPORT_FD, then any
     other observer force figure of model.fit) and notes from its SOURCE_EXTRAS."""
-    from evie_estimator.model_file import load_model
+    from evie_estimator.models.model_file import load_model
 
     loaded = load_model(model)
     fit = loaded.fit

@@ -145,7 +145,7 @@ def _unscale(abcd, sc):
 
 
 def fit_evie(u, y, horizon):
-    from evie_estimator.n4sid import n4sid
+    from evie_estimator.identification.n4sid import n4sid
 
     r = n4sid(u, y, order=ORDER, horizon=horizon, feedthrough=True)
     return (r.A, r.B, r.C, r.D), r.u0, r.y0
@@ -212,7 +212,7 @@ def fit_qr_reduced(u, y, horizon):
 
 
 FITS["qr_reduced"] = fit_qr_reduced
-IMPORTS = {"evie": ["evie_estimator.n4sid", "evie_estimator.linsys"],
+IMPORTS = {"evie": ["evie_estimator.identification.n4sid", "evie_estimator.linsys"],
            "nfoursid": ["pandas", "nfoursid.nfoursid"], "sippy": ["sippy_unipi"],
            "qr_bound": [], "qr_reduced": []}
 

@@ -36,10 +36,10 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from evie_estimator.lifted import lift
-from evie_estimator.model_file import save_model
-from evie_estimator.observer import LiftedObserver
-from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
+from evie_estimator.models.lifted import lift
+from evie_estimator.models.model_file import save_model
+from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, VerticalState
 from evie_ros_common.processes import stop_process
 
@@ -74,8 +74,8 @@ def _best_us(fn, n: int, repeats: int = 5) -> float:
 def dictionary_model(dt: float):
     """A dictionary-lifted model of the simulator's plant (60 s of excitation at 10 ms)."""
     from evie_bringup.evaluation import identification_data
-    from evie_estimator.dictionary_fit import identify_dictionary
-    from evie_estimator.identification import Record
+    from evie_estimator.identification.dictionary_fit import identify_dictionary
+    from evie_estimator.identification.pipeline import Record
     from evie_sim_node.params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), 0.01, 60.0,
@@ -103,7 +103,7 @@ def _runtime_period(make, ym: np.ndarray):
 
 
 def core_costs(n: int = 20000) -> dict[str, float]:
-    from evie_estimator.dictionary_observer import DictionaryObserver
+    from evie_estimator.observers.dictionary_observer import DictionaryObserver
 
     model = synthetic_model(0.01)
     dmodel = dictionary_model(0.01)
@@ -118,7 +118,7 @@ def core_costs(n: int = 20000) -> dict[str, float]:
                 obs.update(ym[k], u)
         return run
 
-    from evie_estimator.ekf import PhysicsEKF
+    from evie_estimator.observers.ekf import PhysicsEKF
     from evie_sim_node.params import PlantParams
     from evie_sim_node.plant import Plant
 

@@ -2,7 +2,7 @@
 
 Forms: the dictionary-lifted model (EDMDc, the default, and N4SID on the observables), the
 lifted N4SID model with feedthrough, and the paper's D = 0 form, all identified by
-``evie_estimator.identification.identify`` with its defaults (cross-validation and the
+``evie_estimator.identification.pipeline.identify`` with its defaults (cross-validation and the
 dictionary search inside the data it is given) from the first 75 % of the shipped excitation
 run (``evie_bringup/scenarios/excitation.yaml`` made by the simulator core without ROS, as
 ``fit_ceiling.py`` makes it); references: the physics EKF (it knows the plant's equations)
@@ -44,22 +44,22 @@ import fit_ceiling as fc  # noqa: E402 (the peer benchmark's helpers)
 
 from evie_bringup.evaluation import run_scenario  # noqa: E402
 from evie_bringup.scenario import load_scenario  # noqa: E402
-from evie_estimator.dictionary_fit import identify_dictionary  # noqa: E402
-from evie_estimator.ekf import PhysicsEKF  # noqa: E402
 from evie_estimator.errors import IdentificationError  # noqa: E402
-from evie_estimator.identification import (  # noqa: E402
+from evie_estimator.identification.dictionary_fit import identify_dictionary  # noqa: E402
+from evie_estimator.identification.pipeline import (  # noqa: E402
     identify,
     records_from_arrays,
     split_holdout,
 )
-from evie_estimator.lifted import OUTPUTS  # noqa: E402
 from evie_estimator.linsys import nrmse_fit  # noqa: E402
-from evie_estimator.observer_design import (  # noqa: E402
+from evie_estimator.models.lifted import OUTPUTS  # noqa: E402
+from evie_estimator.observers.ekf import PhysicsEKF  # noqa: E402
+from evie_estimator.observers.factory import make_observer  # noqa: E402
+from evie_estimator.observers.gains import (  # noqa: E402
     HEIGHT_SIGMA,
     VELOCITY_SIGMA,
     ObserverConfig,
 )
-from evie_estimator.observers import make_observer  # noqa: E402
 from evie_sim_node.plant import Plant  # noqa: E402
 
 CLOSED_LOOP = fc.SCENARIO.parent / "closed_loop.yaml"
@@ -114,7 +114,7 @@ def estimator_runs(models: dict, params, y: np.ndarray, meas: np.ndarray, u: np.
     cfg = ObserverConfig(height_sigma=sigma * HEIGHT_SIGMA,
                          velocity_sigma=sigma * VELOCITY_SIGMA)
     out = {name: make_observer(m, cfg).run(meas, u)[0] for name, m in models.items()}
-    from evie_estimator.ekf import EKFConfig
+    from evie_estimator.observers.ekf import EKFConfig
 
     ekf = PhysicsEKF(Plant(params), DT, EKFConfig(height_sigma=cfg.height_sigma,
                                                   velocity_sigma=cfg.velocity_sigma))

@@ -97,7 +97,7 @@ _STAMP = struct.Struct("<iI")
 def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
     from evie_bringup.evaluation import identify_from_plant
-    from evie_estimator.model_file import save_model
+    from evie_estimator.models.model_file import save_model
     from evie_sim_node.params import PlantParams
 
     params = PlantParams(net_weight=W_NET)

@@ -36,7 +36,7 @@ from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_l
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
-from evie_estimator.model_file import thrust_coefficient
+from evie_estimator.models.model_file import thrust_coefficient
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.params import PlantParams
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     params = PlantParams(net_weight=args.net_weight)
     t0 = time.perf_counter()
     if args.model:
-        from evie_estimator.model_file import load_model
+        from evie_estimator.models.model_file import load_model
 
         model, origin = load_model(args.model), args.model
     else:

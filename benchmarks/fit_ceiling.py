@@ -36,10 +36,10 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from evie_bringup.evaluation import scenario_excitation, scenario_params
 from evie_bringup.scenario import excitation_voltage, load_scenario
-from evie_estimator.identification import identify, records_from_arrays
-from evie_estimator.lifted import OUTPUTS
+from evie_estimator.identification.pipeline import identify, records_from_arrays
 from evie_estimator.linsys import nrmse_fit
-from evie_estimator.observer import LiftedObserver
+from evie_estimator.models.lifted import OUTPUTS
+from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_sim_node.params import PlantParams
 
 SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"

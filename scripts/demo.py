@@ -23,7 +23,7 @@ from ament_index_python.packages import get_package_share_directory
 from evie_bringup.report import write_report
 from evie_bringup.scenario import load_scenario
 from evie_bringup.stack import run
-from evie_estimator.identify import main as identify_main
+from evie_estimator.identification.cli import main as identify_main
 
 
 def _step(number: int, text: str) -> None:

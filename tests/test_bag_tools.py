@@ -35,7 +35,7 @@ from evie_bringup.report import write_report
 from evie_bringup.rig_import import import_rig_log
 from evie_bringup.scenario import load_scenario
 from evie_bringup.stack import run
-from evie_estimator.identification import DEFAULT_K_THRUST, identify, read_bag
+from evie_estimator.identification.pipeline import DEFAULT_K_THRUST, identify, read_bag
 
 # [s] of the shipped excitation scenario (identification's run): 30 s is about 1 MB of
 # messages, two chunks or more by size alone (768 KiB), however fast the recorder runs

@@ -26,10 +26,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from evie_estimator.lifted import lift
-from evie_estimator.model_file import save_model
-from evie_estimator.observer import LiftedObserver
+from evie_estimator.models.lifted import lift
+from evie_estimator.models.model_file import save_model
 from evie_estimator.observer_node import ObserverNode
+from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common.stamps import to_stamp
 
@@ -243,7 +243,7 @@ def dictionary_model_file(tmp_path_factory) -> Path:
     """A dictionary-lifted model (with the lifted one it carries) of the simulator's plant,
     identified from 60 s of excitation without ROS."""
     from evie_bringup.evaluation import identification_data
-    from evie_estimator.identification import Record, identify
+    from evie_estimator.identification.pipeline import Record, identify
     from evie_sim_node.params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, 60.0,
@@ -273,8 +273,8 @@ def _plant_record(N: int, seed: int):
 class TestDictionaryForm:
     def test_publishes_the_dictionary_observers_estimate(self, ros_context, spin_until,
                                                          dictionary_model_file):
-        from evie_estimator.dictionary_observer import DictionaryObserver
-        from evie_estimator.model_file import load_model
+        from evie_estimator.models.model_file import load_model
+        from evie_estimator.observers.dictionary_observer import DictionaryObserver
 
         model = load_model(dictionary_model_file)
         V, U, Ym = _plant_record(150, seed=8)
@@ -293,7 +293,7 @@ class TestDictionaryForm:
 
     def test_out_of_range_height_is_degraded_and_counted(self, ros_context, spin_until,
                                                          dictionary_model_file):
-        from evie_estimator.model_file import load_model
+        from evie_estimator.models.model_file import load_model
 
         hi = load_model(dictionary_model_file).dictionary.height_range[1]
         # the innovation test off (beyond its safety limit: the override), so that only the
@@ -313,8 +313,8 @@ class TestDictionaryForm:
 
     def test_lifted_forms_from_the_same_file(self, ros_context, spin_until,
                                             dictionary_model_file):
-        from evie_estimator.model_file import load_model
-        from evie_estimator.observer_design import ObserverConfig
+        from evie_estimator.models.model_file import load_model
+        from evie_estimator.observers.gains import ObserverConfig
 
         model = load_model(dictionary_model_file)
         V, U, Ym = _plant_record(40, seed=9)
@@ -568,7 +568,7 @@ DEFAULT_MODEL = None
 
 def default_model_path() -> Path | None:
     """The shipped default model, or None while identification has not shipped it."""
-    from evie_estimator.model_file import resolve_model_path
+    from evie_estimator.models.model_file import resolve_model_path
 
     try:
         path = resolve_model_path("default")

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evie_estimator.lifted import OUTPUTS
 from evie_estimator.linsys import nrmse_fit
-from evie_estimator.observer_design import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig
-from evie_estimator.observers import make_observer
+from evie_estimator.models.lifted import OUTPUTS
+from evie_estimator.observers.factory import make_observer
+from evie_estimator.observers.gains import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup" / \
     "scenarios"
@@ -31,7 +31,7 @@ DT = 0.01
 def excitation():
     from evie_bringup.evaluation import scenario_excitation
     from evie_bringup.scenario import excitation_voltage, load_scenario
-    from evie_estimator.identification import identify, records_from_arrays, split_holdout
+    from evie_estimator.identification.pipeline import identify, records_from_arrays, split_holdout
 
     sc = load_scenario(SCENARIOS / "excitation.yaml")
     run = scenario_excitation(sc, excitation_voltage(sc), DT)

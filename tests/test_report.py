@@ -114,7 +114,7 @@ def test_reobserving_the_bag_with_the_runs_own_parameters_gives_the_recorded_est
 
 
 def test_report_compares_another_form_side_by_side(closed_loop_bag, tmp_path):
-    from evie_estimator.model_file import resolve_model_path
+    from evie_estimator.models.model_file import resolve_model_path
 
     paper = {"model_file": str(resolve_model_path("default")), "form": "paper",
              "external_force_topic": "/evie/truth"}

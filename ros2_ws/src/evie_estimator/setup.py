@@ -23,7 +23,7 @@ setup(
     entry_points={
         'console_scripts': [
             'observer_node = evie_estimator.observer_node:main',
-            'identify = evie_estimator.identify:main',
+            'identify = evie_estimator.identification.cli:main',
         ],
     },
 )

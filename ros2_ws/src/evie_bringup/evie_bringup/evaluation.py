@@ -114,7 +114,7 @@ def run_closed_loop(
     ----------
     params : evie_sim_node.params.PlantParams
         The true plant.
-    model : evie_estimator.lifted.LiftedModel or DictionaryModel or None
+    model : evie_estimator.models.lifted.LiftedModel or DictionaryModel or None
         Model the observer runs (and the law was designed on); None when `observer` is
         given.
     law : ControlLaw
@@ -131,7 +131,7 @@ def run_closed_loop(
         Sensor noise seed.
     sensor : evie_sim_node.sensors.SensorParams, optional
         Sensor model (default noise of the simulator).
-    observer_config : evie_estimator.observer.ObserverConfig, optional
+    observer_config : evie_estimator.observers.lifted_observer.ObserverConfig, optional
         Observer design (default: steady-state Kalman with the sensor's noise sigmas, as the
         observer node is configured for the simulator).
     known_external : bool
@@ -140,14 +140,14 @@ def run_closed_loop(
         Largest RK4 step [s].
     stop_height : float
         Stop early once the body is this far out [m] (an escape; the rest is free stream).
-    observer : evie_estimator.observer_runtime.Estimator, optional
+    observer : evie_estimator.observers.runtime.Estimator, optional
         The estimator to run (a lifted or dictionary observer, the physics EKF); default the
-        model's own observer (``evie_estimator.observers.make_observer``) with
+        model's own observer (``evie_estimator.observers.factory.make_observer``) with
         `observer_config`. Its ``inputs`` say what it is fed: ``thrust`` (k_T V^2),
         ``voltage`` and ``external_force``.
     """
-    from evie_estimator.observer_design import ObserverConfig
-    from evie_estimator.observers import make_observer
+    from evie_estimator.observers.factory import make_observer
+    from evie_estimator.observers.gains import ObserverConfig
     from evie_sim_node.disturbances import ExternalForce
     from evie_sim_node.runtime import RuntimeConfig, SimRuntime
     from evie_sim_node.sensors import SensorParams
@@ -240,7 +240,7 @@ def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
     from evie_controller.factory import ControllerConfig, build_law
     from evie_controller.law import ActuatorLimits
     from evie_controller.metadata import input_delay, usable_setpoints
-    from evie_estimator.model_file import thrust_coefficient
+    from evie_estimator.models.model_file import thrust_coefficient
 
     defaults = ControllerConfig()
     k_t = thrust_coefficient(model.source, defaults.limits.k_thrust)[0]
@@ -391,14 +391,15 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
 
     ``lifting="feedthrough"``: N4SID (order 4, with feedthrough) -> lift, a ``LiftedModel``;
     ``lifting="dictionary"``: the dictionary-lifted model (EDMDc,
-    ``evie_estimator.dictionary_fit.identify_dictionary``), a ``DictionaryModel``.
+    ``evie_estimator.identification.dictionary_fit.identify_dictionary``), a ``DictionaryModel``.
 
     Returns
     -------
-    evie_estimator.lifted.LiftedModel or evie_estimator.dictionary_model.DictionaryModel
+    evie_estimator.models.lifted.LiftedModel or
+    evie_estimator.models.dictionary_model.DictionaryModel
     """
-    from evie_estimator.lifted import lift_identified
-    from evie_estimator.n4sid import n4sid
+    from evie_estimator.identification.n4sid import n4sid
+    from evie_estimator.models.lifted import lift_identified
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])
@@ -407,8 +408,8 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}
     if lifting == "dictionary":
-        from evie_estimator.dictionary_fit import identify_dictionary
-        from evie_estimator.identification import Record
+        from evie_estimator.identification.dictionary_fit import identify_dictionary
+        from evie_estimator.identification.pipeline import Record
 
         volts = np.sqrt(u[:, 0] / float(params.k_thrust))
         rec = Record(np.arange(len(u)) * dt, u, y, "plant", volts)

@@ -2,7 +2,7 @@
 
 The same scenario files, the same node parameters (``scenario.node_parameters``) and the same
 cores as the nodes: ``evie_sim_node.sim_config`` and ``SimRuntime`` (the plant, its sensor and
-pushes), ``evie_estimator.observer_setup`` and ``ObserverRuntime`` (the observer),
+pushes), ``evie_estimator.observers.config`` and ``ObserverRuntime`` (the observer),
 ``evie_controller.controller_setup`` and ``ControllerRuntime`` (the law and its watchdog). One
 sample of lockstep, in the nodes' order:
 
@@ -79,15 +79,19 @@ class _Loop:
         from evie_controller.design import LiftedPlant
         from evie_controller.factory import build_law
         from evie_controller.runtime import ControllerRuntime
-        from evie_estimator.model_file import load_model, resolve_model_path, thrust_coefficient
-        from evie_estimator.observer_runtime import ObserverRuntime
-        from evie_estimator.observer_setup import (
+        from evie_estimator.models.model_file import (
+            load_model,
+            resolve_model_path,
+            thrust_coefficient,
+        )
+        from evie_estimator.observers.config import (
             check_period,
             external_kind,
             make_estimator,
             runtime_config,
         )
-        from evie_estimator.observer_setup import resolve_values as observer_values
+        from evie_estimator.observers.config import resolve_values as observer_values
+        from evie_estimator.observers.runtime import ObserverRuntime
 
         ov = observer_values(_node_values(params[OBSERVER]))
         if ov["external_force_topic"] not in ("", _TRUTH_TOPIC):

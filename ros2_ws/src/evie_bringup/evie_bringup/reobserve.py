@@ -1,6 +1,6 @@
 """A recorded run seen by another observer: a bag's samples fed to the observer core again.
 
-The observer node is a thin wrapper of its ROS-free core (``evie_estimator.observer_setup``,
+The observer node is a thin wrapper of its ROS-free core (``evie_estimator.observers.config``,
 ``ObserverRuntime``), which estimates on the messages' stamps alone; so the bag's
 /evie/state, /evie/pump_cmd and (with ``external_force_topic: /evie/truth``) /evie/truth,
 fed to a fresh core with other parameters (another lifted form, another model), give what
@@ -58,15 +58,15 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
     ValueError
         (named subclasses) parameters or a model the node would refuse.
     """
-    from evie_estimator.model_file import load_model, resolve_model_path, thrust_coefficient
-    from evie_estimator.observer_runtime import ObserverRuntime
-    from evie_estimator.observer_setup import (
+    from evie_estimator.models.model_file import load_model, resolve_model_path, thrust_coefficient
+    from evie_estimator.observers.config import (
         check_period,
         external_kind,
         make_estimator,
         resolve_values,
         runtime_config,
     )
+    from evie_estimator.observers.runtime import ObserverRuntime
 
     v = resolve_values({k: p for k, p in parameters.items() if k != "use_sim_time"})
     model = load_model(resolve_model_path(v["model_file"]))

@@ -43,7 +43,7 @@ from evie_bringup.rig_log import (
     read_rig_log,
     velocity_filter_name,
 )
-from evie_estimator.identification import DEFAULT_K_THRUST
+from evie_estimator.identification.pipeline import DEFAULT_K_THRUST
 
 __all__ = ["FRAME_ID", "TOPICS", "import_rig_log", "main"]
 

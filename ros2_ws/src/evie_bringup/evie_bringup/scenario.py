@@ -200,7 +200,7 @@ class Scenario:
     def model_path(self) -> Path:
         """The lifted model file this scenario uses, as an absolute path."""
         if self.model_file == "default":
-            from evie_estimator.model_file import resolve_model_path
+            from evie_estimator.models.model_file import resolve_model_path
 
             return resolve_model_path("default")
         path = Path(self.model_file)
@@ -322,7 +322,7 @@ def _node_table(key: str) -> dict:
 
         return parameter_table()
     if key == "observer":
-        from evie_estimator.observer_setup import PARAMETERS
+        from evie_estimator.observers.config import PARAMETERS
     else:
         from evie_controller.controller_setup import PARAMETERS
     return PARAMETERS

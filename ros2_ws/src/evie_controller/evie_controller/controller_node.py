@@ -17,7 +17,7 @@ from evie_controller.design import LiftedPlant
 from evie_controller.errors import ControllerError, LimitsError
 from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.runtime import ControllerRuntime
-from evie_estimator.model_file import resolve_model_path
+from evie_estimator.models.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
@@ -64,7 +64,7 @@ class ControllerNode(Node):
             self._values = resolve_values(declare(self, PARAMETERS))
         except ParameterValueError as exc:
             raise LimitsError(f"parameter {exc}") from None
-        from evie_estimator.model_file import load_model
+        from evie_estimator.models.model_file import load_model
 
         path = resolve_model_path(self._values["model_file"])
         self.model = load_model(path)

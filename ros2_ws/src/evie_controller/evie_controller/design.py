@@ -36,7 +36,7 @@ FloatArray = NDArray[np.float64]
 
 
 class LiftedLike(Protocol):
-    """What the design reads from ``evie_estimator.lifted.LiftedModel``."""
+    """What the design reads from ``evie_estimator.models.lifted.LiftedModel``."""
 
     dt: float
     inputs: Sequence[str]
@@ -129,8 +129,8 @@ class LiftedPlant:
                     reduction: str = "full") -> LiftedPlant:
         """Take the thrust channel of a lifted model, checking names, shapes and values.
 
-        A dictionary-lifted model (``evie_estimator.dictionary_model.DictionaryModel``, state
-        ``[h, w, Fg, Fd, g]``) gives, by `reduction`:
+        A dictionary-lifted model (``evie_estimator.models.dictionary_model.DictionaryModel``,
+        state ``[h, w, Fg, Fd, g]``) gives, by `reduction`:
 
         ``"outputs"``
             Its 4-output part on the dictionary: with the observables written as the

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from evie_estimator.observer_runtime import Status
+from evie_estimator.observers.runtime import Status
 
 from .factory import ControllerConfig
 from .law import LawOutput

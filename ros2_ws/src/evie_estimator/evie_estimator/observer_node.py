@@ -15,12 +15,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.model_file import resolve_model_path, thrust_coefficient
-from evie_estimator.observer import LiftedObserver
-from evie_estimator.observer_runtime import Estimate, ObserverRuntime, Status
-from evie_estimator.observer_setup import (
+from evie_estimator.models.model_file import resolve_model_path, thrust_coefficient
+from evie_estimator.observers.config import (
     DESIGN_PARAMETERS,
     PARAMETERS,
     check_period,
@@ -30,6 +27,9 @@ from evie_estimator.observer_setup import (
     runtime_config,
     safety_note,
 )
+from evie_estimator.observers.dictionary_observer import DictionaryObserver
+from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_estimator.observers.runtime import Estimate, ObserverRuntime, Status
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
@@ -83,7 +83,7 @@ class ObserverNode(Node):
             v = self._values = resolve_values(declare(self, PARAMETERS))
         except ParameterValueError as exc:
             raise ObserverModelError(f"parameter {exc}") from None
-        from evie_estimator.model_file import load_model
+        from evie_estimator.models.model_file import load_model
 
         self.model_path = resolve_model_path(v["model_file"])
         if not self.model_path.is_file():

@@ -1,4 +1,4 @@
-# EVIE dictionary-lifted ground-effect model (evie_estimator.model_file, format version
+# EVIE dictionary-lifted ground-effect model (evie_estimator.models.model_file, format version
 # 2, kind dictionary). SI units: height m, velocity m/s, forces N, time s.
 # State X = [height, velocity, ground_force, drag_force, g(h, w, T)] (names: states), g the
 # observables of `dictionary` (its equation, centres, widths, products and scales rebuild
@@ -814,7 +814,7 @@ fit: {observer/height: 97.75258163239788, observer_rms/height: 2.534867750194393
   paper/one_step/drag_force: 37.00989228293913, paper/horizon/height: 32.83206576098758, paper/horizon/velocity: 15.709025767244967,
   paper/horizon/ground_force: 45.323989996292, paper/horizon/drag_force: 32.23376321902456}
 source:
-  generator: evie_estimator.identification.identify
+  generator: evie_estimator.identification.pipeline.identify
   date: '2026-12-18T20:46:38+00:00'
   dt: 0.01
   k_thrust: 0.00243

@@ -8,15 +8,19 @@ import numpy as np
 import pytest
 import yaml
 
-from evie_estimator.dictionary import RbfDictionary, generic_dictionary
-from evie_estimator.dictionary_fit import fit_edmdc, identify_dictionary, one_step_residuals
-from evie_estimator.dictionary_model import DictionaryModel
-from evie_estimator.dictionary_observer import DictionaryObserver
 from evie_estimator.errors import ModelError, ObserverDesignError, UnobservableError
-from evie_estimator.identification import Record, evaluate, identify, records_from_arrays
-from evie_estimator.lifted import OUTPUTS
-from evie_estimator.observer_design import ObserverConfig
-from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.identification.dictionary_fit import (
+    fit_edmdc,
+    identify_dictionary,
+    one_step_residuals,
+)
+from evie_estimator.identification.pipeline import Record, evaluate, identify, records_from_arrays
+from evie_estimator.models.dictionary import RbfDictionary, generic_dictionary
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.lifted import OUTPUTS
+from evie_estimator.observers.dictionary_observer import DictionaryObserver
+from evie_estimator.observers.gains import ObserverConfig
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
 
 DT = 0.01
 DT_NS = 10_000_000

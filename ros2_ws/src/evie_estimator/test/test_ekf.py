@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evie_estimator.ekf import EKFConfig, PhysicsEKF
 from evie_estimator.errors import ObserverDesignError
 from evie_estimator.linsys import nrmse_fit
-from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
+from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.params import PlantParams
 from evie_sim_node.plant import Plant

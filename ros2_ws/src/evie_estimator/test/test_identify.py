@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from evie_estimator.errors import DataTooShortError, IdentificationError
-from evie_estimator.identification import (
+from evie_estimator.identification.cli import main
+from evie_estimator.identification.pipeline import (
     DEFAULT_K_THRUST,
     Record,
     identify,
@@ -17,9 +18,8 @@ from evie_estimator.identification import (
     resample,
     split_holdout,
 )
-from evie_estimator.identify import main
-from evie_estimator.lifted import OUTPUTS
-from evie_estimator.model_file import load_model
+from evie_estimator.models.lifted import OUTPUTS
+from evie_estimator.models.model_file import load_model
 
 DT = 0.01
 
@@ -144,8 +144,8 @@ class TestOneAlignment:
         exactly the observer fit identify reports: both use evie_estimator.timebase, so no
         module can shift inputs by itself without this failing."""
         from evie_estimator.linsys import nrmse_fit
-        from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig
-        from evie_estimator.observers import make_observer
+        from evie_estimator.observers.factory import make_observer
+        from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 
         # The default form (the dictionary-lifted one) validated on the last quarter; the
         # bag has no /evie/state, so identify's observer is fed the true h, w, as here.

@@ -16,13 +16,13 @@ from evie_estimator.errors import (
     NonFiniteDataError,
     OrderTooHighError,
 )
+from evie_estimator.identification.n4sid import auto_horizon, n4sid, select_order
 from evie_estimator.linsys import (
     estimate_initial_state,
     markov_parameters,
     nrmse_fit,
     simulate,
 )
-from evie_estimator.n4sid import auto_horizon, n4sid, select_order
 
 
 def random_system(seed: int, n: int = 4, m: int = 2, ny: int = 4, feedthrough: bool = True,

@@ -14,15 +14,15 @@ from evie_estimator.errors import (
     UnobservableError,
     UnstableObserverError,
 )
-from evie_estimator.lifted import LiftedModel, lift
-from evie_estimator.observer import LiftedObserver
-from evie_estimator.observer_design import (
+from evie_estimator.models.lifted import LiftedModel, lift
+from evie_estimator.observers.gains import (
     CL,
     ObserverConfig,
     kalman_gains,
     lifted_noise,
     pole_placement_gains,
 )
+from evie_estimator.observers.lifted_observer import LiftedObserver
 
 DT = 0.01
 
@@ -198,7 +198,7 @@ class TestPolePlacement:
         # A fixed gain that destabilises the error dynamics is reported with its eigenvalues.
         model = _random_model()
         with pytest.raises(UnstableObserverError, match=r"eigenvalues .*\|\.\|="):
-            from evie_estimator.observer_design import _check_stable
+            from evie_estimator.observers.gains import _check_stable
 
             _check_stable(model.Al + 0.5 * np.eye(4), "test gain")
 

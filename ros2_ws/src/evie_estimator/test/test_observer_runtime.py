@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.lifted import LiftedModel, lift
-from evie_estimator.observer import LiftedObserver
-from evie_estimator.observer_design import ObserverConfig
-from evie_estimator.observer_runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.models.lifted import LiftedModel, lift
+from evie_estimator.observers.gains import ObserverConfig
+from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
 from evie_estimator.timebase import TimeLine
 
 DT = 0.01

@@ -6,8 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evie_estimator.data_verdict import ENOUGH_SECONDS, coverage, verdict
-from evie_estimator.dictionary_fit import (
+from evie_estimator.errors import (
+    DataTooLongError,
+    DataTooShortError,
+    UnstableModelError,
+    WeakModelError,
+)
+from evie_estimator.identification.data_verdict import ENOUGH_SECONDS, coverage, verdict
+from evie_estimator.identification.dictionary_fit import (
     STABLE_RADIUS,
     dictionary_for,
     identify_dictionary,
@@ -15,15 +21,8 @@ from evie_estimator.dictionary_fit import (
     solve_scaled,
     spectral_radius,
 )
-from evie_estimator.dictionary_observer import DictionaryObserver
-from evie_estimator.dictionary_search import _Fold, search_dictionary
-from evie_estimator.errors import (
-    DataTooLongError,
-    DataTooShortError,
-    UnstableModelError,
-    WeakModelError,
-)
-from evie_estimator.identification import (
+from evie_estimator.identification.dictionary_search import _Fold, search_dictionary
+from evie_estimator.identification.pipeline import (
     MAX_SAMPLES,
     SPREAD_LIMIT,
     Record,
@@ -34,9 +33,10 @@ from evie_estimator.identification import (
     identify,
     records_from_arrays,
 )
-from evie_estimator.lifted import INPUTS, OUTPUTS
-from evie_estimator.observer import filter_record
-from evie_estimator.validation import cross_validate, evaluate, make_folds
+from evie_estimator.identification.validation import cross_validate, evaluate, make_folds
+from evie_estimator.models.lifted import INPUTS, OUTPUTS
+from evie_estimator.observers.dictionary_observer import DictionaryObserver
+from evie_estimator.observers.lifted_observer import filter_record
 
 DT = 0.01
 

@@ -35,10 +35,10 @@ data: what they cover and what to record when they are not enough."""
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    from .dictionary_model import METHODS
-    from .dictionary_search import N_RBF_GRID, RIDGE_GRID
-    from .identification import DEFAULT_K_THRUST, LIFTINGS
-    from .validation import DEFAULT_FOLDS
+    from evie_estimator.identification.dictionary_search import N_RBF_GRID, RIDGE_GRID
+    from evie_estimator.identification.pipeline import DEFAULT_K_THRUST, LIFTINGS
+    from evie_estimator.identification.validation import DEFAULT_FOLDS
+    from evie_estimator.models.dictionary_model import METHODS
 
     p = argparse.ArgumentParser(prog="identify", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -92,10 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (0 ok, 2 bad input or data)."""
     from evie_bag import BagError
-
-    from .errors import IdentificationError
-    from .identification import format_report, identify, read_bag
-    from .model_file import save_model
+    from evie_estimator.errors import IdentificationError
+    from evie_estimator.identification.pipeline import format_report, identify, read_bag
+    from evie_estimator.models.model_file import save_model
 
     args = build_parser().parse_args(argv)
     argv_list = list(sys.argv[1:] if argv is None else argv)
@@ -137,7 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def write_plots(ident, folder: Path) -> list[Path]:
-    """PNG plots of an :class:`~evie_estimator.identification.Identification` into ``folder``.
+    """PNG plots of an :class:`~evie_estimator.identification.pipeline.Identification` into
+    ``folder``.
 
     ``observer.png``: validation ground and drag force, truth and the observer estimate of
     every form; ``simulation.png``: all four outputs, truth and free run (exact form);
@@ -149,9 +149,9 @@ def write_plots(ident, folder: Path) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .identification import FORM_LABELS
-    from .lifted import OUTPUTS
-    from .observers import make_observer
+    from evie_estimator.identification.pipeline import FORM_LABELS
+    from evie_estimator.models.lifted import OUTPUTS
+    from evie_estimator.observers.factory import make_observer
 
     folder.mkdir(parents=True, exist_ok=True)
     rec = max(ident.validation, key=len)

@@ -1,6 +1,6 @@
 """Steady-state Kalman observer on the dictionary-lifted model: Fg, Fd from measured h, w, T.
 
-The model (``evie_estimator.dictionary_model``) is linear in ``X = [h, w, Fg, Fd, g]``; the
+The model (``evie_estimator.models.dictionary_model``) is linear in ``X = [h, w, Fg, Fd, g]``; the
 observer measures every state but the two forces, computing the observables from the
 measured height and velocity and the thrust of the sample (docs/conventions.md),
 
@@ -46,12 +46,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.errors import ObserverDesignError, ObserverModelError
-from evie_estimator.lifted import OUTPUTS, check_observable
 from evie_estimator.linsys import finite_array
-from evie_estimator.observer import filter_record
-from evie_estimator.observer_design import ObserverConfig, ObserverGains, kalman_gains
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.lifted import OUTPUTS, check_observable
+from evie_estimator.observers.gains import ObserverConfig, ObserverGains, kalman_gains
+from evie_estimator.observers.lifted_observer import filter_record
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 
@@ -69,7 +69,7 @@ _NOUT = len(OUTPUTS)
 class DictionaryObserver:
     """Constant-gain Kalman observer of ``[h, w, Fg, Fd]`` on a ``DictionaryModel``.
 
-    Satisfies ``evie_estimator.observer_runtime.Estimator``.
+    Satisfies ``evie_estimator.observers.runtime.Estimator``.
 
     Parameters
     ----------

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from evie_estimator.dictionary_model import DictionaryModel
-from evie_estimator.observer_design import ObserverConfig
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.observers.gains import ObserverConfig
 
 __all__ = ["make_observer"]
 
@@ -15,15 +15,15 @@ def make_observer(model: Any, config: ObserverConfig | None = None) -> Any:
 
     Returns
     -------
-    evie_estimator.dictionary_observer.DictionaryObserver
+    evie_estimator.observers.dictionary_observer.DictionaryObserver
         For a ``DictionaryModel``.
-    evie_estimator.observer.LiftedObserver
+    evie_estimator.observers.lifted_observer.LiftedObserver
         For a ``LiftedModel`` (its own form, or ``config.feedthrough``'s).
     """
     if isinstance(model, DictionaryModel):
-        from evie_estimator.dictionary_observer import DictionaryObserver
+        from evie_estimator.observers.dictionary_observer import DictionaryObserver
 
         return DictionaryObserver(model, config)
-    from evie_estimator.observer import LiftedObserver
+    from evie_estimator.observers.lifted_observer import LiftedObserver
 
     return LiftedObserver(model, config)

@@ -1,7 +1,7 @@
 """Gain design of the lifted observer: noise lifted to output coordinates, the steady-state
 Kalman gain (with correlated noise), pole placement.
 
-The lifted observer (``evie_estimator.observer``) runs
+The lifted observer (``evie_estimator.observers.lifted_observer``) runs
 
     z[k+1] = Al z[k] + Bl uc[k] + w[k],    ym[k] = Cl X[k] + v[k],    Cl = [I2 0],
 
@@ -29,8 +29,8 @@ from evie_estimator.errors import (
     ObserverModelError,
     UnstableObserverError,
 )
-from evie_estimator.lifted import check_observable
 from evie_estimator.linsys import finite_array
+from evie_estimator.models.lifted import check_observable
 
 __all__ = [
     "CL",
@@ -81,8 +81,8 @@ class ObserverConfig:
         (row-major 4x4) in output units [m^2, m^2/s^2, N^2, N^2]. None uses the model's
         identified ``C Q C^T``.
     disturbance_rate : float or None
-        Dictionary form only (``evie_estimator.dictionary_observer``): random-walk intensity
-        [N/sqrt(s)] of an unknown external force the observer estimates as an extra state
+        Dictionary form only (``evie_estimator.observers.dictionary_observer``): random-walk
+        intensity [N/sqrt(s)] of an unknown external force the observer estimates as an extra state
         (its variance grows by ``disturbance_rate^2 dt`` per step); 0 for none, None for that
         form's default (``dictionary_observer.DISTURBANCE_RATE``).
     """

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataTooShortError, IdentificationError
-from .lifted import OUTPUTS
+from evie_estimator.errors import DataTooShortError, IdentificationError
+from evie_estimator.models.lifted import OUTPUTS
 
 __all__ = [
     "DEFAULT_FOLDS",
@@ -161,9 +161,9 @@ def _horizon_prediction(model: Any, X: np.ndarray, u: np.ndarray, steps: int
 def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: float
            ) -> dict[str, tuple[list[np.ndarray], list[np.ndarray]]]:
     """Truth and predictions of every kind over ``records`` (``evaluate``)."""
-    from .dictionary_model import DictionaryModel
-    from .observer_design import ObserverConfig
-    from .observers import make_observer
+    from evie_estimator.models.dictionary_model import DictionaryModel
+    from evie_estimator.observers.factory import make_observer
+    from evie_estimator.observers.gains import ObserverConfig
 
     obs = make_observer(model, observer_config or ObserverConfig())
     lifted = isinstance(model, DictionaryModel)
@@ -194,7 +194,7 @@ def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,
     """Fit figures of a lifted or dictionary model on validation records.
 
     Keys (``pooled_figures``): ``observer/<output>`` (the model's steady-state Kalman
-    observer, ``evie_estimator.observers.make_observer``, fed each record's ``observed``
+    observer, ``evie_estimator.observers.factory.make_observer``, fed each record's ``observed``
     height and velocity, as the node is) with ``observer_rms`` and ``observer_p95`` [SI];
     ``one_step/<output>`` (``X[k+1]`` from the true ``X[k]``, ``u[k]``, ``u[k+1]``; for the
     dictionary model X is lifted from the true outputs); ``horizon/<output>`` (the free run
@@ -220,7 +220,7 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
     them is left out (the shipped excitation: 0.03 for Fd); a large spread says the fit is
     decided by a few samples, and then it extrapolates by chance.
     """
-    from .observer_design import ObserverConfig
+    from evie_estimator.observers.gains import ObserverConfig
 
     pooled: dict[str, tuple[list, list]] = {}
     models = []
@@ -245,7 +245,7 @@ def fold_spread(models: Sequence[Any], records: Sequence[Any], observer_config: 
                 ) -> np.ndarray:
     """``sqrt(mean_k var_j(X^_j[k])) / std(y)`` per output (``cross_validate``): how much
     the observers of ``models`` disagree over ``records`` (each fed ``observed``)."""
-    from .observers import make_observer
+    from evie_estimator.observers.factory import make_observer
 
     runs = [np.vstack([make_observer(m, observer_config).run(r.observed, r.u)[0]
                        for r in records]) for m in models]

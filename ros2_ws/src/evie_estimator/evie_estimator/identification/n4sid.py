@@ -40,7 +40,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dtpqrt, dtrcon
 
-from .errors import (
+from evie_estimator.errors import (
     ConstantInputError,
     DataShapeError,
     DataTooShortError,
@@ -48,7 +48,7 @@ from .errors import (
     NonFiniteDataError,
     OrderTooHighError,
 )
-from .linsys import estimate_initial_state, observability_matrix, simulate
+from evie_estimator.linsys import estimate_initial_state, observability_matrix, simulate
 
 __all__ = ["N4SIDResult", "n4sid", "auto_horizon", "select_order", "WEIGHTINGS", "ALGORITHMS"]
 

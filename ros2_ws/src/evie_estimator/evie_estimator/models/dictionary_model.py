@@ -7,7 +7,7 @@ centred on the operating point, ``dX = X - x0``, ``du = u - u0``,
 
     dX[k+1] = Al dX[k] + (Bl - Al D) du[k] + D du[k+1] + E (v[k+1] - v0),
 
-the lifted form of ``evie_estimator.lifted`` with n = 4 + p states, plus the dictionary's
+the lifted form of ``evie_estimator.models.lifted`` with n = 4 + p states, plus the dictionary's
 input observables ``v[k+1] = r(h[k]) F_ext[k+1] / F_s`` (``RbfDictionary.input_observables``:
 the RBFs of the sample a step starts from times the push over the step; none when the
 dictionary has no ``input_products``, and zero whenever there is no push). Least squares
@@ -15,7 +15,7 @@ dictionary has no ``input_products``, and zero whenever there is no push). Least
 step from t_k to t_k+1 is driven by the input of sample k+1. N4SID on the outputs and
 observables gives ``Al``, ``Bl``, ``D`` (and no E). The observer measures ``[h, w, g]``
 (all but Fg and Fd), computing g from the measured h, w and the thrust it commanded
-(``evie_estimator.dictionary_observer``).
+(``evie_estimator.observers.dictionary_observer``).
 
 Noise model: ``Q`` the covariance of the lifted one-step residuals on the identification
 data; the measurement noise of ``[h, w, g]`` is the sensor noise propagated through the
@@ -33,9 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .dictionary import RbfDictionary
-from .errors import DataShapeError, ModelError
-from .lifted import (
+from evie_estimator.errors import DataShapeError, ModelError
+from evie_estimator.linsys import finite_array
+from evie_estimator.models.dictionary import RbfDictionary
+from evie_estimator.models.lifted import (
     MEASURED,
     OUTPUTS,
     LiftedModel,
@@ -45,7 +46,6 @@ from .lifted import (
     _seconds,
     _source,
 )
-from .linsys import finite_array
 
 __all__ = ["DictionaryModel", "METHODS"]
 
@@ -88,7 +88,7 @@ class DictionaryModel:
         Validation fit [% NRMSE], keyed like ``"observer/ground_force"``.
     source : dict
         Provenance (plain YAML values).
-    lifted : evie_estimator.lifted.LiftedModel or None
+    lifted : evie_estimator.models.lifted.LiftedModel or None
         The 4-state lifted N4SID model identified from the same data, carried along so that
         one model file serves the feedthrough and the paper's forms too (the observer node's
         ``form``); None when not given.
@@ -315,7 +315,7 @@ class DictionaryModel:
         -------
         ndarray, shape (N, n)
         """
-        from .linsys import simulate
+        from evie_estimator.linsys import simulate
 
         u = np.asarray(u, dtype=float)
         X0 = self.x0 if X0 is None else np.asarray(X0, dtype=float)

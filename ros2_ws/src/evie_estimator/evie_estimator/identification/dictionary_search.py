@@ -3,7 +3,8 @@
 The best dictionary depends on the data (a short excitation wants few RBFs, a long one
 more), so ``identify`` does not guess it: every candidate ``(n_rbf, ridge)`` is fitted on
 each fold's training records and scored on its held-out records by its observer fed the
-measured height and velocity (``evie_estimator.validation``), and the best is chosen by
+measured height and velocity (``evie_estimator.identification.validation``), and the best is
+chosen by
 
     score = (fit(Fg) + fit(Fd)) / 2        [% NRMSE, pooled over the folds],
 
@@ -30,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from .dictionary import RbfDictionary
-from .dictionary_fit import (
+from evie_estimator.errors import IdentificationError
+from evie_estimator.identification.dictionary_fit import (
     STABLE_RADIUS,
     NormalEquations,
     _pairs,
@@ -39,10 +40,16 @@ from .dictionary_fit import (
     lift_records,
     sensor_noise_basis,
 )
-from .dictionary_model import DictionaryModel
-from .errors import IdentificationError
-from .lifted import INPUTS, OUTPUTS
-from .validation import SPREAD_LIMIT, Fold, error_figures, fold_spread, observer_feed
+from evie_estimator.identification.validation import (
+    SPREAD_LIMIT,
+    Fold,
+    error_figures,
+    fold_spread,
+    observer_feed,
+)
+from evie_estimator.models.dictionary import RbfDictionary
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.lifted import INPUTS, OUTPUTS
 
 __all__ = ["N_RBF_GRID", "RIDGE_GRID", "SPREAD_CHECKS", "Candidate", "Search",
            "search_dictionary"]
@@ -179,7 +186,7 @@ class _Fold:
 def _score(d: RbfDictionary, sums: Sequence[_Fold], folds: Sequence[Fold], ridge: float,
            dt: float, inputs: tuple[str, ...], observer_config: Any) -> Candidate:
     """The candidate's observer figures pooled over the folds."""
-    from .observers import make_observer
+    from evie_estimator.observers.factory import make_observer
 
     truth, pred, rhos = [], [], []
     try:
@@ -229,7 +236,7 @@ def search_dictionary(records: Sequence[Any], folds: Sequence[Fold], *, dt: floa
     IdentificationError
         No candidate could be scored (each one's reason is in the message).
     """
-    from .observer_design import ObserverConfig
+    from evie_estimator.observers.gains import ObserverConfig
 
     inputs = tuple(inputs)
     cfg = observer_config or ObserverConfig()

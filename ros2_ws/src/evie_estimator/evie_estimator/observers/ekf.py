@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverDesignError
-from evie_estimator.observer_design import HEIGHT_SIGMA, VELOCITY_SIGMA
+from evie_estimator.observers.gains import HEIGHT_SIGMA, VELOCITY_SIGMA
 
 __all__ = ["EKFConfig", "HeavePlant", "PhysicsEKF"]
 

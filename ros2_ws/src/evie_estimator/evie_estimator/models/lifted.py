@@ -22,9 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from .errors import DataShapeError, IllConditionedError, ModelError, UnobservableError
-from .linsys import finite_array, simulate
-from .n4sid import N4SIDResult
+from evie_estimator.errors import (
+    DataShapeError,
+    IllConditionedError,
+    ModelError,
+    UnobservableError,
+)
+from evie_estimator.identification.n4sid import N4SIDResult
+from evie_estimator.linsys import finite_array, simulate
 
 __all__ = [
     "OUTPUTS",

@@ -19,13 +19,12 @@ from typing import Any
 import numpy as np
 import yaml
 
+from evie_estimator.errors import ModelError, ModelFileError
+from evie_estimator.models.dictionary import RbfDictionary
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.lifted import LiftedModel
 from evie_ros_common.errors import FileRefusedError
 from evie_ros_common.files import read_text_file
-
-from .dictionary import RbfDictionary
-from .dictionary_model import DictionaryModel
-from .errors import ModelError, ModelFileError
-from .lifted import LiftedModel
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "KINDS", "KT_KEYS", "MAX_MODEL_BYTES", "NODE_DT_RANGE",
            "save_model", "load_model", "model_to_dict", "resolve_model_path",
@@ -75,7 +74,7 @@ FORMAT_VERSION = 2
 KINDS = ("lifted", "dictionary")
 
 _HEADER = """\
-# EVIE lifted ground-effect model (evie_estimator.model_file, format version {version}).
+# EVIE lifted ground-effect model (evie_estimator.models.model_file, format version {version}).
 # SI units: height m, velocity m/s, forces N, time s. Matrices are in deviation coordinates
 # around operating_point: du = u - u0, dy = y - y0.
 #   latent:  x[k+1] = A x[k] + B du[k],   dy[k] = C x[k] + D du[k]
@@ -85,7 +84,7 @@ _HEADER = """\
 # noise: latent process (Q), output (R) and cross (S) covariances; fit: validation % NRMSE.
 """
 _HEADER_DICTIONARY = """\
-# EVIE dictionary-lifted ground-effect model (evie_estimator.model_file, format version
+# EVIE dictionary-lifted ground-effect model (evie_estimator.models.model_file, format version
 # {version}, kind dictionary). SI units: height m, velocity m/s, forces N, time s.
 # State X = [height, velocity, ground_force, drag_force, g(h, w, T)] (names: states), g the
 # observables of `dictionary` (its equation, centres, widths, products and scales rebuild

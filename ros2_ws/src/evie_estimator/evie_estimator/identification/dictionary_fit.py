@@ -14,8 +14,8 @@ posed and makes it generalise: measured over seven excitation realisations (the 
 and six of the same statistics), 1e-4 kept the closed-loop scenario's Fd fit at 77 % or more
 in every one, where 1e-8 fell to 57 % in one.
 
-``n4sid``: ``evie_estimator.n4sid`` with the observables as extra outputs (order n = 4 + p,
-so C is square), lifted to output coordinates by ``evie_estimator.lifted.lift``.
+``n4sid``: ``evie_estimator.identification.n4sid`` with the observables as extra outputs (order n
+= 4 + p, so C is square), lifted to output coordinates by ``evie_estimator.models.lifted.lift``.
 
 Stability (``project_stable``): a least-squares fit is not stable by construction; with
 few data or many observables its ``Al`` can have eigenvalues outside the unit circle (the
@@ -34,7 +34,7 @@ Noise model of both: ``Q`` the covariance of the lifted one-step residuals on th
 identification data, optionally out of fold (``q_folds``: the residuals of each contiguous
 fold under the model fitted without it, which include the model's generalisation error);
 ``R_height``, ``R_velocity`` from the dictionary's Jacobian (see
-``evie_estimator.dictionary_model``).
+``evie_estimator.models.dictionary_model``).
 """
 
 from __future__ import annotations
@@ -45,11 +45,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
-from .dictionary_model import METHODS, DictionaryModel
-from .errors import DataTooShortError, IdentificationError
-from .lifted import INPUTS, OUTPUTS, lift
-from .n4sid import n4sid
+from evie_estimator.errors import DataTooShortError, IdentificationError
+from evie_estimator.identification.n4sid import n4sid
+from evie_estimator.models.dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
+from evie_estimator.models.dictionary_model import METHODS, DictionaryModel
+from evie_estimator.models.lifted import INPUTS, OUTPUTS, lift
 
 __all__ = [
     "DEFAULT_RIDGE",
@@ -383,7 +383,7 @@ def identify_dictionary(
 
     Parameters
     ----------
-    records : sequence of evie_estimator.identification.Record
+    records : sequence of evie_estimator.identification.pipeline.Record
         Estimation data on the model grid (``u`` (N, m), ``y`` (N, 4)).
     dt : float
         Sample time [s].
@@ -401,7 +401,7 @@ def identify_dictionary(
     horizon : int or None
         N4SID block rows (``method="n4sid"``).
     input_products : sequence of str
-        Inputs the RBFs lift into the model input (see ``evie_estimator.dictionary``):
+        Inputs the RBFs lift into the model input (see ``evie_estimator.models.dictionary``):
         ``("external_force",)`` by default, ``()`` for none; EDMDc only (N4SID ignores it).
     inputs : sequence of str
         Input names (must contain ``thrust``).

@@ -1,8 +1,9 @@
 """Identification pipeline without ROS: bag -> aligned arrays -> models of every form -> fit.
 
 Three forms from the same records: the lifted N4SID model with feedthrough D, the paper's
-D = 0 form (both ``evie_estimator.lifted``), and the dictionary-lifted model
-(``evie_estimator.dictionary_fit``, EDMDc or N4SID on the outputs and the observables).
+D = 0 form (both ``evie_estimator.models.lifted``), and the dictionary-lifted model
+(``evie_estimator.identification.dictionary_fit``, EDMDc or N4SID on the outputs and the
+observables).
 
 Alignment (docs/conventions.md; ``source["input_delay"] = 1``): the model input of sample k
 is the input over the step that ends at it, ``[t_(k-1), t_k)``,
@@ -25,11 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data_verdict import coverage, verdict
-from .dictionary_fit import STABLE_RADIUS, dictionary_for, spectral_radius
-from .dictionary_model import METHODS, DictionaryModel
-from .dictionary_search import N_RBF_GRID, RIDGE_GRID, Search, search_dictionary
-from .errors import (
+from evie_estimator.errors import (
     DataShapeError,
     DataTooLongError,
     DataTooShortError,
@@ -37,9 +34,20 @@ from .errors import (
     UnstableModelError,
     WeakModelError,
 )
-from .lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
-from .n4sid import N4SIDResult, n4sid
-from .validation import (
+from evie_estimator.identification.data_verdict import coverage, verdict
+from evie_estimator.identification.dictionary_fit import (
+    STABLE_RADIUS,
+    dictionary_for,
+    spectral_radius,
+)
+from evie_estimator.identification.dictionary_search import (
+    N_RBF_GRID,
+    RIDGE_GRID,
+    Search,
+    search_dictionary,
+)
+from evie_estimator.identification.n4sid import N4SIDResult, n4sid
+from evie_estimator.identification.validation import (
     DEFAULT_FOLDS,
     HORIZON,
     SPREAD_LIMIT,
@@ -50,6 +58,8 @@ from .validation import (
     make_folds,
     observer_feed,
 )
+from evie_estimator.models.dictionary_model import METHODS, DictionaryModel
+from evie_estimator.models.lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
 
 __all__ = [
     "FORM_LABELS",
@@ -238,8 +248,7 @@ def read_bag(
         No truth sample has a command before it.
     """
     from evie_bag import read_arrays
-
-    from .timebase import inputs_into_samples
+    from evie_estimator.timebase import inputs_into_samples
 
     if voltage_source not in ("command", "applied"):
         raise IdentificationError(
@@ -357,9 +366,9 @@ class Identification:
     """What :func:`identify` produced: the model to save and what the report shows.
 
     ``model`` is the requested form (``lifting``) with its ``fit`` and ``source``;
-    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified, with
-    their validation figures (``evie_estimator.validation``). ``estimation`` holds the
-    records the models were fitted on, ``validation`` every held-out part; ``search`` the
+    ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified,
+    with their validation figures (``evie_estimator.identification.validation``). ``estimation``
+    holds the records the models were fitted on, ``validation`` every held-out part; ``search`` the
     dictionary grid (None when the dictionary was given); ``verdict`` the data verdict's
     lines; ``notes`` the one-line notices (a stabilised fit, an unstable carried form).
     """
@@ -556,18 +565,19 @@ def identify(
 ) -> Identification:
     """Resample, choose the dictionary, fit every form, validate like deployment.
 
-    Validation (``evie_estimator.validation``): by default ``folds``-fold cross-validation
-    (leave-records-out with many records, contiguous blocks of every record otherwise); each
-    form's figures are its observer's on the held-out parts, fed the measured height and
-    velocity, pooled over the folds; the models returned are fitted on all records. With
-    ``validation`` records, or a ``holdout`` fraction (the last part of every record), the
+    Validation (``evie_estimator.identification.validation``): by default ``folds``-fold
+    cross-validation (leave-records-out with many records, contiguous blocks of every record
+    otherwise); each form's figures are its observer's on the held-out parts, fed the
+    measured height and velocity, pooled over the folds; the models returned are fitted on
+    all records. With ``validation`` records, or a ``holdout`` fraction (the last part of
+    every record), the
     models are fitted on the rest and scored on those.
 
-    The lifted forms are identified the same way: the exact one (N4SID with D, lifted with
-    feedthrough) and the paper's (N4SID with D = 0, lifted without D); the dictionary form
-    by ``evie_estimator.dictionary_fit.identify_dictionary`` with ``method``, its RBF count
-    and ridge chosen on the folds by ``evie_estimator.dictionary_search`` unless
-    ``dictionary_options`` fixes them (a fixed one leaves the other searched). The model
+    The lifted forms are identified the same way: the exact one (N4SID with D, lifted
+    with feedthrough) and the paper's (N4SID with D = 0, lifted without D); the dictionary form
+    by ``evie_estimator.identification.dictionary_fit.identify_dictionary`` with ``method``, its
+    RBF count and ridge chosen on the folds by ``evie_estimator.identification.dictionary_search``
+    unless ``dictionary_options`` fixes them (a fixed one leaves the other searched). The model
     returned is the requested form (``lifting``); its ``fit`` holds its own figures and the
     other forms' under ``<form>/...`` (e.g. ``paper/observer/drag_force``), so the
     comparison travels with the file.
@@ -617,7 +627,7 @@ def identify(
     WeakModelError
         The requested dictionary form fails ``check_weak`` (and ``allow_weak`` is False).
     """
-    from .dictionary_fit import identify_dictionary
+    from evie_estimator.identification.dictionary_fit import identify_dictionary
 
     lifting = _form(lifting, feedthrough, method)
     est, fold_list, scheme = _plan([resample(r, dt) for r in records], holdout, validation,
@@ -688,7 +698,7 @@ def _provenance(est: Sequence[Record], fold_list: Sequence[Fold], scheme: str, d
     v_all = np.concatenate([r.voltage for r in est])
     held = [r for f in fold_list for r in f.test]
     return {
-        "generator": "evie_estimator.identification.identify",
+        "generator": "evie_estimator.identification.pipeline.identify",
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "dt": float(dt),
         "k_thrust": float(k_thrust),

@@ -1,6 +1,6 @@
 """Luenberger and steady-state Kalman observer of Fg and Fd on the lifted model (state X = y).
 
-The lifted model (``evie_estimator.lifted.LiftedModel``) has the outputs as its state,
+The lifted model (``evie_estimator.models.lifted.LiftedModel``) has the outputs as its state,
 ``X = [height, velocity, ground_force, drag_force]`` in SI units, and inputs ``u`` (pump thrust
 ``k_T V^2`` and, where known, the external force) [N]. In coordinates centred on the
 operating point, ``Xc = X - y0``, ``uc = u - u0``, the exact lifted form with feedthrough is
@@ -23,7 +23,7 @@ which this observer runs as a predictor-corrector pair with constant gains ``M``
 
 The error of the prior evolves with ``Al - L Cl``; gains are refused unless all its
 eigenvalues lie strictly inside the unit circle. Gains are designed once
-(``evie_estimator.observer_design``) and folded with the model into one 10 x (6 + m) matrix,
+(``evie_estimator.observers.gains``) and folded with the model into one 10 x (6 + m) matrix,
 so an update is a single matrix-vector product (about 2 us) and calls no python-control code.
 """
 
@@ -35,9 +35,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.lifted import OUTPUTS
 from evie_estimator.linsys import finite_array
-from evie_estimator.observer_design import CL, ObserverConfig, ObserverGains, design_gains
+from evie_estimator.models.lifted import OUTPUTS
+from evie_estimator.observers.gains import CL, ObserverConfig, ObserverGains, design_gains
 
 __all__ = ["LiftedObserver", "filter_record"]
 
@@ -57,7 +57,7 @@ class LiftedObserver:
     model : LiftedModel
         Lifted model (``dt``, ``inputs``, ``outputs``, ``Al``, ``Bl``, ``C``, ``D``, ``u0``,
         ``y0``, ``feedthrough``, noise covariances ``Q``, ``R``, ``S``).
-    config : evie_estimator.observer_design.ObserverConfig, optional
+    config : evie_estimator.observers.gains.ObserverConfig, optional
         Gain design; defaults to the steady-state Kalman gain.
 
     Notes
@@ -73,7 +73,7 @@ class LiftedObserver:
     evie_estimator.errors.UnobservableError
         ``(Al, Cl)`` is not observable.
     ObserverDesignError, UnstableObserverError
-        See ``evie_estimator.observer_design.design_gains``.
+        See ``evie_estimator.observers.gains.design_gains``.
     """
 
     def __init__(self, model: Any, config: ObserverConfig | None = None) -> None:

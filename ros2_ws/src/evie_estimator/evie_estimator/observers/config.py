@@ -7,13 +7,13 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from evie_estimator.dictionary_model import DictionaryModel
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.lifted import LiftedModel
-from evie_estimator.model_file import check_node_dt
-from evie_estimator.observer_design import ObserverConfig
-from evie_estimator.observer_runtime import Estimator, RuntimeConfig
-from evie_estimator.observers import make_observer
+from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.lifted import LiftedModel
+from evie_estimator.models.model_file import check_node_dt
+from evie_estimator.observers.factory import make_observer
+from evie_estimator.observers.gains import ObserverConfig
+from evie_estimator.observers.runtime import Estimator, RuntimeConfig
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.sources import source_param
@@ -167,7 +167,7 @@ def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -
             raise ObserverModelError("estimator ekf needs the simulator package "
                                      "evie_sim_node (its physics) installed") from None
 
-        from evie_estimator.ekf import EKFConfig, PhysicsEKF
+        from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
 
         plant_file = v["ekf_plant_file"]
         params = PlantParams.from_yaml(plant_file) if plant_file else PlantParams()

@@ -1,0 +1,65 @@
+"""Print the layout figures issue 22 asks for: modules per package folder, and every function
+over 60 lines outside the tests (a function's lines from its ``def`` to its last line).
+
+Usage: ``python scripts/layout_metrics.py [--limit 60] [--list]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = ROOT / "ros2_ws" / "src"
+
+
+def shipped_modules() -> list[Path]:
+    """The packages' Python modules, tests excluded."""
+    return sorted(p for p in SOURCES.glob("*/*/**/*.py")
+                  if "test" not in p.relative_to(SOURCES).parts[1:-1]
+                  and p.parts[-3:-1] != ("test",) and "/test/" not in str(p)
+                  and p.name != "setup.py")
+
+
+def long_functions(paths: list[Path], limit: int) -> list[tuple[int, str]]:
+    """(lines, qualified name) of every function longer than ``limit`` lines."""
+    out = []
+    for path in paths:
+        tree = ast.parse(path.read_text(), str(path))
+        stack: list[tuple[ast.AST, str]] = [(tree, path.relative_to(SOURCES).as_posix())]
+        while stack:
+            node, prefix = stack.pop()
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                    name = f"{prefix}:{child.name}" if ":" not in prefix else \
+                        f"{prefix}.{child.name}"
+                    if not isinstance(child, ast.ClassDef):
+                        n = child.end_lineno - child.lineno + 1
+                        if n > limit:
+                            out.append((n, name))
+                    stack.append((child, name))
+    return sorted(out, reverse=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--limit", type=int, default=60)
+    ap.add_argument("--list", action="store_true", help="name the long functions")
+    args = ap.parse_args()
+    mods = shipped_modules()
+    folders = Counter(p.parent.relative_to(SOURCES).as_posix() for p in mods
+                      if p.name != "__init__.py")
+    print("modules per folder:")
+    for folder, n in sorted(folders.items()):
+        print(f"  {n:3d}  {folder}")
+    longs = long_functions(mods, args.limit)
+    print(f"functions over {args.limit} lines: {len(longs)}")
+    if args.list:
+        for n, name in longs:
+            print(f"  {n:4d}  {name}")
+
+
+if __name__ == "__main__":
+    main()
