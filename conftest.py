@@ -12,11 +12,17 @@ shutting down.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
 from evie_ros_common.processes import reserve_domain
+
+# The offline evaluation harness the target tests share with the benchmarks
+# (benchmarks/evaluation.py) is not shipped in a package: tests import it from there.
+sys.path.insert(0, str(Path(__file__).resolve().parent / "benchmarks"))
 
 # Held for the whole session: the reserved id is released in pytest_unconfigure.
 _session_domain = reserve_domain()

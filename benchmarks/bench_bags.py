@@ -177,7 +177,7 @@ def bench_replay(bag: Path, workdir: Path) -> dict[str, tuple[int, float, int | 
     import rclpy
 
     from evie_bag import BagReader
-    from evie_bringup.replay import Replayer
+    from evie_bringup.bag_tools.replay import Replayer
 
     results = {}
     ctx = rclpy.Context()
@@ -296,7 +296,7 @@ def bench_read(bags: list[Path], workdir: Path) -> dict[str, dict[str, tuple[flo
 
 def read_table(read: dict[str, dict[str, tuple[float, float]]]) -> str:
     """Section 4 as a text table."""
-    from evie_bringup.bagcli import format_table
+    from evie_bringup.bag_tools.cli_common import format_table
 
     rows = [(bag, case, f"{old_s:.3f}", f"{new_s:.3f}", f"{old_s / new_s:.2f}")
             for bag, cases in read.items() for case, (old_s, new_s) in cases.items()]
@@ -310,7 +310,7 @@ def main() -> int:
     parser.add_argument("--read", nargs="+", type=Path, metavar="BAG",
                         help="only time reading these bags, old parser against new (section 4)")
     args = parser.parse_args()
-    from evie_bringup.bagcli import format_bytes, format_table
+    from evie_bringup.bag_tools.cli_common import format_bytes, format_table
 
     if args.read:
         with tempfile.TemporaryDirectory() as tmp:

@@ -2,8 +2,8 @@
 
 The benchmark makes its own identification data with its own seeds (never the shipped
 scenarios' seeds): excitation scenarios written as YAML in the output folder, loaded with
-``evie_bringup.scenario.load_scenario`` and run to bags by ``simulate``'s ROS-free cores
-(``evie_bringup.simulate.simulate_to_bag``). Each case identifies its bags with the
+``evie_bringup.runners.scenario.load_scenario`` and run to bags by ``simulate``'s ROS-free cores
+(``evie_bringup.runners.simulate.simulate_to_bag``). Each case identifies its bags with the
 ``identify`` command's shipped defaults (``evie_estimator.identification.cli.main``, in-process; a
 non-zero exit is a refusal, a legitimate outcome), then runs the model in the shipped
 closed-loop scenario (``scenarios/closed_loop.yaml`` with ``model_file`` set to it) through
@@ -109,7 +109,7 @@ class Dataset:
 def drawn_pushes(duration: float, seed: int, every: float = PUSH_EVERY
                  ) -> list[tuple[float, float, float]]:
     """``alternating_pushes(duration, default_rng(seed), every=every)`` as tuples."""
-    from evie_sim_node.scenario import alternating_pushes
+    from evie_sim_node.open_loop import alternating_pushes
 
     ext = alternating_pushes(duration, np.random.default_rng(seed), every=every)
     return [(p.start, p.force, p.duration) for p in ext.pushes]
@@ -136,8 +136,8 @@ def bag_path(out: Path, key: str) -> Path:
 
 def make_dataset(ds: Dataset, out: Path) -> Path:
     """Write ``ds``'s scenario, simulate it to its bag; returns the bag."""
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
 
     path = out / "data" / f"{ds.key}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -148,10 +148,10 @@ def make_dataset(ds: Dataset, out: Path) -> Path:
 
 
 def push_release_experiments(n: int = 10, seed: int = 110) -> list[Dataset]:
-    """``n`` 6 s experiments (``evie_sim_node.scenario.push_and_release``): a held level
+    """``n`` 6 s experiments (``evie_sim_node.open_loop.push_and_release``): a held level
     drawn in 9..15 V (dither on top), a push toward the surface at 1 s (2..5 N, 50..100 ms),
     one away at 3.5 s (1..3 N, 15..25 ms)."""
-    from evie_sim_node.scenario import push_and_release
+    from evie_sim_node.open_loop import push_and_release
 
     out = []
     for i, (v, ext) in enumerate(push_and_release(n, np.random.default_rng(seed))):
@@ -283,8 +283,8 @@ def closed_loop_bag(model: Path, out: Path, key: str) -> Path:
     """The shipped closed-loop scenario on ``model``, simulated to a bag; returns it.
 
     Raises BringupError when the stack refuses the model or the scenario."""
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
 
     raw = yaml.safe_load(CLOSED_LOOP.read_text())
     raw["model_file"] = str(model.resolve())
@@ -367,8 +367,8 @@ TIMING_CASE = Case("shipped", "shipped excitation, 360 s (timing)", "timing", ("
 def run_timing(out: Path) -> Result:
     """simulate_to_bag of the shipped excitation, then identify on it, both timed; then
     the closed loop of that model, as for every case."""
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
 
     def work(res: Result) -> Result:
         bag = bag_path(out, "shipped")

@@ -2,7 +2,7 @@
 
 Plant-like data (inputs thrust and external force, outputs height, velocity, ground force and
 drag force; horizon 20, order 4; N = 2k, 10k, 50k samples). The data come from
-``evie_sim_node.scenario.simulate_scenario`` (the nonlinear plant) when that package imports,
+``evie_sim_node.open_loop.simulate_scenario`` (the nonlinear plant) when that package imports,
 otherwise from a stand-in nonlinear film/drag model defined below; the script says which.
 
 Each (method, N) runs in its own subprocess, so peak memory is that method's alone:
@@ -77,8 +77,8 @@ def _excitation(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
 
 
 def _plant_run(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from evie_sim_node.params import PlantParams
-    from evie_sim_node.scenario import simulate_scenario
+    from evie_sim_node.open_loop import simulate_scenario
+    from evie_sim_node.plant_params import PlantParams
 
     volts, force = _excitation(n, np.random.default_rng(seed))
     r = simulate_scenario(PlantParams(), DT, (n - 1) * DT, volts, force, seed=seed)
@@ -121,9 +121,9 @@ def _standin_run(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def make_data(n_max: int, path: Path) -> str:
     try:
-        import evie_sim_node.scenario  # noqa: F401
+        import evie_sim_node.open_loop  # noqa: F401
 
-        run, source = _plant_run, "evie_sim_node.scenario.simulate_scenario (nonlinear plant)"
+        run, source = _plant_run, "evie_sim_node.open_loop.simulate_scenario (nonlinear plant)"
     except ImportError as exc:
         run, source = _standin_run, f"stand-in nonlinear model in this script ({exc})"
     u, y = run(n_max, seed=1)

@@ -73,10 +73,11 @@ def _best_us(fn, n: int, repeats: int = 5) -> float:
 
 def dictionary_model(dt: float):
     """A dictionary-lifted model of the simulator's plant (60 s of excitation at 10 ms)."""
-    from evie_bringup.evaluation import identification_data
+    from evaluation import identification_data
+
     from evie_estimator.identification.dictionary_fit import identify_dictionary
     from evie_estimator.identification.pipeline import Record
-    from evie_sim_node.params import PlantParams
+    from evie_sim_node.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), 0.01, 60.0,
                                np.random.default_rng(3))
@@ -119,8 +120,8 @@ def core_costs(n: int = 20000) -> dict[str, float]:
         return run
 
     from evie_estimator.observers.ekf import PhysicsEKF
-    from evie_sim_node.params import PlantParams
     from evie_sim_node.plant import Plant
+    from evie_sim_node.plant_params import PlantParams
 
     ekf = PhysicsEKF(Plant(PlantParams()), 0.01)
     ekf.reset((1.46e-3, 0.0))

@@ -15,7 +15,7 @@ Columns (fit % NRMSE unless said): Fg, Fd, Fd over the samples below 0.2 mm, Fd 
 - ``excitation``: the held-out last 25 % of the excitation run;
 - ``closed loop``: the shipped ``scenarios/closed_loop.yaml`` (3 mm, a 5 N push into the
   surface, a push away, setpoint steps, a buoyancy change, the push known to the observer)
-  reproduced by ``evie_bringup.evaluation.run_closed_loop`` with the default form's
+  reproduced by ``evaluation.run_closed_loop`` (benchmarks/evaluation.py) with the default form's
   observer and LQR on the model from the excitation run; every estimator is fed the same
   recorded measurements and inputs (as ``make demo`` replays the bag into a second
   observer).
@@ -41,9 +41,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fit_ceiling as fc  # noqa: E402 (the peer benchmark's helpers)
+from evaluation import run_scenario  # noqa: E402
 
-from evie_bringup.evaluation import run_scenario  # noqa: E402
-from evie_bringup.scenario import load_scenario  # noqa: E402
+from evie_bringup.runners.scenario import load_scenario  # noqa: E402
 from evie_estimator.errors import IdentificationError  # noqa: E402
 from evie_estimator.identification.dictionary_fit import identify_dictionary  # noqa: E402
 from evie_estimator.identification.pipeline import (  # noqa: E402

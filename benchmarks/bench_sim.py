@@ -23,8 +23,8 @@ from scipy.integrate import solve_ivp
 
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import simulate, simulate_batch
-from evie_sim_node.params import PlantParams
 from evie_sim_node.plant import Plant
+from evie_sim_node.plant_params import PlantParams
 
 T12 = 2.43e-3 * 144.0
 DT, DURATION, PUSH = 1e-3, 10.0, (1.0, 0.1, -5.0)
@@ -126,9 +126,9 @@ def bench_scenarios(seconds: float) -> list[tuple[str, str, str, str]]:
 
     from ament_index_python.packages import get_package_share_directory
 
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
-    from evie_bringup.stack import run
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
+    from evie_bringup.runners.stack import run
 
     share = Path(get_package_share_directory("evie_bringup")) / "scenarios"
     rows = []

@@ -2,12 +2,12 @@
 
 What runs (each on a fresh ROS_DOMAIN_ID, reserve_domain's, discovery on this host):
 
-1. The stack (``evie_bringup.stack.run``: sim, observer, controller, recorder to MCAP,
+1. The stack (``evie_bringup.runners.stack.run``: sim, observer, controller, recorder to MCAP,
    director) in realtime mode at 100 Hz and at 1 kHz, in one process (every node in one
    EventsExecutor) and as one process per node, for ``--seconds`` of measurement each. The
    models are identified here, before the runs, from offline simulator data of the stack's
-   plant (``evie_bringup.evaluation.identify_from_plant``: the excitation scenario's kind
-   of random voltage steps, dither and pushes -> N4SID order 4 -> lift), once at
+   plant (``evaluation.identify_from_plant``: the excitation scenario's kind of random
+   voltage steps, dither and pushes -> N4SID order 4 -> lift), once at
    dt = 0.01 s and once at dt = 0.001 s (identified at that dt, not resampled); their
    ``source`` records k_thrust, input_delay = 1 and the identified height range, as the
    identification does. The closed loop holds 3 mm at W_net = 0.315 N.
@@ -96,9 +96,10 @@ _STAMP = struct.Struct("<iI")
 # ------------------------------------------------------------------------------ models
 def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
-    from evie_bringup.evaluation import identify_from_plant
+    from evaluation import identify_from_plant
+
     from evie_estimator.models.model_file import save_model
-    from evie_sim_node.params import PlantParams
+    from evie_sim_node.plant_params import PlantParams
 
     params = PlantParams(net_weight=W_NET)
     paths = {}
@@ -296,7 +297,7 @@ def analyse_bag(m: Measured, bag: Path, rate: float, k0: int, k1: int) -> None:
 
 
 def _scenario(rate: float, process: str, mode: str, duration: float, model: Path) -> Any:
-    from evie_bringup.scenario import Scenario, SetpointChange
+    from evie_bringup.runners.scenario import Scenario, SetpointChange
 
     return Scenario(name=f"bench_{mode}_{int(rate)}hz_{process}", duration=duration, mode=mode,
                     rate_hz=rate, process=process, seed=1, model_file=str(model),
@@ -307,7 +308,7 @@ def _scenario(rate: float, process: str, mode: str, duration: float, model: Path
 def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: float,
                   model: Path, workdir: Path) -> Measured:
     """One stack run with the probe; bag in ``workdir``."""
-    from evie_bringup.stack import run
+    from evie_bringup.runners.stack import run
 
     if mode == "realtime":
         duration = STARTUP_SLACK[process] + warmup + seconds + 1.0

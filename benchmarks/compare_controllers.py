@@ -4,7 +4,7 @@ Each case holds a 3 mm setpoint on the simulator's plant (the stack's W_net = 0.
 --net-weight) and applies one random disturbance at t = 1 s: a push toward the surface
 (1 to 5 N, 50 to 100 ms), a push away from it (1 to 5 N, 20 to 100 ms) or a net-weight change
 (+/-10 to 30 %). Plant core + observer core + law run without ROS
-(evie_bringup.evaluation); every draw and the sensor noise are seeded. The constant-voltage
+(evaluation); every draw and the sensor noise are seeded. The constant-voltage
 baseline holds the plant's true 3 mm equilibrium voltage (its best case). Metrics, on the true
 height after the disturbance starts: peak |h - 3 mm|; settling time into +/-0.1 mm for good
 (inf if not settled at the end); IAE = integral of |h - 3 mm| dt; escape = the run ends past
@@ -30,8 +30,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from evaluation import identify_from_plant, run_closed_loop, settling_time
 
-from evie_bringup.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
@@ -39,7 +39,7 @@ from evie_controller.pid import PidGains, PidLaw
 from evie_estimator.models.model_file import thrust_coefficient
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 H0 = 3.0e-3
 BAND = 1.0e-4

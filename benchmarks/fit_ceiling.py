@@ -32,15 +32,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+from evaluation import scenario_excitation, scenario_params
 from numpy.lib.stride_tricks import sliding_window_view
 
-from evie_bringup.evaluation import scenario_excitation, scenario_params
-from evie_bringup.scenario import excitation_voltage, load_scenario
+from evie_bringup.runners.scenario import excitation_voltage, load_scenario
 from evie_estimator.identification.pipeline import identify, records_from_arrays
 from evie_estimator.linsys import nrmse_fit
 from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.lifted_observer import LiftedObserver
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"
             / "scenarios" / "excitation.yaml")
@@ -53,7 +53,7 @@ MAX_LAGS = 250  # 1 kHz: 0.25 s; more makes the QR of 4 L + 1 columns slow
 
 
 def plant_params(scenario) -> PlantParams:
-    """The plant of a scenario (``evie_bringup.evaluation.scenario_params``)."""
+    """The plant of a scenario (``evaluation.scenario_params`` (benchmarks/evaluation.py))."""
     return scenario_params(scenario)
 
 

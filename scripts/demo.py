@@ -20,9 +20,9 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 
-from evie_bringup.report import write_report
-from evie_bringup.scenario import load_scenario
-from evie_bringup.stack import run
+from evie_bringup.analysis.report import write_report
+from evie_bringup.runners.scenario import load_scenario
+from evie_bringup.runners.stack import run
 from evie_estimator.identification.cli import main as identify_main
 
 

@@ -2,7 +2,7 @@
 
 A rig that cannot run a long excitation records many short experiments instead, as the
 paper's did: the robot riding its film at one pump level, pushed to the surface and
-released, then pushed away (``evie_sim_node.scenario.push_and_release``). Each is
+released, then pushed away (``evie_sim_node.open_loop.push_and_release``). Each is
 simulated for 6 s by ``simulate``'s ROS-free cores and written as a rig log (height as the
 simulated sensor measured it, in mm; no velocity; the commanded voltage and the forces), one
 CSV file per experiment, for ``import`` and then one ``identify`` call over all the bags
@@ -44,10 +44,10 @@ def experiment_scenario(i: int, level: float, ext, seed: int) -> dict:
 def write_logs(folder: Path, count: int = 10, seed: int = 110) -> list[Path]:
     """Simulate ``count`` experiments and write their rig logs into ``folder``."""
     from evie_bag import read_arrays
-    from evie_bringup.rig_log import rig_log_columns, write_rig_log
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
-    from evie_sim_node.scenario import push_and_release
+    from evie_bringup.bag_tools.rig_log import rig_log_columns, write_rig_log
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
+    from evie_sim_node.open_loop import push_and_release
 
     folder.mkdir(parents=True, exist_ok=True)
     paths = []

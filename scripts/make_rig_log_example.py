@@ -5,7 +5,7 @@ The first 30 s of the shipped excitation scenario (scenarios/excitation.yaml: lo
 written as a laboratory rig logs such a run: height as the simulated sensor measured it
 (0.05 mm noise), in mm to 0.1 um; no velocity (``import`` derives it from height); the pump
 voltage commanded at each sample; the simulator's ground force, drag and pushes, to 0.1 mN.
-The voltage and force columns follow the rig log's time base (evie_bringup.rig_log), as
+The voltage and force columns follow the rig log's time base (evie_bringup.bag_tools.rig_log), as
 ``export --rig-log`` writes them.
 
 Run: python scripts/make_rig_log_example.py  (after scripts/setup.sh; source scripts/env.sh)
@@ -38,9 +38,9 @@ def main() -> int:
     from ament_index_python.packages import get_package_share_directory
 
     from evie_bag import read_arrays
-    from evie_bringup.rig_log import rig_log_columns, write_rig_log
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.stack import run
+    from evie_bringup.bag_tools.rig_log import rig_log_columns, write_rig_log
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.stack import run
 
     full = load_scenario(Path(get_package_share_directory("evie_bringup")) / "scenarios" /
                          "excitation.yaml")

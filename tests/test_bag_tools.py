@@ -28,13 +28,13 @@ import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
 from evie_bag import BagReader, read_arrays
+from evie_bringup.analysis.report import write_report
+from evie_bringup.bag_tools.export import export_bag
+from evie_bringup.bag_tools.info import bag_info, format_info
+from evie_bringup.bag_tools.rig_import import import_rig_log
 from evie_bringup.errors import ExportError
-from evie_bringup.export import export_bag
-from evie_bringup.info import bag_info, format_info
-from evie_bringup.report import write_report
-from evie_bringup.rig_import import import_rig_log
-from evie_bringup.scenario import load_scenario
-from evie_bringup.stack import run
+from evie_bringup.runners.scenario import load_scenario
+from evie_bringup.runners.stack import run
 from evie_estimator.identification.pipeline import DEFAULT_K_THRUST, identify, read_bag
 
 # [s] of the shipped excitation scenario (identification's run): 30 s is about 1 MB of
@@ -158,7 +158,7 @@ class TestImportedBagInTheTools:
         assert sorted(p.name for p in paths) == ["forces.png", "overview.png", "summary.md"]
 
     def test_replay(self, imported, ros_context):
-        from evie_bringup.replay import Replayer
+        from evie_bringup.bag_tools.replay import Replayer
 
         replayer = Replayer(str(imported), context=ros_context, rate=0.0,
                             topics=["/evie/state", "/evie/pump_cmd"])
@@ -278,7 +278,7 @@ class TestExport:
             export_bag(sim_bag, busy)
         assert [p.name for p in busy.iterdir()] == ["keep.txt"]
 
-        from evie_bringup import tables
+        from evie_bringup.bag_tools import tables
 
         written = []
 
@@ -387,7 +387,7 @@ def test_ten_short_experiments_identify_with_whole_records_held_out(tmp_path):
 def test_help_names_the_options(module, words, capsys):
     import importlib
 
-    main = importlib.import_module(f"evie_bringup.{module}").main
+    main = importlib.import_module(f"evie_bringup.bag_tools.{module}").main
     with pytest.raises(SystemExit) as done:
         main(["--help"])
     assert done.value.code == 0

@@ -41,8 +41,8 @@ from evie_bag import (  # noqa: E402
     UnknownMessageTypeError,
     read_arrays,
 )
-from evie_bringup.record import Recorder  # noqa: E402
-from evie_bringup.replay import Replayer  # noqa: E402
+from evie_bringup.bag_tools.record import Recorder  # noqa: E402
+from evie_bringup.bag_tools.replay import Replayer  # noqa: E402
 from evie_msgs.msg import PumpCommand, SimTruth, VerticalState  # noqa: E402
 
 TYPES = {"/evie/state": VerticalState, "/evie/truth": SimTruth, "/evie/pump_cmd": PumpCommand}

@@ -18,18 +18,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from evaluation import identify_from_plant, settling_time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from evie_bringup.evaluation import identify_from_plant, settling_time
 from evie_controller.controller_node import ControllerNode
 from evie_estimator.models.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce
 from evie_ros_common.stamps import to_stamp
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 W_NET = 0.315
@@ -273,7 +273,8 @@ class Loop:
         from evie_sim_node.sim_node import SimNode
 
         # Lockstep as the stack runs it: nothing re-published, no wall-clock timeout in the
-        # loop (evie_bringup.scenario.node_parameters), so the run is the same on any machine.
+        # loop (evie_bringup.runners.scenario.node_parameters), so the run is the same on any
+        # machine.
         sim = [Parameter("mode", value="lockstep"), Parameter("rate_hz", value=100.0),
                Parameter("net_weight", value=W_NET), Parameter("initial_height", value=H0),
                Parameter("seed", value=3), Parameter("lockstep_republish_period", value=0.0)]

@@ -242,9 +242,10 @@ class TestEstimates:
 def dictionary_model_file(tmp_path_factory) -> Path:
     """A dictionary-lifted model (with the lifted one it carries) of the simulator's plant,
     identified from 60 s of excitation without ROS."""
-    from evie_bringup.evaluation import identification_data
+    from evaluation import identification_data
+
     from evie_estimator.identification.pipeline import Record, identify
-    from evie_sim_node.params import PlantParams
+    from evie_sim_node.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, 60.0,
                                np.random.default_rng(4))
@@ -259,8 +260,9 @@ def dictionary_model_file(tmp_path_factory) -> Path:
 
 def _plant_record(N: int, seed: int):
     """Voltages, pushes and noisy h, w of the simulator's plant (a run the model never saw)."""
-    from evie_bringup.evaluation import identification_data
-    from evie_sim_node.params import PlantParams
+    from evaluation import identification_data
+
+    from evie_sim_node.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, N * DT + 1.5,
                                np.random.default_rng(seed))
@@ -768,7 +770,7 @@ class TestWithSimulator:
         from rclpy.serialization import deserialize_message
 
         from evie_bag import BagReader
-        from evie_bringup.record import Recorder
+        from evie_bringup.bag_tools.record import Recorder
 
         path = default_model_path() or model_file
         bag = tmp_path / "observer_run.mcap"
@@ -823,7 +825,7 @@ class TestWithSimulator:
 
         # The same with the bringup replay tool at the recorded speed, /clock from the bag:
         # timing is not lockstep any more, but estimates are made on the samples' stamps.
-        from evie_bringup.replay import Replayer
+        from evie_bringup.bag_tools.replay import Replayer
 
         # (a command late against its sample is waited for: the inputs, not the timing, make
         # the estimate; a sample late against /clock goes out as a prediction first, then as

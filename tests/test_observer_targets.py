@@ -29,8 +29,9 @@ DT = 0.01
 
 @pytest.fixture(scope="module")
 def excitation():
-    from evie_bringup.evaluation import scenario_excitation
-    from evie_bringup.scenario import excitation_voltage, load_scenario
+    from evaluation import scenario_excitation
+
+    from evie_bringup.runners.scenario import excitation_voltage, load_scenario
     from evie_estimator.identification.pipeline import identify, records_from_arrays, split_holdout
 
     sc = load_scenario(SCENARIOS / "excitation.yaml")
@@ -49,8 +50,9 @@ def excitation():
 
 @pytest.fixture(scope="module")
 def closed_loop(excitation):
-    from evie_bringup.evaluation import run_scenario
-    from evie_bringup.scenario import load_scenario
+    from evaluation import run_scenario
+
+    from evie_bringup.runners.scenario import load_scenario
 
     ident, _, _ = excitation
     run, params = run_scenario(load_scenario(SCENARIOS / "closed_loop.yaml"), ident.model)

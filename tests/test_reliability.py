@@ -468,8 +468,8 @@ def bags(tmp_path_factory):
     chunks whole), and one with undecodable states."""
     from mcap.reader import make_reader
 
-    from evie_bringup.scenario import load_scenario
-    from evie_bringup.simulate import simulate_to_bag
+    from evie_bringup.runners.scenario import load_scenario
+    from evie_bringup.runners.simulate import simulate_to_bag
 
     tmp = tmp_path_factory.mktemp("damaged")
     scenario = tmp / "ex.yaml"

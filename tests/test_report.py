@@ -11,9 +11,9 @@ import pytest
 from ament_index_python.packages import get_package_prefix
 
 from evie_bag import read_arrays
-from evie_bringup.report import run_metrics, write_report
-from evie_bringup.scenario import load_scenario
-from evie_bringup.stack import run
+from evie_bringup.analysis.report import run_metrics, write_report
+from evie_bringup.runners.scenario import load_scenario
+from evie_bringup.runners.stack import run
 from evie_estimator.linsys import nrmse_fit
 
 SCENARIO = """
@@ -99,8 +99,8 @@ def test_reobserving_the_bag_with_the_runs_own_parameters_gives_the_recorded_est
     """The observer core over the bag's samples, with the parameters the stack gave the
     observer node, is that node: the same estimates, sample by sample (so another form run
     this way is what its node would have published)."""
-    from evie_bringup.reobserve import reobserve
-    from evie_bringup.scenario import OBSERVER, node_parameters
+    from evie_bringup.analysis.reobserve import reobserve
+    from evie_bringup.runners.scenario import OBSERVER, node_parameters
 
     arrays = read_arrays(closed_loop_bag)
     scenario_path = closed_loop_bag.parent / "s.yaml"

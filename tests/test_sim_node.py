@@ -254,7 +254,7 @@ def test_config_file_documents_every_parameter_with_its_default(ros_context):
 
     import yaml
 
-    from evie_sim_node.params import PlantParams
+    from evie_sim_node.plant_params import PlantParams
     from evie_sim_node.sim_config import parameter_table
 
     path = Path(__file__).resolve().parents[1] / "ros2_ws/src/evie_sim_node/config/sim.yaml"

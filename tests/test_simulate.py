@@ -11,9 +11,9 @@ import pytest
 from ament_index_python.packages import get_package_prefix
 
 from evie_bag import read_arrays
-from evie_bringup.scenario import load_scenario
-from evie_bringup.simulate import simulate_to_bag
-from evie_bringup.stack import run
+from evie_bringup.runners.scenario import load_scenario
+from evie_bringup.runners.simulate import simulate_to_bag
+from evie_bringup.runners.stack import run
 
 # Pushes that start and end inside steps, away from and toward the surface, and a buoyancy
 # change: everything that has to land on the same instants in both runs.

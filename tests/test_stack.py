@@ -16,8 +16,8 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from evie_bag import read_arrays
 from evie_bag.errors import BagError
 from evie_bringup.errors import StackError
-from evie_bringup.scenario import load_scenario
-from evie_bringup.stack import run
+from evie_bringup.runners.scenario import load_scenario
+from evie_bringup.runners.stack import run
 
 SCENARIOS = Path(get_package_share_directory("evie_bringup")) / "scenarios"
 NODE_EXECUTABLES = ("lib/evie_sim_node/sim_node", "lib/evie_estimator/observer_node",

@@ -23,14 +23,14 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'stack = evie_bringup.stack:main',
-            'simulate = evie_bringup.simulate:main',
-            'record = evie_bringup.record:main',
-            'replay = evie_bringup.replay:main',
-            'report = evie_bringup.report:main',
-            'info = evie_bringup.info:main',
-            'export = evie_bringup.export:main',
-            'import = evie_bringup.rig_import:main',
+            'stack = evie_bringup.runners.stack:main',
+            'simulate = evie_bringup.runners.simulate:main',
+            'record = evie_bringup.bag_tools.record:main',
+            'replay = evie_bringup.bag_tools.replay:main',
+            'report = evie_bringup.analysis.report:main',
+            'info = evie_bringup.bag_tools.info:main',
+            'export = evie_bringup.bag_tools.export:main',
+            'import = evie_bringup.bag_tools.rig_import:main',
         ],
     },
 )

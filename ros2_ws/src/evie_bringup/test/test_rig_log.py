@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evie_bringup.errors import RigLogError
-from evie_bringup.rig_log import (
+from evie_bringup.bag_tools.rig_log import (
     bag_samples,
     derive_velocity,
     read_rig_log,
     rig_log_columns,
     write_rig_log,
 )
+from evie_bringup.errors import RigLogError
 
 FULL = "time [s],height [m],pump_voltage [V],ground_force [N],drag_force [N]\n"
 
@@ -86,7 +86,7 @@ class TestRead:
     def test_a_fifo_or_a_huge_file_is_refused_before_it_is_opened(self, tmp_path):
         import os
 
-        from evie_bringup.rig_log import MAX_LOG_BYTES
+        from evie_bringup.bag_tools.rig_log import MAX_LOG_BYTES
 
         fifo = tmp_path / "pipe.csv"
         os.mkfifo(fifo)  # opening it to read would block until a writer comes

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evie_bringup.errors import ScenarioError
-from evie_bringup.scenario import excitation_voltage, load_scenario
+from evie_bringup.runners.scenario import excitation_voltage, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -80,7 +80,7 @@ def test_file_inputs_are_bounded_before_anything_is_parsed(tmp_path):
     import os
     import time
 
-    from evie_bringup.scenario import MAX_SCENARIO_BYTES
+    from evie_bringup.runners.scenario import MAX_SCENARIO_BYTES
 
     bomb = _write(tmp_path, BOMB)
     assert bomb.stat().st_size < 1024

@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
+from evie_bringup.bag_tools.tables import matlab_name, table_names, topic_table, write_tables
 from evie_bringup.errors import ExportError
-from evie_bringup.tables import matlab_name, table_names, topic_table, write_tables
 
 IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
 
@@ -67,7 +67,7 @@ class TestFormats:
     @pytest.mark.parametrize("text", ["=cmd|' /C calc'!A0", "+1+1", "-2+3", "@SUM(A1)",
                                       "\tx", "'quoted", "''", "surface", "a=b", ""])
     def test_csv_text_cells_never_run_as_formulas_and_read_back(self, tmp_path, text):
-        from evie_bringup.tables import Column, Table, csv_text
+        from evie_bringup.bag_tools.tables import Column, Table, csv_text
 
         table = Table("t", (Column("frame", "", np.array([text, "plain"])),), "/t", "x/msg/T")
         (path,) = write_tables([table], tmp_path, "csv", "bag", {})

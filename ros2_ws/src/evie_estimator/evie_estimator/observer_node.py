@@ -34,7 +34,7 @@ from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalS
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
-from evie_ros_common.params import declare, merge_changes
+from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import set_stamp, stamp_ns
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 

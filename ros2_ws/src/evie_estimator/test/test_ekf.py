@@ -10,9 +10,9 @@ from evie_estimator.linsys import nrmse_fit
 from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_sim_node.disturbances import ExternalForce, Push
-from evie_sim_node.params import PlantParams
+from evie_sim_node.open_loop import simulate_scenario
 from evie_sim_node.plant import Plant
-from evie_sim_node.scenario import simulate_scenario
+from evie_sim_node.plant_params import PlantParams
 
 DT = 0.01
 

@@ -1,7 +1,7 @@
 """A node's parameters as one ROS-free table: type, default, range, unit, meaning, read-only.
 
 Each package writes its table once (a dict of :class:`Param`) next to its core, where the
-offline tools read it too; :mod:`evie_ros_common.params` declares it on a node as
+offline tools read it too; :mod:`evie_ros_common.node_params` declares it on a node as
 ``ParameterDescriptor``\\ s with the ranges (so every ROS client sees them and rclpy enforces
 them), and both coerce values with :func:`coerce`. This module never imports rclpy.
 """

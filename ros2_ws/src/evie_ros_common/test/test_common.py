@@ -15,8 +15,8 @@ from rclpy.parameter import Parameter
 from evie_ros_common.diagnostics import WARN, diagnostic_array
 from evie_ros_common.errors import FileRefusedError, ParameterValueError
 from evie_ros_common.files import read_text_file
+from evie_ros_common.node_params import descriptor, merge_changes
 from evie_ros_common.param_table import MAX_STRING, Param, coerce, quote, resolve
-from evie_ros_common.params import descriptor, merge_changes
 from evie_ros_common.processes import discovery_range, reserve_domain
 from evie_ros_common.stamps import stamp_ns, to_stamp
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ParameterError
+from evie_sim_node.errors import ParameterError
 
 __all__ = ["Push", "Offset", "ExternalForce"]
 

@@ -7,9 +7,8 @@ from rosgraph_msgs.msg import Clock
 
 from evie_msgs.msg import SimTruth, VerticalState
 from evie_ros_common.stamps import set_stamp, to_stamp
-
-from .runtime import TruthSample
-from .sensors import Measurement
+from evie_sim_node.runtime import TruthSample
+from evie_sim_node.sensors import Measurement
 
 __all__ = ["sample_stamp", "fill_truth", "fill_state", "truth_message", "state_message",
            "clock_message"]

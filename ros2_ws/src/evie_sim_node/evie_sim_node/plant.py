@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .drag import Drag, make_drag
-from .ground_force import GroundForce, make_ground_force
-from .params import PlantParams, param_value
+from evie_sim_node.drag import Drag, make_drag
+from evie_sim_node.ground_force import GroundForce, make_ground_force
+from evie_sim_node.plant_params import PlantParams, param_value
 
 __all__ = ["Plant", "ForceBreakdown", "ScalarAccel"]
 

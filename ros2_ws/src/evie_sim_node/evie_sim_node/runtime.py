@@ -7,13 +7,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .analysis import regime
-from .disturbances import ExternalForce
-from .errors import ParameterError
-from .integrate import integrate_step, substeps_for
-from .params import PlantParams
-from .plant import Plant
-from .sensors import Measurement, Sensor, SensorParams
+from evie_sim_node.analysis import regime
+from evie_sim_node.disturbances import ExternalForce
+from evie_sim_node.errors import ParameterError
+from evie_sim_node.integrate import integrate_step, substeps_for
+from evie_sim_node.plant import Plant
+from evie_sim_node.plant_params import PlantParams
+from evie_sim_node.sensors import Measurement, Sensor, SensorParams
 
 __all__ = ["RuntimeConfig", "TruthSample", "Counters", "SimRuntime"]
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ParameterError
+from evie_sim_node.errors import ParameterError
 
 __all__ = ["SensorParams", "Measurement", "Sensor", "measure_series", "slope_noise",
            "HEIGHT_NOISE", "VELOCITY_NOISE", "RANGE_RATE_HZ", "SLOPE_WINDOW"]

@@ -13,12 +13,11 @@ import numpy as np
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.sources import source_param
-
-from .analysis import equilibria
-from .errors import SimError
-from .params import PlantParams, plant_parameter_table
-from .runtime import RuntimeConfig, SimRuntime
-from .sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
+from evie_sim_node.analysis import equilibria
+from evie_sim_node.errors import SimError
+from evie_sim_node.plant_params import PlantParams, plant_parameter_table
+from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+from evie_sim_node.sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
 
 __all__ = ["MODES", "NODE_PARAMETERS", "SimSetup", "StartGate", "answers_sample",
            "build_setup", "initial_state", "make_runtime", "parameter_table"]
@@ -119,7 +118,7 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         raise SimError(f"parameter {exc}") from None
     plant = PlantParams.from_dict({k: full[k] for k in PlantParams.field_names()})
     if plant.ground_force == "table":
-        from .ground_force import make_ground_force
+        from evie_sim_node.ground_force import make_ground_force
 
         make_ground_force(plant)  # a bad table refuses here, naming the row
     runtime = RuntimeConfig(
@@ -165,8 +164,7 @@ def safety_notes(plant: PlantParams, runtime: RuntimeConfig, allowed: bool) -> l
         A value beyond its limit without ``allow_unsafe_limits``.
     """
     from evie_ros_common.safety import check_safe
-
-    from .analysis import fallback_voltage_range
+    from evie_sim_node.analysis import fallback_voltage_range
 
     notes = []
     if runtime.pump_timeout > 0:

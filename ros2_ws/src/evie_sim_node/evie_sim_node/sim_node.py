@@ -20,15 +20,14 @@ from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
-from evie_ros_common.params import declare, merge_changes
+from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
-
-from .errors import SimError
-from .messages import clock_message, fill_state, fill_truth, sample_stamp
-from .runtime import SimRuntime, TruthSample
-from .sensors import Measurement
-from .sim_config import (
+from evie_sim_node.errors import SimError
+from evie_sim_node.messages import clock_message, fill_state, fill_truth, sample_stamp
+from evie_sim_node.runtime import SimRuntime, TruthSample
+from evie_sim_node.sensors import Measurement
+from evie_sim_node.sim_config import (
     StartGate,
     answers_sample,
     build_setup,

@@ -16,8 +16,8 @@ from evie_sim_node.analysis import (
 )
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate
-from evie_sim_node.params import PlantParams
 from evie_sim_node.plant import Plant
+from evie_sim_node.plant_params import PlantParams
 
 T12 = 2.43e-3 * 144.0
 

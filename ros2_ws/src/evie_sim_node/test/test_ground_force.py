@@ -11,7 +11,7 @@ from evie_sim_node.ground_force import (
     TabulatedGroundForce,
     make_ground_force,
 )
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 H = np.linspace(0.0, 0.1, 100001)
 

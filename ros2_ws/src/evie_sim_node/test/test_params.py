@@ -5,7 +5,7 @@ import math
 import pytest
 
 from evie_sim_node.errors import ParameterError, SimError
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 
 class TestDefaults:

@@ -8,8 +8,8 @@ import pytest
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate
-from evie_sim_node.params import PlantParams
 from evie_sim_node.plant import Plant
+from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
 from evie_sim_node.sensors import SensorParams
 
@@ -124,7 +124,7 @@ def test_the_safe_fallback_keeps_the_film_through_a_push_away(fallback, escapes)
     from the surface: at or below the safety limit (8.92 V for W_net 0.315 N) the robot is
     thrown to about 2 cm and falls back onto its film; at 12 and 15 V it leaves for good."""
     from evie_sim_node.analysis import fallback_voltage_range
-    from evie_sim_node.params import PlantParams
+    from evie_sim_node.plant_params import PlantParams
 
     params = PlantParams(net_weight=0.315)
     assert fallback_voltage_range(params)[1] == pytest.approx(8.923, abs=1e-3)

@@ -5,8 +5,7 @@ import pytest
 
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import substeps_for
-from evie_sim_node.params import PlantParams
-from evie_sim_node.scenario import (
+from evie_sim_node.open_loop import (
     alternating_pushes,
     prbs_voltage,
     push_and_release,
@@ -14,6 +13,7 @@ from evie_sim_node.scenario import (
     simulate_scenario,
     step_schedule,
 )
+from evie_sim_node.plant_params import PlantParams
 
 
 def test_signals_are_consistent_and_seeded():

@@ -161,8 +161,8 @@ def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -
     """
     if v["estimator"] == "ekf":
         try:
-            from evie_sim_node.params import PlantParams
             from evie_sim_node.plant import Plant
+            from evie_sim_node.plant_params import PlantParams
         except ImportError:
             raise ObserverModelError("estimator ekf needs the simulator package "
                                      "evie_sim_node (its physics) installed") from None

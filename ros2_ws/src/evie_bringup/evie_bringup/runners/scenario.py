@@ -361,7 +361,7 @@ def excitation_voltage(scenario: Scenario) -> np.ndarray:
         volts[t >= step.time - 1e-12] = step.voltage
     ex = scenario.excitation
     if ex is not None:
-        from evie_sim_node.scenario import random_level_voltage
+        from evie_sim_node.open_loop import random_level_voltage
 
         volts = random_level_voltage(n, dt, ex.voltage, ex.hold, ex.dither,
                                      np.random.default_rng(ex.seed))

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from evie_bringup.errors import BringupError
-from evie_bringup.scenario import (
+from evie_bringup.runners.scenario import (
     CONTROLLER,
     OBSERVER,
     SIM,

@@ -1,11 +1,11 @@
 """``ros2 run evie_bringup export BAG -o DIR``: a bag's topics as tables for MATLAB, pandas, ...
 
-One table per topic (see :mod:`evie_bringup.tables` for the columns and formats): a time
+One table per topic (see :mod:`evie_bringup.bag_tools.tables` for the columns and formats): a time
 column in seconds from the header stamp, the log time, and every scalar field flattened to a
 dotted name with its unit, read from the ``# [unit]`` comments of the definitions the bag
 carries (no message package needed). ``--rig-log`` adds ``rig_log``, the run in the form
-``import`` reads (:mod:`evie_bringup.rig_log`), so a simulated run and a rig run go through
-the same path.
+``import`` reads (:mod:`evie_bringup.bag_tools.rig_log`), so a simulated run and a rig
+run go through the same path.
 
 The output appears whole or not at all: the files are written into a temporary directory
 next to DIR, which is renamed to DIR at the end; a failure removes it. DIR must not exist or
@@ -30,10 +30,17 @@ from pathlib import Path
 from typing import Any
 
 from evie_bag import BagError, BagReader, field_units, read_arrays
-from evie_bringup.bagcli import OneLineParser
+from evie_bringup.bag_tools.cli_common import OneLineParser
+from evie_bringup.bag_tools.rig_log import COLUMNS, rig_log_columns
+from evie_bringup.bag_tools.tables import (
+    FORMATS,
+    Column,
+    Table,
+    table_names,
+    topic_table,
+    write_tables,
+)
 from evie_bringup.errors import BringupError, ExportError
-from evie_bringup.rig_log import COLUMNS, rig_log_columns
-from evie_bringup.tables import FORMATS, Column, Table, table_names, topic_table, write_tables
 
 __all__ = ["EXPORT_VERSION", "export_bag", "main"]
 

@@ -38,8 +38,8 @@ from evie_bag import (
     TopicNotFoundError,
     UnknownMessageTypeError,
 )
-from evie_bringup.bagcli import OneLineParser, ProgressLine, format_table
-from evie_bringup.bagros import message_class, publisher_qos
+from evie_bringup.bag_tools.cli_common import OneLineParser, ProgressLine, format_table
+from evie_bringup.bag_tools.ros_types import message_class, publisher_qos
 from evie_ros_common.stamps import set_stamp
 
 __all__ = ["Replayer", "ReplaySummary", "main", "parse_remaps"]

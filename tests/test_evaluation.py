@@ -1,6 +1,6 @@
 """Closed loop without ROS: the simulator's plant core + the observer core + the controller law.
 
-The model is identified in the test from the plant simulator (evie_bringup.evaluation:
+The model is identified in the test from the plant simulator (evaluation:
 open-loop excitation like the stack's excitation scenario -> N4SID -> lift, and the
 dictionary-lifted model from the same data: every test runs with both), on the stack's
 plant: W_net = 0.315 N (beta = 0.9 at 12 V), so 3 mm needs about 12.9 V and a push away can
@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 import pytest
+from evaluation import identify_from_plant, run_closed_loop, settling_time
 
-from evie_bringup.evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import LiftedPlant, design_lqr
 from evie_controller.errors import SetpointError
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
@@ -22,7 +22,7 @@ from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
-from evie_sim_node.params import PlantParams
+from evie_sim_node.plant_params import PlantParams
 
 W_NET = 0.315
 PARAMS = PlantParams(net_weight=W_NET)

@@ -47,7 +47,7 @@ def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
 
     Returns
     -------
-    evie_bringup.offline.OfflineResult
+    evie_bringup.runners.offline.OfflineResult
 
     Raises
     ------
@@ -60,8 +60,8 @@ def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
     from rclpy.serialization import serialize_message
 
     from evie_bag import BagWriter
-    from evie_bringup.bagros import recorded_loop_qos
-    from evie_bringup.offline import run_offline
+    from evie_bringup.bag_tools.ros_types import recorded_loop_qos
+    from evie_bringup.runners.offline import run_offline
 
     # Written under its own name in a temporary folder beside it (the bag's metadata names
     # the file), and moved into place once complete.
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line; exit 0, or 1 with one line on stderr."""
     from evie_bag import BagError
     from evie_bringup.errors import BringupError
-    from evie_bringup.scenario import load_scenario
+    from evie_bringup.runners.scenario import load_scenario
 
     parser = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0],
                                      epilog=_EPILOG,

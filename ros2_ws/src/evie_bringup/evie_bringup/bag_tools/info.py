@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from evie_bag import BagError, BagReader, TopicSummary
-from evie_bringup.bagcli import OneLineParser, format_bytes
+from evie_bringup.bag_tools.cli_common import OneLineParser, format_bytes
 
 __all__ = ["INFO_VERSION", "bag_info", "format_info", "main"]
 

@@ -244,7 +244,7 @@ def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ES
     """Read ``bag`` and write plots and ``summary.md`` to ``out_dir``; return the metrics.
 
     ``compare`` maps a label to observer node parameters: that observer is run over the
-    bag's samples (``evie_bringup.reobserve``) and shown beside the recorded one.
+    bag's samples (``evie_bringup.analysis.reobserve``) and shown beside the recorded one.
 
     Everything is made in a temporary folder beside ``out_dir`` and moved in at the end, so
     a failure leaves nothing behind (not even an empty ``out_dir``).
@@ -264,7 +264,7 @@ def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ES
                                if t in _topics(bag)])
     if not arrays.complete and not accept_damaged:
         raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged reports on it")
-    from evie_bringup.reobserve import reobserve
+    from evie_bringup.analysis.reobserve import reobserve
 
     others = {label: reobserve(arrays, params) for label, params in (compare or {}).items()}
     metrics = run_metrics(arrays, escape_height, others)

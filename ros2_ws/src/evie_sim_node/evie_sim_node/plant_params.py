@@ -10,8 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from evie_ros_common.param_table import Param
-
-from .errors import ParameterError
+from evie_sim_node.errors import ParameterError
 
 __all__ = [
     "PlantParams",

@@ -1,6 +1,6 @@
 """``ros2 run evie_bringup import LOG.csv -o BAG.mcap``: a rig log as a bag of this project.
 
-The log (columns, units and what each row holds: :mod:`evie_bringup.rig_log`) becomes the
+The log (columns, units and what each row holds: :mod:`evie_bringup.bag_tools.rig_log`) becomes the
 topics the simulator and the controller publish, on the project's time base
 (docs/conventions.md), so that ``identify``, ``replay`` and ``report`` take it unchanged:
 
@@ -33,16 +33,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from evie_bag import BagError, BagExistsError, BagWriter, WriteSummary
-from evie_bringup.bagcli import OneLineParser
-from evie_bringup.bagros import recorded_loop_qos
-from evie_bringup.errors import BringupError, RigLogError
-from evie_bringup.rig_log import (
+from evie_bringup.bag_tools.cli_common import OneLineParser
+from evie_bringup.bag_tools.rig_log import (
     VELOCITY_FILTERS,
     BagSamples,
     bag_samples,
     read_rig_log,
     velocity_filter_name,
 )
+from evie_bringup.bag_tools.ros_types import recorded_loop_qos
+from evie_bringup.errors import BringupError, RigLogError
 from evie_estimator.identification.pipeline import DEFAULT_K_THRUST
 
 __all__ = ["FRAME_ID", "TOPICS", "import_rig_log", "main"]
@@ -195,7 +195,7 @@ def _parser() -> OneLineParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run evie_bringup import``; returns the exit code."""
-    from evie_bringup.record import summary_text  # imports rclpy: only when run
+    from evie_bringup.bag_tools.record import summary_text  # imports rclpy: only when run
 
     args = _parser().parse_args(argv)
     try:

@@ -33,7 +33,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from evie_bringup.errors import BringupError, StackError
-from evie_bringup.scenario import (
+from evie_bringup.runners.scenario import (
     CONTROLLER,
     OBSERVER,
     SIM,
@@ -281,7 +281,7 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         start = time.monotonic()
         try:
             if bag is not None:
-                from evie_bringup.record import Recorder
+                from evie_bringup.bag_tools.record import Recorder
 
                 # Log times on sim time: the bag then orders and paces by the physics.
                 recorder = Recorder(str(bag), context=context, overwrite=overwrite,

@@ -1,7 +1,8 @@
 """Offline closed loop without ROS: the simulator's plant core, the observer core and a law.
 
 Used by the closed-loop tests and by the benchmarks (``compare_controllers.py``,
-``bench_observer_forms.py``, ...). Every physical and estimation piece is the other packages'
+``bench_observer_forms.py``, ...); not shipped in a package (the tests find it through the
+repository's root ``conftest.py``). Every physical and estimation piece is the other packages'
 own code (``evie_sim_node``: the simulator node's stepping core ``SimRuntime`` with its plant,
 RK4, sensor and pushes, which ``offline`` runs too; ``evie_estimator`` N4SID, lifting and
 observer; ``evie_controller`` laws). Where ``offline`` runs the three nodes' runtimes with
@@ -112,7 +113,7 @@ def run_closed_loop(
 
     Parameters
     ----------
-    params : evie_sim_node.params.PlantParams
+    params : evie_sim_node.plant_params.PlantParams
         The true plant.
     model : evie_estimator.models.lifted.LiftedModel or DictionaryModel or None
         Model the observer runs (and the law was designed on); None when `observer` is
@@ -255,7 +256,8 @@ def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
 
 def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
                  seed: int | None = None) -> tuple[ClosedLoopRun, Any]:
-    """A closed-loop scenario (``evie_bringup.scenario.Scenario``) run by `run_closed_loop`.
+    """A closed-loop scenario (``evie_bringup.runners.scenario.Scenario``) run by
+    `run_closed_loop`.
 
     The scenario's plant (its ``sim`` parameters that are PlantParams fields), initial
     height, pushes, buoyancy changes (an external force of ``-delta`` from their time on),
@@ -266,7 +268,7 @@ def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
     Returns
     -------
     ClosedLoopRun
-    evie_sim_node.params.PlantParams
+    evie_sim_node.plant_params.PlantParams
         The plant it ran.
     """
     params = scenario_params(scenario)
@@ -306,7 +308,7 @@ def identification_data(params: Any, dt: float, duration: float,
 
     The stack's excitation scenario in short (evie_bringup ``scenarios/excitation.yaml``):
     random voltage levels (uniform in `voltage` [V], held uniform in `hold` [s]) plus white
-    dither [V] (``evie_sim_node.scenario.random_level_voltage``), and a push every
+    dither [V] (``evie_sim_node.open_loop.random_level_voltage``), and a push every
     `push_every` seconds on average, alternating toward the surface (1 to 5 N for 50 to
     100 ms) and away from it (1 to 3.5 N for 15 to 25 ms, short enough that the open-loop
     robot does not escape: ``alternating_pushes``), all drawn from `rng`. Sample-indexed as
@@ -321,7 +323,7 @@ def identification_data(params: Any, dt: float, duration: float,
     y : ndarray, shape (N, 4)
         ``[h, w, Fg, Fd]`` [m, m/s, N, N].
     """
-    from evie_sim_node.scenario import alternating_pushes, random_level_voltage, simulate_scenario
+    from evie_sim_node.open_loop import alternating_pushes, random_level_voltage, simulate_scenario
 
     n = int(round(duration / dt)) + 1
     volts = random_level_voltage(n, dt, voltage, hold, dither, rng)
@@ -334,7 +336,7 @@ def identification_data(params: Any, dt: float, duration: float,
 
 
 def scenario_params(scenario: Any) -> Any:
-    """The plant of a scenario (``evie_bringup.scenario.Scenario``): its ``sim`` parameters
+    """The plant of a scenario (``evie_bringup.runners.scenario.Scenario``): its ``sim`` parameters
     that are PlantParams fields (the others, e.g. ``initial_height``, are the node's), as the
     simulator node takes them."""
     from evie_sim_node.sim_config import build_setup
@@ -360,10 +362,10 @@ def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
 
     Parameters
     ----------
-    scenario : evie_bringup.scenario.Scenario
+    scenario : evie_bringup.runners.scenario.Scenario
         Its plant, pushes and buoyancy changes, initial height, sensor seed and duration.
     voltages : array_like
-        One command per scenario sample (``evie_bringup.scenario.excitation_voltage``),
+        One command per scenario sample (``evie_bringup.runners.scenario.excitation_voltage``),
         each held until the next (repeated to ``dt`` when the model is faster).
     dt : float
         Sample time [s].
@@ -373,7 +375,7 @@ def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
     dict
         ``simulate_scenario``'s signals (sample-indexed as /evie/truth).
     """
-    from evie_sim_node.scenario import simulate_scenario
+    from evie_sim_node.open_loop import simulate_scenario
 
     hold = max(1, int(round((1.0 / scenario.rate_hz) / dt)))
     n = int(round(scenario.duration / dt)) + 1
@@ -403,7 +405,7 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])
-    source = {"generator": "evie_bringup.evaluation.identify_from_plant",
+    source = {"generator": "evaluation.identify_from_plant",
               "seed": int(seed), "duration": float(duration), "samples": int(u.shape[0]),
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}

@@ -49,8 +49,13 @@ from evie_bag import (
     UnknownMessageTypeError,
     WriteSummary,
 )
-from evie_bringup.bagcli import OneLineParser, ProgressLine, format_bytes, format_table
-from evie_bringup.bagros import bag_qos, message_class, subscription_qos
+from evie_bringup.bag_tools.cli_common import (
+    OneLineParser,
+    ProgressLine,
+    format_bytes,
+    format_table,
+)
+from evie_bringup.bag_tools.ros_types import bag_qos, message_class, subscription_qos
 from evie_ros_common import diagnostics
 
 __all__ = ["DEFAULT_EXTRA_TOPICS", "DEFAULT_PREFIX", "Recorder", "main", "summary_text"]
