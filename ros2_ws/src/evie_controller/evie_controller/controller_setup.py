@@ -10,6 +10,7 @@ from typing import Any
 from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.robot import K_THRUST
 from evie_ros_common.sources import source_param
 
 from .design import LqrWeights
@@ -37,7 +38,7 @@ PARAMETERS: dict[str, Param] = {
                             (1e-5, 10.0)),
     "voltage_margin": Param(1.0, "[V] headroom a setpoint's equilibrium voltage must keep "
                              "from each voltage limit", (0.0, 10.0)),
-    "thrust_coefficient": Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
+    "thrust_coefficient": Param(K_THRUST, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
                                  "model file does not record it (as the observer does)",
                                  (1e-6, 1.0)),
     "input_delay": Param(-1, "which model input a command is: 1 = the next sample's (the "

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from evie_ros_common.robot import K_THRUST
+
 from .design import Equilibrium, LiftedPlant, LqrDesign
 from .errors import LimitsError, SetpointError
 
@@ -39,7 +41,7 @@ class ActuatorLimits:
         Largest voltage change per second [V/s] (``inf`` for none).
     """
 
-    k_thrust: float = 2.43e-3
+    k_thrust: float = K_THRUST
     v_min: float = 0.0
     v_max: float = 15.0
     slew_rate: float = 400.0

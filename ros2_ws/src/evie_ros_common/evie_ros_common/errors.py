@@ -12,7 +12,15 @@ class RosCommonError(ValueError):
 
 
 class ParameterValueError(RosCommonError):
-    """A parameter value of the wrong type, outside its range or not one of its choices."""
+    """A parameter value of the wrong type, outside its range or not one of its choices.
+
+    ``reason`` is the message without the name (``"must be > 0, got -1"``): a caller with a
+    named error of its own says ``f"{key}: {reason}"``.
+    """
+
+    def __init__(self, message: str, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.reason = message if reason is None else reason
 
 
 class FileRefusedError(RosCommonError):

@@ -7,7 +7,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -24,6 +24,8 @@ def descriptor(spec: Param) -> ParameterDescriptor:
     """The ParameterDescriptor of a table entry: description, read-only, range, choices."""
     desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
     default = spec.default
+    if isinstance(default, list | tuple) and spec.item is str:
+        desc.type = ParameterType.PARAMETER_STRING_ARRAY  # (an empty default names no type)
     if spec.range is not None and isinstance(default, int) and not isinstance(default, bool):
         desc.integer_range = [IntegerRange(from_value=int(spec.range[0]),
                                            to_value=int(spec.range[1]), step=1)]
@@ -39,8 +41,12 @@ def descriptor(spec: Param) -> ParameterDescriptor:
     return desc
 
 
-def declare(node: Node, table: Mapping[str, Param]) -> dict[str, Any]:
+def declare(node: Node, table: Mapping[str, Param],
+            defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Declare every parameter of ``table`` on ``node``; their values, coerced.
+
+    ``defaults`` replaces some of the table's defaults (a node class whose keyword
+    arguments are its parameters' defaults); values given to the node still win.
 
     Raises
     ------
@@ -49,9 +55,11 @@ def declare(node: Node, table: Mapping[str, Param]) -> dict[str, Any]:
         message names it (rclpy itself refuses values outside a numeric range).
     """
     values = {}
+    defaults = defaults or {}
     for name, spec in table.items():
+        default = coerce(name, spec, defaults[name]) if name in defaults else spec.default
         try:
-            value = node.declare_parameter(name, spec.default, descriptor(spec)).value
+            value = node.declare_parameter(name, default, descriptor(spec)).value
         except InvalidParameterValueException as exc:  # rclpy's own range check
             bounds = f" outside [{spec.range[0]:g}, {spec.range[1]:g}]" if spec.range else ""
             raise ParameterValueError(f"{name} = {_refused_value(exc)}{bounds}") from None

@@ -9,19 +9,23 @@ them), and both coerce values with :func:`coerce`. This module never imports rcl
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from evie_ros_common.errors import ParameterValueError
 
-__all__ = ["Param", "MAX_STRING", "QUOTE_LIMIT", "quote", "coerce", "defaults", "resolve"]
+__all__ = ["Param", "MAX_ITEMS", "MAX_STRING", "QUOTE_LIMIT", "quote", "coerce", "defaults",
+           "resolve", "finite", "positive", "choice"]
 
 #: Longest string parameter [characters]: every string parameter here is a path (PATH_MAX is
 #: 4096 on Linux), a topic, a frame or a choice. A longer one is refused before it is kept.
 MAX_STRING = 4096
 #: Longest echo of a value in an error message [characters].
 QUOTE_LIMIT = 80
+#: Most items of a string-list parameter (topics, remaps).
+MAX_ITEMS = 1000
 
 
 def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
@@ -52,6 +56,9 @@ class Param:
         Set at start only.
     choices : tuple of str
         The allowed values of a string.
+    item : type
+        Of a list: ``float`` (a fixed-length list of numbers, the default's length) or
+        ``str`` (a list of strings of any length up to ``MAX_ITEMS``).
     check : callable, optional
         ``check(name, value)``, called after the type and range checks: returns the value or
         raises ``ParameterValueError`` (a string with a grammar, such as a source rule).
@@ -63,22 +70,28 @@ class Param:
     read_only: bool = False
     choices: tuple[str, ...] = ()
     check: Callable[[str, Any], Any] | None = None
+    item: type = float
 
     def __post_init__(self) -> None:
         coerce("default", self, self.default)  # a table that contradicts itself fails early
 
 
+def _refuse(name: str, reason: str) -> ParameterValueError:
+    return ParameterValueError(f"{name} {reason}", reason)
+
+
 def _number(name: str, value: Any, kind: type, spec: Param) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterValueError(f"{name} must be a {kind.__name__}, got {quote(value)}")
-    if kind is int and not isinstance(value, int):
-        raise ParameterValueError(f"{name} must be an integer, got {quote(value)}")
+    # numbers.Real: numpy's scalars too (an np.float32 from an array is a number here)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise _refuse(name, f"must be a {kind.__name__} (a number), got {quote(value)}")
+    if kind is int and not isinstance(value, numbers.Integral):
+        raise _refuse(name, f"must be an integer, got {quote(value)}")
     value = kind(value)
     if kind is float and not math.isfinite(value):
-        raise ParameterValueError(f"{name} must be finite, got {value}")
+        raise _refuse(name, f"must be finite, got {value}")
     if spec.range is not None and not spec.range[0] <= value <= spec.range[1]:
-        raise ParameterValueError(f"{name} must be in [{spec.range[0]:g}, {spec.range[1]:g}],"
-                                  f" got {value:g}")
+        raise _refuse(name, f"must be in [{spec.range[0]:g}, {spec.range[1]:g}], got "
+                      f"{value:g}")
     return value
 
 
@@ -89,39 +102,71 @@ def coerce(name: str, spec: Param, value: Any) -> Any:
     Raises
     ------
     ParameterValueError
-        One line naming the parameter and what is wrong.
+        One line naming the parameter and what is wrong (``reason``: the same without the
+        name).
     """
     value = _typed(name, spec, value)
     return spec.check(name, value) if spec.check is not None else value
+
+
+def _string(name: str, spec: Param, value: Any) -> str:
+    if not isinstance(value, str):
+        raise _refuse(name, f"must be a string, got {quote(value)}")
+    if len(value) > MAX_STRING:
+        raise _refuse(name, f"has {len(value):,} characters, more than the {MAX_STRING} a "
+                      f"string parameter may have: {quote(value)}")
+    if spec.choices and value not in spec.choices:
+        raise _refuse(name, f"must be one of {', '.join(spec.choices)}, got {quote(value)}")
+    return value
 
 
 def _typed(name: str, spec: Param, value: Any) -> Any:
     default = spec.default
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ParameterValueError(f"{name} must be true or false, got {quote(value)}")
+            raise _refuse(name, f"must be true or false, got {quote(value)}")
         return value
     if isinstance(default, int | float):
         return _number(name, value, type(default), spec)
     if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ParameterValueError(f"{name} must be a string, got {quote(value)}")
-        if len(value) > MAX_STRING:
-            raise ParameterValueError(f"{name} has {len(value):,} characters, more than the "
-                                      f"{MAX_STRING} a string parameter may have: "
-                                      f"{quote(value)}")
-        if spec.choices and value not in spec.choices:
-            raise ParameterValueError(f"{name} must be one of {', '.join(spec.choices)}, got "
-                                      f"{quote(value)}")
-        return value
+        return _string(name, spec, value)
     if isinstance(default, list | tuple):
         if isinstance(value, str) or not hasattr(value, "__len__"):
-            raise ParameterValueError(f"{name} must be a list of {len(default)} numbers")
+            what = "strings" if spec.item is str else f"{len(default)} numbers"
+            raise _refuse(name, f"must be a list of {what}")
+        if spec.item is str:
+            if len(value) > MAX_ITEMS:
+                raise _refuse(name, f"has {len(value):,} items, more than {MAX_ITEMS:,}")
+            return [_string(f"{name}[{i}]", spec, v) for i, v in enumerate(value)]
         if len(value) != len(default):
-            raise ParameterValueError(f"{name} needs {len(default)} values, got {len(value)}")
+            raise _refuse(name, f"needs {len(default)} values, got {len(value)}")
         return [_number(f"{name}[{i}]", float(v) if isinstance(v, int) and not
                         isinstance(v, bool) else v, float, spec) for i, v in enumerate(value)]
-    raise ParameterValueError(f"{name}: unsupported parameter type {type(default).__name__}")
+    raise _refuse(name, f"unsupported parameter type {type(default).__name__}")
+
+
+# -- the checks of values that are not node parameters (scenario keys, model options) -------
+def finite(name: str, value: Any) -> float:
+    """``value`` as a finite float, else ``ParameterValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+            or not math.isfinite(value):
+        raise _refuse(name, f"must be a finite number, got {quote(value)}")
+    return float(value)
+
+
+def positive(name: str, value: Any) -> float:
+    """``value`` as a finite float > 0, else ``ParameterValueError`` naming ``name``."""
+    value = finite(name, value)
+    if not value > 0.0:
+        raise _refuse(name, f"must be > 0, got {value:g}")
+    return value
+
+
+def choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """``value`` if it is one of ``choices``, else ``ParameterValueError`` naming ``name``."""
+    if not isinstance(value, str) or value not in choices:
+        raise _refuse(name, f"must be one of {', '.join(choices)}, got {quote(value)}")
+    return value
 
 
 def defaults(table: Mapping[str, Param]) -> dict[str, Any]:
@@ -144,3 +189,4 @@ def resolve(table: Mapping[str, Param], values: Mapping[str, Any]) -> dict[str, 
     for name, value in values.items():
         out[name] = coerce(name, table[name], value)
     return out
+

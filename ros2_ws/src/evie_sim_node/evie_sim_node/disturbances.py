@@ -3,22 +3,24 @@
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
+from evie_ros_common import param_table
+from evie_ros_common.errors import ParameterValueError
 from evie_sim_node.errors import ParameterError
 
 __all__ = ["Push", "Offset", "ExternalForce"]
 
 
 def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParameterError(name, f"must be finite, got {value}")
-    return value
+    """``value`` as a finite float (param_table, the one validator), or a ParameterError."""
+    try:
+        return param_table.finite(name, value)
+    except ParameterValueError as exc:
+        raise ParameterError(name, exc.reason) from None
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from scipy.interpolate import PchipInterpolator
 
 from evie_ros_common.errors import FileRefusedError
 from evie_ros_common.files import read_text_file
+from evie_ros_common.robot import K_THRUST
 from evie_sim_node.errors import GroundForceTableError, ParameterError
 from evie_sim_node.plant_params import PlantParams, param_value
 
@@ -82,7 +83,7 @@ class JetGroundForce(GroundForce):
 
     def __init__(
         self,
-        k_thrust: ArrayLike = 2.43e-3,
+        k_thrust: ArrayLike = K_THRUST,
         area_ratio: ArrayLike = 1.0,
         pc: ArrayLike = 2.0,
         lp: ArrayLike = 2.5e-3,
@@ -252,7 +253,7 @@ class TabulatedGroundForce(GroundForce):
         h: Sequence[float] | np.ndarray,
         fg: Sequence[float] | np.ndarray,
         v_ref: float = 12.0,
-        k_thrust: float = 2.43e-3,
+        k_thrust: float = K_THRUST,
         area_ratio: ArrayLike = 1.0,
         source: str = "<array>",
     ) -> None:
@@ -272,7 +273,7 @@ class TabulatedGroundForce(GroundForce):
         cls,
         path: str | Path,
         v_ref: float = 12.0,
-        k_thrust: float = 2.43e-3,
+        k_thrust: float = K_THRUST,
         area_ratio: ArrayLike = 1.0,
     ) -> TabulatedGroundForce:
         """Load a CSV with a header ``h,fg`` (units may follow, e.g. ``h [m],fg [N]``).

@@ -9,7 +9,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from evie_ros_common.param_table import Param
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.param_table import Param, coerce
+from evie_ros_common.robot import K_THRUST
 from evie_sim_node.errors import ParameterError
 
 __all__ = [
@@ -106,7 +108,7 @@ class PlantParams:
     plate_length: float = 0.200
     plate_width: float = 0.120
     reference_area: float = DEFAULT_PLATE_AREA
-    k_thrust: float = 2.43e-3
+    k_thrust: float = K_THRUST
     v_ref: float = 12.0
     v_min: float = 0.0
     v_max: float = 15.0
@@ -140,28 +142,18 @@ class PlantParams:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
+        # Every field through the node's own table (param_table.coerce: the one validator).
+        table = plant_parameter_table()
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in _CHOICES:
-                if not isinstance(value, str) or value not in _CHOICES[f.name]:
-                    raise ParameterError(
-                        f.name, f"must be one of {', '.join(_CHOICES[f.name])}, got {value!r}"
-                    )
-                continue
-            if f.name == "ground_force_table":
-                if not isinstance(value, str):
-                    raise ParameterError(f.name, f"must be a path string, got {value!r}")
-                continue
             if f.name == "travel_limit" and value is None:
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ParameterError(f.name, f"must be a number, got {value!r}")
-            value = float(value)
-            if not math.isfinite(value):
-                raise ParameterError(f.name, f"must be finite, got {value}")
-            lo, hi = FIELDS[f.name][1]
-            if not lo <= value <= hi or (f.name == "travel_limit" and value <= 0.0):
-                raise ParameterError(f.name, f"must be in [{lo:g}, {hi:g}], got {value:g}")
+            try:
+                value = coerce(f.name, table[f.name], value)
+            except ParameterValueError as exc:
+                raise ParameterError(f.name, exc.reason) from None
+            if f.name == "travel_limit" and value <= 0.0:
+                raise ParameterError(f.name, f"must be > 0 (None for no limit), got {value:g}")
             object.__setattr__(self, f.name, value)
         if self.v_max <= self.v_min:
             raise ParameterError(
@@ -305,14 +297,15 @@ FIELDS: dict[str, tuple[str, tuple[float, float] | None]] = {
 def plant_parameter_table() -> dict[str, Param]:
     """The simulator node's plant parameters: :data:`FIELDS` with PlantParams' defaults
     (``travel_limit`` 0.0 for none: a ROS parameter cannot be None)."""
-    defaults = PlantParams()
-    table = {}
-    for name, (doc, bounds) in FIELDS.items():
-        default = getattr(defaults, name)
-        if name == "travel_limit" and default is None:
-            default = 0.0
-        table[name] = Param(default, doc, range=bounds, choices=_CHOICES.get(name, ()))
-    return table
+    if not _TABLE:
+        defaults = {f.name: f.default for f in fields(PlantParams)}
+        for name, (doc, bounds) in FIELDS.items():
+            default = 0.0 if defaults[name] is None else defaults[name]
+            _TABLE[name] = Param(default, doc, range=bounds, choices=_CHOICES.get(name, ()))
+    return dict(_TABLE)
+
+
+_TABLE: dict[str, Param] = {}  # built once, on first use
 
 
 def _check_names(data: Mapping[str, Any]) -> None:

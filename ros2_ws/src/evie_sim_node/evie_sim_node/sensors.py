@@ -8,43 +8,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evie_ros_common import robot
+from evie_ros_common.robot import HEIGHT_NOISE, RANGE_RATE_HZ, SLOPE_WINDOW, VELOCITY_NOISE
 from evie_sim_node.errors import ParameterError
 
 __all__ = ["SensorParams", "Measurement", "Sensor", "measure_series", "slope_noise",
            "HEIGHT_NOISE", "VELOCITY_NOISE", "RANGE_RATE_HZ", "SLOPE_WINDOW"]
 
-#: sigma of the gap sensor [m]: the paper's ultrasonic distance sensor, 0.05 mm accuracy.
-HEIGHT_NOISE = 5e-5
-#: Sampling rate of that sensor on the robot [Hz] (an assumption: the paper gives none).
-RANGE_RATE_HZ = 1000.0
-#: Samples in the least-squares slope that gives the velocity (20 ms at RANGE_RATE_HZ).
-SLOPE_WINDOW = 20
-
-
 def slope_noise(height_noise: float, rate_hz: float, window: int) -> float:
-    """sigma [m/s] of a velocity taken as the least-squares slope of ``window`` heights.
-
-    The robot has no velocity sensor: it fits a line to the last N = ``window`` gap
-    readings, taken every ``T = 1/rate_hz`` with independent noise sigma_h, and reports its
-    slope. The slope of a least-squares line through N equally spaced points has variance
-
-        sigma_w^2 = 12 sigma_h^2 / (N (N^2 - 1) T^2),
-
-    so 0.05 mm at 1 kHz over 20 ms (N = 20) gives 1.94 mm/s. Such a slope lags the true
-    velocity by (N - 1) T / 2 (9.5 ms) and its errors are correlated from one output sample
-    to the next; the simulator's sensor reports the true velocity plus white noise of this
-    sigma, so it is a little kinder than the robot.
-    """
-    if window < 2 or not (rate_hz > 0.0 and height_noise >= 0.0):
-        raise ParameterError("window", f"a slope needs >= 2 samples at a rate > 0, got "
-                             f"{window} at {rate_hz} Hz")
-    n = float(window)
-    return height_noise * math.sqrt(12.0 / (n * (n * n - 1.0))) * rate_hz
-
-
-#: sigma of the velocity [m/s]: the slope of SLOPE_WINDOW heights at RANGE_RATE_HZ, to the
-#: micrometre per second (1.939e-3; the same figure in config/sim.yaml and the observer).
-VELOCITY_NOISE = round(slope_noise(HEIGHT_NOISE, RANGE_RATE_HZ, SLOPE_WINDOW), 6)
+    """sigma [m/s] of a velocity taken as the least-squares slope of ``window`` heights
+    (:func:`evie_ros_common.robot.slope_noise`), refused as a ParameterError."""
+    try:
+        return robot.slope_noise(height_noise, rate_hz, window)
+    except ValueError as exc:
+        raise ParameterError("window", str(exc).split(": ", 1)[-1]) from None
 
 
 @dataclass(frozen=True)

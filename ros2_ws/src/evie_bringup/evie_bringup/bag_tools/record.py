@@ -31,9 +31,6 @@ import rclpy
 import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
-    FloatingPointRange,
-    ParameterDescriptor,
-    ParameterType,
     SetParametersResult,
 )
 from rclpy.executors import ExternalShutdownException
@@ -57,8 +54,25 @@ from evie_bringup.bag_tools.cli_common import (
 )
 from evie_bringup.bag_tools.ros_types import bag_qos, message_class, subscription_qos
 from evie_ros_common import diagnostics
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.node_params import declare, merge_changes
+from evie_ros_common.param_table import Param
 
 __all__ = ["DEFAULT_EXTRA_TOPICS", "DEFAULT_PREFIX", "Recorder", "main", "summary_text"]
+
+#: The recorder's parameters (node evie_recorder; the Recorder's keyword arguments give the
+#: defaults of the first five).
+RECORDER_PARAMETERS: dict[str, Param] = {
+    "output": Param("", "bag file (.mcap)", read_only=True),
+    "topics": Param([], "topics to record; empty: /evie/*, /clock, /diagnostics",
+                    read_only=True, item=str),
+    "compression": Param("zstd", "chunk compression", read_only=True, choices=COMPRESSIONS),
+    "overwrite": Param(False, "replace output", read_only=True),
+    "chunk_interval": Param(0.5, "[s] longest wall time a chunk stays open (data lost on a "
+                            "kill)", (0.05, 1.0), read_only=True),
+    "discovery_period": Param(0.5, "[s] how often the graph is polled for new topics",
+                              (0.05, 10.0)),
+}
 
 #: Without explicit topics, every topic under this prefix is recorded ...
 DEFAULT_PREFIX = "/evie/"
@@ -108,53 +122,20 @@ class Recorder(Node):
     ) -> None:
         super().__init__(node_name, **kwargs)
         self.add_on_set_parameters_callback(self._validate)
-        ro = {"read_only": True}
-        self.declare_parameter(
-            "output", output, ParameterDescriptor(description="bag file (.mcap)", **ro)
-        )
-        self.declare_parameter(
-            "topics",
-            list(topics),
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING_ARRAY,
-                description="topics to record; empty: /evie/*, /clock, /diagnostics",
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            "compression",
-            compression,
-            ParameterDescriptor(description="chunk compression: zstd, lz4 or none", **ro),
-        )
-        self.declare_parameter(
-            "overwrite", overwrite, ParameterDescriptor(description="replace output", **ro)
-        )
-        self.declare_parameter(
-            "chunk_interval",
-            float(chunk_interval),
-            ParameterDescriptor(
-                description="[s] longest wall time a chunk stays open (data lost on a kill)",
-                floating_point_range=[FloatingPointRange(from_value=0.05, to_value=1.0)],
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            "discovery_period",
-            0.5,
-            ParameterDescriptor(
-                description="[s] how often the graph is polled for new topics",
-                floating_point_range=[FloatingPointRange(from_value=0.05, to_value=10.0)],
-            ),
-        )
-        path = self.get_parameter("output").value
-        if not path:
+        try:
+            v = declare(self, RECORDER_PARAMETERS, {
+                "output": output, "topics": list(topics), "compression": compression,
+                "overwrite": overwrite, "chunk_interval": float(chunk_interval)})
+        except ParameterValueError as exc:
+            raise BagError(f"parameter {exc}") from None
+        if not v["output"]:
             raise BagError("no output file given (parameter 'output', or -o FILE.mcap)")
-        self._explicit = frozenset(self.get_parameter("topics").value or ())
+        self._explicit = frozenset(v["topics"])
         self._writer = BagWriter(
-            path,
-            compression=self.get_parameter("compression").value,
-            overwrite=self.get_parameter("overwrite").value,
-            chunk_interval=self.get_parameter("chunk_interval").value,
+            v["output"],
+            compression=v["compression"],
+            overwrite=v["overwrite"],
+            chunk_interval=v["chunk_interval"],
             custom_data={"recorder": "evie_bringup record"},
         )
         self.output = self._writer.path
@@ -168,7 +149,7 @@ class Recorder(Node):
             self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self._flush_timer = self.create_timer(0.1, self._flush)
             self._discovery_timer = self.create_timer(
-                self.get_parameter("discovery_period").value, self.discover
+                v["discovery_period"], self.discover
             )
             self._diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics)
             self.discover()
@@ -181,14 +162,12 @@ class Recorder(Node):
     # -- parameters ------------------------------------------------------------------------
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            if p.name == "compression" and p.value not in COMPRESSIONS:
-                return SetParametersResult(
-                    successful=False,
-                    reason=f"compression {p.value!r} is not one of {', '.join(COMPRESSIONS)}",
-                )
-            if p.name == "discovery_period" and hasattr(self, "_discovery_timer"):
-                self._discovery_timer.timer_period_ns = int(p.value * 1e9)
+        try:
+            values = merge_changes(RECORDER_PARAMETERS, {}, params)
+        except ParameterValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if "discovery_period" in values and hasattr(self, "_discovery_timer"):
+            self._discovery_timer.timer_period_ns = int(values["discovery_period"] * 1e9)
         return SetParametersResult(successful=True)
 
     # -- topics ----------------------------------------------------------------------------

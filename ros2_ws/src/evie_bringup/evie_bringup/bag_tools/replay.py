@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import rclpy
 import rclpy.exceptions
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -40,6 +39,9 @@ from evie_bag import (
 )
 from evie_bringup.bag_tools.cli_common import OneLineParser, ProgressLine, format_table
 from evie_bringup.bag_tools.ros_types import message_class, publisher_qos
+from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.node_params import declare
+from evie_ros_common.param_table import Param
 from evie_ros_common.stamps import set_stamp
 
 __all__ = ["Replayer", "ReplaySummary", "main", "parse_remaps"]
@@ -87,6 +89,22 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
+#: The replayer's parameters (node evie_replay, all read only; the Replayer's keyword
+#: arguments give their defaults).
+REPLAY_PARAMETERS: dict[str, Param] = {
+    "bag": Param("", "bag file", read_only=True),
+    "rate": Param(1.0, "playback speed; 0 = as fast as possible", (0.0, 1000.0),
+                  read_only=True),
+    "topics": Param([], "topics to replay; empty: all", read_only=True, item=str),
+    "clock": Param(0.0, "[Hz] /clock publication rate from the bag time; 0: none",
+                   (0.0, 10000.0), read_only=True),
+    "start": Param(0.0, "[s] offset from the bag's first message", (0.0, 1e9),
+                   read_only=True),
+    "loop": Param(False, "repeat", read_only=True),
+    "remap": Param([], "OLD:=NEW topic renames", read_only=True, item=str),
+}
+
+
 class Replayer(Node):
     """Publishes a bag's messages (raw CDR) with the recorded timing scaled by ``rate``.
 
@@ -130,56 +148,24 @@ class Replayer(Node):
         **kwargs: object,
     ) -> None:
         super().__init__(node_name, **kwargs)
-        ro = {"read_only": True}
-        self.declare_parameter("bag", bag, ParameterDescriptor(description="bag file", **ro))
-        self.declare_parameter(
-            "rate", float(rate),
-            ParameterDescriptor(
-                description="playback speed; 0 = as fast as possible",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)],
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            "topics", list(topics),
-            ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
-                                description="topics to replay; empty: all", **ro),
-        )
-        self.declare_parameter(
-            "clock", float(clock),
-            ParameterDescriptor(
-                description="[Hz] /clock publication rate from the bag time; 0: none",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10000.0)],
-                **ro,
-            ),
-        )
-        self.declare_parameter(
-            "start", float(start),
-            ParameterDescriptor(
-                description="[s] offset from the bag's first message",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)],
-                **ro,
-            ),
-        )
-        self.declare_parameter("loop", bool(loop), ParameterDescriptor(description="repeat", **ro))
-        self.declare_parameter(
-            "remap", [f"{k}:={v}" for k, v in (remap or {}).items()],
-            ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
-                                description="OLD:=NEW topic renames", **ro),
-        )
-        path = self.get_parameter("bag").value
-        if not path:
+        try:
+            v = declare(self, REPLAY_PARAMETERS, {
+                "bag": bag, "rate": float(rate), "topics": list(topics), "clock": float(clock),
+                "start": float(start), "loop": bool(loop),
+                "remap": [f"{k}:={w}" for k, w in (remap or {}).items()]})
+        except ParameterValueError as exc:
+            raise BagError(f"parameter {exc}") from None
+        if not v["bag"]:
             raise BagError("no bag file given (parameter 'bag')")
-        self.rate = float(self.get_parameter("rate").value)
-        self.clock_hz = float(self.get_parameter("clock").value)
-        self.start_offset_s = float(self.get_parameter("start").value)
-        self.loop = bool(self.get_parameter("loop").value)
-        self.remap = parse_remaps(self.get_parameter("remap").value or [])
+        path = v["bag"]
+        self.rate, self.clock_hz, self.start_offset_s = v["rate"], v["clock"], v["start"]
+        self.loop = v["loop"]
+        self.remap = parse_remaps(v["remap"])
         self.reader = BagReader(path)
         self.scan = self.reader.scan()
         self.skipped: dict[str, str] = {}
         self._classes: dict[str, type] = {}
-        self._publishers_by_topic = self._make_publishers(self.get_parameter("topics").value)
+        self._publishers_by_topic = self._make_publishers(v["topics"])
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if self.clock_hz else None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

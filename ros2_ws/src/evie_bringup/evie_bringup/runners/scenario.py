@@ -6,7 +6,6 @@ the start of the run, every force [N] is vertical and positive away from the sur
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,8 @@ from typing import Any
 import numpy as np
 
 from evie_bringup.errors import ScenarioError
+from evie_ros_common import param_table
+from evie_ros_common.errors import ParameterValueError
 
 __all__ = [
     "BuoyancyChange",
@@ -213,20 +214,25 @@ def _at_most(key: str, value: float, limit: float, unit: str) -> None:
                             f"scenario may have")
 
 
-def _finite(key: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{key}: must be a finite number, got {value!r}")
+def _checked(check: Any, key: str, *args: Any) -> Any:
+    """``check(key, value, ...)`` of :mod:`evie_ros_common.param_table` (the one validator),
+    its refusal as a ScenarioError."""
+    try:
+        return check(key, *args)
+    except ParameterValueError as exc:
+        raise ScenarioError(f"{key}: {exc.reason}") from None
 
 
-def _positive(key: str, value: float) -> None:
-    _finite(key, value)
-    if value <= 0:
-        raise ScenarioError(f"{key}: must be > 0, got {value!r}")
+def _finite(key: str, value: Any) -> float:
+    return _checked(param_table.finite, key, value)
 
 
-def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ScenarioError(f"{key}: must be one of {', '.join(choices)}, got {value!r}")
+def _positive(key: str, value: Any) -> float:
+    return _checked(param_table.positive, key, value)
+
+
+def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
+    return _checked(param_table.choice, key, value, choices)
 
 
 def _pair(key: str, value: Any) -> tuple[float, float]:

@@ -60,6 +60,7 @@ from evie_estimator.identification.validation import (
 )
 from evie_estimator.models.dictionary_model import METHODS, DictionaryModel
 from evie_estimator.models.lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
+from evie_ros_common.robot import K_THRUST
 
 __all__ = [
     "FORM_LABELS",
@@ -88,7 +89,7 @@ TRUTH_TOPIC = "/evie/truth"
 PUMP_TOPIC = "/evie/pump_cmd"
 STATE_TOPIC = "/evie/state"
 #: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (docs/design.md).
-DEFAULT_K_THRUST = 2.43e-3
+DEFAULT_K_THRUST = K_THRUST
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
 #: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted
 #: N4SID model with feedthrough, the paper's D = 0 form.

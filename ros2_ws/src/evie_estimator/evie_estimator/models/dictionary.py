@@ -39,6 +39,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import DataShapeError, ModelError
+from evie_ros_common import param_table
+from evie_ros_common.errors import ParameterValueError
 
 __all__ = [
     "KIND",
@@ -72,12 +74,11 @@ _OPTIONAL_KEYS = ("equation", "check", "names", "input_names", "input_products",
 
 
 def _positive(key: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-        raise ModelError(key, f"must be a number, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and v > 0.0):
-        raise ModelError(key, f"must be finite and > 0, got {value!r}")
-    return v
+    """``value`` > 0 (param_table, the one validator), or a ModelError naming ``key``."""
+    try:
+        return param_table.positive(key, value)
+    except ParameterValueError as exc:
+        raise ModelError(key, exc.reason) from None
 
 
 def _vector(key: str, value: object) -> NDArray[np.float64]:

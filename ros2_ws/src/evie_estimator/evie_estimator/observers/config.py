@@ -16,6 +16,7 @@ from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.runtime import Estimator, RuntimeConfig
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.robot import HEIGHT_NOISE, K_THRUST, VELOCITY_NOISE
 from evie_ros_common.sources import source_param
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
@@ -50,8 +51,8 @@ PARAMETERS: dict[str, Param] = {
                    choices=GAINS),
     "poles": Param([0.6, 0.6, 0.7, 0.7], "discrete observer poles (4, real, |p| < 1) for "
                     "gain 'poles'"),
-    "height_sigma": Param(5e-5, "[m] height sensor noise sigma", (1e-9, 1.0)),
-    "velocity_sigma": Param(1.939e-3, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
+    "height_sigma": Param(HEIGHT_NOISE, "[m] height sensor noise sigma", (1e-9, 1.0)),
+    "velocity_sigma": Param(VELOCITY_NOISE, "[m/s] velocity sensor noise sigma", (1e-9, 10.0)),
     "process_noise": Param([0.0, 0.0, 0.0, 0.0], "lifted process-noise variances [m^2, "
                             "m^2/s^2, N^2, N^2]; all 0 = the model's identified C Q C^T"),
     "sensor_timeout": Param(0.1, "[s] no accepted /evie/state for this long: predict only, "
@@ -73,7 +74,7 @@ PARAMETERS: dict[str, Param] = {
     "innovation_threshold": Param(25.0, "normalised innovation squared (chi^2, 2 dof) above "
                                    "which the status is DEGRADED; at most 100 unless "
                                    "allow_unsafe_limits", (0.0, 1e12)),
-    "thrust_coefficient": Param(2.43e-3, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
+    "thrust_coefficient": Param(K_THRUST, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
                                  "model file does not record it", (1e-9, 10.0)),
     "external_force_topic": Param("", "known external force input; '' = none (zero)",
                                    read_only=True),

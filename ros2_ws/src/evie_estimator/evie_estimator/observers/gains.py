@@ -31,6 +31,7 @@ from evie_estimator.errors import (
 )
 from evie_estimator.linsys import finite_array
 from evie_estimator.models.lifted import check_observable
+from evie_ros_common.robot import HEIGHT_NOISE, VELOCITY_NOISE
 
 __all__ = [
     "CL",
@@ -47,11 +48,11 @@ __all__ = [
 
 #: Measurement matrix of the lifted state: height and velocity are measured.
 CL: NDArray[np.float64] = np.hstack([np.eye(2), np.zeros((2, 2))])
-#: Default height sensor noise [m] (docs/design.md: distance sensor accuracy 0.05 mm).
-HEIGHT_SIGMA: float = 5.0e-5
+#: Default height sensor noise [m] (the robot's sensor, evie_ros_common.robot: 0.05 mm).
+HEIGHT_SIGMA: float = HEIGHT_NOISE
 #: Default velocity noise [m/s]: the robot's velocity is the least-squares slope of 20 gap
-#: readings at 1 kHz, 12 sigma_h^2 / (N (N^2 - 1) T^2) = (1.939 mm/s)^2 (docs/conventions.md).
-VELOCITY_SIGMA: float = 1.939e-3
+#: readings at 1 kHz, 12 sigma_h^2 / (N (N^2 - 1) T^2) = (1.939 mm/s)^2 (evie_ros_common.robot).
+VELOCITY_SIGMA: float = VELOCITY_NOISE
 
 _STABILITY_MARGIN = 1.0 - 1e-9
 

@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
+from evie_ros_common.robot import K_THRUST
 
 __all__ = [
     "Estimator",
@@ -155,7 +156,7 @@ class RuntimeConfig:
     innovation_threshold: float = 25.0
     degraded_hold: float = 1.0
     max_predict_steps: int = 1000
-    thrust_coefficient: float = 2.43e-3
+    thrust_coefficient: float = K_THRUST
     voltage_limit: float = 48.0
     input_timeout: float = 0.02
     stamp_jump: float = 1.0
