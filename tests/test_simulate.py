@@ -158,3 +158,28 @@ def test_command_line_run_and_progress(tmp_path):
     bag = read_arrays(tmp_path / "out" / "ex.mcap")
     assert bag.complete and len(bag["/evie/truth"]) == 201
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["ex.mcap"]
+
+
+_WITHOUT_ROS = """
+import sys
+from evie_bringup.runners.offline import run_offline
+from evie_bringup.runners.scenario import load_scenario
+scenario = load_scenario(sys.argv[1])
+topics = set()
+result = run_offline(scenario, lambda topic, msg, t_ns: topics.add(topic), progress=False)
+print(sorted(topics))
+print("rclpy" in sys.modules, "rclpy.node" in sys.modules)
+"""
+
+
+def test_simulate_runs_the_closed_loop_without_rclpy():
+    """The offline run builds every topic's messages (the three cores' own builders) and
+    never imports rclpy: it used to pull it in through the observer's and controller's
+    node modules."""
+    scenario = Path(get_package_prefix("evie_bringup")) / \
+        "share/evie_bringup/scenarios/closed_loop.yaml"
+    out = subprocess.run([sys.executable, "-c", _WITHOUT_ROS, str(scenario)],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    topics, modules = out.strip().splitlines()[-2:]
+    assert "/evie/estimate" in topics and "/evie/pump_cmd" in topics
+    assert modules == "False False"

@@ -16,6 +16,7 @@ from evie_controller.controller_setup import PARAMETERS, Configured, configure, 
 from evie_controller.design import LiftedPlant
 from evie_controller.errors import ControllerError, LimitsError
 from evie_controller.factory import ControllerConfig, build_law
+from evie_controller.messages import command_message
 from evie_controller.runtime import ControllerRuntime
 from evie_estimator.models.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
@@ -26,18 +27,8 @@ from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
-__all__ = ["ControllerNode", "main", "command_message"]
+__all__ = ["ControllerNode", "main"]
 
-
-def command_message(voltage: float, stamp: Any, setpoint: float,
-                    msg: PumpCommand | None = None) -> PumpCommand:
-    """/evie/pump_cmd: ``voltage`` [V] stamped with the sample it answers, tracking
-    ``setpoint`` [m] (NaN when open loop or safe); into ``msg`` when given (a message the
-    caller keeps and publishes again)."""
-    cmd = PumpCommand() if msg is None else msg
-    cmd.voltage, cmd.height_setpoint = float(voltage), float(setpoint)
-    cmd.header.stamp.sec, cmd.header.stamp.nanosec = stamp.sec, stamp.nanosec
-    return cmd
 
 # Both control topics use the loop QoS (reliable, keep-last 100: evie_ros_common.node).
 CONTROL_QOS = LOOP_QOS

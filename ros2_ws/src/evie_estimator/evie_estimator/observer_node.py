@@ -29,33 +29,18 @@ from evie_estimator.observers.config import (
 )
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_estimator.observers.messages import fill_estimate
 from evie_estimator.observers.runtime import Estimate, ObserverRuntime, Status
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
-from evie_ros_common.stamps import set_stamp, stamp_ns
+from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
-__all__ = ["ObserverNode", "main", "estimate_message"]
+__all__ = ["ObserverNode", "main"]
 
-
-def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstimate:
-    """Set ``msg`` (one the caller keeps and publishes again) to a core estimate, stamped
-    with its sample."""
-    h, w, fg, fd = est.X.tolist()
-    nu_h, nu_w = est.innovation.tolist()
-    set_stamp(msg.header.stamp, est.stamp_ns)
-    msg.status = int(est.status)
-    msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
-    msg.innovation_height, msg.innovation_velocity = nu_h, nu_w
-    return msg
-
-
-def estimate_message(est: Estimate) -> GroundEffectEstimate:
-    """/evie/estimate of one core estimate, stamped with its sample."""
-    return fill_estimate(GroundEffectEstimate(), est)
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT}

@@ -133,8 +133,8 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
     """
     import sys
 
-    from evie_controller.controller_node import command_message
-    from evie_estimator.observer_node import estimate_message
+    from evie_controller.messages import command_message
+    from evie_estimator.observers.messages import estimate_message
     from evie_ros_common.stamps import to_stamp
     from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
     from evie_sim_node.sim_config import answers_sample, build_setup, make_runtime

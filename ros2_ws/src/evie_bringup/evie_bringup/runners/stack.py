@@ -42,7 +42,7 @@ from evie_bringup.runners.scenario import (
     load_scenario,
     node_parameters,
 )
-from evie_controller.controller_node import command_message
+from evie_controller.messages import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common.node import LOOP_QOS, freeze_heap

@@ -1,0 +1,27 @@
+"""The observer's messages from its core's estimates (no rclpy: the offline tools use them too,
+as the simulator's ``evie_sim_node.messages``)."""
+
+from __future__ import annotations
+
+from evie_estimator.observers.runtime import Estimate
+from evie_msgs.msg import GroundEffectEstimate
+from evie_ros_common.stamps import set_stamp
+
+__all__ = ["fill_estimate", "estimate_message"]
+
+
+def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstimate:
+    """Set ``msg`` (one the caller keeps and publishes again) to a core estimate, stamped
+    with its sample."""
+    h, w, fg, fd = est.X.tolist()
+    nu_h, nu_w = est.innovation.tolist()
+    set_stamp(msg.header.stamp, est.stamp_ns)
+    msg.status = int(est.status)
+    msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
+    msg.innovation_height, msg.innovation_velocity = nu_h, nu_w
+    return msg
+
+
+def estimate_message(est: Estimate) -> GroundEffectEstimate:
+    """/evie/estimate of one core estimate, stamped with its sample."""
+    return fill_estimate(GroundEffectEstimate(), est)
