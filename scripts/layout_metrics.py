@@ -23,8 +23,20 @@ def shipped_modules() -> list[Path]:
                   and p.name != "setup.py")
 
 
-def long_functions(paths: list[Path], limit: int) -> list[tuple[int, str]]:
-    """(lines, qualified name) of every function longer than ``limit`` lines."""
+def _code_lines(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of ``fn`` without its docstring."""
+    n = fn.end_lineno - fn.lineno + 1
+    body = fn.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        n -= body[0].end_lineno - body[0].lineno + 1
+    return n
+
+
+def long_functions(paths: list[Path], limit: int, docstrings: bool = True
+                   ) -> list[tuple[int, str]]:
+    """(lines, qualified name) of every function longer than ``limit`` lines (without their
+    docstrings when ``docstrings`` is False)."""
     out = []
     for path in paths:
         tree = ast.parse(path.read_text(), str(path))
@@ -36,7 +48,8 @@ def long_functions(paths: list[Path], limit: int) -> list[tuple[int, str]]:
                     name = f"{prefix}:{child.name}" if ":" not in prefix else \
                         f"{prefix}.{child.name}"
                     if not isinstance(child, ast.ClassDef):
-                        n = child.end_lineno - child.lineno + 1
+                        n = child.end_lineno - child.lineno + 1 if docstrings \
+                            else _code_lines(child)
                         if n > limit:
                             out.append((n, name))
                     stack.append((child, name))
@@ -54,11 +67,13 @@ def main() -> None:
     print("modules per folder:")
     for folder, n in sorted(folders.items()):
         print(f"  {n:3d}  {folder}")
-    longs = long_functions(mods, args.limit)
-    print(f"functions over {args.limit} lines: {len(longs)}")
-    if args.list:
-        for n, name in longs:
-            print(f"  {n:4d}  {name}")
+    for docstrings in (True, False):
+        longs = long_functions(mods, args.limit, docstrings)
+        what = "" if docstrings else " without their docstrings"
+        print(f"functions over {args.limit} lines{what}: {len(longs)}")
+        if args.list:
+            for n, name in longs:
+                print(f"  {n:4d}  {name}")
 
 
 if __name__ == "__main__":
