@@ -14,6 +14,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/scenarios', glob('scenarios/*.yaml')),
         ('share/' + package_name + '/examples', glob('examples/*.csv')),
+        ('share/' + package_name + '/campaigns', glob('campaigns/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -31,6 +32,7 @@ setup(
             'info = evie_bringup.bag_tools.info:main',
             'export = evie_bringup.bag_tools.export:main',
             'import = evie_bringup.bag_tools.rig_import:main',
+            'campaign = evie_bringup.campaigns.cli:main',
         ],
     },
 )

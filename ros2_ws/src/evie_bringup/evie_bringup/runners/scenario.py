@@ -26,6 +26,8 @@ __all__ = [
     "excitation_voltage",
     "load_scenario",
     "node_parameters",
+    "node_table",
+    "scenario_from_mapping",
     "SIM",
     "OBSERVER",
     "CONTROLLER",
@@ -252,9 +254,10 @@ _EVENT_TYPES = {
     "buoyancy_changes": (BuoyancyChange, ("time", "delta")),
     "voltage_steps": (VoltageStep, ("time", "voltage")),
 }
-_TOP_KEYS = {"name", "duration", "mode", "rate_hz", "process", "seed", "model_file",
-             "controller_mode", "excitation", "sim", "observer", "controller", "record",
-             "compression", *_EVENT_TYPES}
+#: Every key a scenario file may have.
+SCENARIO_KEYS = _TOP_KEYS = {
+    "name", "duration", "mode", "rate_hz", "process", "seed", "model_file", "controller_mode",
+    "excitation", "sim", "observer", "controller", "record", "compression", *_EVENT_TYPES}
 
 
 def _events(key: str, raw: Any) -> tuple:
@@ -291,6 +294,20 @@ def load_scenario(path: str | Path) -> Scenario:
         raw = read_yaml_file(path, MAX_SCENARIO_BYTES, "scenario")
     except FileRefusedError as exc:
         raise ScenarioError(str(exc)) from None
+    return scenario_from_mapping(raw, path)
+
+
+def scenario_from_mapping(raw: Any, path: Path) -> Scenario:
+    """A scenario from the mapping a scenario file holds (``path`` names it in messages and
+    its folder resolves relative model files): what :func:`load_scenario` does after
+    reading, and what a campaign does with each run's mapping.
+
+    Raises
+    ------
+    ScenarioError
+        A key is unknown or missing, or a value is invalid; the message names the key.
+    """
+    path = Path(path)
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path}: a scenario must be a YAML mapping")
     unknown = set(raw) - _TOP_KEYS
@@ -322,7 +339,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: {exc}") from exc
 
 
-def _node_table(key: str) -> dict:
+def node_table(key: str) -> dict:
+    """The parameter table of node ``key`` (sim, observer or controller)."""
     if key == "sim":
         from evie_sim_node.sim_config import parameter_table
 
@@ -340,7 +358,7 @@ def _check_node_parameters(key: str, values: dict[str, Any]) -> None:
     from evie_ros_common.errors import ParameterValueError
     from evie_ros_common.param_table import coerce
 
-    table = _node_table(key)
+    table = node_table(key)
     for name, value in values.items():
         if name == "use_sim_time":
             continue
