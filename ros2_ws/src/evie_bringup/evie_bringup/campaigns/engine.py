@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from evie_bringup.campaigns.results import PartStore
-from evie_bringup.campaigns.runner import run_batch
+from evie_bringup.campaigns.runner import run_batch, run_one
 from evie_bringup.campaigns.spec import CampaignError, CampaignSpec
 
 __all__ = ["CampaignRun", "batches", "fingerprint", "run_campaign", "connect"]
@@ -40,8 +40,9 @@ class CampaignRun:
     total: int           # runs in the campaign
     ran: int             # runs this call (the others were on disk already)
     failed: int          # runs (of this call) whose row has an error
-    wall_time: float     # [s] of the runs
+    wall_time: float     # [s] of the runs, after the warm-up
     workers: int         # workers the cluster had
+    warmup: float = 0.0  # [s] each worker's first run: imports, the model files
 
     @property
     def rate(self) -> float:
@@ -141,8 +142,11 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
         pending = [i for i in range(spec.n_runs) if i not in done]
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
         size = _batch_size(len(pending), n_workers, batch_size)
-        start = time.monotonic()
         ran = failed = 0
+        warm = time.monotonic()
+        if pending:  # every worker imports the cores and reads the models once, untimed
+            client.run(run_one, spec, pending[0])
+        start = time.monotonic()
         if pending:
             from distributed import as_completed
 
@@ -159,7 +163,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
                     progress(len(done) + ran, spec.n_runs, failed, ran / max(elapsed, 1e-9))
                 future.release()
         return CampaignRun(total=spec.n_runs, ran=ran, failed=failed,
-                           wall_time=time.monotonic() - start, workers=n_workers)
+                           wall_time=time.monotonic() - start, workers=n_workers,
+                           warmup=start - warm)
     finally:
         client.close()
         if cluster is not None:

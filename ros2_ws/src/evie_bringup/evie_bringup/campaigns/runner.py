@@ -16,7 +16,7 @@ from typing import Any
 from evie_bringup.campaigns.metrics import METRIC_UNITS, Series, run_metrics
 from evie_bringup.campaigns.spec import CampaignSpec, run_seed
 
-__all__ = ["run_batch", "run_one", "scenario_of"]
+__all__ = ["run_batch", "run_one", "scenario_metrics", "scenario_of"]
 
 
 def scenario_of(spec: CampaignSpec, index: int) -> Any:
@@ -57,24 +57,28 @@ def _limits(scenario: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     return (cv["v_min"], cv["v_max"]), (ov["height_min"], ov["height_max"])
 
 
+def scenario_metrics(scenario: Any) -> dict[str, Any]:
+    """One scenario run through simulate's cores, reduced to its figures (:mod:`.metrics`)."""
+    from evie_bringup.runners.offline import run_offline
+
+    series = Series()
+    run_offline(scenario, _collector(series), progress=False)
+    volts, heights = _limits(scenario)
+    return run_metrics(
+        series, dt=1.0 / scenario.rate_hz,
+        setpoints=[(s.time, s.height) for s in scenario.setpoints],
+        default_setpoint=scenario.controller.get("height_setpoint", 3e-3),
+        pushes=[(p.time, p.time + p.duration) for p in scenario.pushes],
+        duration=scenario.duration, voltage_limits=volts, height_range=heights)
+
+
 def run_one(spec: CampaignSpec, index: int) -> dict[str, Any]:
     """Run ``index`` of the campaign, as one row (never raises for a run that fails: its
     ``error`` says why, in one line)."""
-    from evie_bringup.runners.offline import run_offline
-
     row: dict[str, Any] = {"run": index, "seed": run_seed(spec.seed, index),
                            **{k: v for k, v in spec.run_values(index).items()}}
     try:
-        scenario = scenario_of(spec, index)
-        series = Series()
-        run_offline(scenario, _collector(series), progress=False)
-        volts, heights = _limits(scenario)
-        setpoints = [(s.time, s.height) for s in scenario.setpoints]
-        row.update(run_metrics(
-            series, dt=1.0 / scenario.rate_hz, setpoints=setpoints,
-            default_setpoint=scenario.controller.get("height_setpoint", 3e-3),
-            pushes=[(p.time, p.time + p.duration) for p in scenario.pushes],
-            duration=scenario.duration, voltage_limits=volts, height_range=heights))
+        row.update(scenario_metrics(scenario_of(spec, index)))
         outcome = "escape" if row["escaped"] else "contact" if row["contact_time"] > 0 \
             else "ok"
         row.update(outcome=outcome, failed=False, error="")

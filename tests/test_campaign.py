@@ -1,0 +1,206 @@
+"""Campaigns on real Dask: a LocalCluster of worker processes, a scheduler and workers started
+here as processes (one killed mid-campaign), and a campaign process killed and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from evie_bringup.campaigns.engine import run_campaign
+from evie_bringup.campaigns.results import read_table
+from evie_bringup.campaigns.runner import run_batch
+from evie_bringup.campaigns.spec import load_campaign
+
+SCENARIO = """
+name: short
+duration: 2.5
+rate_hz: 100.0
+mode: lockstep
+seed: 1
+sim: {net_weight: 0.315, initial_height: 0.003}
+observer: {external_force_topic: /evie/truth}
+setpoints: [{time: 0.0, height: 0.003}]
+pushes: [{time: 1.0, force: -2.0, duration: 0.1}]
+"""
+CAMPAIGN = """
+name: t
+scenario: short.yaml
+seed: 5
+runs: {runs}
+grid:
+  sim.net_weight: [0.31, 0.33]
+draws:
+  pushes[0].force: {{uniform: [-4.0, 4.0]}}
+  sim.sensor_height_noise: {{choice: [5.0e-5, 1.0e-4]}}
+"""
+CAMPAIGN_EXE = Path(sys.executable).parent / "dask"
+
+
+def _campaign(tmp_path: Path, runs: int) -> Path:
+    (tmp_path / "short.yaml").write_text(SCENARIO)
+    path = tmp_path / "c.yaml"
+    path.write_text(CAMPAIGN.format(runs=runs))
+    return path
+
+
+def _cli(*args: str, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "evie_bringup.campaigns.cli", *args,
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kwargs)
+
+
+def _same_rows(a: list[dict], b: list[dict]) -> None:
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        assert ra.keys() == rb.keys()
+        for key in ra:
+            va, vb = ra[key], rb[key]
+            if isinstance(va, float) and va != va:
+                assert vb != vb, (ra["run"], key)
+            else:
+                assert va == vb, (ra["run"], key, va, vb)
+
+
+@pytest.mark.slow
+def test_a_local_cluster_of_two_processes_gives_the_serial_table(tmp_path):
+    spec = load_campaign(_campaign(tmp_path, runs=10))
+    assert spec.n_runs == 20
+    serial = run_batch(spec, range(20))
+    assert sum(r["failed"] for r in serial) == 0
+    run = run_campaign(spec, tmp_path / "out", workers=2, batch_size=3)
+    assert (run.ran, run.failed, run.workers) == (20, 0, 2)
+    from evie_bringup.campaigns.results import PartStore
+
+    _same_rows(PartStore(tmp_path / "out").rows(), serial)
+    # the same figures to the last bit: a run depends only on its index and the campaign
+    assert {r["outcome"] for r in serial} <= {"ok", "contact", "escape"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_a_cluster_started_here_loses_a_worker_and_every_run_is_in_the_table_once(tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([str(CAMPAIGN_EXE), "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        workers = [subprocess.Popen([str(CAMPAIGN_EXE), "worker", address, "--nthreads", "1",
+                                     "--no-nanny", "--no-dashboard"], env=env,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                   for _ in range(2)]
+        procs += workers
+        path = _campaign(tmp_path, runs=15)
+        out = tmp_path / "out"
+        from distributed import Client
+
+        with Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+        campaign = _cli(str(path), "-o", str(out), "--scheduler", address,
+                        "--batch-size", "1", "--keep-bags", "none")
+        deadline = time.monotonic() + 120
+        while len(list((out / "parts").glob("part-*.parquet"))) < 4:
+            assert campaign.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        workers[0].kill()  # mid-campaign: its running task goes to the other worker
+        stdout, stderr = campaign.communicate(timeout=300)
+        assert campaign.returncode == 0, stderr
+        rows = read_table(out / "runs.parquet")
+        assert [r["run"] for r in rows] == list(range(30))  # each once, none lost
+        assert sum(r["failed"] for r in rows) == 0
+        assert "30 runs" in stdout
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=30)
+
+
+@pytest.mark.slow
+def test_a_campaign_killed_with_sigkill_resumes_without_losing_or_repeating_a_run(tmp_path):
+    path = _campaign(tmp_path, runs=20)
+    out = tmp_path / "out"
+    first = _cli(str(path), "-o", str(out), "--workers", "1", "--batch-size", "2",
+                 "--keep-bags", "none", start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(list((out / "parts").glob("part-*.parquet"))) < 3:
+        assert first.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    os.killpg(first.pid, signal.SIGKILL)  # the campaign and its cluster's processes
+    first.wait(timeout=30)
+    kept = {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("part-*.parquet")}
+    assert 3 <= len(kept) < 20 and not (out / "runs.parquet").exists()
+    again = _cli(str(path), "-o", str(out))
+    assert again.wait(timeout=60) == 1  # without --resume: refused, nothing touched
+    assert "--resume" in again.stderr.read()
+    resumed = _cli(str(path), "-o", str(out), "--workers", "1", "--resume",
+                   "--keep-bags", "none")
+    stdout, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr
+    assert f"{40 - 2 * len(kept)} runs this call" in stdout
+    for name, mtime in kept.items():  # the finished batches were kept, not run again
+        assert (out / "parts" / name).stat().st_mtime_ns == mtime
+    rows = read_table(out / "runs.parquet")
+    assert [r["run"] for r in rows] == list(range(40))
+    serial = run_batch(load_campaign(path), [0, 17, 39])
+    _same_rows([rows[0], rows[17], rows[39]], serial)
+
+
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path):
+    path = _campaign(tmp_path, runs=2)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(path.read_text().replace("sim.net_weight", "sim.net_wieght"))
+    out = tmp_path / "out"
+    p = _cli(str(bad), "-o", str(out))
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1 and err.strip().count("\n") == 0
+    assert "sim.net_wieght: not a parameter of the sim node" in err and not out.exists()
+    p = _cli(str(path), "-o", str(out), "--scheduler", f"tcp://127.0.0.1:{_free_port()}")
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1 and "cannot be reached" in err and not out.exists()
+    assert err.strip().count("\n") == 0, err
+
+
+@pytest.mark.slow
+def test_the_outputs_of_a_campaign(tmp_path):
+    path = _campaign(tmp_path, runs=3)
+    out = tmp_path / "out"
+    p = _cli(str(path), "-o", str(out), "--workers", "2")
+    stdout, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out / "runs.parquet")
+    assert table.num_rows == 6
+    assert table.schema.field("height_error_rms").metadata[b"unit"] == b"m"
+    assert table.schema.field("sim.net_weight").metadata[b"unit"] == b"N"
+    assert json.loads(table.schema.metadata[b"varied"]) == [
+        "sim.net_weight", "pushes[0].force", "sim.sensor_height_noise"]
+    summary = (out / "summary.md").read_text()
+    assert "## Worst runs" in summary and "ros2 run evie_bringup simulate" in summary
+    assert len(list((out / "plots").glob("*.png"))) == 4  # three keys and a heat map
+    rows = read_table(out / "runs.parquet")
+    failed = [r["run"] for r in rows if r["outcome"] != "ok"]
+    assert sorted(int(b.stem.split("-")[1]) for b in (out / "bags").glob("*.mcap")) == failed
+    # a worst run's scenario file replays it: the same figures from the file alone
+    from evie_bringup.campaigns.metrics import METRIC_UNITS
+    from evie_bringup.campaigns.runner import scenario_metrics
+    from evie_bringup.runners.scenario import load_scenario
+
+    worst = sorted((out / "scenarios").glob("run-*.yaml"))[-1]
+    row = rows[int(worst.stem.split("-")[1])]
+    _same_rows([scenario_metrics(load_scenario(worst))],
+               [{k: row[k] for k in METRIC_UNITS}])
