@@ -35,6 +35,7 @@ from evaluation import identify_from_plant, run_closed_loop, settling_time
 from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
+from evie_controller.mpc import MpcLaw, MpcSettings
 from evie_controller.pid import PidGains, PidLaw
 from evie_estimator.models.model_file import thrust_coefficient
 from evie_sim_node.analysis import equilibria
@@ -115,6 +116,12 @@ def metrics(params: PlantParams, run) -> dict[str, float]:
     }
 
 
+def _weights(text: str) -> LqrWeights:
+    q = [float(x) for x in text.split(",")]
+    return LqrWeights(height=q[0], velocity=q[1], ground_force=q[2], drag_force=q[3],
+                      integral=q[4], thrust=q[5], thrust_rate=q[6])
+
+
 def _quantile(x: np.ndarray, q: float) -> float:
     """Empirical quantile that keeps inf (not settled) as inf (nearest rank)."""
     xs = np.sort(x)
@@ -129,6 +136,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--net-weight", type=float, default=0.315)
     ap.add_argument("--lqr", metavar="Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D",
                     help="LQR weights (default: the node's defaults, design.LqrWeights)")
+    ap.add_argument("--mpc", metavar="Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D",
+                    help="the MPC's weights (default: the LQR's)")
+    ap.add_argument("--horizon", type=int, default=MpcSettings.horizon, help="MPC horizon")
+    ap.add_argument("--laws", default="lqr,pid,mpc,constant", help="which laws to run")
+    ap.add_argument("--height-max", type=float, default=MpcSettings.height_max,
+                    help="MPC's highest predicted height [m]")
     ap.add_argument("--per-case", action="store_true", help="print every case")
     ap.add_argument("--lifting", choices=("feedthrough", "dictionary"), default="feedthrough",
                     help="model identified here (without --model)")
@@ -150,19 +163,19 @@ def main(argv: list[str] | None = None) -> int:
     k_t = thrust_coefficient(model.source, params.k_thrust)[0]
     limits = ActuatorLimits(k_thrust=k_t, v_min=0.0, v_max=15.0, slew_rate=400.0)
     setpoints = usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0]
-    weights = LqrWeights()
-    if args.lqr:
-        q = [float(x) for x in args.lqr.split(",")]
-        weights = LqrWeights(height=q[0], velocity=q[1], ground_force=q[2], drag_force=q[3],
-                             integral=q[4], thrust=q[5], thrust_rate=q[6])
+    weights = _weights(args.lqr) if args.lqr else LqrWeights()
     design = design_lqr(plant, weights)
+    mpc_design = design_lqr(plant, _weights(args.mpc)) if args.mpc else design
+    mpc = MpcSettings(horizon=args.horizon, height_max=args.height_max, time_budget=1.0)
     v_hold = true_hold_voltage(params, H0)
     laws = {
         "lqr": lambda: LqrLaw(design, limits, setpoints, H0, setpoint_rate=0.002),
         "pid": lambda: PidLaw(plant, PidGains(), limits, setpoints, H0, setpoint_rate=0.002),
+        "mpc": lambda: MpcLaw(mpc_design, limits, setpoints, H0, mpc, setpoint_rate=0.002),
         "constant": lambda: ConstantLaw(plant, limits, setpoints, H0, voltage=v_hold,
                                         constant_voltage=v_hold),
     }
+    laws = {k: v for k, v in laws.items() if k in args.laws.split(",")}
     cases = draw_cases(args.cases, np.random.default_rng(args.seed), args.net_weight)
     results: dict[str, list[dict[str, float]]] = {k: [] for k in laws}
     for case in cases:

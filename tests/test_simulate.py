@@ -183,3 +183,35 @@ def test_simulate_runs_the_closed_loop_without_rclpy():
     topics, modules = out.strip().splitlines()[-2:]
     assert "/evie/estimate" in topics and "/evie/pump_cmd" in topics
     assert modules == "False False"
+
+
+@pytest.mark.slow
+def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
+    """controller_mode mpc through the real nodes (one process, lockstep) and through
+    simulate: the same commands to the sensor-noise level, the push recovered, every command
+    the QP's (no fallback), counted in the controller's /diagnostics."""
+    # a time budget no loaded machine misses: a late solve's fallback would differ by run
+    scenario = _scenario(tmp_path, CLOSED_LOOP.replace(
+        "controller_mode: lqr", "controller_mode: mpc\ncontroller: {mpc.time_budget: 0.5}"))
+    bag = run(scenario, tmp_path / "stack", progress=False).bag
+    stack = read_arrays(bag)
+    path = tmp_path / "loop.mcap"
+    simulate_to_bag(scenario, path, progress=False)
+    offline = read_arrays(path)
+    h = stack["/evie/truth"]["height"]
+    t = stack["/evie/truth"].time()
+    assert np.all(np.abs(h[(t > 3.0) & (t < 4.0)] - 0.003) < 1e-4)  # recovered, settled
+    dh = np.abs(offline["/evie/truth"]["height"] - h)
+    assert dh.max() < 5e-5
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from evie_bag import BagReader
+
+    values = {}
+    for msg in BagReader(str(bag)).messages(["/diagnostics"]):
+        for st in deserialize_message(msg.data, DiagnosticArray).status:
+            if st.name == "evie_controller: control":
+                values = {kv.key: kv.value for kv in st.values}
+    assert values["mode"] == "mpc" and int(values["mpc_solved"]) > 0
+    assert values["mpc_lqr"] == values["mpc_shifted"] == "0"

@@ -4,7 +4,7 @@
 name: envelope
 scenario: ../scenarios/closed_loop.yaml
 seed: 11
-runs: 40                 # draws per weight
+runs: 100                # draws per weight
 set:
   duration: 12.0         # [s]: the push at 4 s and the 1.5 N one at 8 s, then 4 s of settling
   setpoints: [{time: 0.0, height: 0.003}]

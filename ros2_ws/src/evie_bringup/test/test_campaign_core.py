@@ -44,7 +44,11 @@ draws:
     assert [v["sim.net_weight"] for v in values] == [0.30] * 4 + [0.32] * 4
     assert all(-5.0 <= v["pushes[0].force"] <= 5.0 for v in values)
     assert all(10.0 <= v["controller.pid.kp"] <= 1000.0 for v in values)
-    assert len({v["pushes[0].force"] for v in values}) == 8
+    assert len({v["pushes[0].force"] for v in values}) == 4  # 4 draws, the same per point
+    for i in range(4):  # paired: both weights meet the same pushes and the same noise
+        assert {k: v for k, v in values[i].items() if k != "sim.net_weight"} == \
+            {k: v for k, v in values[i + 4].items() if k != "sim.net_weight"}
+        assert spec.run_mapping(i)["seed"] == spec.run_mapping(i + 4)["seed"]
     assert spec.run_values(5) == values[5]  # the same again, in any order
     mapping = spec.run_mapping(5)
     assert mapping["pushes"][0]["force"] == values[5]["pushes[0].force"]

@@ -10,7 +10,9 @@ evie_controller:
     # [read-only]. A missing or malformed file stops the node with one line, exit code 1.
     model_file: ""
     # control law: lqr (LQR servo with integral action on the lifted model), pid (PID on
-    # height, derivative on the estimated velocity) or constant (open loop at one voltage)
+    # height, derivative on the estimated velocity), constant (open loop at one voltage) or
+    # mpc (a QP over a horizon each step, OSQP, with the pump's and the film's limits as
+    # constraints: evie_controller.mpc)
     mode: "lqr"
 
     # --- setpoint
@@ -67,6 +69,18 @@ evie_controller:
       kp: 200.0                # [N/m]
       ki: 800.0                # [N/(m s)]
       kd: 10.0                 # [N s/m]
+
+    # --- MPC (mode mpc): the LQR's weights as stage cost and its Riccati solution as the
+    # terminal cost; the thrust within the pump's limits and slew, and the predicted height
+    # between contact_margin and height_max (soft, weighted by soft_weight). A solve that
+    # fails or takes longer than time_budget is replaced by the previous plan's next move,
+    # then by the LQR's answer (counted in /diagnostics: mpc_solved, mpc_shifted, mpc_lqr).
+    mpc:
+      horizon: 20              # [steps]
+      contact_margin: 0.0005   # [m]
+      height_max: 0.008        # [m]
+      soft_weight: 1.0e+12     # [1/m^2]
+      time_budget: 0.004       # [s]
 
     # [V] voltage of mode constant; 0 = the model's equilibrium voltage of the setpoint
     constant_voltage: 0.0

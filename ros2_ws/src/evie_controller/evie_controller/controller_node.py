@@ -203,6 +203,8 @@ class ControllerNode(Node):
             values["closed-loop spectral radius"] = f"{law.design.spectral_radius:.6f}"
         values.update({k: str(v) for k, v in self.counts.items()})
         values.update(self._estimates.diagnostics("estimates"))
+        for how, n in getattr(law, "counts", {}).items():  # the MPC's solves and fallbacks
+            values[f"mpc_{how}"] = str(n)
         self._diag_pub.publish(diagnostics.diagnostic_array(
             "evie_controller: control", "evie", level, message, values,
             self.get_clock().now().to_msg()))

@@ -18,6 +18,7 @@ from .errors import LimitsError
 from .factory import MODES, ControllerConfig
 from .law import ActuatorLimits
 from .metadata import input_delay, usable_setpoints
+from .mpc import MpcSettings
 from .pid import PidGains
 
 __all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net_weight",
@@ -27,7 +28,7 @@ __all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net
 PARAMETERS: dict[str, Param] = {
     "model_file": Param("", "lifted model YAML; '' = evie_estimator's shipped default model",
                          read_only=True),
-    "mode": Param("lqr", "control law: lqr | pid | constant", choices=MODES),
+    "mode": Param("lqr", "control law: lqr | pid | constant | mpc", choices=MODES),
     "height_setpoint": Param(3.0e-3, "[m] commanded gap; refused outside the usable range",
                               (0.0, 0.2)),
     "setpoint_min": Param(0.5e-3, "[m] configured lower setpoint limit (intersected with the "
@@ -65,6 +66,15 @@ PARAMETERS: dict[str, Param] = {
     "pid.ki": Param(PidGains.ki, "[N/(m s)] PID integral gain", (0.0, 1e9)),
     "pid.kd": Param(PidGains.kd, "[N s/m] PID derivative gain (on estimated velocity)",
                      (0.0, 1e6)),
+    "mpc.horizon": Param(MpcSettings.horizon, "steps of the MPC's plan", (1, 500)),
+    "mpc.contact_margin": Param(MpcSettings.contact_margin, "[m] MPC: lowest predicted height "
+                                "(a soft constraint)", (0.0, 0.1)),
+    "mpc.height_max": Param(MpcSettings.height_max, "[m] MPC: highest predicted height (soft;"
+                            " below the unstable equilibrium)", (1e-4, 1.0)),
+    "mpc.soft_weight": Param(MpcSettings.soft_weight, "[1/m^2] MPC: weight of the squared "
+                             "stand-off violation", (1e-6, 1e20)),
+    "mpc.time_budget": Param(MpcSettings.time_budget, "[s] MPC: longest solve before the "
+                             "fallback (the previous plan, then LQR)", (1e-5, 1.0)),
     "constant_voltage": Param(0.0, "[V] voltage of mode constant; 0 = the model's "
                                "equilibrium voltage of the setpoint", (0.0, 48.0)),
     "estimate_timeout": Param(0.1, "[s] no usable estimate for this long -> safe_voltage "
@@ -144,11 +154,14 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
                          drag_force=v["lqr.q_drag_force"], integral=v["lqr.q_integral"],
                          thrust=v["lqr.r_thrust"], thrust_rate=v["lqr.r_thrust_rate"])
     gains = PidGains(kp=v["pid.kp"], ki=v["pid.ki"], kd=v["pid.kd"])
+    mpc = MpcSettings(horizon=v["mpc.horizon"], contact_margin=v["mpc.contact_margin"],
+                      height_max=v["mpc.height_max"], soft_weight=v["mpc.soft_weight"],
+                      time_budget=v["mpc.time_budget"])
     config = ControllerConfig(
         mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
         constant_voltage=v["constant_voltage"], safe_voltage=v["safe_voltage"],
-        estimate_timeout=v["estimate_timeout"], input_delay=delay)
+        estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc)
     return Configured(config, note, kt_source, delay_source, safety_note)
 
 

@@ -8,11 +8,12 @@ from dataclasses import dataclass, replace
 from .design import DELAYS, LiftedPlant, LqrWeights, design_lqr
 from .errors import LimitsError
 from .law import ActuatorLimits, ConstantLaw, ControlLaw, LqrLaw, SetpointRange
+from .mpc import MpcLaw, MpcSettings
 from .pid import PidGains, PidLaw
 
 __all__ = ["MODES", "ControllerConfig", "build_law"]
 
-MODES = ("lqr", "pid", "constant")
+MODES = ("lqr", "pid", "constant", "mpc")
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,7 @@ class ControllerConfig:
     Attributes
     ----------
     mode : str
-        ``lqr``, ``pid`` or ``constant``.
+        ``lqr``, ``pid``, ``constant`` or ``mpc``.
     height_setpoint : float
         [m].
     weights : LqrWeights
@@ -44,6 +45,9 @@ class ControllerConfig:
     input_delay : int
         Which model input a command is (1: the next sample's, the observer's convention;
         0: this sample's); see `evie_controller.design.augmented`.
+    mpc : MpcSettings
+        Horizon, stand-off constraints and solver budget of mode ``mpc`` (its costs are the
+        LQR weights).
     """
 
     mode: str = "lqr"
@@ -57,6 +61,7 @@ class ControllerConfig:
     safe_voltage: float = 0.0
     estimate_timeout: float = 0.1
     input_delay: int = 1
+    mpc: MpcSettings = MpcSettings()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -100,6 +105,9 @@ def build_law(config: ControllerConfig, plant: LiftedPlant,
     if c.mode == "lqr":
         law = LqrLaw(design_lqr(plant, c.weights, c.input_delay), c.limits, c.setpoints,
                      c.height_setpoint, v0, c.setpoint_rate)
+    elif c.mode == "mpc":
+        law = MpcLaw(design_lqr(plant, c.weights, c.input_delay), c.limits, c.setpoints,
+                     c.height_setpoint, c.mpc, v0, c.setpoint_rate)
     elif c.mode == "pid":
         law = PidLaw(plant, c.gains, c.limits, c.setpoints, c.height_setpoint, v0,
                      c.setpoint_rate, c.input_delay)

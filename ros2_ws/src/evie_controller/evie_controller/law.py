@@ -303,10 +303,12 @@ class ControlLaw(ABC):
         if not self.integrates:
             return out
         # Anti-windup (conditional integration): skip the step that would push the
-        # request further into the limit the actuator is already holding.
+        # request further into the limit the actuator is already holding (or, for a law
+        # that plans within the limits, the limit its plan rests on).
         pushing_up = integral_effect > 0.0
-        blocked = (out.limited == "v_max" and pushing_up) or \
-                  (out.limited == "v_min" and not pushing_up) or \
+        limited = out.limited or self._planned_limit()
+        blocked = (limited == "v_max" and pushing_up) or \
+                  (limited == "v_min" and not pushing_up) or \
                   (out.limited == "slew" and (out.voltage < self.limits.voltage(request))
                    == pushing_up)
         if not blocked or not self.anti_windup:
@@ -316,6 +318,11 @@ class ControlLaw(ABC):
     def hold(self, voltage: float) -> LawOutput:
         """Apply `voltage` at once (watchdog); the integrator is frozen meanwhile."""
         return self.actuator.hold(voltage)
+
+    def _planned_limit(self) -> str:
+        """``"v_max"`` or ``"v_min"`` when the law's own plan holds its request on that limit
+        (nothing then reaches the actuator's clamp); ``""`` for the laws that do not plan."""
+        return ""
 
     @abstractmethod
     def _request(self, X: FloatArray) -> tuple[float, float]:

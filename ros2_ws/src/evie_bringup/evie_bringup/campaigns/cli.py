@@ -60,7 +60,8 @@ def _finish(spec, out: Path, run, keep_bags: str) -> str:
             "none": []}[keep_bags]
     _write_bags(spec, bags, out / "bags")
     timing = (f"{run.ran} runs this call in {run.wall_time:.1f} s on {run.workers} workers "
-              f"({run.rate:.2f} runs/s, after a {run.warmup:.1f} s warm-up)")
+              f"({run.rate:.2f} runs/s, after a {run.warmup:.1f} s warm-up)" if run.ran
+              else "every run was on disk already")
     write_summary(spec, rows, out, timing=timing, replay=replay)
     write_plots(spec, rows, out)
     n_fail = sum(r["outcome"] != "ok" for r in rows)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from evie_bringup.campaigns.metrics import METRIC_UNITS, Series, run_metrics
-from evie_bringup.campaigns.spec import CampaignSpec, run_seed
+from evie_bringup.campaigns.spec import CampaignSpec
 
 __all__ = ["run_batch", "run_one", "scenario_metrics", "scenario_of"]
 
@@ -75,7 +75,7 @@ def scenario_metrics(scenario: Any) -> dict[str, Any]:
 def run_one(spec: CampaignSpec, index: int) -> dict[str, Any]:
     """Run ``index`` of the campaign, as one row (never raises for a run that fails: its
     ``error`` says why, in one line)."""
-    row: dict[str, Any] = {"run": index, "seed": run_seed(spec.seed, index),
+    row: dict[str, Any] = {"run": index, "seed": spec.run_mapping(index)["seed"],
                            **{k: v for k, v in spec.run_values(index).items()}}
     try:
         row.update(scenario_metrics(scenario_of(spec, index)))

@@ -20,9 +20,11 @@ field of an event of the base scenario (``pushes[0].force``, ``buoyancy_changes[
 ``setpoints[1].height``; ``time`` too). Distributions: ``uniform: [lo, hi]``,
 ``loguniform: [lo, hi]`` (both > 0) and ``choice: [a, b, ...]``.
 
-Run ``i`` takes grid point ``i // runs`` and its draws from a generator seeded by
-``(seed, i)`` only, and the scenario seed ``seed_i`` from the same sequence: a run's result
-depends on its index and the campaign alone, never on how runs are batched or where they run.
+Run ``i`` takes grid point ``i // runs`` and draw ``d = i % runs``: its values from a
+generator seeded by ``(seed, d)`` and its scenario seed (the sensor's noise) from the same
+sequence. Every grid point thus meets the same draws (paired comparisons: LQR and PID face the
+same pushes and the same noise), and a run's result depends on its index and the campaign
+alone, never on how runs are batched or where they run.
 Everything is checked when the file loads, before anything runs or is written: unknown keys,
 a value or a distribution's bounds that the node's parameter table (the one validator) or the
 scenario refuses, each in one line naming the key.
@@ -136,13 +138,14 @@ class CampaignSpec:
     def run_values(self, index: int) -> dict[str, Any]:
         """The varied keys' values of run ``index``."""
         point = self.points[index // self.runs_per_point]
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, index, 1]))
+        draw = index % self.runs_per_point
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, draw, 1]))
         return {**point, **{k: d.draw(rng) for k, d in self.draws.items()}}
 
     def run_mapping(self, index: int) -> dict[str, Any]:
         """The full scenario mapping of run ``index`` (its values and its seed applied)."""
         mapping = apply(self.base, self.run_values(index))
-        mapping["seed"] = run_seed(self.seed, index)
+        mapping["seed"] = run_seed(self.seed, index % self.runs_per_point)
         mapping["name"] = f"{self.name}_run{index:06d}"
         return mapping
 

@@ -28,9 +28,15 @@ WORST = 10
 _RANK = {"error": 0, "escape": 1, "contact": 2, "ok": 3}
 
 
+def _binned(spec: CampaignSpec, key: str) -> bool:
+    """Whether ``key`` is drawn from a range (binned), not from a grid or a choice."""
+    return key in spec.draws and spec.draws[key].kind != "choice"
+
+
 def groups(rows: Sequence[dict[str, Any]], key: str, drawn: bool
            ) -> list[tuple[str, list[dict[str, Any]]]]:
-    """(label, rows) per value of ``key``, or per equal-count bin of a drawn number."""
+    """(label, rows) per value of ``key``, or per equal-count bin of a number drawn from a
+    range (``drawn``)."""
     values = [r[key] for r in rows]
     numeric = drawn and all(isinstance(v, int | float) and not isinstance(v, bool)
                             for v in values)
@@ -102,7 +108,7 @@ def write_summary(spec: CampaignSpec, rows: Sequence[dict[str, Any]], out: Path,
              f"height error RMS {rms * 1e3:.3f} mm",
              f"- runs that could not run: {len(errors)}", ""]
     for key in spec.varied:
-        lines += _table(rows, key, key in spec.draws)
+        lines += _table(rows, key, _binned(spec, key))
     lines += ["## Worst runs", "", "| run | outcome | max height error [mm] | "
               f"{' | '.join(spec.varied)} | replay |", "|---" * (4 + len(spec.varied)) + "|"]
     for r in worst_runs(rows):
@@ -133,7 +139,7 @@ def write_plots(spec: CampaignSpec, rows: Sequence[dict[str, Any]], out: Path) -
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for key in spec.varied:
-        grouped = groups(rows, key, key in spec.draws)
+        grouped = groups(rows, key, _binned(spec, key))
         rates = [_rates(sel) for _, sel in grouped]
         fig, ax = plt.subplots(figsize=(6, 3.5))
         x = np.arange(len(grouped))
@@ -154,7 +160,7 @@ def write_plots(spec: CampaignSpec, rows: Sequence[dict[str, Any]], out: Path) -
 def _heatmap(spec: CampaignSpec, rows: Sequence[dict[str, Any]], folder: Path,
              plt: Any) -> Path:
     a, b = spec.varied[:2]
-    ga, gb = groups(rows, a, a in spec.draws), groups(rows, b, b in spec.draws)
+    ga, gb = groups(rows, a, _binned(spec, a)), groups(rows, b, _binned(spec, b))
     grid = np.full((len(gb), len(ga)), np.nan)
     for i, (_, sel_a) in enumerate(ga):
         ids = {r["run"] for r in sel_a}

@@ -43,7 +43,7 @@ LOCKSTEP_WAIT = 2.0
 
 MODES = ("lockstep", "realtime")
 PROCESSES = ("single", "multi")
-CONTROLLER_MODES = ("lqr", "pid", "constant", "excitation")
+CONTROLLER_MODES = ("lqr", "pid", "constant", "mpc", "excitation")
 
 
 @dataclass(frozen=True)

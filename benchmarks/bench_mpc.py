@@ -1,0 +1,115 @@
+"""The MPC's QP solver, chosen by measured speed: OSQP (warm-started) against DAQP and
+quadprog on the QPs of one closed loop, timed in the same run.
+
+Usage: ``python benchmarks/bench_mpc.py [--horizon 20]``
+
+The QPs are those the MPC law (``evie_controller.mpc``, on the shipped default model) solves
+through the closed-loop test scenario (a -5 N push toward the surface and a setpoint step:
+the thrust and stand-off constraints become active), recorded step by step from an offline
+run (``simulate``'s cores). Each solver then solves the same sequence: OSQP as the law runs it
+(its matrices set up once, each step's linear term and bounds updated, warm-started from the
+previous plan shifted), DAQP (dual active set) and quadprog (Goldfarb-Idnani) on the dense
+matrices. Printed: time per solve (median, p99, max), failures, and the largest difference of
+the first move (the thrust the law sends) from quadprog's, the exact active-set answer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CLOSED_LOOP = """
+name: loop
+duration: 6.0
+mode: lockstep
+rate_hz: 100.0
+seed: 5
+model_file: default
+controller_mode: mpc
+controller: {{mpc.horizon: {horizon}, mpc.time_budget: 1.0}}
+sim: {{net_weight: 0.315, initial_height: 0.003}}
+observer: {{external_force_topic: /evie/truth}}
+setpoints: [{{time: 0.0, height: 0.003}}, {{time: 4.0, height: 0.0025}}]
+pushes: [{{time: 1.0, force: -5.0, duration: 0.1}}]
+"""
+
+
+def record_qps(horizon: int) -> tuple[list, object]:
+    """(s0, lo, hi, warm) of every solve of the law through the scenario, and a problem."""
+    import evie_controller.mpc as mpc
+    from evie_bringup.runners.offline import run_offline
+    from evie_bringup.runners.scenario import load_scenario
+
+    qps, problems = [], []
+    solve = mpc.MpcProblem.solve
+
+    def recording(self, s0, lo, hi, warm):
+        qps.append((s0.copy(), lo.copy(), hi.copy(), None if warm is None else warm.copy()))
+        problems.append(self)
+        return solve(self, s0, lo, hi, warm)
+
+    mpc.MpcProblem.solve = recording
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "loop.yaml"
+            path.write_text(CLOSED_LOOP.format(horizon=horizon))
+            run_offline(load_scenario(path), lambda *a: None, progress=False)
+    finally:
+        mpc.MpcProblem.solve = solve
+    return qps, problems
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizon", type=int, default=20)
+    args = ap.parse_args()
+    import daqp
+    import quadprog
+
+    qps, problems = record_qps(args.horizon)
+    problem = problems[0]
+    H, A = problem.hessian, problem.constraints
+    n = H.shape[0]
+    results: dict[str, list[tuple[float, float | None]]] = {"osqp": [], "daqp": [],
+                                                             "quadprog": []}
+    for s0, lo, hi, warm in qps:
+        f = np.zeros(n)
+        f[:problem.N] = 2.0 * (problem._F @ s0)
+        t0 = time.perf_counter()
+        x = problem.solve(s0, lo, hi, warm)
+        results["osqp"].append((time.perf_counter() - t0, None if x is None else x[0]))
+        big = 1e30
+        t0 = time.perf_counter()
+        xd, _, flag, _ = daqp.solve(H, f, A, np.minimum(hi, big), np.maximum(lo, -big),
+                                    np.zeros(len(lo), dtype=np.int32))
+        results["daqp"].append((time.perf_counter() - t0, xd[0] if flag == 1 else None))
+        keep_hi, keep_lo = np.isfinite(hi), np.isfinite(lo)
+        C = np.vstack([-A[keep_hi], A[keep_lo]]).T
+        b = np.concatenate([-hi[keep_hi], lo[keep_lo]])
+        t0 = time.perf_counter()
+        try:
+            xq = quadprog.solve_qp(H + 1e-12 * np.eye(n), -f, C, b)[0]
+            results["quadprog"].append((time.perf_counter() - t0, xq[0]))
+        except ValueError:
+            results["quadprog"].append((time.perf_counter() - t0, None))
+    exact = np.array([np.nan if m is None else m for _, m in results["quadprog"]])
+    print(f"{len(qps)} QPs of the MPC (horizon {args.horizon}, {n} variables, "
+          f"{A.shape[0]} constraint rows) from one closed loop")
+    print("| solver | median [us] | p99 [us] | max [us] | failed | max |first move - "
+          "quadprog's| [N] |")
+    print("|---|---|---|---|---|---|")
+    for name, rows in results.items():
+        t = np.array([r[0] for r in rows]) * 1e6
+        first = np.array([np.nan if r[1] is None else r[1] for r in rows])
+        failed = int(np.isnan(first).sum())
+        dev = np.nanmax(np.abs(first - exact)) if name != "quadprog" else 0.0
+        print(f"| {name} | {np.median(t):.0f} | {np.percentile(t, 99):.0f} | {t.max():.0f} | "
+              f"{failed} | {dev:.2e} |")
+
+
+if __name__ == "__main__":
+    main()

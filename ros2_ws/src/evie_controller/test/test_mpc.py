@@ -1,0 +1,85 @@
+"""The MPC law on the shipped default model: the LQR's moves while nothing binds, the pump's
+and the film's limits as constraints, and a command every step when the solver fails."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from evie_controller.controller_setup import configure, resolve_values
+from evie_controller.design import LiftedPlant
+from evie_controller.errors import DesignError
+from evie_controller.factory import build_law
+from evie_controller.mpc import MpcLaw, MpcSettings
+from evie_estimator.models.model_file import load_model, resolve_model_path
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model(resolve_model_path("default"))
+
+
+def _law(model, mode: str, **params):
+    config = configure(resolve_values({"mode": mode, **params}), model).config
+    return build_law(config, LiftedPlant.from_lifted(model))
+
+
+def _offset(law, dh: float) -> np.ndarray:
+    X = np.array(law.equilibrium.X[:4], dtype=float)
+    X[0] += dh
+    return X
+
+
+def test_without_active_constraints_the_plan_starts_with_the_lqr_move(model):
+    # a budget no loaded machine misses: this is about the plan, the fallback is tested below
+    lqr, mpc = _law(model, "lqr"), _law(model, "mpc", **{"mpc.time_budget": 1.0})
+    assert isinstance(mpc, MpcLaw)
+    for _ in range(30):  # 0.2 mm high: small moves, within every limit
+        a, b = lqr.update(_offset(lqr, 0.2e-3)), mpc.update(_offset(mpc, 0.2e-3))
+        assert b.voltage == pytest.approx(a.voltage, abs=2e-4)
+        assert b.limited == a.limited == ""
+    assert mpc.counts["solved"] == 30 and mpc.counts["lqr"] == 0
+
+
+def test_the_pump_limits_are_constraints_not_clamps(model):
+    """Far below the setpoint the LQR asks for more thrust than 15 V gives and is clamped;
+    the MPC's request is within the slew's reach from the first step."""
+    lqr, mpc = _law(model, "lqr"), _law(model, "mpc", **{"mpc.time_budget": 1.0})
+    v0 = mpc.actuator.voltage
+    a, b = lqr.update(_offset(lqr, -2.5e-3)), mpc.update(_offset(mpc, -2.5e-3))
+    lim = mpc.limits
+    assert a.limited in ("v_max", "v_min", "slew") and a.requested_thrust > lim.thrust_max
+    d = lim.slew_rate * mpc.plant.dt
+    reach = (lim.thrust(max(lim.v_min, v0 - d)), lim.thrust(min(lim.v_max, v0 + d)))
+    assert abs(b.voltage - v0) <= d + 1e-9
+    assert lim.thrust_min - 1e-9 <= b.requested_thrust <= lim.thrust_max + 1e-9
+    assert reach[0] <= lim.thrust(b.voltage) <= reach[1] + 1e-9
+    assert b.limited == ""  # nothing left to clamp: the plan already respected the pump
+
+
+def test_a_failed_solve_falls_back_to_the_previous_plan_then_to_the_lqr(model):
+    """Every solve late (a budget no solve meets): the 3-step plan's two remaining moves,
+    then the LQR's answer, each counted; a command every step."""
+    mpc = _law(model, "mpc", **{"mpc.horizon": 3})
+    lqr = _law(model, "lqr")
+    mpc.update(_offset(mpc, 0.2e-3))
+    plan = mpc._moves.copy()
+    mpc.problem.settings = replace(mpc.problem.settings, time_budget=1e-12)
+    u_s = mpc.reference_equilibrium()[1]
+    outs = [mpc.update(_offset(mpc, 0.2e-3)) for _ in range(4)]
+    assert mpc.counts == {"solved": 1, "shifted": 2, "lqr": 2}
+    assert [o.requested_thrust for o in outs[:2]] == pytest.approx(list(u_s + plan[1:]),
+                                                                   abs=1e-12)
+    for o in outs[2:]:  # the LQR's request of that state
+        lqr.actuator.voltage, lqr.z, lqr._reference = mpc.actuator.voltage, mpc.z, \
+            mpc.reference
+        assert np.isfinite(o.voltage)
+
+
+def test_the_mpc_parameters_are_checked(model):
+    with pytest.raises(DesignError, match="contact_margin < height_max"):
+        MpcSettings(contact_margin=5e-3, height_max=4e-3)
+    with pytest.raises(ValueError, match=r"mpc.horizon must be in \[1, 500\]"):
+        resolve_values({"mode": "mpc", "mpc.horizon": 0})
