@@ -27,7 +27,7 @@ import argparse
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from evaluation import identify_from_plant, run_closed_loop, settling_time
@@ -109,6 +109,7 @@ def metrics(params: PlantParams, run) -> dict[str, float]:
     v_end = float(run.voltage[-1])
     escaped = run.height[-1] > min(unstable_height(params, v_end), 0.08)
     return {
+        "lowest": float(np.min(run.height[after])),
         "peak": float(np.max(np.abs(e[after]))),
         "settle": settling_time(run.t, e, T_DIST, BAND),
         "iae": float(np.sum(np.abs(e[after])) * (run.t[1] - run.t[0])),
@@ -137,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lqr", metavar="Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D",
                     help="LQR weights (default: the node's defaults, design.LqrWeights)")
     ap.add_argument("--mpc", metavar="Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D",
-                    help="the MPC's weights (default: the LQR's)")
+                    help="the MPC's weights (default: the node's: the LQR's with "
+                    "mpc.q_height and mpc.q_integral)")
     ap.add_argument("--horizon", type=int, default=MpcSettings.horizon, help="MPC horizon")
     ap.add_argument("--laws", default="lqr,pid,mpc,constant", help="which laws to run")
     ap.add_argument("--height-max", type=float, default=MpcSettings.height_max,
@@ -165,8 +167,10 @@ def main(argv: list[str] | None = None) -> int:
     setpoints = usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0]
     weights = _weights(args.lqr) if args.lqr else LqrWeights()
     design = design_lqr(plant, weights)
-    mpc_design = design_lqr(plant, _weights(args.mpc)) if args.mpc else design
     mpc = MpcSettings(horizon=args.horizon, height_max=args.height_max, time_budget=1.0)
+    mpc_weights = _weights(args.mpc) if args.mpc else replace(
+        weights, height=mpc.q_height, integral=mpc.q_integral)  # what the node's mpc mode does
+    mpc_design = design_lqr(plant, mpc_weights)
     v_hold = true_hold_voltage(params, H0)
     laws = {
         "lqr": lambda: LqrLaw(design, limits, setpoints, H0, setpoint_rate=0.002),
@@ -211,7 +215,32 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {kind} | {name} | {np.median(peak):.3f} / {peak.max():.1f} | "
                   f"{ok.sum()}/{len(rs)} | {med:.2f} / {p90:.2f} | {iae.mean():.2f} | "
                   f"{sum(r['escaped'] for r in rs)} |")
+    if "mpc" in results and "pid" in results:
+        _targets(results["mpc"], results["pid"])
     return 0
+
+
+def _targets(mpc: list[dict[str, float]], pid: list[dict[str, float]]) -> None:
+    """Issue 24's targets of the MPC against the PID on the same cases, PASS or MISS."""
+    def col(rs: list[dict[str, float]], key: str) -> np.ndarray:
+        return np.array([r[key] for r in rs])
+
+    margin = MpcSettings.contact_margin
+    below = [m["lowest"] < margin <= p["lowest"] for m, p in zip(mpc, pid, strict=True)]
+    checks = [
+        ("IAE mean <= 0.75 x PID's", col(mpc, "iae").mean(), 0.75 * col(pid, "iae").mean(),
+         1e3, "mm s"),
+        ("settling p90 <= PID's", _quantile(col(mpc, "settle"), 0.9),
+         _quantile(col(pid, "settle"), 0.9), 1.0, "s"),
+        ("peak deviation median <= PID's", float(np.median(col(mpc, "peak"))),
+         float(np.median(col(pid, "peak"))), 1e3, "mm"),
+        ("escapes = 0", float(sum(r["escaped"] for r in mpc)), 0.0, 1.0, ""),
+        ("below the contact margin where PID is not = 0", float(sum(below)), 0.0, 1.0, ""),
+    ]
+    print("\nMPC targets (issue 24):")
+    for name, value, limit, scale, unit in checks:
+        verdict = "PASS" if value <= limit + 1e-12 else "MISS"
+        print(f"  {verdict}  {name}: {value * scale:.3f} against {limit * scale:.3f} {unit}")
 
 
 if __name__ == "__main__":

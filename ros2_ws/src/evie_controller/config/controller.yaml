@@ -78,9 +78,13 @@ evie_controller:
     mpc:
       horizon: 20              # [steps]
       contact_margin: 0.0005   # [m]
-      height_max: 0.008        # [m]
+      height_max: 0.05         # [m] (8 mm, about the unstable equilibrium, cost IAE: README)
       soft_weight: 1.0e+12     # [1/m^2]
       time_budget: 0.004       # [s]
+      # its own weights on the height error and its integral, ten times the LQR's (the
+      # constraints make them affordable); the other weights are lqr.*
+      q_height: 1.0e+09        # [1/m^2]
+      q_integral: 1.0e+12      # [1/(m s)^2]
 
     # [V] voltage of mode constant; 0 = the model's equilibrium voltage of the setpoint
     constant_voltage: 0.0

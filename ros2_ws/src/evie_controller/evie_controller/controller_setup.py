@@ -69,10 +69,14 @@ PARAMETERS: dict[str, Param] = {
     "mpc.horizon": Param(MpcSettings.horizon, "steps of the MPC's plan", (1, 500)),
     "mpc.contact_margin": Param(MpcSettings.contact_margin, "[m] MPC: lowest predicted height "
                                 "(a soft constraint)", (0.0, 0.1)),
-    "mpc.height_max": Param(MpcSettings.height_max, "[m] MPC: highest predicted height (soft;"
-                            " below the unstable equilibrium)", (1e-4, 1.0)),
+    "mpc.height_max": Param(MpcSettings.height_max, "[m] MPC: highest predicted height (soft:"
+                            " evie_controller.mpc says why 50 mm)", (1e-4, 1.0)),
     "mpc.soft_weight": Param(MpcSettings.soft_weight, "[1/m^2] MPC: weight of the squared "
                              "stand-off violation", (1e-6, 1e20)),
+    "mpc.q_height": Param(MpcSettings.q_height, "[1/m^2] MPC weight on height error (the "
+                          "other weights are lqr.*)", (1e-12, 1e16)),
+    "mpc.q_integral": Param(MpcSettings.q_integral, "[1/(m s)^2] MPC weight on the "
+                            "integrated height error", (1e-12, 1e20)),
     "mpc.time_budget": Param(MpcSettings.time_budget, "[s] MPC: longest solve before the "
                              "fallback (the previous plan, then LQR)", (1e-5, 1.0)),
     "constant_voltage": Param(0.0, "[V] voltage of mode constant; 0 = the model's "
@@ -156,7 +160,8 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
     gains = PidGains(kp=v["pid.kp"], ki=v["pid.ki"], kd=v["pid.kd"])
     mpc = MpcSettings(horizon=v["mpc.horizon"], contact_margin=v["mpc.contact_margin"],
                       height_max=v["mpc.height_max"], soft_weight=v["mpc.soft_weight"],
-                      time_budget=v["mpc.time_budget"])
+                      time_budget=v["mpc.time_budget"], q_height=v["mpc.q_height"],
+                      q_integral=v["mpc.q_integral"])
     config = ControllerConfig(
         mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],

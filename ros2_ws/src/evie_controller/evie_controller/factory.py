@@ -106,7 +106,8 @@ def build_law(config: ControllerConfig, plant: LiftedPlant,
         law = LqrLaw(design_lqr(plant, c.weights, c.input_delay), c.limits, c.setpoints,
                      c.height_setpoint, v0, c.setpoint_rate)
     elif c.mode == "mpc":
-        law = MpcLaw(design_lqr(plant, c.weights, c.input_delay), c.limits, c.setpoints,
+        weights = replace(c.weights, height=c.mpc.q_height, integral=c.mpc.q_integral)
+        law = MpcLaw(design_lqr(plant, weights, c.input_delay), c.limits, c.setpoints,
                      c.height_setpoint, c.mpc, v0, c.setpoint_rate)
     elif c.mode == "pid":
         law = PidLaw(plant, c.gains, c.limits, c.setpoints, c.height_setpoint, v0,

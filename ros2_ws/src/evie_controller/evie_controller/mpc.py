@@ -64,22 +64,30 @@ class MpcSettings:
     contact_margin : float
         [m] lowest predicted height (soft).
     height_max : float
-        [m] highest predicted height (soft): below the unstable equilibrium, past which the
-        suction no longer holds the robot.
+        [m] highest predicted height (soft). 50 mm by default: a bound at the unstable
+        equilibrium (about 8 mm) is one the model cannot keep after a push away (it predicts
+        heights it never saw), and it cost IAE (5.48 against 5.27 mm s) and one dip below
+        the contact margin on compare_controllers' dictionary-model cases.
     soft_weight : float
         [1/m^2] rho on the squared stand-off violation.
     time_budget : float
         [s] wall time a solve may take before the fallback is used.
     max_iter : int
         OSQP iterations a solve may take.
+    q_height, q_integral : float
+        The MPC's own weights on the height error [1/m^2] and its integral [1/(m s)^2]
+        (the other weights are the LQR's): ten times the LQR's, which its constraints make
+        affordable (benchmarks/compare_controllers.py, the README's figures).
     """
 
     horizon: int = 20
     contact_margin: float = 0.5e-3
-    height_max: float = 8.0e-3
+    height_max: float = 5.0e-2
     soft_weight: float = 1.0e12
     time_budget: float = 0.004
     max_iter: int = 1000
+    q_height: float = 1.0e9
+    q_integral: float = 1.0e12
 
     def __post_init__(self) -> None:
         if not 1 <= self.horizon <= 500:

@@ -33,8 +33,11 @@ def _offset(law, dh: float) -> np.ndarray:
 
 
 def test_without_active_constraints_the_plan_starts_with_the_lqr_move(model):
-    # a budget no loaded machine misses: this is about the plan, the fallback is tested below
-    lqr, mpc = _law(model, "lqr"), _law(model, "mpc", **{"mpc.time_budget": 1.0})
+    # the LQR of the MPC's weights; a budget no loaded machine misses (the fallback is
+    # tested below)
+    mpc = _law(model, "mpc", **{"mpc.time_budget": 1.0})
+    lqr = _law(model, "lqr", **{"lqr.q_height": mpc.settings.q_height,
+                                "lqr.q_integral": mpc.settings.q_integral})
     assert isinstance(mpc, MpcLaw)
     for _ in range(30):  # 0.2 mm high: small moves, within every limit
         a, b = lqr.update(_offset(lqr, 0.2e-3)), mpc.update(_offset(mpc, 0.2e-3))
