@@ -124,3 +124,11 @@ def test_an_escape_is_found_and_timed_and_its_push_never_settles():
     assert out["escaped"] and out["escape_time"] == pytest.approx(1.62)  # h > 25 mm at 1.62 s
     assert out["unsettled_pushes"] == 1 and math.isnan(out["settling_max"])
     assert out["out_of_range"] == int(np.count_nonzero(h > 0.2))
+
+
+def test_a_run_without_pushes_has_no_settling_figures():
+    out = run_metrics(_series(np.full(100, 3e-3)), dt=0.01, setpoints=[],
+                      default_setpoint=3e-3, pushes=[], duration=1.0,
+                      voltage_limits=(0.0, 15.0), height_range=(-0.005, 0.2))
+    assert math.isnan(out["settling_max"]) and out["unsettled_pushes"] == 0
+    assert out["height_error_max"] == pytest.approx(0.0) and out["contact_time"] == 0.0

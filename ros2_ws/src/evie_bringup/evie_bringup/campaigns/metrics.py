@@ -125,7 +125,7 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
     t, h = truth[:, 0] * 1e-9, truth[:, 1]
     err = h - _setpoints(t, setpoints, default_setpoint)
     above = np.nonzero(h > ESCAPE_HEIGHT)[0]
-    starts = [p[0] for p in pushes[1:]] + [duration + dt]
+    starts = [p[0] for p in pushes[1:]] + [duration + dt] if pushes else []
     settle = _settling(t, err, [(end, nxt) for (_, end), nxt in zip(pushes, starts,
                                                                      strict=True)])
     known = [s for s in settle if math.isfinite(s)]
