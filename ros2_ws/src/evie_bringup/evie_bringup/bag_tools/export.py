@@ -29,7 +29,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from evie_bag import BagError, BagReader, field_units, read_arrays
+from evie_bag import (
+    BagArrays,
+    BagError,
+    BagReader,
+    ChannelInfo,
+    ReadReport,
+    field_units,
+    read_arrays,
+)
 from evie_bringup.bag_tools.cli_common import OneLineParser
 from evie_bringup.bag_tools.rig_log import COLUMNS, rig_log_columns
 from evie_bringup.bag_tools.tables import (
@@ -96,18 +104,41 @@ def export_bag(
         without pyarrow, ``rig_log`` without the topics it needs.
     """
     out = Path(out)
+    _check_arguments(fmt, start_s, end_s)
+    _check_output(out)
+    report, channels = _scan(bag, accept_damaged)
+    selected, wanted = _topics_to_read(bag, channels, topics, rig_log)
+    arrays = read_arrays(bag, wanted, **_window(report.start_ns, start_s, end_s))
+    tables = _tables(arrays, channels, selected, rig_log)
+    info = _export_info(bag, fmt, report, start_s, end_s, tables)
+    _write_atomically(out, tables, fmt, Path(bag).stem, info)
+    return info
+
+
+def _check_arguments(fmt: str, start_s: float | None, end_s: float | None) -> None:
+    """Refuse an unknown format or a bad window."""
     if fmt not in FORMATS:
         raise ExportError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
     if start_s is not None and start_s < 0:
         raise ExportError(f"--start {start_s} s is negative")
     if start_s is not None and end_s is not None and end_s <= start_s:
         raise ExportError(f"--end {end_s} s is not after --start {start_s} s")
-    _check_output(out)
+
+
+def _scan(bag: str | os.PathLike[str],
+          accept_damaged: bool) -> tuple[ReadReport, dict[str, ChannelInfo]]:
+    """The bag's health and channels; a damaged bag is refused unless ``accept_damaged``."""
     with BagReader(bag) as reader:
         report = reader.scan()
         channels = dict(reader.channels)
     if not report.ok and not accept_damaged:
         raise ExportError(f"{report.line()}; --accept-damaged exports what was recovered")
+    return report, channels
+
+
+def _topics_to_read(bag: str | os.PathLike[str], channels: dict[str, ChannelInfo],
+                    topics: Sequence[str] | None, rig_log: bool) -> tuple[list[str], list[str]]:
+    """The topics to export as tables, and those to read (with what ``rig_log`` needs)."""
     selected = list(channels) if topics is None else list(dict.fromkeys(topics))
     wanted = list(selected)
     if rig_log:
@@ -116,12 +147,22 @@ def export_bag(
             raise ExportError(f"--rig-log needs {' and '.join(missing)}, which "
                               f"{Path(bag).name} lacks")
         wanted += [t for t in (TRUTH, PUMP) if t not in wanted]
-    origin = report.start_ns or 0
-    window = {
+    return selected, wanted
+
+
+def _window(bag_start_ns: int | None, start_s: float | None,
+            end_s: float | None) -> dict[str, int | None]:
+    """``read_arrays``' log-time window from the offsets after the bag's first message."""
+    origin = bag_start_ns or 0
+    return {
         "start_ns": None if start_s is None else origin + round(start_s * 1e9),
         "end_ns": None if end_s is None else origin + round(end_s * 1e9),
     }
-    arrays = read_arrays(bag, wanted, **window)
+
+
+def _tables(arrays: BagArrays, channels: dict[str, ChannelInfo], selected: list[str],
+            rig_log: bool) -> list[Table]:
+    """One table per selected topic, with its units, and ``rig_log`` if asked for."""
     names = table_names(selected, reserved=["export_info", RIG_LOG] if rig_log else
                         ["export_info"])
     tables = [
@@ -135,7 +176,14 @@ def export_bag(
         columns = rig_log_columns(truth.fields, truth.stamp_ns, pump["voltage"], pump.stamp_ns)
         tables.append(Table(RIG_LOG, tuple(Column(n, COLUMNS[n], v)
                                            for n, v in columns.items())))
-    info = {
+    return tables
+
+
+def _export_info(bag: str | os.PathLike[str], fmt: str, report: ReadReport,
+                 start_s: float | None, end_s: float | None,
+                 tables: list[Table]) -> dict[str, Any]:
+    """What ``export.json`` holds (each table's file is added when written)."""
+    return {
         "export_version": EXPORT_VERSION,
         "bag": os.path.abspath(bag),
         "format": fmt,
@@ -150,8 +198,6 @@ def export_bag(
             for t in tables
         ],
     }
-    _write_atomically(out, tables, fmt, Path(bag).stem, info)
-    return info
 
 
 def _mat_info(info: dict[str, Any]) -> dict[str, Any]:
