@@ -21,6 +21,7 @@ In-process (the stack script)::
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import threading
@@ -348,10 +349,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     recorder then left a zero-length record in its last chunk, 1 run in 14); the bag is
     closed after the last callback has returned.
     """
-    import signal
-    import threading
-
-    from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -359,24 +356,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.output.endswith(".mcap"):
         print(f"record: error: output {args.output!r} must end in .mcap", file=sys.stderr)
         return 2
+    stop = _stop_on_signals()
+    rclpy.init(args=["record", *argv], signal_handler_options=SignalHandlerOptions.NO)
+    recorder = _start_recorder(args)
+    if recorder is None:
+        return 1
+    summary = _spin(recorder, args.quiet, stop)
+    return 0 if summary.complete else 1
+
+
+def _stop_on_signals() -> threading.Event:
+    """An event that SIGINT and SIGTERM set (instead of rclpy's handler)."""
+    import signal
+
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=["record", *argv], signal_handler_options=SignalHandlerOptions.NO)
-    recorder = None
+    return stop
+
+
+def _start_recorder(args: argparse.Namespace) -> Recorder | None:
+    """The command line's recorder, or None (after saying why and shutting rclpy down)."""
     try:
         overrides = [Parameter("use_sim_time", value=True)] if args.use_sim_time else []
-        recorder = Recorder(
+        return Recorder(
             args.output, args.topics, compression=args.compression,
             overwrite=args.overwrite, parameter_overrides=overrides,
         )
     except (BagError, rclpy.exceptions.ParameterException) as err:
         print(f"record: {err}", file=sys.stderr)
         rclpy.try_shutdown()
-        return 1
+        return None
+
+
+def _spin(recorder: Recorder, quiet: bool, stop: threading.Event) -> WriteSummary:
+    """Record until ``stop``, shutdown or a write failure; then close the bag and print it."""
+    from rclpy.experimental import EventsExecutor
+
     executor = EventsExecutor()
     executor.add_node(recorder)
-    progress = ProgressLine(enabled=not args.quiet)
+    progress = ProgressLine(enabled=not quiet)
     failed = Future()  # completed when writing fails, to leave the spin
     start = time.monotonic()
 
@@ -407,7 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         recorder.destroy_node()
         executor.shutdown(0)
         rclpy.try_shutdown()
-    return 0 if summary.complete else 1
+    return summary
 
 
 if __name__ == "__main__":
