@@ -235,6 +235,25 @@ class Replayer(Node):
         set_stamp(msg.clock, t_ns)
         self._clock_pub.publish(msg)
 
+    def _sleep_until(self, due: float, origin_ns: int, wall0: float, last_clock_ns: int,
+                     tick_wall: float, tick_bag_ns: int) -> int | None:
+        """Sleep until ``due`` (monotonic), ticking /clock; the last tick [ns], None if stopped."""
+        rate = self.rate
+        while True:
+            now = time.monotonic()
+            if now >= due:
+                return last_clock_ns
+            if self._clock_pub is not None:
+                bag_now = origin_ns + int((now - wall0) * rate * 1e9)
+                if bag_now - last_clock_ns >= tick_bag_ns:
+                    self._publish_clock(bag_now)
+                    last_clock_ns = bag_now
+                wait = min(due - now, tick_wall)
+            else:
+                wait = due - now
+            if self._stop.wait(min(wait, 0.1)) or not self.context.ok():
+                return None
+
     def _pass(
         self,
         summary: ReplaySummary,
@@ -261,32 +280,18 @@ class Replayer(Node):
             if origin_ns is None:
                 origin_ns, wall0 = t, time.monotonic()
             if rate > 0.0:
-                due = wall0 + (t - origin_ns) * 1e-9 / rate
-                while True:
-                    now = time.monotonic()
-                    if now >= due:
-                        break
-                    if clock:
-                        bag_now = origin_ns + int((now - wall0) * rate * 1e9)
-                        if bag_now - last_clock_ns >= tick_bag_ns:
-                            self._publish_clock(bag_now)
-                            last_clock_ns = bag_now
-                        wait = min(due - now, tick_wall)
-                    else:
-                        wait = due - now
-                    if stop.wait(min(wait, 0.1)) or not ok():
-                        return False
+                last_clock_ns = self._sleep_until(wall0 + (t - origin_ns) * 1e-9 / rate,
+                                                  origin_ns, wall0, last_clock_ns, tick_wall,
+                                                  tick_bag_ns)
+                if last_clock_ns is None:
+                    return False
             if clock and t - last_clock_ns >= tick_bag_ns:
                 self._publish_clock(t)
                 last_clock_ns = t
             try:  # a payload that does not decode would reach no subscriber: skip, count
                 deserialize_message(raw.data, self._classes[raw.topic])
             except Exception:  # noqa: BLE001 - rclpy raises assorted errors for bad CDR
-                bad = summary.undecodable
-                bad[raw.topic] = bad.get(raw.topic, 0) + 1
-                if not summary.first_undecodable:
-                    summary.first_undecodable = (f"{raw.topic} at "
-                                                 f"{(t - origin_ns) * 1e-9:.3f} s")
+                _count_undecodable(summary, raw.topic, (t - origin_ns) * 1e-9)
                 continue
             pubs[raw.topic].publish(raw.data)
             counts[raw.topic] = counts.get(raw.topic, 0) + 1
@@ -361,6 +366,14 @@ class Replayer(Node):
         self.stop()
         self.reader.close()
         super().destroy_node()
+
+
+def _count_undecodable(summary: ReplaySummary, topic: str, at_s: float) -> None:
+    """Count a payload that does not decode, and say where the first one was."""
+    bad = summary.undecodable
+    bad[topic] = bad.get(topic, 0) + 1
+    if not summary.first_undecodable:
+        summary.first_undecodable = f"{topic} at {at_s:.3f} s"
 
 
 def summary_text(summary: ReplaySummary, remap: Mapping[str, str] | None = None) -> str:
