@@ -13,7 +13,7 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -157,10 +157,10 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
 
 
 def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> list[Path]:
+    """Write the overview and the forces figures into ``out_dir``; their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     origin = arrays.start_ns or 0
     series = {topic: (a, a.time(origin_ns=origin)) for topic, a in arrays.items() if len(a)}
@@ -170,7 +170,14 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
             a, t = series[topic]
             ax.plot(t, a[field] * scale, **kw)
 
-    paths = []
+    return [_overview(line, arrays.path, out_dir / "overview.png"),
+            _forces(line, origin, compare, out_dir / "forces.png")]
+
+
+def _overview(line: Callable[..., None], bag: str, path: Path) -> Path:
+    """Height, velocity, pump voltage and disturbance on one time axis, saved to ``path``."""
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
     ax = axes[0]
     line(ax, STATE, "height", 1e3, color="0.6", lw=0.6, label="measured")
@@ -195,10 +202,17 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
         ax.grid(alpha=0.3)
         if ax.get_lines():
             ax.legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"EVIE run: {Path(arrays.path).name}")
+    fig.suptitle(f"EVIE run: {Path(bag).name}")
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "overview.png"))
+    path = _save(fig, path)
     plt.close(fig)
+    return path
+
+
+def _forces(line: Callable[..., None], origin: int, compare: Mapping[str, Any] | None,
+            path: Path) -> Path:
+    """Fg and Fd, estimated (by each observer) against true, saved to ``path``."""
+    import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for ax, force, label in ((axes[0], "ground_force", "Fg [N]"),
@@ -217,9 +231,9 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
     axes[1].set_xlabel("time [s]")
     fig.suptitle("Ground force and drag: observer estimate against truth")
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "forces.png"))
+    path = _save(fig, path)
     plt.close(fig)
-    return paths
+    return path
 
 
 def _save(fig, path: Path) -> Path:
