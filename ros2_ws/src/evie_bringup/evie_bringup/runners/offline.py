@@ -34,6 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from evie_bringup.errors import BringupError
 from evie_bringup.runners.scenario import (
     CONTROLLER,
@@ -131,22 +133,39 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
         A node's parameters or model that a node would refuse too (the same one-line
         reason), or a topic the offline run cannot provide.
     """
-    import sys
-
-    from evie_controller.messages import command_message
-    from evie_estimator.observers.messages import estimate_message
-    from evie_ros_common.stamps import to_stamp
-    from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
-    from evie_sim_node.sim_config import answers_sample, build_setup, make_runtime
-
     params = node_parameters(scenario)
+    sim, loop, frame = _start_cores(scenario, params)
+    _schedule_forces(sim, scenario)
+    volts = excitation_voltage(scenario) if loop is None else None
+    counts: dict[str, int] = {}
+
+    def out(topic: str, msg: Any, t_ns: int) -> None:
+        counts[topic] = counts.get(topic, 0) + 1
+        emit(topic, msg, t_ns)
+
+    publish_sample = _sample_publisher(out, loop, frame)
+    answer = _answerer(out, sim, loop, volts, scenario)
+    start = time.monotonic()
+    _lockstep(scenario, sim, loop, publish_sample, answer, progress, start)
+    return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)
+
+
+def _start_cores(scenario: Scenario,
+                 params: dict[str, dict[str, Any]]) -> tuple[Any, _Loop | None, str]:
+    """The simulator's runtime, the loop's cores (none for excitation) and the frame id."""
+    from evie_sim_node.sim_config import build_setup, make_runtime
+
     try:
         setup = build_setup(params[SIM])
         sim = make_runtime(setup)
         loop = _Loop(scenario, params) if OBSERVER in params else None
     except ValueError as exc:  # the cores' named errors (SimError, ObserverError, ...)
         raise BringupError(str(exc)) from None
-    frame = setup.values["frame_id"]
+    return sim, loop, setup.values["frame_id"]
+
+
+def _schedule_forces(sim: Any, scenario: Scenario) -> None:
+    """Give the simulator every push and buoyancy change with its exact time."""
     for p in scenario.pushes:
         ok, why = sim.request_push(p.force, p.duration, p.time)
         if not ok:
@@ -155,12 +174,12 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
         ok, why = sim.request_push(-b.delta, 0.0, b.time, persistent=True)
         if not ok:
             raise BringupError(f"{SIM} refused the force at t = {b.time:g} s: {why}")
-    volts = excitation_voltage(scenario) if loop is None else None
-    counts: dict[str, int] = {}
 
-    def out(topic: str, msg: Any, t_ns: int) -> None:
-        counts[topic] = counts.get(topic, 0) + 1
-        emit(topic, msg, t_ns)
+
+def _sample_publisher(out: Emit, loop: _Loop | None,
+                      frame: str) -> Callable[[Any, list], None]:
+    """``publish_sample(truth, due)``: a sample's messages out, and into the observer."""
+    from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
 
     def publish_sample(truth: Any, due: list) -> None:
         t_ns = int(round(truth.t * 1e9))
@@ -175,6 +194,18 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
             if loop is not None:
                 loop.observer.add_measurement(int(round(m.stamp * 1e9)), m.height, m.velocity,
                                               t_ns, 0)
+
+    return publish_sample
+
+
+def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
+              scenario: Scenario) -> Callable[[], float]:
+    """``answer()``: the loop's (or the excitation's) commands for the current sample."""
+    from evie_controller.messages import command_message
+    from evie_estimator.observers.messages import estimate_message
+    from evie_ros_common.stamps import to_stamp
+    from evie_sim_node.messages import sample_stamp
+    from evie_sim_node.sim_config import answers_sample
 
     def answer() -> float:
         """The command answering the current sample (all the loop's commands go out)."""
@@ -198,7 +229,15 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
                 voltage = msg.voltage
         return voltage
 
-    start = time.monotonic()
+    return answer
+
+
+def _lockstep(scenario: Scenario, sim: Any, loop: _Loop | None,
+              publish_sample: Callable[[Any, list], None], answer: Callable[[], float],
+              progress: bool, start: float) -> None:
+    """Answer and step sample by sample to the scenario's end (a progress line each second)."""
+    import sys
+
     last_print = start
     end = scenario.duration
     publish_sample(sim.truth(), [sim.initial_measurement()])
@@ -224,4 +263,3 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
                   f"({100.0 * sim.t / end:5.1f} %)", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)
