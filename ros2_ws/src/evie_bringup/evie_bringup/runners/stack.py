@@ -275,37 +275,19 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
         children: dict[str, subprocess.Popen] = {}
-        nodes: dict[str, Node] = {}
         recorder = None
         executor = EventsExecutor(context=context)
         start = time.monotonic()
         try:
             if bag is not None:
-                from evie_bringup.bag_tools.record import Recorder
-
-                # Log times on sim time: the bag then orders and paces by the physics.
-                recorder = Recorder(str(bag), context=context, overwrite=overwrite,
-                                    compression=scenario.compression,
-                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
+                recorder = _make_recorder(scenario, bag, context, overwrite)
                 executor.add_node(recorder)
-            if process == "single":
-                nodes = _make_nodes(scenario, params, context)
+            nodes = _make_nodes(scenario, params, context) if process == "single" else {}
             director = Director(scenario, controller=nodes.get(CONTROLLER), progress=progress,
                                 context=context)
             executor.add_node(director)
             if process == "multi":
-                # Observer and controller first: a realtime simulator steps from its start,
-                # so it starts only once the nodes that close the loop are on the graph.
-                loop = {n: p for n, p in params.items() if n != SIM}
-                children = _spawn(loop, domain)
-                _wait_for_nodes(director, set(loop), children)
-                if recorder is not None and loop:
-                    # Their topics now: the simulator process then takes a second or two
-                    # to start, in which they discover the recorder's readers (a writer that
-                    # has not matched a reader yet does not send it the first estimate).
-                    _wait_for_topics(recorder, _expected_topics(params) - _SIM_TOPICS,
-                                     children)
-                children.update(_spawn({SIM: params[SIM]}, domain))
+                _spawn_nodes(director, recorder, params, domain, children)
             if scenario.controller_mode == "excitation":
                 nodes["evie_excitation"] = ExcitationDriver(excitation_voltage(scenario),
                                                             scenario.rate_hz, context=context)
@@ -313,29 +295,68 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 _wait_for_topics(recorder, _expected_topics(params), children)
             for node in nodes.values():
                 executor.add_node(node)
-            director.schedule_forces(executor, children)
-            freeze_heap()  # (as each node process does: no collector stall in the loop)
-            if SIM in nodes:
-                nodes[SIM].request_start(_start_needs(director))
-            else:
-                _start_simulator(executor, director, children)
-            _spin_until_done(executor, director, children, scenario)
-            if recorder is not None:
-                _drain(executor, recorder, director, OBSERVER in params)
-            if director.failures:
-                raise StackError("; ".join(director.failures))
+            _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
         finally:
-            executor.shutdown()
-            _stop_children(children)
-            summary = recorder.close() if recorder is not None else None
-            for node in list(executor.get_nodes()):
-                node.destroy_node()
-            rclpy.try_shutdown(context=context)
-            if progress:
-                print(file=sys.stderr)
+            summary = _shut_down(executor, children, recorder, context, progress)
     wall = time.monotonic() - start
     messages = {t.topic: t.messages for t in summary.topics} if summary is not None else {}
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
+
+
+def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool) -> Any:
+    """The run's recorder, writing ``bag``."""
+    from evie_bringup.bag_tools.record import Recorder
+
+    # Log times on sim time: the bag then orders and paces by the physics.
+    return Recorder(str(bag), context=context, overwrite=overwrite,
+                    compression=scenario.compression,
+                    parameter_overrides=[Parameter("use_sim_time", value=True)])
+
+
+def _spawn_nodes(director: Director, recorder: Any, params: dict[str, dict[str, Any]],
+                 domain: int, children: dict[str, subprocess.Popen]) -> None:
+    """Start one process per node into ``children``, the simulator's last."""
+    # Observer and controller first: a realtime simulator steps from its start,
+    # so it starts only once the nodes that close the loop are on the graph.
+    loop = {n: p for n, p in params.items() if n != SIM}
+    children.update(_spawn(loop, domain))
+    _wait_for_nodes(director, set(loop), children)
+    if recorder is not None and loop:
+        # Their topics now: the simulator process then takes a second or two
+        # to start, in which they discover the recorder's readers (a writer that
+        # has not matched a reader yet does not send it the first estimate).
+        _wait_for_topics(recorder, _expected_topics(params) - _SIM_TOPICS, children)
+    children.update(_spawn({SIM: params[SIM]}, domain))
+
+
+def _run_to_end(executor: Any, director: Director, nodes: dict[str, Node],
+                children: dict[str, subprocess.Popen], recorder: Any, estimates: bool) -> None:
+    """Schedule the forces, start the simulator, spin to the end and let the bag catch up."""
+    director.schedule_forces(executor, children)
+    freeze_heap()  # (as each node process does: no collector stall in the loop)
+    if SIM in nodes:
+        nodes[SIM].request_start(_start_needs(director))
+    else:
+        _start_simulator(executor, director, children)
+    _spin_until_done(executor, director, children, director.scenario)
+    if recorder is not None:
+        _drain(executor, recorder, director, estimates)
+    if director.failures:
+        raise StackError("; ".join(director.failures))
+
+
+def _shut_down(executor: Any, children: dict[str, subprocess.Popen], recorder: Any,
+               context: Any, progress: bool) -> Any:
+    """Stop the executor and the processes, close the bag, destroy the nodes; the bag's summary."""
+    executor.shutdown()
+    _stop_children(children)
+    summary = recorder.close() if recorder is not None else None
+    for node in list(executor.get_nodes()):
+        node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    if progress:
+        print(file=sys.stderr)
+    return summary
 
 
 _SIM_TOPICS = {"/clock", "/evie/state", "/evie/truth", "/diagnostics"}
