@@ -189,6 +189,20 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
         raise RigLogError(f"{path}: no header row (the log is empty)")
     header_line, header = rows[0]
     index, units, ignored = _header(path, header_line, header)
+    _check_required(path, header_line, header, index, allow_missing)
+    body = rows[1:]
+    if not body:
+        raise RigLogError(f"{path}: no samples after the header (line {header_line})")
+    values = _values(path, len(header), index, body)
+    stamp_ns = _stamps(path, values.pop("time"), units["time"], [line for line, _ in body])
+    columns = {name: v * _UNITS[name][units[name] or COLUMNS[name]]
+               for name, v in values.items()}
+    return RigLog(path, stamp_ns, columns, units, ignored)
+
+
+def _check_required(path: str, header_line: int, header: list[str], index: dict[str, int],
+                    allow_missing: bool) -> None:
+    """Refuse a header without a column the log needs (the first one missing is named)."""
     required = ["time", "height"] + ([] if allow_missing else
                                      [c for c in IDENTIFY_COLUMNS if c != "height"])
     missing = [c for c in required if c not in index]
@@ -198,13 +212,15 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
                 if name in IDENTIFY_COLUMNS[1:] else "")
         raise _fail(path, header_line, name, f"missing from the header{hint}; columns "
                     f"found: {', '.join(c.strip() for c in header) or 'none'}")
-    body = rows[1:]
-    if not body:
-        raise RigLogError(f"{path}: no samples after the header (line {header_line})")
+
+
+def _values(path: str, width: int, index: dict[str, int],
+            body: list[tuple[int, list[str]]]) -> dict[str, np.ndarray]:
+    """The known columns' numbers as given (not yet SI), every cell checked."""
     values = {name: np.empty(len(body)) for name in index}
     for k, (line, cells) in enumerate(body):
-        if len(cells) != len(header):
-            raise _fail(path, line, None, f"{len(cells)} cells, the header has {len(header)}")
+        if len(cells) != width:
+            raise _fail(path, line, None, f"{len(cells)} cells, the header has {width}")
         for name, i in index.items():
             cell = cells[i].strip()
             if not cell:
@@ -216,13 +232,16 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
             v = values[name][k]
             if math.isinf(v) or (math.isnan(v) and name in _MEASURED):
                 raise _fail(path, line, name, f"{quote(cell)} is not a finite number")
-    raw_t = values.pop("time")
-    lines = [line for line, _ in body]
+    return values
+
+
+def _stamps(path: str, raw_t: np.ndarray, unit: str, lines: list[int]) -> np.ndarray:
+    """The sample times [ns] from the ``time`` column, checked to be >= 0 and increasing."""
     bad = np.flatnonzero(~np.isfinite(raw_t) | (raw_t < 0))
     if bad.size:
         k = int(bad[0])
         raise _fail(path, lines[k], "time", f"{float(raw_t[k])!r} is not a time >= 0")
-    unit_t = units["time"] or COLUMNS["time"]
+    unit_t = unit or COLUMNS["time"]
     stamp_ns = np.rint(raw_t * _UNITS["time"][unit_t]).astype(np.int64)
     bad = np.flatnonzero(np.diff(stamp_ns) <= 0)
     if bad.size:
@@ -230,9 +249,7 @@ def read_rig_log(path: str | os.PathLike[str], *, allow_missing: bool = False) -
         raise _fail(path, lines[k + 1], "time",
                     f"{float(raw_t[k + 1])!r} {unit_t} does not increase (the row before has "
                     f"{float(raw_t[k])!r} {unit_t})")
-    columns = {name: v * _UNITS[name][units[name] or COLUMNS[name]]
-               for name, v in values.items()}
-    return RigLog(path, stamp_ns, columns, units, ignored)
+    return stamp_ns
 
 
 def _read_rows(path: str) -> list[tuple[int, list[str]]]:
