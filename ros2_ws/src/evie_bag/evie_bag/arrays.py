@@ -245,41 +245,70 @@ def read_arrays(
     with BagReader(path, strict=strict) as reader:
         reader.ensure_scanned()
         available = dict(reader.channels)
-        wanted = list(available) if topics is None else list(dict.fromkeys(topics))
-        missing = [t for t in wanted if t not in available]
-        if missing:
-            state = "" if reader.report is None or reader.report.ok else " (bag is damaged)"
-            raise TopicNotFoundError(
-                f"{', '.join(missing)} not in {reader.path}{state}; topics: "
-                f"{', '.join(sorted(available)) or 'none'}"
-            )
-        for topic in wanted:
-            decoder_for(available[topic])  # fail before the pass for an undecodable type
-        times: dict[str, list[int]] = {t: [] for t in wanted}
-        values: dict[str, list[list[Any]]] = {}
-        paths: dict[str, list[tuple[str, tuple[str, ...]]]] = {}
-        for raw, msg in decoded_messages(reader, wanted, start_ns=start_ns, end_ns=end_ns):
-            cols = paths.get(raw.topic)
-            if cols is None:
-                cols = paths[raw.topic] = _select(raw.topic, available[raw.topic], msg, fields)
-                values[raw.topic] = [[] for _ in cols]
-            times[raw.topic].append(raw.log_time_ns)
-            for column, (_, attr_path) in zip(values[raw.topic], cols, strict=True):
-                column.append(_get(msg, attr_path))
-        result: dict[str, TopicArrays] = {}
-        for topic in wanted:
-            cols = paths.get(topic, [])
-            result[topic] = TopicArrays(
-                topic=topic,
-                type_name=available[topic].type_name,
-                log_time_ns=np.asarray(times[topic], dtype=np.int64),
-                fields={
-                    name: np.asarray(column)
-                    for (name, _), column in zip(cols, values.get(topic, []), strict=True)
-                },
-            )
+        wanted = _requested(reader, available, topics)
+        times, paths, values = _collect(reader, available, wanted, fields, start_ns, end_ns)
+        result: dict[str, TopicArrays] = {
+            topic: _topic_arrays(topic, available[topic].type_name, times[topic],
+                                 paths.get(topic, []), values.get(topic, []))
+            for topic in wanted
+        }
         assert reader.report is not None
         return BagArrays(reader.path, reader.report, result)
+
+
+def _requested(reader: BagReader, available: dict[str, ChannelInfo],
+               topics: Sequence[str] | None) -> list[str]:
+    """The topics to read, each checked to be in the bag with a decodable type."""
+    wanted = list(available) if topics is None else list(dict.fromkeys(topics))
+    missing = [t for t in wanted if t not in available]
+    if missing:
+        state = "" if reader.report is None or reader.report.ok else " (bag is damaged)"
+        raise TopicNotFoundError(
+            f"{', '.join(missing)} not in {reader.path}{state}; topics: "
+            f"{', '.join(sorted(available)) or 'none'}"
+        )
+    for topic in wanted:
+        decoder_for(available[topic])  # fail before the pass for an undecodable type
+    return wanted
+
+
+def _collect(
+    reader: BagReader,
+    available: dict[str, ChannelInfo],
+    wanted: list[str],
+    fields: Mapping[str, Sequence[str]] | None,
+    start_ns: int | None,
+    end_ns: int | None,
+) -> tuple[dict[str, list[int]], dict[str, list[tuple[str, tuple[str, ...]]]],
+           dict[str, list[list[Any]]]]:
+    """One pass over the bag: per topic, the log times, the columns and their values."""
+    times: dict[str, list[int]] = {t: [] for t in wanted}
+    values: dict[str, list[list[Any]]] = {}
+    paths: dict[str, list[tuple[str, tuple[str, ...]]]] = {}
+    for raw, msg in decoded_messages(reader, wanted, start_ns=start_ns, end_ns=end_ns):
+        cols = paths.get(raw.topic)
+        if cols is None:
+            cols = paths[raw.topic] = _select(raw.topic, available[raw.topic], msg, fields)
+            values[raw.topic] = [[] for _ in cols]
+        times[raw.topic].append(raw.log_time_ns)
+        for column, (_, attr_path) in zip(values[raw.topic], cols, strict=True):
+            column.append(_get(msg, attr_path))
+    return times, paths, values
+
+
+def _topic_arrays(topic: str, type_name: str, times: list[int],
+                  cols: list[tuple[str, tuple[str, ...]]],
+                  values: list[list[Any]]) -> TopicArrays:
+    """One topic's collected columns as arrays."""
+    return TopicArrays(
+        topic=topic,
+        type_name=type_name,
+        log_time_ns=np.asarray(times, dtype=np.int64),
+        fields={
+            name: np.asarray(column)
+            for (name, _), column in zip(cols, values, strict=True)
+        },
+    )
 
 
 def _select(
