@@ -283,31 +283,14 @@ class _Walk:
         messages come sorted by log time.
         """
         reader = self.reader
-        size = reader.file_bytes
         report = self.report
         pos = MAGIC_SIZE
         while True:
-            report.bytes_read = pos
-            if pos == size:
-                self.problem(f"no footer: the file ends at byte {size:,} (never closed)")
+            head = self.head(pos)
+            if head is None:
                 return
-            if pos + _RECORD_HEAD_SIZE > size:
-                report.stopped_at = pos
-                self.problem(f"file ends inside a record header at byte {pos:,} (cut off)")
-                return
-            opcode, length = _RECORD_HEAD.unpack(reader._read(pos, _RECORD_HEAD_SIZE))
+            opcode, length = head
             start = pos + _RECORD_HEAD_SIZE
-            if opcode not in _KNOWN and opcode < 0x80:
-                report.stopped_at = pos
-                self.problem(f"corrupt record header at byte {pos:,} (opcode 0x{opcode:02x})")
-                return
-            if length > size - start:
-                report.stopped_at = pos
-                self.problem(
-                    f"file ends inside a {_record_name(opcode)} record at byte {pos:,} "
-                    f"({length:,} bytes announced, {size - start:,} left; cut off)"
-                )
-                return
             end = start + length
             if opcode in _PARSED:
                 try:
@@ -330,16 +313,48 @@ class _Walk:
                         yield ("msg", (record.log_time, record.publish_time, record.channel_id,
                                        record.sequence, record.data))
                     elif isinstance(record, Footer):
-                        report.bytes_read = end
-                        if self.closing_magic(end):
-                            report.bytes_read = end + MAGIC_SIZE
-                            report.complete = True
-                        else:
-                            self.problem(f"footer at byte {pos:,} lacks the closing magic")
+                        self.footer(pos, end)
                         return
                     else:
                         reader._add(record, report)
             pos = end
+
+    def head(self, pos: int) -> tuple[int, int] | None:
+        """Opcode and length of the record at ``pos``; None (reported) if the walk ends there."""
+        size = self.reader.file_bytes
+        report = self.report
+        report.bytes_read = pos
+        if pos == size:
+            self.problem(f"no footer: the file ends at byte {size:,} (never closed)")
+            return None
+        if pos + _RECORD_HEAD_SIZE > size:
+            report.stopped_at = pos
+            self.problem(f"file ends inside a record header at byte {pos:,} (cut off)")
+            return None
+        opcode, length = _RECORD_HEAD.unpack(self.reader._read(pos, _RECORD_HEAD_SIZE))
+        start = pos + _RECORD_HEAD_SIZE
+        if opcode not in _KNOWN and opcode < 0x80:
+            report.stopped_at = pos
+            self.problem(f"corrupt record header at byte {pos:,} (opcode 0x{opcode:02x})")
+            return None
+        if length > size - start:
+            report.stopped_at = pos
+            self.problem(
+                f"file ends inside a {_record_name(opcode)} record at byte {pos:,} "
+                f"({length:,} bytes announced, {size - start:,} left; cut off)"
+            )
+            return None
+        return opcode, length
+
+    def footer(self, pos: int, end: int) -> None:
+        """The footer ends the walk: the bag is complete if the closing magic follows it."""
+        report = self.report
+        report.bytes_read = end
+        if self.closing_magic(end):
+            report.bytes_read = end + MAGIC_SIZE
+            report.complete = True
+        else:
+            self.problem(f"footer at byte {pos:,} lacks the closing magic")
 
     def closing_magic(self, at: int) -> bool:
         try:
