@@ -91,6 +91,8 @@ STATE_TOPIC = "/evie/state"
 #: Pump thrust coefficient k_T [N/V^2] of the simulator's default plant (docs/design.md).
 DEFAULT_K_THRUST = K_THRUST
 _GAP_FACTOR = 1.5  # a stamp step above this many sample periods splits a record
+#: t, voltage, external force, y and measured (or None) of ``records_from_arrays``.
+_SampleArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
 #: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted
 #: N4SID model with feedthrough, the paper's D = 0 form.
 LIFTINGS: tuple[str, ...] = ("dictionary", "feedthrough", "paper")
@@ -175,6 +177,25 @@ def records_from_arrays(
     measured : ndarray, shape (N, 2), optional
         The sensors' height and velocity at each sample (``Record.measured``).
     """
+    t, voltage, fe, y, measured = _checked_arrays(t, voltage, external_force, y, k_thrust,
+                                                  measured)
+    t, voltage, fe, y, measured = _from_known_voltage(t, voltage, fe, y, measured, name)
+    bounds = _segment_bounds(t, name)
+    u = np.column_stack([k_thrust * voltage**2, fe])
+    out = []
+    for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+        if b - a < 3:
+            continue
+        label = name if len(bounds) == 2 else f"{name}[{s}]"
+        meas = None if measured is None else measured[a:b]
+        out.append(Record(t[a:b], u[a:b], y[a:b], label, voltage[a:b], meas))
+    return out
+
+
+def _checked_arrays(t: np.ndarray, voltage: np.ndarray, external_force: np.ndarray,
+                    y: np.ndarray, k_thrust: float, measured: np.ndarray | None
+                    ) -> _SampleArrays:
+    """The arrays of ``records_from_arrays`` as floats, their shapes and k_T checked."""
     t = np.asarray(t, dtype=float)
     voltage = np.asarray(voltage, dtype=float)
     fe = np.asarray(external_force, dtype=float)
@@ -191,14 +212,25 @@ def records_from_arrays(
         measured = np.asarray(measured, dtype=float)
         if measured.shape != (n, 2):
             raise DataShapeError(f"measured {measured.shape} must be ({n}, 2)")
+    return t, voltage, fe, y, measured
+
+
+def _from_known_voltage(t: np.ndarray, voltage: np.ndarray, fe: np.ndarray, y: np.ndarray,
+                        measured: np.ndarray | None, name: str) -> _SampleArrays:
+    """The samples from the first one with a known voltage on (at least 3 of them)."""
     known = np.isfinite(voltage)
-    first = int(np.argmax(known)) if known.any() else n
+    first = int(np.argmax(known)) if known.any() else t.shape[0]
     t, voltage, fe, y = t[first:], voltage[first:], fe[first:], y[first:]
     if measured is not None:
         measured = measured[first:]
     n = t.shape[0]
     if n < 3:
         raise DataTooShortError(f"{name}: {n} samples with a known voltage; record longer runs")
+    return t, voltage, fe, y, measured
+
+
+def _segment_bounds(t: np.ndarray, name: str) -> list[int]:
+    """Start indices of the gap-free segments of ``t`` (increasing), then its length."""
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0))
@@ -206,16 +238,7 @@ def records_from_arrays(
                              f"({t[k]:.6f} s then {t[k + 1]:.6f} s)")
     period = float(np.median(steps))
     cuts = np.flatnonzero(steps > _GAP_FACTOR * period) + 1
-    bounds = [0, *cuts.tolist(), n]
-    u = np.column_stack([k_thrust * voltage**2, fe])
-    out = []
-    for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
-        if b - a < 3:
-            continue
-        label = name if len(bounds) == 2 else f"{name}[{s}]"
-        meas = None if measured is None else measured[a:b]
-        out.append(Record(t[a:b], u[a:b], y[a:b], label, voltage[a:b], meas))
-    return out
+    return [0, *cuts.tolist(), t.shape[0]]
 
 
 def read_bag(
