@@ -271,8 +271,20 @@ def read_bag(
     DataTooShortError
         No truth sample has a command before it.
     """
+    arrays = _bag_arrays(path, voltage_source, accept_damaged)
+    truth = arrays[TRUTH_TOPIC]
+    y = np.column_stack([truth[name] for name in OUTPUTS])
+    volts = _sample_voltages(arrays, voltage_source, path)
+    measured = None
+    if STATE_TOPIC in arrays:
+        measured = measurements_at(truth.stamp_ns, arrays[STATE_TOPIC])
+    return records_from_arrays(truth.time("stamp"), volts, truth["external_force"], y,
+                               k_thrust=k_thrust, name=Path(path).name, measured=measured)
+
+
+def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool):
+    """The ``evie_bag.BagArrays`` of the topics ``read_bag`` reads, refused when damaged."""
     from evie_bag import read_arrays
-    from evie_estimator.timebase import inputs_into_samples
 
     if voltage_source not in ("command", "applied"):
         raise IdentificationError(
@@ -290,8 +302,14 @@ def read_bag(
 
         raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged identifies from "
                               f"what it holds")
+    return arrays
+
+
+def _sample_voltages(arrays, voltage_source: str, path: str | Path) -> np.ndarray:
+    """The pump voltage of each truth sample: the last command before it, or the applied."""
+    from evie_estimator.timebase import inputs_into_samples
+
     truth = arrays[TRUTH_TOPIC]
-    y = np.column_stack([truth[name] for name in OUTPUTS])
     if voltage_source == "command":
         cmd = arrays[PUMP_TOPIC]
         volts = inputs_into_samples(truth.stamp_ns, cmd.stamp_ns, cmd["voltage"], "command")
@@ -299,13 +317,8 @@ def read_bag(
             raise DataTooShortError(
                 f"{path}: no {TRUTH_TOPIC} sample has a {PUMP_TOPIC} command before it"
             )
-    else:
-        volts = truth["pump_voltage"]
-    measured = None
-    if STATE_TOPIC in arrays:
-        measured = measurements_at(truth.stamp_ns, arrays[STATE_TOPIC])
-    return records_from_arrays(truth.time("stamp"), volts, truth["external_force"], y,
-                               k_thrust=k_thrust, name=Path(path).name, measured=measured)
+        return volts
+    return truth["pump_voltage"]
 
 
 def measurements_at(sample_ns: np.ndarray, state) -> np.ndarray:
