@@ -664,56 +664,84 @@ def identify(
     WeakModelError
         The requested dictionary form fails ``check_weak`` (and ``allow_weak`` is False).
     """
-    from evie_estimator.identification.dictionary_fit import identify_dictionary
-
     lifting = _form(lifting, feedthrough, method)
     est, fold_list, scheme = _plan([resample(r, dt) for r in records], holdout, validation,
                                    dt, folds)
     options = {k: v for k, v in (dictionary_options or {}).items() if v is not None}
     options, search = _choose_dictionary(est, fold_list, options, dt, method,
                                          observer_config, grids, scheme)
+    models, results, fits = _fit_forms(est, fold_list, options, dt, order, horizon, method,
+                                       observer_config)
+    notes = _checks(models, fits, lifting, allow_unstable, allow_weak)
+    common, verdict_lines = _shared_source(est, fold_list, scheme, dt, k_thrust,
+                                           models["dictionary"], fits[lifting], search)
+    finals = _final_forms(models, fits, results, common, source)
+    held = tuple(r for f in fold_list for r in f.test)
+    return Identification(finals[lifting], finals["feedthrough"], results["feedthrough"],
+                          fits["feedthrough"], finals["paper"], results["paper"], fits["paper"],
+                          tuple(est), held, dict(finals[lifting].source),
+                          dictionary_model=finals["dictionary"],
+                          dictionary_fit=fits["dictionary"], lifting=lifting, search=search,
+                          verdict=tuple(verdict_lines), notes=tuple(notes))
 
-    def fit_lifted(ft: bool, data: Sequence[Record]) -> tuple[N4SIDResult, LiftedModel]:
-        res = n4sid([r.u for r in data], [r.y for r in data], order=order, horizon=horizon,
-                    feedthrough=ft)
-        return res, lift_identified(res, dt=dt, inputs=INPUTS, outputs=OUTPUTS,
-                                    feedthrough=ft)
+
+def _fit_lifted(data: Sequence[Record], feedthrough: bool, dt: float, order: int,
+                horizon: int | None) -> tuple[N4SIDResult, LiftedModel]:
+    """N4SID on ``data`` and its lifting: the exact form (with D) or the paper's (D = 0)."""
+    res = n4sid([r.u for r in data], [r.y for r in data], order=order, horizon=horizon,
+                feedthrough=feedthrough)
+    return res, lift_identified(res, dt=dt, inputs=INPUTS, outputs=OUTPUTS,
+                                feedthrough=feedthrough)
+
+
+def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: float, order: int,
+               horizon: int | None, method: str, observer_config
+               ) -> tuple[dict, dict[str, N4SIDResult], dict[str, dict[str, float]]]:
+    """Every form fitted on all records and cross-validated: models, N4SID results, fits."""
+    from evie_estimator.identification.dictionary_fit import identify_dictionary
 
     def fit_dictionary(data: Sequence[Record]) -> DictionaryModel:
         return identify_dictionary(list(data), dt=dt, method=method, inputs=INPUTS, **options)
 
-    exact_result, exact_model = fit_lifted(True, est)
-    paper_result, paper_model = fit_lifted(False, est)
+    exact_result, exact_model = _fit_lifted(est, True, dt, order, horizon)
+    paper_result, paper_model = _fit_lifted(est, False, dt, order, horizon)
     dict_model = fit_dictionary(est)
     cv = {"observer_config": observer_config}
     fits = {
         "dictionary": cross_validate(fit_dictionary, fold_list, spread=len(fold_list) > 1,
                                      **cv),
-        "feedthrough": cross_validate(lambda d: fit_lifted(True, d)[1], fold_list, **cv),
-        "paper": cross_validate(lambda d: fit_lifted(False, d)[1], fold_list, **cv),
+        "feedthrough": cross_validate(lambda d: _fit_lifted(d, True, dt, order, horizon)[1],
+                                      fold_list, **cv),
+        "paper": cross_validate(lambda d: _fit_lifted(d, False, dt, order, horizon)[1],
+                                fold_list, **cv),
     }
     models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
-    notes = _checks(models, fits, lifting, allow_unstable, allow_weak)
+    return models, {"feedthrough": exact_result, "paper": paper_result}, fits
+
+
+def _shared_source(est: list[Record], fold_list: list[Fold], scheme: str, dt: float,
+                   k_thrust: float, dict_model: DictionaryModel, fit: dict[str, float],
+                   search: Search | None) -> tuple[dict, list[str]]:
+    """The ``source`` every form shares, with the data verdict and the search; the verdict."""
     d = dict_model.dictionary
     cov = coverage(est, d.centres, dict_model.n_states * (dict_model.n_states + len(INPUTS)
                                                            + d.input_size))
-    enough, verdict_lines = verdict(cov, fits[lifting])
+    enough, verdict_lines = verdict(cov, fit)
     common = _provenance(est, fold_list, scheme, dt, k_thrust)
     common["data_verdict"] = {"enough": enough, "lines": verdict_lines}
     if search is not None:
         common["dictionary_search"] = search.to_dict()
-    results = {"feedthrough": exact_result, "paper": paper_result}
+    return common, verdict_lines
+
+
+def _final_forms(models: dict, fits: dict, results: dict, common: dict,
+                 source: dict | None) -> dict[str, LiftedModel | DictionaryModel]:
+    """Every form with its fits and provenance (``_final_form``), keyed by ``LIFTINGS``."""
     finals = {name: _final_form(name, models, fits, results, common, source)
               for name in LIFTINGS}
     # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
     finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
-    held = tuple(r for f in fold_list for r in f.test)
-    return Identification(finals[lifting], finals["feedthrough"], exact_result,
-                          fits["feedthrough"], finals["paper"], paper_result, fits["paper"],
-                          tuple(est), held, dict(finals[lifting].source),
-                          dictionary_model=finals["dictionary"],
-                          dictionary_fit=fits["dictionary"], lifting=lifting, search=search,
-                          verdict=tuple(verdict_lines), notes=tuple(notes))
+    return finals
 
 
 def _checks(models: dict, fits: dict, lifting: str, allow_unstable: bool,
