@@ -393,27 +393,11 @@ def n4sid(
     L = R.T / math.sqrt(j)
     Lw, WOW, W1_inv, input_rcond = _oblique_projection(L, m, ny, i, weighting)
     Gam, sv, n = _extended_observability(WOW, W1_inv, ny, i, order, max_order)
-    if algorithm == "robust":
-        A, B, C, D, cov, stability_enforced = _fit_robust(
-            L, Gam, i, m, ny, feedthrough, enforce_stability, stability_radius
-        )
-    else:
-        Kx = _pinv(Gam) @ Lw  # state at time k + i from the past window starting at k
-        # Rows of the state regression are narrow (2n + m + l values): bigger chunks.
-        A, B, C, D, cov, stability_enforced = _fit_states(
-            us_s, ys_s, Kx, Gam, i, feedthrough, enforce_stability, stability_radius,
-            max(chunk_size, 4096),
-        )
-    Qs, Ss, Rs = cov[:n, :n], cov[:n, n:], cov[n:, n:]
-
-    # Undo the scaling: u_s = (u - u0)/su, y_s = (y - y0)/sy.
-    B = B / su
-    D = (sy[:, None] * D) / su
-    C = sy[:, None] * C
-    Q = 0.5 * (Qs + Qs.T)
-    S = Ss * sy
-    Rn = sy[:, None] * Rs * sy
-    Rn = 0.5 * (Rn + Rn.T)
+    A, B, C, D, cov, stability_enforced = _system_matrices(
+        algorithm, L, Lw, Gam, us_s, ys_s, i, feedthrough, enforce_stability, stability_radius,
+        chunk_size,
+    )
+    B, C, D, Q, S, Rn = _unscale(B, C, D, cov, n, su, sy)
     x0 = tuple(
         estimate_initial_state(A, B, C, D, ue - u0, ye - y0, x0_window)
         for ue, ye in zip(us, ys, strict=True)
@@ -424,6 +408,34 @@ def n4sid(
         stability_enforced=stability_enforced, n_samples=n_samples, n_columns=j,
         algorithm=algorithm, info={"input_condition": 1.0 / input_rcond},
     )
+
+
+def _system_matrices(algorithm: str, L: np.ndarray, Lw: np.ndarray, Gam: np.ndarray,
+                     us: list[np.ndarray], ys: list[np.ndarray], i: int, feedthrough: bool,
+                     enforce_stability: bool, radius: float, chunk_size: int):
+    """Scaled A, B, C, D, residual covariance and stability flag from Gamma_i by ``algorithm``."""
+    if algorithm == "robust":
+        m, ny = us[0].shape[1], ys[0].shape[1]
+        return _fit_robust(L, Gam, i, m, ny, feedthrough, enforce_stability, radius)
+    Kx = _pinv(Gam) @ Lw  # state at time k + i from the past window starting at k
+    # Rows of the state regression are narrow (2n + m + l values): bigger chunks.
+    return _fit_states(us, ys, Kx, Gam, i, feedthrough, enforce_stability, radius,
+                       max(chunk_size, 4096))
+
+
+def _unscale(B: np.ndarray, C: np.ndarray, D: np.ndarray, cov: np.ndarray, n: int,
+             su: np.ndarray, sy: np.ndarray):
+    """B, C, D and the noise covariances Q, S, R in SI units: the scaling undone."""
+    Qs, Ss, Rs = cov[:n, :n], cov[:n, n:], cov[n:, n:]
+    # u_s = (u - u0)/su, y_s = (y - y0)/sy.
+    B = B / su
+    D = (sy[:, None] * D) / su
+    C = sy[:, None] * C
+    Q = 0.5 * (Qs + Qs.T)
+    S = Ss * sy
+    Rn = sy[:, None] * Rs * sy
+    Rn = 0.5 * (Rn + Rn.T)
+    return B, C, D, Q, S, Rn
 
 
 def _normalise(us: list[np.ndarray], ys: list[np.ndarray], center: bool, scale: bool):
