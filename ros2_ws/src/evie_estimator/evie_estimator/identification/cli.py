@@ -146,17 +146,22 @@ def write_plots(ident, folder: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from evie_estimator.identification.pipeline import FORM_LABELS
-    from evie_estimator.models.lifted import OUTPUTS
-    from evie_estimator.observers.factory import make_observer
 
     folder.mkdir(parents=True, exist_ok=True)
     rec = max(ident.validation, key=len)
     t = rec.t - rec.t[0]
-    paths = []
+    return [_plot_observer(ident, rec, t, folder / "observer.png"),
+            _plot_simulation(ident, rec, t, folder / "simulation.png"),
+            _plot_singular_values(ident, folder / "singular_values.png"),
+            _plot_eigenvalues(ident, folder / "eigenvalues.png")]
+
+
+def _plot_observer(ident, rec, t, path: Path) -> Path:
+    """Ground and drag force of ``rec``: truth and every form's observer estimate."""
+    import matplotlib.pyplot as plt
+
+    from evie_estimator.identification.pipeline import FORM_LABELS
+    from evie_estimator.observers.factory import make_observer
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     est = {FORM_LABELS[name]: make_observer(m).run(rec.observed, rec.u)[0]
@@ -171,7 +176,14 @@ def write_plots(ident, folder: Path) -> list[Path]:
     axes[1].set_xlabel(f"time [s] ({rec.name})")
     fig.suptitle("Observer estimates from the measured height and velocity (the final "
                  "models, fitted on all data)")
-    paths.append(_save(fig, folder / "observer.png"))
+    return _save(fig, path)
+
+
+def _plot_simulation(ident, rec, t, path: Path) -> Path:
+    """The four outputs of ``rec``: truth and the exact form's free run."""
+    import matplotlib.pyplot as plt
+
+    from evie_estimator.models.lifted import OUTPUTS
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     sim = ident.exact_model.simulate(rec.u, rec.y[0])
@@ -182,7 +194,13 @@ def write_plots(ident, folder: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    paths.append(_save(fig, folder / "simulation.png"))
+    return _save(fig, path)
+
+
+def _plot_singular_values(ident, path: Path) -> Path:
+    """N4SID's singular values, with the order chosen."""
+    import matplotlib.pyplot as plt
+    import numpy as np
 
     fig, ax = plt.subplots(figsize=(6, 4))
     sv = ident.result.singular_values
@@ -192,7 +210,13 @@ def write_plots(ident, folder: Path) -> list[Path]:
     ax.set_ylabel("singular value")
     ax.legend()
     ax.grid(alpha=0.3)
-    paths.append(_save(fig, folder / "singular_values.png"))
+    return _save(fig, path)
+
+
+def _plot_eigenvalues(ident, path: Path) -> Path:
+    """Eigenvalues of Al of the exact and the paper's form, with the unit circle."""
+    import matplotlib.pyplot as plt
+    import numpy as np
 
     fig, ax = plt.subplots(figsize=(5, 5))
     th = np.linspace(0, 2 * np.pi, 400)
@@ -204,8 +228,7 @@ def write_plots(ident, folder: Path) -> list[Path]:
     ax.set_title("eigenvalues of Al")
     ax.legend()
     ax.grid(alpha=0.3)
-    paths.append(_save(fig, folder / "eigenvalues.png"))
-    return paths
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:
