@@ -115,8 +115,18 @@ class DictionaryModel:
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
-        dt = _seconds(self.dt)
-        setf(self, "dt", dt)
+        self._check_names()
+        n, m, qi = self._check_sizes()
+        self._store_arrays(n, m, qi)
+        self._store_noise(n)
+        setf(self, "fit", _fit_figures(self.fit))
+        setf(self, "source", _source(self.source))
+        self._check_lifted()
+
+    def _check_names(self) -> None:
+        """Check and store dt, inputs and outputs; check the dictionary's type and method."""
+        setf = object.__setattr__
+        setf(self, "dt", _seconds(self.dt))
         inputs, outputs = _names("inputs", self.inputs), _names("outputs", self.outputs)
         if outputs != OUTPUTS:
             raise ModelError("outputs", f"must be {list(OUTPUTS)}, got {list(outputs)}")
@@ -130,8 +140,11 @@ class DictionaryModel:
                                            f"{type(self.dictionary).__name__}")
         if self.method not in METHODS:
             raise ModelError("method", f"must be one of {list(METHODS)}, got {self.method!r}")
+
+    def _check_sizes(self) -> tuple[int, int, int]:
+        """States n, inputs m, input observables q_in; Al and E checked against the dictionary."""
         p = self.dictionary.size
-        n, m = len(OUTPUTS) + p, len(inputs)
+        n, m = len(OUTPUTS) + p, len(self.inputs)
         Al = np.asarray(self.Al, dtype=object)
         if Al.ndim != 2 or Al.shape != (n, n):
             raise ModelError(
@@ -146,9 +159,14 @@ class DictionaryModel:
                 "dictionary", f"describes {qi} input observables ({self.dictionary.n_rbf} RBFs "
                 f"x {len(self.dictionary.input_products)} input products), but E has shape "
                 f"{E.shape}")
-        if qi and "external_force" not in inputs:
+        if qi and "external_force" not in self.inputs:
             raise ModelError("inputs", f"need 'external_force' (the dictionary's input "
-                                       f"observables use it), got {list(inputs)}")
+                                       f"observables use it), got {list(self.inputs)}")
+        return n, m, qi
+
+    def _store_arrays(self, n: int, m: int, qi: int) -> None:
+        """Store the matrices and operating points finite and read-only (E, v0 None: zeros)."""
+        setf = object.__setattr__
         if self.E is None:
             setf(self, "E", np.zeros((n, qi)))
         if self.v0 is None:
@@ -157,6 +175,10 @@ class DictionaryModel:
                   "E": (n, qi), "v0": (qi,)}
         for key, shape in shapes.items():
             setf(self, key, finite_array(getattr(self, key), shape, key, readonly=True))
+
+    def _store_noise(self, n: int) -> None:
+        """Store Q and the sensor-noise propagations as checked covariances (both R or none)."""
+        setf = object.__setattr__
         if self.Q is not None:
             setf(self, "Q", _covariance("Q", self.Q, (n, n), True))
         pair = (self.R_height, self.R_velocity)
@@ -164,18 +186,19 @@ class DictionaryModel:
             raise ModelError("R_height/R_velocity", "give both sensor-noise propagations or "
                                                     "neither")
         if self.R_height is not None:
-            nm = 2 + p
+            nm = 2 + self.dictionary.size
             setf(self, "R_height", _covariance("R_height", self.R_height, (nm, nm), True))
             setf(self, "R_velocity", _covariance("R_velocity", self.R_velocity, (nm, nm),
                                                  True))
-        setf(self, "fit", _fit_figures(self.fit))
-        setf(self, "source", _source(self.source))
+
+    def _check_lifted(self) -> None:
+        """Check the carried lifted model: a LiftedModel with this dt, inputs and outputs."""
         if self.lifted is not None:
             if not isinstance(self.lifted, LiftedModel):
                 raise ModelError("lifted", f"must be a LiftedModel, got "
                                            f"{type(self.lifted).__name__}")
-            if (self.lifted.inputs, self.lifted.outputs) != (inputs, outputs) or not \
-                    math.isclose(self.lifted.dt, dt, rel_tol=1e-12):
+            if (self.lifted.inputs, self.lifted.outputs) != (self.inputs, self.outputs) or not \
+                    math.isclose(self.lifted.dt, self.dt, rel_tol=1e-12):
                 raise ModelError("lifted", "must have the same dt, inputs and outputs")
 
     # -- shape and names -------------------------------------------------------------------
