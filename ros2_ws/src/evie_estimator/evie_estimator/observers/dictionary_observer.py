@@ -93,6 +93,18 @@ class DictionaryObserver:
     """
 
     def __init__(self, model: DictionaryModel, config: ObserverConfig | None = None) -> None:
+        cfg, rate = self._checked_config(model, config)
+        self._model, self._config = model, cfg
+        Aa, Qa, Cm, idx = self._augmented(model, cfg, rate)
+        self._design_gains(model, cfg, Aa, Qa, Cm)
+        self._store_step(model, Cm, idx)
+        self._init_buffers(model)
+        self.reset()
+
+    @staticmethod
+    def _checked_config(model: DictionaryModel, config: ObserverConfig | None
+                        ) -> tuple[ObserverConfig, float]:
+        """The design configuration, checked, and the unknown force's random-walk rate."""
         if not isinstance(model, DictionaryModel):
             raise ObserverModelError(f"DictionaryObserver needs a DictionaryModel, got "
                                      f"{type(model).__name__}")
@@ -110,7 +122,12 @@ class DictionaryObserver:
         rate = DISTURBANCE_RATE if cfg.disturbance_rate is None else cfg.disturbance_rate
         if not (math.isfinite(rate) and rate >= 0):
             raise ObserverDesignError(f"disturbance_rate must be finite and >= 0, got {rate}")
-        self._model, self._config = model, cfg
+        return cfg, rate
+
+    def _augmented(self, model: DictionaryModel, cfg: ObserverConfig, rate: float
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                              NDArray[np.intp]]:
+        """Aa, Qa, Cm of the model with the unknown force as a state, and the measured rows."""
         n, m = model.n_states, model.n_inputs
         self._fi = model.force_index
         nd = 1 if rate > 0 and self._fi is not None else 0
@@ -118,41 +135,56 @@ class DictionaryObserver:
         na = n + nd
         idx = np.array(model.measured)
         self._nm = idx.size
-        Al = finite_array(model.Al, (n, n), "Al", ObserverModelError)
-        self._Bl1 = model.Bl1
-        d = model.dictionary
-        self._Es = model.E / d.force_scale if d.input_size else None
-        # The unknown force acts as the external-force input of this and the next sample,
-        # its input observables taken at the operating point's height (a slow, small force:
-        # the height-dependent part is the known push's, ``_push_term``).
-        self._bd = np.zeros(n)
-        if nd:
-            self._bd = (self._Bl1 + model.D)[:, self._fi]
-            if self._Es is not None:
-                self._bd = self._bd + self._Es @ d.rbf([model.x0[0]])[0]
+        self._Al = finite_array(model.Al, (n, n), "Al", ObserverModelError)
+        self._disturbance_input(model)
         Aa = np.zeros((na, na))
-        Aa[:n, :n] = Al
+        Aa[:n, :n] = self._Al
         Qa = np.zeros((na, na))
         Qa[:n, :n] = self._process_noise(model, cfg)
         if nd:
             Aa[:n, n] = self._bd
             Aa[n, n] = 1.0
             Qa[n, n] = rate**2 * model.dt
-        Cm = np.eye(na)[idx]
-        names = model.measured_names
-        check_observable(Aa, Cm, names)
+        return Aa, Qa, np.eye(na)[idx], idx
+
+    def _disturbance_input(self, model: DictionaryModel) -> None:
+        """The input columns: ``Bl1``, the input observables' E / F_s and the unknown force's."""
+        self._Bl1 = model.Bl1
+        d = model.dictionary
+        self._Es = model.E / d.force_scale if d.input_size else None
+        # The unknown force acts as the external-force input of this and the next sample,
+        # its input observables taken at the operating point's height (a slow, small force:
+        # the height-dependent part is the known push's, ``_push_term``).
+        self._bd = np.zeros(self._n)
+        if self._nd:
+            self._bd = (self._Bl1 + model.D)[:, self._fi]
+            if self._Es is not None:
+                self._bd = self._bd + self._Es @ d.rbf([model.x0[0]])[0]
+
+    def _design_gains(self, model: DictionaryModel, cfg: ObserverConfig,
+                      Aa: NDArray[np.float64], Qa: NDArray[np.float64],
+                      Cm: NDArray[np.float64]) -> None:
+        """The steady-state Kalman gain of (Aa, Cm), observability checked, and S_hw^-1."""
+        check_observable(Aa, Cm, model.measured_names)
         R = model.measurement_noise(cfg.height_sigma, cfg.velocity_sigma)
         R = R + R_FLOOR * np.diag(np.diag(R)) + 1e-300 * np.eye(self._nm)
         self._gains = kalman_gains(Aa, Qa, R, Cl=Cm)
         S_hw = self._gains.innovation_cov[:2, :2]
         self._Sinv = np.linalg.inv(S_hw)
+
+    def _store_step(self, model: DictionaryModel, Cm: NDArray[np.float64],
+                    idx: NDArray[np.intp]) -> None:
+        """The operating point, the model terms an update uses and the step matrix G."""
         self._x0 = model.x0.copy()
         self._u0 = model.u0.copy()
         self._D = model.D.copy()
-        self._Al = Al
         self._it = model.thrust_index
         self._Ev0 = model.E @ model.v0
-        self._G = self._step_matrix(Cm[:, :n], idx)
+        self._G = self._step_matrix(Cm[:, :self._n], idx)
+
+    def _init_buffers(self, model: DictionaryModel) -> None:
+        """The operand of G and the filter's state, counters and flags (before ``reset``)."""
+        na, m = self._n + self._nd, self._m
         # x = [z (n + nd) | m (nm) | u (m) | 1]: the operand of G, reused from step to step.
         self._x = np.zeros(na + self._nm + m + 1)
         self._x[-1] = 1.0
@@ -167,7 +199,6 @@ class DictionaryObserver:
         self._oor = False
         self.out_of_range_count = 0
         self.gated_count = 0
-        self.reset()
 
     @staticmethod
     def _process_noise(model: DictionaryModel, cfg: ObserverConfig) -> NDArray[np.float64]:
