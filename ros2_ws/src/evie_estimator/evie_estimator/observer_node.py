@@ -64,10 +64,21 @@ class ObserverNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("evie_observer", **kwargs)
+        v = self._declare_parameters()
+        self._build_core(v)
+        self._wire_topics(v)
+        self._start(v)
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare the node's parameters and resolve their values (kept in ``_values``)."""
         try:
             v = self._values = resolve_values(declare(self, PARAMETERS))
         except ParameterValueError as exc:
             raise ObserverModelError(f"parameter {exc}") from None
+        return v
+
+    def _build_core(self, v: dict[str, Any]) -> None:
+        """Load the model and build the observer core (``ObserverRuntime``) on it."""
         from evie_estimator.models.model_file import load_model
 
         self.model_path = resolve_model_path(v["model_file"])
@@ -82,6 +93,8 @@ class ObserverNode(Node):
                                         runtime_config(v, self._kt), external_kind(v))
         self._pending: tuple[dict[str, Any], Any, Any] | None = None
 
+    def _wire_topics(self, v: dict[str, Any]) -> None:
+        """Create the estimate and diagnostics publishers and the input subscriptions."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["input_depth"],
                          reliability=_RELIABILITY[v["input_reliability"]])
         # Output: the loop QoS (lockstep must not lose an estimate; see LOOP_QOS).
@@ -103,6 +116,9 @@ class ObserverNode(Node):
                 ext_type, on_ext = WrenchStamped, self._on_wrench
             self._inputs["external_force"] = TrustedSubscription(
                 self, ext_type, self._ext_topic, on_ext, qos, v["external_force_source"])
+
+    def _start(self, v: dict[str, Any]) -> None:
+        """Start the timers and the parameter callbacks, and log what runs."""
         self._published = self._ticks = 0
         self._last: Estimate | None = None
         self._window = _Window()
