@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -149,16 +149,7 @@ class LiftedPlant:
             Outputs not ``[h, w, Fg, Fd]``, no input named `thrust_input`, wrong shapes,
             non-finite entries, ``dt <= 0`` or an unknown `reduction`.
         """
-        outputs = tuple(model.outputs)
-        if outputs != STATE_NAMES:
-            raise DesignError(f"model outputs must be {list(STATE_NAMES)}, got {list(outputs)}")
-        inputs = tuple(model.inputs)
-        if thrust_input not in inputs:
-            raise DesignError(f"model has no input {thrust_input!r} (inputs: {list(inputs)})")
-        if reduction not in REDUCTIONS:
-            raise DesignError(f"reduction must be one of {list(REDUCTIONS)}, got "
-                              f"{reduction!r}")
-        j = inputs.index(thrust_input)
+        outputs, inputs, j = _thrust_channel(model, thrust_input, reduction)
         dictionary = getattr(model, "dictionary", None)
         n = len(outputs) + (dictionary.size if dictionary is not None else 0)
         m = len(inputs)
@@ -178,12 +169,7 @@ class LiftedPlant:
             if reduction == "outputs":
                 Al, Bl, D, y0 = _outputs_part(Al, Bl, D, y0, u0, j, dictionary)
             else:
-                # The one-sample evaluator the observer uses (same clamping as evaluate):
-                # the batch path costs 50 us a call, this one under 10.
-                measure = dictionary.measurer()
-
-                def observables(h: float, w: float, thrust: float) -> FloatArray:
-                    return measure(h, w, thrust)[0][2:]
+                observables = _observables(dictionary)
         others = [k for k in range(m) if k != j]
         Bd = Bl[:, others[0]].copy() if others else np.zeros(Al.shape[0])
         return cls(dt=dt, A=Al, B=Bl[:, j].copy(), D=D[:, j].copy(), y0=y0, u0=float(u0[j]),
@@ -486,6 +472,32 @@ def check_closed_loop(plant: LiftedPlant, K: FloatArray, delay: int = 1,
             "closed loop is not stable: eigenvalues " + _format_eigs(eig)
             + f" (|z| max {np.max(np.abs(eig)):.6f} >= {max_radius})")
     return np.sort_complex(eig)
+
+
+def _thrust_channel(model: LiftedLike, thrust_input: str, reduction: str
+                    ) -> tuple[tuple[str, ...], tuple[str, ...], int]:
+    """The model's outputs and inputs and the thrust's index, names and `reduction` checked."""
+    outputs = tuple(model.outputs)
+    if outputs != STATE_NAMES:
+        raise DesignError(f"model outputs must be {list(STATE_NAMES)}, got {list(outputs)}")
+    inputs = tuple(model.inputs)
+    if thrust_input not in inputs:
+        raise DesignError(f"model has no input {thrust_input!r} (inputs: {list(inputs)})")
+    if reduction not in REDUCTIONS:
+        raise DesignError(f"reduction must be one of {list(REDUCTIONS)}, got {reduction!r}")
+    return outputs, inputs, inputs.index(thrust_input)
+
+
+def _observables(dictionary: Any) -> Callable[[float, float, float], FloatArray]:
+    """``g(h, w, thrust)`` of the dictionary for one estimate (`LiftedPlant.observables`)."""
+    # The one-sample evaluator the observer uses (same clamping as evaluate):
+    # the batch path costs 50 us a call, this one under 10.
+    measure = dictionary.measurer()
+
+    def observables(h: float, w: float, thrust: float) -> FloatArray:
+        return measure(h, w, thrust)[0][2:]
+
+    return observables
 
 
 def _format_eigs(eig: NDArray[np.complex128]) -> str:
