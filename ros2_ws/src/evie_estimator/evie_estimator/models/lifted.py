@@ -375,6 +375,23 @@ def lift(
     """
     A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
     outputs, inputs = tuple(outputs), tuple(inputs)
+    _check_liftable(B, C, inputs, outputs, max_cond)
+    Al = C @ A @ np.linalg.inv(C)
+    Bl = C @ B
+    check_observable(Al, _selection(measured, outputs), measured)
+    n, m = len(outputs), len(inputs)
+    return LiftedModel(
+        dt=dt, inputs=inputs, outputs=outputs, A=A, B=B, C=C, D=D, Al=Al, Bl=Bl,
+        feedthrough=feedthrough,
+        u0=np.zeros(m) if u0 is None else u0, y0=np.zeros(n) if y0 is None else y0,
+        Q=Q, R=R, S=S,
+        fit=dict(fit or {}), source=dict(source or {}),
+    )
+
+
+def _check_liftable(B: np.ndarray, C: np.ndarray, inputs: tuple[str, ...],
+                    outputs: tuple[str, ...], max_cond: float) -> None:
+    """Refuse a latent model ``lift`` cannot invert C of: shapes, names, cond(C)."""
     if C.ndim != 2 or C.shape[0] != C.shape[1]:
         raise DataShapeError(
             f"C must be square to lift (order = number of outputs = {C.shape[0]}), got shape "
@@ -392,23 +409,17 @@ def lift(
             "check for a constant or duplicated output channel, or re-identify with richer "
             "excitation"
         )
-    Al = C @ A @ np.linalg.inv(C)
-    Bl = C @ B
+
+
+def _selection(measured: Sequence[str], outputs: tuple[str, ...]) -> np.ndarray:
+    """Cl: the rows of the identity over ``outputs`` that pick the ``measured`` ones."""
     unknown = [name for name in measured if name not in outputs]
     if unknown:
         raise DataShapeError(f"measured outputs {unknown} are not among the outputs {outputs}")
     Cl = np.zeros((len(measured), len(outputs)))
     for r, name in enumerate(measured):
         Cl[r, outputs.index(name)] = 1.0
-    check_observable(Al, Cl, measured)
-    n, m = len(outputs), len(inputs)
-    return LiftedModel(
-        dt=dt, inputs=inputs, outputs=outputs, A=A, B=B, C=C, D=D, Al=Al, Bl=Bl,
-        feedthrough=feedthrough,
-        u0=np.zeros(m) if u0 is None else u0, y0=np.zeros(n) if y0 is None else y0,
-        Q=Q, R=R, S=S,
-        fit=dict(fit or {}), source=dict(source or {}),
-    )
+    return Cl
 
 
 def lift_identified(
