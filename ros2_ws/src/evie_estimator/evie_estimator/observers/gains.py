@@ -194,38 +194,55 @@ def lifted_noise(
         if not (np.isfinite(s) and s > 0):
             raise ObserverDesignError(f"{name} must be positive and finite, got {s}")
     C = finite_array(model.C, (4, 4), "C", ObserverModelError)
-    Rv = np.zeros((4, 4))
-    Nz = np.zeros((4, 2))
-    R = getattr(model, "R", None)
-    if R is not None:
-        Rv = _psd(finite_array(R, (4, 4), "R", ObserverModelError), "identified output noise R")
-    Rm = Rv[:2, :2] + np.diag([height_sigma**2, velocity_sigma**2])
+    Rv, Rm = _output_noise(model, height_sigma, velocity_sigma)
     if process_noise is not None:
-        q = np.asarray(process_noise, dtype=float).ravel()
-        if q.size == 4:
-            Qz = np.diag(q)
-        elif q.size == 16:
-            Qz = q.reshape(4, 4)
-        else:
-            raise ObserverDesignError(
-                f"process_noise needs 4 (diagonal) or 16 values, got {q.size}"
-            )
-        if not np.all(np.isfinite(Qz)):
-            raise ObserverDesignError("process_noise has non-finite entries")
+        Qz, Nz = _process_noise_override(process_noise), np.zeros((4, 2))
     else:
-        Q = getattr(model, "Q", None)
-        if Q is None:
-            raise ObserverDesignError(
-                "the model has no identified noise covariance Q: use gain 'poles' or give "
-                "process_noise"
-            )
-        Qz = C @ finite_array(Q, (4, 4), "Q", ObserverModelError) @ C.T
-        S = getattr(model, "S", None)
-        if S is not None:
-            Nz = C @ finite_array(S, (4, 4), "S", ObserverModelError) @ CL.T
+        Qz, Nz = _identified_process_noise(model, C)
     return LiftedNoise(
         Qz=_psd(Qz, "lifted process noise Qz"), Rm=_psd(Rm, "measurement noise Rm"), Nz=Nz, Rv=Rv
     )
+
+
+def _output_noise(model: Any, height_sigma: float, velocity_sigma: float
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Rv, the identified output noise (zeros without R), and Rm with the sensor noise."""
+    Rv = np.zeros((4, 4))
+    R = getattr(model, "R", None)
+    if R is not None:
+        Rv = _psd(finite_array(R, (4, 4), "R", ObserverModelError), "identified output noise R")
+    return Rv, Rv[:2, :2] + np.diag([height_sigma**2, velocity_sigma**2])
+
+
+def _process_noise_override(process_noise: Sequence[float]) -> NDArray[np.float64]:
+    """Qz from ``process_noise``: 4 variances (diagonal) or 16 values (row-major 4x4)."""
+    q = np.asarray(process_noise, dtype=float).ravel()
+    if q.size == 4:
+        Qz = np.diag(q)
+    elif q.size == 16:
+        Qz = q.reshape(4, 4)
+    else:
+        raise ObserverDesignError(f"process_noise needs 4 (diagonal) or 16 values, got {q.size}")
+    if not np.all(np.isfinite(Qz)):
+        raise ObserverDesignError("process_noise has non-finite entries")
+    return Qz
+
+
+def _identified_process_noise(model: Any, C: NDArray[np.float64]
+                              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Qz = C Q C^T and Nz = C S Cl^T (zeros without S) from the model's latent noise."""
+    Nz = np.zeros((4, 2))
+    Q = getattr(model, "Q", None)
+    if Q is None:
+        raise ObserverDesignError(
+            "the model has no identified noise covariance Q: use gain 'poles' or give "
+            "process_noise"
+        )
+    Qz = C @ finite_array(Q, (4, 4), "Q", ObserverModelError) @ C.T
+    S = getattr(model, "S", None)
+    if S is not None:
+        Nz = C @ finite_array(S, (4, 4), "S", ObserverModelError) @ CL.T
+    return Qz, Nz
 
 
 def _check_stable(F: NDArray[np.float64], what: str) -> NDArray[np.complex128]:
