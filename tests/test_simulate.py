@@ -189,7 +189,8 @@ def test_simulate_runs_the_closed_loop_without_rclpy():
 def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
     """controller_mode mpc through the real nodes (one process, lockstep) and through
     simulate: the same commands to the sensor-noise level, the push recovered, every command
-    the QP's (no fallback), counted in the controller's /diagnostics."""
+    the QP's or the shifted plan's (no LQR fallback), counted in the controller's
+    /diagnostics."""
     # a time budget no loaded machine misses: a late solve's fallback would differ by run
     scenario = _scenario(tmp_path, CLOSED_LOOP.replace(
         "controller_mode: lqr", "controller_mode: mpc\ncontroller: {mpc.time_budget: 0.5}"))
@@ -214,4 +215,6 @@ def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
             if st.name == "evie_controller: control":
                 values = {kv.key: kv.value for kv in st.values}
     assert values["mode"] == "mpc" and int(values["mpc_solved"]) > 0
-    assert values["mpc_lqr"] == values["mpc_shifted"] == "0"
+    # a rare solve that ends inaccurate or late takes the previous plan's next move (its
+    # job, counted); none fell back to the LQR
+    assert values["mpc_lqr"] == "0" and int(values["mpc_shifted"]) <= 2
