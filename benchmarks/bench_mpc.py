@@ -10,7 +10,8 @@ run (``simulate``'s cores). Each solver then solves the same sequence: OSQP as t
 (its matrices set up once, each step's linear term and bounds updated, warm-started from the
 previous plan shifted), DAQP (dual active set) and quadprog (Goldfarb-Idnani) on the dense
 matrices. Printed: time per solve (median, p99, max), failures, and the largest difference of
-the first move (the thrust the law sends) from quadprog's, the exact active-set answer.
+the first move (the thrust the law sends) from quadprog's, the exact active-set answer; then
+the time of one control step of the node's law, LQR against MPC, on the default model.
 """
 
 from __future__ import annotations
@@ -111,5 +112,35 @@ def main() -> None:
               f"{failed} | {dev:.2e} |")
 
 
+def law_steps(n: int = 3000) -> None:
+    """Time per control step of the node's law, LQR against MPC, on the shipped default model
+    (the whole 29-state dictionary plant) and the same seeded estimates near 3 mm."""
+    from evie_controller.controller_setup import configure, resolve_values
+    from evie_controller.design import LiftedPlant
+    from evie_controller.factory import build_law
+    from evie_estimator.models.model_file import load_model, resolve_model_path
+
+    model = load_model(resolve_model_path("default"))
+    plant = LiftedPlant.from_lifted(model)
+    rng = np.random.default_rng(3)
+    times = {}
+    for mode in ("lqr", "mpc"):
+        law = build_law(configure(resolve_values({"mode": mode}), model).config, plant)
+        X0 = np.array(law.equilibrium.X[:4], dtype=float)
+        dt = []
+        for k in range(n):
+            X = X0 + rng.normal(size=4) * [2e-4, 2e-3, 5e-3, 5e-3] * (1 + (k // 500) % 3)
+            t0 = time.perf_counter()
+            law.update(X)
+            dt.append(time.perf_counter() - t0)
+        times[mode] = np.array(dt) * 1e3
+    print(f"\nlaw step on the default model ({n} steps): "
+          + "; ".join(f"{m} mean {t.mean():.3f} ms, p99 {np.percentile(t, 99):.3f} ms"
+                      for m, t in times.items())
+          + f"; MPC/LQR mean {times['mpc'].mean() / times['lqr'].mean():.0f}x "
+          f"(a solve's p99 target: 2 ms)")
+
+
 if __name__ == "__main__":
     main()
+    law_steps()

@@ -29,8 +29,8 @@ limit depend on the wall clock), so a run is the same in the stack and in ``simu
 A solve that fails or runs past ``time_budget`` never leaves the pump without a command: the
 previous plan's next move, if it is within this step's bounds, else the LQR's answer (both
 counted). OSQP was chosen by ``benchmarks/bench_mpc.py``: on this problem DAQP and quadprog
-are faster (a median 7 and 14 us against 50 us) but failed 28 of 601 constrained QPs that
-OSQP solved (p99 0.75 ms, within the 4 ms budget).
+are faster (a median 7 and 16 us against 54 us) but failed 28 of one closed loop's 601 QPs;
+OSQP left 1 unsolved within max_iter (p99 0.81 ms, within the 4 ms budget).
 """
 
 from __future__ import annotations
