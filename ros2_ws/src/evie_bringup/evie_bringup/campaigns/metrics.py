@@ -90,12 +90,12 @@ def _settling(t: NDArray[np.float64], err: NDArray[np.float64],
 
 
 def _fit(x: NDArray[np.float64], xhat: NDArray[np.float64]) -> tuple[float, float]:
+    """Fit [%] (``evie_estimator.linsys.nrmse_fit``) and RMS error of an estimate."""
+    from evie_estimator.linsys import nrmse_fit
+
     if x.size == 0:
         return math.nan, math.nan
-    err = float(np.linalg.norm(x - xhat))
-    spread = float(np.linalg.norm(x - x.mean()))
-    fit = 100.0 * (1.0 - err / spread) if spread > 0 else math.nan
-    return fit, err / math.sqrt(x.size)
+    return float(nrmse_fit(x, xhat)), float(np.linalg.norm(x - xhat)) / math.sqrt(x.size)
 
 
 def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, float]],

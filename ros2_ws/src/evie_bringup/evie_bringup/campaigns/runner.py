@@ -28,14 +28,14 @@ def scenario_of(spec: CampaignSpec, index: int) -> Any:
 
 def _collector(series: Series) -> Any:
     """An ``emit`` for run_offline that keeps what the figures need of each message."""
+    from evie_ros_common.stamps import stamp_ns
+
     def emit(topic: str, msg: Any, t_ns: int) -> None:
         if topic == "/evie/truth":
-            stamp = msg.header.stamp
-            series.truth.append((stamp.sec * 10**9 + stamp.nanosec, msg.height,
-                                 msg.ground_force, msg.drag_force))
+            series.truth.append((stamp_ns(msg.header.stamp), msg.height, msg.ground_force,
+                                 msg.drag_force))
         elif topic == "/evie/estimate":
-            stamp = msg.header.stamp
-            series.estimate.append((stamp.sec * 10**9 + stamp.nanosec, msg.ground_force,
+            series.estimate.append((stamp_ns(msg.header.stamp), msg.ground_force,
                                     msg.drag_force, msg.status))
         elif topic == "/evie/state":
             series.state.append(msg.height)
@@ -75,7 +75,7 @@ def scenario_metrics(scenario: Any) -> dict[str, Any]:
 def run_one(spec: CampaignSpec, index: int) -> dict[str, Any]:
     """Run ``index`` of the campaign, as one row (never raises for a run that fails: its
     ``error`` says why, in one line)."""
-    row: dict[str, Any] = {"run": index, "seed": spec.run_mapping(index)["seed"],
+    row: dict[str, Any] = {"run": index, "seed": spec.seed_of(index),
                            **{k: v for k, v in spec.run_values(index).items()}}
     try:
         row.update(scenario_metrics(scenario_of(spec, index)))

@@ -142,10 +142,14 @@ class CampaignSpec:
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, draw, 1]))
         return {**point, **{k: d.draw(rng) for k, d in self.draws.items()}}
 
+    def seed_of(self, index: int) -> int:
+        """The scenario seed of run ``index`` (that of its draw: paired across the grid)."""
+        return run_seed(self.seed, index % self.runs_per_point)
+
     def run_mapping(self, index: int) -> dict[str, Any]:
         """The full scenario mapping of run ``index`` (its values and its seed applied)."""
         mapping = apply(self.base, self.run_values(index))
-        mapping["seed"] = run_seed(self.seed, index % self.runs_per_point)
+        mapping["seed"] = self.seed_of(index)
         mapping["name"] = f"{self.name}_run{index:06d}"
         return mapping
 
