@@ -198,7 +198,8 @@ def run_closed_loop(
             obs.reset(X0, u)
         X = obs.update((m.height, m.velocity), u)
         if isinstance(law, ControlLaw):
-            res = law.update(X)
+            # the known force of this sample's step, as the observer was fed it
+            res = law.update(X, u[i_ext] if known_external and i_ext is not None else math.nan)
             v, flag = res.voltage, res.limited
             setpoint = law.setpoint
         else:

@@ -222,6 +222,7 @@ class TestEstimates:
         np.testing.assert_allclose(X, Xb, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose([e.innovation_height for e in got[1:]], nu[1:, 0],
                                    rtol=1e-9, atol=1e-15)
+        assert all(math.isnan(e.external_force) for e in got)  # no external force input
 
     def test_known_external_force_is_an_input(self, rig):
         model = synthetic_model()
@@ -236,6 +237,9 @@ class TestEstimates:
         np.testing.assert_allclose(X, Xb, rtol=1e-9, atol=1e-12)
         Xz, _ = LiftedObserver(model).run(Ym, U)
         assert np.abs(Xb[25:] - Xz[25:]).max() > 1e-3  # the force made a difference
+        # each estimate carries the force it was formed with (a controller's measured
+        # disturbance)
+        assert [e.external_force for e in got] == pytest.approx(F.tolist(), abs=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -292,6 +296,7 @@ class TestDictionaryForm:
         np.testing.assert_allclose(X, Xb, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose([e.innovation_height for e in got[1:]], nu[1:, 0],
                                    rtol=1e-9, atol=1e-15)
+        assert all(math.isnan(e.external_force) for e in got)  # no external force input
 
     def test_out_of_range_height_is_degraded_and_counted(self, ros_context, spin_until,
                                                          dictionary_model_file):

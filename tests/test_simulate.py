@@ -190,7 +190,9 @@ def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
     """controller_mode mpc through the real nodes (one process, lockstep) and through
     simulate: the same commands to the sensor-noise level, the push recovered, every command
     the QP's or the shifted plan's (no LQR fallback), counted in the controller's
-    /diagnostics."""
+    /diagnostics. The observer takes the truth's external force (the scenario's
+    external_force_topic), which each estimate carries to the MPC as a measured
+    disturbance."""
     # a time budget no loaded machine misses: a late solve's fallback would differ by run
     scenario = _scenario(tmp_path, CLOSED_LOOP.replace(
         "controller_mode: lqr", "controller_mode: mpc\ncontroller: {mpc.time_budget: 0.5}"))
@@ -215,6 +217,12 @@ def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
             if st.name == "evie_controller: control":
                 values = {kv.key: kv.value for kv in st.values}
     assert values["mode"] == "mpc" and int(values["mpc_solved"]) > 0
+    assert int(values["mpc_measured"]) == int(values["mpc_solved"]) + int(
+        values["mpc_shifted"]) + int(values["mpc_lqr"])  # every step had the force
+    est, truth = stack["/evie/estimate"], stack["/evie/truth"]
+    f_est = dict(zip(est.time().round(3), est["external_force"]))
+    pushed = [(tt, f) for tt, f in zip(t.round(3), truth["external_force"]) if f != 0.0]
+    assert len(pushed) >= 5 and all(f_est[tt] == pytest.approx(f) for tt, f in pushed)
     # a rare solve that ends inaccurate or late takes the previous plan's next move (its
     # job, counted); none fell back to the LQR
     assert values["mpc_lqr"] == "0" and int(values["mpc_shifted"]) <= 2

@@ -85,6 +85,11 @@ evie_controller:
       # constraints make them affordable); the other weights are lqr.*
       q_height: 1.0e+09        # [1/m^2]
       q_integral: 1.0e+12      # [1/(m s)^2]
+      # the estimate's known external force (GroundEffectEstimate.external_force, when the
+      # observer has an external force input) as a measured disturbance, assumed to go on
+      # as disturbance_decay^k over the horizon (1 holds it)
+      measured_disturbance: true
+      disturbance_decay: 0.8
 
     # [V] voltage of mode constant; 0 = the model's equilibrium voltage of the setpoint
     constant_voltage: 0.0

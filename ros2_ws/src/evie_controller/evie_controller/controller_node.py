@@ -137,7 +137,7 @@ class ControllerNode(Node):
         """Answer an estimate; return whether it was used (not dropped by the watchdog)."""
         X = (msg.height, msg.velocity, msg.ground_force, msg.drag_force)
         cmd = self._runtime.on_estimate(self._now(), stamp_ns(msg.header.stamp) * 1e-9, X,
-                                        msg.status)
+                                        msg.status, msg.external_force)
         if cmd is None:
             return False
         self._pub.publish(command_message(cmd.output.voltage, msg.header.stamp, cmd.setpoint,

@@ -77,6 +77,11 @@ PARAMETERS: dict[str, Param] = {
                           "other weights are lqr.*)", (1e-12, 1e16)),
     "mpc.q_integral": Param(MpcSettings.q_integral, "[1/(m s)^2] MPC weight on the "
                             "integrated height error", (1e-12, 1e20)),
+    "mpc.measured_disturbance": Param(MpcSettings.measured_disturbance, "MPC: predict the "
+                                      "estimate's known external force (when the observer "
+                                      "has one) over the horizon"),
+    "mpc.disturbance_decay": Param(MpcSettings.disturbance_decay, "MPC: the known force "
+                                   "is assumed to go on as decay^k (1: held)", (0.0, 1.0)),
     "mpc.time_budget": Param(MpcSettings.time_budget, "[s] MPC: longest solve before the "
                              "fallback (the previous plan, then LQR)", (1e-5, 1.0)),
     "constant_voltage": Param(0.0, "[V] voltage of mode constant; 0 = the model's "
@@ -161,7 +166,9 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
     mpc = MpcSettings(horizon=v["mpc.horizon"], contact_margin=v["mpc.contact_margin"],
                       height_max=v["mpc.height_max"], soft_weight=v["mpc.soft_weight"],
                       time_budget=v["mpc.time_budget"], q_height=v["mpc.q_height"],
-                      q_integral=v["mpc.q_integral"])
+                      q_integral=v["mpc.q_integral"],
+                      measured_disturbance=v["mpc.measured_disturbance"],
+                      disturbance_decay=v["mpc.disturbance_decay"])
     config = ControllerConfig(
         mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],

@@ -109,6 +109,10 @@ class LiftedPlant:
         Thrust at the operating point [N].
     Bd : ndarray, shape (n,)
         Column of ``Bl`` for the external force, zeros when the model has no such input.
+    Dd : ndarray, shape (n,)
+        Its feedthrough column of ``D`` (zeros without feedthrough or such input).
+    d0 : float
+        [N] the external force at the operating point.
     observables : callable or None
         For a plant on the whole dictionary-lifted state (n = 4 + p): ``g(h, w, thrust)``,
         the dictionary, which lifts a 4-value estimate ``[h, w, Fg, Fd]`` to the state
@@ -123,6 +127,12 @@ class LiftedPlant:
     u0: float
     Bd: FloatArray = field(default_factory=lambda: np.zeros(4))
     observables: Any = None
+    Dd: FloatArray | None = None
+    d0: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.Dd is None:
+            object.__setattr__(self, "Dd", np.zeros_like(self.Bd))
 
     @classmethod
     def from_lifted(cls, model: LiftedLike, thrust_input: str = "thrust",
@@ -171,9 +181,12 @@ class LiftedPlant:
             else:
                 observables = _observables(dictionary)
         others = [k for k in range(m) if k != j]
-        Bd = Bl[:, others[0]].copy() if others else np.zeros(Al.shape[0])
+        zeros = np.zeros(Al.shape[0])
+        Bd = Bl[:, others[0]].copy() if others else zeros
+        Dd = D[:, others[0]].copy() if others else zeros
+        d0 = float(u0[others[0]]) if others else 0.0
         return cls(dt=dt, A=Al, B=Bl[:, j].copy(), D=D[:, j].copy(), y0=y0, u0=float(u0[j]),
-                   Bd=Bd, observables=observables)
+                   Bd=Bd, observables=observables, Dd=Dd, d0=d0)
 
     @property
     def n(self) -> int:

@@ -247,6 +247,7 @@ class ControlLaw(ABC):
         v0 = limits.voltage(self._target.thrust) if voltage is None else voltage
         self.actuator = Actuator(limits, plant.dt, v0)
         self.z = 0.0  # integrated height error [m s]
+        self.disturbance = math.nan  # the last step's known external force [N], NaN: none
 
     @property
     def setpoint(self) -> float:
@@ -293,9 +294,14 @@ class ControlLaw(ABC):
         r = self._reference
         return self._xi_a + self._xi_b * r, self._u_a + self._u_b * r
 
-    def update(self, X: FloatArray) -> LawOutput:
-        """One step: estimate ``X = [h, w, Fg, Fd]`` (absolute SI) to a limited voltage."""
+    def update(self, X: FloatArray, disturbance: float = math.nan) -> LawOutput:
+        """One step: estimate ``X = [h, w, Fg, Fd]`` (absolute SI) to a limited voltage.
+
+        ``disturbance`` is the known external force [N] of the step that ended at the sample
+        (NaN: not known); a law that predicts (`evie_controller.mpc`) takes it as a measured
+        disturbance, the others ignore it."""
         X = np.asarray(X, dtype=float)
+        self.disturbance = float(disturbance)
         step = self.setpoint_rate * self.plant.dt
         self._reference += min(max(self._target.height - self._reference, -step), step)
         request, integral_effect = self._request(X)

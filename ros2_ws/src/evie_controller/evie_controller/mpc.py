@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,6 +79,14 @@ class MpcSettings:
         The MPC's own weights on the height error [1/m^2] and its integral [1/(m s)^2]
         (the other weights are the LQR's): ten times the LQR's, which its constraints make
         affordable (benchmarks/compare_controllers.py, the README's figures).
+    measured_disturbance : bool
+        Take the estimate's known external force (``GroundEffectEstimate.external_force``,
+        when the observer has an external force input) as a measured disturbance: it is
+        taken off the state's feedthrough and predicted over the horizon through the
+        model's external-force column.
+    disturbance_decay : float
+        How the known force is assumed to go on: ``dd_k = decay^k dd`` (1 holds it over
+        the horizon, 0 takes it for the sample's step only).
     """
 
     horizon: int = 20
@@ -88,6 +97,8 @@ class MpcSettings:
     max_iter: int = 1000
     q_height: float = 1.0e9
     q_integral: float = 1.0e12
+    measured_disturbance: bool = True
+    disturbance_decay: float = 0.8
 
     def __post_init__(self) -> None:
         if not 1 <= self.horizon <= 500:
@@ -95,6 +106,9 @@ class MpcSettings:
         if not 0.0 <= self.contact_margin < self.height_max:
             raise DesignError(f"mpc needs 0 <= contact_margin < height_max, got "
                               f"{self.contact_margin} and {self.height_max}")
+        if not 0.0 <= self.disturbance_decay <= 1.0:
+            raise DesignError(f"mpc disturbance_decay must be in [0, 1], got "
+                              f"{self.disturbance_decay}")
         if not (self.soft_weight > 0.0 and self.time_budget > 0.0 and self.max_iter >= 1):
             raise DesignError("mpc soft_weight, time_budget and max_iter must be > 0")
 
@@ -129,6 +143,8 @@ class MpcProblem:
             Nb[k * m:(k + 1) * m, k] = Nc[:, 0]
         H = Gam.T @ Qb @ Gam + Gam.T @ Nb + Nb.T @ Gam + float(R[0, 0]) * np.eye(N)
         self._F = (Gam.T @ Qb + Nb.T) @ Phi  # linear term = 2 F s0
+        psi, d_path = _disturbance_response(Aa, plant, N, settings.disturbance_decay)
+        self._F_d = (Gam.T @ Qb + Nb.T) @ psi  # linear term of a known disturbance, 2 F_d dd
         # Height of every predicted sample: h_k - r = c^T s_k (s's h row and the feedthrough
         # of the previous command).
         c = np.zeros(m)
@@ -139,6 +155,7 @@ class MpcProblem:
         for k in range(1, N + 1):
             C[k - 1, k * m:(k + 1) * m] = c
         self._Ch_phi, self._Ch_gam = C @ Phi, C @ Gam
+        self._Ch_d = C @ psi + plant.Dd[0] * d_path[1:]  # heights' response to dd
         self.n_var = N + 1
         P = np.zeros((N + 1, N + 1))
         P[:N, :N] = H
@@ -162,16 +179,16 @@ class MpcProblem:
                            max_iter=settings.max_iter, eps_abs=1e-6, eps_rel=1e-6,
                            polishing=False, adaptive_rho_interval=25)
 
-    def bounds(self, s0: FloatArray, r: float, u_star: float, first: tuple[float, float]
-               ) -> tuple[FloatArray, FloatArray]:
+    def bounds(self, s0: FloatArray, r: float, u_star: float, first: tuple[float, float],
+               dd: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """Lower and upper bounds of ``A x`` for a step (``first``: the first move's thrust
-        interval, from the slew)."""
+        interval, from the slew; ``dd``: the known external force's deviation [N])."""
         N, lim, st = self.N, self.limits, self.settings
         lo_v = np.full(N + 1, lim.thrust_min - u_star)
         hi_v = np.full(N + 1, lim.thrust_max - u_star)
         lo_v[0], hi_v[0] = first[0] - u_star, first[1] - u_star
         lo_v[N], hi_v[N] = 0.0, np.inf
-        h_free = self._Ch_phi @ s0
+        h_free = self._Ch_phi @ s0 + self._Ch_d * dd
         lo = np.concatenate([lo_v, np.full(N - 1, -self._rate), st.contact_margin - r - h_free,
                              np.full(N, -np.inf)])
         hi = np.concatenate([hi_v, np.full(N - 1, self._rate), np.full(N, np.inf),
@@ -179,10 +196,11 @@ class MpcProblem:
         return lo, hi
 
     def solve(self, s0: FloatArray, lo: FloatArray, hi: FloatArray,
-              warm: FloatArray | None) -> FloatArray | None:
-        """The plan ``v`` for the state ``s0`` within ``lo <= A x <= hi``, or None."""
+              warm: FloatArray | None, dd: float = 0.0) -> FloatArray | None:
+        """The plan ``v`` for the state ``s0`` (and known disturbance deviation ``dd``)
+        within ``lo <= A x <= hi``, or None."""
         q = np.zeros(self.n_var)
-        q[:self.N] = 2.0 * (self._F @ s0)
+        q[:self.N] = 2.0 * (self._F @ s0 + self._F_d * dd)
         self._solver.update(q=q, l=lo, u=hi)
         if warm is not None:
             self._solver.warm_start(x=warm)
@@ -192,6 +210,27 @@ class MpcProblem:
         if res.info.status_val != 1 or late or not np.all(np.isfinite(res.x)):
             return None
         return np.asarray(res.x, dtype=float)
+
+
+def _disturbance_response(Aa: FloatArray, plant: Any, N: int, decay: float
+                          ) -> tuple[FloatArray, FloatArray]:
+    r"""The predicted states' response to a known external force deviation ``dd`` of the
+    sample's step, assumed to go on as ``dd_k = decay^k dd``.
+
+    ``s_{k+1} = A_a s_k + B_a v_k + E dd_k`` with ``E = [B_d; 0; dt D_{d,h}]`` (the model's
+    external-force column, nothing on the previous command, its feedthrough on the height
+    the integrator sums). Returns ``psi``, shape ``((N+1) m,)``, the stacked ``s_0 .. s_N``
+    of ``dd = 1``, and the path ``decay^k``, ``k = 0 .. N``.
+    """
+    m, n = Aa.shape[0], plant.n
+    E = np.zeros(m)
+    E[:n] = plant.Bd
+    E[m - 1] = plant.dt * plant.Dd[0]
+    path = decay ** np.arange(N + 1, dtype=float)
+    psi = np.zeros((N + 1) * m)
+    for k in range(N):
+        psi[(k + 1) * m:(k + 2) * m] = Aa @ psi[k * m:(k + 1) * m] + E * path[k]
+    return psi, path
 
 
 class MpcLaw(LqrLaw):
@@ -206,7 +245,7 @@ class MpcLaw(LqrLaw):
         super().__init__(design, limits, setpoints, setpoint, voltage, setpoint_rate)
         self.settings = settings or MpcSettings()
         self.problem = MpcProblem(design, limits, self.settings)
-        self.counts = dict.fromkeys(FALLBACKS, 0)
+        self.counts = dict.fromkeys((*FALLBACKS, "measured"), 0)
         self._moves: FloatArray | None = None  # the plan's moves not yet taken
         self._limit = ""  # the bound the plan's first move rests on, for the anti-windup
 
@@ -215,16 +254,18 @@ class MpcLaw(LqrLaw):
         u_prev = self.thrust
         r = self._reference
         xi_s, u_s = self.reference_equilibrium()
-        s0 = np.concatenate([self.plant.xi(X, u_prev) - xi_s, [u_prev - u_s, self.z]])
+        dd = self._disturbance_deviation()
+        xi = self.plant.xi(X, u_prev) - self.plant.Dd * dd  # the known force's feedthrough
+        s0 = np.concatenate([xi - xi_s, [u_prev - u_s, self.z]])
         lim = self.limits
         d = lim.slew_rate * self.plant.dt
         v_prev = self.actuator.voltage
         first = (lim.thrust(max(lim.v_min, v_prev - d)), lim.thrust(min(lim.v_max, v_prev + d)))
-        lo, hi = self.problem.bounds(s0, r, u_s, first)
+        lo, hi = self.problem.bounds(s0, r, u_s, first, dd)
         N = self.problem.N
         warm = None if self._moves is None else np.append(
             np.pad(self._moves, (0, N - len(self._moves)), mode="edge"), 0.0)
-        plan = self.problem.solve(s0, lo, hi, warm)
+        plan = self.problem.solve(s0, lo, hi, warm, dd)
         if plan is None:
             self._limit = ""
             return self._fallback(lo, hi, u_s, lqr_u), integral_effect
@@ -239,6 +280,15 @@ class MpcLaw(LqrLaw):
 
     def _planned_limit(self) -> str:
         return self._limit
+
+    def _disturbance_deviation(self) -> float:
+        """The known external force's deviation from the model's operating point [N]; 0
+        (the model's own assumption) when it is not known or not used."""
+        d = self.disturbance
+        if not (self.settings.measured_disturbance and math.isfinite(d)):
+            return 0.0
+        self.counts["measured"] += 1
+        return d - self.plant.d0
 
     def _fallback(self, lo: FloatArray, hi: FloatArray, u_s: float, lqr_u: float) -> float:
         """The previous plan's next move if it has one that this step's bounds allow, else

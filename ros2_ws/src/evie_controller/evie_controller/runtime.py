@@ -70,10 +70,11 @@ class ControllerRuntime:
         """Commands and estimates seen, merged with the watchdog's counters."""
         return {**self._counts, **self.watchdog.counts}
 
-    def on_estimate(self, now: float, stamp: float, X: ArrayLike, status: int
-                    ) -> Command | None:
+    def on_estimate(self, now: float, stamp: float, X: ArrayLike, status: int,
+                    external_force: float = math.nan) -> Command | None:
         """The command answering an estimate ``X = [h, w, Fg, Fd]`` of sample ``stamp``,
-        with its observer status (``Status``); None when it is dropped."""
+        with its observer status (``Status``) and the known external force of that sample
+        [N] (NaN: the observer has none); None when it is dropped."""
         self._counts["estimates"] += 1
         X = np.asarray(X, dtype=float)
         known = status in _STATUSES
@@ -87,7 +88,7 @@ class ControllerRuntime:
         self.last_X = X
         if verdict is Verdict.SAFE:
             return self._sent(self.law.hold(self.config.safe_voltage), math.nan)
-        out = self.law.update(X)
+        out = self.law.update(X, external_force)
         if out.limited:
             self._counts[out.limited] += 1
         return self._sent(out, math.nan if self.law.mode == "constant" else self.law.setpoint)

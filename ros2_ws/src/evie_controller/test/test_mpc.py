@@ -72,7 +72,7 @@ def test_a_failed_solve_falls_back_to_the_previous_plan_then_to_the_lqr(model):
     mpc.problem.settings = replace(mpc.problem.settings, time_budget=1e-12)
     u_s = mpc.reference_equilibrium()[1]
     outs = [mpc.update(_offset(mpc, 0.2e-3)) for _ in range(4)]
-    assert mpc.counts == {"solved": 1, "shifted": 2, "lqr": 2}
+    assert mpc.counts == {"solved": 1, "shifted": 2, "lqr": 2, "measured": 0}
     assert [o.requested_thrust for o in outs[:2]] == pytest.approx(list(u_s + plan[1:]),
                                                                    abs=1e-12)
     for o in outs[2:]:  # the LQR's request of that state
@@ -86,3 +86,43 @@ def test_the_mpc_parameters_are_checked(model):
         MpcSettings(contact_margin=5e-3, height_max=4e-3)
     with pytest.raises(ValueError, match=r"mpc.horizon must be in \[1, 500\]"):
         resolve_values({"mode": "mpc", "mpc.horizon": 0})
+
+
+def test_a_known_external_force_is_predicted_through_the_models_own_column(model):
+    """The heights the QP predicts for a known push (no move planned) are the lifted model's
+    own: xi+ = A xi + B p + B_d dd_k, h = y0 + xi + D p + D_d dd_k, dd_k = decay^k dd."""
+    mpc = _law(model, "mpc", **{"mpc.horizon": 8, "mpc.disturbance_decay": 0.5})
+    plant, prob, st = mpc.plant, mpc.problem, mpc.settings
+    assert np.abs(plant.Bd).max() > 0.0  # the shipped model has the external-force input
+    N, n = prob.N, plant.n
+    rng = np.random.default_rng(3)
+    s0 = np.concatenate([rng.normal(0.0, 1e-4, n), [0.01, 1e-5]])
+    r, u_s, dd = 3e-3, mpc.reference_equilibrium()[1], 2.0
+    lo, _ = prob.bounds(s0, r, u_s, (0.0, 1.0), dd)
+    h_qp = st.contact_margin - r - lo[2 * N:3 * N] + r  # h_k, k = 1 .. N
+    xi, p, h = s0[:n].copy(), s0[n], []
+    for k in range(N):
+        xi = plant.A @ xi + plant.B * p + plant.Bd * dd * 0.5 ** k
+        p = 0.0  # the planned moves are all zero (the thrust at u*)
+        h.append(r + xi[0] + plant.D[0] * p + plant.Dd[0] * dd * 0.5 ** (k + 1))
+    assert h_qp == pytest.approx(h, abs=1e-12)
+    lo0, _ = prob.bounds(s0, r, u_s, (0.0, 1.0), 0.0)
+    assert np.abs(lo0[2 * N:3 * N] - lo[2 * N:3 * N]).max() > 1e-6  # the push moves them
+
+
+def test_the_measured_disturbance_changes_the_move_only_when_it_is_known(model):
+    """NaN (the observer has no external force input), the operating point's own force, or
+    ``mpc.measured_disturbance`` off: the same move as without; a known 3 N push away: a
+    different one, counted."""
+    def first(**kw):
+        disturbance = kw.pop("disturbance", float("nan"))
+        law = _law(model, "mpc", **{"mpc.time_budget": 1.0, **kw})
+        return law.update(_offset(law, 0.2e-3), disturbance).requested_thrust, law
+
+    base, _ = first()
+    d0 = LiftedPlant.from_lifted(model).d0
+    assert first(disturbance=d0)[0] == pytest.approx(base, abs=1e-9)
+    off, law = first(disturbance=3.0, **{"mpc.measured_disturbance": False})
+    assert off == pytest.approx(base, abs=1e-9) and law.counts["measured"] == 0
+    known, law = first(disturbance=3.0)
+    assert abs(known - base) > 1e-3 and law.counts["measured"] == 1

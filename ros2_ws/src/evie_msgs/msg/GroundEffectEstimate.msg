@@ -15,3 +15,5 @@ float64 ground_force        # [N] estimated ground-effect force Fg, positive awa
 float64 drag_force          # [N] estimated drag Fd, positive away from the surface
 float64 innovation_height   # [m] last measured minus predicted height
 float64 innovation_velocity # [m/s] last measured minus predicted velocity
+float64 external_force      # [N] known external force over the step that ended at the sample
+                            # (the observer's input, positive away); NaN: the observer has none

@@ -219,7 +219,7 @@ def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
         for est in loop.observer.poll(t_ns, 0):
             out("/evie/estimate", estimate_message(est), t_ns)
             cmd = loop.controller.on_estimate(sim.t, est.stamp_ns * 1e-9, est.X,
-                                              int(est.status))
+                                              int(est.status), est.external_force)
             if cmd is None:
                 continue
             msg = command_message(cmd.output.voltage, to_stamp(est.stamp_ns), cmd.setpoint)

@@ -19,6 +19,7 @@ def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstim
     msg.status = int(est.status)
     msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
     msg.innovation_height, msg.innovation_velocity = nu_h, nu_w
+    msg.external_force = est.external_force
     return msg
 
 

@@ -180,6 +180,10 @@ class Estimate:
     status : Status
     fresh : bool
         True if the estimate filtered a measurement of its own sample (False: prediction).
+    external_force : float
+        [N] the known external force of the step that ended at the sample, as the estimator
+        was fed it; NaN without an external force stream (a controller's measured
+        disturbance, `evie_controller.mpc`).
     """
 
     stamp_ns: int
@@ -188,6 +192,7 @@ class Estimate:
     nis: float
     status: Status
     fresh: bool
+    external_force: float = math.nan
 
 
 @dataclass
@@ -502,9 +507,11 @@ class ObserverRuntime:
         if status is Status.STALE and not self._was_stale:
             self._stale_events += 1
         self._was_stale = status is Status.STALE
+        ext = (self._external.value_at(int(stamp)) if self._external is not None
+               else math.nan)
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh)
+                       fresh=fresh, external_force=ext)
         self._t_pub = int(stamp)
         self._last = est
         return est
