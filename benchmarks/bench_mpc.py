@@ -1,7 +1,7 @@
 """The MPC's QP solver, chosen by measured speed: OSQP (warm-started) against DAQP and
 quadprog on the QPs of one closed loop, timed in the same run.
 
-Usage: ``python benchmarks/bench_mpc.py [--horizon 20]``
+Usage: ``python benchmarks/bench_mpc.py [--horizon 20] [--node-seconds 20] [--node-rounds 2]``
 
 The QPs are those the MPC law (``evie_controller.mpc``, on the shipped default model) solves
 through the closed-loop test scenario (a -5 N push toward the surface and a setpoint step:
@@ -11,7 +11,8 @@ run (``simulate``'s cores). Each solver then solves the same sequence: OSQP as t
 previous plan shifted), DAQP (dual active set) and quadprog (Goldfarb-Idnani) on the dense
 matrices. Printed: time per solve (median, p99, max), failures, and the largest difference of
 the first move (the thrust the law sends) from quadprog's, the exact active-set answer; then
-the time of one control step of the node's law, LQR against MPC, on the default model.
+the time of one control step of the node's law, LQR against MPC, on the default model; and
+the controller node's CPU at 100 Hz in the realtime stack, MPC against LQR (target <= 2x).
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ pushes: [{{time: 1.0, force: -5.0, duration: 0.1}}]
 
 
 def record_qps(horizon: int) -> tuple[list, object]:
-    """(s0, lo, hi, warm) of every solve of the law through the scenario, and a problem."""
+    """(s0, lo, hi, warm, dd) of every solve of the law through the scenario (dd: the known
+    external force's deviation, a measured disturbance), and a problem."""
     import evie_controller.mpc as mpc
     from evie_bringup.runners.offline import run_offline
     from evie_bringup.runners.scenario import load_scenario
@@ -48,10 +50,11 @@ def record_qps(horizon: int) -> tuple[list, object]:
     qps, problems = [], []
     solve = mpc.MpcProblem.solve
 
-    def recording(self, s0, lo, hi, warm):
-        qps.append((s0.copy(), lo.copy(), hi.copy(), None if warm is None else warm.copy()))
+    def recording(self, s0, lo, hi, warm, dd=0.0):
+        qps.append((s0.copy(), lo.copy(), hi.copy(), None if warm is None else warm.copy(),
+                    dd))
         problems.append(self)
-        return solve(self, s0, lo, hi, warm)
+        return solve(self, s0, lo, hi, warm, dd)
 
     mpc.MpcProblem.solve = recording
     try:
@@ -64,9 +67,12 @@ def record_qps(horizon: int) -> tuple[list, object]:
     return qps, problems
 
 
-def main() -> None:
+def main() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=int, default=20)
+    ap.add_argument("--node-seconds", type=float, default=20.0,
+                    help="[s] window of each controller-node CPU run (0: skip them)")
+    ap.add_argument("--node-rounds", type=int, default=2, help="LQR/MPC pairs of node runs")
     args = ap.parse_args()
     import daqp
     import quadprog
@@ -77,11 +83,11 @@ def main() -> None:
     n = H.shape[0]
     results: dict[str, list[tuple[float, float | None]]] = {"osqp": [], "daqp": [],
                                                              "quadprog": []}
-    for s0, lo, hi, warm in qps:
+    for s0, lo, hi, warm, dd in qps:
         f = np.zeros(n)
-        f[:problem.N] = 2.0 * (problem._F @ s0)
+        f[:problem.N] = 2.0 * (problem._F @ s0 + problem._F_d * dd)
         t0 = time.perf_counter()
-        x = problem.solve(s0, lo, hi, warm)
+        x = problem.solve(s0, lo, hi, warm, dd)
         results["osqp"].append((time.perf_counter() - t0, None if x is None else x[0]))
         big = 1e30
         t0 = time.perf_counter()
@@ -110,6 +116,7 @@ def main() -> None:
         dev = np.nanmax(np.abs(first - exact)) if name != "quadprog" else 0.0
         print(f"| {name} | {np.median(t):.0f} | {np.percentile(t, 99):.0f} | {t.max():.0f} | "
               f"{failed} | {dev:.2e} |")
+    return args
 
 
 def law_steps(n: int = 3000) -> None:
@@ -141,6 +148,38 @@ def law_steps(n: int = 3000) -> None:
           f"(a solve's p99 target: 2 ms)")
 
 
+def node_cpu(seconds: float, rounds: int) -> None:
+    """The controller node's CPU at 100 Hz, LQR against MPC: the stack in realtime, one
+    process per node (``bench_stack.measure_stack``), the controller process's utime + stime
+    over the window; the modes alternate ``rounds`` times so that both see the same load."""
+    import shutil
+
+    from bench_stack import measure_stack
+
+    from evie_estimator.models.model_file import resolve_model_path
+
+    workdir = Path(tempfile.mkdtemp(prefix="bench_mpc_node_"))
+    try:
+        model = Path(resolve_model_path("default"))  # the shipped model, as law_steps
+        cpu: dict[str, list[float]] = {"lqr": [], "mpc": []}
+        for _ in range(rounds):
+            for mode in cpu:
+                m = measure_stack(100.0, "multi", "realtime", seconds, 2.0, model, workdir,
+                                  controller_mode=mode)
+                cpu[mode].append(m.cpu.get("controller", float("nan")))
+                print(f"  {mode}: controller {cpu[mode][-1]:.1f} % of a core, "
+                      f"{m.achieved:.1f} Hz achieved", flush=True)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    lqr, mpc = float(np.mean(cpu["lqr"])), float(np.mean(cpu["mpc"]))
+    ratio = mpc / lqr
+    print(f"\ncontroller node at 100 Hz ({rounds} x {seconds:g} s each, realtime, one process "
+          f"per node): LQR {lqr:.1f} %, MPC {mpc:.1f} % of a core; MPC/LQR {ratio:.2f}x "
+          f"(target <= 2x: {'PASS' if ratio <= 2.0 else 'MISS'})")
+
+
 if __name__ == "__main__":
-    main()
+    args = main()
     law_steps()
+    if args.node_seconds > 0:
+        node_cpu(args.node_seconds, args.node_rounds)

@@ -296,18 +296,21 @@ def analyse_bag(m: Measured, bag: Path, rate: float, k0: int, k1: int) -> None:
                           + ", ".join(parts))
 
 
-def _scenario(rate: float, process: str, mode: str, duration: float, model: Path) -> Any:
+def _scenario(rate: float, process: str, mode: str, duration: float, model: Path,
+              controller_mode: str = "lqr") -> Any:
     from evie_bringup.runners.scenario import Scenario, SetpointChange
 
-    return Scenario(name=f"bench_{mode}_{int(rate)}hz_{process}", duration=duration, mode=mode,
-                    rate_hz=rate, process=process, seed=1, model_file=str(model),
-                    controller_mode="lqr", setpoints=(SetpointChange(0.0, SETPOINT),),
+    return Scenario(name=f"bench_{mode}_{int(rate)}hz_{process}_{controller_mode}",
+                    duration=duration, mode=mode, rate_hz=rate, process=process, seed=1,
+                    model_file=str(model), controller_mode=controller_mode,
+                    setpoints=(SetpointChange(0.0, SETPOINT),),
                     sim={"net_weight": W_NET, "initial_height": SETPOINT})
 
 
 def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: float,
-                  model: Path, workdir: Path) -> Measured:
-    """One stack run with the probe; bag in ``workdir``."""
+                  model: Path, workdir: Path, controller_mode: str = "lqr") -> Measured:
+    """One stack run with the probe (the controller in ``controller_mode``); bag in
+    ``workdir``."""
     from evie_bringup.runners.stack import run
 
     if mode == "realtime":
@@ -322,7 +325,8 @@ def measure_stack(rate: float, process: str, mode: str, seconds: float, warmup: 
         probe = Probe(domain, workdir / f"probe_{mode}_{int(rate)}_{process}.npz", duration,
                       window, warmup)
         try:
-            result = run(_scenario(rate, process, mode, duration, model), workdir,
+            result = run(_scenario(rate, process, mode, duration, model, controller_mode),
+                         workdir,
                          process=process, domain_id=domain, progress=False)
         finally:
             data = probe.stop()

@@ -5,7 +5,9 @@
 3. closed-loop run (observer + LQR controller on the new model) with pushes, setpoint steps
    and a buoyancy change, recorded;
 4. report of the closed-loop bag (plots and a markdown summary), with the paper's lifted form
-   run over the same samples beside the shipped dictionary form.
+   run over the same samples beside the shipped dictionary form;
+5. the same closed loop under the PID and the MPC, beside the LQR's (a table and
+   ``report/laws.png``).
 
 It ends by printing where the bags, the model and the report are, and a short table.
 """
@@ -20,6 +22,7 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 
+from evie_bringup.analysis.laws import compare_laws
 from evie_bringup.analysis.report import write_report
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.stack import run
@@ -27,7 +30,7 @@ from evie_estimator.identification.cli import main as identify_main
 
 
 def _step(number: int, text: str) -> None:
-    print(f"\n== {number}/4 {text}", flush=True)
+    print(f"\n== {number}/5 {text}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,13 +63,26 @@ def main(argv: list[str] | None = None) -> int:
     _step(4, "report (the paper's form replayed over the same samples, beside the run's)")
     paper = {"model_file": str(model), "form": "paper", **closed.observer}
     metrics, paths = write_report(loop.bag, out / "report", compare={"paper form": paper})
+
+    _step(5, "the same closed loop under the PID and the MPC (the controller node's modes)")
+    bags = {"lqr": loop.bag}
+    for mode in ("pid", "mpc"):
+        other = run(dataclasses.replace(closed, name=f"closed_loop_{mode}",
+                                        controller_mode=mode), out)
+        print(f"   {mode}: {other.sim_time:.0f} s simulated in {other.wall_time:.1f} s -> "
+              f"{other.bag}")
+        bags[mode] = other.bag
+    laws, laws_png = compare_laws(bags, out / "report")
     print(f"\nEVIE demo finished in {time.monotonic() - start:.0f} s")
     print(f"  excitation bag   {excitation.bag}")
     print(f"  identified model {model}")
     print(f"  closed-loop bag  {loop.bag}")
     print(f"  report           {out / 'report' / 'summary.md'}")
+    print(f"  laws compared    {laws_png}")
     print()
     print(metrics.table())
+    print()
+    print(laws)
     return 0
 
 

@@ -123,3 +123,29 @@ def test_report_compares_another_form_side_by_side(closed_loop_bag, tmp_path):
     assert 0.0 < fg < metrics.ground_force_fit and fd < metrics.drag_force_fit
     assert "Fg estimate fit, paper form" in metrics.table()
     assert (tmp_path / "r" / "forces.png").stat().st_size > 10_000
+
+
+def test_laws_are_compared_from_their_bags(closed_loop_bag, tmp_path):
+    """The law table's figures, recomputed from the bag: IAE against the setpoint in force,
+    the lowest true height, the share of commands at a pump limit; one plot of them all."""
+    from evie_bringup.analysis.laws import compare_laws, law_figures
+
+    arrays = read_arrays(closed_loop_bag)
+    f = law_figures(arrays)
+    truth, pump = arrays["/evie/truth"], arrays["/evie/pump_cmd"]
+    idx = np.searchsorted(pump.stamp_ns, truth.stamp_ns, side="right") - 1
+    err = np.abs(truth["height"] - pump["height_setpoint"][np.clip(idx, 0, None)])
+    err[idx < 0] = np.nan
+    ok = np.isfinite(err)
+    assert f.iae == pytest.approx(float(np.sum(err[ok]) * 0.01), rel=0.02)
+    assert f.lowest_height == pytest.approx(truth["height"].min())
+    v = pump["voltage"]
+    assert f.at_limit == pytest.approx(np.mean((v <= 1e-6) | (v >= 15.0 - 1e-6)))
+    assert 0.0 < f.at_limit < 0.2  # the 3 N push saturates the pump for a while
+    assert f.height_rms_error == pytest.approx(run_metrics(arrays).height_rms_error)
+    table, png = compare_laws({"a": closed_loop_bag, "b": closed_loop_bag}, tmp_path)
+    rows = table.splitlines()[2:]
+    assert [r.split("|")[1].strip() for r in rows] == ["a", "b"]
+    assert rows[0].split("|")[2:] == rows[1].split("|")[2:]
+    assert f"{f.iae * 1e3:.2f} mm s" in rows[0]
+    assert png == tmp_path / "laws.png" and png.stat().st_size > 10_000

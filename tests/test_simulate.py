@@ -220,8 +220,9 @@ def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
     assert int(values["mpc_measured"]) == int(values["mpc_solved"]) + int(
         values["mpc_shifted"]) + int(values["mpc_lqr"])  # every step had the force
     est, truth = stack["/evie/estimate"], stack["/evie/truth"]
-    f_est = dict(zip(est.time().round(3), est["external_force"]))
-    pushed = [(tt, f) for tt, f in zip(t.round(3), truth["external_force"]) if f != 0.0]
+    f_est = dict(zip(est.time().round(3), est["external_force"], strict=True))
+    pushed = [(tt, f) for tt, f in zip(t.round(3), truth["external_force"], strict=True)
+              if f != 0.0]
     assert len(pushed) >= 5 and all(f_est[tt] == pytest.approx(f) for tt, f in pushed)
     # a rare solve that ends inaccurate or late takes the previous plan's next move (its
     # job, counted); none fell back to the LQR

@@ -160,6 +160,39 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     assert h.max() < 0.01  # never near the unstable equilibrium (27 mm at this weight)
 
 
+@pytest.mark.slow  # 8 s of realtime
+def test_the_mpc_holds_the_realtime_loop_at_100_hz(tmp_path):
+    """controller_mode mpc in the realtime stack (one process, the default 4 ms budget): a
+    command for nearly every sample, the 3 mm setpoint held before the push and regained
+    after it, and the solves (or, when a loaded machine makes one late, the shifted plan)
+    counted in /diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from evie_bag import BagReader
+
+    text = CLOSED_LOOP.format(duration=8.0, mode="realtime", process="single",
+                              pushes=PUSH_AT_2S).replace("controller_mode: lqr",
+                                                         "controller_mode: mpc")
+    result = run(load_scenario(_scenario(tmp_path, text)), tmp_path, progress=False)
+    bag = read_arrays(result.bag, ["/evie/truth", "/evie/pump_cmd"])
+    truth, pump = bag["/evie/truth"], bag["/evie/pump_cmd"]
+    t, h = truth.time(), truth["height"]
+    assert len(truth) >= 0.9 * 800
+    law_commands = np.isfinite(pump["height_setpoint"])  # not the watchdog's
+    assert law_commands.sum() >= 0.9 * len(truth)
+    assert np.max(np.abs(h[(t > 1.0) & (t < 2.0)] - 0.003)) < 1.5e-4
+    assert h[(t > 2.0) & (t < 2.3)].min() < 5e-4  # pressed into contact by the push
+    assert np.max(np.abs(h[t > 6.0] - 0.003)) < 2e-4
+    values = {}
+    for msg in BagReader(str(result.bag)).messages(["/diagnostics"]):
+        for st in deserialize_message(msg.data, DiagnosticArray).status:
+            if st.name == "evie_controller: control":
+                values = {kv.key: kv.value for kv in st.values}
+    solved, shifted, lqr = (int(values[f"mpc_{k}"]) for k in ("solved", "shifted", "lqr"))
+    assert values["mode"] == "mpc" and solved >= 0.9 * (solved + shifted + lqr) > 500
+
+
 @pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp_path):
     # The simulator process starts only once the recorder and the loop's nodes have matched
