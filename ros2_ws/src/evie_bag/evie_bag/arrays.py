@@ -1,7 +1,8 @@
-"""Bag topics as numpy arrays (log time + one column per scalar field), decoded with mcap_ros2."""
+"""Bag topics as numpy arrays (log time + one column per scalar field), decoded with rosbags."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,9 +25,13 @@ Decoder = Callable[[bytes], Any]
 
 
 def decoder_for(channel: ChannelInfo) -> Decoder:
-    """A CDR decoder for a channel, built by mcap_ros2 from the schema stored in the bag.
+    """A CDR decoder for a channel, built by rosbags from the schema stored in the bag.
 
-    No message package needs to be installed: the bag carries the definitions.
+    No message package needs to be installed: the bag carries the definitions. rosbags'
+    deserializer (code generated per type) rather than mcap_ros2's: the same arrays, to the
+    bit and dtype, and ``read_arrays`` of the 360 s excitation bag 1.3x faster (1.15 s
+    against 1.52 s of CPU, best of 4 in one run, when the decoder was swapped;
+    ``benchmarks/bench_bag_libraries.py`` times it against the libraries' own readers).
 
     Raises
     ------
@@ -35,8 +40,7 @@ def decoder_for(channel: ChannelInfo) -> Decoder:
     BagFormatError
         If the channel is not CDR encoded.
     """
-    from mcap.records import Schema
-    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     name = channel.type_name or "<no schema>"
     if channel.message_encoding != "cdr":
@@ -49,21 +53,20 @@ def decoder_for(channel: ChannelInfo) -> Decoder:
             f"the bag holds no ros2msg definition for topic {channel.topic} "
             f"(schema encoding {channel.schema_encoding!r})",
         )
-    schema = Schema(
-        id=channel.channel_id,
-        name=channel.type_name,
-        encoding="ros2msg",
-        data=channel.schema_text.encode("utf-8"),
-    )
+    store = get_typestore(Stores.EMPTY)
     try:
-        decoder = DecoderFactory().decoder_for("cdr", schema)
-    except Exception as err:  # noqa: BLE001  mcap_ros2 raises assorted parse errors
+        store.register(get_types_from_msg(channel.schema_text, name))
+    except Exception as err:  # noqa: BLE001  rosbags raises assorted parse errors
         raise UnknownMessageTypeError(
             name, f"its definition in the bag cannot be parsed ({type(err).__name__}: {err})"
         ) from None
-    if decoder is None:
-        raise UnknownMessageTypeError(name, "mcap_ros2 has no decoder for it")
-    return decoder
+    if name not in store.types:
+        raise UnknownMessageTypeError(name, "its definition in the bag does not define it")
+
+    def decode(data: bytes) -> Any:
+        return store.deserialize_cdr(data, name)
+
+    return decode
 
 
 def decoded_messages(
@@ -95,10 +98,13 @@ def decoded_messages(
 
 def _columns(value: Any, prefix: str = "") -> Iterator[tuple[str, tuple[str, ...]]]:
     """Dotted names and attribute paths of a decoded message's scalar leaves (lists dropped)."""
-    for name in getattr(value, "__slots__", ()):
+    for f in dataclasses.fields(value):
+        name = f.name
+        if name.startswith("__"):  # rosbags' __msgtype__
+            continue
         child = getattr(value, name)
         dotted = prefix + name
-        if hasattr(child, "__slots__"):
+        if dataclasses.is_dataclass(child):
             for sub, path in _columns(child, dotted + "."):
                 yield sub, (name, *path)
         elif isinstance(child, bool | int | float | str):
