@@ -12,7 +12,7 @@ from .errors import (
     UnknownMessageTypeError,
 )
 from .qos import QosProfile, offered_qos_profiles_yaml, parse_offered_qos_profiles
-from .reader import BagReader, ChannelInfo, RawMessage, ReadReport
+from .reader import BagReader, ChannelInfo, RawMessage, ReadReport, bag_topics
 from .schema import field_units, message_definition, schema_name, type_description_hash
 from .writer import COMPRESSIONS, BagWriter, TopicSummary, WriteSummary
 
@@ -36,6 +36,7 @@ __all__ = [
     "TopicSummary",
     "UnknownMessageTypeError",
     "WriteSummary",
+    "bag_topics",
     "decoded_messages",
     "decoder_for",
     "field_units",

@@ -67,6 +67,7 @@ __all__ = [
     "ChannelInfo",
     "RawMessage",
     "ReadReport",
+    "bag_topics",
 ]
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, body length
@@ -661,3 +662,16 @@ class BagReader:
         """Run :meth:`scan` unless a pass already filled ``channels``."""
         if not self._scanned:
             self.scan()
+
+
+def bag_topics(path: str | os.PathLike[str]) -> list[str]:
+    """The topics of the bag ``path`` (its channels: one pass over the file, no decoding).
+
+    Raises
+    ------
+    BagNotFoundError, BagFormatError
+        Missing file, or not an MCAP file.
+    """
+    with BagReader(path) as reader:
+        reader.ensure_scanned()
+        return list(reader.channels)

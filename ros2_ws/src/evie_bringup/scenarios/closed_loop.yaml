@@ -12,8 +12,9 @@ sim:
   net_weight: 0.315      # [N] as in the excitation run the model was identified on
   initial_height: 0.003  # [m]
 observer:
-  # The paper fed its observer the applied push; in simulation it comes from /evie/truth.
-  external_force_topic: /evie/truth
+  # The paper fed its observer the applied push; in simulation it comes from /evie/truth
+  # (relative: the robot's own truth, under the stack's namespace when it has one).
+  external_force_topic: evie/truth
 setpoints:               # [s, m]
   - {time: 0.0, height: 0.003}
   - {time: 12.0, height: 0.0025}

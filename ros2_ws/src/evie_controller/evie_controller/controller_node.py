@@ -25,6 +25,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.topics import DIAGNOSTICS, ESTIMATE, PUMP_CMD
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ControllerNode", "main"]
@@ -70,10 +71,10 @@ class ControllerNode(Node):
                                           self._values["timeline_confirm"])
         self._refused = 0
 
-        self._pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", CONTROL_QOS)
+        self._pub = self.create_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
         self._msg = PumpCommand()  # refilled for every command
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._estimates = TrustedSubscription(self, GroundEffectEstimate, "/evie/estimate",
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._estimates = TrustedSubscription(self, GroundEffectEstimate, ESTIMATE,
                                               self._on_estimate, CONTROL_QOS,
                                               self._values["estimate_source"])
         # Watchdog and diagnostics on the steady clock: the watchdog guards the link from the

@@ -37,6 +37,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.topics import DIAGNOSTICS, ESTIMATE, PUMP_CMD, STATE
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ObserverNode", "main"]
@@ -98,13 +99,13 @@ class ObserverNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["input_depth"],
                          reliability=_RELIABILITY[v["input_reliability"]])
         # Output: the loop QoS (lockstep must not lose an estimate; see LOOP_QOS).
-        self._pub = self.create_publisher(GroundEffectEstimate, "/evie/estimate", LOOP_QOS)
+        self._pub = self.create_publisher(GroundEffectEstimate, ESTIMATE, LOOP_QOS)
         self._msg = GroundEffectEstimate()
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
-        self._inputs = {"state": TrustedSubscription(self, VerticalState, "/evie/state",
+        self._inputs = {"state": TrustedSubscription(self, VerticalState, STATE,
                                                      self._on_state, qos, v["state_source"]),
-                        "pump_cmd": TrustedSubscription(self, PumpCommand, "/evie/pump_cmd",
+                        "pump_cmd": TrustedSubscription(self, PumpCommand, PUMP_CMD,
                                                         self._on_pump, qos,
                                                         v["pump_cmd_source"])}
         if self._ext_topic:

@@ -100,7 +100,7 @@ class TrustedSubscription(Waitable):
         with node.handle:
             self._sub = _rclpy.Subscription(node.handle, msg_type, topic,
                                             qos.get_c_qos_profile())
-        self.topic = topic
+        self.topic = self._sub.get_topic_name()  # resolved: under the node's namespace
         self._node = node
         self._msg_type = msg_type
         self._callback = callback

@@ -22,6 +22,16 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.topics import (
+    APPLY_FORCE,
+    CLOCK,
+    DIAGNOSTICS,
+    PUMP_CMD,
+    START,
+    STATE,
+    TRUTH,
+    resolve,
+)
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 from evie_sim_node.errors import SimError
 from evie_sim_node.messages import clock_message, fill_state, fill_truth, sample_stamp
@@ -40,16 +50,16 @@ __all__ = ["SimNode", "main"]
 
 #: Every topic uses the loop QoS (see evie_ros_common.node.LOOP_QOS).
 QOS = LOOP_QOS
-PUMP_TOPIC = "/evie/pump_cmd"
-_OUTPUTS = ("/evie/state", "/evie/truth", "/clock")
+PUMP_TOPIC = PUMP_CMD
 
 
 class SimNode(Node):
     """Node ``evie_sim``: publishes /evie/state, /evie/truth, /clock, /diagnostics.
 
     Subscribes /evie/pump_cmd (evie_msgs/PumpCommand); serves /evie_sim/apply_force and
-    /evie_sim/start. The physics, the set-up and the rules are the ROS-free core's
-    (``runtime``, ``sim_config``); this class turns them into messages.
+    /evie_sim/start (under the node's namespace: ``evie_ros_common.topics``). The physics,
+    the set-up and the rules are the ROS-free core's (``runtime``, ``sim_config``); this
+    class turns them into messages.
 
     Modes
     -----
@@ -94,16 +104,17 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._pending = None
 
-        self._state_pub = self.create_publisher(VerticalState, "/evie/state", QOS)
-        self._truth_pub = self.create_publisher(SimTruth, "/evie/truth", QOS)
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
+        self._state_pub = self.create_publisher(VerticalState, STATE, QOS)
+        self._truth_pub = self.create_publisher(SimTruth, TRUTH, QOS)
+        self._clock_pub = self.create_publisher(ClockMsg, CLOCK, QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
         self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC, self._on_pump_cmd,
                                              QOS, v["pump_cmd_source"])
-        self.create_service(ApplyForce, "/evie_sim/apply_force", self._on_apply_force)
-        self.create_service(StartSimulation, "/evie_sim/start", self._on_start)
-        self._outputs = dict(zip(_OUTPUTS, (self._state_pub, self._truth_pub,
-                                            self._clock_pub), strict=True))
+        self.create_service(ApplyForce, APPLY_FORCE, self._on_apply_force)
+        self.create_service(StartSimulation, START, self._on_start)
+        # Keyed by the resolved names (under the node's namespace), as the start requests.
+        self._outputs = {p.topic_name: p for p in (self._state_pub, self._truth_pub,
+                                                    self._clock_pub)}
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._published = self._published_at_diag = 0
@@ -120,7 +131,7 @@ class SimNode(Node):
             msg.header.frame_id = self._frame
         self._started = False
         self._regime = self._runtime.truth().regime
-        self._gate = StartGate((*_OUTPUTS, PUMP_TOPIC), v["start_settle"],
+        self._gate = StartGate((*self._outputs, self._pump_sub.topic), v["start_settle"],
                                v["start_match_timeout"])
         if v["autostart"]:
             self._begin()
@@ -188,7 +199,8 @@ class SimNode(Node):
         """
         if self._started:
             return "already started"
-        self._gate.request(needs or {}, time.monotonic())
+        needs = {resolve(t, self.get_namespace()): n for t, n in (needs or {}).items()}
+        self._gate.request(needs, time.monotonic())
         waiting = self._gate.waiting(self._matches())
         if not waiting:
             return f"starting in {self._gate.settle:g} s: every endpoint has matched"
@@ -214,8 +226,8 @@ class SimNode(Node):
         stall a lockstep loop)."""
         out = {t: (pub.get_subscription_count(), self.count_subscribers(t))
                for t, pub in self._outputs.items()}
-        out[PUMP_TOPIC] = (self._pump_sub.get_publisher_count(),
-                           self.count_publishers(PUMP_TOPIC))
+        out[self._pump_sub.topic] = (self._pump_sub.get_publisher_count(),
+                                     self.count_publishers(self._pump_sub.topic))
         return out
 
     def _poll_start(self) -> None:

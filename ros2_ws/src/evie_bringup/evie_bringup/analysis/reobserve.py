@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from evie_ros_common.topics import resolve
+
 __all__ = ["Estimates", "reobserve"]
 
 _FIELDS = ("height", "velocity", "ground_force", "drag_force")
@@ -78,7 +80,7 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
     events = [(s, 1, ("state", k)) for k, s in enumerate(state.stamp_ns.tolist())]
     events += [(s, 0, ("pump", k)) for k, s in enumerate(pump.stamp_ns.tolist())]
     if v["external_force_topic"]:
-        truth = arrays[v["external_force_topic"]]
+        truth = arrays[resolve(v["external_force_topic"])]  # evie/truth: the robot's
         events += [(s, 0, ("force", k)) for k, s in enumerate(truth.stamp_ns.tolist())]
     events.sort(key=lambda e: (e[0], e[1]))  # a sample's inputs before the sample
     out: dict[int, np.ndarray] = {}

@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = ["RunMetrics", "main", "run_metrics", "write_report"]
 
+# The robot's topics as under no namespace (a namespaced bag's are read under these names).
 STATE, TRUTH, ESTIMATE, PUMP = "/evie/state", "/evie/truth", "/evie/estimate", "/evie/pump_cmd"
 #: Default escape threshold [m]: past the venturi region (docs/design.md: suction at about 5
 #: to 25 mm) the constant-voltage robot does not come back.
@@ -253,12 +254,14 @@ def _save(fig, path: Path) -> Path:
 
 
 def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ESCAPE_HEIGHT,
-                 accept_damaged: bool = False, compare: Mapping[str, Mapping] | None = None
-                 ) -> tuple[RunMetrics, list[Path]]:
+                 accept_damaged: bool = False, compare: Mapping[str, Mapping] | None = None,
+                 namespace: str | None = None) -> tuple[RunMetrics, list[Path]]:
     """Read ``bag`` and write plots and ``summary.md`` to ``out_dir``; return the metrics.
 
     ``compare`` maps a label to observer node parameters: that observer is run over the
     bag's samples (``evie_bringup.analysis.reobserve``) and shown beside the recorded one.
+    ``namespace`` names the robot to report on (``/NS/evie/...``; default: the bag's only
+    one).
 
     Everything is made in a temporary folder beside ``out_dir`` and moved in at the end, so
     a failure leaves nothing behind (not even an empty ``out_dir``).
@@ -268,14 +271,17 @@ def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ES
     evie_bag.BagError
         The bag cannot be read, or is truncated or damaged and ``accept_damaged`` is false
         (the message says what was recovered).
+    evie_ros_common.topics.NamespaceError
+        ``namespace`` is not in the bag, or none was given and it holds several robots.
     """
     import shutil
     import tempfile
 
-    from evie_bag import BagDamagedError, read_arrays
+    from evie_bag import BagDamagedError
+    from evie_estimator.bags import read_robot_arrays
 
-    arrays = read_arrays(bag, [t for t in (STATE, TRUTH, ESTIMATE, PUMP)
-                               if t in _topics(bag)])
+    arrays = read_robot_arrays(bag, (STATE, TRUTH, ESTIMATE, PUMP), namespace,
+                               missing_ok=True)
     if not arrays.complete and not accept_damaged:
         raise BagDamagedError(f"{arrays.report.line()}; --accept-damaged reports on it")
     from evie_bringup.analysis.reobserve import reobserve
@@ -305,17 +311,10 @@ def write_report(bag: str | Path, out_dir: str | Path, escape_height: float = ES
     return metrics, paths
 
 
-def _topics(bag: str | Path) -> set[str]:
-    from evie_bag import BagReader
-
-    with BagReader(bag) as reader:
-        reader.ensure_scanned()
-        return set(reader.channels)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``report BAG.mcap -o DIR [--escape-height M]``."""
     from evie_bag import BagError
+    from evie_ros_common.topics import NamespaceError
 
     parser = argparse.ArgumentParser(prog="report", description=__doc__.splitlines()[0])
     parser.add_argument("bag", help="recorded .mcap bag")
@@ -324,11 +323,13 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"[m] height counted as an escape (default {ESCAPE_HEIGHT})")
     parser.add_argument("--accept-damaged", action="store_true",
                         help="report on what a truncated or damaged bag still holds")
+    parser.add_argument("--namespace", help="the robot to report on (/NS/evie/...; default: "
+                        "the bag's only robot)")
     args = parser.parse_args(argv)
     try:
         metrics, paths = write_report(args.bag, args.output_dir, args.escape_height,
-                                      args.accept_damaged)
-    except (BagError, OSError) as exc:
+                                      args.accept_damaged, namespace=args.namespace)
+    except (BagError, NamespaceError, OSError) as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 1
     print(metrics.table())

@@ -49,6 +49,7 @@ from evie_bringup.bag_tools.tables import (
     write_tables,
 )
 from evie_bringup.errors import BringupError, ExportError
+from evie_ros_common.topics import NamespaceError, bag_namespace, robot_view, under
 
 __all__ = ["EXPORT_VERSION", "export_bag", "main"]
 
@@ -75,6 +76,7 @@ def export_bag(
     end_s: float | None = None,
     rig_log: bool = False,
     accept_damaged: bool = False,
+    namespace: str | None = None,
 ) -> dict[str, Any]:
     """Export ``bag`` into the new directory ``out``; returns what ``export.json`` holds.
 
@@ -94,11 +96,17 @@ def export_bag(
         Also write ``rig_log`` from ``/evie/truth`` and ``/evie/pump_cmd``.
     accept_damaged : bool
         Export what a damaged or incomplete bag holds instead of refusing it.
+    namespace : str, optional
+        The robot (``/NS/evie/...``): by default only its topics and the global ones are
+        exported, and ``rig_log`` is its run. None: every topic; ``rig_log`` from the bag's
+        only robot.
 
     Raises
     ------
     evie_bag.BagError
         Missing or unreadable bag, unknown topic, undecodable type.
+    evie_ros_common.topics.NamespaceError
+        ``namespace`` not in the bag; ``rig_log`` and no namespace in a bag of several robots.
     ExportError
         Output in the way, damaged bag without ``accept_damaged``, a bad window, parquet
         without pyarrow, ``rig_log`` without the topics it needs.
@@ -107,9 +115,15 @@ def export_bag(
     _check_arguments(fmt, start_s, end_s)
     _check_output(out)
     report, channels = _scan(bag, accept_damaged)
-    selected, wanted = _topics_to_read(bag, channels, topics, rig_log)
+    robot = None
+    if rig_log or namespace is not None:
+        ns = bag_namespace(channels, namespace, os.fspath(bag))
+        robot = (under(TRUTH, ns), under(PUMP, ns))
+        if topics is None and namespace is not None:
+            topics = list(robot_view(dict(zip(channels, channels, strict=True)), ns).values())
+    selected, wanted = _topics_to_read(bag, channels, topics, robot if rig_log else None)
     arrays = read_arrays(bag, wanted, **_window(report.start_ns, start_s, end_s))
-    tables = _tables(arrays, channels, selected, rig_log)
+    tables = _tables(arrays, channels, selected, robot if rig_log else None)
     info = _export_info(bag, fmt, report, start_s, end_s, tables)
     _write_atomically(out, tables, fmt, Path(bag).stem, info)
     return info
@@ -137,16 +151,18 @@ def _scan(bag: str | os.PathLike[str],
 
 
 def _topics_to_read(bag: str | os.PathLike[str], channels: dict[str, ChannelInfo],
-                    topics: Sequence[str] | None, rig_log: bool) -> tuple[list[str], list[str]]:
-    """The topics to export as tables, and those to read (with what ``rig_log`` needs)."""
+                    topics: Sequence[str] | None,
+                    rig_log: tuple[str, str] | None) -> tuple[list[str], list[str]]:
+    """The topics to export as tables, and those to read (with the truth and pump topics
+    ``rig_log`` names, when given)."""
     selected = list(channels) if topics is None else list(dict.fromkeys(topics))
     wanted = list(selected)
     if rig_log:
-        missing = [t for t in (TRUTH, PUMP) if t not in channels]
+        missing = [t for t in rig_log if t not in channels]
         if missing:
             raise ExportError(f"--rig-log needs {' and '.join(missing)}, which "
                               f"{Path(bag).name} lacks")
-        wanted += [t for t in (TRUTH, PUMP) if t not in wanted]
+        wanted += [t for t in rig_log if t not in wanted]
     return selected, wanted
 
 
@@ -161,8 +177,9 @@ def _window(bag_start_ns: int | None, start_s: float | None,
 
 
 def _tables(arrays: BagArrays, channels: dict[str, ChannelInfo], selected: list[str],
-            rig_log: bool) -> list[Table]:
-    """One table per selected topic, with its units, and ``rig_log`` if asked for."""
+            rig_log: tuple[str, str] | None) -> list[Table]:
+    """One table per selected topic, with its units, and ``rig_log`` (from the truth and
+    pump topics it names) if asked for."""
     names = table_names(selected, reserved=["export_info", RIG_LOG] if rig_log else
                         ["export_info"])
     tables = [
@@ -172,7 +189,7 @@ def _tables(arrays: BagArrays, channels: dict[str, ChannelInfo], selected: list[
         for t in selected
     ]
     if rig_log:
-        truth, pump = arrays[TRUTH], arrays[PUMP]
+        truth, pump = (arrays[t] for t in rig_log)
         columns = rig_log_columns(truth.fields, truth.stamp_ns, pump["voltage"], pump.stamp_ns)
         tables.append(Table(RIG_LOG, tuple(Column(n, COLUMNS[n], v)
                                            for n, v in columns.items())))
@@ -261,6 +278,9 @@ def _parser() -> OneLineParser:
                         "ground_force, drag_force, external_force)")
     p.add_argument("--accept-damaged", action="store_true",
                    help="export what a damaged or incomplete bag holds instead of refusing")
+    p.add_argument("--namespace", help="the robot (/NS/evie/...): only its topics and the "
+                   "global ones, and --rig-log from it (default: every topic; --rig-log from "
+                   "the bag's only robot)")
     return p
 
 
@@ -270,8 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         info = export_bag(args.bag, args.output, fmt=args.format, topics=args.topics,
                           start_s=args.start, end_s=args.end, rig_log=args.rig_log,
-                          accept_damaged=args.accept_damaged)
-    except (BagError, BringupError, OSError) as err:
+                          accept_damaged=args.accept_damaged, namespace=args.namespace)
+    except (BagError, BringupError, NamespaceError, OSError) as err:
         print(f"export: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -5,11 +5,13 @@ Usage::
     ros2 run evie_bringup record -o run.mcap [TOPIC ...] [--overwrite]
         [--compression zstd|lz4|none] [--use-sim-time] [--quiet]
 
-Without topics it records every ``/evie/*`` topic plus ``/clock`` and ``/diagnostics``,
-subscribing to each as it appears in the graph. SIGINT or SIGTERM closes the bag cleanly
-(summary, statistics, rosbag2 metadata); a killed recorder leaves every chunk closed until
-then (at most ``chunk_interval`` plus 0.1 s of messages are lost), and a file without a
-footer, which every reader reports as incomplete.
+Without topics it records every ``/evie/*`` topic plus ``/clock`` and ``/diagnostics``
+(under a namespace, ``--namespace NS`` or ``--ros-args -r __ns:=/NS``: every ``/NS/evie/*``
+topic, the robot of that namespace, plus the same global two), subscribing to each as it
+appears in the graph. SIGINT or SIGTERM closes the bag cleanly (summary, statistics, rosbag2
+metadata); a killed recorder leaves every chunk closed until then (at most
+``chunk_interval`` plus 0.1 s of messages are lost), and a file without a footer, which
+every reader reports as incomplete.
 
 In-process (the stack script)::
 
@@ -58,6 +60,14 @@ from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.param_table import Param
+from evie_ros_common.topics import (
+    CLOCK,
+    DIAGNOSTICS,
+    ROBOT_PREFIX,
+    NamespaceError,
+    check_namespace,
+    resolve,
+)
 
 __all__ = ["DEFAULT_EXTRA_TOPICS", "DEFAULT_PREFIX", "Recorder", "main", "summary_text"]
 
@@ -75,10 +85,11 @@ RECORDER_PARAMETERS: dict[str, Param] = {
                               (0.05, 10.0)),
 }
 
-#: Without explicit topics, every topic under this prefix is recorded ...
-DEFAULT_PREFIX = "/evie/"
+#: Without explicit topics, every topic under this prefix is recorded (under the recorder's
+#: namespace: /NS/evie/) ...
+DEFAULT_PREFIX = resolve(ROBOT_PREFIX)
 #: ... and these.
-DEFAULT_EXTRA_TOPICS = ("/clock", "/diagnostics")
+DEFAULT_EXTRA_TOPICS = (CLOCK, DIAGNOSTICS)
 
 
 class Recorder(Node):
@@ -131,7 +142,9 @@ class Recorder(Node):
             raise BagError(f"parameter {exc}") from None
         if not v["output"]:
             raise BagError("no output file given (parameter 'output', or -o FILE.mcap)")
-        self._explicit = frozenset(v["topics"])
+        ns = self.get_namespace()
+        self._explicit = frozenset(resolve(t, ns) for t in v["topics"])
+        self._prefix = resolve(ROBOT_PREFIX, ns)  # /evie/, or /NS/evie/ under a namespace
         self._writer = BagWriter(
             v["output"],
             compression=v["compression"],
@@ -147,7 +160,7 @@ class Recorder(Node):
         self._summary: WriteSummary | None = None
         self._not_cdr = 0  # payloads too short to be CDR, refused
         try:
-            self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
             self._flush_timer = self.create_timer(0.1, self._flush)
             self._discovery_timer = self.create_timer(
                 v["discovery_period"], self.discover
@@ -177,7 +190,7 @@ class Recorder(Node):
         """True if ``topic`` is to be recorded."""
         if self._explicit:
             return topic in self._explicit
-        return topic.startswith(DEFAULT_PREFIX) or topic in DEFAULT_EXTRA_TOPICS
+        return topic.startswith(self._prefix) or topic in DEFAULT_EXTRA_TOPICS
 
     def discover(self) -> None:
         """Subscribe to wanted topics that appeared since the last poll."""
@@ -338,6 +351,8 @@ def _parser() -> OneLineParser:
     p.add_argument("--use-sim-time", action="store_true",
                    help="log times from /clock (sim time) instead of the system clock")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--namespace", help="record the robot under this namespace (/NS/evie/*; "
+                   "relative topics resolve under it)")
     return p
 
 
@@ -379,11 +394,12 @@ def _start_recorder(args: argparse.Namespace) -> Recorder | None:
     """The command line's recorder, or None (after saying why and shutting rclpy down)."""
     try:
         overrides = [Parameter("use_sim_time", value=True)] if args.use_sim_time else []
+        extra = {"namespace": check_namespace(args.namespace)} if args.namespace else {}
         return Recorder(
             args.output, args.topics, compression=args.compression,
-            overwrite=args.overwrite, parameter_overrides=overrides,
+            overwrite=args.overwrite, parameter_overrides=overrides, **extra,
         )
-    except (BagError, rclpy.exceptions.ParameterException) as err:
+    except (BagError, NamespaceError, rclpy.exceptions.ParameterException) as err:
         print(f"record: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return None

@@ -13,6 +13,11 @@ there is one clock. A truncated or damaged bag plays what is recoverable and say
 
 Typical use: replay ``/evie/state`` and ``/evie/pump_cmd`` into a fresh observer with another
 model, and record its estimates to a new bag.
+
+A bag of a robot under a namespace (``stack --namespace NS``) holds ``/NS/evie/state``, ...:
+``--topics /evie/state`` then means the bag's only robot's (``--namespace NS`` names one of
+several), and with ``--namespace`` and no ``--topics`` that robot's topics and the global ones
+are played. Messages go out under their recorded names (``--remap`` renames them).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node_params import declare
 from evie_ros_common.param_table import Param
 from evie_ros_common.stamps import set_stamp
+from evie_ros_common.topics import NamespaceError, bag_namespace, namespace_of, robot_view, under
 
 __all__ = ["Replayer", "ReplaySummary", "main", "parse_remaps"]
 
@@ -125,6 +131,10 @@ class Replayer(Node):
         Start over at the end until stopped.
     remap : list of str
         ``OLD:=NEW`` topic renames for the publishers.
+    namespace : str, optional
+        The robot to play (keyword only, not a ROS parameter): ``topics`` named as under no
+        namespace (``/evie/state``) are its (``/NS/evie/state``); with no ``topics``, its
+        topics and the global ones. None: ``topics`` of the bag's only robot, or every topic.
 
     Raises
     ------
@@ -144,6 +154,7 @@ class Replayer(Node):
         start: float = 0.0,
         loop: bool = False,
         remap: Mapping[str, str] | None = None,
+        namespace: str | None = None,
         node_name: str = "evie_replay",
         **kwargs: object,
     ) -> None:
@@ -165,11 +176,24 @@ class Replayer(Node):
         self.scan = self.reader.scan()
         self.skipped: dict[str, str] = {}
         self._classes: dict[str, type] = {}
-        self._publishers_by_topic = self._make_publishers(v["topics"])
+        self._publishers_by_topic = self._make_publishers(
+            self._robot_topics(v["topics"], namespace))
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if self.clock_hz else None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.summary: ReplaySummary | None = None
+
+    def _robot_topics(self, requested: Sequence[str], namespace: str | None) -> list[str]:
+        """The bag topics ``requested`` names for the robot ``namespace`` (module docstring);
+        a topic the bag has as named is taken as it is."""
+        channels = self.reader.channels
+        robot = [t for t in requested if t not in channels and namespace_of(t) == ""]
+        if not robot and not (namespace is not None and not requested):
+            return list(requested)
+        ns = bag_namespace(channels, namespace, self.reader.path)
+        if not requested:
+            return list(robot_view({t: t for t in channels}, ns).values())
+        return [under(t, ns) if t in robot or namespace is not None else t for t in requested]
 
     def _make_publishers(self, requested: Sequence[str]) -> dict[str, object]:
         channels = self.reader.channels
@@ -424,6 +448,9 @@ def _parser() -> OneLineParser:
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--accept-damaged", action="store_true",
                    help="play what a truncated or damaged bag still holds (refused otherwise)")
+    p.add_argument("--namespace", help="the robot to play (/NS/evie/...): --topics /evie/X "
+                   "are its, and without --topics its topics and the global ones (default: "
+                   "--topics of the bag's only robot, or every topic)")
     return p
 
 
@@ -445,9 +472,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         replayer = Replayer(
             args.bag, rate=args.rate, topics=args.topics, clock=args.clock, start=args.start,
-            loop=args.loop, remap=parse_remaps(args.remap),
+            loop=args.loop, remap=parse_remaps(args.remap), namespace=args.namespace,
         )
-    except (BagError, rclpy.exceptions.ParameterException) as err:
+    except (BagError, NamespaceError, rclpy.exceptions.ParameterException) as err:
         print(f"replay: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 1

@@ -45,12 +45,13 @@ from evie_bringup.runners.scenario import (
     excitation_voltage,
     node_parameters,
 )
+from evie_ros_common.topics import TRUTH, resolve
 
 __all__ = ["OfflineResult", "run_offline", "Emit"]
 
 #: ``emit(topic, message, log_time_ns)``: where the run's messages go.
 Emit = Callable[[str, Any, int], None]
-_TRUTH_TOPIC = "/evie/truth"
+_TRUTH_TOPIC = resolve(TRUTH)
 
 
 @dataclass
@@ -96,7 +97,7 @@ class _Loop:
         from evie_estimator.observers.runtime import ObserverRuntime
 
         ov = observer_values(_node_values(params[OBSERVER]))
-        if ov["external_force_topic"] not in ("", _TRUTH_TOPIC):
+        if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
             raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
                                f"offline, only {_TRUTH_TOPIC} (or none) exists")
         model = load_model(resolve_model_path(ov["model_file"]))

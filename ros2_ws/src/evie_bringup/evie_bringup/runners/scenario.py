@@ -15,6 +15,7 @@ import numpy as np
 from evie_bringup.errors import ScenarioError
 from evie_ros_common import param_table
 from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.topics import NamespaceError, check_namespace, namespace_of
 
 __all__ = [
     "BuoyancyChange",
@@ -142,6 +143,10 @@ class Scenario:
         Record every /evie/* topic, /clock and /diagnostics to MCAP.
     compression : str
         ``zstd``, ``lz4`` or ``none``.
+    namespace : str
+        The robot's namespace (``evie2`` or ``/evie2``; stored as ``/evie2``): every node
+        runs under it, so its ``/evie/...`` topics and services become ``/evie2/evie/...``
+        (``/clock`` and ``/diagnostics`` stay global). ``""``: none, today's names.
     """
 
     name: str
@@ -162,6 +167,7 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     record: bool = True
     compression: str = "zstd"
+    namespace: str = ""
     base_dir: Path = Path(".")
 
     def __post_init__(self) -> None:
@@ -177,6 +183,10 @@ class Scenario:
         _choice("process", self.process, PROCESSES)
         _choice("controller_mode", self.controller_mode, CONTROLLER_MODES)
         _choice("compression", self.compression, ("zstd", "lz4", "none"))
+        try:
+            object.__setattr__(self, "namespace", check_namespace(self.namespace))
+        except NamespaceError as exc:
+            raise ScenarioError(str(exc)) from None
         if self.controller_mode == "excitation" and not (self.excitation or self.voltage_steps):
             raise ScenarioError("controller_mode 'excitation' needs 'excitation' or "
                                 "'voltage_steps'")
@@ -257,7 +267,8 @@ _EVENT_TYPES = {
 #: Every key a scenario file may have.
 SCENARIO_KEYS = _TOP_KEYS = {
     "name", "duration", "mode", "rate_hz", "process", "seed", "model_file", "controller_mode",
-    "excitation", "sim", "observer", "controller", "record", "compression", *_EVENT_TYPES}
+    "excitation", "sim", "observer", "controller", "record", "compression", "namespace",
+    *_EVENT_TYPES}
 
 
 def _events(key: str, raw: Any) -> tuple:
@@ -425,4 +436,14 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
         if first_setpoint is not None:
             controller["height_setpoint"] = first_setpoint
         params[CONTROLLER] = {**controller, **scenario.controller}
+        _check_relative(params[OBSERVER], "external_force_topic", scenario.namespace)
     return params
+
+
+def _check_relative(values: dict[str, Any], name: str, namespace: str) -> None:
+    """Refuse a robot topic given absolute (``/evie/truth``) to a robot under a namespace: it
+    would not move with the robot, so it would hear another one (``evie/truth`` does)."""
+    topic = values.get(name, "")
+    if namespace and isinstance(topic, str) and namespace_of(topic) == "":
+        raise ScenarioError(f"observer.{name}: {topic} is absolute and stays outside the "
+                            f"namespace {namespace}; write it relative ({topic[1:]})")

@@ -8,6 +8,7 @@ rosbag2-form MCAP (topics, types, stamps, QoS metadata, docs/conventions.md) int
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -43,7 +44,8 @@ TOPICS = {
 
 
 def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
-    """Run ``scenario`` offline into the bag ``path`` (replaced whole, or not at all).
+    """Run ``scenario`` offline into the bag ``path`` (replaced whole, or not at all); its
+    robot topics under ``scenario.namespace`` as the stack's (``/NS/evie/truth``, ...).
 
     Returns
     -------
@@ -62,6 +64,7 @@ def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
     from evie_bag import BagWriter
     from evie_bringup.bag_tools.ros_types import recorded_loop_qos
     from evie_bringup.runners.offline import run_offline
+    from evie_ros_common.topics import under
 
     # Written under its own name in a temporary folder beside it (the bag's metadata names
     # the file), and moved into place once complete.
@@ -70,12 +73,13 @@ def simulate_to_bag(scenario, path: Path, *, progress: bool = True):
         writer = BagWriter(tmp / path.name, compression=scenario.compression,
                            custom_data={"recorder": "evie_bringup simulate"})
         try:
+            names = {t: under(t, scenario.namespace) for t in TOPICS}
             for topic, type_name in TOPICS.items():
                 if topic != "/evie/estimate" or scenario.controller_mode != "excitation":
-                    writer.add_topic(topic, type_name, recorded_loop_qos())
+                    writer.add_topic(names[topic], type_name, recorded_loop_qos())
 
             def emit(topic: str, msg, log_ns: int) -> None:
-                writer.write(topic, serialize_message(msg), log_ns)
+                writer.write(names[topic], serialize_message(msg), log_ns)
 
             result = run_offline(scenario, emit, progress=progress)
             writer.close()
@@ -100,9 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("scenario", help="scenario YAML (the stack's)")
     parser.add_argument("-o", "--output-dir", default="out", help="where the bag goes")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--namespace", help="the robot's namespace (/NS/evie/... in the bag, "
+                        "as stack --namespace; overrides the scenario's)")
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(Path(args.scenario))
+        if args.namespace is not None:
+            scenario = dataclasses.replace(scenario, namespace=args.namespace)
         out = Path(args.output_dir)
         out.mkdir(parents=True, exist_ok=True)
         bag = out / f"{scenario.name}.mcap"

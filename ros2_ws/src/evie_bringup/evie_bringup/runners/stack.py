@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import math
 import os
 import signal
@@ -48,6 +49,18 @@ from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common.node import LOOP_QOS, freeze_heap
 from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
 from evie_ros_common.stamps import stamp_ns
+from evie_ros_common.topics import (
+    APPLY_FORCE,
+    CLOCK,
+    DIAGNOSTICS,
+    ESTIMATE,
+    PUMP_CMD,
+    START,
+    STATE,
+    TRUTH,
+    check_namespace,
+    resolve,
+)
 
 __all__ = ["Director", "ExcitationDriver", "RunResult", "main", "run"]
 
@@ -87,8 +100,8 @@ class ExcitationDriver(Node):
         super().__init__("evie_excitation", **kwargs)
         self._volts = np.asarray(voltages, dtype=float)
         self._rate = float(rate_hz)
-        self._pub = self.create_publisher(PumpCommand, "/evie/pump_cmd", CONTROL_QOS)
-        self.create_subscription(VerticalState, "/evie/state", self._on_state, CONTROL_QOS)
+        self._pub = self.create_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
+        self.create_subscription(VerticalState, STATE, self._on_state, CONTROL_QOS)
 
     def _on_state(self, msg: VerticalState) -> None:
         k = min(round(stamp_ns(msg.header.stamp) * 1e-9 * self._rate), len(self._volts) - 1)
@@ -117,16 +130,16 @@ class Director(Node):
         self._progress = progress
         self._last_print = 0.0
         self._events = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
-        self._force = self.create_client(ApplyForce, "/evie_sim/apply_force")
+        self._force = self.create_client(ApplyForce, APPLY_FORCE)
         self._param_client = None
         if controller is None and scenario.controller_mode != "excitation":
             from rcl_interfaces.srv import SetParameters
 
             self._param_client = self.create_client(SetParameters,
-                                                    f"/{CONTROLLER}/set_parameters")
+                                                    f"{CONTROLLER}/set_parameters")
         # Raw: the director reads two integers of every /clock message; taking it as CDR
         # spares building a message object each step.
-        self.create_subscription(Clock, "/clock", self._on_clock, 10, raw=True)
+        self.create_subscription(Clock, CLOCK, self._on_clock, 10, raw=True)
 
     def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
                         timeout: float = 15.0) -> None:
@@ -151,7 +164,7 @@ class Director(Node):
             while not future.done():
                 _check_children(children, "at start")
                 if time.monotonic() > deadline:
-                    raise StackError(f"{SIM}: no answer from /evie_sim/apply_force")
+                    raise StackError(f"{SIM}: no answer from {self._force.srv_name}")
                 executor.spin_once(timeout_sec=0.02)
             if not future.result().accepted:
                 raise StackError(f"{SIM} refused the force at t = {request.start_time:g} s: "
@@ -200,8 +213,9 @@ def _domain(domain_id: int | None) -> Iterator[int]:
         yield reserved
 
 
-def _ros_args(params: dict[str, Any]) -> list[str]:
-    args = ["--ros-args"]
+def _ros_args(params: dict[str, Any], namespace: str = "") -> list[str]:
+    namespace = check_namespace(namespace)
+    args = ["--ros-args"] + (["-r", f"__ns:={namespace}"] if namespace else [])
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -223,16 +237,17 @@ def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
 
     nodes: dict[str, Node] = {}
     try:
-        nodes[SIM] = SimNode(context=context, parameter_overrides=overrides(SIM))
+        nodes[SIM] = SimNode(context=context, namespace=scenario.namespace,
+                             parameter_overrides=overrides(SIM))
         if OBSERVER in params:
             from evie_estimator.observer_node import ObserverNode
 
-            nodes[OBSERVER] = ObserverNode(context=context,
+            nodes[OBSERVER] = ObserverNode(context=context, namespace=scenario.namespace,
                                            parameter_overrides=overrides(OBSERVER))
         if CONTROLLER in params:
             from evie_controller.controller_node import ControllerNode
 
-            nodes[CONTROLLER] = ControllerNode(context=context,
+            nodes[CONTROLLER] = ControllerNode(context=context, namespace=scenario.namespace,
                                                parameter_overrides=overrides(CONTROLLER))
     except Exception as exc:  # noqa: BLE001 - any start failure stops the run with its node
         name = next((n for n in (SIM, OBSERVER, CONTROLLER) if n in params and n not in nodes),
@@ -245,7 +260,8 @@ def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
 
 def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         domain_id: int | None = None, progress: bool = True,
-        bag_name: str | None = None, overwrite: bool = True) -> RunResult:
+        bag_name: str | None = None, overwrite: bool = True,
+        namespace: str | None = None) -> RunResult:
     """Run ``scenario`` to its end and return what it produced.
 
     Parameters
@@ -258,6 +274,9 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         Overrides the scenario's choice.
     domain_id : int, optional
         ROS_DOMAIN_ID to use; by default a free one is reserved for the run.
+    namespace : str, optional
+        Overrides the scenario's: the robot's namespace (every node, topic and service of
+        the run under it; ``/clock`` and ``/diagnostics`` stay global).
 
     Raises
     ------
@@ -265,6 +284,9 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         A node could not start or died during the run (its name is in the message).
     """
     process = process or scenario.process
+    if namespace is not None:
+        scenario = dataclasses.replace(scenario, namespace=namespace)  # checked there
+    ns = scenario.namespace
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     bag = output_dir / (bag_name or f"{scenario.name}.mcap") if scenario.record else None
@@ -280,19 +302,20 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         start = time.monotonic()
         try:
             if bag is not None:
-                recorder = _make_recorder(scenario, bag, context, overwrite)
+                recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
                 executor.add_node(recorder)
             nodes = _make_nodes(scenario, params, context) if process == "single" else {}
             director = Director(scenario, controller=nodes.get(CONTROLLER), progress=progress,
-                                context=context)
+                                context=context, namespace=ns)
             executor.add_node(director)
             if process == "multi":
                 _spawn_nodes(director, recorder, params, domain, children)
             if scenario.controller_mode == "excitation":
                 nodes["evie_excitation"] = ExcitationDriver(excitation_voltage(scenario),
-                                                            scenario.rate_hz, context=context)
+                                                            scenario.rate_hz, context=context,
+                                                            namespace=ns)
             if recorder is not None:
-                _wait_for_topics(recorder, _expected_topics(params), children)
+                _wait_for_topics(recorder, _expected_topics(params, ns), children)
             for node in nodes.values():
                 executor.add_node(node)
             _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
@@ -309,7 +332,7 @@ def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool)
 
     # Log times on sim time: the bag then orders and paces by the physics.
     return Recorder(str(bag), context=context, overwrite=overwrite,
-                    compression=scenario.compression,
+                    compression=scenario.compression, namespace=scenario.namespace,
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
 
 
@@ -319,14 +342,15 @@ def _spawn_nodes(director: Director, recorder: Any, params: dict[str, dict[str, 
     # Observer and controller first: a realtime simulator steps from its start,
     # so it starts only once the nodes that close the loop are on the graph.
     loop = {n: p for n, p in params.items() if n != SIM}
-    children.update(_spawn(loop, domain))
+    ns = director.get_namespace()
+    children.update(_spawn(loop, domain, ns))
     _wait_for_nodes(director, set(loop), children)
     if recorder is not None and loop:
         # Their topics now: the simulator process then takes a second or two
         # to start, in which they discover the recorder's readers (a writer that
         # has not matched a reader yet does not send it the first estimate).
-        _wait_for_topics(recorder, _expected_topics(params) - _SIM_TOPICS, children)
-    children.update(_spawn({SIM: params[SIM]}, domain))
+        _wait_for_topics(recorder, _expected_topics(params, ns) - _sim_topics(ns), children)
+    children.update(_spawn({SIM: params[SIM]}, domain, ns))
 
 
 def _run_to_end(executor: Any, director: Director, nodes: dict[str, Node],
@@ -359,14 +383,18 @@ def _shut_down(executor: Any, children: dict[str, subprocess.Popen], recorder: A
     return summary
 
 
-_SIM_TOPICS = {"/clock", "/evie/state", "/evie/truth", "/diagnostics"}
 # rosgraph_msgs/Clock in CDR: the 4-byte encapsulation header, then int32 sec, uint32 nanosec.
 _CLOCK_CDR = struct.Struct("<4xiI")
 
 
-def _expected_topics(params: dict[str, dict[str, Any]]) -> set[str]:
-    topics = _SIM_TOPICS | {"/evie/pump_cmd"}
-    return topics | ({"/evie/estimate"} if OBSERVER in params else set())
+def _sim_topics(ns: str) -> set[str]:
+    """The simulator's topics, resolved under the run's namespace ``ns``."""
+    return {resolve(t, ns) for t in (CLOCK, STATE, TRUTH, DIAGNOSTICS)}
+
+
+def _expected_topics(params: dict[str, dict[str, Any]], ns: str) -> set[str]:
+    topics = _sim_topics(ns) | {resolve(PUMP_CMD, ns)}
+    return topics | ({resolve(ESTIMATE, ns)} if OBSERVER in params else set())
 
 
 def _wait_for_topics(recorder: Any, topics: set[str], children: dict[str, subprocess.Popen],
@@ -399,8 +427,9 @@ def _start_needs(node: Node) -> dict[str, int]:
     observer's subscription about 3 s late, so that the loop ran on the controller's watchdog
     meanwhile and the bag had no estimate for the first 1.1 s).
     """
-    needs = {t: node.count_subscribers(t) for t in ("/evie/state", "/evie/truth", "/clock")}
-    needs["/evie/pump_cmd"] = node.count_publishers("/evie/pump_cmd")
+    ns = node.get_namespace()
+    needs = {resolve(t, ns): node.count_subscribers(resolve(t, ns)) for t in (STATE, TRUTH, CLOCK)}
+    needs[resolve(PUMP_CMD, ns)] = node.count_publishers(resolve(PUMP_CMD, ns))
     return needs
 
 
@@ -412,7 +441,7 @@ def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.P
     response can be lost while the client's reply reader is still matching, and the start
     is idempotent.
     """
-    client = node.create_client(StartSimulation, "/evie_sim/start")
+    client = node.create_client(StartSimulation, START)
     needs = _start_needs(node)
     request = StartSimulation.Request(topics=list(needs), min_matched=list(needs.values()))
     try:
@@ -422,7 +451,8 @@ def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.P
         while future is None or not future.done():
             _check_children(children, "at start")
             if time.monotonic() > deadline:
-                raise StackError(f"{SIM}: no answer from /evie_sim/start after {timeout:.0f} s")
+                raise StackError(f"{SIM}: no answer from {client.srv_name} after "
+                                 f"{timeout:.0f} s")
             if time.monotonic() - sent > 1.0:
                 future, sent = client.call_async(request), time.monotonic()
             executor.spin_once(timeout_sec=0.02)
@@ -462,17 +492,25 @@ def _check_children(children: dict[str, subprocess.Popen], when: str) -> None:
 
 def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.Popen],
                     timeout: float = 60.0) -> None:
-    """Wait until the child nodes ``names`` are on the graph (a child that exits fails)."""
+    """Wait until the child nodes ``names`` are on the graph under ``node``'s namespace
+    (another robot's nodes of the same names do not count; a child that exits fails)."""
     deadline = time.monotonic() + timeout
-    while not names <= set(node.get_node_names()):
+    while not names <= (here := _nodes_in(node)):
         _check_children(children, "at start")
         if time.monotonic() > deadline:
-            missing = ", ".join(sorted(names - set(node.get_node_names())))
+            missing = ", ".join(sorted(names - here))
             raise StackError(f"{missing} did not come up within {timeout:.0f} s")
         time.sleep(0.05)
 
 
-def _spawn(params: dict[str, dict[str, Any]], domain: int) -> dict[str, subprocess.Popen]:
+def _nodes_in(node: Node) -> set[str]:
+    """Names of the nodes on ``node``'s graph in its namespace."""
+    return {name for name, ns in node.get_node_names_and_namespaces()
+            if ns == node.get_namespace()}
+
+
+def _spawn(params: dict[str, dict[str, Any]], domain: int,
+           namespace: str = "") -> dict[str, subprocess.Popen]:
     from ament_index_python.packages import get_package_prefix
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
@@ -483,8 +521,8 @@ def _spawn(params: dict[str, dict[str, Any]], domain: int) -> dict[str, subproce
         path = Path(get_package_prefix(package)) / "lib" / package / exe
         # The console scripts' shebang is the venv interpreter; run it explicitly so the
         # wheels' bootstrapper sees the same sys.executable.
-        children[name] = subprocess.Popen([sys.executable, str(path), *_ros_args(node_params)],
-                                          env=env, start_new_session=True)
+        argv = [sys.executable, str(path), *_ros_args(node_params, namespace)]
+        children[name] = subprocess.Popen(argv, env=env, start_new_session=True)
     return children
 
 
@@ -531,8 +569,8 @@ def _drain(executor: Any, recorder: Any, director: Director, estimates: bool,
     last, since = None, time.monotonic()
     while time.monotonic() < deadline:
         n = recorder.counts()
-        now = tuple(n.get(t, 0) for t in ("/clock", "/evie/truth", "/evie/state",
-                                          "/evie/estimate"))
+        now = tuple(n.get(resolve(t, director.scenario.namespace), 0)
+                    for t in (CLOCK, TRUTH, STATE, ESTIMATE))
         if now != last:
             last, since = now, time.monotonic()
         elif (now[0] >= director.steps and now[1] >= director.steps
@@ -547,12 +585,15 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line: ``stack [SCENARIO.yaml] [-o DIR] [--process single|multi]``."""
+    """Command line: ``stack [SCENARIO.yaml] [-o DIR] [--process single|multi]
+    [--namespace NS]``."""
     parser = argparse.ArgumentParser(prog="stack", description=__doc__.splitlines()[0])
     parser.add_argument("scenario", nargs="?", help="scenario YAML (default: closed_loop)")
     parser.add_argument("-o", "--output-dir", default="out", help="where the bag goes")
     parser.add_argument("--process", choices=("single", "multi"), help="override the scenario")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one)")
+    parser.add_argument("--namespace", help="run the robot under this namespace (/NS/evie/...; "
+                        "overrides the scenario's; /clock and /diagnostics stay global)")
     args = parser.parse_args(argv)
     path = args.scenario
     if path is None:
@@ -563,7 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         result = run(load_scenario(path), Path(args.output_dir), process=args.process,
-                     domain_id=args.domain_id)
+                     domain_id=args.domain_id, namespace=args.namespace)
     except BringupError as exc:
         print(f"stack: error: {exc}", file=sys.stderr)
         return 1

@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="identify from what a truncated or damaged bag still holds (refused "
                         "otherwise, with what was recovered)")
     p.add_argument("--plot", metavar="DIR", default=None, help="write PNG plots to DIR")
+    p.add_argument("--namespace", default=None,
+                   help="the robot to read from the bags (/NS/evie/...; default: each bag's "
+                        "only robot)")
     return p
 
 
@@ -102,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         def records_of(bags):
             return [r for bag in bags for r in read_bag(
                 bag, k_thrust=args.k_thrust, voltage_source=args.voltage_source,
-                accept_damaged=args.accept_damaged)]
+                accept_damaged=args.accept_damaged, namespace=args.namespace)]
 
         records = records_of(args.bags)
         validation = records_of(args.validate) if args.validate else None

@@ -247,6 +247,7 @@ def read_bag(
     k_thrust: float = DEFAULT_K_THRUST,
     voltage_source: str = "command",
     accept_damaged: bool = False,
+    namespace: str | None = None,
 ) -> list[Record]:
     """Records of one bag: /evie/truth outputs and external force, /evie/pump_cmd voltage.
 
@@ -262,6 +263,8 @@ def read_bag(
         ``pump_voltage`` (after the simulator's limits).
     accept_damaged : bool
         Identify from what a truncated or damaged bag still holds (refused otherwise).
+    namespace : str, optional
+        The robot to read (its topics ``/NS/evie/...``); default: the bag's only robot.
 
     Raises
     ------
@@ -271,7 +274,7 @@ def read_bag(
     DataTooShortError
         No truth sample has a command before it.
     """
-    arrays = _bag_arrays(path, voltage_source, accept_damaged)
+    arrays = _bag_arrays(path, voltage_source, accept_damaged, namespace)
     truth = arrays[TRUTH_TOPIC]
     y = np.column_stack([truth[name] for name in OUTPUTS])
     volts = _sample_voltages(arrays, voltage_source, path)
@@ -282,9 +285,10 @@ def read_bag(
                                k_thrust=k_thrust, name=Path(path).name, measured=measured)
 
 
-def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool):
+def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool,
+                namespace: str | None = None):
     """The ``evie_bag.BagArrays`` of the topics ``read_bag`` reads, refused when damaged."""
-    from evie_bag import read_arrays
+    from evie_estimator.bags import read_robot_arrays
 
     if voltage_source not in ("command", "applied"):
         raise IdentificationError(
@@ -294,9 +298,9 @@ def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool):
 
     topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_source == "command" else [])
     try:
-        arrays = read_arrays(path, topics=[*topics, STATE_TOPIC])
+        arrays = read_robot_arrays(path, [*topics, STATE_TOPIC], namespace)
     except TopicNotFoundError:  # a bag without the sensors' stream: validated on truth
-        arrays = read_arrays(path, topics=topics)
+        arrays = read_robot_arrays(path, topics, namespace)
     if not arrays.complete and not accept_damaged:
         from evie_bag import BagDamagedError
 
