@@ -207,7 +207,8 @@ class ControllerNode(Node):
         for how, n in getattr(law, "counts", {}).items():  # the MPC's solves and fallbacks
             values[f"mpc_{how}"] = str(n)
         self._diag_pub.publish(diagnostics.diagnostic_array(
-            "evie_controller: control", "evie", level, message, values,
+            diagnostics.status_name(self.get_fully_qualified_name(), "control"),
+            "evie", level, message, values,
             self.get_clock().now().to_msg()))
 
 

@@ -306,7 +306,8 @@ class ObserverNode(Node):
         for key, n in rt.counts.items():
             values[key] = str(n)
         self._diag_pub.publish(diagnostics.diagnostic_array(
-            "evie_observer: estimator", "evie", level, message, values,
+            diagnostics.status_name(self.get_fully_qualified_name(), "estimator"),
+            "evie", level, message, values,
             self.get_clock().now().to_msg()))
 
 

@@ -8,10 +8,17 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-__all__ = ["OK", "WARN", "ERROR", "STALE", "diagnostic_array"]
+__all__ = ["OK", "WARN", "ERROR", "STALE", "diagnostic_array", "status_name"]
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
+
+
+def status_name(node: str, task: str) -> str:
+    """A status name ``"<node>: <task>"`` from the node's fully qualified name: under no
+    namespace ``evie_sim: plant``, under ``/r1`` ``r1/evie_sim: plant``, so that the robots
+    sharing the global /diagnostics are told apart."""
+    return f"{node.lstrip('/')}: {task}"
 
 
 def diagnostic_array(name: str, hardware_id: str, level: bytes, message: str,

@@ -17,8 +17,9 @@ from evie_ros_common.errors import RosCommonError
 from evie_ros_common.param_table import quote
 
 __all__ = ["APPLY_FORCE", "CLOCK", "DIAGNOSTICS", "ESTIMATE", "LOOP_TOPICS", "NamespaceError",
-           "PUMP_CMD", "ROBOT_PREFIX", "START", "STATE", "TRUTH", "bag_namespace",
-           "check_namespace", "namespace_of", "resolve", "robot_namespaces", "robot_view", "under"]
+           "PUMP_CMD", "ROBOT_CLOCK", "ROBOT_PREFIX", "START", "STATE", "TRUTH", "bag_namespace",
+           "check_namespace", "clock_remap", "namespace_of", "resolve", "robot_namespaces",
+           "robot_view", "under"]
 
 T = TypeVar("T")
 
@@ -31,6 +32,11 @@ ROBOT_PREFIX = "evie/"
 APPLY_FORCE, START = "evie_sim/apply_force", "evie_sim/start"
 #: Global topics (absolute: never under a robot's namespace).
 CLOCK, DIAGNOSTICS = "/clock", "/diagnostics"
+#: The robot's own sim time (relative): ``/clock`` itself under no namespace. Under one, the
+#: simulator publishes its time on both, and the stack's nodes follow ``/NS/clock``
+#: (:func:`clock_remap`): two simulators on one global /clock would each drive both
+#: robots' time.
+ROBOT_CLOCK = "clock"
 #: rmw's limit on a namespace (RMW_NAMESPACE_MAX_LENGTH in rmw/validate_namespace.h).
 MAX_NAMESPACE = 255
 
@@ -92,6 +98,13 @@ def under(topic: str, namespace: str) -> str:
         ``namespace`` is not a namespace (:func:`check_namespace`).
     """
     return resolve(topic[1:], namespace) if namespace_of(topic) == "" else topic
+
+
+def clock_remap(namespace: str) -> list[str]:
+    """The ``--ros-args`` remap that makes a node under ``namespace`` follow its robot's
+    clock (``-r /clock:=/NS/clock``); none under no namespace."""
+    robot = resolve(ROBOT_CLOCK, namespace)
+    return [] if robot == CLOCK else ["-r", f"{CLOCK}:={robot}"]
 
 
 def namespace_of(topic: str) -> str | None:

@@ -27,6 +27,7 @@ from evie_ros_common.topics import (
     CLOCK,
     DIAGNOSTICS,
     PUMP_CMD,
+    ROBOT_CLOCK,
     START,
     STATE,
     TRUTH,
@@ -107,6 +108,11 @@ class SimNode(Node):
         self._state_pub = self.create_publisher(VerticalState, STATE, QOS)
         self._truth_pub = self.create_publisher(SimTruth, TRUTH, QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK, QOS)
+        # Under a namespace its time goes to /NS/clock too, which the stack's nodes of that
+        # robot follow: the global /clock carries every simulator on the graph.
+        self._clock_pubs = [self._clock_pub] + (
+            [self.create_publisher(ClockMsg, ROBOT_CLOCK, QOS)]
+            if resolve(ROBOT_CLOCK, self.get_namespace()) != CLOCK else [])
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
         self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC, self._on_pump_cmd,
                                              QOS, v["pump_cmd_source"])
@@ -114,7 +120,7 @@ class SimNode(Node):
         self.create_service(StartSimulation, START, self._on_start)
         # Keyed by the resolved names (under the node's namespace), as the start requests.
         self._outputs = {p.topic_name: p for p in (self._state_pub, self._truth_pub,
-                                                    self._clock_pub)}
+                                                    *self._clock_pubs)}
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._published = self._published_at_diag = 0
@@ -320,7 +326,8 @@ class SimNode(Node):
                 "lockstep_republish_period"]:
             return
         if self._last_truth is not None:
-            self._clock_pub.publish(clock_message(self._last_truth.header.stamp))
+            for pub in self._clock_pubs:
+                pub.publish(clock_message(self._last_truth.header.stamp))
             self._truth_pub.publish(self._last_truth)
         if self._last_state is not None:
             self._state_pub.publish(self._last_state)
@@ -332,7 +339,8 @@ class SimNode(Node):
         # building three messages a step cost more than the plant's step itself.
         msg = fill_truth(self._truth_msg, s)
         self._clock_msg.clock = msg.header.stamp
-        self._clock_pub.publish(self._clock_msg)
+        for pub in self._clock_pubs:
+            pub.publish(self._clock_msg)
         self._truth_pub.publish(msg)
         self._last_truth = msg
         self._regime = s.regime
@@ -394,7 +402,8 @@ class SimNode(Node):
         }
         self.last_diagnostics = {k: str(v) for k, v in fields.items()}
         self._diag_pub.publish(diagnostics.diagnostic_array(
-            "evie_sim: plant", "evie_sim", level, message, fields, sample_stamp(rt.t)))
+            diagnostics.status_name(self.get_fully_qualified_name(), "plant"),
+            "evie_sim", level, message, fields, sample_stamp(rt.t)))
 
     @property
     def pump_input(self) -> TrustedSubscription:

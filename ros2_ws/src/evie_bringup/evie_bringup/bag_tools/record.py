@@ -264,8 +264,8 @@ class Recorder(Node):
     def unmatched(self) -> list[str]:
         """Recorded topics with a publisher on the graph that this subscription has not
         matched yet (its first messages would be lost)."""
-        return [t for t, sub in self._subs.items()
-                if sub.get_publisher_count() < self.count_publishers(t)]
+        return [t for t, sub in self._subs.items()  # (the subscription's name: remapped)
+                if sub.get_publisher_count() < self.count_publishers(sub.topic_name)]
 
     def counts(self) -> dict[str, int]:
         """Messages written so far per topic."""
@@ -294,7 +294,8 @@ class Recorder(Node):
         values.update({f"count {t}": str(n) for t, n in self.counts().items()})
         values.update({f"skipped {t}": why for t, why in self.skipped.items()})
         self._diagnostics.publish(diagnostics.diagnostic_array(
-            f"{self.get_name()}: bag", self.output, level, message, values,
+            diagnostics.status_name(self.get_fully_qualified_name(), "bag"),
+            self.output, level, message, values,
             self.get_clock().now().to_msg()))
 
     # -- closing ---------------------------------------------------------------------------

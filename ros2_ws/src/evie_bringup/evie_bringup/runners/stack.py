@@ -55,10 +55,12 @@ from evie_ros_common.topics import (
     DIAGNOSTICS,
     ESTIMATE,
     PUMP_CMD,
+    ROBOT_CLOCK,
     START,
     STATE,
     TRUTH,
     check_namespace,
+    clock_remap,
     resolve,
 )
 
@@ -139,7 +141,7 @@ class Director(Node):
                                                     f"{CONTROLLER}/set_parameters")
         # Raw: the director reads two integers of every /clock message; taking it as CDR
         # spares building a message object each step.
-        self.create_subscription(Clock, CLOCK, self._on_clock, 10, raw=True)
+        self.create_subscription(Clock, ROBOT_CLOCK, self._on_clock, 10, raw=True)
 
     def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
                         timeout: float = 15.0) -> None:
@@ -213,9 +215,10 @@ def _domain(domain_id: int | None) -> Iterator[int]:
         yield reserved
 
 
-def _ros_args(params: dict[str, Any], namespace: str = "") -> list[str]:
+def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
     namespace = check_namespace(namespace)
-    args = ["--ros-args"] + (["-r", f"__ns:={namespace}"] if namespace else [])
+    remap = clock_remap(namespace) if node != SIM else []  # as _under
+    args = ["--ros-args"] + (["-r", f"__ns:={namespace}", *remap] if namespace else [])
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -227,6 +230,14 @@ def _ros_args(params: dict[str, Any], namespace: str = "") -> list[str]:
     return args
 
 
+def _under(namespace: str, context: Any, node: str = "") -> dict[str, Any]:
+    """Node keyword arguments of a stack node under ``namespace``: every node but the
+    simulator (which publishes both) follows its robot's clock (``topics.clock_remap``)."""
+    remap = clock_remap(namespace) if node != SIM else []
+    return {"context": context, "namespace": namespace,
+            "cli_args": ["--ros-args", *remap] if remap else None}
+
+
 def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
                 context: Any) -> dict[str, Node]:
     """Construct the in-process nodes; a node that cannot start raises with its name."""
@@ -235,19 +246,20 @@ def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
     def overrides(name: str) -> list[Parameter]:
         return [Parameter(k, value=v) for k, v in params[name].items()]
 
+    where = _under(scenario.namespace, context)
+
     nodes: dict[str, Node] = {}
     try:
-        nodes[SIM] = SimNode(context=context, namespace=scenario.namespace,
+        nodes[SIM] = SimNode(**_under(scenario.namespace, context, SIM),
                              parameter_overrides=overrides(SIM))
         if OBSERVER in params:
             from evie_estimator.observer_node import ObserverNode
 
-            nodes[OBSERVER] = ObserverNode(context=context, namespace=scenario.namespace,
-                                           parameter_overrides=overrides(OBSERVER))
+            nodes[OBSERVER] = ObserverNode(**where, parameter_overrides=overrides(OBSERVER))
         if CONTROLLER in params:
             from evie_controller.controller_node import ControllerNode
 
-            nodes[CONTROLLER] = ControllerNode(context=context, namespace=scenario.namespace,
+            nodes[CONTROLLER] = ControllerNode(**where,
                                                parameter_overrides=overrides(CONTROLLER))
     except Exception as exc:  # noqa: BLE001 - any start failure stops the run with its node
         name = next((n for n in (SIM, OBSERVER, CONTROLLER) if n in params and n not in nodes),
@@ -331,8 +343,8 @@ def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool)
     from evie_bringup.bag_tools.record import Recorder
 
     # Log times on sim time: the bag then orders and paces by the physics.
-    return Recorder(str(bag), context=context, overwrite=overwrite,
-                    compression=scenario.compression, namespace=scenario.namespace,
+    return Recorder(str(bag), overwrite=overwrite, compression=scenario.compression,
+                    **_under(scenario.namespace, context),
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
 
 
@@ -428,7 +440,8 @@ def _start_needs(node: Node) -> dict[str, int]:
     meanwhile and the bag had no estimate for the first 1.1 s).
     """
     ns = node.get_namespace()
-    needs = {resolve(t, ns): node.count_subscribers(resolve(t, ns)) for t in (STATE, TRUTH, CLOCK)}
+    needs = {resolve(t, ns): node.count_subscribers(resolve(t, ns))
+             for t in (STATE, TRUTH, CLOCK, ROBOT_CLOCK)}
     needs[resolve(PUMP_CMD, ns)] = node.count_publishers(resolve(PUMP_CMD, ns))
     return needs
 
@@ -521,7 +534,7 @@ def _spawn(params: dict[str, dict[str, Any]], domain: int,
         path = Path(get_package_prefix(package)) / "lib" / package / exe
         # The console scripts' shebang is the venv interpreter; run it explicitly so the
         # wheels' bootstrapper sees the same sys.executable.
-        argv = [sys.executable, str(path), *_ros_args(node_params, namespace)]
+        argv = [sys.executable, str(path), *_ros_args(node_params, namespace, name)]
         children[name] = subprocess.Popen(argv, env=env, start_new_session=True)
     return children
 
