@@ -91,7 +91,8 @@ evie_observer:
     # [N/V^2] Pump k_T, used only when the model file's `source` does not record it.
     thrust_coefficient: 2.43e-3
     # Known external force input (read-only); '' = none, so an unknown push shows up as
-    # model mismatch. In simulation: /evie/truth (field external_force); on a rig a load cell.
+    # model mismatch. In simulation: evie/truth (field external_force; relative, so that it
+    # is the robot's own under a namespace); on a rig a load cell.
     external_force_topic: ""
     # evie_msgs/msg/SimTruth (external_force) or geometry_msgs/msg/WrenchStamped (force.z).
     external_force_type: evie_msgs/msg/SimTruth

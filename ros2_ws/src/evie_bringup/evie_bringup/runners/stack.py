@@ -140,7 +140,8 @@ class Director(Node):
             self._param_client = self.create_client(SetParameters,
                                                     f"{CONTROLLER}/set_parameters")
         # Raw: the director reads two integers of every /clock message; taking it as CDR
-        # spares building a message object each step.
+        # spares building a message object each step. Its robot's clock: /clock, or /NS/clock
+        # under a namespace (another robot's simulator may drive the global one).
         self.create_subscription(Clock, ROBOT_CLOCK, self._on_clock, 10, raw=True)
 
     def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
