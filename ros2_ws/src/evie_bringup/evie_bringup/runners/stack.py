@@ -216,10 +216,18 @@ def _domain(domain_id: int | None) -> Iterator[int]:
         yield reserved
 
 
-def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
+def _remaps(namespace: str, node: str) -> list[str]:
+    """The ``--ros-args`` remaps of stack node ``node`` under ``namespace``: the namespace
+    and, for every node but the simulator (which publishes both), its robot's clock
+    (``evie_ros_common.topics.clock_remap``)."""
     namespace = check_namespace(namespace)
-    remap = clock_remap(namespace) if node != SIM else []  # as _under
-    args = ["--ros-args"] + (["-r", f"__ns:={namespace}", *remap] if namespace else [])
+    if not namespace:
+        return []
+    return ["-r", f"__ns:={namespace}", *(clock_remap(namespace) if node != SIM else [])]
+
+
+def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
+    args = ["--ros-args", *_remaps(namespace, node)]
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -232,11 +240,10 @@ def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> li
 
 
 def _under(namespace: str, context: Any, node: str = "") -> dict[str, Any]:
-    """Node keyword arguments of a stack node under ``namespace``: every node but the
-    simulator (which publishes both) follows its robot's clock (``topics.clock_remap``)."""
-    remap = clock_remap(namespace) if node != SIM else []
-    return {"context": context, "namespace": namespace,
-            "cli_args": ["--ros-args", *remap] if remap else None}
+    """Keyword arguments of in-process stack node ``node`` under ``namespace`` (as
+    :func:`_remaps` for a process)."""
+    remaps = _remaps(namespace, node)
+    return {"context": context, "cli_args": ["--ros-args", *remaps] if remaps else None}
 
 
 def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
@@ -247,20 +254,21 @@ def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
     def overrides(name: str) -> list[Parameter]:
         return [Parameter(k, value=v) for k, v in params[name].items()]
 
-    where = _under(scenario.namespace, context)
+    def where(name: str) -> dict[str, Any]:
+        return _under(scenario.namespace, context, name)
 
     nodes: dict[str, Node] = {}
     try:
-        nodes[SIM] = SimNode(**_under(scenario.namespace, context, SIM),
-                             parameter_overrides=overrides(SIM))
+        nodes[SIM] = SimNode(**where(SIM), parameter_overrides=overrides(SIM))
         if OBSERVER in params:
             from evie_estimator.observer_node import ObserverNode
 
-            nodes[OBSERVER] = ObserverNode(**where, parameter_overrides=overrides(OBSERVER))
+            nodes[OBSERVER] = ObserverNode(**where(OBSERVER),
+                                           parameter_overrides=overrides(OBSERVER))
         if CONTROLLER in params:
             from evie_controller.controller_node import ControllerNode
 
-            nodes[CONTROLLER] = ControllerNode(**where,
+            nodes[CONTROLLER] = ControllerNode(**where(CONTROLLER),
                                                parameter_overrides=overrides(CONTROLLER))
     except Exception as exc:  # noqa: BLE001 - any start failure stops the run with its node
         name = next((n for n in (SIM, OBSERVER, CONTROLLER) if n in params and n not in nodes),
@@ -345,7 +353,7 @@ def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool)
 
     # Log times on sim time: the bag then orders and paces by the physics.
     return Recorder(str(bag), overwrite=overwrite, compression=scenario.compression,
-                    **_under(scenario.namespace, context),
+                    **_under(scenario.namespace, context, "evie_recorder"),
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
 
 
