@@ -120,15 +120,17 @@ def test_ros_args_namespace_moves_the_nodes_topics_and_services(ros_context, spi
             executor.add_node(n)
         moved = {f"/evie2{t}" for t in ROBOT}
         services = {"/evie2/evie_sim/apply_force", "/evie2/evie_sim/start"}
-        topics, found = _until_graph(executor, probe, moved | {"/clock", "/evie2/clock"},
+        topics, found = _until_graph(executor, probe,
+                                     moved | {"/clock", "/evie2/clock", "/diagnostics"},
                                      services, spin_until)
         assert topics == moved | {"/clock", "/evie2/clock", "/diagnostics"} | ROS_OWN
         assert {s for s in found if s.startswith("/evie2/evie_sim/")} == services
         assert not {s for s in found if s.startswith("/evie_")}  # nothing left at the root
-        # the inputs subscribe under the namespace too (not only the publishers moved)
-        assert probe.count_subscribers("/evie2/evie/state") == 1  # the observer
-        assert probe.count_subscribers("/evie2/evie/estimate") == 1  # the controller
-        assert probe.count_subscribers("/evie2/evie/pump_cmd") == 2  # sim and observer
+        # the inputs subscribe under the namespace too (not only the publishers moved): the
+        # observer to the state, the controller to the estimate, sim and observer to the pump
+        inputs = {"/evie2/evie/state": 1, "/evie2/evie/estimate": 1, "/evie2/evie/pump_cmd": 2}
+        assert spin_until(executor, lambda: all(probe.count_subscribers(t) == n
+                                                for t, n in inputs.items()), timeout=20.0)
         assert probe.count_subscribers("/evie/state") == 0
     finally:
         executor.shutdown()
@@ -149,7 +151,9 @@ def test_the_installed_sim_node_moves_with_ros_args(ros_domain, ros_context, spi
             executor, probe, {"/evie2/evie/state", "/evie2/evie/truth", "/clock"},
             {"/evie2/evie_sim/start", "/evie2/evie_sim/apply_force"}, spin_until)
         assert "/evie/state" not in topics and "/evie_sim/start" not in services
-        assert ("evie_sim", "/evie2") in probe.get_node_names_and_namespaces()
+        # (the graph learns node names apart from the endpoints, sometimes later)
+        assert spin_until(executor, lambda: ("evie_sim", "/evie2")
+                          in probe.get_node_names_and_namespaces(), timeout=20.0)
     finally:
         proc.terminate()
         proc.wait(timeout=10)
@@ -188,6 +192,41 @@ def test_a_bad_namespace_key_and_an_absolute_robot_topic_are_refused(tmp_path):
     with pytest.raises(ScenarioError, match=r"/evie/truth is absolute and stays outside the "
                                             r"namespace /r1; write it relative \(evie/truth\)"):
         simulate_to_bag(load_scenario(path), tmp_path / "t.mcap", progress=False)
+
+
+def test_a_recorder_under_a_namespace_records_its_robot_and_the_global_topics(
+        tmp_path, ros_context, spin_until):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+
+    from evie_bringup.bag_tools.record import Recorder
+    from evie_msgs.msg import VerticalState
+
+    robots = {ns: Node("robot", namespace=ns, context=ros_context) for ns in ("r1", "r2")}
+    pubs = [robots["r1"].create_publisher(Clock, "/clock", 10),
+            robots["r1"].create_publisher(DiagnosticArray, "/diagnostics", 10)]
+    pubs += [n.create_publisher(VerticalState, "evie/state", 10) for n in robots.values()]
+    rec = Recorder(str(tmp_path / "r1.mcap"), ["evie/state"], namespace="r1",
+                   context=ros_context)
+    every = Recorder(str(tmp_path / "all.mcap"), namespace="r1", node_name="rec_all",
+                     context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        for n in [*robots.values(), rec, every]:
+            executor.add_node(n)
+        def recording() -> bool:
+            for r in (rec, every):
+                r.discover()
+            return (set(every.recording) == {"/clock", "/diagnostics", "/r1/evie/state"}
+                    and set(rec.recording) == {"/r1/evie/state"})
+
+        assert spin_until(executor, recording, timeout=20.0), (every.recording, rec.recording)
+    finally:
+        executor.shutdown()
+        for n in [rec, every]:
+            n.close()
+        for n in [*robots.values(), rec, every]:
+            n.destroy_node()
 
 
 # -- bag tools on namespaced bags (written by simulate, the stack's ROS-free twin) ----------
