@@ -217,7 +217,9 @@ def test_a_recorder_under_a_namespace_records_its_robot_and_the_global_topics(
         def recording() -> bool:
             for r in (rec, every):
                 r.discover()
-            return (set(every.recording) == {"/clock", "/diagnostics", "/r1/evie/state"}
+            seen = {t for t, _ in every.get_topic_names_and_types()}  # r2's too, not taken
+            return ("/r2/evie/state" in seen
+                    and set(every.recording) == {"/clock", "/diagnostics", "/r1/evie/state"}
                     and set(rec.recording) == {"/r1/evie/state"})
 
         assert spin_until(executor, recording, timeout=20.0), (every.recording, rec.recording)
