@@ -325,6 +325,12 @@ def test_export_and_info_on_a_namespaced_bag(bags, tmp_path):
     assert res.returncode == 0, res.stderr
     assert ((tmp_path / "r1" / "rig_log.csv").read_text()
             == (tmp_path / "root" / "rig_log.csv").read_text())
+    res = subprocess.run([sys.executable, str(BIN / "export"), str(bags["r1"]), "-o",
+                          str(tmp_path / "one"), "--topics", "/evie/truth"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr  # the bag's only robot's truth
+    info = json.loads((tmp_path / "one" / "export.json").read_text())
+    assert [t["topic"] for t in info["tables"]] == ["/r1/evie/truth"]
     res = subprocess.run([sys.executable, str(BIN / "info"), str(bags["both"]), "--json"],
                          capture_output=True, text=True, timeout=60)
     topics = {t["name"] for t in json.loads(res.stdout)["topics"]}

@@ -49,7 +49,13 @@ from evie_bringup.bag_tools.tables import (
     write_tables,
 )
 from evie_bringup.errors import BringupError, ExportError
-from evie_ros_common.topics import NamespaceError, bag_namespace, robot_view, under
+from evie_ros_common.topics import (
+    NamespaceError,
+    bag_namespace,
+    namespace_of,
+    robot_view,
+    under,
+)
 
 __all__ = ["EXPORT_VERSION", "export_bag", "main"]
 
@@ -115,15 +121,10 @@ def export_bag(
     _check_arguments(fmt, start_s, end_s)
     _check_output(out)
     report, channels = _scan(bag, accept_damaged)
-    robot = None
-    if rig_log or namespace is not None:
-        ns = bag_namespace(channels, namespace, os.fspath(bag))
-        robot = (under(TRUTH, ns), under(PUMP, ns))
-        if topics is None and namespace is not None:
-            topics = list(robot_view(dict(zip(channels, channels, strict=True)), ns).values())
-    selected, wanted = _topics_to_read(bag, channels, topics, robot if rig_log else None)
+    topics, rig = _robot(bag, channels, topics, namespace, rig_log)
+    selected, wanted = _topics_to_read(bag, channels, topics, rig)
     arrays = read_arrays(bag, wanted, **_window(report.start_ns, start_s, end_s))
-    tables = _tables(arrays, channels, selected, robot if rig_log else None)
+    tables = _tables(arrays, channels, selected, rig)
     info = _export_info(bag, fmt, report, start_s, end_s, tables)
     _write_atomically(out, tables, fmt, Path(bag).stem, info)
     return info
@@ -148,6 +149,24 @@ def _scan(bag: str | os.PathLike[str],
     if not report.ok and not accept_damaged:
         raise ExportError(f"{report.line()}; --accept-damaged exports what was recovered")
     return report, channels
+
+
+def _robot(bag: str | os.PathLike[str], channels: dict[str, ChannelInfo],
+           topics: Sequence[str] | None, namespace: str | None,
+           rig_log: bool) -> tuple[Sequence[str] | None, tuple[str, str] | None]:
+    """The topics to export and the rig log's truth and pump topics (None: no rig log) for
+    the robot ``namespace`` names, or the bag's only one: with a namespace and no ``topics``
+    its topics and the global ones; a topic named as under no namespace (``/evie/state``)
+    that the bag has not is the robot's."""
+    root = [t for t in topics or () if t not in channels and namespace_of(t) == ""]
+    if not (rig_log or namespace is not None or root):
+        return topics, None
+    ns = bag_namespace(channels, namespace, os.fspath(bag))
+    if topics is not None:
+        topics = [t if t in channels else under(t, ns) for t in topics]
+    elif namespace is not None:
+        topics = list(robot_view({t: t for t in channels}, ns).values())
+    return topics, (under(TRUTH, ns), under(PUMP, ns)) if rig_log else None
 
 
 def _topics_to_read(bag: str | os.PathLike[str], channels: dict[str, ChannelInfo],
