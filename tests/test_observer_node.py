@@ -216,6 +216,7 @@ class TestEstimates:
             # the command for sample k is issued before it, so it is in effect at sample k
             got.append(r.step1(h=Ym[k, 0], w=Ym[k, 1], v=V[k]))
         assert [_ns(e) for e in got] == [(k + 1) * DT_NS for k in range(60)]
+        assert all(math.isnan(e.external_force) for e in got)  # no external force input
         assert all(e.status == GroundEffectEstimate.STATUS_OK for e in got[1:])
         X = np.array([[e.height, e.velocity, e.ground_force, e.drag_force] for e in got])
         Xb, nu = LiftedObserver(model).run(Ym, U)
@@ -296,7 +297,7 @@ class TestDictionaryForm:
         np.testing.assert_allclose(X, Xb, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose([e.innovation_height for e in got[1:]], nu[1:, 0],
                                    rtol=1e-9, atol=1e-15)
-        assert all(math.isnan(e.external_force) for e in got)  # no external force input
+        assert [e.external_force for e in got] == pytest.approx(U[:, 1].tolist(), abs=1e-12)
 
     def test_out_of_range_height_is_degraded_and_counted(self, ros_context, spin_until,
                                                          dictionary_model_file):
