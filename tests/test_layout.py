@@ -31,9 +31,11 @@ SERIALIZATION = "rclpy.serialization"
 ROS_MODULES = {
     "evie_ros_common.node", "evie_ros_common.node_params",
     "evie_ros_common.trusted_subscription", "evie_ros_common.processes",
+    "evie_ros_common.managed_node",
     "evie_sim_node.sim_node", "evie_estimator.observer_node",
     "evie_controller.controller_node",
-    "evie_bringup.runners.stack", "evie_bringup.bag_tools.record",
+    "evie_bringup.runners.stack", "evie_bringup.runners.lifecycle_manager",
+    "evie_bringup.bag_tools.record",
     "evie_bringup.bag_tools.replay", "evie_bringup.bag_tools.ros_types",
 }
 

@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>evie_msgs</exec_depend>
   <exec_depend>evie_ros_common</exec_depend>
   <exec_depend>std_msgs</exec_depend>

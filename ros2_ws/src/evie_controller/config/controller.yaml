@@ -1,13 +1,23 @@
 # Parameters of the EVIE controller node (evie_controller). Load with
 #   ros2 run evie_controller controller_node --ros-args --params-file config/controller.yaml
 # Every value below is the default. Units in brackets; all SI. [read-only] parameters are set
-# at start only; the others can be changed while the node runs: each change is validated
+# at start (or while the node is unconfigured: see Lifecycle below); the others can be changed while the node runs: each change is validated
 # (the LQR is redesigned, the PID loop checked, the setpoint checked against the usable range)
 # and either applied whole or refused with the reason.
+#
+# Lifecycle node (services /evie_controller/change_state, get_state): configure loads the
+# model and designs the law (a failure is one line, in the log and in /diagnostics'
+# transition_error, and the node stays unconfigured); activate starts commanding; deactivate
+# sends safe_voltage once and stops commanding; cleanup releases the model. A read-only
+# parameter is fixed while configured and can be set while unconfigured.
 evie_controller:
   ros__parameters:
+    # configure and activate at start (a standalone node); false = start unconfigured and
+    # wait for the lifecycle transitions (the stack drives them) [read-only]
+    autostart: true
     # lifted model YAML (evie_estimator format); "" = evie_estimator's share/models/default.yaml
-    # [read-only]. A missing or malformed file stops the node with one line, exit code 1.
+    # [read-only]. A missing or malformed file fails configure with one line; with autostart
+    # the node then stops with that line, exit code 1.
     model_file: ""
     # control law: lqr (LQR servo with integral action on the lifted model), pid (PID on
     # height, derivative on the estimated velocity), constant (open loop at one voltage) or

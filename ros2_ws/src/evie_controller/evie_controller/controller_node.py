@@ -5,11 +5,9 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from evie_controller.controller_setup import PARAMETERS, Configured, configure, resolve_values
@@ -22,10 +20,11 @@ from evie_estimator.models.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.managed_node import ManagedNode
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
-from evie_ros_common.topics import DIAGNOSTICS, ESTIMATE, PUMP_CMD
+from evie_ros_common.topics import ESTIMATE, PUMP_CMD
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ControllerNode", "main"]
@@ -35,29 +34,47 @@ __all__ = ["ControllerNode", "main"]
 CONTROL_QOS = LOOP_QOS
 
 
-class ControllerNode(Node):
+class ControllerNode(ManagedNode):
     """Node ``evie_controller``: ``/evie/estimate`` in, ``/evie/pump_cmd`` out, one per estimate.
 
-    All arithmetic is in the core (`evie_controller.law`, `.design`, `.watchdog`); this class
+    A lifecycle node (:class:`evie_ros_common.managed_node.ManagedNode`): ``configure`` loads
+    the model, designs the law and creates the topics; ``activate`` starts commanding (a
+    fresh watchdog; a reactivated node designs its law afresh); ``deactivate`` commands
+    ``safe_voltage`` once and stops; ``cleanup`` and ``shutdown`` release the model and the
+    topics. With ``autostart`` (the default) the constructor configures and activates. All
+    arithmetic is in the core (`evie_controller.law`, `.design`, `.watchdog`); this class
     turns messages and parameters into core calls. Keyword arguments go to ``Node`` (tests
     pass ``context=`` and ``parameter_overrides=``).
 
     Raises
     ------
     ValueError
-        (named subclasses) the model file is missing or malformed, the model cannot be
-        designed on, or the parameters are inconsistent; ``OSError`` if the model file cannot
-        be read.
+        (named subclasses) with ``autostart``: the model file is missing or malformed, the
+        model cannot be designed on, or the parameters are inconsistent; ``OSError`` if the
+        model file cannot be read. Without it only a start value outside its declared range
+        raises.
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("evie_controller", **kwargs)
+        super().__init__("evie_controller", PARAMETERS, "control", **kwargs)
         try:
-            self._values = resolve_values(declare(self, PARAMETERS))
+            self._values = declare(self, PARAMETERS, managed=True)
         except ParameterValueError as exc:
             raise LimitsError(f"parameter {exc}") from None
+        self._refused = 0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._released()
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        if self._values["autostart"]:
+            self.autostart()
+
+    # ---------------------------------------------------------------- lifecycle
+    def _configure(self) -> None:
+        """Resolve the parameters, load the model, design the law, create the topics."""
         from evie_estimator.models.model_file import load_model
 
+        self._values = resolve_values(self.parameter_values())
         path = resolve_model_path(self._values["model_file"])
         self.model = load_model(path)
         self.model_path = path
@@ -65,26 +82,16 @@ class ControllerNode(Node):
         self._setup = configure(self._values, self.model)
         self._config = self._setup.config
         self._law = build_law(self._config, self.plant)
-        self._pending: tuple[dict[str, Any], Configured, Any] | None = None
-
-        self._runtime = ControllerRuntime(self._law, self._config, self._values["stamp_jump"],
-                                          self._values["timeline_confirm"])
-        self._refused = 0
-
-        self._pub = self.create_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
+        self._runtime = self._new_runtime()
+        self._pub = self.create_lifecycle_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
         self._msg = PumpCommand()  # refilled for every command
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._estimates = TrustedSubscription(self, GroundEffectEstimate, ESTIMATE,
                                               self._on_estimate, CONTROL_QOS,
                                               self._values["estimate_source"])
-        # Watchdog and diagnostics on the steady clock: the watchdog guards the link from the
-        # observer, so a stalled (sim) clock must not stall it.
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # Watchdog on the steady clock: it guards the link from the observer, so a stalled
+        # (sim) clock must not stall it. (Diagnostics too, in every state: ManagedNode.)
         self._wd_timer = self.create_timer(self._runtime.watchdog.tick,
                                            self._on_watchdog_tick, clock=self._steady)
-        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
-        self.add_on_set_parameters_callback(self._validate)
-        self.add_post_set_parameters_callback(self._apply)
         self.get_logger().info(
             f"model {path} (dt {self.plant.dt} s), mode {self._config.mode}, setpoint "
             f"{self._config.height_setpoint * 1e3:.3f} mm, setpoints "
@@ -94,10 +101,48 @@ class ControllerNode(Node):
         if self._setup.safety_note:  # a safety limit allow_unsafe_limits let through
             self.get_logger().warning(self._setup.safety_note)
 
+    def _new_runtime(self) -> ControllerRuntime:
+        return ControllerRuntime(self._law, self._config, self._values["stamp_jump"],
+                                 self._values["timeline_confirm"])
+
+    def _activate(self) -> None:
+        """Command from a fresh watchdog; after a deactivate, from a law designed afresh (its
+        integrator and reference do not carry over the pause)."""
+        if self._runtime.counts["commands"]:
+            self._law = build_law(self._config, self.plant)
+        self._runtime = self._new_runtime()
+
+    def _deactivate(self) -> None:
+        """The last command: safe_voltage, once (the publisher still publishes)."""
+        cmd = self._runtime.stop()
+        self._pub.publish(command_message(cmd.output.voltage, self.get_clock().now().to_msg(),
+                                          cmd.setpoint))
+
+    def _release(self) -> None:
+        """Free the subscription, the publisher, the watchdog timer and the model."""
+        destroy_trusted(self)
+        if self._wd_timer is not None:
+            self.destroy_timer(self._wd_timer)
+        if self._pub is not None:
+            self.destroy_lifecycle_publisher(self._pub)
+        self._released()
+
+    def _released(self) -> None:
+        """What configure makes, as before it (or after cleanup)."""
+        self.model = self.model_path = self.plant = self._setup = self._config = None
+        self._law = self._runtime = self._pub = self._estimates = self._wd_timer = None
+        self._pending: tuple[dict[str, Any], Configured, Any] | None = None
+
     # ---------------------------------------------------------------- configuration
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        refusal = self.lifecycle_refusal(params)
+        if refusal is not None:
+            return self._refuse(refusal)
         try:
             values = resolve_values(merge_changes(PARAMETERS, self._values, params))
+            if not self.lifecycle.configured:  # checked now, used by the next configure
+                self._pending = (values, None, None)
+                return SetParametersResult(successful=True)
             setup = configure(values, self.model)
             law = build_law(setup.config, self.plant, previous=self._law)
         except (ControllerError, ParameterValueError) as exc:
@@ -116,6 +161,9 @@ class ControllerNode(Node):
             return
         values, setup, law = self._pending
         self._pending = None
+        if setup is None:
+            self._values = values
+            return
         config = setup.config
         timeout_changed = config.estimate_timeout != self._config.estimate_timeout
         self._values, self._setup, self._config, self._law = values, setup, config, law
@@ -135,7 +183,10 @@ class ControllerNode(Node):
         super().destroy_node()
 
     def _on_estimate(self, msg: GroundEffectEstimate) -> bool:
-        """Answer an estimate; return whether it was used (not dropped by the watchdog)."""
+        """Answer an estimate; return whether it was used (not dropped by the watchdog, nor
+        ignored while the node is not active)."""
+        if not self.lifecycle.take():
+            return False
         X = (msg.height, msg.velocity, msg.ground_force, msg.drag_force)
         cmd = self._runtime.on_estimate(self._now(), stamp_ns(msg.header.stamp) * 1e-9, X,
                                         msg.status, msg.external_force)
@@ -146,6 +197,8 @@ class ControllerNode(Node):
         return True
 
     def _on_watchdog_tick(self) -> None:
+        if not self.lifecycle.active:
+            return
         cmd = self._runtime.on_tick(self._now())
         if cmd is not None:
             self._pub.publish(command_message(cmd.output.voltage,
@@ -153,7 +206,7 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- introspection
     @property
-    def estimates(self) -> TrustedSubscription:
+    def estimates(self) -> TrustedSubscription | None:
         """The /evie/estimate subscription (its source lock and counts)."""
         return self._estimates
 
@@ -169,10 +222,13 @@ class ControllerNode(Node):
 
     @property
     def counts(self) -> dict[str, int]:
-        """The runtime's counters (the watchdog's among them) and refused parameter sets."""
-        return {**self._runtime.counts, "refused_parameters": self._refused}
+        """The runtime's counters (the watchdog's among them; none while unconfigured) and
+        refused parameter sets."""
+        counts = self._runtime.counts if self._runtime is not None else {}
+        return {**counts, "refused_parameters": self._refused}
 
-    def _publish_diagnostics(self) -> None:
+    def _status(self) -> tuple[bytes, str, dict[str, str]]:
+        """The controller's /diagnostics while configured (ManagedNode publishes them)."""
         wd = self._runtime.watchdog
         last = self._runtime.last
         law = self._law
@@ -206,10 +262,7 @@ class ControllerNode(Node):
         values.update(self._estimates.diagnostics("estimates"))
         for how, n in getattr(law, "counts", {}).items():  # the MPC's solves and fallbacks
             values[f"mpc_{how}"] = str(n)
-        self._diag_pub.publish(diagnostics.diagnostic_array(
-            diagnostics.status_name(self.get_fully_qualified_name(), "control"),
-            "evie", level, message, values,
-            self.get_clock().now().to_msg()))
+        return level, message, values
 
 
 def main(args: list[str] | None = None) -> int:

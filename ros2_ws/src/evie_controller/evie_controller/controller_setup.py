@@ -26,6 +26,9 @@ __all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net
 
 #: Every parameter, its unit and its range (config/controller.yaml documents the defaults).
 PARAMETERS: dict[str, Param] = {
+    "autostart": Param(True, "configure and activate at start (a standalone node); false = "
+                       "start unconfigured and wait for the lifecycle transitions (the "
+                       "stack drives them through change_state)", read_only=True),
     "model_file": Param("", "lifted model YAML; '' = evie_estimator's shipped default model",
                          read_only=True),
     "mode": Param("lqr", "control law: lqr | pid | constant | mpc", choices=MODES),

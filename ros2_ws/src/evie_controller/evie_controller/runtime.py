@@ -55,7 +55,7 @@ class ControllerRuntime:
                                  config.estimate_timeout / WATCHDOG_TICKS_PER_TIMEOUT,
                                  stamp_jump, timeline_confirm)
         self._counts = dict.fromkeys(("estimates", "commands", "safe_commands", "bad_status",
-                                      "v_max", "v_min", "slew"), 0)
+                                      "v_max", "v_min", "slew", "deactivations"), 0)
         self.last: LawOutput | None = None
         self.last_X = np.full(4, math.nan)
 
@@ -98,6 +98,12 @@ class ControllerRuntime:
         if self.watchdog.on_tick(now) is Verdict.SAFE:
             return self._sent(self.law.hold(self.config.safe_voltage), math.nan)
         return None
+
+    def stop(self) -> Command:
+        """The last command before the controller stops commanding (a lifecycle deactivate or
+        shutdown): the pump to ``safe_voltage`` at once (counted as ``deactivations``)."""
+        self._counts["deactivations"] += 1
+        return self._sent(self.law.hold(self.config.safe_voltage), math.nan)
 
     def _sent(self, out: LawOutput, setpoint: float) -> Command:
         self.last = out

@@ -21,8 +21,17 @@
 # input, while the normalised innovation exceeds innovation_threshold, or (dictionary form)
 # after a measured height outside the dictionary's identified range (its observables are
 # then evaluated at the range's edge; /diagnostics counts these updates as out_of_range).
+#
+# Lifecycle node (services /evie_observer/change_state, get_state): configure loads and checks
+# the model and these values (a failure is one line, in the log and in /diagnostics'
+# transition_error, and the node stays unconfigured); activate starts estimating; deactivate
+# stops publishing estimates; cleanup releases the model. A read-only parameter is fixed
+# while configured and can be set while unconfigured (then configure again).
 evie_observer:
   ros__parameters:
+    # configure and activate at start (a standalone node); false = start unconfigured and
+    # wait for the lifecycle transitions (the stack drives them) [read-only]
+    autostart: true
     # Lifted model YAML (read-only). '' or 'default': share/evie_estimator/models/default.yaml.
     model_file: ""
     # lifted (default): the identified lifted model. ekf: an EKF on the simulator's default

@@ -7,11 +7,9 @@ import sys
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -34,10 +32,11 @@ from evie_estimator.observers.runtime import Estimate, ObserverRuntime, Status
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
+from evie_ros_common.managed_node import ManagedNode
 from evie_ros_common.node import LOOP_QOS, run_node
 from evie_ros_common.node_params import declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
-from evie_ros_common.topics import DIAGNOSTICS, ESTIMATE, PUMP_CMD, STATE
+from evie_ros_common.topics import ESTIMATE, PUMP_CMD, STATE
 from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
 
 __all__ = ["ObserverNode", "main"]
@@ -49,60 +48,101 @@ _LEVEL = {Status.OK: diagnostics.OK, Status.DEGRADED: diagnostics.WARN,
           Status.STALE: diagnostics.ERROR}
 
 
-class ObserverNode(Node):
+class ObserverNode(ManagedNode):
     """Node ``evie_observer``: ``/evie/state`` + ``/evie/pump_cmd`` in, ``/evie/estimate`` out.
 
-    A timer at the model's dt steps the core (``ObserverRuntime`` around ``LiftedObserver``);
-    callbacks only convert messages. Keyword arguments go to ``Node`` (tests pass
-    ``context=`` and ``parameter_overrides=``).
+    A lifecycle node (:class:`evie_ros_common.managed_node.ManagedNode`): ``configure`` loads
+    the model, designs the observer and creates the topics; ``activate`` starts estimating
+    (from a fresh filter) and publishing; ``deactivate`` stops both; ``cleanup`` and
+    ``shutdown`` release the model and the topics. With ``autostart`` (the default) the
+    constructor configures and activates. A timer at the model's dt steps the core
+    (``ObserverRuntime`` around ``LiftedObserver``); callbacks only convert messages.
+    Keyword arguments go to ``Node`` (tests pass ``context=`` and ``parameter_overrides=``).
 
     Raises
     ------
     ValueError
-        (named subclasses) the model file is missing, malformed or incompatible, or a
-        parameter is inconsistent; ``OSError`` if the model file cannot be read.
+        (named subclasses) with ``autostart``: the model file is missing, malformed or
+        incompatible, or a parameter is inconsistent; ``OSError`` if the model file cannot
+        be read. Without it only a start value outside its declared range raises.
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("evie_observer", **kwargs)
-        v = self._declare_parameters()
+        super().__init__("evie_observer", PARAMETERS, "estimator", **kwargs)
+        self._values = self._declare_parameters()
+        self._released()
+        self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
+        self._published = self._ticks = 0
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        if self._values["autostart"]:
+            self.autostart()
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare the node's parameters (rclpy checks each declared range)."""
+        try:
+            return declare(self, PARAMETERS, managed=True)
+        except ParameterValueError as exc:
+            raise ObserverModelError(f"parameter {exc}") from None
+
+    # ---------------------------------------------------------------- lifecycle
+    def _configure(self) -> None:
+        """Resolve the parameters, load the model, build the core, create topics and timers."""
+        v = self._values = resolve_values(self.parameter_values())
         self._build_core(v)
         self._wire_topics(v)
         self._start(v)
 
-    def _declare_parameters(self) -> dict[str, Any]:
-        """Declare the node's parameters and resolve their values (kept in ``_values``)."""
-        try:
-            v = self._values = resolve_values(declare(self, PARAMETERS))
-        except ParameterValueError as exc:
-            raise ObserverModelError(f"parameter {exc}") from None
-        return v
+    def _activate(self) -> None:
+        """Estimate from a fresh filter (a reactivated node does not carry an old one on)."""
+        rt = self._runtime
+        self._runtime = ObserverRuntime(rt.observer, rt.config, external_kind(self._values))
+        self._last = None
+        self._window = _Window()
+
+    def _deactivate(self) -> None:
+        self._wait_timer.cancel()
+
+    def _release(self) -> None:
+        """Free the subscriptions, the publisher, the timers and the model."""
+        destroy_trusted(self)
+        for timer in self._timers_made:
+            self.destroy_timer(timer)
+        if self._pub is not None:
+            self.destroy_lifecycle_publisher(self._pub)
+        self._released()
+
+    def _released(self) -> None:
+        """What configure makes, as before it (or after cleanup)."""
+        self.model = self.model_path = self._runtime = self._pub = None
+        self._timers_made: list[Any] = []
+        self._inputs: dict[str, TrustedSubscription] = {}
+        self._pending: tuple[dict[str, Any], Any, Any] | None = None
+        self._last: Estimate | None = None
 
     def _build_core(self, v: dict[str, Any]) -> None:
         """Load the model and build the observer core (``ObserverRuntime``) on it."""
         from evie_estimator.models.model_file import load_model
 
-        self.model_path = resolve_model_path(v["model_file"])
-        if not self.model_path.is_file():
-            raise ObserverModelError(f"model file {self.model_path} does not exist")
-        self.model = load_model(self.model_path)
+        path = resolve_model_path(v["model_file"])
+        if not path.is_file():
+            raise ObserverModelError(f"model file {path} does not exist")
+        self.model, self.model_path = load_model(path), path
         check_period(v, self.model)
         self._kt, self._kt_source = thrust_coefficient(self.model.source or {},
                                                        v["thrust_coefficient"])
         self._ext_topic = v["external_force_topic"]
         self._runtime = ObserverRuntime(make_estimator(v, self.model),
                                         runtime_config(v, self._kt), external_kind(v))
-        self._pending: tuple[dict[str, Any], Any, Any] | None = None
 
     def _wire_topics(self, v: dict[str, Any]) -> None:
-        """Create the estimate and diagnostics publishers and the input subscriptions."""
+        """Create the estimate publisher (managed) and the input subscriptions."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["input_depth"],
                          reliability=_RELIABILITY[v["input_reliability"]])
         # Output: the loop QoS (lockstep must not lose an estimate; see LOOP_QOS).
-        self._pub = self.create_publisher(GroundEffectEstimate, ESTIMATE, LOOP_QOS)
+        self._pub = self.create_lifecycle_publisher(GroundEffectEstimate, ESTIMATE,
+                                                    LOOP_QOS)
         self._msg = GroundEffectEstimate()
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
         self._inputs = {"state": TrustedSubscription(self, VerticalState, STATE,
                                                      self._on_state, qos, v["state_source"]),
                         "pump_cmd": TrustedSubscription(self, PumpCommand, PUMP_CMD,
@@ -119,23 +159,18 @@ class ObserverNode(Node):
                 self, ext_type, self._ext_topic, on_ext, qos, v["external_force_source"])
 
     def _start(self, v: dict[str, Any]) -> None:
-        """Start the timers and the parameter callbacks, and log what runs."""
-        self._published = self._ticks = 0
-        self._last: Estimate | None = None
+        """Create the timers, and log what runs."""
         self._window = _Window()
         # Estimates go out as soon as a sample's inputs are in (the callbacks poll). The timer
         # on the node clock (sim time under use_sim_time) publishes predictions through a
-        # sensor outage; the steady one-shot closes a wait for a late input; diagnostics run
-        # on the steady clock, so that they still flow when sim time stalls.
+        # sensor outage; the steady one-shot closes a wait for a late input. (Diagnostics
+        # run on the steady clock too, in every state: ManagedNode.)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.model.dt, self._on_tick)
         self._wait_timer = self.create_timer(max(v["input_timeout"], 1e-4), self._on_wait,
                                              clock=steady)
         self._wait_timer.cancel()
+        self._timers_made = [self.create_timer(self.model.dt, self._on_tick), self._wait_timer]
         self._last_tick_wall = time.monotonic()
-        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.add_on_set_parameters_callback(self._validate)
-        self.add_post_set_parameters_callback(self._apply)
         self.get_logger().info(
             f"model {self.model_path} (dt {self.model.dt} s, inputs {self.model.inputs}), "
             f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_source}")
@@ -156,8 +191,14 @@ class ObserverNode(Node):
         return "physics EKF baseline"
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        refusal = self.lifecycle_refusal(params)
+        if refusal is not None:
+            return self._refuse(refusal)
         try:
             values = resolve_values(merge_changes(PARAMETERS, self._values, params))
+            if not self.lifecycle.configured:  # checked now, used by the next configure
+                self._pending = (values, None, None)
+                return SetParametersResult(successful=True)
             cfg = runtime_config(values, self._kt)
             redesign = any(values[k] != self._values[k] for k in DESIGN_PARAMETERS)
             est = make_estimator(values, self.model) if redesign else None
@@ -177,6 +218,8 @@ class ObserverNode(Node):
         values, est, cfg = self._pending
         self._pending = None
         self._values = values
+        if cfg is None:
+            return
         self._runtime.reconfigure(observer=est, config=cfg)
         if est is not None:
             self.get_logger().info(f"observer redesigned: {self._describe()}")
@@ -192,6 +235,8 @@ class ObserverNode(Node):
     # Each input handler returns whether the runtime accepted the message (the trusted-source
     # rule locks onto the first publisher with an accepted one).
     def _on_state(self, msg: VerticalState) -> bool:
+        if not self.lifecycle.take():
+            return False
         self._rx["state"] += 1
         now = self._now()
         dropped = self._runtime.add_measurement(stamp_ns(msg.header.stamp), msg.height,
@@ -200,6 +245,8 @@ class ObserverNode(Node):
         return dropped is None
 
     def _on_pump(self, msg: PumpCommand) -> bool:
+        if not self.lifecycle.take():
+            return False
         self._rx["pump_cmd"] += 1
         now = self._now()
         dropped = self._runtime.add_pump_voltage(stamp_ns(msg.header.stamp), msg.voltage, now)
@@ -213,6 +260,8 @@ class ObserverNode(Node):
         return self._on_external(msg.header.stamp, msg.wrench.force.z)
 
     def _on_external(self, stamp: Any, force: float) -> bool:
+        if not self.lifecycle.take():
+            return False
         self._rx["external_force"] += 1
         now = self._now()
         dropped = self._runtime.add_external_force(stamp_ns(stamp), force, now)
@@ -229,9 +278,12 @@ class ObserverNode(Node):
 
     def _on_wait(self) -> None:
         self._wait_timer.cancel()
-        self._poll()
+        if self.lifecycle.active:
+            self._poll()
 
     def _on_tick(self) -> None:
+        if not self.lifecycle.active:
+            return
         self._ticks += 1
         self._last_tick_wall = time.monotonic()
         self._poll()
@@ -244,8 +296,8 @@ class ObserverNode(Node):
 
     # ---------------------------------------------------------------- introspection
     @property
-    def runtime(self) -> ObserverRuntime:
-        """The core in use (read-only use: tests and diagnostics)."""
+    def runtime(self) -> ObserverRuntime | None:
+        """The core in use, None while unconfigured (read-only use: tests and diagnostics)."""
         return self._runtime
 
     @property
@@ -268,7 +320,8 @@ class ObserverNode(Node):
         """Estimates published so far."""
         return self._published
 
-    def _publish_diagnostics(self) -> None:
+    def _status(self) -> tuple[bytes, str, dict[str, str]]:
+        """The estimator's /diagnostics while configured (ManagedNode publishes them)."""
         rt = self._runtime
         last = self._last
         w = self._window.take()
@@ -305,10 +358,7 @@ class ObserverNode(Node):
             values[f"{stream}_dropped_{reason}"] = str(n)
         for key, n in rt.counts.items():
             values[key] = str(n)
-        self._diag_pub.publish(diagnostics.diagnostic_array(
-            diagnostics.status_name(self.get_fully_qualified_name(), "estimator"),
-            "evie", level, message, values,
-            self.get_clock().now().to_msg()))
+        return level, message, values
 
 
 class _Window:

@@ -20,9 +20,16 @@ _REFUSED = re.compile(r"Invalid parameter value \((.*)\) for parameter", re.DOTA
 __all__ = ["descriptor", "declare", "merge_changes"]
 
 
-def descriptor(spec: Param) -> ParameterDescriptor:
-    """The ParameterDescriptor of a table entry: description, read-only, range, choices."""
-    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
+    """The ParameterDescriptor of a table entry: description, read-only, range, choices.
+
+    On a ``managed`` (lifecycle) node a read-only entry is declared settable: it is fixed
+    from configure to cleanup by the node's on-set callback instead
+    (:mod:`evie_ros_common.lifecycle`), so that it can be corrected while unconfigured.
+    """
+    fixed = spec.read_only and managed
+    text = spec.description + (" [fixed while configured]" if fixed else "")
+    desc = ParameterDescriptor(description=text, read_only=spec.read_only and not managed)
     default = spec.default
     if isinstance(default, list | tuple) and spec.item is str:
         desc.type = ParameterType.PARAMETER_STRING_ARRAY  # (an empty default names no type)
@@ -42,11 +49,13 @@ def descriptor(spec: Param) -> ParameterDescriptor:
 
 
 def declare(node: Node, table: Mapping[str, Param],
-            defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+            defaults: Mapping[str, Any] | None = None, managed: bool = False
+            ) -> dict[str, Any]:
     """Declare every parameter of ``table`` on ``node``; their values, coerced.
 
     ``defaults`` replaces some of the table's defaults (a node class whose keyword
     arguments are its parameters' defaults); values given to the node still win.
+    ``managed``: see :func:`descriptor`.
 
     Raises
     ------
@@ -59,7 +68,8 @@ def declare(node: Node, table: Mapping[str, Param],
     for name, spec in table.items():
         default = coerce(name, spec, defaults[name]) if name in defaults else spec.default
         try:
-            value = node.declare_parameter(name, default, descriptor(spec)).value
+            value = node.declare_parameter(name, default,
+                                           descriptor(spec, managed)).value
         except InvalidParameterValueException as exc:  # rclpy's own range check
             bounds = f" outside [{spec.range[0]:g}, {spec.range[1]:g}]" if spec.range else ""
             raise ParameterValueError(f"{name} = {_refused_value(exc)}{bounds}") from None

@@ -4,8 +4,11 @@
 node in one EventsExecutor, which holds a 1 kHz loop where the SingleThreadedExecutor skips
 ticks) or as one process per node (the ``ros2 run``-layout executables, parameters passed with
 ``--ros-args -p``). Either way the run gets its own ROS_DOMAIN_ID and keeps DDS discovery on this
-host. Ctrl-C or SIGTERM stops everything and closes the bag cleanly; a node that dies stops the
-run with its name and a non-zero exit.
+host. The observer and the controller are lifecycle nodes started with ``autostart`` off: the
+stack configures both, then activates both (observer first) through their ``change_state``
+services, and a failed transition stops the run with the node's name and reason
+(``lifecycle_manager``). Ctrl-C or SIGTERM stops everything and closes the bag cleanly; a node
+that dies stops the run with its name and a non-zero exit.
 """
 
 from __future__ import annotations
@@ -71,6 +74,8 @@ EXECUTABLES = {
     OBSERVER: ("evie_estimator", "observer_node"),
     CONTROLLER: ("evie_controller", "controller_node"),
 }
+#: The lifecycle nodes, in the order the stack configures and activates them.
+MANAGED = (OBSERVER, CONTROLLER)
 # The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
 CONTROL_QOS = LOOP_QOS
 
@@ -311,7 +316,7 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     bag = output_dir / (bag_name or f"{scenario.name}.mcap") if scenario.record else None
-    params = node_parameters(scenario)
+    params = _managed(node_parameters(scenario))
     # The stack keeps DDS discovery on this host unless EVIE_DISCOVERY_RANGE says otherwise.
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range()
     with _domain(domain_id) as domain:
@@ -326,19 +331,23 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
                 executor.add_node(recorder)
             nodes = _make_nodes(scenario, params, context) if process == "single" else {}
+            for node in nodes.values():  # spun from now on: their lifecycle services answer
+                executor.add_node(node)
             director = Director(scenario, controller=nodes.get(CONTROLLER), progress=progress,
                                 context=context, namespace=ns)
             executor.add_node(director)
             if process == "multi":
-                _spawn_nodes(director, recorder, params, domain, children)
+                _spawn_nodes(director, recorder, params, domain, children, executor)
+            else:
+                _bring_up(executor, director, params, children)
             if scenario.controller_mode == "excitation":
                 nodes["evie_excitation"] = ExcitationDriver(excitation_voltage(scenario),
                                                             scenario.rate_hz, context=context,
                                                             namespace=ns)
             if recorder is not None:
                 _wait_for_topics(recorder, _expected_topics(params, ns), children)
-            for node in nodes.values():
-                executor.add_node(node)
+            if "evie_excitation" in nodes:
+                executor.add_node(nodes["evie_excitation"])
             _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
         finally:
             summary = _shut_down(executor, children, recorder, context, progress)
@@ -357,15 +366,44 @@ def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool)
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
 
 
+def _managed(params: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The nodes' parameters with the managed ones' ``autostart`` off: the stack drives their
+    lifecycle transitions itself (``_bring_up``)."""
+    return {name: {**p, "autostart": False} if name in MANAGED else p
+            for name, p in params.items()}
+
+
+def _bring_up(executor: Any, director: Director, params: dict[str, dict[str, Any]],
+              children: dict[str, subprocess.Popen]) -> None:
+    """Configure, then activate, the observer and the controller (that order) through their
+    lifecycle services; a failed transition stops the run with the node and the reason."""
+    from evie_bringup.runners.lifecycle_manager import LifecycleManager
+
+    names = [n for n in MANAGED if n in params]
+    if not names:
+        return
+
+    def spin() -> None:
+        _check_children(children, "at start")
+        executor.spin_once(timeout_sec=0.02)
+
+    manager = LifecycleManager(director, names, spin)
+    try:
+        manager.bring_up()
+    finally:
+        manager.close()
+
+
 def _spawn_nodes(director: Director, recorder: Any, params: dict[str, dict[str, Any]],
-                 domain: int, children: dict[str, subprocess.Popen]) -> None:
+                 domain: int, children: dict[str, subprocess.Popen], executor: Any) -> None:
     """Start one process per node into ``children``, the simulator's last."""
-    # Observer and controller first: a realtime simulator steps from its start,
-    # so it starts only once the nodes that close the loop are on the graph.
+    # Observer and controller first, configured and activated: a realtime simulator steps
+    # from its start, so it starts only once the nodes that close the loop are up.
     loop = {n: p for n, p in params.items() if n != SIM}
     ns = director.get_namespace()
     children.update(_spawn(loop, domain, ns))
     _wait_for_nodes(director, set(loop), children)
+    _bring_up(executor, director, params, children)
     if recorder is not None and loop:
         # Their topics now: the simulator process then takes a second or two
         # to start, in which they discover the recorder's readers (a writer that

@@ -31,6 +31,9 @@ EXTERNAL_TYPES = ("evie_msgs/msg/SimTruth", "geometry_msgs/msg/WrenchStamped")
 
 #: Every parameter, its unit and range; config/observer.yaml documents the same defaults.
 PARAMETERS: dict[str, Param] = {
+    "autostart": Param(True, "configure and activate at start (a standalone node); false = "
+                       "start unconfigured and wait for the lifecycle transitions (the "
+                       "stack drives them through change_state)", read_only=True),
     "model_file": Param("", "lifted model YAML; '' or 'default' = the model shipped in "
                          "share/evie_estimator/models/default.yaml", read_only=True),
     "estimator": Param("lifted", "lifted (the identified lifted model, default) or ekf (EKF "

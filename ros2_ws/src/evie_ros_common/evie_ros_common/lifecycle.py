@@ -1,0 +1,121 @@
+"""What a managed (lifecycle) node does in each state, without ROS: the rules the observer
+and the controller share.
+
+The states are ROS 2's primary states (design article "Managed nodes"): ``unconfigured``
+(nothing loaded), ``inactive`` (configured: model loaded, law or filter designed, topics
+created, but no input acts and nothing is published), ``active`` (estimating or commanding)
+and ``finalized``. The rules:
+
+- an input acts only while ``active``; otherwise it is counted and ignored (an inactive node
+  locks onto no publisher either);
+- a parameter marked read-only in the node's table is fixed from ``configure`` to
+  ``cleanup``: it can be set while the node is unconfigured (then the next ``configure``
+  uses it; the one way to fix a bad ``model_file`` without restarting the process), and is
+  refused with the reason in any other state;
+- /diagnostics runs in every state; it carries the state and the reason of the last failed
+  transition (cleared by the next successful one), which is how a lifecycle manager learns
+  why a ``change_state`` answered ``success: false`` (the service carries no reason).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from evie_ros_common import diagnostics
+
+__all__ = ["State", "Lifecycle", "STATE_KEY", "ERROR_KEY", "IGNORED_KEY"]
+
+#: /diagnostics keys: the lifecycle state, the last failed transition's reason and the inputs
+#: ignored while not active.
+STATE_KEY = "lifecycle_state"
+ERROR_KEY = "transition_error"
+IGNORED_KEY = "inputs_ignored_not_active"
+
+
+class State(Enum):
+    """A primary lifecycle state (its label is ROS 2's)."""
+
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FINALIZED = "finalized"
+
+
+@dataclass
+class Lifecycle:
+    """A managed node's state and the rules that depend on it.
+
+    Attributes
+    ----------
+    state : State
+        Where the node is (set by the node when a transition succeeds).
+    error : str
+        ``"<transition> failed: <reason>"`` of the last failed transition; "" after a
+        successful one.
+    ignored : int
+        Input messages that arrived while the node was not active.
+    """
+
+    state: State = State.UNCONFIGURED
+    error: str = ""
+    ignored: int = 0
+    _fixed: frozenset[str] = field(default_factory=frozenset)
+
+    @classmethod
+    def with_fixed(cls, names: Iterable[str]) -> Lifecycle:
+        """A lifecycle whose parameters ``names`` are fixed while configured."""
+        return cls(_fixed=frozenset(names))
+
+    @property
+    def active(self) -> bool:
+        return self.state is State.ACTIVE
+
+    @property
+    def configured(self) -> bool:
+        """True while inactive or active: what configure made exists."""
+        return self.state in (State.INACTIVE, State.ACTIVE)
+
+    def entered(self, state: State) -> None:
+        """A transition succeeded: the node is now in ``state``."""
+        self.state = state
+        self.error = ""
+
+    def failed(self, transition: str, reason: str) -> str:
+        """A transition failed for ``reason`` (the node's state is unchanged); the line."""
+        first = str(reason).strip().splitlines()
+        self.error = f"{transition} failed: {first[0] if first else 'no reason given'}"
+        return self.error
+
+    def take(self) -> bool:
+        """Whether an input message acts now (counted as ignored when not)."""
+        if self.state is State.ACTIVE:
+            return True
+        self.ignored += 1
+        return False
+
+    def refusal(self, names: Iterable[str]) -> str | None:
+        """Why a change of the parameters ``names`` is refused in this state, or None."""
+        fixed = sorted(set(names) & self._fixed)
+        if not fixed or self.state is State.UNCONFIGURED:
+            return None
+        return (f"{', '.join(fixed)} can only change while the node is unconfigured (it is "
+                f"{self.state.value}: deactivate and cleanup, set it, configure again)")
+
+    def summary(self, level: bytes, message: str) -> tuple[bytes, str]:
+        """The /diagnostics level and message: the node's own while active, the state's
+        otherwise (an error level after a failed transition)."""
+        if self.error:
+            return diagnostics.ERROR, self.error
+        if self.state is State.ACTIVE:
+            return level, message
+        waiting = {State.UNCONFIGURED: "unconfigured: waiting for configure",
+                   State.INACTIVE: "inactive: configured, waiting for activate",
+                   State.FINALIZED: "finalized: shut down"}[self.state]
+        return diagnostics.WARN, waiting
+
+    def values(self) -> dict[str, str]:
+        """The state's /diagnostics values."""
+        return {STATE_KEY: self.state.value, ERROR_KEY: self.error,
+                IGNORED_KEY: str(self.ignored)}

@@ -1,0 +1,158 @@
+"""The lifecycle node the observer and the controller are built on (rclpy.lifecycle).
+
+``configure`` loads and checks what the node needs and creates its topics; a failure is one
+line, logged, published on /diagnostics (the ``change_state`` service carries no reason) and
+leaves the node unconfigured, alive, ready for another ``configure`` once a parameter is
+fixed. ``activate`` and ``deactivate`` switch the node's managed publishers and its inputs
+(:mod:`evie_ros_common.lifecycle` has the rules); ``cleanup`` and ``shutdown`` release what
+``configure`` made. /diagnostics runs from construction to destruction, in every state.
+``autostart`` (a parameter of each node) configures and activates in the constructor, so a
+standalone node starts as a plain one did, and a failed configure raises there (its main
+then says why in one line and exits non-zero).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.parameter import Parameter
+
+from evie_ros_common import diagnostics
+from evie_ros_common.lifecycle import Lifecycle, State
+from evie_ros_common.param_table import Param
+from evie_ros_common.topics import DIAGNOSTICS
+
+__all__ = ["ManagedNode"]
+
+_SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
+
+class ManagedNode(LifecycleNode):
+    """A lifecycle node whose parameters are a table (:mod:`evie_ros_common.param_table`).
+
+    Subclasses implement ``_configure`` (raise with a one-line reason), ``_activate``,
+    ``_deactivate`` (called while the managed publishers still publish), ``_release`` (undo
+    whatever part of ``_configure`` was done) and ``_status`` (level, message and values of
+    /diagnostics while configured). The table's read-only parameters are declared settable
+    and fixed while configured (:meth:`Lifecycle.refusal`).
+    """
+
+    def __init__(self, name: str, table: Mapping[str, Param], diagnostics_task: str,
+                 **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self._table = table
+        self.lifecycle = Lifecycle.with_fixed(n for n, p in table.items() if p.read_only)
+        self._start_error: BaseException | None = None
+        self._autostarting = False  # a failure is then raised, and said once, by the caller
+        self._diag_name = diagnostics.status_name(self.get_fully_qualified_name(),
+                                                  diagnostics_task)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        # On the steady clock: diagnostics flow when sim time stalls, and in every state.
+        self.create_timer(1.0, self.publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # ---------------------------------------------------------------- start
+    def autostart(self) -> None:
+        """Configure and activate now; a failed configure raises its error (node destroyed)."""
+        self._autostarting = True
+        try:
+            configured = self.trigger_configure() == _SUCCESS
+        finally:
+            self._autostarting = False
+        if not configured:
+            error = self._start_error or RuntimeError(self.lifecycle.error)
+            self.destroy_node()
+            raise error
+        self.trigger_activate()
+
+    def parameter_values(self) -> dict[str, Any]:
+        """The table's parameters as the node holds them now."""
+        return {name: self.get_parameter(name).value for name in self._table}
+
+    def lifecycle_refusal(self, params: list[Parameter]) -> str | None:
+        """Why this state refuses a change of ``params``, or None."""
+        return self.lifecycle.refusal(p.name for p in params)
+
+    # ---------------------------------------------------------------- transitions
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._start_error = None
+        try:
+            self._configure()
+        except Exception as exc:  # noqa: BLE001 - any failure leaves the node unconfigured
+            self._start_error = exc
+            self._release()
+            return self._failed("configure", exc)
+        return self._entered(State.INACTIVE)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._activate()
+        except Exception as exc:  # noqa: BLE001 - stays inactive, with the reason
+            return self._failed("activate", exc)
+        super().on_activate(state)  # the managed publishers publish from now on
+        return self._entered(State.ACTIVE)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate()
+        super().on_deactivate(state)
+        return self._entered(State.INACTIVE)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        super().on_cleanup(state)
+        return self._entered(State.UNCONFIGURED)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.lifecycle.active:  # shut down from active: deactivated first
+            self._deactivate()  # (the controller's last command: the safe voltage)
+            super().on_deactivate(state)
+        self._release()
+        return self._entered(State.FINALIZED)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return self._entered(State.UNCONFIGURED)
+
+    def _entered(self, state: State) -> TransitionCallbackReturn:
+        self.lifecycle.entered(state)
+        self.get_logger().info(f"lifecycle: {state.value}")
+        self.publish_diagnostics()
+        return _SUCCESS
+
+    def _failed(self, transition: str, exc: BaseException) -> TransitionCallbackReturn:
+        line = self.lifecycle.failed(transition, str(exc) or type(exc).__name__)
+        if not self._autostarting:
+            self.get_logger().error(line)
+        self.publish_diagnostics()
+        return _FAILURE
+
+    # ---------------------------------------------------------------- diagnostics
+    def publish_diagnostics(self) -> None:
+        """Publish this node's /diagnostics status now (the timer does, once a second)."""
+        level, message, values = (self._status() if self.lifecycle.configured
+                                  else (diagnostics.WARN, "", {}))
+        level, message = self.lifecycle.summary(level, message)
+        self._diag_pub.publish(diagnostics.diagnostic_array(
+            self._diag_name, "evie", level, message, {**self.lifecycle.values(), **values},
+            self.get_clock().now().to_msg()))
+
+    # ---------------------------------------------------------------- the node's part
+    def _configure(self) -> None:
+        raise NotImplementedError
+
+    def _activate(self) -> None:
+        raise NotImplementedError
+
+    def _deactivate(self) -> None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        raise NotImplementedError
+
+    def _status(self) -> tuple[bytes, str, dict[str, str]]:
+        raise NotImplementedError
