@@ -193,6 +193,39 @@ def test_the_mpc_holds_the_realtime_loop_at_100_hz(tmp_path):
     assert values["mode"] == "mpc" and solved >= 0.9 * (solved + shifted + lqr) > 500
 
 
+def test_a_failed_configure_stops_the_run_with_the_node_and_its_reason(tmp_path):
+    # The observer and the controller start unconfigured; the stack's configure of the
+    # observer fails on a model file that is not there: the node says why on /diagnostics.
+    text = CLOSED_LOOP.format(duration=2.0, mode="lockstep", process="single", pushes="[]")
+    text = text.replace("model_file: default", f"model_file: {tmp_path / 'nope.yaml'}")
+    with pytest.raises(StackError, match=r"^evie_observer: configure failed: model file "
+                                         r".*nope.yaml does not exist$"):
+        run(load_scenario(_scenario(tmp_path, text)), tmp_path, progress=False)
+
+
+@pytest.mark.slow  # starts the nodes as processes (10 to 30 s)
+def test_multi_process_stack_reports_the_transition_that_failed_in_one_line(tmp_path,
+                                                                           ros_domain):
+    # safe_voltage 15 V is inside its declared range (so the scenario loads) but beyond its
+    # safety limit on the model: the controller's configure refuses it, after the
+    # observer's succeeded.
+    domain = str(ros_domain)
+    text = CLOSED_LOOP.format(duration=2.0, mode="lockstep", process="multi", pushes="[]")
+    text += "controller: {safe_voltage: 15.0}\n"
+    stack = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/stack"
+    res = subprocess.run([sys.executable, str(stack), str(_scenario(tmp_path, text)), "-o",
+                          str(tmp_path), "--domain-id", domain], capture_output=True,
+                         text=True, timeout=120)
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("stack: error:")]
+    assert res.returncode == 1 and len(errors) == 1, res.stderr
+    assert errors[0].startswith("stack: error: evie_controller: configure failed: "
+                                "safe_voltage = 15 is outside its safe range"), errors[0]
+    deadline = time.monotonic() + 10.0
+    while _node_processes(domain) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _node_processes(domain) == []
+
+
 @pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp_path):
     # The simulator process starts only once the recorder and the loop's nodes have matched

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.srv import ChangeState
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle import Node as LifecycleNode
@@ -51,6 +52,8 @@ class ManagedNode(LifecycleNode):
         self._autostarting = False  # a failure is then raised, and said once, by the caller
         self._diag_name = diagnostics.status_name(self.get_fully_qualified_name(),
                                                   diagnostics_task)
+        self._change_state = self._service_change_state.callback
+        self._service_change_state.callback = self._on_change_state
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         # On the steady clock: diagnostics flow when sim time stalls, and in every state.
         self.create_timer(1.0, self.publish_diagnostics,
@@ -79,6 +82,21 @@ class ManagedNode(LifecycleNode):
         return self.lifecycle.refusal(p.name for p in params)
 
     # ---------------------------------------------------------------- transitions
+    def _on_change_state(self, request: ChangeState.Request,
+                         response: ChangeState.Response) -> ChangeState.Response:
+        """``change_state``, refusing a transition the current state does not have: rclpy
+        7.1.6 raises RCLError there, out of the executor's spin, which stops the node."""
+        t = request.transition
+        available = self._state_machine.available_transitions  # (id, label, ...) each
+        if not any((t.label == a[1]) if t.label else (t.id == a[0]) for a in available):
+            self.get_logger().warning(
+                f"change_state: no transition {t.label or t.id} from "
+                f"{self.lifecycle.state.value} (available: "
+                f"{', '.join(a[1] for a in available) or 'none'})")
+            response.success = False
+            return response
+        return self._change_state(request, response)
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._start_error = None
         try:
