@@ -35,6 +35,12 @@ ROS_OWN = {"/parameter_events", "/rosout"}
 ROS_SERVICES = {"describe_parameters", "get_parameter_types", "get_parameters",
                 "list_parameters", "set_parameters", "set_parameters_atomically",
                 "get_type_description"}
+#: What the lifecycle nodes (observer, controller) add, rcl_lifecycle's: a topic and the
+#: services of each, under its name.
+LIFECYCLE_TOPICS = {"/evie_observer/transition_event", "/evie_controller/transition_event"}
+LIFECYCLE_SERVICES = {f"/{node}/{srv}" for node in ("evie_observer", "evie_controller")
+                      for srv in ("change_state", "get_state", "get_available_states",
+                                  "get_available_transitions", "get_transition_graph")}
 
 CLOSED_LOOP = """
 name: loop
@@ -98,11 +104,14 @@ def test_no_namespace_gives_exactly_todays_names(ros_context, spin_until):
     try:
         for n in [*nodes, probe]:
             executor.add_node(n)
-        want = {*ROBOT, "/clock", "/diagnostics"}
+        want = {*ROBOT, "/clock", "/diagnostics", *LIFECYCLE_TOPICS}
         services = {"/evie_sim/apply_force", "/evie_sim/start"}
-        topics, found = _until_graph(executor, probe, want, services, spin_until)
+        topics, found = _until_graph(executor, probe, want, services | LIFECYCLE_SERVICES,
+                                     spin_until)
         assert topics == want | ROS_OWN
         assert {s for s in found if s.startswith("/evie_sim/")} == services
+        assert {s for s in found if s.startswith(("/evie_observer/", "/evie_controller/"))} \
+            == LIFECYCLE_SERVICES
         assert [n.get_fully_qualified_name() for n in nodes] == [
             "/evie_sim", "/evie_observer", "/evie_controller"]
     finally:
@@ -118,11 +127,12 @@ def test_ros_args_namespace_moves_the_nodes_topics_and_services(ros_context, spi
     try:
         for n in [*nodes, probe]:
             executor.add_node(n)
-        moved = {f"/evie2{t}" for t in ROBOT}
+        moved = {f"/evie2{t}" for t in (*ROBOT, *LIFECYCLE_TOPICS)}
         services = {"/evie2/evie_sim/apply_force", "/evie2/evie_sim/start"}
+        lifecycle = {f"/evie2{s}" for s in LIFECYCLE_SERVICES}
         topics, found = _until_graph(executor, probe,
                                      moved | {"/clock", "/evie2/clock", "/diagnostics"},
-                                     services, spin_until)
+                                     services | lifecycle, spin_until)
         assert topics == moved | {"/clock", "/evie2/clock", "/diagnostics"} | ROS_OWN
         assert {s for s in found if s.startswith("/evie2/evie_sim/")} == services
         assert not {s for s in found if s.startswith("/evie_")}  # nothing left at the root
