@@ -31,6 +31,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from evaluation import identify_from_plant, run_closed_loop, settling_time
+from optimal_control import (
+    CaseOptimum,
+    OptimumProblem,
+    Replay,
+    pick_cases,
+    print_optimum,
+    print_ratios,
+    solve_optimum,
+)
 
 from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
@@ -46,6 +55,13 @@ H0 = 3.0e-3
 BAND = 1.0e-4
 T_DIST = 1.0
 DURATION = 8.0
+#: The pump limits every law and the optimum work within (evie_controller's defaults).
+LIMITS = ActuatorLimits(v_min=0.0, v_max=15.0, slew_rate=400.0)
+#: A user's identification run on a rig (the second model): fewer, longer-held levels in a
+#: narrower band, less dither and fewer pushes than the shipped excitation's defaults
+#: (evaluation.identification_data: 9 to 15 V, 0.4 to 2.5 s, 0.15 V, a push every 2 s).
+USER_EXCITATION = {"voltage": (10.0, 14.0), "hold": (2.0, 6.0), "dither": 0.05,
+                   "push_every": 3.0}
 
 
 @dataclass(frozen=True)
@@ -129,7 +145,7 @@ def _quantile(x: np.ndarray, q: float) -> float:
     return float(xs[min(len(xs) - 1, max(0, math.ceil(q * len(xs)) - 1))])
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=60)
     ap.add_argument("--seed", type=int, default=7)
@@ -149,21 +165,40 @@ def main(argv: list[str] | None = None) -> int:
                     help="model identified here (without --model)")
     ap.add_argument("--reduction", choices=REDUCTIONS, default="full",
                     help="design plant of a dictionary-lifted model (default full)")
-    args = ap.parse_args(argv)
+    ap.add_argument("--optimum-cases", type=int, default=6,
+                    help="cases (spread over the kinds) whose clairvoyant optimum is solved; "
+                    "0: none")
+    ap.add_argument("--optimum-reaction", type=int, default=0,
+                    help="samples after the disturbance's start before the optimum's first "
+                    "free command (0: clairvoyant; 1: as early as a feedback law)")
+    ap.add_argument("--second-model", action=argparse.BooleanOptionalAction, default=True,
+                    help="also compare on a model identified from a user-style 90 s "
+                    "excitation (USER_EXCITATION; default on)")
+    ap.add_argument("--second-seed", type=int, default=11, help="seed of that excitation")
+    return ap
 
-    params = PlantParams(net_weight=args.net_weight)
-    t0 = time.perf_counter()
+
+def _first_model(args: argparse.Namespace, params: PlantParams) -> tuple[object, str]:
     if args.model:
         from evie_estimator.models.model_file import load_model
 
-        model, origin = load_model(args.model), args.model
-    else:
-        model = identify_from_plant(params, duration=60.0, seed=1, lifting=args.lifting)
-        origin = f"identify_from_plant(60 s, seed 1, {args.lifting})"
+        return load_model(args.model), args.model
+    model = identify_from_plant(params, duration=60.0, seed=1, lifting=args.lifting)
+    return model, f"identify_from_plant(60 s, seed 1, {args.lifting})"
+
+
+def _second_model(args: argparse.Namespace, params: PlantParams) -> tuple[object, str]:
+    model = identify_from_plant(params, duration=90.0, seed=args.second_seed,
+                                lifting=args.lifting, **USER_EXCITATION)
+    return model, (f"identify_from_plant(90 s, seed {args.second_seed}, {args.lifting}, "
+                   f"user excitation {USER_EXCITATION})")
+
+
+def _laws(args: argparse.Namespace, params: PlantParams, model, v_hold: float):
+    """The laws' factories on `model` (the same tuning whatever the model) and the LQR."""
     plant = LiftedPlant.from_lifted(model, reduction=args.reduction)
-    origin += f", design on {plant.n} states"
     k_t = thrust_coefficient(model.source, params.k_thrust)[0]
-    limits = ActuatorLimits(k_thrust=k_t, v_min=0.0, v_max=15.0, slew_rate=400.0)
+    limits = replace(LIMITS, k_thrust=k_t)
     setpoints = usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0]
     weights = _weights(args.lqr) if args.lqr else LqrWeights()
     design = design_lqr(plant, weights)
@@ -171,7 +206,6 @@ def main(argv: list[str] | None = None) -> int:
     mpc_weights = _weights(args.mpc) if args.mpc else replace(
         weights, height=mpc.q_height, integral=mpc.q_integral)  # what the node's mpc mode does
     mpc_design = design_lqr(plant, mpc_weights)
-    v_hold = true_hold_voltage(params, H0)
     laws = {
         "lqr": lambda: LqrLaw(design, limits, setpoints, H0, setpoint_rate=0.002),
         "pid": lambda: PidLaw(plant, PidGains(), limits, setpoints, H0, setpoint_rate=0.002),
@@ -179,34 +213,54 @@ def main(argv: list[str] | None = None) -> int:
         "constant": lambda: ConstantLaw(plant, limits, setpoints, H0, voltage=v_hold,
                                         constant_voltage=v_hold),
     }
-    laws = {k: v for k, v in laws.items() if k in args.laws.split(",")}
-    cases = draw_cases(args.cases, np.random.default_rng(args.seed), args.net_weight)
+    return {k: v for k, v in laws.items() if k in args.laws.split(",")}, design, plant.n
+
+
+def _run(params, model, law, case: Case):
+    return run_closed_loop(params, model, law, DURATION, external=case.external(),
+                           x0=(H0, 0.0), seed=case.seed, stop_height=1.0)
+
+
+def _compare(args, params, model, origin: str, cases: list[Case], keep: list[int]):
+    """Every law on every case: prints the table and the targets; returns the metrics and
+    the voltages of the cases in `keep` (law -> case index -> commands)."""
+    t0 = time.perf_counter()
+    v_hold = true_hold_voltage(params, H0)
+    laws, design, n_states = _laws(args, params, model, v_hold)
     results: dict[str, list[dict[str, float]]] = {k: [] for k in laws}
-    for case in cases:
+    voltages: dict[str, dict[int, np.ndarray]] = {k: {} for k in laws}
+    for i, case in enumerate(cases):
         for name, make in laws.items():
-            run = run_closed_loop(params, model, make(), DURATION, external=case.external(),
-                                  x0=(H0, 0.0), seed=case.seed, stop_height=1.0)
+            run = _run(params, model, make(), case)
             m = metrics(params, run)
             results[name].append(m)
+            if i in keep:
+                voltages[name][i] = run.voltage
             if args.per_case:
                 print(f"{case.label():28s} {name:8s} peak {m['peak'] * 1e3:8.3f} mm  settle "
                       f"{m['settle']:6.2f} s  IAE {m['iae'] * 1e3:8.3f} mm s  "
                       f"{'ESCAPED' if m['escaped'] else ''}")
     wall = time.perf_counter() - t0
-
     print(f"\n{len(cases)} cases (seed {args.seed}; {sum(c.kind == 'toward' for c in cases)} "
           f"toward, {sum(c.kind == 'away' for c in cases)} away, "
           f"{sum(c.kind == 'weight' for c in cases)} weight), plant W_net = {args.net_weight} N, "
-          f"setpoint {H0 * 1e3:.1f} mm, model {origin}, constant voltage {v_hold:.3f} V; "
-          f"LQR K = {np.array2string(design.K, precision=3)}, |z|max "
-          f"{design.spectral_radius:.4f}; {wall:.1f} s wall\n")
+          f"setpoint {H0 * 1e3:.1f} mm, model {origin}, design on {n_states} states, "
+          f"constant voltage {v_hold:.3f} V; LQR K = {np.array2string(design.K, precision=3)}, "
+          f"|z|max {design.spectral_radius:.4f}; {wall:.1f} s wall\n")
+    _table(cases, results)
+    if "mpc" in results and "pid" in results:
+        _targets(results["mpc"], results["pid"])
+    return results, voltages
+
+
+def _table(cases: list[Case], results: dict[str, list[dict[str, float]]]) -> None:
     print("| disturbance | law | peak dev. median / max [mm] | settled in +/-0.1 mm | "
           "settling median / p90 [s] | IAE mean [mm s] | escapes |")
     print("|---|---|---|---|---|---|---|")
     for kind in ("toward", "away", "weight", "all"):
         idx = [i for i, c in enumerate(cases) if kind == "all" or c.kind == kind]
-        for name in laws:
-            rs = [results[name][i] for i in idx]
+        for name, rows in results.items():
+            rs = [rows[i] for i in idx]
             peak = np.array([r["peak"] for r in rs]) * 1e3
             settle = np.array([r["settle"] for r in rs])
             iae = np.array([r["iae"] for r in rs]) * 1e3
@@ -215,8 +269,45 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {kind} | {name} | {np.median(peak):.3f} / {peak.max():.1f} | "
                   f"{ok.sum()}/{len(rs)} | {med:.2f} / {p90:.2f} | {iae.mean():.2f} | "
                   f"{sum(r['escaped'] for r in rs)} |")
-    if "mpc" in results and "pid" in results:
-        _targets(results["mpc"], results["pid"])
+
+
+def _optimum(args, params, model, cases: list[Case], keep: list[int],
+             starts: list[dict[str, dict[int, np.ndarray]]]) -> list[CaseOptimum]:
+    """The clairvoyant optimum of the cases in `keep`, started from every law's voltages
+    (of every model) and the hold voltage, checked on the benchmark's own path."""
+    v_hold = true_hold_voltage(params, H0)
+    out = []
+    for i in keep:
+        case = cases[i]
+        problem = OptimumProblem(params, case.external(), LIMITS, H0, T_DIST, DURATION,
+                                 v_hold, reaction=args.optimum_reaction)
+        seqs = {"hold": np.full(problem.n, v_hold)}
+        for m, by_law in enumerate(starts):
+            seqs.update({f"{law}@{m + 1}": v[i] for law, v in by_law.items()})
+        res = solve_optimum(problem, seqs)
+        check = metrics(params, _run(params, model, Replay(res.voltage, H0), case))["iae"]
+        out.append(CaseOptimum(case.label(), case.kind, res, check))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    params = PlantParams(net_weight=args.net_weight)
+    cases = draw_cases(args.cases, np.random.default_rng(args.seed), args.net_weight)
+    size = [abs(c.force) * (c.duration or 1.0) for c in cases]
+    keep = pick_cases([c.kind for c in cases], size, args.optimum_cases)
+    models = [_first_model(args, params)]
+    if args.second_model:
+        models.append(_second_model(args, params))
+    compared = [_compare(args, params, m, origin, cases, keep) for m, origin in models]
+    if keep:
+        optima = _optimum(args, params, models[0][0], cases, keep, [v for _, v in compared])
+        print(f"\nClairvoyant optimum (reaction {args.optimum_reaction} samples) of "
+              f"{len(keep)} cases {keep}:\n")
+        print_optimum(optima)
+        for (_, origin), (results, _) in zip(models, compared, strict=True):
+            print_ratios(f"IAE against the optimum, model {origin}:", optima,
+                         {n: [rows[i]["iae"] for i in keep] for n, rows in results.items()})
     return 0
 
 
