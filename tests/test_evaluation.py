@@ -162,3 +162,31 @@ def test_usable_range_comes_from_the_model(model):
     rng = usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0]
     assert rng.h_min == max(lo, 0.5e-3) and rng.h_max == hi
     assert isinstance(rng, SetpointRange)
+
+
+def test_optimum_keeps_the_pump_limits_and_beats_the_pid():
+    """benchmarks/optimal_control on a 1.5 s case (a -3 N, 80 ms push at 0.2 s): the
+    optimiser's voltages keep the range and the slew, replay on run_closed_loop to its own
+    IAE, and beat the PID it started from."""
+    from optimal_control import OptimumProblem, Replay, solve_optimum
+
+    model = identify_from_plant(PARAMS, duration=60.0, seed=1)
+    law = make_law("pid", LiftedPlant.from_lifted(model),
+                   usable_setpoints(model.source, 0.5e-3, 20e-3, 1.0)[0])
+    pid = run_closed_loop(PARAMS, model, law, 1.5, external=push(0.2, -3.0, 0.08),
+                          x0=(H0, 0.0), seed=21)
+    pid_iae = float(np.sum(np.abs(pid.error()[pid.t >= 0.2])) * 0.01)
+    v_hold = math.sqrt(PARAMS.net_weight / (PARAMS.k_thrust * (1.0 + _phi(H0))))
+    problem = OptimumProblem(PARAMS, push(0.2, -3.0, 0.08), LIMITS, H0, 0.2, 1.5, v_hold)
+    res = solve_optimum(problem, {"pid": pid.voltage}, max_iter=12)
+    v = res.voltage
+    assert v.shape == (151,) and np.all((v >= 0.0) & (v <= 15.0))
+    assert np.max(np.abs(np.diff(np.concatenate([[v_hold], v])))) <= 4.0 + 1e-9
+    np.testing.assert_allclose(v[:20], v_hold)  # nothing moves before the push
+    replay = run_closed_loop(PARAMS, model, Replay(v, H0), 1.5,
+                             external=push(0.2, -3.0, 0.08), x0=(H0, 0.0), seed=21)
+    np.testing.assert_allclose(replay.voltage, v)
+    replay_iae = float(np.sum(np.abs(replay.error()[replay.t >= 0.2])) * 0.01)
+    assert replay_iae == pytest.approx(res.iae, rel=1e-9)
+    assert res.start == "pid" and res.iae <= res.start_iae
+    assert replay_iae < 0.8 * pid_iae, (replay_iae, pid_iae)
