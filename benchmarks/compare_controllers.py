@@ -19,6 +19,21 @@ the plant's unstable equilibrium of the law's final voltage (or in free stream).
 its observer; ``--reduction`` says what the LQR is designed on then: the whole
 lifted state (``full``, the estimate lifted through the dictionary) or its 4-output part
 linearised at the operating point (``outputs``; ``LiftedPlant.from_lifted``).
+
+    python benchmarks/compare_controllers.py ... [--optimum-cases 6] [--optimum-reaction 0]
+                                             [--second-model | --no-second-model]
+                                             [--second-seed 11]
+
+The same comparison (every law, every target, the same tuning) runs again on a second model,
+identified the same way from a user-style 90 s excitation (``USER_EXCITATION``; on unless
+``--no-second-model``). Then ``--optimum-cases`` cases, spread over the kinds and sizes
+(``optimal_control.pick_cases``), get their clairvoyant optimum: the IAE-optimal pump voltages
+of the true plant with the disturbance and the state known, within the laws' voltage range
+and slew (``optimal_control``; ``--optimum-reaction 1`` frees the commands only from the
+sample after the disturbance's start, as early as a feedback law can answer), started from
+every law's voltages on both models, checked by replaying them on ``run_closed_loop``. Each
+law's IAE is printed as a ratio to it, per case and per kind, with PASS/MISS for "MPC within
+1.5 x the optimum" and the share of the PID's IAE no law can remove.
 """
 
 from __future__ import annotations
@@ -287,6 +302,8 @@ def _optimum(args, params, model, cases: list[Case], keep: list[int],
         res = solve_optimum(problem, seqs)
         check = metrics(params, _run(params, model, Replay(res.voltage, H0), case))["iae"]
         out.append(CaseOptimum(case.label(), case.kind, res, check))
+        print(f"optimum {len(out)}/{len(keep)}: {case.label()}, IAE {res.iae * 1e3:.3f} mm s, "
+              f"{res.seconds:.1f} s", file=sys.stderr, flush=True)
     return out
 
 
