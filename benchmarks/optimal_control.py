@@ -404,7 +404,9 @@ def print_ratios(title: str, optima: list[CaseOptimum],
               f"{bound} x the optimum's: {value:.2f} x")
     if reference in law_iae:
         share = opt / sum(law_iae[reference])
-        verdict = "reachable" if share <= goal else "UNREACHABLE"
+        verdict = ("within the limit" if share <= goal
+                   else "beyond the limit found (unreachable unless a better optimum exists)")
         print(f"  the optimum's IAE is {share:.3f} x {reference.upper()}'s: a {goal} x "
-              f"{reference.upper()} target is {verdict} on these cases (no law can remove "
-              f"more than {100 * (1 - share):.0f} % of {reference.upper()}'s IAE)")
+              f"{reference.upper()} target is {verdict} on these cases (a law removes at most "
+              f"{100 * (1 - share):.0f} % of {reference.upper()}'s IAE here, as far as the "
+              f"optimiser found)")
