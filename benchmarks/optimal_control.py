@@ -255,7 +255,7 @@ def _lp_step(p: OptimumProblem, h: FloatArray, v: FloatArray, A: FloatArray, B: 
 
 def solve_optimum(p: OptimumProblem, starts: Mapping[str, FloatArray], *,
                   rho: float = 2.0, max_iter: int = 80, rtol: float = 1e-4,
-                  stall: int = 8) -> OptimumResult:
+                  stall: int = 8, max_seconds: float = 60.0) -> OptimumResult:
     """The IAE-optimal commands of `p`, from the best of `starts` (each made feasible).
 
     Parameters
@@ -270,6 +270,8 @@ def solve_optimum(p: OptimumProblem, starts: Mapping[str, FloatArray], *,
     rtol, stall : float, int
         Stop once `stall` linear programs in a row lowered the IAE by less than `rtol` of it
         together (or ``rho`` falls below 1 uV, or the linear model predicts no gain).
+    max_seconds : float
+        [s] wall time after which no further linear program is started.
     """
     t0 = time.perf_counter()
     if not starts:
@@ -284,7 +286,7 @@ def solve_optimum(p: OptimumProblem, starts: Mapping[str, FloatArray], *,
     A, B = _jacobians(p, h, w, v)
     it = 0
     history = [cost]
-    while it < max_iter and rho > 1e-6:
+    while it < max_iter and rho > 1e-6 and time.perf_counter() - t0 < max_seconds:
         if len(history) > stall and history[-stall - 1] - cost < rtol * cost:
             break
         it += 1
