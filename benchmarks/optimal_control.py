@@ -52,6 +52,9 @@ FloatArray = NDArray[np.float64]
 
 #: The linear program's states and slacks are in mm and mm/s (HiGHS's tolerances are absolute).
 _MM = 1e3
+#: [s] HiGHS's time limit on one linear program (a 30-case run stalled for minutes on one
+#: case, not diagnosed further).
+_LP_SECONDS = 5.0
 #: Central-difference steps of the linearisation: height [m], velocity [m/s], voltage [V].
 _FD = (1e-7, 1e-6, 1e-5)
 
@@ -216,9 +219,10 @@ def _jacobians(p: OptimumProblem, h: FloatArray, w: FloatArray,
 
 
 def _lp_step(p: OptimumProblem, h: FloatArray, v: FloatArray, A: FloatArray, B: FloatArray,
-             rho: float) -> tuple[FloatArray, float]:
+             rho: float) -> tuple[FloatArray, float] | None:
     """The trust-region linear program: voltage changes ``dV`` [V] of the free commands and
-    the IAE [m s] it predicts on the linearised plant.
+    the IAE [m s] it predicts on the linearised plant; None when HiGHS does not solve it
+    within ``_LP_SECONDS``.
 
     Variables ``[dV_0..m-1, dh_1..m, dw_1..m, s_1..m]`` (command ``kf + i``; the state and
     the slack ``s_i >= |h + dh - r|`` of sample ``kf + i``; states and slacks in mm, mm/s),
@@ -246,9 +250,9 @@ def _lp_step(p: OptimumProblem, h: FloatArray, v: FloatArray, A: FloatArray, B: 
               + [(None, None)] * (2 * m) + [(0.0, None)] * m)
     cost = np.concatenate([np.zeros(3 * m), np.full(m, p.dt)])
     res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=np.zeros(2 * m), bounds=bounds,
-                  method="highs")
+                  method="highs", options={"time_limit": _LP_SECONDS})
     if res.status != 0:
-        raise RuntimeError(f"optimum: the linear program failed ({res.message})")
+        return None
     fixed = np.sum(np.abs(h[p.k0:p.kf + 1] - p.setpoint)) * p.dt  # samples no command moves
     return res.x[:m], float(res.fun) / _MM + float(fixed)
 
@@ -290,7 +294,12 @@ def solve_optimum(p: OptimumProblem, starts: Mapping[str, FloatArray], *,
         if len(history) > stall and history[-stall - 1] - cost < rtol * cost:
             break
         it += 1
-        dv, predicted = _lp_step(p, h, v, A, B, rho)
+        step = _lp_step(p, h, v, A, B, rho)
+        if step is None:  # not solved in time: a smaller trust region is an easier LP
+            rho *= 0.3
+            history.append(cost)
+            continue
+        dv, predicted = step
         gain = cost - predicted
         if gain <= 1e-12:
             break
