@@ -21,6 +21,7 @@ lifted state (``full``, the estimate lifted through the dictionary) or its 4-out
 linearised at the operating point (``outputs``; ``LiftedPlant.from_lifted``).
 
     python benchmarks/compare_controllers.py ... [--optimum-cases 6] [--optimum-reaction 0]
+                                             [--known-external]
                                              [--second-model | --no-second-model]
                                              [--second-seed 11]
 
@@ -190,6 +191,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="also compare on a model identified from a user-style 90 s "
                     "excitation (USER_EXCITATION; default on)")
     ap.add_argument("--second-seed", type=int, default=11, help="seed of that excitation")
+    ap.add_argument("--known-external", action="store_true",
+                    help="feed the applied force to the observer, and from it to the MPC as a "
+                    "measured disturbance (default: the laws do not know it)")
     return ap
 
 
@@ -231,9 +235,10 @@ def _laws(args: argparse.Namespace, params: PlantParams, model, v_hold: float):
     return {k: v for k, v in laws.items() if k in args.laws.split(",")}, design, plant.n
 
 
-def _run(params, model, law, case: Case):
+def _run(params, model, law, case: Case, known_external: bool = False):
     return run_closed_loop(params, model, law, DURATION, external=case.external(),
-                           x0=(H0, 0.0), seed=case.seed, stop_height=1.0)
+                           x0=(H0, 0.0), seed=case.seed, stop_height=1.0,
+                           known_external=known_external)
 
 
 def _compare(args, params, model, origin: str, cases: list[Case], keep: list[int]):
@@ -246,7 +251,7 @@ def _compare(args, params, model, origin: str, cases: list[Case], keep: list[int
     voltages: dict[str, dict[int, np.ndarray]] = {k: {} for k in laws}
     for i, case in enumerate(cases):
         for name, make in laws.items():
-            run = _run(params, model, make(), case)
+            run = _run(params, model, make(), case, args.known_external)
             m = metrics(params, run)
             results[name].append(m)
             if i in keep:
