@@ -35,6 +35,7 @@ ROS_MODULES = {
     "evie_controller.controller_node",
     "evie_bringup.runners.stack", "evie_bringup.bag_tools.record",
     "evie_bringup.bag_tools.replay", "evie_bringup.bag_tools.ros_types",
+    "evie_bringup.live.bridge", "evie_bringup.live.cli",
 }
 
 

@@ -22,6 +22,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- live (the Foxglove bridge) also needs foxglove-sdk from PyPI (pip install
+       foxglove-sdk==0.30.3; no rosdep key): requirements/lock.txt pins it for the venv -->
 
   <test_depend>python3-pytest</test_depend>
 

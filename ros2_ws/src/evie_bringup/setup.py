@@ -15,6 +15,7 @@ setup(
         ('share/' + package_name + '/scenarios', glob('scenarios/*.yaml')),
         ('share/' + package_name + '/examples', glob('examples/*.csv')),
         ('share/' + package_name + '/campaigns', glob('campaigns/*.yaml')),
+        ('share/' + package_name + '/layouts', glob('layouts/*.json')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -33,6 +34,7 @@ setup(
             'export = evie_bringup.bag_tools.export:main',
             'import = evie_bringup.bag_tools.rig_import:main',
             'campaign = evie_bringup.campaigns.cli:main',
+            'live = evie_bringup.live.cli:main',
         ],
     },
 )

@@ -1,6 +1,8 @@
 """Named errors of the bringup tools (scenarios, stack, reports, bag export and import)."""
 
-__all__ = ["BringupError", "ExportError", "RigLogError", "ScenarioError", "StackError"]
+__all__ = [
+    "BringupError", "ExportError", "LiveError", "RigLogError", "ScenarioError", "StackError",
+]
 
 
 class BringupError(ValueError):
@@ -21,3 +23,7 @@ class RigLogError(BringupError):
 
 class ExportError(BringupError):
     """A bag cannot be exported as asked (output in the way, damaged bag, missing library)."""
+
+
+class LiveError(BringupError):
+    """The live bridge cannot start (port taken, address not available, bad topic name)."""

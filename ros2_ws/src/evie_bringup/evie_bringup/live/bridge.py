@@ -1,0 +1,237 @@
+"""The live bridge: ROS topics as Foxglove WebSocket channels, raw CDR with its ros2msg schema.
+
+What foxglove_bridge does (C++, not on PyPI), with the Foxglove SDK's server (foxglove-sdk):
+each wanted topic is advertised, once it has a publisher, as a channel of encoding ``cdr``
+whose schema (encoding ``ros2msg``) is the concatenated .msg text the bag writer puts in MCAP
+(``evie_bag.schema.message_definition``), so Foxglove decodes the project's own messages
+unchanged. A topic is subscribed to (``raw=True``, the CDR bytes as received, never decoded)
+only while at least one client subscribes to its channel: a topic nobody watches costs
+nothing. Each message is forwarded with log time = its receive time on the node's clock.
+
+The server runs its own threads; its subscribe and unsubscribe callbacks only queue the event
+and reset a stopped one-shot timer (the EventsExecutor, which keeps up with 1 kHz topics, has
+no guard conditions), so every ROS subscription is created and destroyed on the executor's
+thread, within ``WAKE_DELAY`` of the client's request. A client that does not read gets its
+oldest messages dropped by the server (``message_backlog_size`` per client), never the
+publisher blocked.
+"""
+
+from __future__ import annotations
+
+import queue
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import foxglove
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from evie_bag import UnknownMessageTypeError
+from evie_bag.schema import message_definition, schema_name
+from evie_bringup.bag_tools.ros_types import bag_qos, message_class, subscription_qos
+from evie_bringup.errors import LiveError
+from evie_bringup.live.demand import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TOPICS, Demand
+from evie_ros_common import diagnostics
+
+__all__ = ["LIVE_DEPTH", "LiveBridge", "WAKE_DELAY"]
+
+#: Keep-last depth of the bridge's subscriptions: a viewer needs no more slack than this
+#: (the server buffers per client besides).
+LIVE_DEPTH = 100
+#: [s] How soon after a client's subscribe or unsubscribe the ROS subscription follows.
+WAKE_DELAY = 0.005
+
+
+class _Listener:
+    """The server's listener (``foxglove.websocket.ServerListener``): queues each event and
+    wakes the executor; it runs on the server's threads, so it touches nothing else."""
+
+    def __init__(self, events: queue.SimpleQueue, wake: Callable[[], None]) -> None:
+        self._events = events
+        self._wake = wake
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self._events.put((True, channel.topic, client.id))
+        self._wake()
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self._events.put((False, channel.topic, client.id))
+        self._wake()
+
+
+def _start_server(host: str, port: int, listener: _Listener,
+                  context: foxglove.Context) -> Any:
+    """``foxglove.start_server`` with its bind failures as one-line LiveErrors."""
+    try:
+        return foxglove.start_server(name="evie_live", host=host, port=port,
+                                     server_listener=listener, context=context)
+    except RuntimeError as err:
+        text = str(err)
+        if "Address already in use" in text:
+            raise LiveError(f"port {port} on {host} is taken (another bridge or "
+                            f"foxglove_bridge?); choose another with --port") from None
+        raise LiveError(f"cannot listen on {host}:{port}: {text.splitlines()[0]}") from None
+
+
+class LiveBridge(Node):
+    """Serves ``topics`` to Foxglove clients on ``ws://host:port`` (node ``evie_live``).
+
+    Parameters
+    ----------
+    topics : sequence of str
+        Topics to advertise; relative names resolve in the node's namespace. Default: the
+        stack's (``DEFAULT_TOPICS``).
+    host : str
+        Interface to listen on; loopback unless another is named.
+    port : int
+        TCP port; 0 takes a free one (``self.port`` says which).
+    discovery_period : float
+        [s] how often the graph is polled for wanted topics not advertised yet.
+
+    Raises
+    ------
+    LiveError
+        If the port is taken, the address cannot be bound or a topic name is invalid.
+    """
+
+    def __init__(self, topics: Sequence[str] = DEFAULT_TOPICS, *, host: str = DEFAULT_HOST,
+                 port: int = DEFAULT_PORT, discovery_period: float = 0.5,
+                 node_name: str = "evie_live", **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.wanted = self._resolve(topics)
+        self.skipped: dict[str, str] = {}  # topic -> why it is not advertised
+        self.forwarded: dict[str, int] = {}  # messages sent to the server, per topic
+        self._fg_context = foxglove.Context()
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._classes: dict[str, type] = {}
+        self._subs: dict[str, Any] = {}
+        self._demand = Demand()
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._waker = self.create_timer(WAKE_DELAY, self._apply_events, autostart=False)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._server = _start_server(host, port, _Listener(self._events, self._wake),
+                                     self._fg_context)
+        self.host, self.port = host, self._server.port
+        self._discovery = self.create_timer(discovery_period, self.discover)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.discover()
+
+    def _resolve(self, topics: Sequence[str]) -> list[str]:
+        resolved = []
+        for topic in topics:
+            try:
+                resolved.append(self.resolve_topic_name(topic))
+            except Exception as err:  # noqa: BLE001 - rclpy raises its own validation types
+                self.destroy_node()
+                raise LiveError(f"invalid topic name {topic!r}: {err}") from None
+        return resolved
+
+    def _wake(self) -> None:
+        try:
+            self._waker.reset()
+        except Exception:  # noqa: BLE001 - an event racing destroy_node(): nothing to wake
+            pass
+
+    # -- channels --------------------------------------------------------------------------
+
+    def discover(self) -> None:
+        """Advertise the wanted topics that have appeared since the last poll."""
+        types = dict(self.get_topic_names_and_types())
+        for topic in self.wanted:
+            if topic in self._channels or topic in self.skipped or topic not in types:
+                continue
+            if len(types[topic]) != 1:
+                self._skip(topic, f"has {len(types[topic])} types ({', '.join(types[topic])})")
+                continue
+            self._advertise(topic, types[topic][0])
+        if len(self._channels) + len(self.skipped) == len(self.wanted):
+            self._discovery.cancel()  # every topic is served: no more graph polling
+
+    def _skip(self, topic: str, why: str) -> None:
+        self.skipped[topic] = why
+        self.get_logger().warning(f"not serving {topic}: {why}")
+
+    def _advertise(self, topic: str, type_name: str) -> None:
+        try:
+            self._classes[topic] = message_class(type_name)
+            schema = foxglove.Schema(name=schema_name(type_name), encoding="ros2msg",
+                                     data=message_definition(type_name).encode())
+        except UnknownMessageTypeError as err:
+            self._skip(topic, str(err))
+            return
+        self._channels[topic] = foxglove.Channel(topic, schema=schema, message_encoding="cdr",
+                                                 context=self._fg_context)
+        self.forwarded[topic] = 0
+
+    @property
+    def advertised(self) -> list[str]:
+        """The topics served as channels."""
+        return list(self._channels)
+
+    @property
+    def subscribed(self) -> list[str]:
+        """The topics with a ROS subscription now (those a client watches)."""
+        return list(self._subs)
+
+    # -- subscriptions ---------------------------------------------------------------------
+
+    def _apply_events(self) -> None:
+        """Subscribe and unsubscribe as the clients did (on the executor's thread)."""
+        self._waker.cancel()  # before draining: an event queued meanwhile resets it again
+        while True:
+            try:
+                subscribe, topic, client = self._events.get_nowait()
+            except queue.Empty:
+                return
+            if topic not in self._channels:
+                continue
+            if subscribe and self._demand.subscribe(topic, client):
+                self._subscribe(topic)
+            elif not subscribe and self._demand.unsubscribe(topic, client):
+                self.destroy_subscription(self._subs.pop(topic))
+
+    def _subscribe(self, topic: str) -> None:
+        # The recorder's rule: reliable only if every publisher offers it, so all match.
+        offered = [bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+        qos = subscription_qos(offered)
+        qos.depth = LIVE_DEPTH
+        self._subs[topic] = self.create_subscription(
+            self._classes[topic], topic, self._forwarder(topic), qos, raw=True)
+
+    def _forwarder(self, topic: str) -> Callable[[bytes], None]:
+        log = self._channels[topic].base.log  # the bytes as they are: no JSON, no copy here
+        clock = self.get_clock()
+        forwarded = self.forwarded
+
+        def on_message(data: bytes) -> None:
+            log(data, clock.now().nanoseconds, None)
+            forwarded[topic] += 1
+
+        return on_message
+
+    # -- health and closing ----------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        level = diagnostics.WARN if self.skipped else diagnostics.OK
+        values = {"url": f"ws://{self.host}:{self.port}", "watched": len(self._subs)}
+        values.update({f"clients {t}": self._demand.clients(t) for t in self._channels})
+        values.update({f"forwarded {t}": n for t, n in self.forwarded.items()})
+        values.update({f"skipped {t}": why for t, why in self.skipped.items()})
+        self._diagnostics.publish(diagnostics.diagnostic_array(
+            f"{self.get_name()}: foxglove bridge", f"ws://{self.host}:{self.port}", level,
+            f"{len(self._channels)} channels, {len(self._subs)} watched", values,
+            self.get_clock().now().to_msg()))
+
+    def close(self) -> None:
+        """Stop the server (clients are disconnected) and close the channels (idempotent)."""
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+            for channel in self._channels.values():
+                channel.close()
+
+    def destroy_node(self) -> None:
+        """Stop the server, then destroy the node."""
+        if getattr(self, "_server", None) is not None:
+            self.close()
+        super().destroy_node()
