@@ -33,6 +33,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from evie_bringup.errors import BringupError, StackError
+from evie_bringup.live import cli as live_cli
 from evie_bringup.runners.scenario import (
     CONTROLLER,
     OBSERVER,
@@ -245,7 +246,8 @@ def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
 
 def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         domain_id: int | None = None, progress: bool = True,
-        bag_name: str | None = None, overwrite: bool = True) -> RunResult:
+        bag_name: str | None = None, overwrite: bool = True,
+        live: int | None = None) -> RunResult:
     """Run ``scenario`` to its end and return what it produced.
 
     Parameters
@@ -258,6 +260,8 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         Overrides the scenario's choice.
     domain_id : int, optional
         ROS_DOMAIN_ID to use; by default a free one is reserved for the run.
+    live : int, optional
+        Serve the run to Foxglove on this port (``evie_bringup.live``, a child process).
 
     Raises
     ------
@@ -275,10 +279,11 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
         children: dict[str, subprocess.Popen] = {}
-        recorder = None
+        recorder = live_child = None
         executor = EventsExecutor(context=context)
         start = time.monotonic()
         try:
+            live_child = None if live is None else live_cli.spawn(live, domain)
             if bag is not None:
                 recorder = _make_recorder(scenario, bag, context, overwrite)
                 executor.add_node(recorder)
@@ -298,6 +303,7 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
             _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
         finally:
             summary = _shut_down(executor, children, recorder, context, progress)
+            _stop_children({"live": live_child} if live_child else {})
     wall = time.monotonic() - start
     messages = {t.topic: t.messages for t in summary.topics} if summary is not None else {}
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
@@ -553,6 +559,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-o", "--output-dir", default="out", help="where the bag goes")
     parser.add_argument("--process", choices=("single", "multi"), help="override the scenario")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one)")
+    parser.add_argument("--live", nargs="?", const=live_cli.DEFAULT_PORT, metavar="PORT",
+                        type=live_cli.port_number, help="serve the run to Foxglove (8765)")
     args = parser.parse_args(argv)
     path = args.scenario
     if path is None:
@@ -563,7 +571,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         result = run(load_scenario(path), Path(args.output_dir), process=args.process,
-                     domain_id=args.domain_id)
+                     domain_id=args.domain_id, live=args.live)
     except BringupError as exc:
         print(f"stack: error: {exc}", file=sys.stderr)
         return 1
