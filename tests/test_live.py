@@ -1,19 +1,13 @@
 """`live`, the Foxglove bridge: a real stack (``stack --live PORT``, real nodes and a real
-server in its child process) watched by a client of the Foxglove WebSocket protocol written
-here on ``websockets``.
-
-The SDK's server (foxglove-sdk 0.30) speaks the protocol under the subprotocol name
-``foxglove.sdk.v1``, which foxglove_bridge 3.x uses too; it is foxglove.websocket.v1 renamed
-(the messages are the same), and the server refuses the old name.
-"""
+server in its child process) watched by a client of the Foxglove WebSocket protocol on
+``websockets`` (benchmarks/foxglove_client.py, which says why its subprotocol is
+``foxglove.sdk.v1``)."""
 
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -23,6 +17,7 @@ from pathlib import Path
 import pytest
 import rclpy
 from ament_index_python.packages import get_package_prefix
+from foxglove_client import SUBPROTOCOL, Client  # benchmarks/, shared with bench_live.py
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -34,8 +29,6 @@ from evie_msgs.msg import GroundEffectEstimate, VerticalState
 from evie_ros_common.node import LOOP_QOS
 from evie_ros_common.stamps import stamp_ns
 
-SUBPROTOCOL = "foxglove.sdk.v1"
-MESSAGE_DATA = 0x01  # binary opcode: uint8 op, uint32 subscription id, uint64 log time, CDR
 STACK_TYPES = {
     "/evie/state": "evie_msgs/msg/VerticalState",
     "/evie/truth": "evie_msgs/msg/SimTruth",
@@ -89,62 +82,6 @@ class Stack:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.communicate()
-
-
-class Client:
-    """A Foxglove WebSocket client: the advertised channels, subscriptions, MessageData."""
-
-    def __init__(self, ws) -> None:
-        self.ws = ws
-        self.channels: dict[str, dict] = {}  # topic -> advertised channel
-        self.frames: list[tuple[int, int, bytes, int]] = []  # sub id, log time, CDR, recv ns
-
-    @classmethod
-    async def open(cls, port: int, timeout: float = 30.0, **kwargs) -> Client:
-        deadline = time.monotonic() + timeout
-        while True:  # the bridge process takes a few seconds to come up
-            try:
-                ws = await connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
-                                   **kwargs)
-                return cls(ws)
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                await asyncio.sleep(0.2)
-
-    async def read(self, seconds: float) -> None:
-        """Take frames for ``seconds``: advertisements and MessageData."""
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                frame = await asyncio.wait_for(self.ws.recv(), left)
-            except TimeoutError:
-                return
-            if isinstance(frame, bytes):
-                assert frame[0] == MESSAGE_DATA
-                sub, log_time = struct.unpack_from("<IQ", frame, 1)
-                self.frames.append((sub, log_time, frame[13:], time.time_ns()))
-                continue
-            op = json.loads(frame)
-            if op["op"] == "advertise":
-                self.channels.update({c["topic"]: c for c in op["channels"]})
-
-    async def until_advertised(self, topics, timeout: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not set(topics) <= set(self.channels) and time.monotonic() < deadline:
-            await self.read(0.2)
-
-    async def until_frames(self, n: int, timeout: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout
-        while len(self.frames) < n and time.monotonic() < deadline:
-            await self.read(0.1)
-
-    async def subscribe(self, sub_id: int, topic: str) -> None:
-        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": sub_id, "channelId": self.channels[topic]["id"]}]}))
-
-    async def unsubscribe(self, sub_id: int) -> None:
-        await self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [sub_id]}))
 
 
 class Graph:

@@ -19,6 +19,7 @@ publisher blocked.
 from __future__ import annotations
 
 import queue
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -198,13 +199,22 @@ class LiveBridge(Node):
         self._subs[topic] = self.create_subscription(
             self._classes[topic], topic, self._forwarder(topic), qos, raw=True)
 
+    def _receive_clock(self) -> Callable[[], int]:
+        """Now [ns] on the node's clock. Without sim time that is the system clock, read
+        directly: ``Clock.now()`` costs 14 us a call here, a sixth of what a message costs
+        the bridge (benchmarks/bench_live.py)."""
+        if not self.get_parameter("use_sim_time").value:
+            return time.time_ns
+        clock = self.get_clock()
+        return lambda: clock.now().nanoseconds
+
     def _forwarder(self, topic: str) -> Callable[[bytes], None]:
         log = self._channels[topic].base.log  # the bytes as they are: no JSON, no copy here
-        clock = self.get_clock()
+        now = self._receive_clock()
         forwarded = self.forwarded
 
         def on_message(data: bytes) -> None:
-            log(data, clock.now().nanoseconds, None)
+            log(data, now(), None)
             forwarded[topic] += 1
 
         return on_message
