@@ -1,0 +1,349 @@
+"""Benchmark of `live`, the Foxglove bridge: its CPU and added latency against the recorder's,
+and what it adds to the stack's CPU.
+
+What runs (a fresh ROS_DOMAIN_ID, discovery on this host, every process on the venv's
+interpreter):
+
+1. Traffic alone. A publisher process sends /evie/state-like traffic (VerticalState, the
+   loop QoS, stamped with the system clock at publishing) at 100 Hz and at 1 kHz. At each
+   rate, one after the other on the same traffic: the bridge (``live --topics /evie/state``)
+   with one client subscribed (the protocol client in benchmarks/foxglove_client.py, in this
+   process), the bridge with no client, and the recorder (``record /evie/state``, the
+   reference: the other tool that takes every message raw). CPU is utime + stime of the
+   tool's process over ``--seconds`` (from /proc), in % of one core. Latency: the client's
+   receive time minus the message's header stamp, for the bridge; the bag's log time (the
+   recorder's receive time) minus the stamp, for the recorder: that is DDS's own delivery,
+   so the bridge's *added* latency is the difference of the two medians.
+2. The stack. ``stack SCENARIO --live PORT`` in realtime at 100 Hz (sim, observer, LQR
+   controller, recorder in one process; the bridge its child), three ways: without
+   ``--live``, with ``--live`` and no client, with one client subscribed to what the shipped
+   layout shows (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /diagnostics).
+   CPU is utime + stime of the stack's whole process tree over ``--seconds`` of the run
+   (from 2 s of sim time on, read off /clock by a probe node in this process, the same in
+   every run), in % of one core. Target: the bridge with its client adds <= 10 % to the
+   stack's CPU. ``--rounds`` repeats the three runs in turn, so load drift hits all alike.
+
+Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from foxglove_client import Client  # noqa: E402
+from stack_probe import cpu_snapshot, descendants  # noqa: E402
+
+BIN = None  # the evie_bringup executables, set in main()
+_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_ticks(pids: list[int]) -> int:
+    return sum(p["ticks"] for p in cpu_snapshot(pids)["procs"].values())
+
+
+def _cpu_split(pids: list[int]) -> tuple[int, int]:
+    """(ticks of pids[0], ticks of the others)."""
+    procs = cpu_snapshot(pids)["procs"]
+    first = procs.get(str(pids[0]), {"ticks": 0})["ticks"]
+    return first, sum(p["ticks"] for p in procs.values()) - first
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    import signal
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+# ------------------------------------------------------------------------ the publisher
+def _publish(rate: float) -> int:
+    """The traffic: VerticalState at ``rate`` Hz, stamped with the system clock, until killed."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+
+    from evie_msgs.msg import VerticalState
+    from evie_ros_common.node import LOOP_QOS
+
+    rclpy.init()
+    node = Node("bench_live_source")
+    pub = node.create_publisher(VerticalState, "/evie/state", LOOP_QOS)
+    msg = VerticalState(height=0.003, velocity=0.0)
+
+    def tick() -> None:
+        now = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
+        msg.height = 0.003 + 1e-4 * np.sin(now * 1e-9)
+        pub.publish(msg)
+
+    node.create_timer(1.0 / rate, tick)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+# ------------------------------------------------------------------------ 1. traffic alone
+async def _bridge_run(rate: float, seconds: float, watch: bool) -> dict:
+    port = _free_port()
+    proc = _start([str(BIN / "live"), "--port", str(port), "--topics", "/evie/state"])
+    try:
+        client = await Client.open(port)
+        await client.until_advertised(["/evie/state"])
+        if watch:
+            await client.subscribe(1, "/evie/state")
+            await client.until_frames(1)
+        await client.read(1.0)  # warm-up
+        n0, c0, t0 = len(client.frames), _cpu_ticks([proc.pid]), time.monotonic()
+        await client.read(seconds)
+        c1, t1 = _cpu_ticks([proc.pid]), time.monotonic()
+        frames = client.frames[n0:]
+        await client.ws.close()
+    finally:
+        _stop(proc)
+    lat = [(recv - _stamp_ns(cdr)) * 1e-6 for _, _, cdr, recv in frames]
+    return {"cpu": 100.0 * (c1 - c0) / _TICKS / (t1 - t0), "n": len(frames),
+            "rate": len(frames) / (t1 - t0), **_percentiles(lat)}
+
+
+def _recorder_run(rate: float, seconds: float, tmp: Path) -> dict:
+    from evie_bag import BagReader
+
+    bag = tmp / f"rec_{rate:.0f}.mcap"
+    proc = _start([str(BIN / "record"), "-o", str(bag), "--overwrite", "--quiet",
+                   "/evie/state"])
+    time.sleep(4.0)  # start-up and discovery, then the 1 s warm-up
+    c0, t0, w0 = _cpu_ticks([proc.pid]), time.monotonic(), time.time_ns()
+    time.sleep(seconds)
+    c1, t1, w1 = _cpu_ticks([proc.pid]), time.monotonic(), time.time_ns()
+    _stop(proc)
+    lat = []
+    with BagReader(bag) as reader:
+        for raw in reader.messages(topics=["/evie/state"]):
+            if w0 <= raw.log_time_ns < w1:
+                lat.append((raw.log_time_ns - _stamp_ns(raw.data)) * 1e-6)
+    return {"cpu": 100.0 * (c1 - c0) / _TICKS / (t1 - t0), "n": len(lat),
+            "rate": len(lat) / (t1 - t0), **_percentiles(lat)}
+
+
+def _stamp_ns(cdr: bytes) -> int:
+    sec, nanosec = np.frombuffer(cdr, dtype="<i4", count=2, offset=4)
+    return int(sec) * 1_000_000_000 + int(np.uint32(nanosec))
+
+
+def _percentiles(ms: list[float]) -> dict:
+    if not ms:
+        return {"median": float("nan"), "p99": float("nan")}
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+
+
+def bench_traffic(rates: list[float], seconds: float) -> None:
+    print("\n1. /evie/state-like traffic, one tool at a time on the same publisher")
+    print(f"{'rate':>6}  {'tool':<22} {'CPU %core':>9} {'msgs/s':>7} {'lat med':>8} "
+          f"{'p99 [ms]':>8}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in rates:
+            source = _start([__file__, "--publish", str(rate)])
+            try:
+                time.sleep(3.0)
+                rows = {"bridge, 1 client": asyncio.run(_bridge_run(rate, seconds, True)),
+                        "bridge, no client": asyncio.run(_bridge_run(rate, seconds, False)),
+                        "recorder (reference)": _recorder_run(rate, seconds, Path(tmp))}
+            finally:
+                _stop(source)
+            for name, r in rows.items():
+                print(f"{rate:6.0f}  {name:<22} {r['cpu']:9.1f} {r['rate']:7.0f} "
+                      f"{r['median']:8.3f} {r['p99']:8.3f}")
+            b, rec = rows["bridge, 1 client"], rows["recorder (reference)"]
+            print(f"{'':6}  bridge / recorder: CPU {b['cpu'] / rec['cpu']:.2f}x; added latency "
+                  f"(bridge's client minus the recorder's DDS delivery) median "
+                  f"{b['median'] - rec['median']:.3f} ms, p99 {b['p99'] - rec['p99']:.3f} ms")
+
+
+# ------------------------------------------------------------------------ 2. the stack
+SCENARIO = """
+name: bench_live
+duration: {duration}
+mode: realtime
+rate_hz: 100.0
+process: single
+seed: 5
+controller_mode: lqr
+sim: {{net_weight: 0.315, initial_height: 0.003}}
+observer: {{external_force_topic: /evie/truth}}
+setpoints: [{{time: 0.0, height: 0.003}}]
+"""
+
+
+def layout_topics() -> list[str]:
+    """The topics the shipped Foxglove layout shows: what a client showing it subscribes to."""
+    import json
+
+    from ament_index_python.packages import get_package_share_directory
+
+    path = Path(get_package_share_directory("evie_bringup")) / "layouts" / "evie_live.json"
+    config = json.loads(path.read_text())["configById"].values()
+    topics = {p["value"].split(".")[0] for c in config for p in c.get("paths", [])}
+    return sorted(topics | {c["topicToRender"] for c in config if "topicToRender" in c})
+
+
+class _SimClock:
+    """A probe node on the run's domain: the latest /clock [s] (sim time)."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+
+        self.t = -1.0
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = Node("bench_live_clock", context=self.context)
+        self.node.create_subscription(Clock, "/clock", self._on, 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on(self, msg) -> None:
+        self.t = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> tuple[float, float]:
+    """CPU [% of one core] of the stack's process and of its children (the bridge) over
+    ``seconds`` from sim t = 2 s."""
+    scenario = tmp / "bench_live.yaml"
+    scenario.write_text(SCENARIO.format(duration=seconds + 4.0))
+    port = _free_port()
+    args = [str(BIN / "stack"), str(scenario), "-o", str(tmp), "--domain-id", str(domain)]
+    if way != "without --live":
+        args += ["--live", str(port)]
+    clock = _SimClock(domain)
+    proc = _start(args)
+    client = None
+    try:
+        if way == "--live, 1 client":
+            client = await Client.open(port)
+            topics = layout_topics()
+            await client.until_advertised(topics)
+            for i, topic in enumerate(topics):
+                await client.subscribe(i + 1, topic)
+        while clock.t < 2.0:
+            await (client.read(0.05) if client else asyncio.sleep(0.05))
+            if proc.poll() is not None:
+                raise RuntimeError(f"stack exited with {proc.returncode}")
+        tree = descendants(proc.pid, set())
+        c0, t0 = _cpu_split(tree), time.monotonic()
+        end = t0 + seconds
+        while time.monotonic() < end:
+            await (client.read(end - time.monotonic()) if client else asyncio.sleep(seconds))
+        c1, t1 = _cpu_split(tree), time.monotonic()
+        if client is not None:
+            await client.ws.close()
+    finally:
+        proc.wait(timeout=60)
+        clock.close()
+    return tuple(100.0 * (b - a) / _TICKS / (t1 - t0) for a, b in zip(c0, c1, strict=True))
+
+
+def bench_stack(seconds: float, rounds: int) -> None:
+    from evie_ros_common.processes import reserve_domain
+
+    ways = ("without --live", "--live, no client", "--live, 1 client")
+    cpu: dict[str, list[float]] = {w: [] for w in ways}
+    parts: dict[str, list[tuple[float, float]]] = {w: [] for w in ways}
+    with tempfile.TemporaryDirectory() as tmp, reserve_domain() as domain:
+        for _ in range(rounds):
+            for way in ways:
+                parts[way].append(asyncio.run(_stack_run(way, seconds, Path(tmp), domain)))
+                cpu[way].append(sum(parts[way][-1]))
+    print("\n2. the stack at 100 Hz realtime (one process + the bridge's), CPU of its tree")
+    base = statistics.mean(cpu[ways[0]])
+    for way in ways:
+        runs = ", ".join(f"{c:.1f}" for c in cpu[way])
+        m = statistics.mean(cpu[way])
+        own = statistics.mean(p[0] for p in parts[way])
+        child = statistics.mean(p[1] for p in parts[way])
+        print(f"  {way:<20} {m:6.1f} % of a core (runs: {runs})  {m / base:.3f}x; "
+              f"stack process {own:.1f}, bridge {child:.1f}")
+    added = statistics.mean(cpu[ways[2]]) / base - 1.0
+    verdict = "met" if added <= 0.10 else "MISSED"
+    print(f"  the bridge with one client adds {100 * added:+.1f} % to the stack's CPU "
+          f"(target <= +10 %: {verdict})")
+
+
+def main() -> int:
+    global BIN
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=8.0, help="measurement per figure")
+    parser.add_argument("--rounds", type=int, default=2, help="stack runs per way")
+    parser.add_argument("--only", choices=("traffic", "stack"), help="one part only")
+    parser.add_argument("--publish", type=float, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.publish:
+        return _publish(args.publish)
+    from ament_index_python.packages import get_package_prefix
+
+    from evie_ros_common.processes import reserve_domain
+
+    BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if args.only != "stack":
+        with reserve_domain() as domain:
+            os.environ["ROS_DOMAIN_ID"] = str(domain)
+            bench_traffic([100.0, 1000.0], args.seconds)
+    if args.only != "traffic":
+        bench_stack(args.seconds, args.rounds)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
