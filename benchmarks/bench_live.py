@@ -23,6 +23,10 @@ interpreter):
    every run), in % of one core. Target: the bridge with its client adds <= 10 % to the
    stack's CPU. ``--rounds`` repeats the three runs in turn, so load drift hits all alike.
 
+0. The receive time: ``rclpy.clock.Clock().now().nanoseconds`` (a ROS_TIME clock without sim
+   time, what a node's clock is) against ``time.time_ns()`` (the same system time), per call;
+   the bridge reads the second when the node has no sim time.
+
 Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
 """
 
@@ -114,6 +118,23 @@ def _publish(rate: float) -> int:
     except KeyboardInterrupt:
         pass
     return 0
+
+
+# ------------------------------------------------------------------------ 0. receive time
+def bench_clock(calls: int = 20000) -> None:
+    from rclpy.clock import Clock
+
+    clock = Clock()
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        _ = clock.now().nanoseconds
+    ros = (time.perf_counter() - t0) / calls
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        time.time_ns()
+    plain = (time.perf_counter() - t0) / calls
+    print(f"0. receive time per call: Clock.now() {ros * 1e6:.2f} us, time.time_ns() "
+          f"{plain * 1e6:.3f} us ({ros / plain:.0f}x)")
 
 
 # ------------------------------------------------------------------------ 1. traffic alone
@@ -336,6 +357,8 @@ def main() -> int:
 
     BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if args.only is None:
+        bench_clock()
     if args.only != "stack":
         with reserve_domain() as domain:
             os.environ["ROS_DOMAIN_ID"] = str(domain)

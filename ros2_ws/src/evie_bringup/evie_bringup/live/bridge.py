@@ -201,8 +201,8 @@ class LiveBridge(Node):
 
     def _receive_clock(self) -> Callable[[], int]:
         """Now [ns] on the node's clock. Without sim time that is the system clock, read
-        directly: ``Clock.now()`` costs 14 us a call here, a sixth of what a message costs
-        the bridge (benchmarks/bench_live.py)."""
+        directly: ``Clock.now()`` costs about 5 us a call here, 20 times ``time.time_ns()``
+        (benchmarks/bench_live.py), on every forwarded message."""
         if not self.get_parameter("use_sim_time").value:
             return time.time_ns
         clock = self.get_clock()
