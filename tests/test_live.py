@@ -182,6 +182,8 @@ def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, g
         stack.wait(timeout=90)
     finally:
         stack.close()
+    with pytest.raises(ConnectionRefusedError):  # the bridge stopped with the stack
+        socket.create_connection(("127.0.0.1", stack.port), timeout=5).close()
     assert seen["subprotocol"] == SUBPROTOCOL
     for topic, type_name in STACK_TYPES.items():
         channel = seen["channels"][topic]
@@ -287,3 +289,52 @@ def test_a_taken_port_is_one_line_and_a_non_zero_exit(ros_domain):
     assert stack.returncode == 1
     assert stack.stderr.strip().splitlines()[-1].startswith(
         f"stack: error: port {port} on 127.0.0.1 is taken")
+
+
+def _port_open(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+def test_the_bridge_dies_with_a_killed_stack(tmp_path, ros_domain):
+    stack = Stack(tmp_path, duration=120.0)
+    try:
+        deadline = time.monotonic() + 60
+        while not _port_open(stack.port) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _port_open(stack.port)
+        stack.proc.kill()
+        stack.proc.communicate()
+        deadline = time.monotonic() + 10
+        while _port_open(stack.port) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _port_open(stack.port)
+    finally:
+        stack.close()
+
+
+def test_relative_topics_are_served_in_the_bridges_namespace(ros_context, spin_until):
+    from rclpy.experimental import EventsExecutor
+
+    from evie_bringup.live.bridge import LiveBridge
+
+    bridge = LiveBridge(port=0, namespace="/lab", context=ros_context)
+    source = Node("source", namespace="/lab", context=ros_context)
+    source.create_publisher(VerticalState, "evie/state", LOOP_QOS)
+    source.create_publisher(VerticalState, "/evie/state", LOOP_QOS)  # another robot's
+    executor = EventsExecutor(context=ros_context)
+    for node in (bridge, source):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: "/lab/evie/state" in bridge.advertised, 10.0)
+        assert "/clock" in bridge.wanted and "/evie/state" not in bridge.wanted
+        # /diagnostics: the bridge's own, global
+        assert sorted(bridge.advertised) == ["/diagnostics", "/lab/evie/state"]
+    finally:
+        executor.shutdown()
+        bridge.destroy_node()
+        source.destroy_node()
