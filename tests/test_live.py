@@ -338,3 +338,12 @@ def test_relative_topics_are_served_in_the_bridges_namespace(ros_context, spin_u
         executor.shutdown()
         bridge.destroy_node()
         source.destroy_node()
+
+
+def test_a_bad_topic_name_is_one_line(ros_context):
+    from evie_bringup.errors import LiveError
+    from evie_bringup.live.bridge import LiveBridge
+
+    with pytest.raises(LiveError, match=r"^invalid topic name 'bad name': .*alphanumerics") as e:
+        LiveBridge(["bad name"], port=0, context=ros_context)
+    assert "\n" not in str(e.value) and ".c:" not in str(e.value)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -62,7 +63,7 @@ def test_port_numbers(text, port):
 @pytest.mark.parametrize("text, match", [("-1", "outside 0 to 65535"),
                                          ("65536", "outside"), ("ws", "not a number")])
 def test_bad_port_numbers_are_one_line(text, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(argparse.ArgumentTypeError, match=match):
         port_number(text)
 
 

@@ -124,7 +124,8 @@ class LiveBridge(Node):
                 resolved.append(self.resolve_topic_name(topic))
             except Exception as err:  # noqa: BLE001 - rclpy raises its own validation types
                 self.destroy_node()
-                raise LiveError(f"invalid topic name {topic!r}: {err}") from None
+                reason = str(err).split(", at ")[0]  # rcl appends its source file
+                raise LiveError(f"invalid topic name {topic!r}: {reason}") from None
         return resolved
 
     def _wake(self) -> None:

@@ -13,6 +13,7 @@ the layout ``share/evie_bringup/layouts/evie_live.json``. SIGINT or SIGTERM stop
 
 from __future__ import annotations
 
+import argparse
 import errno
 import os
 import signal
@@ -35,26 +36,20 @@ __all__ = ["DEFAULT_PORT", "check_port", "main", "port_number", "spawn"]
 
 
 def port_number(text: str) -> int:
-    """A TCP port from the command line, 0 to 65535 (0: any free port)."""
+    """A TCP port from the command line, 0 to 65535 (0: any free port); an argparse type
+    (``live --port``, ``stack --live``) whose error argparse prints as it is."""
     try:
         port = int(text)
     except ValueError:
-        raise ValueError(f"port {text!r} is not a number") from None
+        raise argparse.ArgumentTypeError(f"port {text!r} is not a number") from None
     if not 0 <= port <= 65535:
-        raise ValueError(f"port {port} is outside 0 to 65535")
+        raise argparse.ArgumentTypeError(f"port {port} is outside 0 to 65535")
     return port
 
 
 def _parser() -> OneLineParser:
     p = OneLineParser(prog="live", description=__doc__.splitlines()[0])
-
-    def port(text: str) -> int:
-        try:
-            return port_number(text)
-        except ValueError as err:
-            p.error(str(err))
-
-    p.add_argument("--port", type=port, default=DEFAULT_PORT,
+    p.add_argument("--port", type=port_number, default=DEFAULT_PORT,
                    help=f"TCP port (default {DEFAULT_PORT}; 0: any free one)")
     p.add_argument("--host", default=DEFAULT_HOST,
                    help=f"interface to listen on (default {DEFAULT_HOST}, this machine only; "
