@@ -332,8 +332,10 @@ def test_relative_topics_are_served_in_the_bridges_namespace(ros_context, spin_u
     try:
         assert spin_until(executor, lambda: "/lab/evie/state" in bridge.advertised, 10.0)
         assert "/clock" in bridge.wanted and "/evie/state" not in bridge.wanted
-        # /diagnostics: the bridge's own, global
-        assert sorted(bridge.advertised) == ["/diagnostics", "/lab/evie/state"]
+        bridge.discover()  # the other robot's /evie/state is on the graph too: not served
+        assert "/evie/state" in dict(bridge.get_topic_names_and_types())
+        assert "/evie/state" not in bridge.advertised
+        assert "/diagnostics" in bridge.advertised  # the bridge's own, global
     finally:
         executor.shutdown()
         bridge.destroy_node()
