@@ -224,7 +224,7 @@ process: single
 seed: 5
 controller_mode: lqr
 sim: {{net_weight: 0.315, initial_height: 0.003}}
-observer: {{external_force_topic: /evie/truth}}
+observer: {{external_force_topic: evie/truth}}
 setpoints: [{{time: 0.0, height: 0.003}}]
 """
 

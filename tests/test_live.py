@@ -48,7 +48,7 @@ process: single
 seed: 3
 controller_mode: lqr
 sim: {{net_weight: 0.315, initial_height: 0.003}}
-observer: {{external_force_topic: /evie/truth}}
+observer: {{external_force_topic: evie/truth}}
 setpoints: [{{time: 0.0, height: 0.003}}]
 pushes: [{{time: 2.0, force: -3.0, duration: 0.1}}]
 """
@@ -63,14 +63,14 @@ def _free_port() -> int:
 class Stack:
     """``stack SCENARIO --live PORT`` as a process on the test's domain."""
 
-    def __init__(self, tmp_path: Path, duration: float) -> None:
+    def __init__(self, tmp_path: Path, duration: float, *extra: str) -> None:
         path = tmp_path / "live.yaml"
         path.write_text(SCENARIO.format(duration=duration))
         self.port = _free_port()
         self.bag = tmp_path / "out" / "live.mcap"
         self.proc = subprocess.Popen(
             [sys.executable, str(BIN / "stack"), str(path), "-o", str(tmp_path / "out"),
-             "--domain-id", os.environ["ROS_DOMAIN_ID"], "--live", str(self.port)],
+             "--domain-id", os.environ["ROS_DOMAIN_ID"], "--live", str(self.port), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def wait(self, timeout: float) -> str:
@@ -349,3 +349,24 @@ def test_a_bad_topic_name_is_one_line(ros_context):
     with pytest.raises(LiveError, match=r"^invalid topic name 'bad name': .*alphanumerics") as e:
         LiveBridge(["bad name"], port=0, context=ros_context)
     assert "\n" not in str(e.value) and ".c:" not in str(e.value)
+
+
+async def _advertised(port: int, topics: list[str]) -> dict:
+    client = await Client.open(port)
+    await client.until_advertised(topics)
+    await client.ws.close()
+    return client.channels
+
+
+def test_under_a_namespace_the_stack_serves_its_robots_topics(tmp_path, ros_domain):
+    stack = Stack(tmp_path, 6.0, "--namespace", "lab")
+    want = ["/lab/evie/state", "/lab/evie/estimate", "/lab/evie/pump_cmd", "/lab/clock",
+            "/diagnostics"]
+    try:
+        channels = asyncio.run(_advertised(stack.port, want))
+        stack.wait(timeout=90)
+    finally:
+        stack.close()
+    assert set(want) <= set(channels)
+    assert not {"/evie/state", "/evie/estimate"} & set(channels)
+    assert channels["/lab/evie/estimate"]["schemaName"] == "evie_msgs/msg/GroundEffectEstimate"

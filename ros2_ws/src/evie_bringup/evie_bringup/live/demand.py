@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
+from evie_ros_common.topics import CLOCK, DIAGNOSTICS, LOOP_TOPICS
+
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "DEFAULT_TOPICS", "Demand"]
 
 DEFAULT_HOST = "127.0.0.1"  # loopback: another interface only when asked for (--host)
 DEFAULT_PORT = 8765  # foxglove_bridge's
 
-#: The stack's topics. The ``evie/...`` ones are relative, so a bridge started in the stack's
-#: namespace (``--ros-args -r __ns:=/NS``) finds them under ``/NS/evie/...``; ``/clock`` and
-#: ``/diagnostics`` stay global (docs/design.md).
-DEFAULT_TOPICS = (
-    "evie/state", "evie/truth", "evie/estimate", "evie/pump_cmd", "/diagnostics", "/clock",
-)
+#: The stack's topics (``evie_ros_common.topics``). The loop's are relative, so a bridge
+#: started in the stack's namespace (``--ros-args -r __ns:=/NS``) finds them under
+#: ``/NS/evie/...``; ``/clock`` and ``/diagnostics`` are global (``stack --namespace`` also
+#: remaps the bridge's ``/clock`` to its robot's, as it does for every node but the simulator).
+DEFAULT_TOPICS = (*LOOP_TOPICS, DIAGNOSTICS, CLOCK)
 
 
 class Demand:
