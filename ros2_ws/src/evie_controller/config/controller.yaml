@@ -91,10 +91,11 @@ evie_controller:
       height_max: 0.05         # [m] (8 mm, about the unstable equilibrium, cost IAE: README)
       soft_weight: 1.0e+12     # [1/m^2]
       time_budget: 0.004       # [s]
-      # its own weights on the height error and its integral, ten times the LQR's (the
-      # constraints make them affordable); the other weights are lqr.*
+      # its own weights on the height error and its integral, 10 and 100 times the LQR's
+      # (the constraints make them affordable: evie_controller.mpc); the other weights are
+      # lqr.*
       q_height: 1.0e+09        # [1/m^2]
-      q_integral: 1.0e+12      # [1/(m s)^2]
+      q_integral: 1.0e+13      # [1/(m s)^2]
       # the estimate's known external force (GroundEffectEstimate.external_force, when the
       # observer has an external force input) as a measured disturbance, assumed to go on
       # as disturbance_decay^k over the horizon (1 holds it)

@@ -77,8 +77,11 @@ class MpcSettings:
         OSQP iterations a solve may take.
     q_height, q_integral : float
         The MPC's own weights on the height error [1/m^2] and its integral [1/(m s)^2]
-        (the other weights are the LQR's): ten times the LQR's, which its constraints make
-        affordable (benchmarks/compare_controllers.py, the README's figures).
+        (the other weights are the LQR's): 10 and 100 times the LQR's, which its constraints
+        make affordable. On compare_controllers' 30 dictionary-model cases q_integral 1e13
+        against 1e12 took the IAE from 0.95x to 0.87x the PID's (0.97x from 1.00x on the
+        user-style second model, with 2 dips below the contact margin instead of 4); 3e13
+        made the settling p90 3.4 s against the PID's 1.8 s.
     measured_disturbance : bool
         Take the estimate's known external force (``GroundEffectEstimate.external_force``,
         when the observer has an external force input) as a measured disturbance: it is
@@ -96,7 +99,7 @@ class MpcSettings:
     time_budget: float = 0.004
     max_iter: int = 1000
     q_height: float = 1.0e9
-    q_integral: float = 1.0e12
+    q_integral: float = 1.0e13
     measured_disturbance: bool = True
     disturbance_decay: float = 0.8
 

@@ -39,8 +39,8 @@ def test_without_active_constraints_the_plan_starts_with_the_lqr_move(model):
     lqr = _law(model, "lqr", **{"lqr.q_height": mpc.settings.q_height,
                                 "lqr.q_integral": mpc.settings.q_integral})
     assert isinstance(mpc, MpcLaw)
-    for _ in range(30):  # 0.2 mm high: small moves, within every limit
-        a, b = lqr.update(_offset(lqr, 0.2e-3)), mpc.update(_offset(mpc, 0.2e-3))
+    for _ in range(30):  # 0.05 mm high: small moves, within every limit
+        a, b = lqr.update(_offset(lqr, 0.05e-3)), mpc.update(_offset(mpc, 0.05e-3))
         assert b.voltage == pytest.approx(a.voltage, abs=2e-4)
         assert b.limited == a.limited == ""
     assert mpc.counts["solved"] == 30 and mpc.counts["lqr"] == 0
