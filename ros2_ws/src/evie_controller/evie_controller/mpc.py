@@ -284,6 +284,14 @@ class MpcLaw(LqrLaw):
     def _planned_limit(self) -> str:
         return self._limit
 
+    def continue_from(self, other: object) -> None:
+        """As `ControlLaw.continue_from`, and the counts go on from a previous MPC's (a
+        parameter change rebuilds the law: /diagnostics keeps counting the run's solves)."""
+        super().continue_from(other)
+        for how, n in getattr(other, "counts", {}).items():
+            if how in self.counts:
+                self.counts[how] += n
+
     def _disturbance_deviation(self) -> float:
         """The known external force's deviation from the model's operating point [N]; 0
         (the model's own assumption) when it is not known or not used."""

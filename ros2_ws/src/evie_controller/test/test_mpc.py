@@ -126,3 +126,16 @@ def test_the_measured_disturbance_changes_the_move_only_when_it_is_known(model):
     assert off == pytest.approx(base, abs=1e-9) and law.counts["measured"] == 0
     known, law = first(disturbance=3.0)
     assert abs(known - base) > 1e-3 and law.counts["measured"] == 1
+
+
+def test_the_counts_go_on_when_a_parameter_change_rebuilds_the_law(model):
+    from evie_controller.controller_setup import configure, resolve_values
+
+    first = _law(model, "mpc", **{"mpc.time_budget": 1.0})
+    for _ in range(5):
+        first.update(_offset(first, 0.05e-3))
+    config = configure(resolve_values({"mode": "mpc", "mpc.time_budget": 1.0,
+                                       "height_setpoint": 0.0025}), model).config
+    second = build_law(config, LiftedPlant.from_lifted(model), first)
+    second.update(_offset(second, 0.05e-3))
+    assert second.counts["solved"] == 6 and second.setpoint == 0.0025
