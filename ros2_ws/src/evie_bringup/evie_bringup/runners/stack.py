@@ -430,6 +430,7 @@ def _run_to_end(executor: Any, director: Director, nodes: dict[str, Node],
     _spin_until_done(executor, director, children, director.scenario)
     if recorder is not None:
         _drain(executor, recorder, director, estimates)
+        _final_diagnostics(executor, recorder, nodes)
     if director.failures:
         raise StackError("; ".join(director.failures))
 
@@ -643,6 +644,23 @@ def _drain(executor: Any, recorder: Any, director: Director, estimates: bool,
               and (not estimates or now[3] >= now[2])
               and time.monotonic() - since >= quiet):
             return
+        executor.spin_once(timeout_sec=0.005)
+
+
+def _final_diagnostics(executor: Any, recorder: Any, nodes: dict[str, Node],
+                       limit: float = 1.0) -> None:
+    """The in-process managed nodes' /diagnostics once more at the end, recorded: the bag's
+    last status of each holds its totals (its timer ticks once a second of wall time, and a
+    lockstep run can end within a second of its start)."""
+    managed = [n for n in nodes.values() if hasattr(n, "publish_diagnostics")]
+    if not managed:
+        return
+    before = recorder.counts().get(DIAGNOSTICS, 0)
+    for node in managed:
+        node.publish_diagnostics()
+    deadline = time.monotonic() + limit
+    while (recorder.counts().get(DIAGNOSTICS, 0) < before + len(managed)
+           and time.monotonic() < deadline):
         executor.spin_once(timeout_sec=0.005)
 
 
