@@ -41,6 +41,8 @@ SIM, OBSERVER, CONTROLLER = "evie_sim", "evie_observer", "evie_controller"
 #: lockstep runs: long enough for any pause of a loaded machine, short enough that a dead
 #: observer still puts the pump on its safe voltage.
 LOCKSTEP_WAIT = 2.0
+#: [s] the MPC's solve budget in lockstep runs (the largest its parameter takes).
+LOCKSTEP_MPC_BUDGET = 1.0
 
 MODES = ("lockstep", "realtime")
 PROCESSES = ("single", "multi")
@@ -426,6 +428,9 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
         sim["lockstep_republish_period"] = 0.0
         observer["input_timeout"] = LOCKSTEP_WAIT
         controller["estimate_timeout"] = LOCKSTEP_WAIT
+        # nor may a slow MPC solve: its fallback (the shifted plan) would make the run
+        # depend on the machine's load
+        controller["mpc.time_budget"] = LOCKSTEP_MPC_BUDGET
     params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sim}}
     if scenario.controller_mode != "excitation":
         model = str(scenario.model_path())
