@@ -140,7 +140,7 @@ def test_laws_are_compared_from_their_bags(closed_loop_bag, tmp_path):
     assert f.iae == pytest.approx(float(np.sum(err[ok]) * 0.01), rel=0.02)
     assert f.lowest_height == pytest.approx(truth["height"].min())
     v = pump["voltage"]
-    assert f.at_limit == pytest.approx(np.mean((v <= 1e-6) | (v >= 15.0 - 1e-6)))
+    assert f.at_limit == pytest.approx(np.mean((v <= 1e-3) | (v >= 15.0 - 1e-3)))
     assert 0.0 < f.at_limit < 0.2  # the 3 N push saturates the pump for a while
     assert f.height_rms_error == pytest.approx(run_metrics(arrays).height_rms_error)
     table, png = compare_laws({"a": closed_loop_bag, "b": closed_loop_bag}, tmp_path)

@@ -19,8 +19,9 @@ from evie_bringup.analysis.report import PUMP, TRUTH, _save, run_metrics
 
 __all__ = ["LawFigures", "law_figures", "compare_laws"]
 
-#: [V] a command this close to the pump's range ends is counted as at the limit.
-_AT_LIMIT = 1e-6
+#: [V] a command this close to the pump's range ends is counted as at the limit (the MPC's
+#: plans reach a limit to its solver's tolerance, about 1e-5 V).
+_AT_LIMIT = 1e-3
 
 
 @dataclass(frozen=True)
