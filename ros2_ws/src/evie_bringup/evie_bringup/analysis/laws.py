@@ -8,14 +8,13 @@ and for ``simulate``'s alike.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from evie_bringup.analysis.report import PUMP, TRUTH, _save, run_metrics
+from evie_bringup.analysis.report import PUMP, TRUTH, _save, run_metrics, setpoint_in_force
 
 __all__ = ["LawFigures", "law_figures", "compare_laws"]
 
@@ -56,9 +55,7 @@ def law_figures(arrays, v_max: float = 15.0) -> LawFigures:
     m = run_metrics(arrays)
     truth, pump = arrays[TRUTH], arrays[PUMP]
     t_ns, h = truth.stamp_ns, truth["height"]
-    idx = np.searchsorted(pump.stamp_ns, t_ns, side="right") - 1
-    setpoint = np.where(idx >= 0, pump["height_setpoint"][np.clip(idx, 0, None)], math.nan)
-    err = np.abs(h - setpoint)
+    err = np.abs(h - setpoint_in_force(truth, pump))
     ok = np.isfinite(err)
     dt = np.diff(t_ns, prepend=t_ns[0]) * 1e-9
     v = pump["voltage"]

@@ -114,6 +114,13 @@ def _matched(truth_ns: np.ndarray, est_ns: np.ndarray) -> tuple[np.ndarray, np.n
     return ti, ei
 
 
+def setpoint_in_force(truth, pump) -> np.ndarray:
+    """[m] the controller's setpoint at each /evie/truth sample: that of the last pump
+    command stamped at or before it (NaN before the first, and for open-loop commands)."""
+    idx = np.searchsorted(pump.stamp_ns, truth.stamp_ns, side="right") - 1
+    return np.where(idx >= 0, pump["height_setpoint"][np.clip(idx, 0, None)], math.nan)
+
+
 def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
                 compare: Mapping[str, Any] | None = None) -> RunMetrics:
     """Compute :class:`RunMetrics` from :func:`evie_bag.read_arrays` output (and the
@@ -132,10 +139,7 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
         escapes = int(np.count_nonzero(above[1:] & ~above[:-1]) + int(above[0]))
         pump = arrays.get(PUMP)
         if pump is not None and len(pump) and "height_setpoint" in pump:
-            # The setpoint in force at each truth sample: the last command at or before it.
-            idx = np.searchsorted(pump.stamp_ns, t_ns, side="right") - 1
-            setpoint = np.where(idx >= 0, pump["height_setpoint"][np.clip(idx, 0, None)], nan)
-            err = h - setpoint
+            err = h - setpoint_in_force(truth, pump)
             err = err[np.isfinite(err)]
             if err.size:
                 rms = float(np.sqrt(np.mean(err ** 2)))
