@@ -107,13 +107,6 @@ def rosbags_arrays(path: Path) -> int:
     return n
 
 
-def evie_cut(path: Path) -> int:
-    from evie_bag import BagReader
-
-    with BagReader(path) as reader:
-        return sum(1 for _ in reader.messages())
-
-
 PEERS: dict[str, dict[str, Callable[[Path], int]]] = {
     "raw pass": {"evie_bag": evie_raw, "mcap": mcap_raw, "rosbags": rosbags_raw},
     "decoded to arrays": {"evie_bag": evie_arrays, "mcap_ros2": mcap_ros2_arrays,
@@ -160,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{best[who] / best['evie_bag']:.1f} |")
         cut = cut_copy(bag, args.cut)
         print(f"\nthe bag cut at {args.cut:.0%} of its bytes (no summary, no footer):")
-        for who, fn in (("evie_bag", evie_cut), ("mcap", mcap_raw), ("rosbags", rosbags_raw)):
+        for who, fn in (("evie_bag", evie_raw), ("mcap", mcap_raw), ("rosbags", rosbags_raw)):
             try:
                 print(f"  {who}: {fn(cut):,} messages")
             except Exception as err:  # noqa: BLE001  what each library stops with, shown

@@ -84,8 +84,7 @@ def main() -> argparse.Namespace:
     results: dict[str, list[tuple[float, float | None]]] = {"osqp": [], "daqp": [],
                                                              "quadprog": []}
     for s0, lo, hi, warm, dd in qps:
-        f = np.zeros(n)
-        f[:problem.N] = 2.0 * (problem._F @ s0 + problem._F_d * dd)
+        f = problem.linear_term(s0, dd)
         t0 = time.perf_counter()
         x = problem.solve(s0, lo, hi, warm, dd)
         results["osqp"].append((time.perf_counter() - t0, None if x is None else x[0]))

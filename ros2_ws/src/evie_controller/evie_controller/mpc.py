@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from .design import LqrDesign, _weights, augmented
 from .errors import DesignError
-from .law import ActuatorLimits, LqrLaw, SetpointRange
+from .law import ActuatorLimits, ControlLaw, LqrLaw, SetpointRange
 
 __all__ = ["MpcSettings", "MpcProblem", "MpcLaw", "FALLBACKS"]
 
@@ -198,13 +198,19 @@ class MpcProblem:
                              st.height_max - r - h_free])
         return lo, hi
 
+    def linear_term(self, s0: FloatArray, dd: float = 0.0) -> FloatArray:
+        """``q`` of the QP ``min x^T hessian x / 2 + q^T x`` for the state ``s0`` and the
+        known disturbance deviation ``dd``: ``2 (F s0 + F_d dd)`` on the moves, 0 on the
+        slack."""
+        q = np.zeros(self.n_var)
+        q[:self.N] = 2.0 * (self._F @ s0 + self._F_d * dd)
+        return q
+
     def solve(self, s0: FloatArray, lo: FloatArray, hi: FloatArray,
               warm: FloatArray | None, dd: float = 0.0) -> FloatArray | None:
         """The plan ``v`` for the state ``s0`` (and known disturbance deviation ``dd``)
         within ``lo <= A x <= hi``, or None."""
-        q = np.zeros(self.n_var)
-        q[:self.N] = 2.0 * (self._F @ s0 + self._F_d * dd)
-        self._solver.update(q=q, l=lo, u=hi)
+        self._solver.update(q=self.linear_term(s0, dd), l=lo, u=hi)
         if warm is not None:
             self._solver.warm_start(x=warm)
         t0 = time.perf_counter()
@@ -284,7 +290,7 @@ class MpcLaw(LqrLaw):
     def _planned_limit(self) -> str:
         return self._limit
 
-    def continue_from(self, other: object) -> None:
+    def continue_from(self, other: ControlLaw) -> None:
         """As `ControlLaw.continue_from`, and the counts go on from a previous MPC's (a
         parameter change rebuilds the law: /diagnostics keeps counting the run's solves)."""
         super().continue_from(other)

@@ -129,8 +129,6 @@ def test_the_measured_disturbance_changes_the_move_only_when_it_is_known(model):
 
 
 def test_the_counts_go_on_when_a_parameter_change_rebuilds_the_law(model):
-    from evie_controller.controller_setup import configure, resolve_values
-
     first = _law(model, "mpc", **{"mpc.time_budget": 1.0})
     for _ in range(5):
         first.update(_offset(first, 0.05e-3))
