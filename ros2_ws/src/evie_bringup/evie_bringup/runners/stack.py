@@ -652,7 +652,7 @@ def _final_diagnostics(executor: Any, recorder: Any, nodes: dict[str, Node],
     """The in-process managed nodes' /diagnostics once more at the end, recorded: the bag's
     last status of each holds its totals (its timer ticks once a second of wall time, and a
     lockstep run can end within a second of its start)."""
-    managed = [n for n in nodes.values() if hasattr(n, "publish_diagnostics")]
+    managed = [nodes[name] for name in MANAGED if name in nodes]
     if not managed:
         return
     before = recorder.counts().get(DIAGNOSTICS, 0)
