@@ -76,6 +76,8 @@ def declare(node: Node, table: Mapping[str, Param],
         except InvalidParameterTypeException:
             raise ParameterValueError(f"{name} must be a {type(spec.default).__name__}, "
                                       f"got another type") from None
+        if value is None and spec.item is str and isinstance(spec.default, list | tuple):
+            value = []  # an empty list in a params file leaves the parameter NOT_SET
         values[name] = coerce(name, spec, value)
     return values
 

@@ -59,6 +59,10 @@ evie_sim:
     diagnostics_period: 1.0
     # header frame_id of published messages [read-only]
     frame_id: "surface"
+    # changes of the plant during the run, nobody told (a worn pump, another hull): each
+    # "<time s> <name>=<value> ..." with plant parameter names below, e.g. "10.0 gf_s=1.5";
+    # each acts from the first step at or after its time [read-only]
+    plant_changes: []
     # who may feed /evie/pump_cmd: "" = lock onto the first publisher whose message is accepted
     # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
     # namespace); other publishers' messages are counted as foreign in /diagnostics and

@@ -98,6 +98,7 @@ class Counters:
     timeout_steps: int = 0
     pushes: int = 0
     pushes_refused: int = 0
+    plant_changes: int = 0
     last_refusal: str = ""
     extra: dict[str, int] = field(default_factory=dict)
 
@@ -142,6 +143,18 @@ class SimRuntime:
         self.step_external = 0.0  # mean external force over the last step [N]
         self.last_command_t = 0.0
         self.timed_out = False
+        self._changes: list[tuple[float, PlantParams]] = []
+
+    def schedule_plant_changes(self, plant: PlantParams,
+                               changes: list[tuple[float, PlantParams]]) -> None:
+        """Step ``plant``, and from each ``(time [s], plant)`` on that one: a change takes
+        effect from the first step that starts at or after its time
+        (``evie_sim_node.plant_changes``); one already due applies now (a parameter set
+        mid-run rebuilds the schedule)."""
+        self._changes = sorted(changes, key=lambda c: c[0])
+        while self._changes and self._changes[0][0] <= self.t + 1e-9:
+            plant = self._changes.pop(0)[1]
+        self.set_params(plant)
 
     def reset_state(self, h: float, w: float) -> None:
         """Put the body at ``(h, w)`` [m, m/s] at the current time (after a divergence)."""
@@ -237,6 +250,9 @@ class SimRuntime:
             v = self._limited(cfg.pump_timeout_voltage)
             self.counters.timeout_steps += 1
         t0 = self.t
+        while self._changes and self._changes[0][0] <= t0 + 1e-9:  # the robot changed
+            self.set_params(self._changes.pop(0)[1])
+            self.counters.plant_changes += 1
         t1 = (self.counters.steps + 1) * cfg.dt  # no drift from summing dt
         h, w, f_mean = integrate_step(self._acc, self.h, self.w, v * v, self.external, t0, t1,
                                       cfg.substeps)

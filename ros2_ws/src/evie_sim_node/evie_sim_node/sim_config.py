@@ -15,6 +15,7 @@ from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.sources import source_param
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.errors import SimError
+from evie_sim_node.plant_changes import parse_plant_changes, schedule
 from evie_sim_node.plant_params import PlantParams, plant_parameter_table
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
 from evie_sim_node.sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
@@ -68,6 +69,10 @@ NODE_PARAMETERS: dict[str, Param] = {
     "diagnostics_period": Param(1.0, "[s] wall time between /diagnostics messages",
                                 (0.05, 60.0), read_only=True),
     "frame_id": Param("surface", "header frame_id of published messages", read_only=True),
+    "plant_changes": Param([], "changes of the plant during the run, nobody told: each "
+                           "'<time s> <name>=<value> ...' with plant parameter names "
+                           "(evie_sim_node.plant_changes), from the first step at or after "
+                           "the time", read_only=True, item=str),
     "pump_cmd_source": source_param("/evie/pump_cmd"),
     "autostart": Param(True, "start stepping at once; false = publish nothing and ignore pump "
                        "commands until /evie_sim/start (evie_msgs/StartSimulation), then "
@@ -101,6 +106,7 @@ class SimSetup:
     sensor: SensorParams
     values: dict[str, Any]
     notes: tuple[str, ...] = ()  # the safety limits allow_unsafe_limits let through
+    plant_changes: tuple[tuple[float, PlantParams], ...] = ()  # (from time [s], plant)
 
 
 def build_setup(values: Mapping[str, Any]) -> SimSetup:
@@ -143,7 +149,11 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         rate_hz=full["sensor_rate_hz"],
         latency=full["sensor_latency"],
     )
-    return SimSetup(plant, runtime, sensor, full, tuple(notes))
+    try:
+        changes = schedule(plant, parse_plant_changes(full["plant_changes"]))
+    except ParameterValueError as exc:
+        raise SimError(f"parameter {exc}") from None
+    return SimSetup(plant, runtime, sensor, full, tuple(notes), changes)
 
 
 #: [N] largest max_push_force without the override: ten times the paper's 5 N test push.
@@ -192,8 +202,10 @@ def initial_state(setup: SimSetup) -> tuple[float, float]:
 
 def make_runtime(setup: SimSetup) -> SimRuntime:
     """The stepping core of this configuration, at its initial state, noise seeded."""
-    return SimRuntime(setup.plant, setup.runtime, setup.sensor,
-                      np.random.default_rng(setup.values["seed"]), initial_state(setup))
+    runtime = SimRuntime(setup.plant, setup.runtime, setup.sensor,
+                         np.random.default_rng(setup.values["seed"]), initial_state(setup))
+    runtime.schedule_plant_changes(setup.plant, list(setup.plant_changes))
+    return runtime
 
 
 def answers_sample(command_ns: int, sample_ns: int) -> bool:

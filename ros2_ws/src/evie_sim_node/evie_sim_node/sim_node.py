@@ -166,7 +166,8 @@ class SimNode(Node):
             return
         self._setup, self._pending = self._pending, None
         # swap whole objects once; the next step uses them
-        self._runtime.set_params(self._setup.plant)
+        setup = self._setup
+        self._runtime.schedule_plant_changes(setup.plant, list(setup.plant_changes))
         self._runtime.config = self._setup.runtime
         if self._failed:  # a diverged state is garbage: the body starts afresh, here and now
             h0, w0 = initial_state(self._setup)

@@ -16,8 +16,9 @@ A campaign file (YAML) names a base scenario (the stack's format) and what varie
 
 A key is a scenario key (``duration``, ``model_file``, ``controller_mode``), a node parameter
 (``sim.``, ``observer.``, ``controller.`` and its name, as in a scenario's node sections) or a
-field of an event of the base scenario (``pushes[0].force``, ``buoyancy_changes[0].delta``,
-``setpoints[1].height``; ``time`` too). Distributions: ``uniform: [lo, hi]``,
+field of an event of the base scenario (``pushes[0].force``,
+``buoyancy_changes[0].delta``, ``setpoints[1].height``, ``plant_changes[0].k_thrust``;
+``time`` too). Distributions: ``uniform: [lo, hi]``,
 ``loguniform: [lo, hi]`` (both > 0) and ``choice: [a, b, ...]``.
 
 Run ``i`` takes grid point ``i // runs`` and draw ``d = i % runs``: its values from a
@@ -54,7 +55,8 @@ MAX_RUNS = 1_000_000
 MAX_CAMPAIGN_BYTES = 256 * 1024
 _KINDS = ("uniform", "loguniform", "choice")
 _TOP_KEYS = {"name", "scenario", "seed", "runs", "set", "grid", "draws"}
-_EVENT_KEY = re.compile(r"^(setpoints|pushes|buoyancy_changes|voltage_steps)\[(\d+)\]\.(\w+)$")
+_EVENT_KEY = re.compile(r"^(setpoints|pushes|buoyancy_changes|voltage_steps|plant_changes)"
+                        r"\[(\d+)\]\.(\w+)$")
 _NODES = ("sim", "observer", "controller")
 _SCENARIO_KEYS = ("duration", "model_file", "controller_mode", "rate_hz")
 

@@ -78,6 +78,15 @@ class BuoyancyChange:
 
 
 @dataclass(frozen=True)
+class PlantChange:
+    """From ``time`` [s] on, the plant's parameters ``values`` (the simulator's plant
+    parameter names), nobody told: ``evie_sim_node.plant_changes``."""
+
+    time: float
+    values: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class VoltageStep:
     """Open-loop pump voltage ``voltage`` [V] from ``time`` [s] on (excitation runs)."""
 
@@ -137,6 +146,9 @@ class Scenario:
         observer or controller needed).
     setpoints, pushes, buoyancy_changes, voltage_steps : tuple
         Scheduled events, sorted by time.
+    plant_changes : tuple of PlantChange
+        Changes of the plant during the run (a worn pump, another surface), sorted by
+        time; the simulator's ``plant_changes`` parameter.
     excitation : Excitation or None
         Random open-loop profile (``controller_mode: excitation``).
     sim, observer, controller : dict
@@ -163,6 +175,7 @@ class Scenario:
     pushes: tuple[Push, ...] = ()
     buoyancy_changes: tuple[BuoyancyChange, ...] = ()
     voltage_steps: tuple[VoltageStep, ...] = ()
+    plant_changes: tuple[PlantChange, ...] = ()
     excitation: Excitation | None = None
     sim: dict[str, Any] = field(default_factory=dict)
     observer: dict[str, Any] = field(default_factory=dict)
@@ -177,7 +190,7 @@ class Scenario:
         _positive("rate_hz", self.rate_hz)
         _at_most("duration", self.duration, MAX_DURATION, "s")
         _at_most("rate_hz", self.rate_hz, MAX_RATE_HZ, "Hz")
-        for key in ("setpoints", "pushes", "buoyancy_changes", "voltage_steps"):
+        for key in _TIMED_KEYS:
             if len(getattr(self, key)) > MAX_EVENTS:
                 raise ScenarioError(f"{key}: {len(getattr(self, key)):,} events, more than the "
                                     f"{MAX_EVENTS:,} a scenario may have")
@@ -192,7 +205,7 @@ class Scenario:
         if self.controller_mode == "excitation" and not (self.excitation or self.voltage_steps):
             raise ScenarioError("controller_mode 'excitation' needs 'excitation' or "
                                 "'voltage_steps'")
-        for key in ("setpoints", "pushes", "buoyancy_changes", "voltage_steps"):
+        for key in _TIMED_KEYS:
             events = getattr(self, key)
             times = [e.time for e in events]
             if times != sorted(times):
@@ -260,6 +273,8 @@ def _pair(key: str, value: Any) -> tuple[float, float]:
     return low, high
 
 
+#: The scenario's keys of events at times.
+_TIMED_KEYS = ("setpoints", "pushes", "buoyancy_changes", "voltage_steps", "plant_changes")
 _EVENT_TYPES = {
     "setpoints": (SetpointChange, ("time", "height")),
     "pushes": (Push, ("time", "force", "duration")),
@@ -270,7 +285,7 @@ _EVENT_TYPES = {
 SCENARIO_KEYS = _TOP_KEYS = {
     "name", "duration", "mode", "rate_hz", "process", "seed", "model_file", "controller_mode",
     "excitation", "sim", "observer", "controller", "record", "compression", "namespace",
-    *_EVENT_TYPES}
+    "plant_changes", *_EVENT_TYPES}
 
 
 def _events(key: str, raw: Any) -> tuple:
@@ -332,6 +347,7 @@ def scenario_from_mapping(raw: Any, path: Path) -> Scenario:
     kwargs: dict[str, Any] = {k: raw[k] for k in raw if k not in _EVENT_TYPES}
     for key in _EVENT_TYPES:
         kwargs[key] = _events(key, raw.get(key))
+    kwargs["plant_changes"] = _plant_changes(raw.get("plant_changes"))
     if raw.get("excitation") is not None:
         ex = raw["excitation"]
         if not isinstance(ex, dict) or set(ex) - {"voltage", "hold", "dither", "seed"}:
@@ -350,6 +366,30 @@ def scenario_from_mapping(raw: Any, path: Path) -> Scenario:
         return Scenario(base_dir=path.resolve().parent, **kwargs)
     except TypeError as exc:  # a value of the wrong type for a field
         raise ScenarioError(f"{path}: {exc}") from exc
+
+
+def _plant_changes(raw: Any) -> tuple[PlantChange, ...]:
+    """The ``plant_changes`` list: mappings of ``time`` and plant parameters, each checked
+    by the simulator's own rule (``evie_sim_node.plant_changes``)."""
+    from evie_sim_node.plant_changes import format_plant_change
+
+    if raw is None:
+        return ()
+    if not isinstance(raw, list):
+        raise ScenarioError("plant_changes: must be a list of mappings")
+    out = []
+    for i, item in enumerate(raw):
+        if not isinstance(item, dict) or "time" not in item or len(item) < 2:
+            raise ScenarioError(f"plant_changes[{i}]: needs 'time' and at least one plant "
+                                f"parameter, got {param_table.quote(item)}")
+        time = _finite(f"plant_changes[{i}].time", item["time"])
+        values = {k: v for k, v in item.items() if k != "time"}
+        try:
+            format_plant_change(time, values)
+        except ParameterValueError as exc:
+            raise ScenarioError(f"plant_changes[{i}]: {exc}") from None
+        out.append(PlantChange(time, values))
+    return tuple(out)
 
 
 def node_table(key: str) -> dict:
@@ -418,6 +458,11 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
     first_setpoint = scenario.setpoints[0].height if scenario.setpoints else None
     sim = {"mode": scenario.mode, "rate_hz": scenario.rate_hz, "seed": scenario.seed,
            "autostart": False, "end_time": scenario.duration}
+    if scenario.plant_changes:
+        from evie_sim_node.plant_changes import format_plant_change
+
+        sim["plant_changes"] = [format_plant_change(c.time, c.values)
+                                for c in scenario.plant_changes]
     observer: dict[str, Any] = {}
     controller: dict[str, Any] = {}
     if scenario.mode == "lockstep":
