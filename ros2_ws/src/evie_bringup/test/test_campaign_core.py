@@ -92,7 +92,9 @@ def _series(h: np.ndarray, dt: float = 0.01) -> Series:
     for k, hk in enumerate(h):
         t_ns = round(k * dt * 1e9)
         s.truth.append((t_ns, float(hk), 0.5 + 0.01 * k, 0.1 * math.sin(k)))
-        s.estimate.append((t_ns, 0.5 + 0.01 * k, 0.1 * math.sin(k) + 0.01, 0))
+        # MISMATCH (3) from 2.0 s on; the Fd band misses its 0.01 N error until 1.5 s
+        s.estimate.append((t_ns, 0.5 + 0.01 * k, 0.1 * math.sin(k) + 0.01, 3 if k >= 200 else 0,
+                           0.001, 0.004 if k < 150 else 0.006))
         s.state.append(float(hk))
         s.command.append(15.0 if k < 3 else 10.0)
     return s
@@ -113,6 +115,11 @@ def test_run_figures_of_a_known_trajectory():
     assert out["fd_rmse"] == pytest.approx(0.01)
     assert out["saturation_time"] == pytest.approx(0.03)
     assert out["samples"] == 300 and out["out_of_range"] == 0
+    assert out["first_alarm_time"] == pytest.approx(2.0)
+    assert out["mismatch_share"] == pytest.approx(100 / 300)
+    assert out["fg_band_coverage"] == 1.0 and out["fd_band_coverage"] == pytest.approx(0.5)
+    assert out["fg_band_width"] == pytest.approx(0.004)
+    assert out["fd_band_width"] == pytest.approx(0.020)
 
 
 def test_an_escape_is_found_and_timed_and_its_push_never_settles():

@@ -14,12 +14,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.models.model_file import resolve_model_path, thrust_coefficient
+from evie_estimator.models.model_file import resolve_model_path
 from evie_estimator.observers.config import (
     DESIGN_PARAMETERS,
     PARAMETERS,
-    check_period,
-    external_kind,
+    build_observer,
     make_estimator,
     resolve_values,
     runtime_config,
@@ -45,7 +44,7 @@ __all__ = ["ObserverNode", "main"]
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                 "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _LEVEL = {Status.OK: diagnostics.OK, Status.DEGRADED: diagnostics.WARN,
-          Status.STALE: diagnostics.ERROR}
+          Status.MISMATCH: diagnostics.ERROR, Status.STALE: diagnostics.ERROR}
 
 
 class ObserverNode(ManagedNode):
@@ -95,8 +94,9 @@ class ObserverNode(ManagedNode):
 
     def _activate(self) -> None:
         """Estimate from a fresh filter (a reactivated node does not carry an old one on)."""
-        rt = self._runtime
-        self._runtime = ObserverRuntime(rt.observer, rt.config, external_kind(self._values))
+        rt, setup = self._runtime, self._setup
+        self._runtime = ObserverRuntime(rt.observer, rt.config, setup.external,
+                                        setup.error_model)
         self._last = None
         self._window = _Window()
 
@@ -128,12 +128,10 @@ class ObserverNode(ManagedNode):
         if not path.is_file():
             raise ObserverModelError(f"model file {path} does not exist")
         self.model, self.model_path = load_model(path), path
-        check_period(v, self.model)
-        self._kt, self._kt_source = thrust_coefficient(self.model.source or {},
-                                                       v["thrust_coefficient"])
+        self._setup = build_observer(v, self.model)
+        self._kt, self._kt_source = self._setup.k_thrust, self._setup.k_thrust_source
         self._ext_topic = v["external_force_topic"]
-        self._runtime = ObserverRuntime(make_estimator(v, self.model),
-                                        runtime_config(v, self._kt), external_kind(v))
+        self._runtime = self._setup.runtime()
 
     def _wire_topics(self, v: dict[str, Any]) -> None:
         """Create the estimate publisher (managed) and the input subscriptions."""
@@ -176,6 +174,8 @@ class ObserverNode(ManagedNode):
             f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_source}")
         note = safety_note(self._values)
         if note:  # a safety limit allow_unsafe_limits let through
+            self.get_logger().warning(note)
+        for note in self._setup.notes:  # e.g. a model file without an error model
             self.get_logger().warning(note)
 
     # ---------------------------------------------------------------- configuration
@@ -333,7 +333,9 @@ class ObserverNode(ManagedNode):
             level = _LEVEL[status]
             message = {Status.OK: "estimating", Status.STALE: "no measurement: predicting",
                        Status.DEGRADED: "inputs dropped, large innovations or out of "
-                                        "range"}[status]
+                                        "range",
+                       Status.MISMATCH: "the model no longer fits the robot "
+                                        f"({rt.trust.check.reason or 'innovations'})"}[status]
         values = {
             "status": status.name,
             "estimator": self._describe(),
@@ -358,7 +360,25 @@ class ObserverNode(ManagedNode):
             values[f"{stream}_dropped_{reason}"] = str(n)
         for key, n in rt.counts.items():
             values[key] = str(n)
+        values.update(_check_values(rt.trust.check, last))
         return level, message, values
+
+
+def _check_values(check: Any, last: Estimate | None) -> dict[str, str]:
+    """The model check's and the bands' part of /diagnostics (the last estimate's bands)."""
+    std = last.std if last is not None else [math.nan] * 4
+    return {
+        "model_check": "alarm" if check.alarm else ("clear" if check.ready else "warming up"),
+        "model_check_reason": check.reason or "-",
+        "model_check_ratio": f"{check.ratio:.4g}",
+        "model_check_threshold": f"{check.threshold:.6g}",
+        "model_check_calibrated": str(check.calibrated).lower(),
+        "model_check_alarms": str(check.alarms),
+        "model_check_flagged": str(check.flagged),
+        "model_check_checked": str(check.checked),
+        "height_std [m]": f"{std[0]:.4g}", "velocity_std [m/s]": f"{std[1]:.4g}",
+        "ground_force_std [N]": f"{std[2]:.4g}", "drag_force_std [N]": f"{std[3]:.4g}",
+    }
 
 
 class _Window:

@@ -9,6 +9,9 @@
 # RBFs of the sample a step starts from times the push over the step).
 # noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
 # noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
+# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
+# features (P_jj the filter's own variance).
 format: evie_lifted_model
 version: 2
 kind: dictionary
@@ -788,31 +791,31 @@ noise:
   - [0.0, 141.66189580702928, 0.0, 0.0, 46.08511285479259, 0.0, 0.0, 169.62919391823647, 0.0, 0.0, 596.237643454772,
     0.0, 0.0, 1902.164242747256, 0.0, 0.0, 7557.866629009249, 0.0, 0.0, 15661.10421769775, 0.0, 0.0, 15252.552607806845,
     0.0, 0.0, 6979.6825829288055, 74936.39930906973]
-fit: {observer/height: 97.75258163239788, observer_rms/height: 2.5348677501943932e-05, observer_p95/height: 4.646330090945186e-05,
-  observer/velocity: 89.47608465769605, observer_rms/velocity: 0.0007688841946391253, observer_p95/velocity: 0.0012105088500306942,
-  observer/ground_force: 97.11143427719404, observer_rms/ground_force: 0.005086812482164056, observer_p95/ground_force: 0.00784604486377682,
-  observer/drag_force: 79.86527550485395, observer_rms/drag_force: 0.073398099384761, observer_p95/drag_force: 0.06177224171896701,
-  one_step/height: 99.83572184457074, one_step/velocity: 95.74710100631204, one_step/ground_force: 94.49298987938067,
-  one_step/drag_force: 74.00627122960677, horizon/height: 19.684324137943975, horizon/velocity: 0.05628591116991766,
-  horizon/ground_force: 33.864095916825974, horizon/drag_force: 36.52261921366771, fold_spread/height: 0.0018425531311656587,
-  fold_spread/velocity: 0.010539495814756075, fold_spread/ground_force: 0.002072072325300321, fold_spread/drag_force: 0.029261676506277506,
-  feedthrough/observer/height: 96.47441739900646, feedthrough/observer_rms/height: 3.976511790032296e-05,
-  feedthrough/observer_p95/height: 7.795503943054956e-05, feedthrough/observer/velocity: 79.32325462831488,
-  feedthrough/observer_rms/velocity: 0.001510656651613266, feedthrough/observer_p95/velocity: 0.002592848835899915,
-  feedthrough/observer/ground_force: 66.50499544547884, feedthrough/observer_rms/ground_force: 0.058985262448025565,
-  feedthrough/observer_p95/ground_force: 0.10475915740503407, feedthrough/observer/drag_force: 37.18174585512131,
-  feedthrough/observer_rms/drag_force: 0.22899446486166278, feedthrough/observer_p95/drag_force: 0.2085367378916117,
-  feedthrough/one_step/height: 97.29013333995029, feedthrough/one_step/velocity: 83.64361248825712, feedthrough/one_step/ground_force: 92.80118665711838,
-  feedthrough/one_step/drag_force: 38.75384178558495, feedthrough/horizon/height: 32.866349312423694,
-  feedthrough/horizon/velocity: 18.37156631041248, feedthrough/horizon/ground_force: 45.36385485138098,
-  feedthrough/horizon/drag_force: 34.79472737387108, paper/observer/height: 96.28033304559283, paper/observer_rms/height: 4.1954199271987995e-05,
-  paper/observer_p95/height: 8.215648175165551e-05, paper/observer/velocity: 78.61715065497533, paper/observer_rms/velocity: 0.0015622450735279006,
-  paper/observer_p95/velocity: 0.0028771738869170747, paper/observer/ground_force: 66.18583409511385,
-  paper/observer_rms/ground_force: 0.059547310916593515, paper/observer_p95/ground_force: 0.10497395517702943,
-  paper/observer/drag_force: 32.73845089662122, paper/observer_rms/drag_force: 0.2451918260442515, paper/observer_p95/drag_force: 0.17706071442800042,
-  paper/one_step/height: 96.11646063853992, paper/one_step/velocity: 80.32823879598858, paper/one_step/ground_force: 93.14490175243012,
-  paper/one_step/drag_force: 37.00989228293913, paper/horizon/height: 32.83206576098758, paper/horizon/velocity: 15.709025767244967,
-  paper/horizon/ground_force: 45.323989996292, paper/horizon/drag_force: 32.23376321902456}
+fit: {observer/height: 97.84745199110503, observer_rms/height: 2.427863279552495e-05, observer_p95/height: 4.622474183415074e-05,
+  observer/velocity: 89.9339524492794, observer_rms/velocity: 0.0007354320718566841, observer_p95/velocity: 0.001208995445215728,
+  observer/ground_force: 97.11207671196495, observer_rms/ground_force: 0.005085681143802665, observer_p95/ground_force: 0.00791533751253545,
+  observer/drag_force: 79.8381155695081, observer_rms/drag_force: 0.07349710683004684, observer_p95/drag_force: 0.06199375676429234,
+  one_step/height: 99.83572184457007, one_step/velocity: 95.74710100631013, one_step/ground_force: 94.4929898793808,
+  one_step/drag_force: 74.00627122960016, horizon/height: 19.6843241382927, horizon/velocity: 0.05628591264352778,
+  horizon/ground_force: 33.86409591753778, horizon/drag_force: 36.52261921420573, fold_spread/height: 0.001489721824394361,
+  fold_spread/velocity: 0.009697703520543293, fold_spread/ground_force: 0.0018942728194023103, fold_spread/drag_force: 0.029293612017446024,
+  feedthrough/observer/height: 96.47441739900627, feedthrough/observer_rms/height: 3.976511790032512e-05,
+  feedthrough/observer_p95/height: 7.795503943058017e-05, feedthrough/observer/velocity: 79.32325462831176,
+  feedthrough/observer_rms/velocity: 0.0015106566516134953, feedthrough/observer_p95/velocity: 0.0025928488358993975,
+  feedthrough/observer/ground_force: 66.50499544548951, feedthrough/observer_rms/ground_force: 0.05898526244800677,
+  feedthrough/observer_p95/ground_force: 0.10475915740568352, feedthrough/observer/drag_force: 37.18174585512008,
+  feedthrough/observer_rms/drag_force: 0.22899446486166727, feedthrough/observer_p95/drag_force: 0.2085367378910164,
+  feedthrough/one_step/height: 97.2901333399503, feedthrough/one_step/velocity: 83.64361248825705, feedthrough/one_step/ground_force: 92.80118665711836,
+  feedthrough/one_step/drag_force: 38.75384178558497, feedthrough/horizon/height: 32.86634931242364, feedthrough/horizon/velocity: 18.371566310412447,
+  feedthrough/horizon/ground_force: 45.363854851380836, feedthrough/horizon/drag_force: 34.79472737387114,
+  paper/observer/height: 96.28033304559213, paper/observer_rms/height: 4.1954199271995835e-05, paper/observer_p95/height: 8.215648175166888e-05,
+  paper/observer/velocity: 78.61715065497509, paper/observer_rms/velocity: 0.0015622450735279182, paper/observer_p95/velocity: 0.0028771738869114104,
+  paper/observer/ground_force: 66.1858340951157, paper/observer_rms/ground_force: 0.05954731091659028,
+  paper/observer_p95/ground_force: 0.10497395517704905, paper/observer/drag_force: 32.73845089661772,
+  paper/observer_rms/drag_force: 0.24519182604426423, paper/observer_p95/drag_force: 0.17706071442734245,
+  paper/one_step/height: 96.11646063853993, paper/one_step/velocity: 80.32823879598858, paper/one_step/ground_force: 93.1449017524301,
+  paper/one_step/drag_force: 37.009892282939106, paper/horizon/height: 32.832065760987476, paper/horizon/velocity: 15.709025767244889,
+  paper/horizon/ground_force: 45.32398999629193, paper/horizon/drag_force: 32.233763219024524}
 source:
   generator: evie_estimator.identification.pipeline.identify
   date: '2026-12-18T20:46:38+00:00'
@@ -900,6 +903,32 @@ source:
   bags: [/tmp/reid/out/excitation.mcap]
   validation_bags: []
   voltage_source: command
+  uncertainty_from: 'identify on the same excitation (scenarios/excitation.yaml through simulate), 2026-12-25:
+    its cross-validation folds give the error models and the fit figures of the observer as it runs now
+    (disturbance_rate 0.03)'
+uncertainty:
+  dictionary:
+    features: [velocity, drag, drag_change, push, near_surface]
+    feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005}
+    output_coef:
+    - [1.321526624764479e-10, 1.1043937365240134e-11, 5.015036212736103e-12, 0.0, 8.457813143053954e-10]
+    - [3.995585506615527e-07, 5.654359052342939e-08, 6.810564219584908e-08, 2.3812877020368243e-07, 0.0]
+    - [2.330048857357807e-06, 2.978540657912949e-06, 6.480106571736995e-08, 0.0, 3.996576701667601e-05]
+    - [0.000524296102636882, 0.0004293674962460772, 0.000835818946124817, 0.00456184681060101, 0.004074566701407506]
+    output_filter: [0.8636889410927006, 0.41748594159909924, 0.6894972406673667, 0.022502055107453376]
+    output_scale: [0.9804557244584388, 0.9922485907779521, 0.9803506278705789, 0.947672653392196]
+    innovation_coef:
+    - [2.6381441269742914e-10, 9.287804479128413e-12, 2.9663685980759484e-12, 0.0, 2.43465096520755e-09]
+    - [6.261365081670596e-07, 5.1760068612329624e-08, 6.292519694985233e-10, 8.607831831394296e-08, 1.7181036057271381e-06]
+    innovation_filter: [0.9548365618296089, 0.9214755989170483]
+    check:
+      windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+      mean: [45.66943074484055, 96.45366343818809, 197.40671924344085, 397.920861003621, 798.881301607957]
+      var: [118.50933710283218, 336.07562672104734, 796.8626744709393, 1751.91567546187, 3417.405714967096]
+    summary:
+      samples: 35500
+      coverage: 0.95
+      width_over_rms: [3.495768568737919, 2.0689761683658534, 3.1927249819836923, 0.7694448751054559]
 lifted:
   dt: 0.01
   inputs: [thrust, external_force]
@@ -954,3 +983,54 @@ lifted:
     - [-2.5980649021368535e-06, -0.00016291226270141843, -0.00153820535151757, -0.06487841356098162]
     - [-7.282512320119056e-06, 0.000113611416657384, -0.0018497919371971464, -0.010583603021166921]
     - [-1.021882552312812e-05, 0.0002090656449472828, -0.0005785062903146058, -0.0152140701032905]
+  uncertainty:
+    feedthrough:
+      features: [velocity, drag, drag_change, push, near_surface]
+      feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005}
+      output_coef:
+      - [1.1080872149136427e-11, 1.907807069137674e-12, 2.1660641844974768e-11, 0.0, 1.1050101522634295e-10]
+      - [9.81361601005135e-08, 6.422681632692342e-08, 2.4165382645931474e-08, 9.54401744670769e-07, 1.2864235267913405e-07]
+      - [0.0026552822645200614, 0.0005823626001501404, 2.1339230560443933e-05, 1.142266476267508e-06,
+        0.006911091539157393]
+      - [0.004278905834087252, 0.0010964226779731157, 0.0, 0.2148904777159837, 0.05332525082125494]
+      output_filter: [0.788419378193247, 0.6560853510840055, 0.04067588001250118, 0.09239671708012483]
+      output_scale: [0.9802822155763798, 0.9822366104156632, 0.9104585588078882, 0.9846916858390761]
+      innovation_coef:
+      - [1.6253199556066785e-10, 5.889065777381831e-11, 1.6657703564602807e-10, 1.161913374948842e-09,
+        8.371453886833759e-10]
+      - [5.083359530775057e-07, 3.763393121781207e-07, 1.0341335197961747e-07, 5.216975289972116e-06,
+        2.612443482830476e-06]
+      innovation_filter: [0.37272433499240964, 0.5235300939877953]
+      check:
+        windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+        mean: [46.92318583944667, 96.57239839110957, 196.6355158018947, 396.29244526683425, 796.3549730102978]
+        var: [114.13559180687217, 232.3252936143998, 475.5778641228833, 1043.7147583638107, 2315.1650916568933]
+      summary:
+        samples: 35500
+        coverage: 0.95
+        width_over_rms: [3.862541879020686, 3.1907903447374357, 1.7492850329151541, 1.39105681835108]
+    paper:
+      features: [velocity, drag, drag_change, push, near_surface]
+      feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005}
+      output_coef:
+      - [1.6071785019029402e-11, 1.8902718125233453e-12, 3.165684756576325e-11, 1.4275454936919522e-10,
+        0.0]
+      - [5.0177499157746046e-08, 2.5724638570302023e-08, 2.159760098693055e-08, 2.490064266736707e-06,
+        1.3474911961609716e-07]
+      - [0.005548855315115649, 0.001063145768158548, 0.00017531630186980862, 9.890978908784912e-06, 0.0046172592823617645]
+      - [0.003939714386044599, 0.002037695071085317, 0.00013282908652850463, 0.20030192868807406, 0.04815361484297082]
+      output_filter: [0.8287473369519343, 0.7311719208048303, 0.09077362653231744, 0.014923094304304383]
+      output_scale: [0.980666791516683, 0.9790708080191133, 0.7670396650958154, 0.9645605726073597]
+      innovation_coef:
+      - [7.216237885889994e-10, 6.572954957821545e-11, 6.885085571345995e-10, 6.894179352225569e-09, 0.0]
+      - [6.211828282175714e-07, 1.9260374018847312e-07, 3.6723863485083943e-07, 2.8744701030503136e-05,
+        4.571055359376175e-06]
+      innovation_filter: [0.30347024466408395, 0.3942923877786224]
+      check:
+        windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+        mean: [44.13218737821331, 92.08949749887873, 190.2977568272161, 385.24553936147953, 780.3794912759598]
+        var: [106.26912154623432, 224.60823992048913, 545.6396655787039, 1328.740513808893, 3194.945759399137]
+      summary:
+        samples: 35500
+        coverage: 0.95
+        width_over_rms: [3.845876159155624, 3.4890749265293497, 1.6084594564932284, 0.7873891897348734]

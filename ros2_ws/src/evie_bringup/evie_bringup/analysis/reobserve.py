@@ -60,22 +60,13 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
     ValueError
         (named subclasses) parameters or a model the node would refuse.
     """
-    from evie_estimator.models.model_file import load_model, resolve_model_path, thrust_coefficient
-    from evie_estimator.observers.config import (
-        check_period,
-        external_kind,
-        make_estimator,
-        resolve_values,
-        runtime_config,
-    )
-    from evie_estimator.observers.runtime import ObserverRuntime
+    from evie_estimator.models.model_file import load_model, resolve_model_path
+    from evie_estimator.observers.config import build_observer, resolve_values
 
     v = resolve_values({k: p for k, p in parameters.items() if k != "use_sim_time"})
     model = load_model(resolve_model_path(v["model_file"]))
-    check_period(v, model)
-    kt, _ = thrust_coefficient(model.source or {}, v["thrust_coefficient"])
     # stamps only, no clock: no input is late, no sample is predicted for want of one
-    rt = ObserverRuntime(make_estimator(v, model), runtime_config(v, kt), external_kind(v))
+    rt = build_observer(v, model).runtime()
     state, pump = arrays["/evie/state"], arrays["/evie/pump_cmd"]
     events = [(s, 1, ("state", k)) for k, s in enumerate(state.stamp_ns.tolist())]
     events += [(s, 0, ("pump", k)) for k, s in enumerate(pump.stamp_ns.tolist())]
@@ -83,7 +74,7 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
         truth = arrays[resolve(v["external_force_topic"])]  # evie/truth: the robot's
         events += [(s, 0, ("force", k)) for k, s in enumerate(truth.stamp_ns.tolist())]
     events.sort(key=lambda e: (e[0], e[1]))  # a sample's inputs before the sample
-    out: dict[int, np.ndarray] = {}
+    out: dict[int, Any] = {}
     for stamp, _, (kind, k) in events:
         if kind == "state":
             rt.add_measurement(stamp, float(state["height"][k]), float(state["velocity"][k]),
@@ -93,7 +84,12 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
         else:
             rt.add_external_force(stamp, float(truth["external_force"][k]), stamp)
         for est in rt.poll(stamp, 0):
-            out[est.stamp_ns] = est.X
+            out[est.stamp_ns] = est
     stamps = np.array(sorted(out), dtype=np.int64)
-    X = np.array([out[s] for s in stamps]).reshape(-1, 4)
-    return Estimates(stamps, {name: X[:, i] for i, name in enumerate(_FIELDS)})
+    X = np.array([out[s].X for s in stamps]).reshape(-1, 4)
+    std = np.array([out[s].std for s in stamps]).reshape(-1, 4)
+    fields = {name: X[:, i] for i, name in enumerate(_FIELDS)}
+    fields.update({f"{name}_std": std[:, i] for i, name in enumerate(_FIELDS)})
+    fields["status"] = np.array([int(out[s].status) for s in stamps], dtype=np.int64)
+    fields["model_check"] = np.array([out[s].check for s in stamps])
+    return Estimates(stamps, fields)

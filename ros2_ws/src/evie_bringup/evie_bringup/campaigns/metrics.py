@@ -13,7 +13,11 @@ it estimated, on the run's sample times ``t_k``:
   Fd, over the samples estimated;
 - pump saturation: time with the command at ``v_min`` or ``v_max`` [s];
 - observer: estimates DEGRADED and STALE, and measurements outside its height range (what
-  it counts as ``out_of_range``).
+  it counts as ``out_of_range``);
+- trust in the estimates: the time of the first MISMATCH estimate (the online model check's
+  first alarm, NaN if none) and the share of estimates MISMATCH; the share of the truth the
+  +-2 sigma band of Fg and of Fd holds (``coverage``) and the band's median full width
+  ``4 sigma`` [N].
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ CONTACT_HEIGHT = 0.2e-3
 ESCAPE_HEIGHT = 25e-3
 #: Settled: |h - setpoint| within this [m].
 SETTLE_BAND = 0.1e-3
-_DEGRADED, _STALE = 1, 2  # GroundEffectEstimate.STATUS_DEGRADED, STATUS_STALE
+# GroundEffectEstimate.STATUS_STALE, STATUS_DEGRADED, STATUS_MISMATCH
+_STALE, _DEGRADED, _MISMATCH = 1, 2, 3
 
 #: Each metric column and its unit (the table's column metadata).
 METRIC_UNITS = {
@@ -43,7 +48,9 @@ METRIC_UNITS = {
     "escaped": "", "escape_time": "s", "settling_max": "s", "settling_mean": "s",
     "unsettled_pushes": "", "fg_fit": "%", "fd_fit": "%", "fg_rmse": "N", "fd_rmse": "N",
     "saturation_time": "s", "degraded_estimates": "", "stale_estimates": "",
-    "out_of_range": "", "samples": "",
+    "out_of_range": "", "samples": "", "first_alarm_time": "s", "mismatch_share": "",
+    "fg_band_coverage": "", "fd_band_coverage": "", "fg_band_width": "N",
+    "fd_band_width": "N",
 }
 
 
@@ -52,14 +59,15 @@ class Series:
     """What a run's messages carried, appended sample by sample (stamps in ns)."""
 
     truth: list[tuple[int, float, float, float]] = field(default_factory=list)  # h, Fg, Fd
-    estimate: list[tuple[int, float, float, int]] = field(default_factory=list)  # Fg, Fd, st
+    # Fg, Fd, status, sigma Fg, sigma Fd
+    estimate: list[tuple[int, float, float, int, float, float]] = field(default_factory=list)
     state: list[float] = field(default_factory=list)  # measured heights
     command: list[float] = field(default_factory=list)  # voltages
 
     def arrays(self) -> tuple[NDArray[np.float64], ...]:
         """(truth, estimate) as float arrays, one row a sample."""
         return (np.array(self.truth, dtype=float).reshape(-1, 4),
-                np.array(self.estimate, dtype=float).reshape(-1, 4))
+                np.array(self.estimate, dtype=float).reshape(-1, 6))
 
 
 def _setpoints(t: NDArray[np.float64], changes: Sequence[tuple[float, float]],
@@ -138,6 +146,7 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
     volts = np.array(series.command, dtype=float)
     lo, hi = voltage_limits
     status = est[:, 3].astype(int)
+    flagged = np.nonzero(status == _MISMATCH)[0]
     measured = np.array(series.state, dtype=float)
     return {
         "height_error_rms": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
@@ -156,4 +165,20 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
         "out_of_range": int(np.count_nonzero((measured < height_range[0])
                                              | (measured > height_range[1]))),
         "samples": int(t.size),
+        "first_alarm_time": float(est[flagged[0], 0] * 1e-9) if flagged.size else math.nan,
+        "mismatch_share": float(flagged.size / max(1, len(status))),
+        **_band("fg", truth[idx, 2], est[have, 1], est[have, 4]),
+        **_band("fd", truth[idx, 3], est[have, 2], est[have, 5]),
     }
+
+
+def _band(name: str, x: NDArray[np.float64], xhat: NDArray[np.float64],
+          sigma: NDArray[np.float64]) -> dict[str, float]:
+    """Coverage of ``x`` by ``xhat +- 2 sigma`` and the band's median full width [N] (NaN
+    without a band)."""
+    ok = np.isfinite(sigma)
+    if not ok.any():
+        return {f"{name}_band_coverage": math.nan, f"{name}_band_width": math.nan}
+    inside = np.abs(x[ok] - xhat[ok]) <= 2.0 * sigma[ok]
+    return {f"{name}_band_coverage": float(np.mean(inside)),
+            f"{name}_band_width": float(np.median(4.0 * sigma[ok]))}

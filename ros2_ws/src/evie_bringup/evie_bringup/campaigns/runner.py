@@ -36,7 +36,8 @@ def _collector(series: Series) -> Any:
                                  msg.drag_force))
         elif topic == "/evie/estimate":
             series.estimate.append((stamp_ns(msg.header.stamp), msg.ground_force,
-                                    msg.drag_force, msg.status))
+                                    msg.drag_force, msg.status, msg.ground_force_std,
+                                    msg.drag_force_std))
         elif topic == "/evie/state":
             series.state.append(msg.height)
         elif topic == "/evie/pump_cmd":

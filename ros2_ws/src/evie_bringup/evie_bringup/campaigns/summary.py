@@ -67,6 +67,17 @@ def _rates(rows: Sequence[dict[str, Any]]) -> tuple[float, float, float]:
     return esc, con, float(np.median(rms)) if rms else math.nan
 
 
+def _trust(rows: Sequence[dict[str, Any]]) -> tuple[float, float, float]:
+    """Share of runs the model check alarmed in, and the median coverage of the Fg and Fd
+    bands, of ``rows``."""
+    ran = [r for r in rows if not r["failed"]]
+    if not ran:
+        return math.nan, math.nan, math.nan
+    alarmed = sum(math.isfinite(r.get("first_alarm_time") or math.nan) for r in ran) / len(ran)
+    cov = [finite(r.get(f"{f}_band_coverage") for r in ran) for f in ("fg", "fd")]
+    return (alarmed, *(float(np.median(c)) if c else math.nan for c in cov))
+
+
 def worst_runs(rows: Sequence[dict[str, Any]], n: int = WORST) -> list[dict[str, Any]]:
     """The ``n`` worst runs: errors, escapes, contacts, then by largest height error."""
     return sorted(rows, key=lambda r: (_RANK[r["outcome"]],
@@ -88,11 +99,14 @@ def write_scenario(spec: CampaignSpec, index: int, folder: Path) -> Path:
 
 
 def _table(rows: Sequence[dict[str, Any]], key: str, drawn: bool) -> list[str]:
-    lines = [f"### {key}", "", "| value | runs | escape | contact | median height RMS [mm] |",
-             "|---|---|---|---|---|"]
+    lines = [f"### {key}", "", "| value | runs | escape | contact | median height RMS [mm] "
+             "| model check alarmed | Fg band holds (median) | Fd band holds (median) |",
+             "|---|---|---|---|---|---|---|---|"]
     for label, sel in groups(rows, key, drawn):
         esc, con, rms = _rates(sel)
-        lines.append(f"| {label} | {len(sel)} | {esc:.1%} | {con:.1%} | {rms * 1e3:.3f} |")
+        alarmed, fg, fd = _trust(sel)
+        lines.append(f"| {label} | {len(sel)} | {esc:.1%} | {con:.1%} | {rms * 1e3:.3f} "
+                     f"| {alarmed:.1%} | {fg:.1%} | {fd:.1%} |")
     return lines + [""]
 
 
@@ -100,12 +114,16 @@ def write_summary(spec: CampaignSpec, rows: Sequence[dict[str, Any]], out: Path,
                   timing: str, replay: dict[int, Path]) -> Path:
     """``out/summary.md``: totals, the probabilities per varied key, the worst runs."""
     esc, con, rms = _rates(rows)
+    alarmed, fg, fd = _trust(rows)
     errors = [r for r in rows if r["failed"]]
     lines = [f"# Campaign {spec.name}", "",
              f"{len(rows)} runs of {spec.base_path.name} ({spec.path.name}, seed {spec.seed});"
              f" {timing}.", "",
              f"- escape (h > 25 mm): {esc:.1%}; contact (h < 0.2 mm): {con:.1%}; median "
              f"height error RMS {rms * 1e3:.3f} mm",
+             f"- where the estimates can be trusted: the online model check alarmed in "
+             f"{alarmed:.1%} of the runs; the +-2 sigma bands held {fg:.1%} of the true Fg and "
+             f"{fd:.1%} of the true Fd (medians over the runs)",
              f"- runs that could not run: {len(errors)}", ""]
     for key in spec.varied:
         lines += _table(rows, key, _binned(spec, key))

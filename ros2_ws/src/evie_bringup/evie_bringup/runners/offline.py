@@ -82,30 +82,17 @@ class _Loop:
         from evie_controller.design import LiftedPlant
         from evie_controller.factory import build_law
         from evie_controller.runtime import ControllerRuntime
-        from evie_estimator.models.model_file import (
-            load_model,
-            resolve_model_path,
-            thrust_coefficient,
-        )
-        from evie_estimator.observers.config import (
-            check_period,
-            external_kind,
-            make_estimator,
-            runtime_config,
-        )
+        from evie_estimator.models.model_file import load_model, resolve_model_path
+        from evie_estimator.observers.config import build_observer
         from evie_estimator.observers.config import resolve_values as observer_values
-        from evie_estimator.observers.runtime import ObserverRuntime
 
         ov = observer_values(_node_values(params[OBSERVER]))
         if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
             raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
                                f"offline, only {_TRUTH_TOPIC} (or none) exists")
         model = load_model(resolve_model_path(ov["model_file"]))
-        check_period(ov, model)
-        kt, _ = thrust_coefficient(model.source or {}, ov["thrust_coefficient"])
         self.external = bool(ov["external_force_topic"])
-        self.observer = ObserverRuntime(make_estimator(ov, model), runtime_config(ov, kt),
-                                        external_kind(ov))
+        self.observer = build_observer(ov, model).runtime()
         cv = controller_values(_node_values(params[CONTROLLER]))
         cmodel = load_model(resolve_model_path(cv["model_file"]))
         self._plant = LiftedPlant.from_lifted(cmodel)

@@ -703,6 +703,7 @@ def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: floa
                ) -> tuple[dict, dict[str, N4SIDResult], dict[str, dict[str, float]]]:
     """Every form fitted on all records and cross-validated: models, N4SID results, fits."""
     from evie_estimator.identification.dictionary_fit import identify_dictionary
+    from evie_estimator.identification.error_fit import fit_error_model
 
     def fit_dictionary(data: Sequence[Record]) -> DictionaryModel:
         return identify_dictionary(list(data), dt=dt, method=method, inputs=INPUTS, **options)
@@ -711,15 +712,23 @@ def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: floa
     paper_result, paper_model = _fit_lifted(est, False, dt, order, horizon)
     dict_model = fit_dictionary(est)
     cv = {"observer_config": observer_config}
+    held: dict[str, list] = {form: [] for form in LIFTINGS}
     fits = {
         "dictionary": cross_validate(fit_dictionary, fold_list, spread=len(fold_list) > 1,
-                                     **cv),
+                                     held=held["dictionary"], **cv),
         "feedthrough": cross_validate(lambda d: _fit_lifted(d, True, dt, order, horizon)[1],
-                                      fold_list, **cv),
+                                      fold_list, held=held["feedthrough"], **cv),
         "paper": cross_validate(lambda d: _fit_lifted(d, False, dt, order, horizon)[1],
-                                fold_list, **cv),
+                                fold_list, held=held["paper"], **cv),
     }
-    models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
+    # Each form's own error on the held-out parts: the bands of its estimates on the robot.
+    errors = {form: fit_error_model(runs) for form, runs in held.items()}
+    errors = {form: em for form, em in errors.items() if em is not None}
+    lifted_errors = {f: errors[f] for f in ("feedthrough", "paper") if f in errors}
+    models = {"dictionary": dict_model.with_(uncertainty={
+                  f: errors[f] for f in ("dictionary",) if f in errors}),
+              "feedthrough": exact_model.with_(uncertainty=lifted_errors),
+              "paper": paper_model.with_(uncertainty=lifted_errors)}
     return models, {"feedthrough": exact_result, "paper": paper_result}, fits
 
 
@@ -805,7 +814,8 @@ def _final_form(name: str, models: dict, fits: dict, results: dict, common: dict
     return LiftedModel(
         dt=mdl.dt, inputs=mdl.inputs, outputs=mdl.outputs, A=mdl.A, B=mdl.B, C=mdl.C,
         D=mdl.D, Al=mdl.Al, Bl=mdl.Bl, feedthrough=mdl.feedthrough, u0=mdl.u0,
-        y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta)
+        y0=mdl.y0, Q=mdl.Q, R=mdl.R, S=mdl.S, fit=fit, source=meta,
+        uncertainty=mdl.uncertainty)
 
 
 #: How the report names each form.

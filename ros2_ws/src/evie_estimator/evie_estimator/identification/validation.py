@@ -158,9 +158,10 @@ def _horizon_prediction(model: Any, X: np.ndarray, u: np.ndarray, steps: int
     return X[starts + steps, :len(OUTPUTS)], S[:, :len(OUTPUTS)]
 
 
-def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: float
-           ) -> dict[str, tuple[list[np.ndarray], list[np.ndarray]]]:
-    """Truth and predictions of every kind over ``records`` (``evaluate``)."""
+def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: float,
+           held: list | None = None) -> dict[str, tuple[list[np.ndarray], list[np.ndarray]]]:
+    """Truth and predictions of every kind over ``records`` (``evaluate``); each record's
+    observer run also goes to ``held`` (``error_fit.HeldOutRun``) when it is a list."""
     from evie_estimator.models.dictionary_model import DictionaryModel
     from evie_estimator.observers.factory import make_observer
     from evie_estimator.observers.gains import ObserverConfig
@@ -177,9 +178,11 @@ def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: fl
         X = model.lift(rec.y, rec.u) if lifted else rec.y
         parts["one_step"][0].append(rec.y[1:])
         parts["one_step"][1].append(model.step(X[:-1], rec.u[:-1], rec.u[1:])[:, :n_out])
-        est, _ = obs.run(rec.observed, rec.u)
+        est, nu = obs.run(rec.observed, rec.u)
         parts["observer"][0].append(rec.y)
         parts["observer"][1].append(est)
+        if held is not None:
+            held.append(_held_out(obs, rec, est, nu, model.dt))
         hp = _horizon_prediction(model, X, rec.u, steps)
         if hp is not None:
             parts["horizon"][0].append(hp[0])
@@ -187,6 +190,18 @@ def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: fl
     if not parts["observer"][0]:
         raise DataTooShortError("no validation record has 3 samples or more")
     return parts
+
+
+def _held_out(obs: Any, rec: Any, est: np.ndarray, nu: np.ndarray, dt: float) -> Any:
+    """One record's observer run for the error model (``error_fit.HeldOutRun``)."""
+    from evie_estimator.identification.error_fit import HeldOutRun
+
+    names = tuple(obs.inputs)
+    push = (rec.u[:, names.index("external_force")] if "external_force" in names
+            else np.zeros(len(rec)))
+    return HeldOutRun(y=rec.y, estimate=est, innovation=nu, push=push,
+                      variance=np.asarray(obs.variance(0)),
+                      innovation_variance=np.asarray(obs.innovation_variance), dt=float(dt))
 
 
 def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,
@@ -205,7 +220,7 @@ def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,
 
 def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
                    observer_config: Any = None, *, horizon: float = HORIZON,
-                   spread: bool = False) -> dict[str, float]:
+                   spread: bool = False, held: list | None = None) -> dict[str, float]:
     """Figures of ``evaluate`` pooled over folds: each fold's test records predicted by
     ``fit(fold.train)``; a prediction that diverged gives a NaN figure, kept so that the
     caller can refuse the model.
@@ -219,6 +234,9 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
     to the output's own spread. A model the data determine changes little when a fifth of
     them is left out (the shipped excitation: 0.03 for Fd); a large spread says the fit is
     decided by a few samples, and then it extrapolates by chance.
+
+    With ``held`` (a list), every held-out record's observer run is appended to it
+    (``error_fit.HeldOutRun``): what the model's error model is fitted on.
     """
     from evie_estimator.observers.gains import ObserverConfig
 
@@ -227,7 +245,7 @@ def cross_validate(fit: Callable[[Sequence[Any]], Any], folds: Sequence[Fold],
     for fold in folds:
         model = fit(fold.train)
         models.append(model)
-        parts = _parts(model, fold.test, observer_config, horizon)
+        parts = _parts(model, fold.test, observer_config, horizon, held)
         for kind, (truth, pred) in parts.items():
             pooled.setdefault(kind, ([], []))
             pooled[kind][0].extend(truth)

@@ -45,6 +45,7 @@ from evie_estimator.models.lifted import (
     _names,
     _seconds,
     _source,
+    _uncertainty,
 )
 
 __all__ = ["DictionaryModel", "METHODS"]
@@ -92,6 +93,9 @@ class DictionaryModel:
         The 4-state lifted N4SID model identified from the same data, carried along so that
         one model file serves the feedthrough and the paper's forms too (the observer node's
         ``form``); None when not given.
+    uncertainty : dict of str to ErrorModel
+        The held-out error of the ``dictionary`` form (``evie_estimator.models.error_model``;
+        the lifted model carries its own forms'); empty for a model identified before.
     """
 
     dt: float
@@ -112,6 +116,7 @@ class DictionaryModel:
     fit: dict[str, float] = field(default_factory=dict)
     source: dict = field(default_factory=dict)
     lifted: LiftedModel | None = None
+    uncertainty: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -121,6 +126,7 @@ class DictionaryModel:
         self._store_noise(n)
         setf(self, "fit", _fit_figures(self.fit))
         setf(self, "source", _source(self.source))
+        setf(self, "uncertainty", _uncertainty(self.uncertainty))
         self._check_lifted()
 
     def _check_names(self) -> None:

@@ -108,6 +108,26 @@ def _source(value) -> dict:
     return dict(value)
 
 
+#: The model forms an error model may be kept for (``uncertainty``).
+ERROR_FORMS = ("dictionary", "feedthrough", "paper")
+
+
+def _uncertainty(value) -> dict:
+    """A model's error models by form (``evie_estimator.models.error_model``), a copy;
+    plain mappings (as a model file holds them) are read."""
+    from evie_estimator.models.error_model import ErrorModel
+
+    if not isinstance(value, Mapping):
+        raise ModelError("uncertainty", "must be a mapping of model form to error model")
+    out = {}
+    for form, em in value.items():
+        if form not in ERROR_FORMS:
+            raise ModelError("uncertainty", f"{form!r} is not a model form "
+                             f"({', '.join(ERROR_FORMS)})")
+        out[form] = em if isinstance(em, ErrorModel) else ErrorModel.from_dict(em)
+    return out
+
+
 def _close(a: np.ndarray, b: np.ndarray) -> tuple[bool, float]:
     diff = float(np.max(np.abs(a - b))) if a.size else 0.0
     scale = max(float(np.max(np.abs(a))) if a.size else 0.0, float(np.max(np.abs(b))), 1e-300)
@@ -144,6 +164,9 @@ class LiftedModel:
         Validation fit in % NRMSE, keyed like ``"sim/ground_force"``.
     source : dict
         Where the data came from (files, commands, dates, samples); plain YAML-able values.
+    uncertainty : dict of str to ErrorModel
+        The held-out error of the forms this model runs as (``feedthrough``, ``paper``:
+        ``evie_estimator.models.error_model``); empty for a model identified before.
     """
 
     dt: float
@@ -163,6 +186,7 @@ class LiftedModel:
     S: np.ndarray | None = None
     fit: dict[str, float] = field(default_factory=dict)
     source: dict = field(default_factory=dict)
+    uncertainty: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -195,6 +219,13 @@ class LiftedModel:
             raise ModelError("Bl", f"is not C B (relative mismatch {rel:.3g})")
         setf(self, "fit", _fit_figures(self.fit))
         setf(self, "source", _source(self.source))
+        setf(self, "uncertainty", _uncertainty(self.uncertainty))
+
+    def with_(self, **changes: object) -> LiftedModel:
+        """A copy with ``changes`` (validated again)."""
+        kw = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        kw.update(changes)
+        return LiftedModel(**kw)
 
     @property
     def n_states(self) -> int:

@@ -82,6 +82,9 @@ _HEADER = """\
 #            feedthrough: true   X[k+1] = Al X[k] + (Bl - Al D) du[k] + D du[k+1]
 #            feedthrough: false  X[k+1] = Al X[k] + Bl du[k]           (the paper's form)
 # noise: latent process (Q), output (R) and cross (S) covariances; fit: validation % NRMSE.
+# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
+# features (P_jj the filter's own variance).
 """
 _HEADER_DICTIONARY = """\
 # EVIE dictionary-lifted ground-effect model (evie_estimator.models.model_file, format version
@@ -95,11 +98,14 @@ _HEADER_DICTIONARY = """\
 # RBFs of the sample a step starts from times the push over the step).
 # noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
 # noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
+# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
+# features (P_jj the filter's own variance).
 """
 
 _REQUIRED = ("format", "version", "dt", "inputs", "outputs", "feedthrough", "operating_point",
              "A", "B", "C", "D", "Al", "Bl")
-_OPTIONAL = ("noise", "fit", "source")
+_OPTIONAL = ("noise", "fit", "source", "uncertainty")
 _REQUIRED_DICT = ("format", "version", "kind", "dt", "inputs", "outputs", "method",
                   "dictionary", "states", "operating_point", "Al", "Bl", "D", "E")
 # Where each LiftedModel / DictionaryModel field lives in the file (for error messages).
@@ -166,10 +172,20 @@ def _dictionary_to_dict(model: DictionaryModel) -> dict:
         "noise": noise,
         "fit": {str(k): float(v) for k, v in model.fit.items()},
         "source": _plain("source", model.source),
+        **_uncertainty_entry(model),
         "lifted": None if model.lifted is None else {
             k: v for k, v in model_to_dict(model.lifted).items()
             if k not in ("format", "version", "kind", "source", "fit")},
     }
+
+
+def _uncertainty_entry(model: LiftedModel | DictionaryModel) -> dict:
+    """``{"uncertainty": {form: error model}}``, or nothing for a model without one (its file
+    stays as it was)."""
+    if not model.uncertainty:
+        return {}
+    return {"uncertainty": {form: _plain(f"uncertainty.{form}", em.to_dict())
+                            for form, em in model.uncertainty.items()}}
 
 
 def model_to_dict(model: LiftedModel | DictionaryModel) -> dict:
@@ -201,6 +217,7 @@ def model_to_dict(model: LiftedModel | DictionaryModel) -> dict:
         "noise": noise,
         "fit": {str(k): float(v) for k, v in model.fit.items()},
         "source": _plain("source", model.source),
+        **_uncertainty_entry(model),
     }
 
 
@@ -385,7 +402,8 @@ def _load_lifted(doc: dict, spath: str, required: tuple[str, ...], prefix: str =
     try:
         return LiftedModel(
             dt=dt, inputs=doc["inputs"], outputs=doc["outputs"],
-            feedthrough=doc["feedthrough"], fit=fit, source=source, **arrays,
+            feedthrough=doc["feedthrough"], fit=fit, source=source,
+            uncertainty=doc.get("uncertainty") or {}, **arrays,
         )
     except ModelFileError:
         raise
@@ -399,7 +417,8 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(key, reason, spath)
 
-    dt = _keys_and_dt(doc, _REQUIRED_DICT, ("noise", "fit", "source", "lifted"), fail)
+    dt = _keys_and_dt(doc, _REQUIRED_DICT, ("noise", "fit", "source", "lifted", "uncertainty"),
+                      fail)
     op = doc["operating_point"]
     if not isinstance(op, dict) or set(op) != {"u0", "x0", "v0"}:
         raise fail("operating_point", f"must be a mapping with u0, x0 and v0, got {op!r}")
@@ -422,7 +441,8 @@ def _load_dictionary(doc: dict, spath: str) -> DictionaryModel:
         dictionary = RbfDictionary.from_dict(doc["dictionary"])
         model = DictionaryModel(dt=dt, inputs=doc["inputs"], outputs=doc["outputs"],
                                 dictionary=dictionary, method=doc["method"], fit=fit,
-                                source=source, lifted=lifted, **arrays)
+                                source=source, lifted=lifted,
+                                uncertainty=doc.get("uncertainty") or {}, **arrays)
     except ModelError as exc:
         raise fail(_FILE_KEY.get(exc.key, exc.key), exc.reason) from None
     states = doc["states"]

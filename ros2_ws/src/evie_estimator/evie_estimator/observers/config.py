@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.models.dictionary_model import DictionaryModel
+from evie_estimator.models.error_model import ErrorModel
 from evie_estimator.models.lifted import LiftedModel
-from evie_estimator.models.model_file import check_node_dt
+from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import ObserverConfig
-from evie_estimator.observers.runtime import Estimator, RuntimeConfig
+from evie_estimator.observers.model_check import CheckConfig
+from evie_estimator.observers.runtime import Estimator, ObserverRuntime, RuntimeConfig
+from evie_estimator.observers.trust import error_model_of
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.robot import HEIGHT_NOISE, K_THRUST, VELOCITY_NOISE
@@ -21,7 +25,7 @@ from evie_ros_common.sources import source_param
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
            "DESIGN_PARAMETERS", "resolve_values", "make_estimator", "runtime_config",
-           "external_kind", "check_period"]
+           "external_kind", "check_period", "ObserverSetup", "build_observer", "error_form"]
 
 ESTIMATORS = ("lifted", "ekf")
 FORMS = ("model", "feedthrough", "paper", "dictionary")
@@ -95,6 +99,15 @@ PARAMETERS: dict[str, Param] = {
                          "deep enough to take a burst of 10,000 bad messages in a second "
                          "without losing one (a subscriber sees no event when its queue "
                          "overflows: measured with Fast DDS 2.14)", (1, 10000), True),
+    "model_check.false_alarm_rate": Param(
+        1.0, "[1/h] false alarms per hour of running with a model that fits: the online model "
+        "check's threshold follows from it (evie_estimator.observers.model_check); 0 = no "
+        "check", (0.0, 3600.0)),
+    "model_check.window": Param(1.0, "[s] sliding window of the model check (a transient "
+                                "of the robot lasts about this long)", (0.05, 60.0)),
+    "model_check.warmup": Param(2.0, "[s] no model-check alarm this long after the filter "
+                                "starts or restarts (its own start-up transient)",
+                                (0.0, 600.0)),
     "state_source": source_param("/evie/state"),
     "pump_cmd_source": source_param("/evie/pump_cmd"),
     "external_force_source": source_param("the external force topic"),
@@ -207,7 +220,76 @@ def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeCo
         velocity_range=(v["velocity_min"], v["velocity_max"]),
         innovation_threshold=v["innovation_threshold"], thrust_coefficient=thrust_coefficient,
         voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
-        stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"])
+        stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"],
+        check=CheckConfig(false_alarm_rate=v["model_check.false_alarm_rate"],
+                          window=v["model_check.window"], warmup=v["model_check.warmup"]))
+
+
+def error_form(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> str:
+    """The form the parameters run ``model`` as: ``dictionary``, ``feedthrough`` or
+    ``paper`` (the one whose error model the bands use)."""
+    if v["form"] in ("feedthrough", "paper"):
+        return v["form"]
+    if isinstance(model, DictionaryModel):
+        return "dictionary"
+    return "feedthrough" if model.feedthrough else "paper"
+
+
+@dataclass(frozen=True)
+class ObserverSetup:
+    """Everything an observer runs on, built once from the parameters and the model: what
+    the node, ``simulate`` and ``reobserve`` share (``build_observer``).
+
+    Attributes
+    ----------
+    model : LiftedModel or DictionaryModel
+    estimator : Estimator
+    config : RuntimeConfig
+    external : str or None
+        How a known external force stream is stamped (``external_kind``).
+    error_model : ErrorModel or None
+        The held-out error of the form that runs (the bands and the check's calibration).
+    k_thrust : float
+        [N/V^2] pump k_T, and ``k_thrust_source`` where it came from.
+    notes : tuple of str
+        What to say once at start (a model file without an error model).
+    """
+
+    model: LiftedModel | DictionaryModel
+    estimator: Estimator
+    config: RuntimeConfig
+    external: str | None
+    error_model: ErrorModel | None
+    k_thrust: float
+    k_thrust_source: str
+    notes: tuple[str, ...] = ()
+
+    def runtime(self) -> ObserverRuntime:
+        """A fresh runtime on this setup (no filter state yet)."""
+        return ObserverRuntime(self.estimator, self.config, self.external, self.error_model)
+
+
+def build_observer(v: Mapping[str, Any], model: LiftedModel | DictionaryModel
+                   ) -> ObserverSetup:
+    """The observer the resolved parameters ``v`` ask for, on ``model``: its period checked,
+    k_T from the model file (else the parameter), the estimator designed, the runtime's
+    configuration and the form's error model.
+
+    Raises
+    ------
+    ValueError
+        (named subclasses) as ``check_period`` and ``make_estimator``.
+    """
+    check_period(v, model)
+    kt, kt_source = thrust_coefficient(model.source or {}, v["thrust_coefficient"])
+    estimator = make_estimator(v, model)
+    notes: tuple[str, ...] = ()
+    error_model = None
+    if v["estimator"] != "ekf":
+        error_model, note = error_model_of(model, error_form(v, model))
+        notes = (note,) if note else ()
+    return ObserverSetup(model, estimator, runtime_config(v, kt), external_kind(v),
+                         error_model, kt, kt_source, notes)
 
 
 def external_kind(v: Mapping[str, Any]) -> str | None:

@@ -50,7 +50,12 @@ from evie_estimator.errors import ObserverDesignError, ObserverModelError
 from evie_estimator.linsys import finite_array
 from evie_estimator.models.dictionary_model import DictionaryModel
 from evie_estimator.models.lifted import OUTPUTS, check_observable
-from evie_estimator.observers.gains import ObserverConfig, ObserverGains, kalman_gains
+from evie_estimator.observers.gains import (
+    FilterVariance,
+    ObserverConfig,
+    ObserverGains,
+    kalman_gains,
+)
 from evie_estimator.observers.lifted_observer import filter_record
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
@@ -61,8 +66,12 @@ R_FLOOR = 1e-6
 #: Default random-walk intensity of the unknown external force [N/sqrt(s)]. Measured
 #: (benchmarks/bench_observer_forms.py and a 30 % unknown change of the net weight under the
 #: LQR): 0.01 takes the height bias from 0.13 to 0.003 mm at no cost in fit; larger rates let
-#: d absorb model error too (0.3: excitation Fg -0.7, Fd -4.5 points).
-DISTURBANCE_RATE = 0.01
+#: d absorb model error too (0.3: excitation Fg -0.7, Fd -4.5 points). 0.03 takes in a
+#: payload put on mid-run (40 % of the net weight) within the model check's window, so the
+#: check does not take it for a misfit, and keeps the demo's fits (Fg 96.9 %, Fd 85.3 % on
+#: benchmarks/bench_trust.py's scenario, as at 0.01); at 0.1 the check no longer sees a 30 %
+#: weaker pump (the force state absorbs its transients too).
+DISTURBANCE_RATE = 0.03
 _NOUT = len(OUTPUTS)
 
 
@@ -168,9 +177,12 @@ class DictionaryObserver:
         check_observable(Aa, Cm, model.measured_names)
         R = model.measurement_noise(cfg.height_sigma, cfg.velocity_sigma)
         R = R + R_FLOOR * np.diag(np.diag(R)) + 1e-300 * np.eye(self._nm)
-        self._gains = kalman_gains(Aa, Qa, R, Cl=Cm)
-        S_hw = self._gains.innovation_cov[:2, :2]
+        g = self._gains = kalman_gains(Aa, Qa, R, Cl=Cm)
+        S_hw = g.innovation_cov[:2, :2]
         self._Sinv = np.linalg.inv(S_hw)
+        # the estimate's variance: P - M S M^T at an update, the prior propagated predicted
+        self.variance = FilterVariance(Aa, Qa, g.P, g.P - g.M @ g.innovation_cov @ g.M.T,
+                                       range(_NOUT))
 
     def _store_step(self, model: DictionaryModel, Cm: NDArray[np.float64],
                     idx: NDArray[np.intp]) -> None:
@@ -283,6 +295,11 @@ class DictionaryObserver:
     def innovation(self) -> NDArray[np.float64]:
         """Height and velocity part of the last innovation [m, m/s]."""
         return self._nu.copy()
+
+    @property
+    def innovation_variance(self) -> NDArray[np.float64]:
+        """Steady-state variance of the height and velocity innovations [m^2, m^2/s^2]."""
+        return np.diag(self._gains.innovation_cov)[:2].copy()
 
     @property
     def nis(self) -> float:

@@ -76,6 +76,9 @@ class EKFConfig:
 class PhysicsEKF:
     """EKF of ``[h, w(, d)]`` on the true plant; estimates ``X = [h, w, Fg, Fd]``.
 
+    Its covariance changes from sample to sample (``time_varying``), unlike the constant-gain
+    observers'.
+
     Parameters
     ----------
     plant : HeavePlant
@@ -93,6 +96,8 @@ class PhysicsEKF:
     measurement, and evaluates ``Fg(h^, V[k])`` (the voltage in effect at ``t_k``, as
     ``/evie/truth`` reports it).
     """
+
+    time_varying = True
 
     def __init__(self, plant: Any, dt: float, config: EKFConfig | None = None) -> None:
         cfg = config or EKFConfig()
@@ -147,6 +152,16 @@ class PhysicsEKF:
     def innovation(self) -> NDArray[np.float64]:
         """Last innovation ``ym - [h, w]^-`` [m, m/s]."""
         return self._nu.copy()
+
+    @property
+    def innovation_variance(self) -> NDArray[np.float64]:
+        """Variance of the last height and velocity innovations [m^2, m^2/s^2]."""
+        return np.diag(np.linalg.inv(self._Sinv)).copy()
+
+    def variance(self, steps: int = 0) -> NDArray[np.float64]:
+        """Variance of ``[h, w, Fg, Fd]`` of the last estimate (its own covariance, which
+        ``predict`` propagates, whatever ``steps``); the forces' is not tracked (NaN)."""
+        return np.array([self._P[0, 0], self._P[1, 1], np.nan, np.nan])
 
     @property
     def nis(self) -> float:

@@ -44,6 +44,7 @@ __all__ = [
     "kalman_gains",
     "pole_placement_gains",
     "design_gains",
+    "FilterVariance",
 ]
 
 #: Measurement matrix of the lifted state: height and velocity are measured.
@@ -411,3 +412,57 @@ def design_gains(model: Any, config: ObserverConfig) -> ObserverGains:
             )
         return pole_placement_gains(Al, config.poles, nz)
     raise ObserverDesignError(f"gain must be 'kalman' or 'poles', got {config.gain!r}")
+
+
+class FilterVariance:
+    """Variance of the filter's estimate of the outputs, fresh or predicted for a few steps.
+
+    With the steady-state prior covariance ``P`` (of the state one step after an update),
+    the estimate published at an update has the posterior covariance ``P_post``; one that
+    predicts ``n >= 1`` samples past the last update has ``P_n + extra``, with
+
+        P_1 = P,    P_{n+1} = A P_n A^T + Q
+
+    (no measurement in between) and ``extra`` the output residual the state does not hold
+    (the lifted form's ``Rv``). Only the diagonal of the output rows is kept, computed once
+    per ``n`` and cached (an outage is rare; a tick is a lookup).
+
+    Parameters
+    ----------
+    A, Q : ndarray, shape (n, n)
+        The filter's state transition and process noise (with its augmented states).
+    P, P_post : ndarray, shape (n, n)
+        Prior and posterior steady-state covariances; None: unknown (NaN variances).
+    rows : sequence of int
+        The output rows ``[h, w, Fg, Fd]`` of the state.
+    extra : ndarray, shape (len(rows),), optional
+        Added to every predicted variance.
+    """
+
+    def __init__(self, A: ArrayLike, Q: ArrayLike, P: ArrayLike | None,
+                 P_post: ArrayLike | None, rows: Sequence[int],
+                 extra: ArrayLike | None = None, max_steps: int = 1000) -> None:
+        self._rows = np.asarray(rows, dtype=int)
+        self._A = np.asarray(A, dtype=float)
+        self._Q = np.asarray(Q, dtype=float)
+        self._extra = np.zeros(len(self._rows)) if extra is None else np.asarray(extra, float)
+        self._max = int(max_steps)
+        if P is None or P_post is None:
+            self._cache = [np.full(len(self._rows), np.nan)]
+            self._P = None
+            return
+        post = np.diag(np.asarray(P_post, dtype=float))[self._rows]
+        self._P = np.asarray(P, dtype=float)
+        self._cache = [np.clip(post, 0.0, None),
+                       np.clip(np.diag(self._P)[self._rows], 0.0, None) + self._extra]
+
+    def __call__(self, steps: int = 0) -> NDArray[np.float64]:
+        """Diagonal variance of the outputs ``steps`` samples after the last update (0: at
+        it) [output units^2]."""
+        if self._P is None:
+            return self._cache[0]
+        steps = min(max(int(steps), 0), self._max)
+        while len(self._cache) <= steps:  # the covariance is propagated once per n
+            self._P = self._A @ self._P @ self._A.T + self._Q
+            self._cache.append(np.clip(np.diag(self._P)[self._rows], 0.0, None) + self._extra)
+        return self._cache[steps]

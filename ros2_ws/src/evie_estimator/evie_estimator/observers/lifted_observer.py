@@ -37,7 +37,14 @@ from numpy.typing import ArrayLike, NDArray
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.linsys import finite_array
 from evie_estimator.models.lifted import OUTPUTS
-from evie_estimator.observers.gains import CL, ObserverConfig, ObserverGains, design_gains
+from evie_estimator.observers.gains import (
+    CL,
+    FilterVariance,
+    ObserverConfig,
+    ObserverGains,
+    design_gains,
+    lifted_noise,
+)
 
 __all__ = ["LiftedObserver", "filter_record"]
 
@@ -101,16 +108,32 @@ class LiftedObserver:
         self._y0 = _vector(model.y0, 4, "y0")
         self._gains = design_gains(model, self._config)
         self._Sinv = np.linalg.inv(self._gains.innovation_cov)
+        self.variance = self._filter_variance(model)
         self._G, self._c = self._step_matrix()
         self._z = np.zeros(4)
         self._nu = np.zeros(2)
         self.reset()
+
+    def _filter_variance(self, model: Any) -> FilterVariance:
+        """The estimate's variance from the gains' steady-state covariance: ``P + Rv - M S
+        M^T`` at an update (the estimate is of ``y = z + D u + v``), ``P_n + Rv`` predicted."""
+        g, cfg = self._gains, self._config
+        if g.P is None:
+            return FilterVariance(self._Al, np.zeros((4, 4)), None, None, range(4))
+        nz = lifted_noise(model, cfg.height_sigma, cfg.velocity_sigma, cfg.process_noise)
+        post = g.P + nz.Rv - g.M @ g.innovation_cov @ g.M.T
+        return FilterVariance(self._Al, nz.Qz, g.P, post, range(4), np.diag(nz.Rv))
 
     # -- read-only views -------------------------------------------------------------------
     @property
     def dt(self) -> float:
         """Sample time of the model [s]."""
         return self._dt
+
+    @property
+    def innovation_variance(self) -> NDArray[np.float64]:
+        """Steady-state variance of the height and velocity innovations [m^2, m^2/s^2]."""
+        return np.diag(self._gains.innovation_cov)[:2].copy()
 
     @property
     def inputs(self) -> tuple[str, ...]:

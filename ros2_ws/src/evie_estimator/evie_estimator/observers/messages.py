@@ -20,6 +20,8 @@ def fill_estimate(msg: GroundEffectEstimate, est: Estimate) -> GroundEffectEstim
     msg.height, msg.velocity, msg.ground_force, msg.drag_force = h, w, fg, fd
     msg.innovation_height, msg.innovation_velocity = nu_h, nu_w
     msg.external_force = est.external_force
+    msg.height_std, msg.velocity_std, msg.ground_force_std, msg.drag_force_std = est.std.tolist()
+    msg.model_check = est.check
     return msg
 
 

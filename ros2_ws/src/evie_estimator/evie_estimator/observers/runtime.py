@@ -23,6 +23,10 @@ An estimator may say that its last update left the region it was identified on (
 ``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
 height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
 
+Every estimate carries its standard deviations, and every filtered sample feeds the online
+model check (``evie_estimator.observers.trust``, ``model_check``): while the check is in
+alarm, the estimates are MISMATCH (the model no longer fits the robot).
+
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
 that lie on a time line of their own (each a little after the previous) start a new time line
@@ -43,6 +47,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.models.error_model import ErrorModel
+from evie_estimator.observers.model_check import CheckConfig
+from evie_estimator.observers.trust import EstimateTrust
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
 
@@ -74,7 +81,10 @@ class Estimator(Protocol):
     ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``reset`` makes
     ``X0`` the estimate of the coming sample; ``update`` and ``predict`` return the estimate
     ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``; ``restore`` takes back a state that
-    ``snapshot`` gave (of the estimator's own type, opaque to the runtime).
+    ``snapshot`` gave (of the estimator's own type, opaque to the runtime). ``variance(n)``
+    is the variance of ``X`` from its own error covariance ``n`` samples after the last
+    update (0: at it), ``innovation_variance`` that of the height and velocity innovations
+    (``evie_estimator.observers.trust``).
     Optionally an estimator has a bool attribute ``out_of_range``, read after each update
     (True: that update left the estimator's identified region).
     """
@@ -93,6 +103,11 @@ class Estimator(Protocol):
 
     @property
     def nis(self) -> float: ...
+
+    @property
+    def innovation_variance(self) -> NDArray[np.float64]: ...
+
+    def variance(self, steps: int = 0) -> NDArray[np.float64]: ...
 
     def reset(self, X0: ArrayLike, u: ArrayLike | None = None) -> None: ...
 
@@ -113,6 +128,7 @@ class Status(IntEnum):
     OK = 0
     STALE = 1
     DEGRADED = 2
+    MISMATCH = 3
 
 
 @dataclass(frozen=True)
@@ -148,6 +164,8 @@ class RuntimeConfig:
         A stamp more than this [s] ahead of the time line is not on it.
     timeline_confirm : int
         Measurements in a row on a time line of their own that start a new one.
+    check : CheckConfig
+        The online model check (``evie_estimator.observers.model_check``).
     """
 
     sensor_timeout: float = 0.1
@@ -161,6 +179,7 @@ class RuntimeConfig:
     input_timeout: float = 0.02
     stamp_jump: float = 1.0
     timeline_confirm: int = 5
+    check: CheckConfig = field(default_factory=CheckConfig)
 
 
 @dataclass(frozen=True)
@@ -184,6 +203,11 @@ class Estimate:
         [N] the known external force of the step that ended at the sample, as the estimator
         was fed it; NaN without an external force stream (a controller's measured
         disturbance, `evie_controller.mpc`).
+    std : ndarray, shape (4,)
+        Standard deviations of ``X`` [m, m/s, N, N] (NaN where unknown).
+    check : float
+        The model check's statistic over its threshold at the last filtered sample
+        (>= 1: in alarm; 0 during its warm-up).
     """
 
     stamp_ns: int
@@ -193,6 +217,8 @@ class Estimate:
     status: Status
     fresh: bool
     external_force: float = math.nan
+    std: NDArray[np.float64] = field(default_factory=lambda: np.full(4, math.nan))
+    check: float = 0.0
 
 
 @dataclass
@@ -220,6 +246,9 @@ class ObserverRuntime:
     external : {"sample", "command"} or None
         How a known external force stream is stamped (``evie_estimator.timebase``); None:
         no such stream, the external force input is 0.
+    error_model : ErrorModel, optional
+        The model's held-out error (``evie_estimator.observers.trust.error_model_of``): the
+        bands and the check's calibration; None: the filter's own variance.
 
     Raises
     ------
@@ -228,9 +257,11 @@ class ObserverRuntime:
     """
 
     def __init__(self, observer: Estimator, config: RuntimeConfig,
-                 external: InputKind | None = None) -> None:
+                 external: InputKind | None = None,
+                 error_model: ErrorModel | None = None) -> None:
         self._cfg = config
         self._dt_ns = round(observer.dt * 1e9)
+        self._error_model = error_model
         self._set_observer(observer)
         self._voltage = InputHold("command", math.nan)
         self._external = InputHold(external, 0.0) if external is not None else None
@@ -251,6 +282,7 @@ class ObserverRuntime:
         self._was_stale = False
         self._X_anchor = np.zeros(4)
         self._out_of_range = False  # the last filtered update left the identified region
+        self._mismatch = False  # the model check is in alarm at the last filtered sample
 
     def _set_observer(self, observer: Estimator) -> None:
         names = tuple(observer.inputs)
@@ -262,6 +294,8 @@ class ObserverRuntime:
         self._obs = observer
         self._kinds = [KNOWN_INPUTS.index(n) for n in names]
         self._u0 = np.asarray(observer.u0, dtype=float)
+        self._i_push = names.index("external_force") if "external_force" in names else None
+        self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -316,9 +350,12 @@ class ObserverRuntime:
         a change of lifted form is fine).
         """
         if config is not None:
+            check_changed = config.check != self._cfg.check
             self._cfg = config
             self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
                                       self._timeline.newest)
+            if check_changed and observer is None:
+                self.trust = EstimateTrust(self._obs, self._error_model, config.check)
         if observer is None:
             return
         if round(observer.dt * 1e9) != self._dt_ns:
@@ -390,6 +427,8 @@ class ObserverRuntime:
             self._external.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
         self._out_of_range = False
+        self._mismatch = False
+        self.trust.restart()
 
     def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
         newest = self._timeline.newest
@@ -465,18 +504,23 @@ class ObserverRuntime:
             for j in range(first, n):
                 obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
-        X = obs.update((h, w), self._inputs_at(stamp))
+        u = self._inputs_at(stamp)
+        X = obs.update((h, w), u)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
         self._n.accepted += 1
         self._X_anchor = X
         self._out_of_range = bool(getattr(obs, "out_of_range", False))
         self._n.out_of_range += self._out_of_range
+        push = float(u[self._i_push]) if self._i_push is not None else 0.0
+        self._mismatch = self.trust.on_update(X, push, obs.innovation, self._out_of_range)
 
     def _stale(self, now_ns: int) -> bool:
         return self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9
 
     def _quality(self, now_ns: int, nis: float) -> Status:
+        if self._mismatch:
+            return Status.MISMATCH
         recent_drop = (self._last_drop is not None
                        and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
         bad = recent_drop or nis > self._cfg.innovation_threshold or self._out_of_range
@@ -484,9 +528,10 @@ class ObserverRuntime:
 
     def status(self, now_ns: int) -> Status:
         """Status at node time ``now_ns``: STALE without an accepted measurement for
-        ``sensor_timeout``, else DEGRADED (an input dropped within ``degraded_hold``, the
-        last innovation above ``innovation_threshold``, or the last update out of the
-        estimator's identified range), else OK."""
+        ``sensor_timeout``, else MISMATCH while the model check is in alarm, else DEGRADED
+        (an input dropped within ``degraded_hold``, the last innovation above
+        ``innovation_threshold``, or the last update out of the estimator's identified
+        range), else OK."""
         return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
 
     def wall_status(self, now_ns: int, wall_ns: int) -> Status:
@@ -509,9 +554,12 @@ class ObserverRuntime:
         self._was_stale = status is Status.STALE
         ext = (self._external.value_at(int(stamp)) if self._external is not None
                else math.nan)
+        steps = 0 if fresh else round((int(stamp) - self._t_anchor) / self._dt_ns)
+        std = self.trust.std if steps == 0 else self.trust.predicted_std(steps)
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh, external_force=ext)
+                       fresh=fresh, external_force=ext, std=std.copy(),
+                       check=self.trust.check.ratio if self.trust.check.ready else 0.0)
         self._t_pub = int(stamp)
         self._last = est
         return est

@@ -1,0 +1,236 @@
+"""Online check of the model against the robot: a windowed test of the innovations.
+
+When the model fits, the innovations normalised by their variance (``ErrorModel``:
+the filter's ``S`` plus the model's held-out innovation error) scatter like unit noise; when
+the robot differs from its model (a worn pump, another surface) the observer mispredicts
+every transient the robot goes through, and they scatter more. At rest the estimator's
+unknown-force state explains most changes (a lighter robot and a stronger suction look the
+same there), and an unknown force step (a payload) biases the innovations for a while,
+a bias that decays as the estimator takes the force in, without spreading them. So the
+statistic is the scatter about the window's own straight line,
+
+    T[k] = sum_{i in window} ||z_i - (zbar + zdot tau_i)||^2,   z_i = nu_i / sqrt(var_nu_i),
+
+over the last ``W`` samples (2 channels, ``tau_i`` the sample's time from the window's centre,
+``zbar``, ``zdot`` each channel's least-squares line): a bias from an unknown force and its
+decay do not count (measured: a 40 % heavier payload put on mid-run raised the scatter about
+the mean to 1.15 times the threshold, about the line to less), a misfit of the dynamics does.
+With unit Gaussian z it is chi^2 with 2 (W - 2) dof; identify measures its
+mean and variance on held-out data (``ErrorModel.check``: the real innovations are heavier
+tailed and correlated), and the threshold is the quantile of the scaled chi^2 with those
+moments (Satterthwaite), ``a chi^2_nu``, ``a = var / (2 mean)``, ``nu = 2 mean^2 / var``, at
+the tail probability a window may have for the false-alarm rate asked for,
+
+    p = rate [1/h] * window [s] / 3600 s       (about one alarm per hour: p = 2.8e-4 at 1 s).
+
+An alarm also comes when the robot has been outside the region the model was identified on
+for a whole window (pinned to the surface, or off its film): no model of the film holds
+there. The check starts once a window has filled after the filter's start (its own start-up
+transient is not the robot's) and ``warmup`` has passed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from evie_estimator.errors import ObserverDesignError
+
+__all__ = ["CheckConfig", "ModelCheck", "null_moments", "window_statistics", "CLIP"]
+
+#: Largest contribution of one normalised innovation channel to T [-]: a single wild sample
+#: (a sensor fault the gate let through) is not a window of misfit.
+CLIP = 25.0
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """Settings of the online model check.
+
+    Attributes
+    ----------
+    false_alarm_rate : float
+        [1/h] alarms per hour of running with a model that fits; the window's threshold
+        follows from it. 0 switches the check off.
+    window : float
+        [s] length of the sliding window.
+    warmup : float
+        [s] after the filter starts (or restarts on a new time line), no alarm for this long
+        (and not before a whole window has filled).
+    """
+
+    false_alarm_rate: float = 1.0
+    window: float = 1.0
+    warmup: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.false_alarm_rate) and self.false_alarm_rate >= 0):
+            raise ObserverDesignError(f"false_alarm_rate must be >= 0 per hour, got "
+                                      f"{self.false_alarm_rate}")
+        if not (math.isfinite(self.window) and self.window > 0):
+            raise ObserverDesignError(f"check window must be > 0 s, got {self.window}")
+        if not (math.isfinite(self.warmup) and self.warmup >= 0):
+            raise ObserverDesignError(f"check warmup must be >= 0 s, got {self.warmup}")
+
+
+def _tau2(samples: int) -> float:
+    """``sum tau_i^2`` over a window of ``samples`` (tau from the window's centre)."""
+    return samples * (samples * samples - 1) / 12.0
+
+
+def window_statistics(z: NDArray[np.float64], samples: int) -> NDArray[np.float64]:
+    """T of every full window of ``samples`` rows of normalised innovations ``z`` (N, 2)
+    (module docstring; each channel clipped at ``sqrt(CLIP)``), as :class:`ModelCheck`
+    computes it sample by sample."""
+    z = np.asarray(z, dtype=float)
+    if len(z) < samples:
+        return np.zeros(0)
+    zc = np.clip(z, -math.sqrt(CLIP), math.sqrt(CLIP))
+    i = np.arange(len(zc), dtype=float)[:, None]
+    c0 = np.vstack([np.zeros(2), np.cumsum(zc, axis=0)])
+    c1 = np.vstack([np.zeros(2), np.cumsum(i * zc, axis=0)])
+    c2 = np.concatenate([[0.0], np.cumsum(np.sum(zc * zc, axis=1))])
+    s0 = c0[samples:] - c0[:-samples]
+    s1 = c1[samples:] - c1[:-samples]
+    s2 = c2[samples:] - c2[:-samples]
+    centre = (np.arange(samples - 1, len(zc), dtype=float) - (samples - 1) / 2.0)[:, None]
+    st = s1 - centre * s0  # sum of tau z
+    return s2 - np.sum(s0 * s0, axis=1) / samples - np.sum(st * st, axis=1) / _tau2(samples)
+
+
+def null_moments(samples: int) -> tuple[float, float]:
+    """Mean and variance of T for unit Gaussian innovations: chi^2 with 2 (W - 2) dof."""
+    dof = 2.0 * (samples - 2)
+    return dof, 2.0 * dof
+
+
+class ModelCheck:
+    """The windowed innovation check of one observer (module docstring).
+
+    Parameters
+    ----------
+    config : CheckConfig
+    dt : float
+        [s] the model's sample time.
+    null : mapping, optional
+        ``ErrorModel.check``: ``windows`` (window lengths [samples]), ``mean`` and ``var``
+        (T's moments at each, on held-out data). Missing: the moments of unit Gaussian
+        innovations (``null_moments``), and ``calibrated`` is False.
+    """
+
+    def __init__(self, config: CheckConfig, dt: float, null: Mapping | None = None) -> None:
+        self.config = config
+        self.samples = max(3, int(round(config.window / dt)))
+        self._warmup = max(self.samples, int(round(config.warmup / dt)))
+        mean, var, self.calibrated = self._moments(null)
+        self.null_mean, self.null_var = mean, var
+        self.threshold = self._threshold(mean, var, config.false_alarm_rate, config.window)
+        self._z: deque[tuple[float, float]] = deque()
+        # sums over the window: z_h, z_w, i z_h, i z_w (i the update's index), |z|^2
+        self._s = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._i = 0
+        self._out: deque[bool] = deque()
+        self._n_out = 0
+        self._since_start = 0
+        self.statistic = 0.0
+        self.alarm = False
+        self.reason = ""
+        self.alarms = 0          # alarms raised (rising edges)
+        self.flagged = 0         # updates in alarm
+        self.checked = 0         # updates past the warm-up
+
+    def _moments(self, null: Mapping | None) -> tuple[float, float, bool]:
+        """T's null mean and variance at this window: the held-out ones interpolated (log
+        in the window length; scaled beyond them), else the Gaussian ones."""
+        if null and null.get("windows"):
+            w = np.asarray(null["windows"], dtype=float)
+            m = np.asarray(null["mean"], dtype=float)
+            v = np.asarray(null["var"], dtype=float)
+            if w.size == m.size == v.size and np.all(w > 1) and np.all(m > 0) and np.all(v > 0):
+                x = math.log(self.samples)
+                # per-sample mean and variance change slowly with W: interpolate those
+                mean = float(np.interp(x, np.log(w), m / w)) * self.samples
+                var = float(np.interp(x, np.log(w), v / w)) * self.samples
+                return mean, var, True
+        mean, var = null_moments(self.samples)
+        return mean, var, False
+
+    @staticmethod
+    def _threshold(mean: float, var: float, rate: float, window: float) -> float:
+        if rate <= 0:
+            return math.inf
+        p = min(0.5, rate * window / 3600.0)
+        a, dof = var / (2.0 * mean), 2.0 * mean * mean / var
+        return float(a * stats.chi2.isf(p, dof))
+
+    def restart(self) -> None:
+        """Forget the window (the filter restarted): the warm-up begins again."""
+        self._z.clear()
+        self._s = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._i = 0
+        self._out.clear()
+        self._n_out = 0
+        self._since_start = 0
+        self.statistic = 0.0
+        self.alarm = False
+        self.reason = ""
+
+    def update(self, z_h: float, z_w: float, out_of_region: bool = False) -> bool:
+        """Take the normalised innovations of one filtered sample (and whether its update
+        left the identified region); returns whether the check is in alarm."""
+        cap = math.sqrt(CLIP)
+        zh = min(max(z_h, -cap), cap) if math.isfinite(z_h) else 0.0
+        zw = min(max(z_w, -cap), cap) if math.isfinite(z_w) else 0.0
+        s, i = self._s, self._i
+        self._z.append((zh, zw))
+        s[0] += zh
+        s[1] += zw
+        s[2] += i * zh
+        s[3] += i * zw
+        s[4] += zh * zh + zw * zw
+        self._out.append(out_of_region)
+        self._n_out += out_of_region
+        n = len(self._z)
+        if n > self.samples:
+            oh, ow = self._z.popleft()
+            j = i - self.samples
+            s[0] -= oh
+            s[1] -= ow
+            s[2] -= j * oh
+            s[3] -= j * ow
+            s[4] -= oh * oh + ow * ow
+            self._n_out -= self._out.popleft()
+            n -= 1
+        self._i += 1
+        self._since_start += 1
+        centre = i - (n - 1) / 2.0
+        th, tw = s[2] - centre * s[0], s[3] - centre * s[1]
+        trend = (th * th + tw * tw) / _tau2(n) if n > 1 else 0.0
+        self.statistic = max(0.0, s[4] - (s[0] * s[0] + s[1] * s[1]) / n - trend)
+        was = self.alarm
+        self.alarm, self.reason = False, ""
+        if self._since_start >= self._warmup:
+            self.checked += 1
+            if self._n_out >= self.samples:
+                self.alarm, self.reason = True, "out_of_region"
+            elif self.statistic > self.threshold:
+                self.alarm, self.reason = True, "innovations"
+        self.flagged += self.alarm
+        self.alarms += self.alarm and not was
+        return self.alarm
+
+    @property
+    def ready(self) -> bool:
+        """True once the warm-up has passed (the check judges from then on)."""
+        return self._since_start >= self._warmup
+
+    @property
+    def ratio(self) -> float:
+        """``T / threshold`` of the last update (>= 1: in alarm by the innovations)."""
+        return self.statistic / self.threshold if self.threshold > 0 else math.inf
