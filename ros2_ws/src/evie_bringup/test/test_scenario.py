@@ -137,3 +137,28 @@ voltage_steps: [{time: 0, voltage: 12}, {time: 1, voltage: 10}]
 """))
     v = excitation_voltage(s)
     np.testing.assert_array_equal(v, [12] * 10 + [10] * 20)
+
+
+def test_plant_changes_reach_the_simulator_as_its_parameter(tmp_path):
+    from evie_bringup.runners.scenario import SIM, node_parameters
+
+    s = load_scenario(_write(tmp_path, """
+name: worn
+duration: 20.0
+plant_changes:
+  - {time: 10.0, k_thrust: 0.0017, gf_s: 1.5}
+"""))
+    assert s.plant_changes[0].time == 10.0
+    assert s.plant_changes[0].values == {"k_thrust": 0.0017, "gf_s": 1.5}
+    assert node_parameters(s)[SIM]["plant_changes"] == ["10.0 k_thrust=0.0017 gf_s=1.5"]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("plant_changes: [{time: 1.0}]", r"plant_changes\[0\]: needs 'time'"),
+    ("plant_changes: [{time: 1.0, wings: 2}]", "not a plant parameter"),
+    ("plant_changes: [{time: 1.0, mass: -1.0}]", "mass"),
+    ("plant_changes: [{time: 99.0, mass: 0.6}]", "outside the run"),
+])
+def test_bad_plant_changes_name_the_key(tmp_path, text, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(_write(tmp_path, f"name: x\nduration: 20.0\n{text}\n"))

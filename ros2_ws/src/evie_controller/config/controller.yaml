@@ -134,6 +134,14 @@ evie_controller:
     # take a safe_voltage beyond its safety limit, with a warning in the log; false refuses
     # it in one line [read-only]
     allow_unsafe_limits: false
+    # --- the model check's reaction: while the observer's estimates are STATUS_MISMATCH (its
+    # online model check says the model no longer fits the robot), continue (the law goes
+    # on), pid (the PID of pid.* takes the pump over bumplessly: it feeds back the measured
+    # height and velocity only, so a wrong model costs it no more than its feedforward) or
+    # safe (safe_voltage). pid by measurement (benchmarks/bench_trust.py, README): TODO
+    on_model_mismatch: pid
+    # [s] of estimates without MISMATCH before the law takes the pump back (bumplessly)
+    mismatch_hold: 3.0
     # who may feed /evie/estimate: "" = lock onto the first publisher whose message is accepted
     # (re-locks when it leaves the graph), "*" = any, or a node name (/ns/name with a
     # namespace); other publishers' messages are counted as foreign in /diagnostics and

@@ -103,7 +103,7 @@ class ControllerNode(ManagedNode):
 
     def _new_runtime(self) -> ControllerRuntime:
         return ControllerRuntime(self._law, self._config, self._values["stamp_jump"],
-                                 self._values["timeline_confirm"])
+                                 self._values["timeline_confirm"], self.plant)
 
     def _activate(self) -> None:
         """Command from a fresh watchdog; after a deactivate, from a law designed afresh (its
@@ -240,6 +240,10 @@ class ControllerNode(ManagedNode):
             level, message = diagnostics.WARN, "no estimate yet"
         else:
             level, message = diagnostics.OK, f"{law.mode} control"
+            if self._runtime.reacting:
+                level = diagnostics.WARN
+                message = (f"model mismatch: {self._config.on_model_mismatch} in charge "
+                           f"(law {law.mode})")
         v_eq = self._config.limits.voltage(law.equilibrium.thrust)
         values = {
             "mode": law.mode,

@@ -15,7 +15,7 @@ from evie_ros_common.sources import source_param
 
 from .design import LqrWeights
 from .errors import LimitsError
-from .factory import MODES, ControllerConfig
+from .factory import MISMATCH_REACTIONS, MODES, ControllerConfig
 from .law import ActuatorLimits
 from .metadata import input_delay, usable_setpoints
 from .mpc import MpcSettings
@@ -103,6 +103,14 @@ PARAMETERS: dict[str, Param] = {
                            (0.0, 48.0)),
     "allow_unsafe_limits": Param(False, "take a safe_voltage that could throw the robot off "
                                  "its film (evie_ros_common.safety)", read_only=True),
+    "on_model_mismatch": Param(ControllerConfig.on_model_mismatch, "while the observer says "
+                               "the model no longer fits the robot (STATUS_MISMATCH): continue "
+                               "(the law goes on), pid (the PID, on measured height and "
+                               "velocity, takes over bumplessly) or safe (safe_voltage); "
+                               "config/controller.yaml says why the default",
+                               choices=MISMATCH_REACTIONS),
+    "mismatch_hold": Param(ControllerConfig.mismatch_hold, "[s] of estimates without "
+                           "MISMATCH before the law takes the pump back", (0.0, 600.0)),
     "estimate_source": source_param("/evie/estimate"),
 }
 
@@ -176,7 +184,8 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
         mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
         constant_voltage=v["constant_voltage"], safe_voltage=v["safe_voltage"],
-        estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc)
+        estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc,
+        on_model_mismatch=v["on_model_mismatch"], mismatch_hold=v["mismatch_hold"])
     return Configured(config, note, kt_source, delay_source, safety_note)
 
 

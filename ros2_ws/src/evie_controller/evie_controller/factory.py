@@ -11,9 +11,13 @@ from .law import ActuatorLimits, ConstantLaw, ControlLaw, LqrLaw, SetpointRange
 from .mpc import MpcLaw, MpcSettings
 from .pid import PidGains, PidLaw
 
-__all__ = ["MODES", "ControllerConfig", "build_law"]
+__all__ = ["MODES", "MISMATCH_REACTIONS", "ControllerConfig", "build_law", "build_fallback"]
 
 MODES = ("lqr", "pid", "constant", "mpc")
+#: What the controller does while the observer says the model no longer fits the robot
+#: (``GroundEffectEstimate.STATUS_MISMATCH``): go on with its law, switch to the PID (which
+#: feeds back the measured height and velocity only), or command the safe voltage.
+MISMATCH_REACTIONS = ("continue", "pid", "safe")
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,10 @@ class ControllerConfig:
     mpc : MpcSettings
         Horizon, stand-off constraints and solver budget of mode ``mpc`` (its costs are the
         LQR weights).
+    on_model_mismatch : str
+        ``MISMATCH_REACTIONS``: the reaction to MISMATCH estimates.
+    mismatch_hold : float
+        [s] of estimates without MISMATCH (their stamps) before the law takes over again.
     """
 
     mode: str = "lqr"
@@ -62,10 +70,17 @@ class ControllerConfig:
     estimate_timeout: float = 0.1
     input_delay: int = 1
     mpc: MpcSettings = MpcSettings()
+    on_model_mismatch: str = "pid"
+    mismatch_hold: float = 3.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise LimitsError(f"mode must be one of {list(MODES)}, got {self.mode!r}")
+        if self.on_model_mismatch not in MISMATCH_REACTIONS:
+            raise LimitsError(f"on_model_mismatch must be one of {list(MISMATCH_REACTIONS)}, "
+                              f"got {self.on_model_mismatch!r}")
+        if not (math.isfinite(self.mismatch_hold) and self.mismatch_hold >= 0.0):
+            raise LimitsError(f"mismatch_hold must be >= 0 s, got {self.mismatch_hold}")
         lim = self.limits
         if not lim.v_min <= self.safe_voltage <= lim.v_max:
             raise LimitsError(f"safe_voltage {self.safe_voltage} V outside the voltage limits "
@@ -115,6 +130,28 @@ def build_law(config: ControllerConfig, plant: LiftedPlant,
     else:
         law = ConstantLaw(plant, c.limits, c.setpoints, c.height_setpoint, v0,
                           c.constant_voltage or None)
+    if previous is not None:
+        law.continue_from(previous)
+    return law
+
+
+def build_fallback(config: ControllerConfig, plant: LiftedPlant,
+                   previous: ControlLaw | None = None) -> ControlLaw | None:
+    """The law that takes over while the model no longer fits (``on_model_mismatch: pid``):
+    the PID of ``config``'s gains, whose feedback is the measured height and velocity alone;
+    None when the reaction is another or the law is the PID already.
+
+    Raises
+    ------
+    UnstableDesignError
+        The PID's closed loop on the model is not stable (refused like the law itself).
+    """
+    if config.on_model_mismatch != "pid" or config.mode == "pid":
+        return None
+    c = config
+    law = PidLaw(plant, c.gains, c.limits, c.setpoints, c.height_setpoint,
+                 previous.voltage if previous is not None else None, c.setpoint_rate,
+                 c.input_delay)
     if previous is not None:
         law.continue_from(previous)
     return law

@@ -226,6 +226,9 @@ class ControlLaw(ABC):
 
     mode: str = ""
     integrates: bool = True
+    #: The request is affine in the integrator and has no side effect (``take_over`` solves
+    #: for the integrator); the MPC's is a QP solve.
+    affine_in_integrator: bool = True
     #: Conditional integration (anti-windup); off only to show what it is for.
     anti_windup: bool = True
 
@@ -288,6 +291,25 @@ class ControlLaw(ABC):
         self._reference = other.reference
         if self.integrates and other.integrates:
             self.z = other.z
+
+    def take_over(self, other: ControlLaw, X: FloatArray) -> None:
+        """Take the pump over from ``other`` without a bump (bumpless transfer): its
+        reference and last voltage, and, for a law whose request is affine in its
+        integrator, the integrator state that makes this law's request at the estimate ``X``
+        the thrust ``other`` commands now (so the first command is the same, and the laws
+        part only as the state moves on); otherwise ``continue_from``."""
+        self.continue_from(other)
+        self.actuator.voltage = other.voltage
+        if not (self.integrates and self.affine_in_integrator):
+            return
+        X = np.asarray(X, dtype=float)
+        saved = self.z
+        self.z = 0.0
+        u0, _ = self._request(X)
+        self.z = 1.0
+        u1, _ = self._request(X)
+        gain = u1 - u0  # d request / d z
+        self.z = (other.thrust - u0) / gain if gain != 0.0 and math.isfinite(gain) else saved
 
     def reference_equilibrium(self) -> tuple[FloatArray, float]:
         """``(xi*, u*)`` of the current reference."""

@@ -247,6 +247,7 @@ class MpcLaw(LqrLaw):
     request is the first move of the QP's plan (see the module docstring)."""
 
     mode = "mpc"
+    affine_in_integrator = False
 
     def __init__(self, design: LqrDesign, limits: ActuatorLimits, setpoints: SetpointRange,
                  setpoint: float, settings: MpcSettings | None = None,

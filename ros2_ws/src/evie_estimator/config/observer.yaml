@@ -20,7 +20,11 @@
 # (prediction only, back to OK with the next good sample); DEGRADED for 1 s after a dropped
 # input, while the normalised innovation exceeds innovation_threshold, or (dictionary form)
 # after a measured height outside the dictionary's identified range (its observables are
-# then evaluated at the range's edge; /diagnostics counts these updates as out_of_range).
+# then evaluated at the range's edge; /diagnostics counts these updates as out_of_range);
+# MISMATCH while the online model check is in alarm (the model no longer fits the robot).
+# Every estimate carries its standard deviations (*_std): the filter's own variance combined
+# with the model's error as identify measured it on held-out data (the model file's
+# uncertainty; an older file without it gets its held-out RMS error, said once at start).
 #
 # Lifecycle node (services /evie_observer/change_state, get_state): configure loads and checks
 # the model and these values (a failure is one line, in the log and in /diagnostics'
@@ -97,6 +101,18 @@ evie_observer:
     # take an innovation_threshold beyond its safety limit, with a warning in the log; false
     # refuses it in one line [read-only]
     allow_unsafe_limits: false
+    # --- The online model check (evie_estimator.observers.model_check): the scatter of the
+    # normalised innovations about their own trend over a sliding window, against its null
+    # distribution measured by identify on held-out data. An alarm makes the estimates
+    # MISMATCH and counts in /diagnostics (model_check_alarms, model_check_flagged).
+    model_check:
+      # [1/h] false alarms per hour of running with a model that fits; the threshold
+      # follows from it (about one an hour at the default); 0 switches the check off
+      false_alarm_rate: 1.0
+      # [s] the window: about as long as the robot's transient after a push
+      window: 1.0
+      # [s] no alarm this long after the filter starts or restarts (its own start-up)
+      warmup: 4.0
     # [N/V^2] Pump k_T, used only when the model file's `source` does not record it.
     thrust_coefficient: 2.43e-3
     # Known external force input (read-only); '' = none, so an unknown push shows up as

@@ -2,7 +2,8 @@
 
 ``ros2 run evie_bringup report BAG.mcap -o DIR`` writes ``DIR/overview.png`` (height, velocity,
 pump voltage and disturbance on one time axis), ``DIR/forces.png`` (Fg and Fd, estimated against
-true, as in the paper's Figs. 14-15) and ``DIR/summary.md``. It reads the bag with evie_bag and
+true, as in the paper's Figs. 14-15, with the estimates' +-2 sigma bands and the spans the
+online model check flagged MISMATCH) and ``DIR/summary.md``. It reads the bag with evie_bag and
 needs no running ROS graph.
 """
 
@@ -51,6 +52,13 @@ class RunMetrics:
         [m] largest true height.
     complete : bool
         False when the bag was recovered from a killed recorder.
+    ground_force_coverage, drag_force_coverage : float
+        [-] share of the true Fg and Fd inside the estimates' +-2 sigma band (NaN without
+        bands: a bag recorded before estimates carried them).
+    mismatch_share : float
+        [-] share of the estimates the model check flagged MISMATCH.
+    first_mismatch : float
+        [s] from the first /evie/truth sample to the first MISMATCH estimate (NaN: none).
     """
 
     duration: float
@@ -65,6 +73,10 @@ class RunMetrics:
     escape_height: float
     complete: bool
     compared: dict[str, tuple[float, float]] = field(default_factory=dict)
+    ground_force_coverage: float = math.nan
+    drag_force_coverage: float = math.nan
+    mismatch_share: float = math.nan
+    first_mismatch: float = math.nan
 
     def table(self) -> str:
         """The metrics as a markdown table."""
@@ -80,6 +92,11 @@ class RunMetrics:
             rows += [(f"Fg estimate fit, {label}", _pct(fg)),
                      (f"Fd estimate fit, {label}", _pct(fd))]
         rows += [
+            ("Fg +-2 sigma band holds the truth", _pct(100 * self.ground_force_coverage)),
+            ("Fd +-2 sigma band holds the truth", _pct(100 * self.drag_force_coverage)),
+            ("estimates MISMATCH (model check)", _pct(100 * self.mismatch_share)),
+            ("first MISMATCH", "none" if not math.isfinite(self.first_mismatch)
+             else f"{self.first_mismatch:.2f} s"),
             ("height estimate fit", _pct(self.height_fit)),
             (f"escapes (h > {self.escape_height * 1e3:.0f} mm)", str(self.escapes)),
             ("max height", _mm(self.max_height)),
@@ -129,6 +146,7 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
     truth = arrays.get(TRUTH)
     messages = {topic: len(a) for topic, a in arrays.items()}
     duration = rms = emax = fg = fd = fh = hmax = nan
+    trust = {}
     escapes = 0
     if truth is not None and len(truth):
         t_ns = truth.stamp_ns
@@ -151,6 +169,7 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
                 fg = _fit(truth["ground_force"][ti], est["ground_force"][ei])
                 fd = _fit(truth["drag_force"][ti], est["drag_force"][ei])
                 fh = _fit(h[ti], est["height"][ei])
+                trust = _trust(truth, est, ti, ei)
     compared = {}
     for label, other in (compare or {}).items():
         ti, ei = _matched(truth.stamp_ns, other.stamp_ns) if truth is not None else ([], [])
@@ -158,7 +177,30 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
                             _fit(truth["drag_force"][ti], other["drag_force"][ei]))
                            if len(ti) else (nan, nan))
     return RunMetrics(duration, messages, rms, emax, fg, fd, fh, escapes, hmax, escape_height,
-                      bool(arrays.complete), compared)
+                      bool(arrays.complete), compared, **trust)
+
+
+#: GroundEffectEstimate.STATUS_MISMATCH
+_MISMATCH = 3
+
+
+def _trust(truth, est, ti: np.ndarray, ei: np.ndarray) -> dict[str, float]:
+    """The bands' coverage and the model check's flags of matched estimates."""
+    out: dict[str, float] = {}
+    for force in ("ground_force", "drag_force"):
+        std = f"{force}_std"
+        if std in est:
+            sd = est[std][ei]
+            ok = np.isfinite(sd)
+            inside = np.abs(est[force][ei] - truth[force][ti])[ok] <= 2.0 * sd[ok]
+            out[f"{force}_coverage"] = float(np.mean(inside)) if ok.any() else math.nan
+    if "status" in est:
+        flagged = np.asarray(est["status"]) == _MISMATCH
+        out["mismatch_share"] = float(np.mean(flagged))
+        first = np.nonzero(flagged)[0]
+        out["first_mismatch"] = (float((est.stamp_ns[first[0]] - truth.stamp_ns[0]) * 1e-9)
+                                 if first.size else math.nan)
+    return out
 
 
 def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> list[Path]:
@@ -175,8 +217,9 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
             a, t = series[topic]
             ax.plot(t, a[field] * scale, **kw)
 
+    est = series.get(ESTIMATE)
     return [_overview(line, arrays.path, out_dir / "overview.png"),
-            _forces(line, origin, compare, out_dir / "forces.png")]
+            _forces(line, origin, compare, out_dir / "forces.png", est)]
 
 
 def _overview(line: Callable[..., None], bag: str, path: Path) -> Path:
@@ -214,14 +257,37 @@ def _overview(line: Callable[..., None], bag: str, path: Path) -> Path:
     return path
 
 
+def _band(ax, t: np.ndarray, est: Any, force: str, color: str) -> None:
+    """The +-2 sigma band of an estimate, where it has one."""
+    std = f"{force}_std"
+    if std in est and np.isfinite(est[std]).any():
+        ax.fill_between(t, est[force] - 2.0 * est[std], est[force] + 2.0 * est[std],
+                        color=color, alpha=0.2, lw=0, label="+-2 sigma")
+
+
+def _flagged(ax, t: np.ndarray, est: Any) -> None:
+    """Shade the spans the model check flagged MISMATCH."""
+    if "status" not in est:
+        return
+    flagged = np.asarray(est["status"]) == _MISMATCH
+    edges = np.diff(np.concatenate([[0], flagged.astype(int), [0]]))
+    for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0], strict=True):
+        ax.axvspan(t[a], t[b - 1], color="tab:red", alpha=0.12, lw=0,
+                   label="model check: MISMATCH" if a == np.nonzero(edges == 1)[0][0] else None)
+
+
 def _forces(line: Callable[..., None], origin: int, compare: Mapping[str, Any] | None,
-            path: Path) -> Path:
-    """Fg and Fd, estimated (by each observer) against true, saved to ``path``."""
+            path: Path, est: tuple[Any, np.ndarray] | None = None) -> Path:
+    """Fg and Fd, estimated (by each observer, with its +-2 sigma band) against true, the
+    run's MISMATCH spans shaded; saved to ``path``."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for ax, force, label in ((axes[0], "ground_force", "Fg [N]"),
                              (axes[1], "drag_force", "Fd [N]")):
+        if est is not None:
+            _band(ax, est[1], est[0], force, "tab:blue")
+            _flagged(ax, est[1], est[0])
         line(ax, TRUTH, force, color="k", lw=1.2, label="true")
         line(ax, ESTIMATE, force, color="tab:blue", lw=0.9, ls="--",
              label="estimated, the run's observer" if compare else "estimated")

@@ -100,7 +100,8 @@ class _Loop:
         self._configure, self._build_law = configure, build_law
         setup = configure(cv, cmodel)
         self.controller = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
-                                            cv["stamp_jump"], cv["timeline_confirm"])
+                                            cv["stamp_jump"], cv["timeline_confirm"],
+                                            self._plant)
         self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
 
     def set_setpoint(self, height: float) -> None:

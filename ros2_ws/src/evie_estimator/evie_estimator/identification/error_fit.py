@@ -25,7 +25,7 @@ import numpy as np
 import scipy.optimize
 
 from evie_estimator.models.error_model import ErrorModel, feature_matrix
-from evie_estimator.observers.model_check import window_statistics
+from evie_estimator.observers.model_check import AFTER_REGION, window_statistics
 
 __all__ = ["HeldOutRun", "fit_error_model", "SKIP", "COVERAGE", "CHECK_WINDOWS"]
 
@@ -58,6 +58,9 @@ class HeldOutRun:
         The filter's innovation variance [m^2, m^2/s^2].
     dt : float
         [s].
+    out_of_region : ndarray of bool, shape (N,)
+        Samples whose measured height lies outside the model's identified region (the
+        dictionary's height range): the check counts them apart.
     """
 
     y: np.ndarray
@@ -67,6 +70,7 @@ class HeldOutRun:
     variance: np.ndarray
     innovation_variance: np.ndarray
     dt: float
+    out_of_region: np.ndarray | None = None
 
 
 def _ml_variance(e2: np.ndarray, Phi: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
@@ -97,7 +101,7 @@ def fit_error_model(runs: Sequence[HeldOutRun]) -> ErrorModel | None:
         n = len(r.y)
         if n <= skip + 2:
             continue
-        Phi = feature_matrix(r.estimate, r.push)
+        Phi = feature_matrix(r.estimate, r.push, r.dt)
         ok = np.all(np.isfinite(r.innovation), axis=1) & np.all(np.isfinite(r.estimate), axis=1)
         ok[:skip] = False
         rows.append((r, Phi, ok))
@@ -134,11 +138,13 @@ def _check_null(rows: list, em: ErrorModel) -> dict:
     for r, Phi, ok in rows:
         s = em.innovation_filter * r.innovation_variance[None, :] + Phi @ em.innovation_coef.T
         z = r.innovation / np.sqrt(s)
-        z_runs.append(z[ok])
+        oor = np.zeros(len(z), bool) if r.out_of_region is None else r.out_of_region
+        z_runs.append((z[ok], oor[ok]))
     windows, means, variances = [], [], []
     for seconds in CHECK_WINDOWS:
-        w = max(2, int(round(seconds / dt)))
-        stats = np.concatenate([window_statistics(z, w) for z in z_runs])
+        w = max(3, int(round(seconds / dt)))
+        after = int(round(AFTER_REGION / dt))
+        stats = np.concatenate([window_statistics(z, w, oor, after) for z, oor in z_runs])
         if stats.size < 10:
             continue
         windows.append(w)

@@ -182,7 +182,7 @@ def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: fl
         parts["observer"][0].append(rec.y)
         parts["observer"][1].append(est)
         if held is not None:
-            held.append(_held_out(obs, rec, est, nu, model.dt))
+            held.append(_held_out(obs, model, rec, est, nu))
         hp = _horizon_prediction(model, X, rec.u, steps)
         if hp is not None:
             parts["horizon"][0].append(hp[0])
@@ -192,16 +192,20 @@ def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: fl
     return parts
 
 
-def _held_out(obs: Any, rec: Any, est: np.ndarray, nu: np.ndarray, dt: float) -> Any:
+def _held_out(obs: Any, model: Any, rec: Any, est: np.ndarray, nu: np.ndarray) -> Any:
     """One record's observer run for the error model (``error_fit.HeldOutRun``)."""
     from evie_estimator.identification.error_fit import HeldOutRun
 
     names = tuple(obs.inputs)
     push = (rec.u[:, names.index("external_force")] if "external_force" in names
             else np.zeros(len(rec)))
+    region = getattr(getattr(model, "dictionary", None), "height_range", None)
+    h = rec.observed[:, 0]
+    oor = (h < region[0]) | (h > region[1]) if region is not None else None
     return HeldOutRun(y=rec.y, estimate=est, innovation=nu, push=push,
                       variance=np.asarray(obs.variance(0)),
-                      innovation_variance=np.asarray(obs.innovation_variance), dt=float(dt))
+                      innovation_variance=np.asarray(obs.innovation_variance),
+                      dt=float(model.dt), out_of_region=oor)
 
 
 def evaluate(model: Any, records: Sequence[Any], observer_config: Any = None, *,

@@ -9,10 +9,13 @@ newtons during a push into the surface and by millinewtons at rest), so the erro
 is a function of where the robot is, from features of the sample known before its update:
 
     psi[k] = [(w^[k-1] / w_s)^2, (Fd^[k-1] / F_s)^2, ((Fd^[k-1] - Fd^[k-2]) / F_s)^2,
-              (F_ext[k] / F_e)^2, exp(-max(h^[k-1], 0) / h_s)]
+              (F_ext[k] / F_e)^2, exp(-max(h^[k-1], 0) / h_s), m[k]],
+    m[k] = max(exp(-dt / tau) m[k-1], (F_ext[k] / F_e)^2)
 
 (``FEATURES``, ``FEATURE_SCALES``: the previous estimate's velocity, drag and drag change,
-the known push of the sample, the nearness of the surface). For each output j and each
+the known push of the sample, the nearness of the surface, and the last push's square held
+and decaying with ``tau`` = ``AFTER_PUSH`` seconds: a push into the surface leaves the
+robot in contact and rebounding for about that long, where the model errs most). For each output j and each
 measured channel i
 
     var_e_j[k] = kappa_j^2 (a_j P_jj[k] + c_j^T psi[k])    (estimate error, output units^2)
@@ -43,40 +46,52 @@ from evie_estimator.errors import ModelError
 __all__ = ["FEATURES", "FEATURE_SCALES", "ErrorModel", "feature_vector", "feature_matrix"]
 
 #: The features, in the order of the coefficients' columns.
-FEATURES: tuple[str, ...] = ("velocity", "drag", "drag_change", "push", "near_surface")
-#: Their scales: velocity [m/s], drag and drag change [N], push [N], nearness [m].
+FEATURES: tuple[str, ...] = ("velocity", "drag", "drag_change", "push", "near_surface",
+                              "after_push")
+#: Their scales: velocity [m/s], drag and drag change [N], push [N], nearness [m], the time
+#: constant of the push's memory [s].
 FEATURE_SCALES: dict[str, float] = {"velocity": 0.01, "drag": 0.1, "drag_change": 0.1,
-                                    "push": 1.0, "near_surface": 0.5e-3}
+                                    "push": 1.0, "near_surface": 0.5e-3, "after_push": 0.5}
+AFTER_PUSH = FEATURE_SCALES["after_push"]
 _N_PSI = len(FEATURES)
-_WS, _FS, _FC, _FE, _HS = (FEATURE_SCALES[k] for k in FEATURES)
+_WS, _FS, _FC, _FE, _HS = (FEATURE_SCALES[k] for k in FEATURES[:5])
 
 
-def feature_vector(previous: ArrayLike, before: ArrayLike, push: float,
-                   out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """``psi`` of a sample (module docstring) from the estimate ``[h, w, Fg, Fd]`` of the
-    sample before (``previous``), the one before that (``before``) and the known push [N]
-    of the sample (0 without one). ``out`` is filled and returned when given."""
-    psi = np.empty(_N_PSI) if out is None else out
+def feature_vector(previous: ArrayLike, before: ArrayLike, push: float, decay: float,
+                   out: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``psi`` of a sample (module docstring), in place in ``out`` (which holds the sample
+    before's, for the push's memory): from the estimate ``[h, w, Fg, Fd]`` of the sample
+    before (``previous``), the one before that (``before``), the known push [N] of the sample
+    (0 without one) and the memory's decay per sample ``exp(-dt / AFTER_PUSH)``."""
+    psi = out
     h, w, fd = float(previous[0]), float(previous[1]), float(previous[3])
     psi[0] = (w / _WS) ** 2
     psi[1] = (fd / _FS) ** 2
     psi[2] = ((fd - float(before[3])) / _FC) ** 2
     psi[3] = (push / _FE) ** 2 if math.isfinite(push) else 0.0
     psi[4] = math.exp(-max(h, 0.0) / _HS) if math.isfinite(h) else 1.0
+    psi[5] = max(decay * psi[5], psi[3])
     return psi
 
 
-def feature_matrix(X: ArrayLike, push: ArrayLike) -> NDArray[np.float64]:
-    """``psi`` of every sample of one record's estimates ``X`` (N, 4) and known pushes (N,):
-    row k from ``X[k-1]`` and ``X[k-2]`` (the first rows repeat the first estimate)."""
+def feature_matrix(X: ArrayLike, push: ArrayLike, dt: float) -> NDArray[np.float64]:
+    """``psi`` of every sample of one record's estimates ``X`` (N, 4) and known pushes (N,)
+    at sample time ``dt`` [s]: row k from ``X[k-1]`` and ``X[k-2]`` (the first rows repeat
+    the first estimate), as ``feature_vector`` makes them sample by sample."""
     X = np.asarray(X, dtype=float)
     push = np.nan_to_num(np.asarray(push, dtype=float).ravel())
     prev = np.vstack([X[:1], X[:-1]])
     before = np.vstack([prev[:1], prev[:-1]])
     h, w, fd = prev[:, 0], prev[:, 1], prev[:, 3]
+    p2 = (push / _FE) ** 2
+    memory = np.empty_like(p2)
+    decay, m = math.exp(-dt / AFTER_PUSH), 0.0
+    for k, p in enumerate(p2.tolist()):  # a peak hold: not a linear filter
+        m = max(decay * m, p)
+        memory[k] = m
     return np.column_stack([
         (w / _WS) ** 2, (fd / _FS) ** 2, ((fd - before[:, 3]) / _FC) ** 2,
-        (push / _FE) ** 2, np.exp(-np.clip(np.nan_to_num(h), 0.0, None) / _HS)])
+        p2, np.exp(-np.clip(np.nan_to_num(h), 0.0, None) / _HS), memory])
 
 
 def _array(value: Any, shape: tuple[int, ...], name: str, nonneg: bool) -> NDArray[np.float64]:

@@ -105,7 +105,7 @@ PARAMETERS: dict[str, Param] = {
         "check", (0.0, 3600.0)),
     "model_check.window": Param(1.0, "[s] sliding window of the model check (a transient "
                                 "of the robot lasts about this long)", (0.05, 60.0)),
-    "model_check.warmup": Param(2.0, "[s] no model-check alarm this long after the filter "
+    "model_check.warmup": Param(4.0, "[s] no model-check alarm this long after the filter "
                                 "starts or restarts (its own start-up transient)",
                                 (0.0, 600.0)),
     "state_source": source_param("/evie/state"),

@@ -25,7 +25,12 @@ the tail probability a window may have for the false-alarm rate asked for,
 
 An alarm also comes when the robot has been outside the region the model was identified on
 for a whole window (pinned to the surface, or off its film): no model of the film holds
-there. The check starts once a window has filled after the filter's start (its own start-up
+there. A sample outside it, and the ``AFTER_REGION`` seconds after one, count for that rule
+only: their innovations enter the window as zero (a push pressing the robot into contact and
+its rebound are not a misfit of the film's dynamics; measured on 30 nominal closed loops of
+benchmarks/bench_trust.py: the two runs whose 4.8 and 5.0 N pushes reached contact took the
+scatter to 1.17 and 1.39 times the threshold with those samples, 0.83 and 0.90 without, and
+no mismatch case moved). The check starts once a window has filled after the filter's start (its own start-up
 transient is not the robot's) and ``warmup`` has passed.
 """
 
@@ -42,11 +47,14 @@ from scipy import stats
 
 from evie_estimator.errors import ObserverDesignError
 
-__all__ = ["CheckConfig", "ModelCheck", "null_moments", "window_statistics", "CLIP"]
+__all__ = ["CheckConfig", "ModelCheck", "null_moments", "window_statistics", "CLIP",
+           "AFTER_REGION"]
 
 #: Largest contribution of one normalised innovation channel to T [-]: a single wild sample
 #: (a sensor fault the gate let through) is not a window of misfit.
 CLIP = 25.0
+#: [s] after a sample outside the identified region its innovations are not judged either.
+AFTER_REGION = 0.5
 
 
 @dataclass(frozen=True)
@@ -67,7 +75,7 @@ class CheckConfig:
 
     false_alarm_rate: float = 1.0
     window: float = 1.0
-    warmup: float = 2.0
+    warmup: float = 4.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.false_alarm_rate) and self.false_alarm_rate >= 0):
@@ -84,14 +92,29 @@ def _tau2(samples: int) -> float:
     return samples * (samples * samples - 1) / 12.0
 
 
-def window_statistics(z: NDArray[np.float64], samples: int) -> NDArray[np.float64]:
+def excluded(out_of_region: NDArray[np.bool_], after: int) -> NDArray[np.bool_]:
+    """The samples the statistic does not judge: outside the region, or within ``after``
+    samples after such a sample."""
+    out = np.asarray(out_of_region, dtype=bool).copy()
+    for k in np.nonzero(out_of_region)[0]:
+        out[k:k + after + 1] = True
+    return out
+
+
+def window_statistics(z: NDArray[np.float64], samples: int,
+                      out_of_region: NDArray[np.bool_] | None = None,
+                      after: int = 0) -> NDArray[np.float64]:
     """T of every full window of ``samples`` rows of normalised innovations ``z`` (N, 2)
-    (module docstring; each channel clipped at ``sqrt(CLIP)``), as :class:`ModelCheck`
+    (module docstring; each channel clipped at ``sqrt(CLIP)``, zero where not finite and
+    where ``out_of_region`` or up to ``after`` samples after it), as :class:`ModelCheck`
     computes it sample by sample."""
     z = np.asarray(z, dtype=float)
     if len(z) < samples:
         return np.zeros(0)
-    zc = np.clip(z, -math.sqrt(CLIP), math.sqrt(CLIP))
+    zc = np.clip(np.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0), -math.sqrt(CLIP),
+                 math.sqrt(CLIP))
+    if out_of_region is not None:
+        zc[excluded(out_of_region, after)] = 0.0
     i = np.arange(len(zc), dtype=float)[:, None]
     c0 = np.vstack([np.zeros(2), np.cumsum(zc, axis=0)])
     c1 = np.vstack([np.zeros(2), np.cumsum(i * zc, axis=0)])
@@ -127,6 +150,8 @@ class ModelCheck:
     def __init__(self, config: CheckConfig, dt: float, null: Mapping | None = None) -> None:
         self.config = config
         self.samples = max(3, int(round(config.window / dt)))
+        self._after = int(round(AFTER_REGION / dt))
+        self._unjudged = 0  # samples still to come that are not judged
         self._warmup = max(self.samples, int(round(config.warmup / dt)))
         mean, var, self.calibrated = self._moments(null)
         self.null_mean, self.null_var = mean, var
@@ -176,6 +201,7 @@ class ModelCheck:
         self._i = 0
         self._out.clear()
         self._n_out = 0
+        self._unjudged = 0
         self._since_start = 0
         self.statistic = 0.0
         self.alarm = False
@@ -185,8 +211,12 @@ class ModelCheck:
         """Take the normalised innovations of one filtered sample (and whether its update
         left the identified region); returns whether the check is in alarm."""
         cap = math.sqrt(CLIP)
-        zh = min(max(z_h, -cap), cap) if math.isfinite(z_h) else 0.0
-        zw = min(max(z_w, -cap), cap) if math.isfinite(z_w) else 0.0
+        if out_of_region:
+            self._unjudged = self._after + 1
+        judged = self._unjudged == 0
+        self._unjudged = max(0, self._unjudged - 1)
+        zh = min(max(z_h, -cap), cap) if math.isfinite(z_h) and judged else 0.0
+        zw = min(max(z_w, -cap), cap) if math.isfinite(z_w) and judged else 0.0
         s, i = self._s, self._i
         self._z.append((zh, zw))
         s[0] += zh

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evie_estimator.models.error_model import FEATURES, ErrorModel, feature_vector
+from evie_estimator.models.error_model import AFTER_PUSH, FEATURES, ErrorModel, feature_vector
 from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.model_check import CheckConfig, ModelCheck
 
@@ -103,6 +103,7 @@ class EstimateTrust:
         null: Mapping | None = error_model.check if error_model is not None else None
         self.check = ModelCheck(check, float(estimator.dt), null)
         self._psi = np.zeros(len(FEATURES))
+        self._decay = math.exp(-float(estimator.dt) / AFTER_PUSH)
         self._prev: NDArray[np.float64] | None = None
         self._before: NDArray[np.float64] | None = None
         self.std = np.full(4, math.nan)
@@ -111,6 +112,7 @@ class EstimateTrust:
     def restart(self) -> None:
         """The filter restarted: no previous estimate, the check's warm-up again."""
         self._prev = self._before = None
+        self._psi[:] = 0.0
         self.check.restart()
 
     def _std(self, steps: int) -> NDArray[np.float64]:
@@ -128,7 +130,7 @@ class EstimateTrust:
         """
         prev = X if self._prev is None else self._prev
         before = prev if self._before is None else self._before
-        feature_vector(prev, before, push, out=self._psi)
+        feature_vector(prev, before, push, self._decay, self._psi)
         s = self._estimator.innovation_variance if self._varying else self._s
         if self._em is not None:
             s = self._em.innovation_variance(self._psi, s)
