@@ -497,7 +497,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"odd models {', '.join(odd)} (made in {time.monotonic() - t0:.0f} s)")
     runs = plan(args, mods, odd)
     results = {k: run_all(v, args.jobs) for k, v in runs.items()}
-    for k, rows in results.items():
+    for rows in results.values():
         for r in rows:
             if r.error:
                 print(f"run {r.run.group}/{r.run.case}/{r.run.model}/{r.run.seed}: {r.error}")

@@ -20,7 +20,7 @@ from evie_estimator.observers.model_check import (
     null_moments,
     window_statistics,
 )
-from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observers.runtime import ObserverRuntime, Status
 from evie_estimator.observers.trust import error_model_of
 
 NF = len(FEATURES)

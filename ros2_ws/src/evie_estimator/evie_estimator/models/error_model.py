@@ -15,8 +15,8 @@ is a function of where the robot is, from features of the sample known before it
 (``FEATURES``, ``FEATURE_SCALES``: the previous estimate's velocity, drag and drag change,
 the known push of the sample, the nearness of the surface, and the last push's square held
 and decaying with ``tau`` = ``AFTER_PUSH`` seconds: a push into the surface leaves the
-robot in contact and rebounding for about that long, where the model errs most). For each output j and each
-measured channel i
+robot in contact and rebounding for about that long, where the model errs most). For each
+output j and each measured channel i
 
     var_e_j[k] = kappa_j^2 (a_j P_jj[k] + c_j^T psi[k])    (estimate error, output units^2)
     var_nu_i[k] = b_i S_ii + d_i^T psi[k]                     (innovation, m^2, m^2/s^2)

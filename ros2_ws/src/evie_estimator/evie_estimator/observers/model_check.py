@@ -30,8 +30,8 @@ only: their innovations enter the window as zero (a push pressing the robot into
 its rebound are not a misfit of the film's dynamics; measured on 30 nominal closed loops of
 benchmarks/bench_trust.py: the two runs whose 4.8 and 5.0 N pushes reached contact took the
 scatter to 1.17 and 1.39 times the threshold with those samples, 0.83 and 0.90 without, and
-no mismatch case moved). The check starts once a window has filled after the filter's start (its own start-up
-transient is not the robot's) and ``warmup`` has passed.
+no mismatch case moved). The check starts once a window has filled after the filter's start
+(its own start-up transient is not the robot's) and ``warmup`` has passed.
 """
 
 from __future__ import annotations
