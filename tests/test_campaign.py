@@ -204,3 +204,83 @@ def test_the_outputs_of_a_campaign(tmp_path):
     row = rows[int(worst.stem.split("-")[1])]
     _same_rows([scenario_metrics(load_scenario(worst))],
                [{k: row[k] for k in METRIC_UNITS}])
+
+
+def _scheduler(port: int, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([str(CAMPAIGN_EXE), "scheduler", "--host", "127.0.0.1", "--port",
+                             str(port), "--no-dashboard"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _workers(address: str, n: int, env: dict) -> list[subprocess.Popen]:
+    workers = [subprocess.Popen([str(CAMPAIGN_EXE), "worker", address, "--nthreads", "1",
+                                 "--no-nanny", "--no-dashboard"], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+               for _ in range(n)]
+    from distributed import Client
+
+    with Client(address, timeout=30) as client:
+        client.wait_for_workers(n, timeout=60)
+    return workers
+
+
+@pytest.mark.slow
+def test_a_scheduler_killed_mid_campaign_stops_it_in_one_line_and_a_new_one_resumes_it(
+        tmp_path):
+    """SIGKILL of the Dask scheduler: the campaign says so in one line and exits 1 with its
+    finished parts whole; --resume on a new scheduler (new workers) runs only the rest."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    path = _campaign(tmp_path, runs=15)
+    out = tmp_path / "out"
+    procs: list[subprocess.Popen] = []
+    try:
+        port = _free_port()
+        address = f"tcp://127.0.0.1:{port}"
+        scheduler = _scheduler(port, env)
+        procs.append(scheduler)
+        procs += _workers(address, 1, env)
+        campaign = _cli(str(path), "-o", str(out), "--scheduler", address,
+                        "--batch-size", "1", "--keep-bags", "none")
+        deadline = time.monotonic() + 120
+        while len(list((out / "parts").glob("part-*.parquet"))) < 3:
+            assert campaign.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        scheduler.kill()
+        stdout, stderr = campaign.communicate(timeout=120)
+        assert campaign.returncode == 1, stderr
+        lines = stderr.strip().splitlines()
+        assert len(lines) == 1, stderr
+        assert lines[0].startswith(f"campaign: lost the scheduler {address}")
+        assert "--resume" in lines[0] and "Traceback" not in stderr
+        assert not (out / "runs.parquet").exists()
+        kept = {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("part-*.parquet")}
+        assert 3 <= len(kept) < 30
+        from evie_bringup.campaigns.results import PartStore
+
+        before = PartStore(out).rows()  # every part reads back whole
+        assert len(before) == len(kept) and len({r["run"] for r in before}) == len(kept)
+        for p in procs:
+            p.kill()
+            p.wait(timeout=30)
+        procs.clear()
+
+        port = _free_port()
+        address = f"tcp://127.0.0.1:{port}"
+        procs.append(_scheduler(port, env))
+        procs += _workers(address, 1, env)
+        resumed = _cli(str(path), "-o", str(out), "--scheduler", address, "--resume",
+                       "--keep-bags", "none")
+        stdout, stderr = resumed.communicate(timeout=300)
+        assert resumed.returncode == 0, stderr
+        assert f"{30 - len(kept)} runs this call" in stdout
+        for name, mtime in kept.items():  # the finished batches were kept, not run again
+            assert (out / "parts" / name).stat().st_mtime_ns == mtime
+        rows = read_table(out / "runs.parquet")
+        assert [r["run"] for r in rows] == list(range(30))  # each exactly once
+        assert sum(r["failed"] for r in rows) == 0
+        first = min(r["run"] for r in before)
+        _same_rows([rows[first]], run_batch(load_campaign(path), [first]))
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=30)

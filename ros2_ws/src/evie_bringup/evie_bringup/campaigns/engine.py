@@ -7,7 +7,9 @@ submits one task per batch of runs (:func:`evie_bringup.campaigns.runner.run_bat
 each batch's rows as a part the moment it comes back (:class:`.results.PartStore`), and shows
 runs done, failed and the rate. A worker that dies takes its tasks with it and the scheduler
 runs them again elsewhere; a batch's part is written once, by the client, so no run is lost
-or counted twice. Resuming (``resume=True``) runs only the runs without a part.
+or counted twice. A scheduler that dies (SIGKILL, its host lost) cancels every task: the
+campaign then stops with one line (:class:`SchedulerLostError`), its finished parts whole, and
+resuming (``resume=True``) on any scheduler runs only the runs without a part.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import CancelledError
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,10 +30,17 @@ from evie_bringup.campaigns.results import PartStore
 from evie_bringup.campaigns.runner import run_batch, run_one
 from evie_bringup.campaigns.spec import CampaignError, CampaignSpec
 
-__all__ = ["CampaignRun", "batches", "fingerprint", "run_campaign", "connect"]
+__all__ = ["CampaignRun", "SchedulerLostError", "batches", "fingerprint", "run_campaign",
+           "connect"]
 
 #: How long to wait for an existing scheduler [s].
 CONNECT_TIMEOUT = 10.0
+#: How long closing the client may take once its scheduler is gone [s].
+CLOSE_TIMEOUT = 5.0
+
+
+class SchedulerLostError(CampaignError):
+    """The scheduler went away mid-campaign; the parts written so far are whole."""
 
 
 @dataclass
@@ -132,17 +142,21 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
     CampaignError
         ``out`` holds something else, or the scheduler cannot be reached (then nothing is
         written).
+    SchedulerLostError
+        The scheduler was lost mid-campaign (Dask cancels every task with
+        ``scheduler-connection-lost``): the parts written so far stay.
     KeyboardInterrupt
         Ctrl-C: the parts written so far stay; the client and cluster are closed.
     """
     client, cluster = connect(scheduler, workers)
+    ran = 0
     try:
         store = _prepare(spec, Path(out), resume)
         done = store.done()
         pending = [i for i in range(spec.n_runs) if i not in done]
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
         size = _batch_size(len(pending), n_workers, batch_size)
-        ran = failed = 0
+        failed = 0
         warm = time.monotonic()
         if pending:  # every worker imports the cores and reads the models once, untimed
             client.run(run_one, spec, pending[0])
@@ -165,7 +179,20 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
         return CampaignRun(total=spec.n_runs, ran=ran, failed=failed,
                            wall_time=time.monotonic() - start, workers=n_workers,
                            warmup=start - warm)
+    except (CancelledError, OSError) as exc:
+        if client.status == "running":  # a task's own error, the scheduler still there
+            raise
+        # Dask cancels every future when the scheduler connection drops (the client then
+        # keeps trying to reconnect, logging each failure): stop here instead, with the
+        # parts on disk.
+        logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
+        where = scheduler or "of the local cluster"
+        raise SchedulerLostError(
+            f"lost the scheduler {where} after {ran} runs of this call "
+            f"({getattr(exc, 'reason', None) or type(exc).__name__}); the finished batches "
+            f"are in {Path(out) / 'parts'}: go on with --resume on a running scheduler"
+        ) from None
     finally:
-        client.close()
+        client.close(timeout=CLOSE_TIMEOUT)
         if cluster is not None:
             cluster.close()
