@@ -34,7 +34,6 @@ from evie_sim_node.plant_params import PlantParams
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 W_NET = 0.315
 H0 = 3.0e-3
-SAFE = 8.5
 
 
 @pytest.fixture(scope="module")
@@ -135,9 +134,21 @@ class TestMessages:
         assert c.voltage == pytest.approx(11.0) and math.isnan(c.height_setpoint)
 
 
+def _auto_safe_voltage(node) -> float:
+    """[V] safe_voltage 'auto' of the node's model: 20 % of thrust below its safety limit."""
+    from evie_controller.controller_setup import model_net_weight
+    from evie_ros_common.safety import fallback_voltage_range
+
+    _, escape = fallback_voltage_range(model_net_weight(node.model),
+                                       node.config.limits.k_thrust)
+    return math.sqrt(0.8) * escape
+
+
 class TestWatchdog:
     def test_stale_and_non_finite_estimates_give_safe_voltage_then_recovery(self, rig):
         r = rig()
+        SAFE = r.node.config.safe_voltage
+        assert SAFE == pytest.approx(_auto_safe_voltage(r.node), rel=1e-12)
         for _ in range(5):
             r.send()
         assert r.send(status=GroundEffectEstimate.STATUS_STALE).voltage == SAFE
@@ -153,6 +164,7 @@ class TestWatchdog:
 
     def test_missing_estimates_give_safe_voltage_within_the_timeout(self, rig):
         r = rig(estimate_timeout=0.2)
+        SAFE = r.node.config.safe_voltage
         for _ in range(5):
             r.send()
         n = len(r.driver.cmds)

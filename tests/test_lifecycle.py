@@ -33,7 +33,6 @@ from evie_ros_common.stamps import stamp_ns, to_stamp
 
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 DT_NS = 10_000_000
-SAFE = 8.5  # [V] the controller's default safe_voltage
 OBSERVER, CONTROLLER = "evie_observer", "evie_controller"
 T = Transition
 QUIET = 0.5  # [s] how long "nothing more" is watched for (the controller's watchdog: 0.1 s)
@@ -43,6 +42,17 @@ def _default_model() -> str:
     from evie_estimator.models.model_file import resolve_model_path
 
     return str(resolve_model_path("default"))
+
+
+def _default_safe_voltage() -> float:
+    """[V] the controller's default safe_voltage ('auto') on the shipped model."""
+    from evie_controller.controller_setup import configure, resolve_values
+    from evie_estimator.models.model_file import load_model
+
+    return configure(resolve_values({}), load_model(_default_model())).config.safe_voltage
+
+
+SAFE = _default_safe_voltage()
 
 
 class Probe(Node):

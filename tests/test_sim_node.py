@@ -219,14 +219,72 @@ def test_parameters_validated(rig, spin_until, ros_context):
     assert spin_until(ex, lambda: probe.truth and probe.truth[-1].net_weight == 0.3, 3.0)
 
 
-def test_main_refuses_bad_parameters_in_one_line():
+@pytest.mark.parametrize(("arg", "says"), [
+    ("mass:=-1.0", "mass"),
+    ("pump_timeout_voltage:=fast", "pump_timeout_voltage must be 'auto' or a number in "
+                                   "[0, 1000], got 'fast'"),
+    ("pump_timeout_voltage:=2000.0", "pump_timeout_voltage = 2000.0 outside [0, 1000]"),
+    ("pump_timeout_voltage:=[1.0]", "pump_timeout_voltage must be 'auto' or a number"),
+])
+def test_main_refuses_bad_parameters_in_one_line(arg, says):
     proc = subprocess.run(
-        [sys.executable, "-m", "evie_sim_node.sim_node", "--ros-args", "-p", "mass:=-1.0"],
+        [sys.executable, "-m", "evie_sim_node.sim_node", "--ros-args", "-p", arg],
         capture_output=True, text=True, timeout=60,
     )
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "mass" in lines[0], proc.stderr
+    assert len(lines) == 1 and says in lines[0], proc.stderr
+
+
+#: W_net / T(12 V) of the paper's four Fig. 10 behaviours (docs/design.md).
+FIG10_BETAS = (0.25, 0.5, 0.9, 1.6)
+
+
+@pytest.mark.parametrize("params", [{"net_weight": beta} for beta in FIG10_BETAS]
+                         + [{"roughness": 0.5}, {"roughness": 0.5, "net_weight": 0.9}],
+                         ids=[f"beta{b}" for b in FIG10_BETAS] + ["rough", "rough-beta0.9"])
+def test_every_fig10_weight_and_a_rough_surface_start_with_the_default_fallback(
+        ros_context, params):
+    """Round two's defaults refused a valid robot (net_weight 0.175 N: "pump_timeout_voltage =
+    8.5 is outside its safe range [0, 6.651]"); 'auto' derives the fallback from the plant,
+    20 % of thrust below its limit."""
+    from evie_ros_common.safety import FALLBACK_THRUST_MARGIN
+    from evie_sim_node.analysis import fallback_voltage_range
+    from evie_sim_node.plant_params import PlantParams
+
+    if "net_weight" in params:  # beta -> W_net at 12 V
+        params = {**params, "net_weight": params["net_weight"] * PlantParams().thrust(12.0)}
+    sim = make_sim(ros_context, **params)
+    try:
+        assert sim.get_parameter("pump_timeout_voltage").value == "auto"
+        film, escape = fallback_voltage_range(sim.runtime.params)
+        volts = sim.runtime.config.pump_timeout_voltage
+        assert (volts / escape) ** 2 == pytest.approx(1.0 - FALLBACK_THRUST_MARGIN, rel=1e-12)
+        assert 0.0 < volts < escape
+        if "roughness" not in params:  # docs/design.md's film: it rides it, too
+            assert volts > film
+    finally:
+        sim.destroy_node()
+
+
+def test_a_fallback_given_on_the_command_line_is_taken_and_checked(ros_context):
+    sim = SimNode(context=ros_context, cli_args=[
+        "--ros-args", "-p", "net_weight:=0.315", "-p", "pump_timeout_voltage:=8.0"])
+    try:
+        assert sim.runtime.config.pump_timeout_voltage == 8.0
+        assert sim.get_parameter("pump_timeout_voltage").value == 8.0
+    finally:
+        sim.destroy_node()
+    sim = SimNode(context=ros_context, cli_args=[
+        "--ros-args", "-p", "net_weight:=0.315", "-p", "pump_timeout_voltage:=8"])  # an int
+    try:
+        assert sim.runtime.config.pump_timeout_voltage == 8.0
+    finally:
+        sim.destroy_node()
+    with pytest.raises(SimError, match=r"pump_timeout_voltage = 9 is outside its safe range "
+                                       r"\[0, 8.923\]"):
+        SimNode(context=ros_context, cli_args=[
+            "--ros-args", "-p", "net_weight:=0.315", "-p", "pump_timeout_voltage:=9.0"])
 
 
 def test_lockstep_with_a_slower_sensor_advances_to_the_next_sample(rig, spin_until):
@@ -399,13 +457,18 @@ def test_harmful_values_inside_the_ranges_are_refused_unless_overridden(ros_cont
         make_sim(ros_context, net_weight=0.315, pump_timeout_voltage=1000.0)
     with pytest.raises(SimError, match=r"max_push_force = 10000 is outside its safe range"):
         make_sim(ros_context, max_push_force=1e4)
-    sim = make_sim(ros_context, net_weight=0.315)
+    sim = make_sim(ros_context, net_weight=0.315, pump_timeout_voltage=8.5)
     try:
         for name, value in (("pump_timeout_voltage", 15.0), ("max_push_force", 1e4),
                             ("net_weight", 0.2)):  # lighter: 8.5 V would throw it off
             res = sim.set_parameters([Parameter(name, value=value)])[0]
             assert not res.successful and "safe range" in res.reason, (name, res.reason)
         assert sim.set_parameters([Parameter("pump_timeout_voltage", value=8.0)])[0].successful
+        # back to auto, the lighter robot is taken: the fallback follows it down
+        assert sim.set_parameters([Parameter("pump_timeout_voltage", value="auto")])[0]\
+            .successful
+        assert sim.set_parameters([Parameter("net_weight", value=0.2)])[0].successful
+        assert sim.runtime.config.pump_timeout_voltage == pytest.approx(6.360, abs=1e-3)
         res = sim.set_parameters([Parameter("allow_unsafe_limits", value=True)])[0]
         assert not res.successful  # read-only: only at start
     finally:

@@ -227,3 +227,25 @@ def test_the_mpc_law_runs_the_stacks_loop_and_the_offline_one_alike(tmp_path):
     # a rare solve that ends inaccurate or late takes the previous plan's next move (its
     # job, counted); none fell back to the LQR
     assert values["mpc_lqr"] == "0" and int(values["mpc_shifted"]) <= 2
+
+
+#: W_net / T(12 V) of the paper's four Fig. 10 behaviours (docs/design.md): at T = 0.35 N.
+FIG10_WEIGHTS = {0.25: 0.0875, 0.5: 0.175, 0.9: 0.315, 1.6: 0.56}
+
+
+@pytest.mark.parametrize("sim", [f"{{net_weight: {w}}}" for w in FIG10_WEIGHTS.values()]
+                         + ["{roughness: 0.5}"],
+                         ids=[f"beta{b}" for b in FIG10_WEIGHTS] + ["rough"])
+def test_every_fig10_weight_and_a_rough_surface_run_with_the_default_fallbacks(tmp_path,
+                                                                             sim):
+    """No fallback voltage set: the simulator derives its own from the plant, the controller
+    its own from the model; neither refuses (round two refused 0.175 N and roughness 0.5)."""
+    text = CLOSED_LOOP.replace("duration: 6.0", "duration: 1.0").replace(
+        "sim: {net_weight: 0.315, initial_height: 0.003}", f"sim: {sim}").replace(
+        "pushes: [{time: 1.0, force: -5.0, duration: 0.1}]", "pushes: []").replace(
+        ", {time: 4.0, height: 0.0025}", "")
+    bag = tmp_path / "run.mcap"
+    simulate_to_bag(_scenario(tmp_path, text), bag, progress=False)
+    arrays = read_arrays(bag)
+    assert len(arrays["/evie/truth"]) == 101 and len(arrays["/evie/pump_cmd"]) == 101
+    assert np.all(np.isfinite(arrays["/evie/truth"]["height"]))

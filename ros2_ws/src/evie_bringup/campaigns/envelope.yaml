@@ -9,9 +9,6 @@ set:
   duration: 12.0         # [s]: the push at 4 s and the 1.5 N one at 8 s, then 4 s of settling
   setpoints: [{time: 0.0, height: 0.003}]
   buoyancy_changes: []
-  # 8 V fallbacks: within the safety limits of every weight here (evie_ros_common.safety)
-  sim.pump_timeout_voltage: 8.0   # [V]
-  controller.safe_voltage: 8.0    # [V]
 grid:
   sim.net_weight: [0.29, 0.30, 0.31, 0.32, 0.33, 0.34]   # [N]
 draws:

@@ -9,8 +9,6 @@ set:
   duration: 12.0         # [s]
   setpoints: [{time: 0.0, height: 0.003}]
   buoyancy_changes: []
-  sim.pump_timeout_voltage: 8.0   # [V] within the safety limits of every weight drawn
-  controller.safe_voltage: 8.0    # [V]
 grid:
   controller_mode: [lqr, pid]
 draws:

@@ -119,18 +119,23 @@ evie_controller:
     # estimates in a row on a time line of their own (a restarted observer) that start a new
     # one [read-only]
     timeline_confirm: 5
-    # [V] pump voltage while the estimate is unusable. 8.5 V is a voltage at which the
-    # stack's plant (W_net 0.315 N +/- 30 %, docs/design.md's ground force) has exactly one
-    # equilibrium, the stable film point (0.6 to 2.0 mm over that weight range), and no
-    # unstable one: its thrust 0.176 N times the largest free-stream gain 1 + phi (1.15, the
-    # fountain bump) stays below the lightest net weight (0.22 N), so the robot can neither
-    # escape nor stay away from the surface, and three times it (the film's cushion at
-    # contact) exceeds the heaviest (0.41 N), so it rides on the film rather than on the hull.
-    # For another robot: choose V with W_max / 3 < k_T V^2 < W_min / 1.15.
+    # [V] pump voltage while the estimate is unusable, 'auto' or a number in [0, 48]. A good
+    # fallback leaves the robot with exactly one equilibrium, the stable film point, and no
+    # unstable one: its thrust times the largest free-stream gain 1 + phi (1.15, the fountain
+    # bump) stays below the lightest net weight, so the robot can neither escape nor stay
+    # away from the surface, and three times it (the film's cushion at contact) exceeds the
+    # heaviest, so it rides on the film rather than on the hull. For a robot of W_net +/- 30 %:
+    # W_max / 3 < k_T V^2 < W_min / 1.15.
     # Safety limit, enforced at start and on every change: k_T V^2 < W_min / 1.15 with W_net
     # the model's (its operating point's force balance; 8.87 V for the shipped model), so
     # the pump alone can never throw the robot off its film (evie_ros_common.safety).
-    safe_voltage: 8.5
+    # auto (the default): derived from the model's operating point and k_T, 20 % of thrust
+    # below that limit, V = sqrt(0.8) V_limit (7.93 V for the shipped model): the limit
+    # already allows for W_net +/- 30 %, the 20 % for the pump (a pump 25 % stronger than
+    # its k_T, or a voltage 11.8 % high, stays within the limit), and the robot still rides
+    # its film, which it does from 0.84 V_limit on. The node logs the value; /diagnostics
+    # shows it (safe voltage [V]).
+    safe_voltage: auto
     # take a safe_voltage beyond its safety limit, with a warning in the log; false refuses
     # it in one line [read-only]
     allow_unsafe_limits: false

@@ -100,6 +100,8 @@ class ControllerNode(ManagedNode):
             f"{self._setup.delay_source}")
         if self._setup.safety_note:  # a safety limit allow_unsafe_limits let through
             self.get_logger().warning(self._setup.safety_note)
+        if self._setup.derived_note:
+            self.get_logger().info(self._setup.derived_note)
 
     def _new_runtime(self) -> ControllerRuntime:
         return ControllerRuntime(self._law, self._config, self._values["stamp_jump"],
@@ -253,6 +255,7 @@ class ControllerNode(ManagedNode):
             "setpoint range [m]": f"[{law.setpoints.h_min:.6g}, {law.setpoints.h_max:.6g}]",
             "setpoint range source": self._setup.region_note,
             "k_T [N/V^2]": f"{self._config.limits.k_thrust:.6g} ({self._setup.kt_source})",
+            "safe voltage [V]": f"{self._config.safe_voltage:.4g}",
             "input delay": f"{self._config.input_delay} ({self._setup.delay_source})",
             "model_file": str(self.model_path),
         }

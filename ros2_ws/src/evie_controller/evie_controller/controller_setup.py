@@ -9,7 +9,7 @@ from typing import Any
 
 from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.robot import K_THRUST
 from evie_ros_common.sources import source_param
 
@@ -22,7 +22,7 @@ from .mpc import MpcSettings
 from .pid import PidGains
 
 __all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net_weight",
-           "check_safe_voltage"]
+           "safe_voltage_of", "check_safe_voltage"]
 
 #: Every parameter, its unit and its range (config/controller.yaml documents the defaults).
 PARAMETERS: dict[str, Param] = {
@@ -97,10 +97,11 @@ PARAMETERS: dict[str, Param] = {
                         (1e-3, 3600.0), read_only=True),
     "timeline_confirm": Param(5, "estimates in a row on a time line of their own (a restarted "
                               "observer) that start a new one", (1, 1000), read_only=True),
-    "safe_voltage": Param(8.5, "[V] pump voltage while estimates are stale or missing "
-                           "(config/controller.yaml says why 8.5 V; at most the model's "
-                           "escape voltage unless allow_unsafe_limits)",
-                           (0.0, 48.0)),
+    "safe_voltage": Param(AUTO, "[V] pump voltage while estimates are stale or missing; "
+                           "'auto' = from the model's operating point and k_T, 20 % of thrust "
+                           "below its safety limit (at most the model's escape voltage "
+                           "unless allow_unsafe_limits; config/controller.yaml says why)",
+                           (0.0, 48.0), auto=True),
     "allow_unsafe_limits": Param(False, "take a safe_voltage that could throw the robot off "
                                  "its film (evie_ros_common.safety)", read_only=True),
     "estimate_source": source_param("/evie/estimate"),
@@ -131,6 +132,7 @@ class Configured:
     kt_source: str
     delay_source: str
     safety_note: str = ""  # a safety limit allow_unsafe_limits let through
+    derived_note: str = ""  # what safe_voltage 'auto' became
 
 
 def configure(v: Mapping[str, Any], model: Any) -> Configured:
@@ -159,8 +161,8 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
         raise LimitsError("setpoint_min must be < setpoint_max")
     setpoints, note = usable_setpoints(source, v["setpoint_min"], v["setpoint_max"],
                                        v["voltage_margin"])
-    safety_note = check_safe_voltage(v["safe_voltage"], model, k_t,
-                                     v["allow_unsafe_limits"])
+    safe, derived_note = safe_voltage_of(v["safe_voltage"], model, k_t, v["v_max"])
+    safety_note = check_safe_voltage(safe, model, k_t, v["allow_unsafe_limits"])
     weights = LqrWeights(height=v["lqr.q_height"], velocity=v["lqr.q_velocity"],
                          ground_force=v["lqr.q_ground_force"],
                          drag_force=v["lqr.q_drag_force"], integral=v["lqr.q_integral"],
@@ -175,9 +177,9 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
     config = ControllerConfig(
         mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
         limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
-        constant_voltage=v["constant_voltage"], safe_voltage=v["safe_voltage"],
+        constant_voltage=v["constant_voltage"], safe_voltage=safe,
         estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc)
-    return Configured(config, note, kt_source, delay_source, safety_note)
+    return Configured(config, note, kt_source, delay_source, safety_note, derived_note)
 
 
 def model_net_weight(model: Any) -> float:
@@ -185,6 +187,27 @@ def model_net_weight(model: Any) -> float:
     the data, where the forces balance, ``W_net = T0 + Fg0 + Fd0 + F_ext0``."""
     u0, y0 = dict(zip(model.inputs, model.u0, strict=True)), model.y0
     return float(u0.get("thrust", 0.0) + y0[2] + y0[3] + u0.get("external_force", 0.0))
+
+
+def safe_voltage_of(value: float | str, model: Any, k_thrust: float,
+                    v_max: float) -> tuple[float, str]:
+    """``safe_voltage`` [V] and, when it is ``auto``, the line saying what it became: the
+    model's safety limit (:func:`check_safe_voltage`'s) less
+    :data:`evie_ros_common.safety.FALLBACK_THRUST_MARGIN` of thrust, at most ``v_max``."""
+    if value != AUTO:
+        return float(value), ""
+    from evie_ros_common.safety import (
+        FALLBACK_THRUST_MARGIN,
+        derived_fallback,
+        fallback_voltage_range,
+    )
+
+    w = model_net_weight(model)
+    film, escape = fallback_voltage_range(w, k_thrust)
+    volts = derived_fallback(escape, v_max)
+    return volts, (f"safe_voltage auto: {volts:.3f} V (the model's W_net {w:.3g} N gives the "
+                   f"limit {escape:.3f} V, less {FALLBACK_THRUST_MARGIN:.0%} of its thrust; "
+                   f"it rides its film from {film:.2f} V)")
 
 
 def check_safe_voltage(voltage: float, model: Any, k_thrust: float, allowed: bool) -> str:

@@ -13,7 +13,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.param_table import Param, coerce, quote
+from evie_ros_common.param_table import AUTO, Param, coerce, quote
 
 _REFUSED = re.compile(r"Invalid parameter value \((.*)\) for parameter", re.DOTALL)
 
@@ -31,6 +31,14 @@ def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
     text = spec.description + (" [fixed while configured]" if fixed else "")
     desc = ParameterDescriptor(description=text, read_only=spec.read_only and not managed)
     default = spec.default
+    if spec.auto:  # 'auto' (a string) or a double: rclpy checks the range of a double
+        desc.dynamic_typing = True
+        desc.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
+                                                        to_value=float(spec.range[1]),
+                                                        step=0.0)]
+        desc.additional_constraints = (f"'{AUTO}' or a number in [{spec.range[0]:g}, "
+                                       f"{spec.range[1]:g}]")
+        return desc
     if isinstance(default, list | tuple) and spec.item is str:
         desc.type = ParameterType.PARAMETER_STRING_ARRAY  # (an empty default names no type)
     if spec.range is not None and isinstance(default, int) and not isinstance(default, bool):

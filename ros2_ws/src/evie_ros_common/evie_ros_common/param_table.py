@@ -16,8 +16,8 @@ from typing import Any
 
 from evie_ros_common.errors import ParameterValueError
 
-__all__ = ["Param", "MAX_ITEMS", "MAX_STRING", "QUOTE_LIMIT", "quote", "coerce", "defaults",
-           "resolve", "finite", "positive", "choice"]
+__all__ = ["AUTO", "Param", "MAX_ITEMS", "MAX_STRING", "QUOTE_LIMIT", "quote", "coerce",
+           "defaults", "resolve", "finite", "positive", "choice"]
 
 #: Longest string parameter [characters]: every string parameter here is a path (PATH_MAX is
 #: 4096 on Linux), a topic, a frame or a choice. A longer one is refused before it is kept.
@@ -26,6 +26,8 @@ MAX_STRING = 4096
 QUOTE_LIMIT = 80
 #: Most items of a string-list parameter (topics, remaps).
 MAX_ITEMS = 1000
+#: The value of a number parameter the node derives itself (:attr:`Param.auto`).
+AUTO = "auto"
 
 
 def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
@@ -59,6 +61,10 @@ class Param:
     item : type
         Of a list: ``float`` (a fixed-length list of numbers, the default's length) or
         ``str`` (a list of strings of any length up to ``MAX_ITEMS``).
+    auto : bool
+        A number (a float in ``range``) or the string :data:`AUTO`: the node derives the
+        value itself (from the plant, the model). Its default is then ``AUTO``; on a node it
+        is declared with dynamic typing, so ``-p name:=8.0`` and ``name: auto`` both work.
     check : callable, optional
         ``check(name, value)``, called after the type and range checks: returns the value or
         raises ``ParameterValueError`` (a string with a grammar, such as a source rule).
@@ -71,8 +77,11 @@ class Param:
     choices: tuple[str, ...] = ()
     check: Callable[[str, Any], Any] | None = None
     item: type = float
+    auto: bool = False
 
     def __post_init__(self) -> None:
+        if self.auto and (self.range is None or self.default != AUTO):
+            raise ValueError(f"an auto parameter needs a range and the default {AUTO!r}")
         coerce("default", self, self.default)  # a table that contradicts itself fails early
 
 
@@ -120,7 +129,20 @@ def _string(name: str, spec: Param, value: Any) -> str:
     return value
 
 
+def _auto_or_number(name: str, spec: Param, value: Any) -> float | str:
+    if isinstance(value, str) and value == AUTO:
+        return AUTO
+    lo, hi = spec.range
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+            or not math.isfinite(value) or not lo <= value <= hi:
+        raise _refuse(name, f"must be '{AUTO}' or a number in [{lo:g}, {hi:g}], got "
+                      f"{quote(value)}")
+    return float(value)
+
+
 def _typed(name: str, spec: Param, value: Any) -> Any:
+    if spec.auto:
+        return _auto_or_number(name, spec, value)
     default = spec.default
     if isinstance(default, bool):
         if not isinstance(value, bool):

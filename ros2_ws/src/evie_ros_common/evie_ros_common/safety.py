@@ -15,6 +15,21 @@ contact. A lower voltage only lets the robot settle on the hull (the pump off is
 a higher one can throw it off the film at the next push away (12 V did, to 240 mm, with a
 +3 N push). docs/design.md's ground force gives c = 3.0 and f = 1.15; the simulator computes both
 from its plant, the controller, which knows only its model, uses these.
+
+A fallback left at ``auto`` (the default) is derived from the robot the node has, with the
+thrust margin :data:`FALLBACK_THRUST_MARGIN` below the limit (:func:`derived_fallback`):
+
+    V_auto = sqrt(1 - m) V_escape,      m = 0.2,
+
+so ``k_T V_auto^2`` is 80 % of the largest thrust the limit allows. Why 20 %: the limit
+already takes W_net within +/-30 %; what it does not take is the pump itself. Its k_T is
+one figure for a pump whose thrust per V^2 varies with the unit, its inlet and its battery
+(the model's k_T is the one in its file, or the robot's nominal one), and the driver's
+voltage is not exact. With m = 0.2 a pump 25 % stronger than its k_T, or a voltage 11.8 %
+above the one commanded, still cannot throw the robot off its film. A larger margin costs
+the film: with docs/design.md's ground force the robot rides its film from
+``V_film / V_escape = sqrt(1.3 f / (0.7 c)) = 0.84`` of the limit on, and
+``sqrt(0.8) = 0.894`` keeps ``V_auto`` above that for every net weight.
 """
 
 from __future__ import annotations
@@ -23,8 +38,8 @@ import math
 
 from evie_ros_common.errors import ParameterValueError
 
-__all__ = ["OVERRIDE", "WEIGHT_TOLERANCE", "CUSHION", "FOUNTAIN", "fallback_voltage_range",
-           "check_safe"]
+__all__ = ["OVERRIDE", "WEIGHT_TOLERANCE", "CUSHION", "FOUNTAIN", "FALLBACK_THRUST_MARGIN",
+           "fallback_voltage_range", "derived_fallback", "check_safe"]
 
 #: The parameter (bool, read-only) that lets a node take values beyond its safety limits.
 OVERRIDE = "allow_unsafe_limits"
@@ -33,6 +48,9 @@ WEIGHT_TOLERANCE = 0.3
 #: ``1 + phi(0)`` and the largest ``1 + phi(h)`` beyond the film of docs/design.md's ground force.
 CUSHION = 3.0
 FOUNTAIN = 1.15
+#: Thrust margin of a derived (``auto``) fallback voltage below its safety limit (the module
+#: docstring says why 20 %).
+FALLBACK_THRUST_MARGIN = 0.2
 
 
 def fallback_voltage_range(net_weight: float, k_thrust: float, *, cushion: float = CUSHION,
@@ -54,6 +72,27 @@ def fallback_voltage_range(net_weight: float, k_thrust: float, *, cushion: float
     lo = math.sqrt((1.0 + tolerance) * net_weight / (cushion * k_thrust))
     hi = math.sqrt((1.0 - tolerance) * net_weight / (fountain * k_thrust))
     return lo, hi
+
+
+def derived_fallback(escape: float, v_max: float,
+                     margin: float = FALLBACK_THRUST_MARGIN) -> float:
+    """The ``auto`` fallback voltage [V]: ``sqrt(1 - margin) * escape``, at most ``v_max``,
+    0 when no voltage is safe (``escape <= 0``: the limit then refuses every value).
+
+    Parameters
+    ----------
+    escape : float
+        The safety limit V_escape [V] (:func:`fallback_voltage_range`'s second value).
+    v_max : float
+        The highest voltage the pump takes [V].
+    margin : float
+        Fraction of the limit's thrust kept in reserve, in [0, 1).
+    """
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"margin must be in [0, 1), got {margin}")
+    if not escape > 0.0:
+        return 0.0
+    return min(math.sqrt(1.0 - margin) * escape, v_max)
 
 
 def check_safe(name: str, value: float, bounds: tuple[float, float], why: str,

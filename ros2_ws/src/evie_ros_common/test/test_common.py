@@ -16,7 +16,7 @@ from evie_ros_common.diagnostics import WARN, diagnostic_array
 from evie_ros_common.errors import FileRefusedError, ParameterValueError
 from evie_ros_common.files import read_text_file
 from evie_ros_common.node_params import descriptor, merge_changes
-from evie_ros_common.param_table import MAX_STRING, Param, coerce, quote, resolve
+from evie_ros_common.param_table import AUTO, MAX_STRING, Param, coerce, quote, resolve
 from evie_ros_common.processes import discovery_range, reserve_domain
 from evie_ros_common.stamps import stamp_ns, to_stamp
 
@@ -28,6 +28,7 @@ TABLE = {
     "mode": Param("lqr", "law", choices=("lqr", "pid")),
     "poles": Param([0.5, 0.5], "observer poles", (0.0, 0.999)),
     "log": Param(False, "log each step"),
+    "fallback": Param(AUTO, "[V] fallback; auto = derived", (0.0, 48.0), auto=True),
 }
 
 
@@ -35,7 +36,7 @@ class TestParamTable:
     def test_resolve_coerces_and_keeps_defaults(self):
         v = resolve(TABLE, {"rate": 200, "poles": [0, 0.9]})
         assert v == {"rate": 200.0, "depth": 10, "mode": "lqr", "poles": [0.0, 0.9],
-                     "log": False}
+                     "log": False, "fallback": "auto"}
         assert isinstance(v["rate"], float) and isinstance(v["poles"][0], float)
 
     @pytest.mark.parametrize("name, value, words", [
@@ -47,6 +48,11 @@ class TestParamTable:
         ("poles", [0.5], "poles needs 2 values, got 1"),
         ("poles", [0.5, 1.5], "poles[1] must be in [0, 0.999]"),
         ("log", 1, "log must be true or false"),
+        ("fallback", "Auto", "fallback must be 'auto' or a number in [0, 48], got 'Auto'"),
+        ("fallback", 50.0, "fallback must be 'auto' or a number in [0, 48], got 50.0"),
+        ("fallback", float("inf"), "fallback must be 'auto' or a number"),
+        ("fallback", True, "fallback must be 'auto' or a number"),
+        ("fallback", [8.0], "fallback must be 'auto' or a number"),
     ])
     def test_bad_values_are_refused_in_one_line_naming_the_parameter(self, name, value, words):
         with pytest.raises(ParameterValueError) as info:
@@ -68,6 +74,17 @@ class TestParamTable:
             coerce("mode", TABLE["mode"], "z" * 1000)
         assert len(str(info.value)) < 200
         assert quote("short") == "'short'" and len(quote(list(range(1000)))) < 120
+
+    def test_an_auto_parameter_takes_auto_or_a_number(self):
+        spec = TABLE["fallback"]
+        assert coerce("fallback", spec, "auto") == "auto"
+        assert coerce("fallback", spec, 8) == 8.0 and isinstance(coerce("fallback", spec, 8),
+                                                                 float)
+        with pytest.raises(ValueError, match="needs a range and the default 'auto'"):
+            Param(8.5, "[V] fallback", (0.0, 48.0), auto=True)
+        d = descriptor(spec)  # 'auto' is a string, 8.0 a double: rclpy checks a double's range
+        assert d.dynamic_typing and d.floating_point_range[0].to_value == 48.0
+        assert d.additional_constraints == "'auto' or a number in [0, 48]"
 
     def test_unknown_names_are_refused(self):
         with pytest.raises(ParameterValueError, match="unknown parameter.*speed"):
@@ -190,3 +207,24 @@ class TestFiles:
             read_text_file(p, 1024, "model file")
         msg = str(info.value)
         assert msg.startswith(f"model file {p}") and reason.lower() in msg.lower()
+
+
+class TestDerivedFallback:
+    def test_twenty_percent_of_thrust_below_the_limit_and_never_above_the_pump(self):
+        from evie_ros_common.safety import derived_fallback, fallback_voltage_range
+
+        film, escape = fallback_voltage_range(0.315, 2.43e-3)
+        volts = derived_fallback(escape, 15.0)
+        assert 2.43e-3 * volts**2 == pytest.approx(0.8 * 2.43e-3 * escape**2, rel=1e-12)
+        assert film < volts < escape  # with docs/design.md's cushion and fountain
+        assert derived_fallback(escape, 6.0) == 6.0
+        assert derived_fallback(-float("inf"), 15.0) == 0.0  # no voltage is safe
+        with pytest.raises(ValueError, match="margin"):
+            derived_fallback(escape, 15.0, margin=1.0)
+
+    @pytest.mark.parametrize("net_weight", [0.0875, 0.175, 0.315, 0.56, 5.0])
+    def test_with_the_design_forces_it_rides_the_film_for_any_weight(self, net_weight):
+        from evie_ros_common.safety import derived_fallback, fallback_voltage_range
+
+        film, escape = fallback_voltage_range(net_weight, 2.43e-3)
+        assert film < derived_fallback(escape, 1e3) < escape

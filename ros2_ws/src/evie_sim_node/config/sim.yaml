@@ -23,15 +23,21 @@ evie_sim:
     seed: 0
     # [s] sim time without a pump command before pump_timeout_voltage applies; 0 = never
     pump_timeout: 0.5
-    # [V] fallback voltage after pump_timeout: the pump driver's own safe voltage, the same
-    # 8.5 V as the controller's safe_voltage (see evie_controller's config/controller.yaml:
-    # one stable film point and no escape over the plant's weight range). 12 V would throw
-    # the robot off the surface at the first push away from it once the controller is gone.
+    # [V] fallback voltage after pump_timeout: the pump driver's own safe voltage, 'auto' or
+    # a number in [0, 1000]. 12 V would throw the robot off the surface at the first push
+    # away from it once the controller is gone.
     # Safety limit, enforced at start and on every change: at most the voltage whose thrust
     # times the plant's largest 1 + phi(h) beyond the film stays below W_net - 30 % (8.92 V
     # for W_net 0.315 N, 11.90 V for this file's 0.56 N; evie_ros_common.safety), unless
     # allow_unsafe_limits.
-    pump_timeout_voltage: 8.5
+    # auto (the default): derived from the plant as it is now (net_weight, roughness, ...),
+    # 20 % of thrust below that limit, V = sqrt(0.8) V_limit (7.98 V for 0.315 N, 10.64 V
+    # for 0.56 N): the limit already allows for W_net +/- 30 %, the 20 % for the pump
+    # (a pump 25 % stronger than k_T says, or a voltage 11.8 % high, stays within the limit),
+    # and with docs/design.md's ground force the robot still rides its film, which it does
+    # from 0.84 V_limit on. The node logs the value; /diagnostics shows it
+    # (pump_timeout_voltage_v).
+    pump_timeout_voltage: auto
     # [m] sigma of the measured gap [read-only]
     sensor_height_noise: 5.0e-05
     # [m/s] sigma of the measured velocity [read-only]: the robot takes its velocity as the

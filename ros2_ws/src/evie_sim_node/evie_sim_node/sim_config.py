@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from evie_ros_common.errors import ParameterValueError
-from evie_ros_common.param_table import Param, resolve
+from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.sources import source_param
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.errors import SimError
@@ -40,9 +40,10 @@ NODE_PARAMETERS: dict[str, Param] = {
     "seed": Param(0, "seed of the sensor noise generator", (0, 2**31 - 1), read_only=True),
     "pump_timeout": Param(0.5, "[s] sim time without a pump command before "
                           "pump_timeout_voltage applies; 0 = never", (0.0, 3600.0)),
-    "pump_timeout_voltage": Param(8.5, "[V] fallback voltage after pump_timeout (the pump "
-                                  "driver's safe voltage: the controller's safe_voltage)",
-                                  (0.0, 1000.0)),
+    "pump_timeout_voltage": Param(AUTO, "[V] fallback voltage after pump_timeout (the pump "
+                                  "driver's safe voltage); 'auto' = from the plant, 20 % of "
+                                  "thrust below its safety limit (evie_ros_common.safety)",
+                                  (0.0, 1000.0), auto=True),
     "sensor_height_noise": Param(HEIGHT_NOISE, "[m] sigma of the measured gap (the paper's "
                                  "ultrasonic sensor: 0.05 mm)", (0.0, 1.0), read_only=True),
     "sensor_velocity_noise": Param(VELOCITY_NOISE, "[m/s] sigma of the measured velocity (a "
@@ -101,6 +102,7 @@ class SimSetup:
     sensor: SensorParams
     values: dict[str, Any]
     notes: tuple[str, ...] = ()  # the safety limits allow_unsafe_limits let through
+    derived: tuple[str, ...] = ()  # the values 'auto' gave, one line each
 
 
 def build_setup(values: Mapping[str, Any]) -> SimSetup:
@@ -121,12 +123,13 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         from evie_sim_node.ground_force import make_ground_force
 
         make_ground_force(plant)  # a bad table refuses here, naming the row
+    fallback, derived = pump_fallback(plant, full["pump_timeout_voltage"])
     runtime = RuntimeConfig(
         dt=1.0 / full["rate_hz"],
         max_step=full["max_step"],
         initial_voltage=full["initial_voltage"],
         pump_timeout=full["pump_timeout"],
-        pump_timeout_voltage=full["pump_timeout_voltage"],
+        pump_timeout_voltage=fallback,
         max_push_force=full["max_push_force"],
         max_push_duration=full["max_push_duration"],
     )
@@ -143,7 +146,23 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         rate_hz=full["sensor_rate_hz"],
         latency=full["sensor_latency"],
     )
-    return SimSetup(plant, runtime, sensor, full, tuple(notes))
+    return SimSetup(plant, runtime, sensor, full, tuple(notes), derived)
+
+
+def pump_fallback(plant: PlantParams, value: float | str) -> tuple[float, tuple[str, ...]]:
+    """``pump_timeout_voltage`` [V] and, when it is ``auto``, the line saying what it became:
+    the plant's safety limit less :data:`evie_ros_common.safety.FALLBACK_THRUST_MARGIN` of
+    thrust (``derived_fallback``), at most the pump's ``v_max``."""
+    if value != AUTO:
+        return float(value), ()
+    from evie_ros_common.safety import FALLBACK_THRUST_MARGIN, derived_fallback
+    from evie_sim_node.analysis import fallback_voltage_range
+
+    film, escape = fallback_voltage_range(plant)
+    volts = derived_fallback(escape, plant.v_max)
+    return volts, (f"pump_timeout_voltage auto: {volts:.3f} V (the plant's limit "
+                   f"{escape:.3f} V less {FALLBACK_THRUST_MARGIN:.0%} of its thrust; it rides "
+                   f"its film from {film:.2f} V)",)
 
 
 #: [N] largest max_push_force without the override: ten times the paper's 5 N test push.

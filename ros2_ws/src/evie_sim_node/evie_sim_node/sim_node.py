@@ -96,6 +96,8 @@ class SimNode(Node):
         self._setup = build_setup(values)  # raises SimError: main() reports it in one line
         for note in self._setup.notes:  # a safety limit the override let through
             self.get_logger().warning(note)
+        for line in self._setup.derived:
+            self.get_logger().info(line)
         v = self._setup.values
         self._mode = v["mode"]
         self._frame = v["frame_id"]
@@ -369,7 +371,7 @@ class SimNode(Node):
             level, message = diagnostics.OK, f"stopped at end_time {self._end_time:g} s"
         elif rt.timed_out:
             level = diagnostics.WARN
-            message = f"no pump command: {rt.config.pump_timeout_voltage} V fallback"
+            message = f"no pump command: {rt.config.pump_timeout_voltage:.3f} V fallback"
         elif c.refused:
             level = diagnostics.WARN
             message = f"{c.refused} pump commands refused; regime {self._regime}"
@@ -393,6 +395,7 @@ class SimNode(Node):
             "commands_ignored": self._ignored,
             "started": str(self._started).lower(),
             "pump_timeout_active": str(rt.timed_out).lower(),
+            "pump_timeout_voltage_v": f"{rt.config.pump_timeout_voltage:.3f}",
             "timeout_steps": c.timeout_steps,
             "pushes_applied": c.pushes,
             "pushes_refused": c.pushes_refused,
