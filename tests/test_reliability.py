@@ -115,6 +115,7 @@ class Loop:
         self.executor.shutdown()
         for n in self.nodes:
             n.destroy_node()
+        self.nodes = []  # closed once, by a test or after it
 
 
 @pytest.fixture
@@ -418,11 +419,15 @@ def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, s
 @pytest.mark.slow
 def test_without_a_controller_the_pump_falls_back_to_a_voltage_that_keeps_the_film(loop):
     """The controller dies; after pump_timeout the simulator's pump driver takes its safe
-    8.5 V (12 V before: a +3 N, 50 ms push then threw the robot 180 to 236 mm off)."""
+    voltage, 'auto': 7.98 V for this plant (12 V before round two: a +3 N, 50 ms push then
+    threw the robot 180 to 236 mm off)."""
     lp = loop(mode="realtime")
     lp.run_until(1.0)
     lp.remove(lp.controller)
-    assert lp.spin_until(lp.executor, lambda: lp.probe.truth[-1].pump_voltage == 8.5, 10.0)
+    fallback = lp.sim.runtime.config.pump_timeout_voltage
+    assert fallback == pytest.approx(7.981, abs=1e-3)
+    assert lp.spin_until(lp.executor, lambda: lp.probe.truth[-1].pump_voltage == fallback,
+                         10.0)
     assert lp.sim.runtime.timed_out
     assert lp.probe.force.wait_for_service(timeout_sec=5.0)
     fut = lp.probe.force.call_async(ApplyForce.Request(force=3.0, duration=0.05))
@@ -550,3 +555,83 @@ def _write_garbled(path: Path) -> None:
             truth = SimTruth(height=H0)
             truth.header.stamp = to_stamp(t)
             bag.write("/evie/truth", serialize_message(truth), t)
+
+
+# ---------------------------------------------------------------- the rcl take behind its gate
+
+
+@pytest.fixture
+def rclpy_version(monkeypatch):
+    """``rclpy_version(v)``: the take's check sees rclpy ``v`` (the rest as installed)."""
+    from evie_ros_common import trusted_subscription as ts
+
+    real = ts._package_version
+
+    def fake(version: str) -> None:
+        monkeypatch.setattr(ts, "_package_version",
+                            lambda pkg: version if pkg == "rclpy" else real(pkg))
+        ts.rcl_take_refusal.cache_clear()
+
+    yield fake
+    ts.rcl_take_refusal.cache_clear()
+
+
+def test_the_rcl_take_uses_the_librcl_rclpy_links_on_checked_structs(loop):
+    """Here (rclpy 7.1.x, the structs as the build compiled them) the inputs take from rcl,
+    from the very librcl rclpy's extension loaded, and still tell publishers apart."""
+    from evie_ros_common.trusted_subscription import rcl_library, rcl_take_refusal
+
+    assert rcl_take_refusal() is None
+    lib = Path(rcl_library())
+    assert lib.name.startswith("librcl.so") and str(lib) in Path("/proc/self/maps").read_text()
+    lp = loop()
+    lp.run_until(0.3)
+    for sub in (*lp.observer.inputs.values(), lp.controller.estimates, lp.sim.pump_input):
+        assert sub.route == "rcl" and sub.lock.counts.locks == 1, sub.topic
+        assert sub.diagnostics("x")["x take"] == "rcl (layout checked)"
+
+
+def test_an_rclpy_outside_the_checked_releases_refuses_in_one_line_naming_the_way_out(
+        ros_context, rclpy_version):
+    from evie_controller.controller_node import ControllerNode
+    from evie_estimator.observer_node import ObserverNode
+    from evie_sim_node.errors import SimError
+    from evie_sim_node.sim_node import SimNode
+
+    rclpy_version("9.1.2")  # Kilted's
+    why = "rclpy 9.1.2 is outside the releases it was checked on"
+    with pytest.raises(SimError) as info:
+        SimNode(context=ros_context)
+    text = str(info.value)
+    assert "\n" not in text and why in text
+    assert text.endswith("pump_cmd_source: '*' takes every publisher without it")
+    for make, param in ((ObserverNode, "state_source"), (ControllerNode, "estimate_source")):
+        with pytest.raises(Exception) as info:  # noqa: PT011 - each node's own start error
+            make(context=ros_context, parameter_overrides=[
+                Parameter("model_file", value="default")])
+        text = str(info.value)
+        assert "\n" not in text and why in text and f"{param}: '*' takes every" in text
+
+
+def test_with_every_publisher_admitted_a_refused_take_still_runs_the_loop(loop,
+                                                                          rclpy_version):
+    """The way out the refusal names: every ``<input>_source: '*'``. The inputs then take
+    through rclpy, without GIDs (nothing counted foreign or lost), and the lockstep loop
+    gives the estimates of the checked rcl take to the last bit."""
+    def run() -> list[tuple]:
+        lp = loop(sim={"pump_cmd_source": "*"}, **ANY_SOURCE)
+        lp.run_until(0.5)
+        routes = {sub.route for sub in (*lp.observer.inputs.values(), lp.controller.estimates,
+                                        lp.sim.pump_input)}
+        taken = lp.sim.pump_input.lock.counts.taken
+        est = [(stamp_ns(e.header.stamp), e.status, e.height, e.ground_force, e.drag_force)
+               for e in lp.probe.est if 0 < stamp_ns(e.header.stamp) <= 400_000_000]
+        lp.close()
+        return routes, taken, est
+
+    routes, taken, checked = run()
+    assert routes == {"rcl"} and taken >= 45 and len(checked) == 40
+    rclpy_version("9.1.2")
+    routes, taken, plain = run()
+    assert routes == {"any"} and taken >= 45
+    assert plain == checked

@@ -14,6 +14,9 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- the rmw struct layouts of the build, checked before the rcl take -->
+  <exec_depend>evie_rmw_layout</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

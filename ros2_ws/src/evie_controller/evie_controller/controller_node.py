@@ -87,7 +87,8 @@ class ControllerNode(ManagedNode):
         self._msg = PumpCommand()  # refilled for every command
         self._estimates = TrustedSubscription(self, GroundEffectEstimate, ESTIMATE,
                                               self._on_estimate, CONTROL_QOS,
-                                              self._values["estimate_source"])
+                                              self._values["estimate_source"],
+                                              "estimate_source")
         # Watchdog on the steady clock: it guards the link from the observer, so a stalled
         # (sim) clock must not stall it. (Diagnostics too, in every state: ManagedNode.)
         self._wd_timer = self.create_timer(self._runtime.watchdog.tick,

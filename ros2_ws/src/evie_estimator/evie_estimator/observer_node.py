@@ -144,10 +144,12 @@ class ObserverNode(ManagedNode):
                                                     LOOP_QOS)
         self._msg = GroundEffectEstimate()
         self._inputs = {"state": TrustedSubscription(self, VerticalState, STATE,
-                                                     self._on_state, qos, v["state_source"]),
+                                                     self._on_state, qos, v["state_source"],
+                                                     "state_source"),
                         "pump_cmd": TrustedSubscription(self, PumpCommand, PUMP_CMD,
                                                         self._on_pump, qos,
-                                                        v["pump_cmd_source"])}
+                                                        v["pump_cmd_source"],
+                                                        "pump_cmd_source")}
         if self._ext_topic:
             if v["external_force_type"] == "evie_msgs/msg/SimTruth":
                 ext_type, on_ext = SimTruth, self._on_truth
@@ -156,7 +158,8 @@ class ObserverNode(ManagedNode):
 
                 ext_type, on_ext = WrenchStamped, self._on_wrench
             self._inputs["external_force"] = TrustedSubscription(
-                self, ext_type, self._ext_topic, on_ext, qos, v["external_force_source"])
+                self, ext_type, self._ext_topic, on_ext, qos, v["external_force_source"],
+                "external_force_source")
 
     def _start(self, v: dict[str, Any]) -> None:
         """Create the timers, and log what runs."""

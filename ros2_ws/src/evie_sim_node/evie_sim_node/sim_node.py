@@ -33,7 +33,11 @@ from evie_ros_common.topics import (
     TRUTH,
     resolve,
 )
-from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
+from evie_ros_common.trusted_subscription import (
+    TakeRefusedError,
+    TrustedSubscription,
+    destroy_trusted,
+)
 from evie_sim_node.errors import SimError
 from evie_sim_node.messages import clock_message, fill_state, fill_truth, sample_stamp
 from evie_sim_node.runtime import SimRuntime, TruthSample
@@ -116,8 +120,13 @@ class SimNode(Node):
             [self.create_publisher(ClockMsg, ROBOT_CLOCK, QOS)]
             if resolve(ROBOT_CLOCK, self.get_namespace()) != CLOCK else [])
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
-        self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC, self._on_pump_cmd,
-                                             QOS, v["pump_cmd_source"])
+        try:
+            self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC,
+                                                 self._on_pump_cmd, QOS, v["pump_cmd_source"],
+                                                 "pump_cmd_source")
+        except TakeRefusedError as exc:
+            self.destroy_node()
+            raise SimError(str(exc)) from None
         self.create_service(ApplyForce, APPLY_FORCE, self._on_apply_force)
         self.create_service(StartSimulation, START, self._on_start)
         # Keyed by the resolved names (under the node's namespace), as the start requests.
