@@ -15,11 +15,16 @@ and ``finalized``. The rules:
 - /diagnostics runs in every state; it carries the state and the reason of the last failed
   transition (cleared by the next successful one), which is how a lifecycle manager learns
   why a ``change_state`` answered ``success: false`` (the service carries no reason).
+
+The state itself is not kept here: :class:`Lifecycle` asks its node's state machine each
+time (``state_of``; rclpy's, in :mod:`evie_ros_common.managed_node`), so the two can never
+disagree. Between primary states the machine is in a transition state (``configuring``,
+...): no input acts then and nothing counts as configured.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -35,22 +40,29 @@ IGNORED_KEY = "inputs_ignored_not_active"
 
 
 class State(Enum):
-    """A primary lifecycle state (its label is ROS 2's)."""
+    """A lifecycle state (its label is ROS 2's): the four primary states, and the transition
+    states a node passes through between them."""
 
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
     ACTIVE = "active"
     FINALIZED = "finalized"
+    CONFIGURING = "configuring"
+    CLEANINGUP = "cleaningup"
+    SHUTTINGDOWN = "shuttingdown"
+    ACTIVATING = "activating"
+    DEACTIVATING = "deactivating"
+    ERRORPROCESSING = "errorprocessing"
 
 
 @dataclass
 class Lifecycle:
-    """A managed node's state and the rules that depend on it.
+    """The rules that depend on a managed node's state, and what its transitions left.
 
     Attributes
     ----------
-    state : State
-        Where the node is (set by the node when a transition succeeds).
+    state_of : callable
+        ``state_of() -> State``: the node's state now (its state machine's).
     error : str
         ``"<transition> failed: <reason>"`` of the last failed transition; "" after a
         successful one.
@@ -58,15 +70,20 @@ class Lifecycle:
         Input messages that arrived while the node was not active.
     """
 
-    state: State = State.UNCONFIGURED
+    state_of: Callable[[], State]
     error: str = ""
     ignored: int = 0
     _fixed: frozenset[str] = field(default_factory=frozenset)
 
     @classmethod
-    def with_fixed(cls, names: Iterable[str]) -> Lifecycle:
-        """A lifecycle whose parameters ``names`` are fixed while configured."""
-        return cls(_fixed=frozenset(names))
+    def with_fixed(cls, state_of: Callable[[], State], names: Iterable[str]) -> Lifecycle:
+        """A lifecycle of the node whose state ``state_of`` gives, whose parameters ``names``
+        are fixed while configured."""
+        return cls(state_of=state_of, _fixed=frozenset(names))
+
+    @property
+    def state(self) -> State:
+        return self.state_of()
 
     @property
     def active(self) -> bool:
@@ -77,9 +94,8 @@ class Lifecycle:
         """True while inactive or active: what configure made exists."""
         return self.state in (State.INACTIVE, State.ACTIVE)
 
-    def entered(self, state: State) -> None:
-        """A transition succeeded: the node is now in ``state``."""
-        self.state = state
+    def succeeded(self) -> None:
+        """A transition succeeded: the last failure no longer stands."""
         self.error = ""
 
     def failed(self, transition: str, reason: str) -> str:
@@ -90,7 +106,7 @@ class Lifecycle:
 
     def take(self) -> bool:
         """Whether an input message acts now (counted as ignored when not)."""
-        if self.state is State.ACTIVE:
+        if self.active:
             return True
         self.ignored += 1
         return False
@@ -98,24 +114,27 @@ class Lifecycle:
     def refusal(self, names: Iterable[str]) -> str | None:
         """Why a change of the parameters ``names`` is refused in this state, or None."""
         fixed = sorted(set(names) & self._fixed)
-        if not fixed or self.state is State.UNCONFIGURED:
+        state = self.state
+        if not fixed or state is State.UNCONFIGURED:
             return None
         return (f"{', '.join(fixed)} can only change while the node is unconfigured (it is "
-                f"{self.state.value}: deactivate and cleanup, set it, configure again)")
+                f"{state.value}: deactivate and cleanup, set it, configure again)")
 
-    def summary(self, level: bytes, message: str) -> tuple[bytes, str]:
-        """The /diagnostics level and message: the node's own while active, the state's
-        otherwise (an error level after a failed transition)."""
+    def summary(self, level: bytes, message: str,
+                state: State | None = None) -> tuple[bytes, str]:
+        """The /diagnostics level and message in ``state`` (default: now): the node's own
+        while active, the state's otherwise (an error level after a failed transition)."""
+        state = self.state if state is None else state
         if self.error:
             return diagnostics.ERROR, self.error
-        if self.state is State.ACTIVE:
+        if state is State.ACTIVE:
             return level, message
         waiting = {State.UNCONFIGURED: "unconfigured: waiting for configure",
                    State.INACTIVE: "inactive: configured, waiting for activate",
-                   State.FINALIZED: "finalized: shut down"}[self.state]
+                   State.FINALIZED: "finalized: shut down"}.get(state, f"{state.value}")
         return diagnostics.WARN, waiting
 
-    def values(self) -> dict[str, str]:
-        """The state's /diagnostics values."""
-        return {STATE_KEY: self.state.value, ERROR_KEY: self.error,
-                IGNORED_KEY: str(self.ignored)}
+    def values(self, state: State | None = None) -> dict[str, str]:
+        """The /diagnostics values in ``state`` (default: now)."""
+        state = self.state if state is None else state
+        return {STATE_KEY: state.value, ERROR_KEY: self.error, IGNORED_KEY: str(self.ignored)}
