@@ -18,6 +18,7 @@ from evie_bag.errors import BagError
 from evie_bringup.errors import StackError
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.stack import run
+from evie_ros_common.processes import stop_process
 
 SCENARIOS = Path(get_package_share_directory("evie_bringup")) / "scenarios"
 NODE_EXECUTABLES = ("lib/evie_sim_node/sim_node", "lib/evie_estimator/observer_node",
@@ -337,3 +338,98 @@ def test_the_node_processes_die_with_a_killed_stack(tmp_path, ros_domain):
     for pid in strays:  # leave nothing behind for the next test, even on failure
         os.kill(pid, signal.SIGKILL)
     assert strays == [], "node processes outlived the killed stack"
+
+
+def _policy() -> dict[str, dict[str, set[str]]]:
+    """evie_bringup's SROS2 policy: per enclave, the topics it may publish and subscribe to
+    and the services it may serve (reply) and call (request)."""
+    import xml.etree.ElementTree as ElementTree
+
+    path = Path(get_package_share_directory("evie_bringup")) / "security/evie.policy.xml"
+    out = {}
+    for enclave in ElementTree.parse(path).getroot().iter("enclave"):
+        rules = {"publish": set(), "subscribe": set(), "reply": set(), "request": set()}
+        for group in enclave.iter():
+            for kind in rules:
+                if group.get(kind) == "ALLOW":
+                    rules[kind] |= {e.text for e in group}
+        out[enclave.get("path")] = rules
+    return out
+
+
+def test_the_security_policy_lets_one_node_publish_each_loop_input():
+    policy = _policy()
+    assert {e for e, r in policy.items() if "/evie/pump_cmd" in r["publish"]} == \
+        {"/evie_controller"}
+    assert {e for e, r in policy.items() if "/evie/state" in r["publish"]} == {"/evie_sim"}
+    assert {e for e, r in policy.items() if "/evie/estimate" in r["publish"]} == \
+        {"/evie_observer"}
+    assert {e for e, r in policy.items() if "/evie_sim/apply_force" in r["request"]} == \
+        {"/evie_stack"}
+    assert set(policy) == {"/evie_sim", "/evie_observer", "/evie_controller", "/evie_stack",
+                           "/evie_live"}
+
+
+@pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
+def test_the_node_processes_get_the_ros_security_environment_and_an_enclave_each(
+        tmp_path, ros_domain, ros_context, spin_until):
+    """SROS2 (docs/security.md) needs every node process to see the keystore, the switch and
+    the strategy the stack was started with, and its own enclave: read from what the
+    started processes actually got (/proc/PID/environ and cmdline), security left off (the
+    wheels' Fast DDS has no security plugins). And every topic and service the running
+    nodes use is allowed in their enclave by the shipped policy (Enforce would refuse the
+    rest)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    domain = str(ros_domain)
+    scenario = _scenario(tmp_path, CLOSED_LOOP.format(duration=120.0, mode="realtime",
+                                                      process="multi", pushes=PUSH_AT_2S))
+    security = {"ROS_SECURITY_KEYSTORE": str(tmp_path / "keystore"),
+                "ROS_SECURITY_ENABLE": "false", "ROS_SECURITY_STRATEGY": "Enforce"}
+    stack = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup/stack"
+    proc = subprocess.Popen([sys.executable, str(stack), str(scenario), "-o", str(tmp_path),
+                             "--domain-id", domain], env={**os.environ, **security},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    probe = Node("security_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    got, used = {}, {}
+    enclave_of = {"evie_sim": "/evie_sim", "evie_observer": "/evie_observer",
+                  "evie_controller": "/evie_controller", "evie_director": "/evie_stack",
+                  "evie_recorder": "/evie_stack"}
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(_node_processes(domain)) < 3 and time.monotonic() < deadline:
+            assert proc.poll() is None, "the stack stopped by itself"
+            time.sleep(0.1)
+        for pid in _node_processes(domain):
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+            environ = dict(item.split("=", 1) for item in Path(f"/proc/{pid}/environ")
+                           .read_bytes().decode(errors="replace").split("\0") if "=" in item)
+            exe = next(a for a in argv if any(a.endswith(e) for e in NODE_EXECUTABLES))
+            got[Path(exe).name] = (argv[argv.index("--enclave") + 1],
+                                   {k: environ.get(k) for k in security})
+        # the loop running: what each node publishes, subscribes to, serves and calls
+        assert spin_until(executor, lambda: set(enclave_of) <= set(probe.get_node_names())
+                          and len(probe.get_publisher_names_and_types_by_node(
+                              "evie_controller", "/")) >= 3, 30.0)
+        for node in enclave_of:
+            used[node] = {
+                "publish": probe.get_publisher_names_and_types_by_node(node, "/"),
+                "subscribe": probe.get_subscriber_names_and_types_by_node(node, "/"),
+                "reply": probe.get_service_names_and_types_by_node(node, "/"),
+                "request": probe.get_client_names_and_types_by_node(node, "/")}
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        stop_process(proc)
+    assert got == {"sim_node": ("/evie_sim", security),
+                   "observer_node": ("/evie_observer", security),
+                   "controller_node": ("/evie_controller", security)}
+    policy = _policy()
+    for node, kinds in used.items():
+        for kind, names in kinds.items():
+            missing = {name for name, _ in names} - policy[enclave_of[node]][kind]
+            assert not missing, (node, kind, missing)
+    assert {n for n, _ in used["evie_controller"]["publish"]} >= {"/evie/pump_cmd"}

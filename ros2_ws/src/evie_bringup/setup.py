@@ -16,6 +16,7 @@ setup(
         ('share/' + package_name + '/examples', glob('examples/*.csv')),
         ('share/' + package_name + '/campaigns', glob('campaigns/*.yaml')),
         ('share/' + package_name + '/layouts', glob('layouts/*.json')),
+        ('share/' + package_name + '/security', glob('security/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

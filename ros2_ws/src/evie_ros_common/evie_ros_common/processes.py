@@ -1,5 +1,6 @@
 """Processes and DDS domains: ROS_DOMAIN_ID reservations, the discovery range, children that
-die with the stack."""
+die with the stack, and what a node process the stack starts gets (its environment, its
+SROS2 enclave)."""
 
 from __future__ import annotations
 
@@ -12,10 +13,14 @@ import sys
 import time
 from collections.abc import Iterator
 
-__all__ = ["PARENT_ENV", "reserve_domain", "discovery_range", "die_with_parent", "stop_process"]
+__all__ = ["PARENT_ENV", "SECURITY_ENV", "reserve_domain", "discovery_range", "child_env",
+           "enclave_args", "die_with_parent", "stop_process"]
 
 #: Set by the stack in its children's environment to its own pid: such a node dies with it.
 PARENT_ENV = "EVIE_PARENT_PID"
+#: The ROS 2 security (SROS2) variables a node process must get as the stack got them: the
+#: keystore, whether security is on, and Enforce or Permissive (docs/security.md).
+SECURITY_ENV = ("ROS_SECURITY_KEYSTORE", "ROS_SECURITY_ENABLE", "ROS_SECURITY_STRATEGY")
 
 # ROS_DOMAIN_ID reservations: a held TCP port 32768 + id per id, as ament's
 # domain_coordinator does (so the two never hand out the same id on a host at once).
@@ -66,6 +71,22 @@ def discovery_range() -> str:
     otherwise (an inherited ``ROS_AUTOMATIC_DISCOVERY_RANGE`` does not count: a ROS setup
     elsewhere may have exported SUBNET)."""
     return os.environ.get("EVIE_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def child_env(domain: int) -> dict[str, str]:
+    """The environment of a node process the stack starts: this one's (so
+    :data:`SECURITY_ENV`, the ROS and library paths, pass through unchanged) on ``domain``,
+    with the stack's discovery range and :data:`PARENT_ENV`."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(),
+                **{PARENT_ENV: str(os.getpid())})
+
+
+def enclave_args(namespace: str, node: str) -> list[str]:
+    """``--enclave /NS/NODE``: the SROS2 enclave of stack process ``node`` under the robot's
+    ``namespace`` (``/evie_sim`` under none). rcl reads it only when ROS_SECURITY_ENABLE is
+    true; one enclave per process, so per-node permissions need one process per node."""
+    return ["--enclave", "/" + "/".join(p for p in (namespace.strip("/"), node) if p)]
 
 
 def die_with_parent() -> None:

@@ -228,3 +228,17 @@ class TestDerivedFallback:
 
         film, escape = fallback_voltage_range(net_weight, 2.43e-3)
         assert film < derived_fallback(escape, 1e3) < escape
+
+
+class TestChildProcesses:
+    def test_a_node_process_gets_the_security_variables_and_its_enclave(self, monkeypatch):
+        from evie_ros_common.processes import SECURITY_ENV, child_env, enclave_args
+
+        for i, name in enumerate(SECURITY_ENV):
+            monkeypatch.setenv(name, f"value{i}")
+        env = child_env(42)
+        assert [env[n] for n in SECURITY_ENV] == ["value0", "value1", "value2"]
+        assert env["ROS_DOMAIN_ID"] == "42" and env["EVIE_PARENT_PID"] == str(os.getpid())
+        assert enclave_args("", "evie_sim") == ["--enclave", "/evie_sim"]
+        assert enclave_args("/lab", "evie_sim") == ["--enclave", "/lab/evie_sim"]
+        assert enclave_args("a/b/", "evie_observer") == ["--enclave", "/a/b/evie_observer"]

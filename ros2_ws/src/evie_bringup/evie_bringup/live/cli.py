@@ -30,7 +30,7 @@ from rclpy.executors import ExternalShutdownException
 from evie_bringup.bag_tools.cli_common import OneLineParser
 from evie_bringup.errors import LiveError
 from evie_bringup.live.demand import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TOPICS
-from evie_ros_common.processes import PARENT_ENV, die_with_parent, discovery_range
+from evie_ros_common.processes import child_env, die_with_parent
 
 __all__ = ["DEFAULT_PORT", "check_port", "main", "port_number", "spawn"]
 
@@ -136,9 +136,7 @@ def spawn(port: int, domain: int, ros_args: Sequence[str] = ()) -> subprocess.Po
     args = [sys.executable, path, "--port", str(port)]
     if ros_args:
         args += ["--ros-args", *ros_args]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(), **{PARENT_ENV: str(os.getpid())})
-    return subprocess.Popen(args, env=env, start_new_session=True)
+    return subprocess.Popen(args, env=child_env(domain), start_new_session=True)
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ from evie_controller.messages import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common.node import LOOP_QOS, freeze_heap
-from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
+from evie_ros_common.processes import child_env, discovery_range, enclave_args, reserve_domain
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.topics import (
     APPLY_FORCE,
@@ -77,6 +77,9 @@ EXECUTABLES = {
 }
 #: The lifecycle nodes, in the order the stack configures and activates them.
 MANAGED = (OBSERVER, CONTROLLER)
+#: The SROS2 enclave of the stack's own process (docs/security.md): its director, its
+#: recorder, and in one process every node.
+STACK_ENCLAVE = "evie_stack"
 # The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
 CONTROL_QOS = LOOP_QOS
 
@@ -233,7 +236,8 @@ def _remaps(namespace: str, node: str) -> list[str]:
 
 
 def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
-    args = ["--ros-args", *_remaps(namespace, node)]
+    """A node process's ``--ros-args``: its remaps, its SROS2 enclave, its parameters."""
+    args = ["--ros-args", *_remaps(namespace, node), *enclave_args(namespace, node)]
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -324,14 +328,17 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range()
     with _domain(domain_id) as domain:
         context = rclpy.Context()
-        rclpy.init(context=context, domain_id=domain)
+        # The stack's own participant (recorder, director, in-process nodes): its enclave.
+        rclpy.init(args=["stack", "--ros-args", *enclave_args(ns, STACK_ENCLAVE)],
+                   context=context, domain_id=domain)
         children: dict[str, subprocess.Popen] = {}
         recorder = live_child = None
         executor = EventsExecutor(context=context)
         start = time.monotonic()
         try:
             if live is not None:  # as the other node processes: the robot's namespace
-                live_child = live_cli.spawn(live, domain, _remaps(ns, "evie_live"))
+                live_child = live_cli.spawn(live, domain, [*_remaps(ns, "evie_live"),
+                                                           *enclave_args(ns, "evie_live")])
             if bag is not None:
                 recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
                 executor.add_node(recorder)
@@ -580,8 +587,7 @@ def _spawn(params: dict[str, dict[str, Any]], domain: int,
            namespace: str = "") -> dict[str, subprocess.Popen]:
     from ament_index_python.packages import get_package_prefix
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(), **{PARENT_ENV: str(os.getpid())})
+    env = child_env(domain)  # the SROS2 variables among what passes through
     children = {}
     for name, node_params in params.items():
         package, exe = EXECUTABLES[name]
