@@ -252,6 +252,15 @@ class TestStartFailures:
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert res.returncode == 1 and len(lines) == 1 and "bad.yaml" in lines[0]
 
+    @pytest.mark.parametrize(("value", "says"), [
+        ("fast", "safe_voltage must be 'auto' or a number in [0, 48], got 'fast'"),
+        ("60.0", "safe_voltage = 60.0 outside [0, 48]"),
+        ("12.0", "safe_voltage = 12 is outside its safe range [0, 8.86")])
+    def test_a_bad_safe_voltage_at_start(self, model_file, value, says):
+        res = _run_node("-p", f"model_file:={model_file}", "-p", f"safe_voltage:={value}")
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.returncode == 1 and len(lines) == 1 and says in lines[0], res.stderr
+
     def test_refused_setpoint_at_start(self, model_file):
         res = _run_node("-p", f"model_file:={model_file}", "-p", "height_setpoint:=0.05")
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
