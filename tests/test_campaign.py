@@ -90,32 +90,65 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _scheduler(port: int, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([str(CAMPAIGN_EXE), "scheduler", "--host", "127.0.0.1", "--port",
+                             str(port), "--no-dashboard"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _workers(address: str, n: int, env: dict) -> list[subprocess.Popen]:
+    workers = [subprocess.Popen([str(CAMPAIGN_EXE), "worker", address, "--nthreads", "1",
+                                 "--no-nanny", "--no-dashboard"], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+               for _ in range(n)]
+    from distributed import Client
+
+    with Client(address, timeout=30) as client:
+        client.wait_for_workers(n, timeout=60)
+    return workers
+
+
+def _wait_for_parts(out: Path, n: int, campaign: subprocess.Popen) -> None:
+    """Until ``n`` parts are on disk (bounded: 120 s), the campaign still running."""
+    deadline = time.monotonic() + 120
+    while len(list((out / "parts").glob("part-*.parquet"))) < n:
+        assert campaign.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+
+
+def _parts(out: Path) -> dict[str, int]:
+    """The parts on disk, by name, with their modification times [ns]."""
+    return {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("part-*.parquet")}
+
+
+def _resumed(resumed: subprocess.Popen, out: Path, kept: dict[str, int], runs: int,
+             ran: int) -> list[dict]:
+    """Check a ``--resume`` run: it ran ``ran`` runs, left the ``kept`` parts untouched and
+    wrote a table of ``runs`` rows, each run once; the rows."""
+    stdout, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr
+    assert f"{ran} runs this call" in stdout
+    for name, mtime in kept.items():  # the finished batches were kept, not run again
+        assert (out / "parts" / name).stat().st_mtime_ns == mtime
+    rows = read_table(out / "runs.parquet")
+    assert [r["run"] for r in rows] == list(range(runs))  # each exactly once
+    return rows
+
+
 @pytest.mark.slow
 def test_a_cluster_started_here_loses_a_worker_and_every_run_is_in_the_table_once(tmp_path):
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    procs = [subprocess.Popen([str(CAMPAIGN_EXE), "scheduler", "--host", "127.0.0.1", "--port",
-                               str(port), "--no-dashboard"], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [_scheduler(port, env)]
     try:
-        workers = [subprocess.Popen([str(CAMPAIGN_EXE), "worker", address, "--nthreads", "1",
-                                     "--no-nanny", "--no-dashboard"], env=env,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                   for _ in range(2)]
+        workers = _workers(address, 2, env)
         procs += workers
         path = _campaign(tmp_path, runs=15)
         out = tmp_path / "out"
-        from distributed import Client
-
-        with Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=60)
         campaign = _cli(str(path), "-o", str(out), "--scheduler", address,
                         "--batch-size", "1", "--keep-bags", "none")
-        deadline = time.monotonic() + 120
-        while len(list((out / "parts").glob("part-*.parquet"))) < 4:
-            assert campaign.poll() is None and time.monotonic() < deadline
-            time.sleep(0.05)
+        _wait_for_parts(out, 4, campaign)
         workers[0].kill()  # mid-campaign: its running task goes to the other worker
         stdout, stderr = campaign.communicate(timeout=300)
         assert campaign.returncode == 0, stderr
@@ -135,26 +168,17 @@ def test_a_campaign_killed_with_sigkill_resumes_without_losing_or_repeating_a_ru
     out = tmp_path / "out"
     first = _cli(str(path), "-o", str(out), "--workers", "1", "--batch-size", "2",
                  "--keep-bags", "none", start_new_session=True)
-    deadline = time.monotonic() + 120
-    while len(list((out / "parts").glob("part-*.parquet"))) < 3:
-        assert first.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
+    _wait_for_parts(out, 3, first)
     os.killpg(first.pid, signal.SIGKILL)  # the campaign and its cluster's processes
     first.wait(timeout=30)
-    kept = {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("part-*.parquet")}
+    kept = _parts(out)
     assert 3 <= len(kept) < 20 and not (out / "runs.parquet").exists()
     again = _cli(str(path), "-o", str(out))
     assert again.wait(timeout=60) == 1  # without --resume: refused, nothing touched
     assert "--resume" in again.stderr.read()
     resumed = _cli(str(path), "-o", str(out), "--workers", "1", "--resume",
                    "--keep-bags", "none")
-    stdout, stderr = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, stderr
-    assert f"{40 - 2 * len(kept)} runs this call" in stdout
-    for name, mtime in kept.items():  # the finished batches were kept, not run again
-        assert (out / "parts" / name).stat().st_mtime_ns == mtime
-    rows = read_table(out / "runs.parquet")
-    assert [r["run"] for r in rows] == list(range(40))
+    rows = _resumed(resumed, out, kept, 40, 40 - 2 * len(kept))
     serial = run_batch(load_campaign(path), [0, 17, 39])
     _same_rows([rows[0], rows[17], rows[39]], serial)
 
@@ -206,24 +230,6 @@ def test_the_outputs_of_a_campaign(tmp_path):
                [{k: row[k] for k in METRIC_UNITS}])
 
 
-def _scheduler(port: int, env: dict) -> subprocess.Popen:
-    return subprocess.Popen([str(CAMPAIGN_EXE), "scheduler", "--host", "127.0.0.1", "--port",
-                             str(port), "--no-dashboard"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def _workers(address: str, n: int, env: dict) -> list[subprocess.Popen]:
-    workers = [subprocess.Popen([str(CAMPAIGN_EXE), "worker", address, "--nthreads", "1",
-                                 "--no-nanny", "--no-dashboard"], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-               for _ in range(n)]
-    from distributed import Client
-
-    with Client(address, timeout=30) as client:
-        client.wait_for_workers(n, timeout=60)
-    return workers
-
-
 @pytest.mark.slow
 def test_a_scheduler_killed_mid_campaign_stops_it_in_one_line_and_a_new_one_resumes_it(
         tmp_path):
@@ -241,10 +247,7 @@ def test_a_scheduler_killed_mid_campaign_stops_it_in_one_line_and_a_new_one_resu
         procs += _workers(address, 1, env)
         campaign = _cli(str(path), "-o", str(out), "--scheduler", address,
                         "--batch-size", "1", "--keep-bags", "none")
-        deadline = time.monotonic() + 120
-        while len(list((out / "parts").glob("part-*.parquet"))) < 3:
-            assert campaign.poll() is None and time.monotonic() < deadline
-            time.sleep(0.05)
+        _wait_for_parts(out, 3, campaign)
         scheduler.kill()
         stdout, stderr = campaign.communicate(timeout=120)
         assert campaign.returncode == 1, stderr
@@ -253,7 +256,7 @@ def test_a_scheduler_killed_mid_campaign_stops_it_in_one_line_and_a_new_one_resu
         assert lines[0].startswith(f"campaign: lost the scheduler {address}")
         assert "--resume" in lines[0] and "Traceback" not in stderr
         assert not (out / "runs.parquet").exists()
-        kept = {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("part-*.parquet")}
+        kept = _parts(out)
         assert 3 <= len(kept) < 30
         from evie_bringup.campaigns.results import PartStore
 
@@ -270,13 +273,7 @@ def test_a_scheduler_killed_mid_campaign_stops_it_in_one_line_and_a_new_one_resu
         procs += _workers(address, 1, env)
         resumed = _cli(str(path), "-o", str(out), "--scheduler", address, "--resume",
                        "--keep-bags", "none")
-        stdout, stderr = resumed.communicate(timeout=300)
-        assert resumed.returncode == 0, stderr
-        assert f"{30 - len(kept)} runs this call" in stdout
-        for name, mtime in kept.items():  # the finished batches were kept, not run again
-            assert (out / "parts" / name).stat().st_mtime_ns == mtime
-        rows = read_table(out / "runs.parquet")
-        assert [r["run"] for r in rows] == list(range(30))  # each exactly once
+        rows = _resumed(resumed, out, kept, 30, 30 - len(kept))
         assert sum(r["failed"] for r in rows) == 0
         first = min(r["run"] for r in before)
         _same_rows([rows[first]], run_batch(load_campaign(path), [first]))
