@@ -196,7 +196,8 @@ class TrustedSubscription:
         self._take: _RclTake | None = None
         self._sub = None
         if self.route == RCL:
-            self._take = _RclTake(node, msg_type, topic, qos, self._admit, self._deliver)
+            self._take = _RclTake(node, msg_type, topic, qos, self.lock, self._decode,
+                                  self._deliver)
             self.topic = self._take.topic
         else:
             on_message = self._on_message_with_info if self.route == RCLPY else \
@@ -221,11 +222,8 @@ class TrustedSubscription:
         return handle.get_publisher_count()
 
     # -- messages ----------------------------------------------------------------------------
-    def _admit(self, gid: bytes, sequence: int, data: bytes) -> Any | None:
-        """The decoded message if publisher ``gid``'s message ``sequence`` is trusted, else
-        None (counted: foreign, lost, undecodable)."""
-        if not self.lock.admit(gid, sequence):
-            return None
+    def _decode(self, data: bytes) -> Any | None:
+        """The message of admitted bytes; None (counted) when they do not decode."""
         try:
             return deserialize_message(data, self._msg_type)
         except Exception:  # forged bytes must not stop the node  # noqa: BLE001
@@ -238,18 +236,17 @@ class TrustedSubscription:
     def _on_message_with_info(self, data: bytes, info: dict[str, Any]) -> None:
         """The rclpy route: the GID from rclpy's message info."""
         gid = bytes((info.get("publisher_gid") or {}).get("data", b""))
-        msg = self._admit(gid, info.get("publication_sequence_number") or 0, data)
+        if not self.lock.admit(gid, info.get("publication_sequence_number") or 0):
+            return
+        msg = self._decode(data)
         if msg is not None:
             self._deliver(gid, msg)
 
     def _on_message(self, data: bytes) -> None:
         """The 'any' route: no GIDs, every publisher is trusted."""
-        try:
-            msg = deserialize_message(data, self._msg_type)
-        except Exception:  # noqa: BLE001
-            self.lock.counts.undecodable += 1
-            return
-        self._deliver(b"", msg)
+        msg = self._decode(data)
+        if msg is not None:
+            self._deliver(b"", msg)
 
     # -- diagnostics and teardown ------------------------------------------------------------
     def diagnostics(self, key: str) -> dict[str, str]:
@@ -277,7 +274,7 @@ class _RclTake(Waitable):
     """The rcl route: a Waitable around rclpy's rcl subscription that takes with rcl."""
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 admit: Callable[[bytes, int, bytes], Any | None],
+                 lock: SourceLock, decode: Callable[[bytes], Any | None],
                  deliver: Callable[[bytes, Any], None]) -> None:
         from rclpy.impl.implementation_singleton import rclpy_implementation
 
@@ -289,7 +286,7 @@ class _RclTake(Waitable):
                                                             qos.get_c_qos_profile())
         self.topic = self.handle.get_topic_name()  # resolved: under the node's namespace
         self._node = node
-        self._admit, self._deliver = admit, deliver
+        self._lock, self._decode, self._deliver = lock, decode, deliver
         self._buffer = Bytes()
         allocator = self._lib.rcutils_get_default_allocator()
         if self._lib.rcutils_uint8_array_init(ctypes.byref(self._buffer), _INITIAL_CAPACITY,
@@ -324,8 +321,9 @@ class _RclTake(Waitable):
         while take(self.handle.pointer, ctypes.byref(buf), ctypes.byref(info),
                    None) == _RCL_RET_OK:
             gid = bytes(info.publisher_gid.data)
-            msg = self._admit(gid, info.publication_sequence_number,
-                              ctypes.string_at(buf.buffer, buf.buffer_length))
+            if not self._lock.admit(gid, info.publication_sequence_number):
+                continue  # foreign: dropped as bytes, never copied nor decoded
+            msg = self._decode(ctypes.string_at(buf.buffer, buf.buffer_length))
             if msg is not None:
                 taken.append((gid, msg))
         return taken
