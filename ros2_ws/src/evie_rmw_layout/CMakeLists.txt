@@ -1,4 +1,4 @@
-cmake_minimum_required(VERSION 3.8)
+cmake_minimum_required(VERSION 3.21)  # find_file(NO_CACHE)
 project(evie_rmw_layout C)
 
 find_package(ament_cmake REQUIRED)
@@ -10,6 +10,16 @@ find_package(rcutils REQUIRED)
 # write what the compiler says the structs are, with the versions of the packages the
 # headers came from. evie_ros_common.rmw_structs compares its ctypes structs with this file
 # at start and refuses the rcl take on any difference.
+# Configure again (and so measure again) whenever the headers or the packages' versions
+# change: an upgraded rmw then rewrites the file at the next colcon build.
+get_target_property(rmw_includes rmw::rmw INTERFACE_INCLUDE_DIRECTORIES)
+find_file(rmw_types_h rmw/types.h PATHS ${rmw_includes} NO_DEFAULT_PATH NO_CACHE)
+if(NOT rmw_types_h)
+  message(FATAL_ERROR "evie_rmw_layout: rmw/types.h is not under ${rmw_includes}")
+endif()
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${rmw_types_h} ${rmw_DIR}/../package.xml ${rcutils_DIR}/../package.xml)
+
 try_run(run_result compile_ok
   ${CMAKE_CURRENT_BINARY_DIR}/probe
   ${CMAKE_CURRENT_SOURCE_DIR}/src/rmw_layout.c
