@@ -25,8 +25,8 @@ from evie_msgs.srv import ApplyForce
 from evie_ros_common.processes import stop_process
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ["evie_msgs", "evie_bag", "evie_sim_node", "evie_estimator", "evie_controller",
-            "evie_bringup"]
+PACKAGES = ["evie_msgs", "evie_rmw_layout", "evie_ros_common", "evie_bag", "evie_sim_node",
+            "evie_estimator", "evie_controller", "evie_bringup"]
 # Every executable named in docs/design.md: (package, executable).
 EXECUTABLES = [
     ("evie_sim_node", "sim_node"),
@@ -231,7 +231,8 @@ def test_package_manifest_is_format_3_and_installed(package):
     assert manifest.package_format == 3
     assert manifest.name == package
     build_type = manifest.get_build_type()
-    assert build_type == ("ament_cmake" if package == "evie_msgs" else "ament_python")
+    cmake = ("evie_msgs", "evie_rmw_layout")  # rosidl; the compiler's struct layouts
+    assert build_type == ("ament_cmake" if package in cmake else "ament_python")
 
 
 def _run_setup(env_overrides: dict[str, str], path: str | None = None):
