@@ -5,7 +5,9 @@ dictionary form.
    observer and of the dictionary observer (the filter arithmetic, with the dictionary's
    evaluation), one full runtime period of each (``add_pump_voltage`` +
    ``add_measurement`` + ``poll``: what the node's callbacks call), and the physics EKF
-   baseline's update for comparison.
+   baseline's update for comparison. The runtime period of each form is timed again with
+   the estimates' bands and the online model check taken out (a stand-in that does
+   nothing), in the same run: what they add (target: at most 20 %, PASS/MISS).
 2. Node CPU share: ``observer_node`` runs as its own process (``python -m
    evie_estimator.observer_node``, its EventsExecutor) on a model with dt = 10 ms and one with
    dt = 1 ms, of each form; this process feeds /evie/state and /evie/pump_cmd at the same
@@ -87,8 +89,29 @@ def dictionary_model(dt: float):
     return model.with_(dt=dt)
 
 
-def _runtime_period(make, ym: np.ndarray):
+class _NoTrust:
+    """The runtime's EstimateTrust taken out (the reference of what it costs)."""
+
+    def __init__(self) -> None:
+        from evie_estimator.observers.model_check import CheckConfig, ModelCheck
+
+        self.std = np.full(4, np.nan)
+        self.check = ModelCheck(CheckConfig(false_alarm_rate=0.0), 0.01)
+
+    def on_update(self, *args) -> bool:
+        return False
+
+    def predicted_std(self, steps: int) -> np.ndarray:
+        return self.std
+
+    def restart(self) -> None:
+        pass
+
+
+def _runtime_period(make, ym: np.ndarray, trust: bool = True):
     rt = ObserverRuntime(make(), RuntimeConfig(height_range=(-1, 1)))
+    if not trust:
+        rt.trust = _NoTrust()
     n = len(ym)
     state = {"k": 0}
 
@@ -136,8 +159,12 @@ def core_costs(n: int = 20000) -> dict[str, float]:
         "DictionaryObserver.update": _best_us(filt(DictionaryObserver(dmodel)), n),
         "runtime period, lifted (2 inputs + poll)": _best_us(
             _runtime_period(lambda: LiftedObserver(model), ym), n),
+        "runtime period, lifted, no bands/check": _best_us(
+            _runtime_period(lambda: LiftedObserver(model), ym, trust=False), n),
         "runtime period, dictionary": _best_us(
             _runtime_period(lambda: DictionaryObserver(dmodel), ym), n),
+        "runtime period, dictionary, no bands/check": _best_us(
+            _runtime_period(lambda: DictionaryObserver(dmodel), ym, trust=False), n),
         "PhysicsEKF.update (baseline)": _best_us(ekf_step, n // 10),
     }
 
@@ -217,8 +244,15 @@ def main() -> int:
     ap.add_argument("--skip-node", action="store_true", help="core costs only")
     args = ap.parse_args()
     print("core cost per tick (best of 5):")
-    for name, us in core_costs().items():
-        print(f"  {name:36s} {us:8.1f} us")
+    costs = core_costs()
+    for name, us in costs.items():
+        print(f"  {name:44s} {us:8.1f} us")
+    for form in ("lifted", "dictionary"):
+        key = "runtime period, lifted (2 inputs + poll)" if form == "lifted" else \
+            "runtime period, dictionary"
+        ratio = costs[key] / costs[f"runtime period, {form}, no bands/check"]
+        print(f"  bands and model check, {form} form: x{ratio:.2f} the runtime period without "
+              f"them: {'PASS' if ratio <= 1.2 else 'MISS'} (<= 1.2)")
     if args.skip_node:
         return 0
     print(f"node CPU share (observer_node process, {args.window:.0f} s window; 1.0 = one core):")

@@ -9,7 +9,7 @@ three nodes' runtimes, their parameters and messages), seeded. Two models: the s
 defaults, from its own 90 s excitation (10 to 14 V held 2 to 6 s, 0.05 V dither, a push every
 3 s, seed 11). Their runs are drawn over the envelope the models were identified for: net
 weight 0.29 to 0.34 N, four pushes toward (1 to 5 N, 0.1 s) or away from the surface (1 to
-3 N, 25 ms: the excitations' pushes away; a longer one throws the robot out of the region
+3 N, 20 ms: the excitations' pushes away; a longer one throws the robot out of the region
 the models know) at drawn times, sensor noise x1 to x2 (the observer told of it, as a lab sets
 it up), a setpoint step from 3 mm to 2.5 or 3.2 mm.
 
@@ -101,6 +101,7 @@ class Row:
     fd_width: float = math.nan
     first_alarm: float = math.nan
     alarms: int = 0
+    check_max: float = math.nan  # the check's largest statistic / threshold (after a change)
     escaped: bool = False
     pinned: bool = False
     height_rms: float = math.nan
@@ -126,7 +127,7 @@ def _excitation(name: str, duration: float, seed: int, sim: dict, every: float =
             "seed": seed, "controller_mode": "excitation",
             "excitation": {"voltage": list(voltage), "hold": [2.0, 6.0], "dither": 0.05,
                            "seed": seed + 7},
-            "sim": {"initial_height": 0.003, "pump_timeout_voltage": 5.0, **sim},
+            "sim": {"initial_height": 0.003, **sim},
             "pushes": pushes}
 
 
@@ -198,13 +199,12 @@ def envelope_run(group: str, case: str, model: str, model_file: str, seed: int,
                           "duration": 0.1})
         else:
             plist.append({"time": round(t, 3), "force": round(float(rng.uniform(1, 3)), 3),
-                          "duration": 0.025})
+                          "duration": 0.02})
         t += float(rng.uniform(3.0, 8.0))
     step_at = round(float(rng.uniform(5.0, DURATION - 4.0)), 2)
     step = 3.2e-3 if rng.random() < 0.5 else 2.5e-3
     sim = {"net_weight": weight, "initial_height": 0.003,
-           "sensor_height_noise": 5e-5 * noise, "sensor_velocity_noise": 1.939e-3 * noise,
-           "pump_timeout_voltage": 6.0}
+           "sensor_height_noise": 5e-5 * noise, "sensor_velocity_noise": 1.939e-3 * noise}
     changes = dict(plant or {})
     if "net_weight_factor" in changes:
         changes["net_weight"] = weight * changes.pop("net_weight_factor")
@@ -217,7 +217,7 @@ def envelope_run(group: str, case: str, model: str, model_file: str, seed: int,
     # the observer is told its sensor's noise, as a lab sets it up
     mapping["observer"] = {**base.get("observer", {}), "height_sigma": 5e-5 * noise,
                            "velocity_sigma": 1.939e-3 * noise}
-    mapping["controller"] = {"safe_voltage": 6.0, **(controller or {})}
+    mapping["controller"] = dict(controller or {})
     if changes:
         mapping["plant_changes"] = [{"time": change_at, **changes}]
     events = tuple(sorted([p["time"] for p in plist] + [step_at]))
@@ -269,6 +269,7 @@ def execute(run: Run) -> Row:
         setattr(row, f"{name}_cov", float(np.mean(np.abs(err) <= 2.0 * sd)))
         setattr(row, f"{name}_width", float(np.median(4.0 * sd) / rms) if rms > 0 else math.nan)
     flagged = np.nonzero(est[:, 3] == 3)[0]
+    row.check_max = float(np.max(est[after, 8])) if after.any() else math.nan
     row.first_alarm = float(t[flagged[0]]) if flagged.size else math.nan
     row.alarms = int(flagged.size)
     h, th = truth[:, 1], truth[:, 0] * 1e-9
@@ -392,7 +393,7 @@ def mismatch(rows: Sequence[Row]) -> list[bool]:
     mid = [r for r in bad if r.run.change_at > 0]
     delays = np.array([_delay(r) for r in mid])
     fin = delays[np.isfinite(delays)]
-    ok2 = bool(mid) and np.all(delays <= 2.0)
+    ok2 = bool(mid) and bool(np.all(delays <= 2.0))  # earlier than the event: at the change
     if fin.size:
         print(f"delay after a mid-run change, from the first push or setpoint step after it: "
               f"median {np.median(fin):.2f} s, p95 {np.percentile(fin, 95):.2f} s, "
@@ -431,6 +432,45 @@ def reaction(rows: Sequence[Row]) -> bool:
     print(f"\nruns where pid escaped or stayed pinned but the PID alone held: {len(fails)}: "
           f"{verdict(ok)} (0)")
     return ok
+
+
+RATES = (0.1, 1.0, 3.0, 10.0, 30.0, 100.0)
+
+
+def _threshold_ratio(model_file: str, rate: float) -> float:
+    """The check's threshold at ``rate`` over its threshold at the default rate, for the
+    model ``model_file`` (a run alarms at ``rate`` when its check_max exceeds this)."""
+    from evie_estimator.models.model_file import load_model, resolve_model_path
+    from evie_estimator.observers.model_check import CheckConfig, ModelCheck
+
+    model = load_model(resolve_model_path(model_file))
+    null = model.uncertainty["dictionary"].check if model.uncertainty else None
+    at = ModelCheck(CheckConfig(false_alarm_rate=rate), model.dt, null).threshold
+    return at / ModelCheck(CheckConfig(), model.dt, null).threshold
+
+
+def operating_points(nominal_rows: Sequence[Row], mismatch_rows: Sequence[Row],
+                     files: dict[str, str]) -> None:
+    """What each false-alarm rate would give: nominal runs alarmed, bad runs detected, good
+    runs with a harmless change alarmed (from each run's largest check statistic)."""
+    print("\n## The check's operating points: model_check.false_alarm_rate\n")
+    print("| model | rate [1/h] | threshold / default's | nominal runs alarmed | bad runs "
+          "detected | good runs (weight, mass) alarmed |")
+    print("|---|---|---|---|---|---|")
+    for model, file in files.items():
+        nom = [r for r in nominal_rows if r.run.model == model]
+        bad = [r for r in mismatch_rows if r.run.model == model and _bad(r)]
+        good = [r for r in mismatch_rows if r.run.model == model and _good(r)
+                and r.run.case in HARMLESS]
+        for rate in RATES:
+            f = _threshold_ratio(file, rate)
+
+            def share(rows: Sequence[Row], f: float = f) -> str:
+                return (f"{sum(r.check_max >= f for r in rows)} of {len(rows)}" if rows
+                        else "-")
+
+            print(f"| {model} | {rate:g} | {f:.3f} | {share(nom)} | {share(bad)} | "
+                  f"{share(good)} |")
 
 
 def separability(rows: Sequence[Row]) -> None:
@@ -484,29 +524,56 @@ def plan(args: argparse.Namespace, mods: dict[str, str], odd: dict[str, str]
     return out
 
 
+SECTIONS = ("calibration", "nominal", "mismatch", "reaction")
+
+
+def _save(results: dict[str, list[Row]], path: Path) -> None:
+    """Every row, for a later look (``rows.json``)."""
+    import json
+
+    def plain(r: Row) -> dict:
+        run = r.run
+        return {"group": run.group, "case": run.case, "model": run.model, "seed": run.seed,
+                "change_at": run.change_at, "events": list(run.events),
+                **{k: v for k, v in vars(r).items() if k != "run"}}
+
+    path.write_text(json.dumps({k: [plain(r) for r in v] for k, v in results.items()},
+                               indent=1, default=float))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_trust")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
+    ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS),
+                    help="the sections to run")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     mods, odd = models(args.out), odd_models(args.out)
     print(f"# bench_trust: models {', '.join(f'{k} ({v})' for k, v in mods.items())}; "
           f"odd models {', '.join(odd)} (made in {time.monotonic() - t0:.0f} s)")
-    runs = plan(args, mods, odd)
+    runs = {k: v for k, v in plan(args, mods, odd).items() if k in args.only}
     results = {k: run_all(v, args.jobs) for k, v in runs.items()}
+    _save(results, args.out / "rows.json")
     for rows in results.values():
         for r in rows:
             if r.error:
                 print(f"run {r.run.group}/{r.run.case}/{r.run.model}/{r.run.seed}: {r.error}")
-    verdicts = {"calibration": calibration(results["calibration"]),
-                "nominal": nominal(results["nominal"])}
-    det, delay, quiet = mismatch(results["mismatch"])
-    verdicts.update({"detection": det, "delay": delay, "no alarm when good": quiet})
-    verdicts["reaction"] = reaction(results["reaction"])
-    separability(results["mismatch"] + results["nominal"])
+    verdicts = {}
+    if "calibration" in results:
+        verdicts["calibration"] = calibration(results["calibration"])
+    if "nominal" in results:
+        verdicts["nominal"] = nominal(results["nominal"])
+    if "mismatch" in results:
+        det, delay, quiet = mismatch(results["mismatch"])
+        verdicts.update({"detection": det, "delay": delay, "no alarm when good": quiet})
+    if "reaction" in results:
+        verdicts["reaction"] = reaction(results["reaction"])
+    if "nominal" in results and "mismatch" in results:
+        operating_points(results["nominal"], results["mismatch"], mods)
+    separability(results.get("mismatch", []) + results.get("nominal", []))
     print(f"\n## Targets ({sum(len(v) for v in runs.values())} runs in "
           f"{time.monotonic() - t0:.0f} s)\n")
     for k, ok in verdicts.items():

@@ -81,6 +81,17 @@ def test_report_writes_plots_and_summary(closed_loop_bag, tmp_path):
     assert f"{metrics.ground_force_fit:.1f} %" in summary
     assert "| `/evie/truth` |" in summary
     assert not list((tmp_path / "rep").glob(".*"))  # no temporary files left
+    # the bands: recomputed from the bag, and written in the summary
+    arrays = read_arrays(closed_loop_bag)
+    truth, est = arrays["/evie/truth"], arrays["/evie/estimate"]
+    _, ti, ei = np.intersect1d(truth.stamp_ns, est.stamp_ns, return_indices=True)
+    inside = (np.abs(est["drag_force"][ei] - truth["drag_force"][ti])
+              <= 2.0 * est["drag_force_std"][ei])
+    assert metrics.drag_force_coverage == pytest.approx(inside.mean())
+    assert 0.85 < metrics.drag_force_coverage <= 1.0
+    assert metrics.mismatch_share == 0.0 and np.isnan(metrics.first_mismatch)
+    assert f"| Fd +-2 sigma band holds the truth | {100 * inside.mean():.1f} % |" in summary
+    assert "| first MISMATCH | none |" in summary
 
 
 def test_report_command_fails_in_one_line_on_a_bad_bag(tmp_path):
@@ -108,9 +119,11 @@ def test_reobserving_the_bag_with_the_runs_own_parameters_gives_the_recorded_est
     again = reobserve(arrays, params)
     est = arrays["/evie/estimate"]
     np.testing.assert_array_equal(again.stamp_ns, est.stamp_ns)
-    for name in ("height", "velocity", "ground_force", "drag_force"):
+    for name in ("height", "velocity", "ground_force", "drag_force", "height_std",
+                 "velocity_std", "ground_force_std", "drag_force_std", "model_check"):
         np.testing.assert_allclose(again[name], est[name], rtol=1e-12, atol=1e-15,
                                    err_msg=name)
+    np.testing.assert_array_equal(again["status"], est["status"])
 
 
 def test_report_compares_another_form_side_by_side(closed_loop_bag, tmp_path):
@@ -149,3 +162,20 @@ def test_laws_are_compared_from_their_bags(closed_loop_bag, tmp_path):
     assert rows[0].split("|")[2:] == rows[1].split("|")[2:]
     assert f"{f.iae * 1e3:.2f} mm s" in rows[0]
     assert png == tmp_path / "laws.png" and png.stat().st_size > 10_000
+
+
+def test_export_writes_the_estimates_bands_with_their_units(closed_loop_bag, tmp_path):
+    import csv
+
+    from evie_bringup.bag_tools.export import export_bag
+
+    info = export_bag(closed_loop_bag, tmp_path / "csv", topics=["/evie/estimate"])
+    (table,) = info["tables"]
+    units = {c["name"]: c["unit"] for c in table["columns"]}
+    assert (units["height_std"], units["ground_force_std"], units["drag_force_std"]) == \
+        ("m", "N", "N")
+    est = read_arrays(closed_loop_bag, ["/evie/estimate"])["/evie/estimate"]
+    with open(tmp_path / "csv" / f"{table['name']}.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    np.testing.assert_array_equal([float(r["drag_force_std [N]"]) for r in rows],
+                                  est["drag_force_std"])

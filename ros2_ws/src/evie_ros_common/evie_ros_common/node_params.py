@@ -56,6 +56,19 @@ def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
     return desc
 
 
+def _declared(node: Node, name: str, default: Any, desc: ParameterDescriptor,
+              spec: Param) -> Any:
+    """``node.declare_parameter(name, default, desc).value``. An empty default of a string
+    list is a byte array to rclpy, which then refuses the strings given for it: declared
+    again as the type alone (its value NOT_SET without one, read as [] by the caller)."""
+    try:
+        return node.declare_parameter(name, default, desc).value
+    except InvalidParameterTypeException:
+        if not (spec.item is str and isinstance(default, list | tuple) and not default):
+            raise
+        return node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc).value
+
+
 def declare(node: Node, table: Mapping[str, Param],
             defaults: Mapping[str, Any] | None = None, managed: bool = False
             ) -> dict[str, Any]:
@@ -76,8 +89,7 @@ def declare(node: Node, table: Mapping[str, Param],
     for name, spec in table.items():
         default = coerce(name, spec, defaults[name]) if name in defaults else spec.default
         try:
-            value = node.declare_parameter(name, default,
-                                           descriptor(spec, managed)).value
+            value = _declared(node, name, default, descriptor(spec, managed), spec)
         except InvalidParameterValueException as exc:  # rclpy's own range check
             bounds = f" outside [{spec.range[0]:g}, {spec.range[1]:g}]" if spec.range else ""
             raise ParameterValueError(f"{name} = {_refused_value(exc)}{bounds}") from None

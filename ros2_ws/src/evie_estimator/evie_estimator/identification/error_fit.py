@@ -10,7 +10,10 @@ of ``evie_estimator.models.error_model`` by maximum likelihood,
 (a Gaussian likelihood, ``p_k`` the filter's own variance; L-BFGS-B from the non-negative
 least-squares fit of ``e^2``), then the factor ``kappa`` that makes the
 +-2 sigma band hold 95 % of the held-out errors (they are heavier-tailed than a Gaussian),
-and the null moments of the online check's window statistic at a few window lengths.
+and the null statistics of the online check's window statistic at a few window lengths: its
+mean and variance, and its upper tail (the 99th percentile and the mean excess over it: the
+held-out windows are heavier-tailed than any chi^2 of their mean and variance; the shipped
+excitation's 99.9th percentile is 1.3 times the scaled chi^2's 1-in-3600 quantile).
 The first ``SKIP`` seconds of every held-out part are left out: the observer starts there
 from the operating point, a transient the node has once, not every second.
 """
@@ -140,14 +143,19 @@ def _check_null(rows: list, em: ErrorModel) -> dict:
         z = r.innovation / np.sqrt(s)
         oor = np.zeros(len(z), bool) if r.out_of_region is None else r.out_of_region
         z_runs.append((z[ok], oor[ok]))
-    windows, means, variances = [], [], []
+    windows, means, variances, q99s, tails = [], [], [], [], []
     for seconds in CHECK_WINDOWS:
         w = max(3, int(round(seconds / dt)))
         after = int(round(AFTER_REGION / dt))
         stats = np.concatenate([window_statistics(z, w, oor, after) for z, oor in z_runs])
         if stats.size < 10:
             continue
+        q99 = float(np.quantile(stats, 0.99))
         windows.append(w)
         means.append(float(stats.mean()))
         variances.append(float(stats.var()))
-    return {"windows": windows, "mean": means, "var": variances} if windows else {}
+        q99s.append(q99)
+        tails.append(max(float(np.mean(stats[stats > q99] - q99)), 1e-9 * q99))
+    if not windows:
+        return {}
+    return {"windows": windows, "mean": means, "var": variances, "q99": q99s, "tail": tails}

@@ -120,10 +120,15 @@ class ErrorModel:
         ``d_i`` of the height and velocity innovations [m^2, m^2/s^2], >= 0.
     innovation_filter : ndarray, shape (2,)
         ``b_i``, the weight of the filter's innovation variance [-], >= 0.
+    output_floor : ndarray, shape (4,)
+        A variance added to every estimate's [output units^2]: zeros for a fitted model;
+        the held-out RMS error squared for the fallback of a model file without an error
+        model (``evie_estimator.observers.trust.error_model_of``).
     check : dict of str to list of float
-        Null statistics of the online check's window statistic (``model_check``): its
-        ``mean`` and ``var`` at each of the window lengths ``windows`` [samples], on held-out
-        data; empty: none measured.
+        Null statistics of the online check's window statistic (``model_check``) at each of
+        the window lengths ``windows`` [samples], on held-out data: its ``mean`` and ``var``,
+        its 99th percentile ``q99`` and ``tail``, the mean excess over q99 (an exponential
+        tail); empty: none measured.
     summary : dict
         What the fit saw (samples, the held-out coverage and width), plain YAML values.
     """
@@ -135,6 +140,7 @@ class ErrorModel:
     innovation_filter: NDArray[np.float64]
     check: dict[str, list[float]] = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
+    output_floor: NDArray[np.float64] = field(default_factory=lambda: np.zeros(4))
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -145,24 +151,29 @@ class ErrorModel:
                                              "innovation_coef", True))
         setf(self, "innovation_filter", _array(self.innovation_filter, (2,),
                                                "innovation_filter", True))
+        setf(self, "output_floor", _array(self.output_floor, (4,), "output_floor", True))
         if np.any(self.output_scale <= 0):
             raise ModelError("uncertainty", "output_scale must be > 0")
         for a in (self.output_coef, self.output_filter, self.output_scale,
-                  self.innovation_coef, self.innovation_filter):
+                  self.innovation_coef, self.innovation_filter, self.output_floor):
             a.flags.writeable = False
         check = {str(k): [float(x) for x in v] for k, v in dict(self.check).items()}
-        if check and (set(check) != {"windows", "mean", "var"}
+        if check and (not {"windows", "mean", "var"} <= set(check)
+                      or set(check) - {"windows", "mean", "var", "q99", "tail"}
                       or len({len(v) for v in check.values()}) != 1
                       or any(not (math.isfinite(x) and x > 0) for v in check.values()
                              for x in v)):
-            raise ModelError("uncertainty", "check must hold windows, mean and var: lists of "
+            raise ModelError("uncertainty", "check must hold windows, mean and var (and q99, "
+                             "tail): lists of "
                              "positive numbers of one length")
         setf(self, "check", check)
 
     def output_variance(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
                         ) -> NDArray[np.float64]:
-        """``kappa^2 (a_j P_jj + c_j^T psi)`` of ``[h, w, Fg, Fd]`` [output units^2]."""
-        return self.output_scale**2 * (self.output_filter * filter_var + self.output_coef @ psi)
+        """``kappa^2 (a_j P_jj + c_j^T psi) + floor_j`` of ``[h, w, Fg, Fd]`` [output
+        units^2]."""
+        return (self.output_scale**2 * (self.output_filter * filter_var + self.output_coef @ psi)
+                + self.output_floor)
 
     def innovation_variance(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
                             ) -> NDArray[np.float64]:
@@ -178,6 +189,7 @@ class ErrorModel:
                 "output_scale": self.output_scale.tolist(),
                 "innovation_coef": self.innovation_coef.tolist(),
                 "innovation_filter": self.innovation_filter.tolist(),
+                "output_floor": self.output_floor.tolist(),
                 "check": {k: list(v) for k, v in self.check.items()},
                 "summary": dict(self.summary)}
 
@@ -209,4 +221,5 @@ class ErrorModel:
         check = doc.get("check") or {}
         if not isinstance(summary, Mapping) or not isinstance(check, Mapping):
             raise ModelError("uncertainty", "check and summary must be mappings")
-        return cls(*(doc[k] for k in keys), dict(check), dict(summary))
+        return cls(*(doc[k] for k in keys), dict(check), dict(summary),
+                   doc.get("output_floor", np.zeros(4)))

@@ -15,13 +15,17 @@ over the last ``W`` samples (2 channels, ``tau_i`` the sample's time from the wi
 ``zbar``, ``zdot`` each channel's least-squares line): a bias from an unknown force and its
 decay do not count (measured: a 40 % heavier payload put on mid-run raised the scatter about
 the mean to 1.15 times the threshold, about the line to less), a misfit of the dynamics does.
-With unit Gaussian z it is chi^2 with 2 (W - 2) dof; identify measures its
-mean and variance on held-out data (``ErrorModel.check``: the real innovations are heavier
-tailed and correlated), and the threshold is the quantile of the scaled chi^2 with those
-moments (Satterthwaite), ``a chi^2_nu``, ``a = var / (2 mean)``, ``nu = 2 mean^2 / var``, at
-the tail probability a window may have for the false-alarm rate asked for,
+With unit Gaussian z it is chi^2 with 2 (W - 2) dof. The real innovations
+are heavier-tailed and correlated, so identify measures T's null distribution on held-out
+data (``ErrorModel.check``), and the threshold is its quantile at the tail probability a
+window may have for the false-alarm rate asked for,
 
-    p = rate [1/h] * window [s] / 3600 s       (about one alarm per hour: p = 2.8e-4 at 1 s).
+    p = rate [1/h] * window [s] / 3600 s       (one alarm per hour: p = 2.8e-4 at 1 s):
+
+beyond the held-out 99th percentile, an exponential tail (``q99 + tail ln(0.01 / p)``, tail
+the mean excess over q99), where the data are too few for the quantile itself; without
+those, the scaled chi^2 with the held-out mean and variance (Satterthwaite), ``a chi^2_nu``,
+``a = var / (2 mean)``, ``nu = 2 mean^2 / var``; without any, the Gaussian one.
 
 An alarm also comes when the robot has been outside the region the model was identified on
 for a whole window (pinned to the surface, or off its film): no model of the film holds
@@ -37,7 +41,6 @@ no mismatch case moved). The check starts once a window has filled after the fil
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -155,14 +158,16 @@ class ModelCheck:
         self._warmup = max(self.samples, int(round(config.warmup / dt)))
         mean, var, self.calibrated = self._moments(null)
         self.null_mean, self.null_var = mean, var
-        self.threshold = self._threshold(mean, var, config.false_alarm_rate, config.window)
-        self._z: deque[tuple[float, float]] = deque()
-        # sums over the window: z_h, z_w, i z_h, i z_w (i the update's index), |z|^2
-        self._s = [0.0, 0.0, 0.0, 0.0, 0.0]
-        self._i = 0
-        self._out: deque[bool] = deque()
-        self._n_out = 0
-        self._since_start = 0
+        self.threshold = self._threshold(mean, var, config.false_alarm_rate, config.window,
+                                         self._tail(null))
+        # the window as rings (the newest at (i - 1) % W), and its sums: z_h, z_w, k z_h,
+        # k z_w (k the place in the window, 0 the oldest), |z|^2; the sums are recomputed
+        # from the rings once a window (no drift from adding and taking off for hours)
+        w = self.samples
+        self._zh, self._zw, self._out = [0.0] * w, [0.0] * w, [False] * w
+        self._cap = math.sqrt(CLIP)
+        self._tau2 = _tau2(w)
+        self._reset_window()
         self.statistic = 0.0
         self.alarm = False
         self.reason = ""
@@ -186,63 +191,98 @@ class ModelCheck:
         mean, var = null_moments(self.samples)
         return mean, var, False
 
+    def _tail(self, null: Mapping | None) -> tuple[float, float] | None:
+        """The held-out q99 and tail scale at this window (interpolated per sample, as the
+        moments), or None."""
+        if not (null and null.get("q99") and null.get("tail")):
+            return None
+        w = np.asarray(null["windows"], dtype=float)
+        x = math.log(self.samples)
+        q99 = float(np.interp(x, np.log(w), np.asarray(null["q99"], dtype=float) / w))
+        tail = float(np.interp(x, np.log(w), np.asarray(null["tail"], dtype=float) / w))
+        return q99 * self.samples, tail * self.samples
+
     @staticmethod
-    def _threshold(mean: float, var: float, rate: float, window: float) -> float:
+    def _threshold(mean: float, var: float, rate: float, window: float,
+                   tail: tuple[float, float] | None = None) -> float:
         if rate <= 0:
             return math.inf
         p = min(0.5, rate * window / 3600.0)
+        if tail is not None and p < 0.01:
+            q99, scale = tail
+            return float(q99 + scale * math.log(0.01 / p))
         a, dof = var / (2.0 * mean), 2.0 * mean * mean / var
         return float(a * stats.chi2.isf(p, dof))
 
+    def _reset_window(self) -> None:
+        w = self.samples
+        self._zh[:], self._zw[:], self._out[:] = [0.0] * w, [0.0] * w, [False] * w
+        self._s = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._i = 0  # updates since the window started
+        self._n_out = 0
+        self._unjudged = 0  # samples still to come that are not judged
+        self._since_start = 0
+
     def restart(self) -> None:
         """Forget the window (the filter restarted): the warm-up begins again."""
-        self._z.clear()
-        self._s = [0.0, 0.0, 0.0, 0.0, 0.0]
-        self._i = 0
-        self._out.clear()
-        self._n_out = 0
-        self._unjudged = 0
-        self._since_start = 0
+        self._reset_window()
         self.statistic = 0.0
         self.alarm = False
         self.reason = ""
 
+    def _recompute(self) -> None:
+        """The window's sums afresh from the rings (k = 0 the oldest sample)."""
+        w, i = self.samples, self._i
+        order = [(i + k) % w for k in range(w)]
+        zh = [self._zh[j] for j in order]
+        zw = [self._zw[j] for j in order]
+        self._s = [sum(zh), sum(zw), sum(k * v for k, v in enumerate(zh)),
+                   sum(k * v for k, v in enumerate(zw)),
+                   sum(a * a + b * b for a, b in zip(zh, zw, strict=True))]
+
     def update(self, z_h: float, z_w: float, out_of_region: bool = False) -> bool:
         """Take the normalised innovations of one filtered sample (and whether its update
         left the identified region); returns whether the check is in alarm."""
-        cap = math.sqrt(CLIP)
+        cap = self._cap
+        judged = self._unjudged == 0 and not out_of_region
         if out_of_region:
-            self._unjudged = self._after + 1
-        judged = self._unjudged == 0
-        self._unjudged = max(0, self._unjudged - 1)
-        zh = min(max(z_h, -cap), cap) if math.isfinite(z_h) and judged else 0.0
-        zw = min(max(z_w, -cap), cap) if math.isfinite(z_w) and judged else 0.0
-        s, i = self._s, self._i
-        self._z.append((zh, zw))
-        s[0] += zh
-        s[1] += zw
-        s[2] += i * zh
-        s[3] += i * zw
-        s[4] += zh * zh + zw * zw
-        self._out.append(out_of_region)
-        self._n_out += out_of_region
-        n = len(self._z)
-        if n > self.samples:
-            oh, ow = self._z.popleft()
-            j = i - self.samples
+            self._unjudged = self._after
+        elif not judged:
+            self._unjudged -= 1
+        zh = (z_h if -cap <= z_h <= cap else (cap if z_h > cap else -cap)) \
+            if judged and z_h == z_h else 0.0  # (NaN != NaN: not finite, not judged)
+        zw = (z_w if -cap <= z_w <= cap else (cap if z_w > cap else -cap)) \
+            if judged and z_w == z_w else 0.0
+        w, i, s = self.samples, self._i, self._s
+        j = i % w
+        n = min(i, w)  # samples in the window before this one
+        if n == w:  # the oldest leaves: every other sample's place moves down by one
+            oh, ow = self._zh[j], self._zw[j]
             s[0] -= oh
             s[1] -= ow
-            s[2] -= j * oh
-            s[3] -= j * ow
+            s[2] -= s[0]
+            s[3] -= s[1]
             s[4] -= oh * oh + ow * ow
-            self._n_out -= self._out.popleft()
+            self._n_out -= self._out[j]
             n -= 1
-        self._i += 1
+        self._zh[j], self._zw[j], self._out[j] = zh, zw, out_of_region
+        s[0] += zh
+        s[1] += zw
+        s[2] += n * zh
+        s[3] += n * zw
+        s[4] += zh * zh + zw * zw
+        self._n_out += out_of_region
+        n += 1
+        self._i = i + 1
+        if self._i % w == 0:
+            self._recompute()
         self._since_start += 1
-        centre = i - (n - 1) / 2.0
+        centre = (n - 1) / 2.0
         th, tw = s[2] - centre * s[0], s[3] - centre * s[1]
-        trend = (th * th + tw * tw) / _tau2(n) if n > 1 else 0.0
-        self.statistic = max(0.0, s[4] - (s[0] * s[0] + s[1] * s[1]) / n - trend)
+        tau2 = self._tau2 if n == w else _tau2(n)
+        trend = (th * th + tw * tw) / tau2 if n > 1 else 0.0
+        stat = s[4] - (s[0] * s[0] + s[1] * s[1]) / n - trend
+        self.statistic = stat if stat > 0.0 else 0.0
         was = self.alarm
         self.alarm, self.reason = False, ""
         if self._since_start >= self._warmup:

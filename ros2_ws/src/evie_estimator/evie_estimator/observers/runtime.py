@@ -555,11 +555,13 @@ class ObserverRuntime:
         ext = (self._external.value_at(int(stamp)) if self._external is not None
                else math.nan)
         steps = 0 if fresh else round((int(stamp) - self._t_anchor) / self._dt_ns)
+        # (the trust's arrays are new ones each update, never changed in place)
         std = self.trust.std if steps == 0 else self.trust.predicted_std(steps)
+        check = self.trust.check
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh, external_force=ext, std=std.copy(),
-                       check=self.trust.check.ratio if self.trust.check.ready else 0.0)
+                       fresh=fresh, external_force=ext, std=std,
+                       check=check.statistic / check.threshold if check.ready else 0.0)
         self._t_pub = int(stamp)
         self._last = est
         return est

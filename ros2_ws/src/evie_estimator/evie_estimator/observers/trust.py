@@ -57,26 +57,14 @@ def error_model_of(model: Any, form: str) -> tuple[ErrorModel | None, str]:
     rms = [fit.get(f"{prefix}observer_rms/{o}") for o in OUTPUTS]
     if all(isinstance(r, float) and math.isfinite(r) for r in rms):
         # the filter's own variance plus the RMS error, as a constant (no feature says more)
-        rms_filter = np.square(rms)
-        return (_ConstantError(rms_filter),
+        n = len(FEATURES)
+        return (ErrorModel(np.zeros((4, n)), np.ones(4), np.ones(4), np.zeros((2, n)),
+                           np.ones(2), output_floor=np.square(rms)),
                 "the model file has no error model (identified before estimates carried "
                 "one): the bands add its held-out RMS error, and the model check is not "
                 "calibrated; identify the model again for calibrated bands")
     return None, ("the model file has no error model and no held-out figures: the bands are "
                   "the filter's own, and the model check is not calibrated")
-
-
-class _ConstantError(ErrorModel):
-    """The fallback of a model file without an error model: ``P_jj + rms_j^2``."""
-
-    def __init__(self, rms_sq: NDArray[np.float64]) -> None:
-        super().__init__(np.zeros((4, len(FEATURES))), np.ones(4), np.ones(4),
-                         np.zeros((2, len(FEATURES))), np.ones(2))
-        object.__setattr__(self, "_rms_sq", np.asarray(rms_sq, dtype=float))
-
-    def output_variance(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
-                        ) -> NDArray[np.float64]:
-        return filter_var + self._rms_sq
 
 
 class EstimateTrust:
@@ -96,10 +84,20 @@ class EstimateTrust:
                  check: CheckConfig) -> None:
         self._estimator = estimator
         self._variance = estimator.variance
-        # the EKF's innovation variance changes from sample to sample; the others' is fixed
+        # the EKF's variances change from sample to sample; the others' are fixed
         self._varying = bool(getattr(estimator, "time_varying", False))
         self._s = estimator.innovation_variance
+        self._p0 = self._variance(0)
         self._em = error_model
+        # var = k_f P + floor + (the rows of M) psi, and s = b S + (the rows below) psi: one
+        # matrix-vector product a sample
+        em, nf = error_model, len(FEATURES)
+        k2 = em.output_scale**2 if em is not None else np.ones(4)
+        self._kf = k2 * em.output_filter if em is not None else np.ones(4)
+        self._floor = em.output_floor if em is not None else np.zeros(4)
+        self._b = em.innovation_filter if em is not None else np.ones(2)
+        self._M = (np.vstack([k2[:, None] * em.output_coef, em.innovation_coef])
+                   if em is not None else np.zeros((6, nf)))
         null: Mapping | None = error_model.check if error_model is not None else None
         self.check = ModelCheck(check, float(estimator.dt), null)
         self._psi = np.zeros(len(FEATURES))
@@ -107,7 +105,7 @@ class EstimateTrust:
         self._prev: NDArray[np.float64] | None = None
         self._before: NDArray[np.float64] | None = None
         self.std = np.full(4, math.nan)
-        self.z = np.zeros(2)
+        self.z = (0.0, 0.0)
 
     def restart(self) -> None:
         """The filter restarted: no previous estimate, the check's warm-up again."""
@@ -116,10 +114,7 @@ class EstimateTrust:
         self.check.restart()
 
     def _std(self, steps: int) -> NDArray[np.float64]:
-        var = self._variance(steps)
-        if self._em is not None:
-            var = self._em.output_variance(self._psi, var)
-        return np.sqrt(var)
+        return np.sqrt(self._kf * self._variance(steps) + self._floor + self._M[:4] @ self._psi)
 
     def on_update(self, X: NDArray[np.float64], push: float, innovation: NDArray[np.float64],
                   out_of_region: bool) -> bool:
@@ -130,14 +125,17 @@ class EstimateTrust:
         """
         prev = X if self._prev is None else self._prev
         before = prev if self._before is None else self._before
-        feature_vector(prev, before, push, self._decay, self._psi)
-        s = self._estimator.innovation_variance if self._varying else self._s
-        if self._em is not None:
-            s = self._em.innovation_variance(self._psi, s)
-        self.z = np.asarray(innovation, dtype=float) / np.sqrt(s)
-        self.std = self._std(0)
-        self._before, self._prev = prev, np.asarray(X, dtype=float)
-        return self.check.update(float(self.z[0]), float(self.z[1]), out_of_region)
+        psi = feature_vector(prev, before, push, self._decay, self._psi)
+        if self._varying:
+            self._s, self._p0 = self._estimator.innovation_variance, self._variance(0)
+        v = self._M @ psi
+        s_h = self._b[0] * self._s[0] + v[4]
+        s_w = self._b[1] * self._s[1] + v[5]
+        z_h, z_w = float(innovation[0]) / math.sqrt(s_h), float(innovation[1]) / math.sqrt(s_w)
+        self.z = (z_h, z_w)
+        self.std = np.sqrt(self._kf * self._p0 + self._floor + v[:4])
+        self._before, self._prev = prev, X
+        return self.check.update(z_h, z_w, out_of_region)
 
     def predicted_std(self, steps: int) -> NDArray[np.float64]:
         """The standard deviations of an estimate predicted ``steps`` samples past the last
