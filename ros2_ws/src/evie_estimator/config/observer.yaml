@@ -106,9 +106,13 @@ evie_observer:
     # distribution measured by identify on held-out data. An alarm makes the estimates
     # MISMATCH and counts in /diagnostics (model_check_alarms, model_check_flagged).
     model_check:
-      # [1/h] false alarms per hour of running with a model that fits; the threshold
-      # follows from it (about one an hour at the default); 0 switches the check off
-      false_alarm_rate: 1.0
+      # [1/h] false alarms per hour of running like identify's held-out data (its
+      # excitation: a push every few seconds, into contact), with a model that fits; the
+      # threshold follows from it; 0 switches the check off. 10 by measurement
+      # (benchmarks/bench_trust.py, docs/trust.md): on the shipped model no alarm in 60
+      # nominal closed loops of 30 s with four pushes each, and every run whose Fg or Fd
+      # estimate fell below 50 % fit detected; at 1 a third of those were missed
+      false_alarm_rate: 10.0
       # [s] the window: about as long as the robot's transient after a push
       window: 1.0
       # [s] no alarm this long after the filter starts or restarts (its own start-up)

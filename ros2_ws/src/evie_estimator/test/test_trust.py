@@ -159,7 +159,8 @@ class TestCheck:
         # Gaussian innovations: T is chi^2 with 2 (W - 2) dof, the quantile of p = 1 s / 1 h
         mean, var = null_moments(100)
         expected = var / (2 * mean) * stats.chi2.isf(1.0 / 3600.0, 2 * mean**2 / var)
-        assert ModelCheck(CheckConfig(), 0.01).threshold == pytest.approx(expected)
+        assert ModelCheck(CheckConfig(false_alarm_rate=1.0), 0.01).threshold == \
+            pytest.approx(expected)
         assert expected == pytest.approx(stats.chi2.isf(1.0 / 3600.0, 196))
         assert math.isinf(ModelCheck(CheckConfig(false_alarm_rate=0.0), 0.01).threshold)
 

@@ -100,9 +100,10 @@ PARAMETERS: dict[str, Param] = {
                          "without losing one (a subscriber sees no event when its queue "
                          "overflows: measured with Fast DDS 2.14)", (1, 10000), True),
     "model_check.false_alarm_rate": Param(
-        1.0, "[1/h] false alarms per hour of running with a model that fits: the online model "
-        "check's threshold follows from it (evie_estimator.observers.model_check); 0 = no "
-        "check", (0.0, 3600.0)),
+        10.0, "[1/h] false alarms per hour, on running like identify's held-out data (a push "
+        "every few seconds), with a model that fits: the online model check's threshold "
+        "follows from it (evie_estimator.observers.model_check; config/observer.yaml says "
+        "why 10); 0 = no check", (0.0, 3600.0)),
     "model_check.window": Param(1.0, "[s] sliding window of the model check (a transient "
                                 "of the robot lasts about this long)", (0.05, 60.0)),
     "model_check.warmup": Param(4.0, "[s] no model-check alarm this long after the filter "

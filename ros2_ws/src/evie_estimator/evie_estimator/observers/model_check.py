@@ -76,7 +76,7 @@ class CheckConfig:
         (and not before a whole window has filled).
     """
 
-    false_alarm_rate: float = 1.0
+    false_alarm_rate: float = 10.0
     window: float = 1.0
     warmup: float = 4.0
 
