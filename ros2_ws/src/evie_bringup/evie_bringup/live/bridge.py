@@ -4,9 +4,18 @@ What foxglove_bridge does (C++, not on PyPI), with the Foxglove SDK's server (fo
 each wanted topic is advertised, once it has a publisher, as a channel of encoding ``cdr``
 whose schema (encoding ``ros2msg``) is the concatenated .msg text the bag writer puts in MCAP
 (``evie_bag.schema.message_definition``), so Foxglove decodes the project's own messages
-unchanged. A topic is subscribed to (``raw=True``, the CDR bytes as received, never decoded)
-only while at least one client subscribes to its channel: a topic nobody watches costs
-nothing. Each message is forwarded with log time = its receive time on the node's clock.
+unchanged. A topic is subscribed to (raw: the CDR bytes as received, never decoded) only
+while at least one client subscribes to its channel: a topic nobody watches costs nothing.
+Clients of either subprotocol name, ``foxglove.sdk.v1`` and ``foxglove.websocket.v1``, are
+served on the one port (``evie_bringup.live.front`` says how and why).
+
+Messages are forwarded in batches, every ``flush_period`` (20 ms: no panel draws faster than
+a display refreshes). The subscriptions live on a second node that no executor spins, so a
+message waits in its DDS queue (keep-last ``LIVE_DEPTH``) instead of waking the executor, and
+the SDK's sending thread wakes once per batch instead of once per message: at 100 Hz on the
+layout's four loop topics that is 50 wake-ups a second in place of 400 for each of the two
+threads, which were most of the bridge's CPU (benchmarks/bench_live.py; docs/live.md has the
+profile). Each message keeps its own log time: its reception time as DDS stamped it.
 
 The server runs its own threads; its subscribe and unsubscribe callbacks only queue the event
 and reset a stopped one-shot timer (the EventsExecutor, which keeps up with 1 kHz topics, has
@@ -18,6 +27,7 @@ publisher blocked.
 
 from __future__ import annotations
 
+import errno
 import queue
 import time
 from collections.abc import Callable, Sequence
@@ -26,19 +36,23 @@ from typing import Any
 import foxglove
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from evie_bag import UnknownMessageTypeError
 from evie_bag.schema import message_definition, schema_name
 from evie_bringup.bag_tools.ros_types import bag_qos, message_class, subscription_qos
 from evie_bringup.errors import LiveError
 from evie_bringup.live.demand import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TOPICS, Demand
+from evie_bringup.live.front import SubprotocolFront
 from evie_ros_common import diagnostics
 
-__all__ = ["LIVE_DEPTH", "LiveBridge", "WAKE_DELAY"]
+__all__ = ["FLUSH_PERIOD", "LIVE_DEPTH", "LiveBridge", "WAKE_DELAY"]
 
-#: Keep-last depth of the bridge's subscriptions: a viewer needs no more slack than this
-#: (the server buffers per client besides).
+#: Keep-last depth of the bridge's subscriptions: what may wait between two flushes (a 1 kHz
+#: topic queues 20 in ``FLUSH_PERIOD``), with slack for a busy executor.
 LIVE_DEPTH = 100
+#: [s] How often the waiting messages go to the server (module docstring).
+FLUSH_PERIOD = 0.02
 #: [s] How soon after a client's subscribe or unsubscribe the ROS subscription follows.
 WAKE_DELAY = 0.005
 
@@ -60,22 +74,41 @@ class _Listener:
         self._wake()
 
 
-def _start_server(host: str, port: int, listener: _Listener,
-                  context: foxglove.Context) -> Any:
-    """``foxglove.start_server`` with its bind failures as one-line LiveErrors."""
+def _serve(host: str, port: int, listener: _Listener,
+           context: foxglove.Context) -> tuple[Any, SubprotocolFront]:
+    """The SDK's server on a free loopback port behind a front on ``host:port``; bind
+    failures as one-line LiveErrors."""
+    server = foxglove.start_server(name="evie_live", host="127.0.0.1", port=0,
+                                   server_listener=listener, context=context)
     try:
-        return foxglove.start_server(name="evie_live", host=host, port=port,
-                                     server_listener=listener, context=context)
-    except RuntimeError as err:
-        text = str(err)
-        if "Address already in use" in text:
+        return server, SubprotocolFront(host, port, server.port)
+    except OSError as err:
+        server.stop()
+        if err.errno == errno.EADDRINUSE:
             raise LiveError(f"port {port} on {host} is taken (another bridge or "
                             f"foxglove_bridge?); choose another with --port") from None
-        raise LiveError(f"cannot listen on {host}:{port}: {text.splitlines()[0]}") from None
+        raise LiveError(f"cannot listen on {host}:{port}: {err.strerror or err}") from None
+
+
+class _Tap:
+    """One watched topic: its subscription and where its messages go."""
+
+    __slots__ = ("cls", "log", "subscription", "take")
+
+    def __init__(self, subscription: Any, cls: type, log: Callable[..., None]) -> None:
+        self.subscription = subscription
+        self.take = subscription.handle.take_message  # (CDR bytes, message info) or None
+        self.cls = cls
+        self.log = log
+
+
+def _never(_: bytes) -> None:
+    """The taps' callback, which nothing calls: no executor spins their node."""
 
 
 class LiveBridge(Node):
-    """Serves ``topics`` to Foxglove clients on ``ws://host:port`` (node ``evie_live``).
+    """Serves ``topics`` to Foxglove clients on ``ws://host:port`` (node ``evie_live``; its
+    subscriptions are on node ``evie_live_taps``, which nothing spins).
 
     Parameters
     ----------
@@ -88,6 +121,8 @@ class LiveBridge(Node):
         TCP port; 0 takes a free one (``self.port`` says which).
     discovery_period : float
         [s] how often the graph is polled for wanted topics not advertised yet.
+    flush_period : float
+        [s] how often the messages received since the last flush go to the clients.
 
     Raises
     ------
@@ -97,7 +132,8 @@ class LiveBridge(Node):
 
     def __init__(self, topics: Sequence[str] = DEFAULT_TOPICS, *, host: str = DEFAULT_HOST,
                  port: int = DEFAULT_PORT, discovery_period: float = 0.5,
-                 node_name: str = "evie_live", **kwargs: Any) -> None:
+                 flush_period: float = FLUSH_PERIOD, node_name: str = "evie_live",
+                 **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.wanted = self._resolve(topics)
         self.skipped: dict[str, str] = {}  # topic -> why it is not advertised
@@ -105,14 +141,25 @@ class LiveBridge(Node):
         self._fg_context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
         self._classes: dict[str, type] = {}
-        self._subs: dict[str, Any] = {}
+        self._taps: dict[str, _Tap] = {}
+        # Never added to an executor: its subscriptions only queue (module docstring).
+        self._tap_node = Node(f"{node_name}_taps", namespace=self.get_namespace(),
+                              context=self.context, start_parameter_services=False,
+                              enable_rosout=False, parameter_overrides=[
+                                  Parameter("start_type_description_service", value=False)])
         self._demand = Demand()
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._waker = self.create_timer(WAKE_DELAY, self._apply_events, autostart=False)
+        self._flusher = self.create_timer(flush_period, self.flush, autostart=False)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._server = _start_server(host, port, _Listener(self._events, self._wake),
-                                     self._fg_context)
-        self.host, self.port = host, self._server.port
+        try:
+            self._server, self._front = _serve(host, port, _Listener(self._events, self._wake),
+                                               self._fg_context)
+        except LiveError:
+            self._server = None
+            self.destroy_node()
+            raise
+        self.host, self.port = host, self._front.port
         self._discovery = self.create_timer(discovery_period, self.discover)
         self.create_timer(1.0, self._publish_diagnostics)
         self.discover()
@@ -123,7 +170,7 @@ class LiveBridge(Node):
             try:
                 resolved.append(self.resolve_topic_name(topic))
             except Exception as err:  # noqa: BLE001 - rclpy raises its own validation types
-                self.destroy_node()
+                super().destroy_node()
                 reason = str(err).split(", at ")[0]  # rcl appends its source file
                 raise LiveError(f"invalid topic name {topic!r}: {reason}") from None
         return resolved
@@ -173,7 +220,7 @@ class LiveBridge(Node):
     @property
     def subscribed(self) -> list[str]:
         """The topics with a ROS subscription now (those a client watches)."""
-        return list(self._subs)
+        return list(self._taps)
 
     # -- subscriptions ---------------------------------------------------------------------
 
@@ -184,65 +231,80 @@ class LiveBridge(Node):
             try:
                 subscribe, topic, client = self._events.get_nowait()
             except queue.Empty:
-                return
+                break
             if topic not in self._channels:
                 continue
             if subscribe and self._demand.subscribe(topic, client):
                 self._subscribe(topic)
             elif not subscribe and self._demand.unsubscribe(topic, client):
-                self.destroy_subscription(self._subs.pop(topic))
+                self.flush()  # what it received still goes to the clients that remain
+                self._tap_node.destroy_subscription(self._taps.pop(topic).subscription)
+        if self._taps and self._flusher.is_canceled():
+            self._flusher.reset()
+        elif not self._taps:
+            self._flusher.cancel()  # nothing watched: no wake-ups at all
 
     def _subscribe(self, topic: str) -> None:
         # The recorder's rule: reliable only if every publisher offers it, so all match.
         offered = [bag_qos(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
         qos = subscription_qos(offered)
         qos.depth = LIVE_DEPTH
-        self._subs[topic] = self.create_subscription(
-            self._classes[topic], topic, self._forwarder(topic), qos, raw=True)
+        cls = self._classes[topic]
+        # The callback never runs (nothing spins the node): flush() takes the messages.
+        subscription = self._tap_node.create_subscription(cls, topic, _never, qos, raw=True)
+        self._taps[topic] = _Tap(subscription, cls, self._channels[topic].base.log)
 
-    def _receive_clock(self) -> Callable[[], int]:
-        """Now [ns] on the node's clock. Without sim time that is the system clock, read
-        directly: ``Clock.now()`` costs about 5 us a call here, 20 times ``time.time_ns()``
-        (benchmarks/bench_live.py), on every forwarded message."""
-        if not self.get_parameter("use_sim_time").value:
-            return time.time_ns
-        clock = self.get_clock()
-        return lambda: clock.now().nanoseconds
-
-    def _forwarder(self, topic: str) -> Callable[[bytes], None]:
-        log = self._channels[topic].base.log  # the bytes as they are: no JSON, no copy here
-        now = self._receive_clock()
+    def flush(self) -> None:
+        """Send every message received since the last flush to the server, each with its log
+        time: its DDS reception time [ns] on the node's clock."""
+        offset = self._clock_offset()
         forwarded = self.forwarded
+        for topic, tap in self._taps.items():
+            take, cls, log = tap.take, tap.cls, tap.log
+            n = 0
+            while (taken := take(cls, True)) is not None:
+                data, info = taken
+                log(data, info["received_timestamp"] + offset, None)  # the bytes as they are
+                n += 1
+            forwarded[topic] += n
 
-        def on_message(data: bytes) -> None:
-            log(data, now(), None)
-            forwarded[topic] += 1
+    def _clock_offset(self) -> int:
+        """[ns] The node's clock minus the system clock DDS stamps receptions with: 0 without
+        sim time, else the sim clock's lead now (a message's sim time of reception, to within
+        how far the sim runs faster than real time over one flush period)."""
+        if not self._use_sim_time:
+            return 0
+        return self.get_clock().now().nanoseconds - time.time_ns()
 
-        return on_message
+    @property
+    def _use_sim_time(self) -> bool:
+        return bool(self.get_parameter("use_sim_time").value)
 
     # -- health and closing ----------------------------------------------------------------
 
     def _publish_diagnostics(self) -> None:
         level = diagnostics.WARN if self.skipped else diagnostics.OK
-        values = {"url": f"ws://{self.host}:{self.port}", "watched": len(self._subs)}
+        values = {"url": f"ws://{self.host}:{self.port}", "watched": len(self._taps)}
         values.update({f"clients {t}": self._demand.clients(t) for t in self._channels})
         values.update({f"forwarded {t}": n for t, n in self.forwarded.items()})
         values.update({f"skipped {t}": why for t, why in self.skipped.items()})
         self._diagnostics.publish(diagnostics.diagnostic_array(
             f"{self.get_name()}: foxglove bridge", f"ws://{self.host}:{self.port}", level,
-            f"{len(self._channels)} channels, {len(self._subs)} watched", values,
+            f"{len(self._channels)} channels, {len(self._taps)} watched", values,
             self.get_clock().now().to_msg()))
 
     def close(self) -> None:
         """Stop the server (clients are disconnected) and close the channels (idempotent)."""
         if self._server is not None:
+            self._front.close()
             self._server.stop()
             self._server = None
             for channel in self._channels.values():
                 channel.close()
 
     def destroy_node(self) -> None:
-        """Stop the server, then destroy the node."""
+        """Stop the server, then destroy both nodes."""
         if getattr(self, "_server", None) is not None:
             self.close()
+        self._tap_node.destroy_node()
         super().destroy_node()

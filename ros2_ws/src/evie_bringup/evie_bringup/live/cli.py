@@ -3,12 +3,16 @@
 Usage::
 
     ros2 run evie_bringup live [--port 8765] [--host 127.0.0.1] [--topics T ...]
-        [--ros-args -r __ns:=/NS]
+        [--namespace NS] [--layout FILE]
 
-Then, in Foxglove: Open connection > Foxglove WebSocket > ``ws://localhost:8765``, and import
-the layout ``share/evie_bringup/layouts/evie_live.json``. SIGINT or SIGTERM stops it.
+Then, in Foxglove (or Lichtblick, or any client of the Foxglove WebSocket protocol, under
+either of its names): Open connection > Foxglove WebSocket > ``ws://localhost:8765``, and
+import a layout: ``--layout FILE`` writes the one of the bridge's robot (its panels name
+``/NS/evie/...``); the root robot's is ``share/evie_bringup/layouts/evie_live.json``.
+SIGINT or SIGTERM stops it.
 
-``stack --live [PORT]`` starts it as a child process (``spawn``) and stops it with the nodes.
+``stack --live [PORT]`` starts it as a child process (``spawn``), writes the layout of its
+robot beside the bag, and stops the bridge with the nodes.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -31,8 +36,9 @@ from evie_bringup.bag_tools.cli_common import OneLineParser
 from evie_bringup.errors import LiveError
 from evie_bringup.live.demand import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TOPICS
 from evie_ros_common.processes import PARENT_ENV, die_with_parent, discovery_range
+from evie_ros_common.topics import NamespaceError, check_namespace, clock_remap
 
-__all__ = ["DEFAULT_PORT", "check_port", "main", "port_number", "spawn"]
+__all__ = ["DEFAULT_PORT", "check_port", "layout_path", "main", "port_number", "spawn"]
 
 
 def port_number(text: str) -> int:
@@ -57,7 +63,29 @@ def _parser() -> OneLineParser:
     p.add_argument("--topics", nargs="+", default=list(DEFAULT_TOPICS), metavar="TOPIC",
                    help="topics to serve (default: the stack's, relative ones in the node's "
                         "namespace)")
+    p.add_argument("--namespace", metavar="NS",
+                   help="serve the robot under NS (/NS/evie/..., and its clock /NS/clock), as "
+                        "stack --namespace runs it; the same as --ros-args -r __ns:=/NS")
+    p.add_argument("--layout", metavar="FILE",
+                   help="write the Foxglove layout of the bridge's robot to FILE (its panels "
+                        "name /NS/evie/...)")
     return p
+
+
+def layout_path(directory: str | os.PathLike, namespace: str) -> Path:
+    """Where a run in ``directory`` keeps the layout of its robot under ``namespace``:
+    ``evie_live.json`` for the root robot, ``evie_live_NS.json`` under ``/NS``.
+
+    Raises
+    ------
+    NamespaceError
+        ``namespace`` is not a ROS namespace.
+    """
+    from evie_bringup.live.layout import LAYOUT_NAME
+
+    robot = check_namespace(namespace).strip("/").replace("/", "_")
+    stem, suffix = os.path.splitext(LAYOUT_NAME)
+    return Path(directory) / (f"{stem}_{robot}{suffix}" if robot else LAYOUT_NAME)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -66,19 +94,38 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from evie_bringup.live.bridge import LiveBridge  # foxglove only here: stack imports spawn
 
+    from evie_bringup.live.layout import write_layout
+
     die_with_parent()  # under the stack: gone with it, however it ends
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = _parser().parse_args(rclpy.utilities.remove_ros_args(["live", *argv])[1:])
+    parser = _parser()
+    args = parser.parse_args(rclpy.utilities.remove_ros_args(["live", *argv])[1:])
+    try:
+        ns = check_namespace(args.namespace or "")
+    except NamespaceError as err:
+        parser.error(str(err))
+    ros_args = ["--ros-args", "-r", f"__ns:={ns}", *clock_remap(ns)] if ns else []
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=["live", *argv], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["live", *argv, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     try:
         bridge = LiveBridge(args.topics, host=args.host, port=args.port)
     except LiveError as err:
         print(f"live: error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 1
+    if args.layout is not None:
+        try:
+            path = write_layout(args.layout, bridge.get_namespace())
+        except OSError as err:
+            print(f"live: error: cannot write the layout {args.layout}: "
+                  f"{err.strerror or err}", file=sys.stderr)
+            bridge.destroy_node()
+            rclpy.try_shutdown()
+            return 1
+        print(f"live: layout of {bridge.get_namespace()} in {path} (Foxglove: Layouts, "
+              f"import from file)", flush=True)
     print(f"live: serving {len(bridge.wanted)} topics on ws://{bridge.host}:{bridge.port} "
           f"(Foxglove: open connection, Foxglove WebSocket)", flush=True)
     _spin(bridge, stop)

@@ -305,7 +305,8 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         Overrides the scenario's: the robot's namespace (every node, topic and service of
         the run under it; ``/clock`` and ``/diagnostics`` stay global).
     live : int, optional
-        Serve the run to Foxglove on this port (``evie_bringup.live``, a child process).
+        Serve the run to Foxglove on this port (``evie_bringup.live``, a child process), and
+        write the layout of its robot to ``output_dir`` (``live_cli.layout_path``).
 
     Raises
     ------
@@ -331,6 +332,9 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         start = time.monotonic()
         try:
             if live is not None:  # as the other node processes: the robot's namespace
+                layout = _write_layout(output_dir, ns)
+                if progress:
+                    print(f"stack: Foxglove layout of this robot: {layout}", file=sys.stderr)
                 live_child = live_cli.spawn(live, domain, _remaps(ns, "evie_live"))
             if bag is not None:
                 recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
@@ -360,6 +364,18 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     wall = time.monotonic() - start
     messages = {t.topic: t.messages for t in summary.topics} if summary is not None else {}
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
+
+
+def _write_layout(output_dir: Path, namespace: str) -> Path:
+    """The Foxglove layout of the run's robot, beside its bag (``live_cli.layout_path``)."""
+    from evie_bringup.live.layout import write_layout
+
+    path = live_cli.layout_path(output_dir, namespace)
+    try:
+        return write_layout(path, namespace)
+    except OSError as err:
+        raise StackError(f"cannot write the Foxglove layout {path}: "
+                         f"{err.strerror or err}") from None
 
 
 def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool) -> Any:
