@@ -13,19 +13,17 @@ interpreter):
    tool's process over ``--seconds`` (from /proc), in % of one core. Latency: the client's
    receive time minus the message's header stamp, for the bridge; the bag's log time (the
    recorder's receive time) minus the stamp, for the recorder: that is DDS's own delivery,
-   so the bridge's *added* latency is the difference of the two medians.
+   so the bridge's *added* latency is the difference of the two medians (most of it the wait
+   for the next batch: the bridge forwards every ``FLUSH_PERIOD``, 20 ms).
 2. The stack. ``stack SCENARIO --live PORT`` in realtime at 100 Hz (sim, observer, LQR
-   controller, recorder in one process; the bridge its child), three ways: without
-   ``--live``, with ``--live`` and no client, with one client subscribed to what the shipped
-   layout shows (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /diagnostics).
-   CPU is utime + stime of the stack's whole process tree over ``--seconds`` of the run
-   (from 2 s of sim time on, read off /clock by a probe node in this process, the same in
-   every run), in % of one core. Target: the bridge with its client adds <= 10 % to the
-   stack's CPU. ``--rounds`` repeats the three runs in turn, so load drift hits all alike.
-
-0. The receive time: ``rclpy.clock.Clock().now().nanoseconds`` (a ROS_TIME clock without sim
-   time, what a node's clock is) against ``time.time_ns()`` (the same system time), per call;
-   the bridge reads the second when the node has no sim time.
+   controller, recorder and, with ``--live``, the bridge, all in one process), three ways:
+   without ``--live``, with ``--live`` and no client, with one client subscribed to what the
+   shipped layout shows (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd,
+   /diagnostics). CPU is utime + stime of the stack's whole process tree over ``--seconds``
+   of the run (from 2 s of sim time on, read off /clock by a probe node in this process, the
+   same in every run), in % of one core. Target (issue 36): with one client, <= 1.2x the
+   stack without ``--live``. ``--rounds`` repeats the three runs in turn, so load drift hits
+   all alike; the ratio is of the means.
 
 Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
 """
@@ -62,13 +60,6 @@ def _free_port() -> int:
 
 def _cpu_ticks(pids: list[int]) -> int:
     return sum(p["ticks"] for p in cpu_snapshot(pids)["procs"].values())
-
-
-def _cpu_split(pids: list[int]) -> tuple[int, int]:
-    """(ticks of pids[0], ticks of the others)."""
-    procs = cpu_snapshot(pids)["procs"]
-    first = procs.get(str(pids[0]), {"ticks": 0})["ticks"]
-    return first, sum(p["ticks"] for p in procs.values()) - first
 
 
 def _start(args: list[str]) -> subprocess.Popen:
@@ -118,23 +109,6 @@ def _publish(rate: float) -> int:
     except KeyboardInterrupt:
         pass
     return 0
-
-
-# ------------------------------------------------------------------------ 0. receive time
-def bench_clock(calls: int = 20000) -> None:
-    from rclpy.clock import Clock
-
-    clock = Clock()
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        _ = clock.now().nanoseconds
-    ros = (time.perf_counter() - t0) / calls
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        time.time_ns()
-    plain = (time.perf_counter() - t0) / calls
-    print(f"0. receive time per call: Clock.now() {ros * 1e6:.2f} us, time.time_ns() "
-          f"{plain * 1e6:.3f} us ({ros / plain:.0f}x)")
 
 
 # ------------------------------------------------------------------------ 1. traffic alone
@@ -278,9 +252,8 @@ class _SimClock:
         rclpy.try_shutdown(context=self.context)
 
 
-async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> tuple[float, float]:
-    """CPU [% of one core] of the stack's process and of its children (the bridge) over
-    ``seconds`` from sim t = 2 s."""
+async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> float:
+    """CPU [% of one core] of the stack's process tree over ``seconds`` from sim t = 2 s."""
     scenario = tmp / "bench_live.yaml"
     scenario.write_text(SCENARIO.format(duration=seconds + 4.0))
     port = _free_port()
@@ -302,17 +275,17 @@ async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> tuple[
             if proc.poll() is not None:
                 raise RuntimeError(f"stack exited with {proc.returncode}")
         tree = descendants(proc.pid, set())
-        c0, t0 = _cpu_split(tree), time.monotonic()
+        c0, t0 = _cpu_ticks(tree), time.monotonic()
         end = t0 + seconds
         while time.monotonic() < end:
             await (client.read(end - time.monotonic()) if client else asyncio.sleep(seconds))
-        c1, t1 = _cpu_split(tree), time.monotonic()
+        c1, t1 = _cpu_ticks(tree), time.monotonic()
         if client is not None:
             await client.ws.close()
     finally:
         proc.wait(timeout=60)
         clock.close()
-    return tuple(100.0 * (b - a) / _TICKS / (t1 - t0) for a, b in zip(c0, c1, strict=True))
+    return 100.0 * (c1 - c0) / _TICKS / (t1 - t0)
 
 
 def bench_stack(seconds: float, rounds: int) -> None:
@@ -320,25 +293,19 @@ def bench_stack(seconds: float, rounds: int) -> None:
 
     ways = ("without --live", "--live, no client", "--live, 1 client")
     cpu: dict[str, list[float]] = {w: [] for w in ways}
-    parts: dict[str, list[tuple[float, float]]] = {w: [] for w in ways}
     with tempfile.TemporaryDirectory() as tmp, reserve_domain() as domain:
         for _ in range(rounds):
             for way in ways:
-                parts[way].append(asyncio.run(_stack_run(way, seconds, Path(tmp), domain)))
-                cpu[way].append(sum(parts[way][-1]))
-    print("\n2. the stack at 100 Hz realtime (one process + the bridge's), CPU of its tree")
+                cpu[way].append(asyncio.run(_stack_run(way, seconds, Path(tmp), domain)))
+    print("\n2. the stack at 100 Hz realtime (one process, the bridge a node of it), CPU")
     base = statistics.mean(cpu[ways[0]])
     for way in ways:
         runs = ", ".join(f"{c:.1f}" for c in cpu[way])
         m = statistics.mean(cpu[way])
-        own = statistics.mean(p[0] for p in parts[way])
-        child = statistics.mean(p[1] for p in parts[way])
-        print(f"  {way:<20} {m:6.1f} % of a core (runs: {runs})  {m / base:.3f}x; "
-              f"stack process {own:.1f}, bridge {child:.1f}")
-    added = statistics.mean(cpu[ways[2]]) / base - 1.0
-    verdict = "met" if added <= 0.10 else "MISSED"
-    print(f"  the bridge with one client adds {100 * added:+.1f} % to the stack's CPU "
-          f"(target <= +10 %: {verdict})")
+        print(f"  {way:<20} {m:6.1f} % of a core (runs: {runs})  {m / base:.3f}x")
+    ratio = statistics.mean(cpu[ways[2]]) / base
+    print(f"  with one client showing the layout: {ratio:.2f}x the stack without --live "
+          f"(target <= 1.2x: {'PASS' if ratio <= 1.2 else 'MISS'})")
 
 
 def main() -> int:
@@ -357,8 +324,6 @@ def main() -> int:
 
     BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    if args.only is None:
-        bench_clock()
     if args.only != "stack":
         with reserve_domain() as domain:
             os.environ["ROS_DOMAIN_ID"] = str(domain)

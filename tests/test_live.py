@@ -1,12 +1,18 @@
 """`live`, the Foxglove bridge: a real stack (``stack --live PORT``, real nodes and a real
-server in its child process) watched by a client of the Foxglove WebSocket protocol on
-``websockets`` (benchmarks/foxglove_client.py, which says why its subprotocol is
-``foxglove.sdk.v1``)."""
+server) watched by two clients of the Foxglove WebSocket protocol: one on ``websockets``
+(benchmarks/foxglove_client.py) offering ``foxglove.sdk.v1``, and the protocol's reference
+client, ``@foxglove/ws-protocol`` from npm on node (tests/live_reference_client.cjs),
+offering ``foxglove.websocket.v1``."""
 
 from __future__ import annotations
 
 import asyncio
+import fcntl
+import hashlib
+import json
+import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -22,6 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from websockets.asyncio.client import connect
+from websockets.exceptions import InvalidStatus
 
 from evie_bag import BagReader
 from evie_bag.schema import message_definition
@@ -38,6 +45,11 @@ STACK_TYPES = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
+ROOT = Path(__file__).resolve().parents[1]
+#: The reference client's pinned npm packages (package.json, package-lock.json).
+NPM_PINS = ROOT / "requirements" / "npm"
+REFERENCE_CLIENT = Path(__file__).resolve().parent / "live_reference_client.cjs"
+LEGACY_SUBPROTOCOL = "foxglove.websocket.v1"
 
 SCENARIO = """
 name: live
@@ -61,7 +73,8 @@ def _free_port() -> int:
 
 
 class Stack:
-    """``stack SCENARIO --live PORT`` as a process on the test's domain."""
+    """``stack SCENARIO --live PORT`` as a process on the test's domain (its output, stdout
+    and stderr, in one)."""
 
     def __init__(self, tmp_path: Path, duration: float, *extra: str) -> None:
         path = tmp_path / "live.yaml"
@@ -107,12 +120,12 @@ class Graph:
             self.executor.spin_once(timeout_sec=0.05)
 
     def bridge_subscriptions(self) -> list[str] | None:
-        """Topics the bridge node (evie_live) has a subscription on, as this node's graph
-        shows them now (None while it has not discovered the bridge)."""
-        if "evie_live" not in self.node.get_node_names():
+        """Topics the bridge (its node evie_live_taps) has a subscription on, as this node's
+        graph shows them now (None while it has not discovered the bridge)."""
+        if "evie_live_taps" not in self.node.get_node_names():
             return None
         return sorted(t for t, _ in self.node.get_subscriber_names_and_types_by_node(
-            "evie_live", "/"))
+            "evie_live_taps", "/"))
 
     async def until_subscriptions(self, client: Client, want: list[str],
                                   timeout: float = 10.0) -> list[str] | None:
@@ -208,6 +221,175 @@ def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, g
     stamps = [stamp_ns(deserialize_message(f[2], GroundEffectEstimate).header.stamp)
               for f in frames]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+# -- the protocol's reference client (node, @foxglove/ws-protocol) -------------------------
+
+def _npm_install() -> Path:
+    """``node_modules`` of the pinned packages (requirements/npm), installed by ``npm ci``
+    into ``.cache/npm/<hash of the pins>`` the first time, then reused: one install per
+    version of the pins, shared by the sessions and workers that run at once (a file lock),
+    complete or absent (installed beside it, then renamed)."""
+    pins = [NPM_PINS / "package.json", NPM_PINS / "package-lock.json"]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in pins)).hexdigest()[:16]
+    cache = ROOT / ".cache" / "npm"
+    target = cache / digest
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (target / "node_modules").is_dir():
+            return target / "node_modules"
+        npm = shutil.which("npm")
+        if npm is None:
+            pytest.fail("node is installed but npm is not: the reference-client test needs "
+                        "npm to install requirements/npm (Debian: apt-get install npm)")
+        work = cache / f".{digest}.{os.getpid()}"
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir()
+        for p in pins:
+            shutil.copy(p, work / p.name)
+        try:
+            done = subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--ignore-scripts"],
+                                  cwd=work, capture_output=True, text=True, timeout=600)
+        except subprocess.TimeoutExpired:
+            shutil.rmtree(work, ignore_errors=True)
+            pytest.fail("npm ci of requirements/npm took over 600 s (is the registry reachable?)")
+        if done.returncode != 0:
+            shutil.rmtree(work, ignore_errors=True)
+            pytest.fail(f"npm ci of requirements/npm failed (exit {done.returncode}):\n"
+                        f"{done.stderr[-3000:]}")
+        work.rename(target)
+    return target / "node_modules"
+
+
+@pytest.fixture(scope="session")
+def reference_client() -> tuple[str, dict[str, str]]:
+    """(node, environment) to run tests/live_reference_client.cjs; skips where node is
+    absent, fails (never skips) where it is present and the pinned packages cannot be had."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node (Node.js >= 20) is not installed: the test with the protocol's "
+                    "reference client, @foxglove/ws-protocol, needs it (and npm)")
+    version = subprocess.run([node, "--version"], capture_output=True, text=True).stdout
+    major = int(version.strip().lstrip("v").split(".")[0] or 0)
+    if major < 20:
+        pytest.fail(f"node {version.strip()} is too old: @foxglove/rosmsg2-serialization, "
+                    "which the reference-client test decodes with, needs Node.js >= 20")
+    return node, dict(os.environ, NODE_PATH=str(_npm_install()))
+
+
+def _json_value(value):
+    """A value the reference client printed, as Python compares it: the strings it writes
+    for non-finite floats as floats, 64-bit integers (strings) as ints."""
+    if isinstance(value, dict):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_value(v) for v in value]
+    if value in ("NaN", "Infinity", "-Infinity"):
+        return float(value.replace("Infinity", "inf"))
+    return value
+
+
+def _fields(msg) -> dict:
+    """A ROS message as nested plain values (the reference client's JSON shape)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {name: _fields(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
+    return msg
+
+
+def _same(a, b) -> bool:
+    """Equal, with NaN equal to NaN (the observer's external_force when it has none)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not _port_open(port):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, f"nothing listens on port {port}"
+        time.sleep(0.1)
+
+
+def test_the_protocols_reference_client_decodes_the_estimates_of_the_run(
+        tmp_path, ros_domain, reference_client):
+    node, env = reference_client
+    want = 150  # 1.5 s at 100 Hz
+    stack = Stack(tmp_path, duration=10.0)
+    try:
+        _wait_for_port(stack.port, stack.proc)
+        client = subprocess.run(
+            [node, str(REFERENCE_CLIENT), f"ws://127.0.0.1:{stack.port}", "/evie/estimate",
+             str(want), "30"], capture_output=True, text=True, env=env, timeout=120)
+        stack.wait(timeout=90)
+    finally:
+        stack.close()
+    assert client.returncode == 0, client.stderr
+    events = [_json_value(json.loads(line)) for line in client.stdout.splitlines()]
+    assert events[0] == {"event": "open", "protocol": LEGACY_SUBPROTOCOL}
+    channels = {c["topic"]: c for e in events if e["event"] == "advertise"
+                for c in e["channels"]}
+    assert {"/evie/state", "/evie/estimate", "/diagnostics"} <= set(channels)
+    for topic, channel in channels.items():
+        type_name = STACK_TYPES[topic]
+        assert (channel["schemaName"], channel["encoding"], channel["schemaEncoding"]) == \
+            (type_name, "cdr", "ros2msg")
+        assert channel["schema"] == message_definition(type_name)
+    messages = [e["message"] for e in events if e["event"] == "message"]
+    assert len(messages) == want
+    recorded = _bag_estimates(stack.bag)
+    stamps = []
+    for msg in messages:
+        stamp = msg["header"]["stamp"]
+        stamps.append(stamp["sec"] * 1_000_000_000 + stamp["nanosec"])
+        same = _fields(recorded[stamps[-1]])  # KeyError: a stamp the run never had
+        assert _same(msg, same), (msg, same)  # every field, to the last bit
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert {m["status"] for m in messages} <= {0, 1, 2}
+
+
+async def _handshake(port: int, offered: list[str] | None) -> str | None:
+    """The subprotocol the bridge answers a client offering ``offered`` with, once the
+    client has its advertisements (raises InvalidStatus when it refuses)."""
+    async with connect(f"ws://127.0.0.1:{port}", subprotocols=offered) as ws:
+        client = Client(ws)
+        await client.until_advertised(["/diagnostics"], timeout=10.0)
+        assert client.channels["/diagnostics"]["schemaName"] == \
+            "diagnostic_msgs/msg/DiagnosticArray"
+        return ws.subprotocol
+
+
+def test_each_client_is_answered_with_the_name_it_offered_sdk_first(ros_context):
+    from evie_bringup.live.bridge import LiveBridge
+
+    bridge = LiveBridge(port=0, context=ros_context)  # its own /diagnostics: one channel
+    try:
+        deadline = time.monotonic() + 10.0
+        while "/diagnostics" not in bridge.advertised and time.monotonic() < deadline:
+            bridge.discover()  # nothing spins the bridge here: its graph poll, by hand
+        answers = {tuple(o): asyncio.run(_handshake(bridge.port, o)) for o in (
+            [SUBPROTOCOL], [LEGACY_SUBPROTOCOL], [LEGACY_SUBPROTOCOL, SUBPROTOCOL],
+            [SUBPROTOCOL, LEGACY_SUBPROTOCOL], ["other", LEGACY_SUBPROTOCOL])}
+        refused = []
+        for offered in (["other"], None):  # the SDK's own refusal, passed through
+            with pytest.raises(InvalidStatus) as err:
+                asyncio.run(_handshake(bridge.port, offered))
+            refused.append(err.value.response.status_code)
+    finally:
+        bridge.destroy_node()
+    assert answers == {
+        (SUBPROTOCOL,): SUBPROTOCOL,
+        (LEGACY_SUBPROTOCOL,): LEGACY_SUBPROTOCOL,
+        (LEGACY_SUBPROTOCOL, SUBPROTOCOL): SUBPROTOCOL,
+        (SUBPROTOCOL, LEGACY_SUBPROTOCOL): SUBPROTOCOL,
+        ("other", LEGACY_SUBPROTOCOL): LEGACY_SUBPROTOCOL,
+    }
+    assert refused == [400, 400]
+    with pytest.raises(ConnectionRefusedError):  # the front stopped with the bridge
+        socket.create_connection(("127.0.0.1", bridge.port), timeout=5).close()
 
 
 def _tcp_queues(local_port: int, remote_port: int) -> tuple[int, int]:
@@ -358,15 +540,30 @@ async def _advertised(port: int, topics: list[str]) -> dict:
     return client.channels
 
 
-def test_under_a_namespace_the_stack_serves_its_robots_topics(tmp_path, ros_domain):
+def _layout_topics(layout: dict) -> set[str]:
+    """Every topic the panels of a Foxglove layout name."""
+    configs = layout["configById"].values()
+    return ({p["value"].split(".")[0] for c in configs for p in c.get("paths", [])}
+            | {c["topicToRender"] for c in configs if "topicToRender" in c})
+
+
+def test_under_a_namespace_the_stack_serves_its_robots_topics_and_their_layout(
+        tmp_path, ros_domain):
     stack = Stack(tmp_path, 6.0, "--namespace", "lab")
-    want = ["/lab/evie/state", "/lab/evie/estimate", "/lab/evie/pump_cmd", "/lab/clock",
-            "/diagnostics"]
+    want = ["/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate", "/lab/evie/pump_cmd",
+            "/lab/clock", "/diagnostics"]
     try:
         channels = asyncio.run(_advertised(stack.port, want))
-        stack.wait(timeout=90)
+        out = stack.wait(timeout=90)
     finally:
         stack.close()
     assert set(want) <= set(channels)
     assert not {"/evie/state", "/evie/estimate"} & set(channels)
     assert channels["/lab/evie/estimate"]["schemaName"] == "evie_msgs/msg/GroundEffectEstimate"
+    layout = tmp_path / "out" / "evie_live_lab.json"
+    assert f"stack: Foxglove layout of this robot: {layout}" in out.splitlines()
+    shown = _layout_topics(json.loads(layout.read_text()))
+    # every panel shows a topic the bridge serves for this robot: none is left empty
+    assert shown == {"/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate",
+                     "/lab/evie/pump_cmd", "/diagnostics"}
+    assert shown <= set(channels)

@@ -1,4 +1,5 @@
-"""The live bridge's ROS-free parts: which topics clients watch, and the shipped layout."""
+"""The live bridge's ROS-free parts: which topics clients watch, the subprotocol
+negotiation of its front, and the layouts (the shipped one and one for any namespace)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,18 @@ from pathlib import Path
 import pytest
 
 from evie_bag.schema import message_definition
-from evie_bringup.live.cli import port_number
+from evie_bringup.live.cli import layout_path, port_number
 from evie_bringup.live.demand import DEFAULT_TOPICS, Demand
+from evie_bringup.live.front import (
+    LEGACY_SUBPROTOCOL,
+    SDK_SUBPROTOCOL,
+    negotiate,
+    offered_subprotocols,
+    rewrite_request,
+    rewrite_response,
+)
+from evie_bringup.live.layout import layout_for, write_layout
+from evie_ros_common.topics import NamespaceError
 
 LAYOUT = Path(__file__).resolve().parents[1] / "layouts" / "evie_live.json"
 TYPES = {
@@ -102,3 +113,99 @@ class TestLayout:
                 "/evie/pump_cmd.voltage", "/evie/estimate.status"} <= paths
         assert self.layout["configById"]["DiagnosticSummary!diagnostics"]["topicToRender"] == \
             "/diagnostics"
+
+
+def _request(*protocol_lines: str) -> bytes:
+    lines = ["GET / HTTP/1.1", "Host: 127.0.0.1:8765", "Upgrade: websocket",
+             "Connection: Upgrade", "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+             *protocol_lines, "Sec-WebSocket-Version: 13"]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode()
+
+
+_ACCEPTED = (b"HTTP/1.1 101 Switching Protocols\r\nconnection: Upgrade\r\nupgrade: websocket\r\n"
+             b"sec-websocket-protocol: foxglove.sdk.v1\r\n"
+             b"sec-websocket-accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=\r\n\r\n")
+
+
+class TestSubprotocols:
+    def test_every_header_and_name_offered_counts_in_order(self):
+        head = _request("Sec-WebSocket-Protocol: a, foxglove.websocket.v1",
+                        "sec-websocket-protocol:b")
+        assert offered_subprotocols(head) == ["a", LEGACY_SUBPROTOCOL, "b"]
+        assert offered_subprotocols(_request()) == []
+
+    @pytest.mark.parametrize("offered, chosen", [
+        ([SDK_SUBPROTOCOL], SDK_SUBPROTOCOL),
+        ([LEGACY_SUBPROTOCOL], LEGACY_SUBPROTOCOL),
+        ([LEGACY_SUBPROTOCOL, SDK_SUBPROTOCOL], SDK_SUBPROTOCOL),
+        (["x", LEGACY_SUBPROTOCOL], LEGACY_SUBPROTOCOL),
+        (["x"], None), ([], None)])
+    def test_the_sdk_name_is_preferred_then_the_old_one(self, offered, chosen):
+        assert negotiate(offered) == chosen
+
+    def test_an_old_name_client_is_asked_for_as_the_sdk_name_and_answered_with_its_own(self):
+        head = _request("Sec-WebSocket-Protocol: foxglove.websocket.v1")
+        request, answer = rewrite_request(head)
+        assert answer == LEGACY_SUBPROTOCOL
+        assert offered_subprotocols(request) == [SDK_SUBPROTOCOL]
+        assert request.replace(b"foxglove.sdk.v1", b"foxglove.websocket.v1") == head
+        response = rewrite_response(_ACCEPTED, answer)
+        assert offered_subprotocols(response) == [LEGACY_SUBPROTOCOL]
+        assert response.replace(b"Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n", b"") == \
+            _ACCEPTED.replace(b"sec-websocket-protocol: foxglove.sdk.v1\r\n", b"")
+        assert response.endswith(b"\r\n\r\n")
+
+    @pytest.mark.parametrize("lines", [
+        ["Sec-WebSocket-Protocol: foxglove.sdk.v1"],
+        ["Sec-WebSocket-Protocol: foxglove.websocket.v1, foxglove.sdk.v1"],
+        ["Sec-WebSocket-Protocol: other"], []])
+    def test_every_other_request_goes_to_the_sdk_as_it_came(self, lines):
+        head = _request(*lines)
+        assert rewrite_request(head) == (head, None)
+
+    def test_a_refusal_is_passed_on_unchanged(self):
+        refusal = (b"HTTP/1.1 400 Bad Request\r\ncontent-length: 46\r\n\r\n")
+        assert rewrite_response(refusal, LEGACY_SUBPROTOCOL) == refusal
+
+
+def _robot_paths(layout: dict) -> list[str]:
+    configs = layout["configById"].values()
+    return ([p["value"] for c in configs for p in c.get("paths", [])]
+            + [c["topicToRender"] for c in configs if "topicToRender" in c])
+
+
+class TestLayoutForANamespace:
+    template = json.loads(LAYOUT.read_text())
+
+    def test_every_robot_topic_moves_under_the_namespace_and_diagnostics_stays(self):
+        lab = layout_for("lab", self.template)
+        moved = _robot_paths(lab)
+        assert len(moved) == len(_robot_paths(self.template)) >= 11
+        for before, after in zip(_robot_paths(self.template), moved, strict=True):
+            if before.startswith("/evie/"):
+                assert after == "/lab" + before
+            else:
+                assert after == before == "/diagnostics"
+        assert lab["layout"] == self.template["layout"]  # the same panels, in the same place
+        assert layout_for("/a/b", self.template)["configById"]["Plot!height"]["paths"][0][
+            "value"] == "/a/b/evie/state.height"
+
+    def test_the_root_robots_is_the_shipped_one(self):
+        assert layout_for("", self.template) == self.template
+        assert layout_for("/", self.template) == self.template
+
+    def test_a_bad_namespace_is_one_line(self):
+        with pytest.raises(NamespaceError, match="namespace must be"):
+            layout_for("2lab", self.template)
+
+    def test_it_is_written_whole_and_named_for_its_robot(self, tmp_path):
+        path = write_layout(layout_path(tmp_path, "/lab"), "/lab")
+        assert path == tmp_path / "evie_live_lab.json"
+        assert layout_path(tmp_path, "") == tmp_path / "evie_live.json"
+        assert layout_path(tmp_path, "a/b") == tmp_path / "evie_live_a_b.json"
+        assert json.loads(path.read_text())["configById"]["Plot!height"]["paths"][1][
+            "value"] == "/lab/evie/estimate.height"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["evie_live_lab.json"]
+        with pytest.raises(OSError):
+            write_layout(tmp_path / "missing" / "x.json", "/lab")
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["evie_live_lab.json"]

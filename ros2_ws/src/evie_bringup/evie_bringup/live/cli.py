@@ -11,8 +11,8 @@ import a layout: ``--layout FILE`` writes the one of the bridge's robot (its pan
 ``/NS/evie/...``); the root robot's is ``share/evie_bringup/layouts/evie_live.json``.
 SIGINT or SIGTERM stops it.
 
-``stack --live [PORT]`` starts it as a child process (``spawn``), writes the layout of its
-robot beside the bag, and stops the bridge with the nodes.
+``stack --live [PORT]`` runs the same bridge as a node of its own process, and writes the
+layout of its robot beside the bag.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import errno
 import os
 import signal
 import socket
-import subprocess
 import sys
 import threading
 from collections.abc import Sequence
@@ -35,10 +34,9 @@ from rclpy.executors import ExternalShutdownException
 from evie_bringup.bag_tools.cli_common import OneLineParser
 from evie_bringup.errors import LiveError
 from evie_bringup.live.demand import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TOPICS
-from evie_ros_common.processes import PARENT_ENV, die_with_parent, discovery_range
 from evie_ros_common.topics import NamespaceError, check_namespace, clock_remap
 
-__all__ = ["DEFAULT_PORT", "check_port", "layout_path", "main", "port_number", "spawn"]
+__all__ = ["DEFAULT_PORT", "check_port", "layout_path", "main", "port_number"]
 
 
 def port_number(text: str) -> int:
@@ -92,11 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run evie_bringup live``; returns the exit code."""
     from rclpy.signals import SignalHandlerOptions
 
-    from evie_bringup.live.bridge import LiveBridge  # foxglove only here: stack imports spawn
-
+    from evie_bringup.live.bridge import LiveBridge  # foxglove only here: stack imports this
     from evie_bringup.live.layout import write_layout
 
-    die_with_parent()  # under the stack: gone with it, however it ends
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     args = parser.parse_args(rclpy.utilities.remove_ros_args(["live", *argv])[1:])
@@ -149,7 +145,7 @@ def _spin(bridge: Any, stop: threading.Event) -> None:
         rclpy.try_shutdown()
 
 
-# -- as a child process of the stack ---------------------------------------------------------
+# -- for the stack ---------------------------------------------------------------------------
 
 def check_port(port: int, host: str = DEFAULT_HOST) -> None:
     """Raise LiveError (one line) if ``host:port`` cannot be listened on now."""
@@ -164,28 +160,6 @@ def check_port(port: int, host: str = DEFAULT_HOST) -> None:
                 raise LiveError(f"port {port} on {host} is taken (another bridge or "
                                 f"foxglove_bridge?); choose another with --live PORT") from None
             raise LiveError(f"cannot listen on {host}:{port}: {err.strerror}") from None
-
-
-def spawn(port: int, domain: int, ros_args: Sequence[str] = ()) -> subprocess.Popen:
-    """Start ``live --port PORT`` as a process on ROS domain ``domain`` that dies with this
-    one, after checking the port, so that a taken port stops a run before it starts, in one
-    line. Stop it with ``evie_ros_common.processes.stop_process(child, signum=SIGINT)``.
-
-    Raises
-    ------
-    LiveError
-        If the port is taken or cannot be bound.
-    """
-    from ament_index_python.packages import get_package_prefix
-
-    check_port(port)
-    path = os.path.join(get_package_prefix("evie_bringup"), "lib", "evie_bringup", "live")
-    args = [sys.executable, path, "--port", str(port)]
-    if ros_args:
-        args += ["--ros-args", *ros_args]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(), **{PARENT_ENV: str(os.getpid())})
-    return subprocess.Popen(args, env=env, start_new_session=True)
 
 
 if __name__ == "__main__":

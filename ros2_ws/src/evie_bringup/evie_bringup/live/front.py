@@ -68,10 +68,15 @@ def negotiate(offered: list[str]) -> str | None:
 
 
 def _with_subprotocol(head: bytes, name: str) -> bytes:
-    """``head`` with its Sec-WebSocket-Protocol headers replaced by one naming ``name``."""
-    lines = [line for line in _header_lines(head)
-             if line.partition(b":")[0].strip().lower() != _HEADER]
-    lines.insert(1, b"Sec-WebSocket-Protocol: " + name.encode("latin-1"))
+    """``head`` with its Sec-WebSocket-Protocol headers replaced by one naming ``name``,
+    where the first of them was (after the request or status line if there was none)."""
+    lines, at = [], None
+    for line in _header_lines(head):
+        if line.partition(b":")[0].strip().lower() == _HEADER:
+            at = len(lines) if at is None else at
+        else:
+            lines.append(line)
+    lines.insert(1 if at is None else at, b"Sec-WebSocket-Protocol: " + name.encode("latin-1"))
     return b"\r\n".join(lines) + _END
 
 

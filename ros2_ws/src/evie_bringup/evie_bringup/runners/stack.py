@@ -305,8 +305,9 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         Overrides the scenario's: the robot's namespace (every node, topic and service of
         the run under it; ``/clock`` and ``/diagnostics`` stay global).
     live : int, optional
-        Serve the run to Foxglove on this port (``evie_bringup.live``, a child process), and
-        write the layout of its robot to ``output_dir`` (``live_cli.layout_path``).
+        Serve the run to Foxglove on this port (``evie_bringup.live``, a node of this
+        process), and write the layout of its robot to ``output_dir``
+        (``live_cli.layout_path``).
 
     Raises
     ------
@@ -327,15 +328,13 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
         children: dict[str, subprocess.Popen] = {}
-        recorder = live_child = None
+        recorder = bridge = None
         executor = EventsExecutor(context=context)
         start = time.monotonic()
         try:
-            if live is not None:  # as the other node processes: the robot's namespace
-                layout = _write_layout(output_dir, ns)
-                if progress:
-                    print(f"stack: Foxglove layout of this robot: {layout}", file=sys.stderr)
-                live_child = live_cli.spawn(live, domain, _remaps(ns, "evie_live"))
+            if live is not None:
+                bridge = _live_bridge(live, output_dir, ns, context, progress)
+                executor.add_node(bridge)
             if bag is not None:
                 recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
                 executor.add_node(recorder)
@@ -359,23 +358,37 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 executor.add_node(nodes["evie_excitation"])
             _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
         finally:
+            if bridge is not None:
+                bridge.close()  # its clients disconnected before the nodes stop
             summary = _shut_down(executor, children, recorder, context, progress)
-            _stop_children({"live": live_child} if live_child else {})
     wall = time.monotonic() - start
     messages = {t.topic: t.messages for t in summary.topics} if summary is not None else {}
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
 
 
-def _write_layout(output_dir: Path, namespace: str) -> Path:
-    """The Foxglove layout of the run's robot, beside its bag (``live_cli.layout_path``)."""
+def _live_bridge(port: int, output_dir: Path, ns: str, context: Any, progress: bool) -> Node:
+    """The Foxglove bridge of ``stack --live``, after writing the layout of the run's robot
+    beside its bag (``live_cli.layout_path``).
+
+    It is a node of the stack's own process, on its executor: the loop's messages reach it
+    inside the process (DDS's intra-process delivery: no transport, no receiving thread) and
+    wait in its queues until it forwards them, every 20 ms, in one batch
+    (``evie_bringup.live.bridge``). As a process of its own it cost about a third more of
+    the stack's CPU with one client watching (docs/live.md has the figures).
+    """
+    from evie_bringup.live.bridge import LiveBridge  # foxglove only with --live
     from evie_bringup.live.layout import write_layout
 
-    path = live_cli.layout_path(output_dir, namespace)
+    live_cli.check_port(port)  # the stack's own one line (--live PORT)
+    path = live_cli.layout_path(output_dir, ns)
     try:
-        return write_layout(path, namespace)
+        write_layout(path, ns)
     except OSError as err:
         raise StackError(f"cannot write the Foxglove layout {path}: "
                          f"{err.strerror or err}") from None
+    if progress:
+        print(f"stack: Foxglove layout of this robot: {path}", file=sys.stderr)
+    return LiveBridge(port=port, **_under(ns, context, "evie_live"))
 
 
 def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool) -> Any:
