@@ -407,18 +407,22 @@ def _tcp_queues(local_port: int, remote_port: int) -> tuple[int, int]:
 
 
 async def _stuck_client_rates(stack: Stack, graph: Graph) -> dict:
-    """The loop's state rate for 3 s with no client, then 3 s with a client subscribed to
-    every channel that never reads (its socket fills; the server must drop, not wait): as
-    the test's own subscriber receives /evie/state. A watcher that reads stays connected
-    throughout, so both windows have the bridge up."""
+    """The loop's state rate, as the test's own subscriber receives /evie/state, for 3 s
+    with a watcher that reads every channel, then 3 s with, besides it, a client subscribed
+    to every channel that never reads (its socket fills; the server must drop, not wait).
+    Both windows forward the same messages (the bridge is a node of the stack's process, so
+    forwarding has a cost of its own, which benchmarks/bench_live.py measures): only the
+    stuck client differs."""
     watcher = await Client.open(stack.port)
     await watcher.until_advertised(STACK_TYPES)
+    for i, topic in enumerate(STACK_TYPES):
+        await watcher.subscribe(i + 1, topic)
     deadline = time.monotonic() + 30.0
     while not graph.states and time.monotonic() < deadline:  # until the simulator runs
         await watcher.read(0.1)
     await watcher.read(1.0)
     t0 = time.monotonic_ns()
-    await asyncio.sleep(3.0)
+    await watcher.read(3.0)
     t1 = time.monotonic_ns()
     # a small receive buffer: the kernel holds little for it, the server's backlog the rest
     sock = socket.create_connection(("127.0.0.1", stack.port))
@@ -428,11 +432,13 @@ async def _stuck_client_rates(stack: Stack, graph: Graph) -> dict:
     await stuck.until_advertised(STACK_TYPES)  # its last read
     for i, topic in enumerate(STACK_TYPES):
         await stuck.subscribe(i + 1, topic)
-    await asyncio.sleep(1.0)  # its socket buffers fill
+    await watcher.read(1.0)  # its socket buffers fill
     t2 = time.monotonic_ns()
-    await asyncio.sleep(3.0)
+    n2 = len(watcher.frames)
+    await watcher.read(3.0)
     t3 = time.monotonic_ns()
     result = {"without": graph.state_rate(t0, t1), "with": graph.state_rate(t2, t3),
+              "watcher_rate": (len(watcher.frames) - n2) / ((t3 - t2) * 1e-9),
               "watched": await graph.until_subscriptions(watcher, sorted(STACK_TYPES))}
     # the kernel's view of the stuck connection: bytes the server could not send yet
     result["server_unsent"] = _tcp_queues(stack.port, sock.getsockname()[1])[0]
@@ -454,6 +460,8 @@ def test_a_client_that_never_reads_does_not_slow_the_loop(tmp_path, graph):
     assert rates["server_unsent"] > 0, rates
     assert rates["without"] > 70.0  # realtime at 100 Hz (a loaded machine skips some ticks)
     assert rates["with"] >= 0.8 * rates["without"], rates
+    # and the watcher beside it was served all along: 4 loop topics and /clock at the rate
+    assert rates["watcher_rate"] >= 0.8 * 5 * rates["with"], rates
 
 
 def test_a_taken_port_is_one_line_and_a_non_zero_exit(ros_domain):
@@ -497,6 +505,36 @@ def test_the_bridge_dies_with_a_killed_stack(tmp_path, ros_domain):
         assert not _port_open(stack.port)
     finally:
         stack.close()
+
+
+def test_live_under_a_namespace_writes_that_robots_layout(tmp_path, ros_domain):
+    import signal
+
+    layout = tmp_path / "lab.json"
+    live = subprocess.Popen([sys.executable, str(BIN / "live"), "--port", "0", "--namespace",
+                             "lab", "--layout", str(layout)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not layout.exists() and live.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        live.send_signal(signal.SIGINT)
+        out, err = live.communicate(timeout=30)
+    finally:
+        if live.poll() is None:
+            live.kill()
+            live.communicate()
+    assert live.returncode == 0, err
+    assert f"live: layout of /lab in {layout} (Foxglove: Layouts, import from file)" in \
+        out.splitlines()
+    assert _layout_topics(json.loads(layout.read_text())) == {
+        "/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate", "/lab/evie/pump_cmd",
+        "/diagnostics"}
+    bad = subprocess.run([sys.executable, str(BIN / "live"), "--namespace", "2lab"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert bad.stderr.startswith("live: error: namespace must be /name") and \
+        len(bad.stderr.strip().splitlines()) == 1
 
 
 def test_relative_topics_are_served_in_the_bridges_namespace(ros_context, spin_until):
