@@ -16,14 +16,17 @@ interpreter):
    so the bridge's *added* latency is the difference of the two medians (most of it the wait
    for the next batch: the bridge forwards every ``FLUSH_PERIOD``, 20 ms).
 2. The stack. ``stack SCENARIO --live PORT`` in realtime at 100 Hz (sim, observer, LQR
-   controller, recorder and, with ``--live``, the bridge, all in one process), three ways:
-   without ``--live``, with ``--live`` and no client, with one client subscribed to what the
-   shipped layout shows (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd,
-   /diagnostics). CPU is utime + stime of the stack's whole process tree over ``--seconds``
-   of the run (from 2 s of sim time on, read off /clock by a probe node in this process, the
-   same in every run), in % of one core. Target (issue 36): with one client, <= 1.2x the
-   stack without ``--live``. ``--rounds`` repeats the three runs in turn, so load drift hits
-   all alike; the ratio is of the means.
+   controller, recorder and, with ``--live``, the bridge, all in one process): with one
+   client subscribed to what the shipped layout shows (/evie/state, /evie/truth,
+   /evie/estimate, /evie/pump_cmd, /diagnostics), and with no client, each run at the same
+   time as a stack without ``--live`` (on its own domain): this machine is shared and never
+   idle, and two runs of one way one after the other differ by more than the bridge costs.
+   CPU is utime + stime of each stack's process tree over the same ``--seconds`` of wall
+   time (from 2 s of sim time on, read off /clock by a probe node in this process), in % of
+   one core and per simulated second (the work per unit of the loop's progress, which a
+   stack that falls behind real time under load does not inflate). Target (issue 36): with
+   one client, <= 1.2x the stack without ``--live`` (CPU per simulated second, the mean of
+   the ``--rounds`` pairs' ratios).
 
 Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
 """
@@ -218,7 +221,7 @@ def layout_topics() -> list[str]:
 class _SimClock:
     """A probe node on the run's domain: the latest /clock [s] (sim time)."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, name: str = "bench_live_clock") -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -227,7 +230,7 @@ class _SimClock:
         self.t = -1.0
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = Node("bench_live_clock", context=self.context)
+        self.node = Node(name, context=self.context)
         self.node.create_subscription(Clock, "/clock", self._on, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -252,58 +255,76 @@ class _SimClock:
         rclpy.try_shutdown(context=self.context)
 
 
-async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> float:
-    """CPU [% of one core] of the stack's process tree over ``seconds`` from sim t = 2 s."""
+BASE, IDLE, WATCHED = "without --live", "--live, no client", "--live, 1 client"
+
+
+async def _stack_pair(way: str, seconds: float, tmp: Path,
+                      domains: list[int]) -> tuple[tuple, tuple]:
+    """The stack without ``--live`` and the stack ``way`` at the same time, each on its own
+    domain, so that the machine's load (shared, never idle) weighs on both alike: for each,
+    (CPU of its process tree [% of one core], CPU per simulated second [ms/s]) over the same
+    ``seconds`` of wall time, from sim t = 2 s of the slower."""
     scenario = tmp / "bench_live.yaml"
-    scenario.write_text(SCENARIO.format(duration=seconds + 4.0))
+    scenario.write_text(SCENARIO.format(duration=seconds + 8.0))
     port = _free_port()
-    args = [str(BIN / "stack"), str(scenario), "-o", str(tmp), "--domain-id", str(domain)]
-    if way != "without --live":
-        args += ["--live", str(port)]
-    clock = _SimClock(domain)
-    proc = _start(args)
+    clocks = [_SimClock(d, f"bench_live_clock_{k}") for k, d in enumerate(domains)]
+    procs = []
+    for k, domain in enumerate(domains):
+        args = [str(BIN / "stack"), str(scenario), "-o", str(tmp / str(k)),
+                "--domain-id", str(domain)]
+        procs.append(_start(args + (["--live", str(port)] if k else [])))
     client = None
     try:
-        if way == "--live, 1 client":
+        if way == WATCHED:
             client = await Client.open(port)
             topics = layout_topics()
             await client.until_advertised(topics)
             for i, topic in enumerate(topics):
                 await client.subscribe(i + 1, topic)
-        while clock.t < 2.0:
-            await (client.read(0.05) if client else asyncio.sleep(0.05))
-            if proc.poll() is not None:
-                raise RuntimeError(f"stack exited with {proc.returncode}")
-        tree = descendants(proc.pid, set())
-        c0, t0 = _cpu_ticks(tree), time.monotonic()
-        end = t0 + seconds
-        while time.monotonic() < end:
-            await (client.read(end - time.monotonic()) if client else asyncio.sleep(seconds))
-        c1, t1 = _cpu_ticks(tree), time.monotonic()
+        wait = client.read if client else asyncio.sleep
+        while min(c.t for c in clocks) < 2.0:
+            await wait(0.05)
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError("a stack exited before the measurement")
+        trees = [descendants(p.pid, set()) for p in procs]
+        c0, s0, t0 = [_cpu_ticks(t) for t in trees], [c.t for c in clocks], time.monotonic()
+        await wait(seconds)
+        c1, s1, t1 = [_cpu_ticks(t) for t in trees], [c.t for c in clocks], time.monotonic()
         if client is not None:
             await client.ws.close()
     finally:
-        proc.wait(timeout=60)
-        clock.close()
-    return 100.0 * (c1 - c0) / _TICKS / (t1 - t0)
+        for p in procs:
+            p.wait(timeout=60)
+        for c in clocks:
+            c.close()
+    figures = []
+    for k in range(2):
+        cpu_s = (c1[k] - c0[k]) / _TICKS
+        figures.append((100.0 * cpu_s / (t1 - t0), 1000.0 * cpu_s / (s1[k] - s0[k])))
+    return figures[0], figures[1]
 
 
 def bench_stack(seconds: float, rounds: int) -> None:
     from evie_ros_common.processes import reserve_domain
 
-    ways = ("without --live", "--live, no client", "--live, 1 client")
-    cpu: dict[str, list[float]] = {w: [] for w in ways}
-    with tempfile.TemporaryDirectory() as tmp, reserve_domain() as domain:
+    runs: dict[str, list[tuple[tuple, tuple]]] = {IDLE: [], WATCHED: []}
+    with tempfile.TemporaryDirectory() as tmp, reserve_domain() as d0, reserve_domain() as d1:
         for _ in range(rounds):
-            for way in ways:
-                cpu[way].append(asyncio.run(_stack_run(way, seconds, Path(tmp), domain)))
-    print("\n2. the stack at 100 Hz realtime (one process, the bridge a node of it), CPU")
-    base = statistics.mean(cpu[ways[0]])
-    for way in ways:
-        runs = ", ".join(f"{c:.1f}" for c in cpu[way])
-        m = statistics.mean(cpu[way])
-        print(f"  {way:<20} {m:6.1f} % of a core (runs: {runs})  {m / base:.3f}x")
-    ratio = statistics.mean(cpu[ways[2]]) / base
+            for way in (WATCHED, IDLE):
+                runs[way].append(asyncio.run(_stack_pair(way, seconds, Path(tmp), [d0, d1])))
+    print("\n2. the stack at 100 Hz realtime (one process, the bridge a node of it), each way "
+          "at the same time as one without --live")
+    for way in (WATCHED, IDLE):
+        pairs = runs[way]
+        ratios = [w[1] / b[1] for b, w in pairs]
+        for name, k in ((BASE, 0), (way, 1)):
+            core = statistics.mean(p[k][0] for p in pairs)
+            per_sim = statistics.mean(p[k][1] for p in pairs)
+            print(f"  {name:<20} {core:5.1f} % of a core, {per_sim:5.0f} ms CPU per "
+                  f"simulated s (rounds: {', '.join(f'{p[k][1]:.0f}' for p in pairs)})")
+        print(f"  {way} / {BASE}: {statistics.mean(ratios):.2f}x (rounds: "
+              f"{', '.join(f'{r:.2f}' for r in ratios)})")
+    ratio = statistics.mean(w[1] / b[1] for b, w in runs[WATCHED])
     print(f"  with one client showing the layout: {ratio:.2f}x the stack without --live "
           f"(target <= 1.2x: {'PASS' if ratio <= 1.2 else 'MISS'})")
 

@@ -102,6 +102,10 @@ class _Tap:
         self.log = log
 
 
+def _received(item: tuple) -> int:
+    return item[0]
+
+
 def _never(_: bytes) -> None:
     """The taps' callback, which nothing calls: no executor spins their node."""
 
@@ -255,18 +259,26 @@ class LiveBridge(Node):
         self._taps[topic] = _Tap(subscription, cls, self._channels[topic].base.log)
 
     def flush(self) -> None:
-        """Send every message received since the last flush to the server, each with its log
-        time: its DDS reception time [ns] on the node's clock."""
-        offset = self._clock_offset()
-        forwarded = self.forwarded
+        """Send every message received since the last flush to the server, in the order they
+        were received, each with its log time: its DDS reception time [ns] on the node's
+        clock.
+
+        All are taken first and then handed over back to back: the server's sending thread,
+        woken by the first, finds the others queued and writes them together, where taking
+        and handing over in turn woke it (and the front's thread behind it) once a message.
+        """
+        batch = []
         for topic, tap in self._taps.items():
             take, cls, log = tap.take, tap.cls, tap.log
-            n = 0
+            before = len(batch)
             while (taken := take(cls, True)) is not None:
                 data, info = taken
-                log(data, info["received_timestamp"] + offset, None)  # the bytes as they are
-                n += 1
-            forwarded[topic] += n
+                batch.append((info["received_timestamp"], data, log))
+            self.forwarded[topic] += len(batch) - before
+        batch.sort(key=_received)
+        offset = self._clock_offset()
+        for received, data, log in batch:
+            log(data, received + offset, None)  # the bytes as they are
 
     def _clock_offset(self) -> int:
         """[ns] The node's clock minus the system clock DDS stamps receptions with: 0 without
