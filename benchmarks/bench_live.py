@@ -14,7 +14,7 @@ interpreter):
    receive time minus the message's header stamp, for the bridge; the bag's log time (the
    recorder's receive time) minus the stamp, for the recorder: that is DDS's own delivery,
    so the bridge's *added* latency is the difference of the two medians (most of it the wait
-   for the next batch: the bridge forwards every ``FLUSH_PERIOD``, 20 ms).
+   for the next batch: the bridge forwards every ``FLUSH_PERIOD``, 40 ms).
 2. The stack. ``stack SCENARIO --live PORT`` in realtime at 100 Hz (sim, observer, LQR
    controller, recorder and, with ``--live``, the bridge, all in one process): with one
    client subscribed to what the shipped layout shows (/evie/state, /evie/truth,

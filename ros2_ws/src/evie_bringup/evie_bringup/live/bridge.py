@@ -9,13 +9,16 @@ while at least one client subscribes to its channel: a topic nobody watches cost
 Clients of either subprotocol name, ``foxglove.sdk.v1`` and ``foxglove.websocket.v1``, are
 served on the one port (``evie_bringup.live.front`` says how and why).
 
-Messages are forwarded in batches, every ``flush_period`` (20 ms: no panel draws faster than
-a display refreshes). The subscriptions live on a second node that no executor spins, so a
-message waits in its DDS queue (keep-last ``LIVE_DEPTH``) instead of waking the executor, and
-the SDK's sending thread wakes once per batch instead of once per message: at 100 Hz on the
-layout's four loop topics that is 50 wake-ups a second in place of 400 for each of the two
-threads, which were most of the bridge's CPU (benchmarks/bench_live.py; docs/live.md has the
-profile). Each message keeps its own log time: its reception time as DDS stamped it.
+Messages are forwarded in batches, every ``flush_period`` (40 ms: 25 updates a second, a
+video frame rate, for a view that plots the last seconds). The subscriptions live on a second
+node that no executor spins, so a message waits in its DDS queue (keep-last ``LIVE_DEPTH``)
+instead of waking the executor, and a flush takes all that waits and hands it to the server
+back to back, so the server's sending thread and the front behind it wake about once a
+batch instead of once a message. Those wake-ups, not the bytes, are most of what a message
+costs: with one client showing the layout, the stack (the bridge a node of it) took 1.16x
+its CPU without ``--live`` with batches every 20 ms and 1.03x every 40 ms in one run of
+benchmarks/bench_live.py (docs/live.md). Each message keeps its own log time: its reception
+time as DDS stamped it.
 
 The server runs its own threads; its subscribe and unsubscribe callbacks only queue the event
 and reset a stopped one-shot timer (the EventsExecutor, which keeps up with 1 kHz topics, has
@@ -49,10 +52,11 @@ from evie_ros_common import diagnostics
 __all__ = ["FLUSH_PERIOD", "LIVE_DEPTH", "LiveBridge", "WAKE_DELAY"]
 
 #: Keep-last depth of the bridge's subscriptions: what may wait between two flushes (a 1 kHz
-#: topic queues 20 in ``FLUSH_PERIOD``), with slack for a busy executor.
+#: topic queues 40 in ``FLUSH_PERIOD``), with slack for a busy executor; a topic faster than
+#: 2.5 kHz loses messages to the viewer (never to anyone else).
 LIVE_DEPTH = 100
 #: [s] How often the waiting messages go to the server (module docstring).
-FLUSH_PERIOD = 0.02
+FLUSH_PERIOD = 0.04
 #: [s] How soon after a client's subscribe or unsubscribe the ROS subscription follows.
 WAKE_DELAY = 0.005
 

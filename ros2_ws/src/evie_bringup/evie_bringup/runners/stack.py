@@ -372,7 +372,7 @@ def _live_bridge(port: int, output_dir: Path, ns: str, context: Any, progress: b
 
     It is a node of the stack's own process, on its executor: the loop's messages reach it
     inside the process (DDS's intra-process delivery: no transport, no receiving thread) and
-    wait in its queues until it forwards them, every 20 ms, in one batch
+    wait in its queues until it forwards them, every 40 ms, in one batch
     (``evie_bringup.live.bridge``). As a process of its own it cost about a third more of
     the stack's CPU with one client watching (docs/live.md has the figures).
     """
