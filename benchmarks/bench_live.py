@@ -25,8 +25,10 @@ interpreter):
    time (from 2 s of sim time on, read off /clock by a probe node in this process), in % of
    one core and per simulated second (the work per unit of the loop's progress, which a
    stack that falls behind real time under load does not inflate). Target (issue 36): with
-   one client, <= 1.2x the stack without ``--live`` (CPU per simulated second, the mean of
-   the ``--rounds`` pairs' ratios).
+   one client, <= 1.2x the stack without ``--live`` (CPU per simulated second; the median of
+   the ``--rounds`` pairs' ratios, as a round in which the machine's other work hits one
+   stack of a pair harder than the other moves a mean by more than the bridge costs; the
+   mean is printed beside it).
 
 Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
 """
@@ -322,11 +324,11 @@ def bench_stack(seconds: float, rounds: int) -> None:
             per_sim = statistics.mean(p[k][1] for p in pairs)
             print(f"  {name:<20} {core:5.1f} % of a core, {per_sim:5.0f} ms CPU per "
                   f"simulated s (rounds: {', '.join(f'{p[k][1]:.0f}' for p in pairs)})")
-        print(f"  {way} / {BASE}: {statistics.mean(ratios):.2f}x (rounds: "
-              f"{', '.join(f'{r:.2f}' for r in ratios)})")
-    ratio = statistics.mean(w[1] / b[1] for b, w in runs[WATCHED])
-    print(f"  with one client showing the layout: {ratio:.2f}x the stack without --live "
-          f"(target <= 1.2x: {'PASS' if ratio <= 1.2 else 'MISS'})")
+        print(f"  {way} / {BASE}: median {statistics.median(ratios):.2f}x, mean "
+              f"{statistics.mean(ratios):.2f}x (rounds: {', '.join(f'{r:.2f}' for r in ratios)})")
+    ratio = statistics.median(w[1] / b[1] for b, w in runs[WATCHED])
+    print(f"  with one client showing the layout: {ratio:.2f}x the stack without --live, the "
+          f"median of the pairs (target <= 1.2x: {'PASS' if ratio <= 1.2 else 'MISS'})")
 
 
 def main() -> int:
