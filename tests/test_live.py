@@ -160,7 +160,8 @@ def _bag_estimates(path: Path) -> dict[int, GroundEffectEstimate]:
 
 
 async def _watch_estimates(stack: Stack, graph: Graph) -> dict:
-    """Connect, check the channels, watch /evie/estimate for 2 s, then unsubscribe."""
+    """Connect, check the channels, watch /evie/estimate for 150 messages, then
+    unsubscribe."""
     client = await Client.open(stack.port)
     result = {"subprotocol": client.ws.subprotocol}
     await client.until_advertised(STACK_TYPES)
@@ -168,8 +169,8 @@ async def _watch_estimates(stack: Stack, graph: Graph) -> dict:
     result["before"] = await graph.until_subscriptions(client, [])
     await client.subscribe(1, "/evie/estimate")
     result["during"] = await graph.until_subscriptions(client, ["/evie/estimate"])
-    await client.until_frames(1)  # the simulator starts once the stack is all up
-    await client.read(2.0)
+    # 1.5 s at 100 Hz, however far a loaded machine holds the run behind real time
+    await client.until_frames(150, timeout=60.0)
     await client.unsubscribe(1)
     result["after"] = await graph.until_subscriptions(client, [])
     await client.read(0.2)  # frames already in flight when the subscription went
@@ -209,7 +210,7 @@ def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, g
     assert seen["after"] == []
     assert seen["after_unsubscribe"] == 0
     frames = seen["frames"]
-    assert len(frames) >= 100  # 2 s at 100 Hz, with a generous margin
+    assert len(frames) >= 150
     assert {f[0] for f in frames} == {1}
     recorded = _bag_estimates(stack.bag)
     for _, log_time, cdr, received in frames:
