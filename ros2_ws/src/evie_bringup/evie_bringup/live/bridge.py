@@ -34,6 +34,7 @@ import errno
 import queue
 import time
 from collections.abc import Callable, Sequence
+from operator import itemgetter
 from typing import Any
 
 import foxglove
@@ -104,10 +105,6 @@ class _Tap:
         self.take = subscription.handle.take_message  # (CDR bytes, message info) or None
         self.cls = cls
         self.log = log
-
-
-def _received(item: tuple) -> int:
-    return item[0]
 
 
 def _never(_: bytes) -> None:
@@ -268,8 +265,9 @@ class LiveBridge(Node):
         clock.
 
         All are taken first and then handed over back to back: the server's sending thread,
-        woken by the first, finds the others queued and writes them together, where taking
-        and handing over in turn woke it (and the front's thread behind it) once a message.
+        woken by the first, finds most of the others already queued and sends them in the
+        same wake-up, where taking and handing over in turn woke it (and the front's thread
+        behind it) once a message.
         """
         batch = []
         for topic, tap in self._taps.items():
@@ -279,7 +277,7 @@ class LiveBridge(Node):
                 data, info = taken
                 batch.append((info["received_timestamp"], data, log))
             self.forwarded[topic] += len(batch) - before
-        batch.sort(key=_received)
+        batch.sort(key=itemgetter(0))  # by reception time
         offset = self._clock_offset()
         for received, data, log in batch:
             log(data, received + offset, None)  # the bytes as they are
