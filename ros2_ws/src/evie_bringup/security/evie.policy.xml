@@ -107,8 +107,8 @@
         </profile>
       </profiles>
     </enclave>
-    <!-- the stack's own process (multi-process runs): its director and its recorder; it
-         publishes no loop topic (an excitation run's driver, which does, runs without SROS2
+    <!-- the stack's own process (multi-process runs): its director, its recorder and, live,
+         the Foxglove bridge; it publishes no loop topic (an excitation run's driver, which does, runs without SROS2
          or with a lab policy of its own) -->
     <enclave path="/evie_stack">
       <profiles>
@@ -166,23 +166,14 @@
             <service>/evie_recorder/get_type_description</service>
           </services>
         </profile>
-      </profiles>
-    </enclave>
-    <!-- the Foxglove bridge a live stack starts: it only listens -->
-    <enclave path="/evie_live">
-      <profiles>
+        <!-- a live stack: the Foxglove bridge is a node of the stack's process -->
         <profile ns="/" node="evie_live">
           <topics publish="ALLOW">
+            <topic>/diagnostics</topic>
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
           </topics>
           <topics subscribe="ALLOW">
-            <topic>/evie/state</topic>
-            <topic>/evie/truth</topic>
-            <topic>/evie/estimate</topic>
-            <topic>/evie/pump_cmd</topic>
-            <topic>/clock</topic>
-            <topic>/diagnostics</topic>
             <topic>/parameter_events</topic>
           </topics>
           <services reply="ALLOW">
@@ -194,6 +185,58 @@
             <service>/evie_live/set_parameters_atomically</service>
             <service>/evie_live/get_type_description</service>
           </services>
+        </profile>
+        <!-- the bridge's subscriptions, on a node of their own that serves nothing -->
+        <profile ns="/" node="evie_live_taps">
+          <topics publish="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/evie/state</topic>
+            <topic>/evie/truth</topic>
+            <topic>/evie/estimate</topic>
+            <topic>/evie/pump_cmd</topic>
+            <topic>/clock</topic>
+            <topic>/diagnostics</topic>
+          </topics>
+        </profile>
+      </profiles>
+    </enclave>
+    <!-- the Foxglove bridge alone (live): it only listens, and reports its own health -->
+    <enclave path="/evie_live">
+      <profiles>
+        <profile ns="/" node="evie_live">
+          <topics publish="ALLOW">
+            <topic>/diagnostics</topic>
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>/evie_live/describe_parameters</service>
+            <service>/evie_live/get_parameter_types</service>
+            <service>/evie_live/get_parameters</service>
+            <service>/evie_live/list_parameters</service>
+            <service>/evie_live/set_parameters</service>
+            <service>/evie_live/set_parameters_atomically</service>
+            <service>/evie_live/get_type_description</service>
+          </services>
+        </profile>
+        <!-- the bridge's subscriptions, on a node of their own that serves nothing -->
+        <profile ns="/" node="evie_live_taps">
+          <topics publish="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/evie/state</topic>
+            <topic>/evie/truth</topic>
+            <topic>/evie/estimate</topic>
+            <topic>/evie/pump_cmd</topic>
+            <topic>/clock</topic>
+            <topic>/diagnostics</topic>
+          </topics>
         </profile>
       </profiles>
     </enclave>
