@@ -100,9 +100,21 @@ class TestLayout:
         paths = [p["value"] for c in self.layout["configById"].values()
                  for p in c.get("paths", [])]
         assert len(paths) >= 10
+        script = self.layout["userNodes"]["evie_band"]["sourceCode"]
         for path in paths:
             topic, field = path.split(".", 1)
+            if topic == "/studio_script/evie_band":  # the bands' user script makes these
+                assert f"{field}:" in script, path
+                continue
             assert field in _fields(TYPES[topic]), path
+
+    def test_the_bands_script_reads_the_estimates_and_their_sigmas(self):
+        script = self.layout["userNodes"]["evie_band"]["sourceCode"]
+        assert 'inputs = ["/evie/estimate"]' in script
+        for force in ("ground_force", "drag_force"):
+            assert f"m.{force} - 2 * m.{force}_std" in script
+            assert force in _fields(TYPES["/evie/estimate"])
+            assert f"{force}_std" in _fields(TYPES["/evie/estimate"])
 
     def test_it_shows_height_forces_against_truth_voltage_and_status(self):
         paths = {p["value"] for c in self.layout["configById"].values()
@@ -184,8 +196,10 @@ class TestLayoutForANamespace:
         for before, after in zip(_robot_paths(self.template), moved, strict=True):
             if before.startswith("/evie/"):
                 assert after == "/lab" + before
-            else:
-                assert after == before == "/diagnostics"
+            else:  # global, or the client's own script output
+                assert after == before
+                assert before == "/diagnostics" or before.startswith("/studio_script/")
+        assert 'inputs = ["/lab/evie/estimate"]' in lab["userNodes"]["evie_band"]["sourceCode"]
         assert lab["layout"] == self.template["layout"]  # the same panels, in the same place
         assert layout_for("/a/b", self.template)["configById"]["Plot!height"]["paths"][0][
             "value"] == "/a/b/evie/state.height"

@@ -21,6 +21,9 @@ __all__ = ["LAYOUT_NAME", "layout_for", "shipped_layout", "write_layout"]
 
 #: The layout's file name, in the package's share/ and beside a run's bag.
 LAYOUT_NAME = "evie_live.json"
+#: The topic the layout's user script turns into +-2 sigma band edges (a Foxglove plot
+#: cannot add two fields of a message itself).
+ESTIMATE_TOPIC = "/evie/estimate"
 
 
 def shipped_layout() -> dict[str, Any]:
@@ -40,8 +43,10 @@ def _moved(path: str, namespace: str) -> str:
 
 def layout_for(namespace: str, template: dict[str, Any] | None = None) -> dict[str, Any]:
     """``template`` (default: the shipped layout) with every robot topic its panels name
-    moved under ``namespace``: plotted paths (``paths[].value``) and the topics a panel
-    renders (``topicToRender``); the root namespace gives the template unchanged.
+    moved under ``namespace``: plotted paths (``paths[].value``), the topics a panel
+    renders (``topicToRender``) and the estimate topic the bands' user script reads
+    (``userNodes``; its output, ``/studio_script/...``, is the client's own); the root
+    namespace gives the template unchanged.
 
     Raises
     ------
@@ -55,6 +60,9 @@ def layout_for(namespace: str, template: dict[str, Any] | None = None) -> dict[s
             series["value"] = _moved(series["value"], namespace)
         if "topicToRender" in config:
             config["topicToRender"] = _moved(config["topicToRender"], namespace)
+    for script in layout.get("userNodes", {}).values():  # the bands' script reads a topic
+        script["sourceCode"] = script["sourceCode"].replace(
+            f'"{ESTIMATE_TOPIC}"', f'"{under(ESTIMATE_TOPIC, namespace)}"')
     return layout
 
 
