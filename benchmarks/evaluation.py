@@ -179,7 +179,8 @@ def run_closed_loop(
     sim.external = external if external is not None else ExternalForce()
     k_thrust = float(params.k_thrust)
     u = np.array(obs.u0, dtype=float)
-    truth, m = sim.truth(), sim.initial_measurement()
+    m = sim.initial_measurement()
+    truth = sim.truth()
     last = n
     for k in range(n):
         t = k * dt

@@ -59,6 +59,9 @@ class Param:
     item : type
         Of a list: ``float`` (a fixed-length list of numbers, the default's length) or
         ``str`` (a list of strings of any length up to ``MAX_ITEMS``).
+    any_length : bool
+        Of a list of numbers: any length from 1 to ``MAX_ITEMS`` (not only the default's; an
+        empty list has no type in ROS 2 parameters, so it is never one).
     check : callable, optional
         ``check(name, value)``, called after the type and range checks: returns the value or
         raises ``ParameterValueError`` (a string with a grammar, such as a source rule).
@@ -71,6 +74,7 @@ class Param:
     choices: tuple[str, ...] = ()
     check: Callable[[str, Any], Any] | None = None
     item: type = float
+    any_length: bool = False
 
     def __post_init__(self) -> None:
         coerce("default", self, self.default)  # a table that contradicts itself fails early
@@ -138,7 +142,9 @@ def _typed(name: str, spec: Param, value: Any) -> Any:
             if len(value) > MAX_ITEMS:
                 raise _refuse(name, f"has {len(value):,} items, more than {MAX_ITEMS:,}")
             return [_string(f"{name}[{i}]", spec, v) for i, v in enumerate(value)]
-        if len(value) != len(default):
+        if spec.any_length and not 1 <= len(value) <= MAX_ITEMS:
+            raise _refuse(name, f"needs 1 to {MAX_ITEMS:,} values, got {len(value):,}")
+        if not spec.any_length and len(value) != len(default):
             raise _refuse(name, f"needs {len(default)} values, got {len(value)}")
         return [_number(f"{name}[{i}]", float(v) if isinstance(v, int) and not
                         isinstance(v, bool) else v, float, spec) for i, v in enumerate(value)]

@@ -42,6 +42,33 @@ evie_sim:
     sensor_rate_hz: 0.0
     # [s] delay of /evie/state behind the sample it stamps [read-only]
     sensor_latency: 0.0
+    # --- the gap sensor's faults (evie_sim_node.sensor_faults; all off by default). The sensor
+    # reads at 1 kHz; /evie/state gives its newest reading and the slope of its last 20, so a
+    # fault in one reading shows in the velocity for 20 ms. Drawn from the run's seed, apart
+    # from the noise: with every fault off a run is the same to the bit. [read-only]
+    # [-] probability that a gap reading is a multipath echo, off by +-sensor_spike_size
+    # (equal odds); 0 = none
+    sensor_spike_rate: 0.0
+    # [m] how far a multipath reading is off
+    sensor_spike_size: 0.005
+    # [1/s] dropouts (no echo) per second of good readings, on average (exponential
+    # intervals); 0 = none. While the newest reading, or half the slope's, is missing,
+    # /evie/state reports height +inf and velocity NaN (REP 117's "no return")
+    sensor_dropout_rate: 0.0
+    # [s] length of each dropout
+    sensor_dropout_length: 0.1
+    # [s] sim times at which the reading sticks (repeats the reading before, bit for bit),
+    # one per length below; a length 0 is no episode (ROS 2 gives an empty list no type)
+    sensor_stuck_times: [0.0]
+    # [s] length of each stuck episode
+    sensor_stuck_lengths: [0.0]
+    # [s] sim time from which every reading is sensor_bias_step off (a transducer shifted in
+    # a bump)
+    sensor_bias_time: 0.0
+    # [m] offset of the readings from sensor_bias_time on; 0 = none
+    sensor_bias_step: 0.0
+    # [m] largest reading (a farther surface reads this); 0 = no limit
+    sensor_max_range: 0.0
     # [N] largest |force| apply_force accepts, in sum over the pushes and force steps acting
     # at once; safety limit 50 N (ten times the paper's 5 N test push) unless
     # allow_unsafe_limits

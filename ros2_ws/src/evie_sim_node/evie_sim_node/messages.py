@@ -31,6 +31,9 @@ def fill_truth(msg: SimTruth, s: TruthSample) -> SimTruth:
     msg.contact_force = s.contact_force
     msg.net_weight = s.net_weight
     msg.pump_voltage = s.pump_voltage
+    msg.sensor_fault = s.sensor_fault
+    msg.measured_height_error = s.measured_height_error
+    msg.measured_velocity_error = s.measured_velocity_error
     return msg
 
 

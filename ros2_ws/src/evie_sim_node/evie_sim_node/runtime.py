@@ -72,7 +72,9 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class TruthSample:
-    """Exact state and forces at sim time ``t`` (fields of evie_msgs/SimTruth, SI)."""
+    """Exact state and forces at sim time ``t`` (fields of evie_msgs/SimTruth, SI), and what
+    the gap sensor's sample taken then was: its fault bits (``sensor_faults.SENSOR_*``) and
+    its measured-minus-true height [m] and velocity [m/s] (NaN: no sample, or no echo)."""
 
     t: float
     height: float
@@ -85,6 +87,9 @@ class TruthSample:
     net_weight: float
     pump_voltage: float
     regime: str
+    sensor_fault: int = 0
+    measured_height_error: float = math.nan
+    measured_velocity_error: float = math.nan
 
 
 @dataclass
@@ -248,7 +253,8 @@ class SimRuntime:
         self.t = t1
         self.applied_voltage = v
         self.step_external = f_mean
-        return self.truth(), self.sensor.step(self.t, h, w)
+        due = self.sensor.step(self.t, h, w)
+        return self.truth(), due
 
     def truth(self) -> TruthSample:
         """Truth at the current time: the state now, the inputs of the step that led here."""
@@ -256,6 +262,7 @@ class SimRuntime:
         vsq = v * v
         ground, drag, contact = self._forces(self.h, self.w, vsq)
         jet = self._k_thrust * vsq
+        fault, dh, dw = self.sensor.sample
         return TruthSample(
             t=self.t,
             height=self.h,
@@ -268,10 +275,14 @@ class SimRuntime:
             net_weight=self._net_weight,
             pump_voltage=v,
             regime=regime(ground, self.h, jet),
+            sensor_fault=fault,
+            measured_height_error=dh,
+            measured_velocity_error=dw,
         )
 
     def initial_measurement(self) -> Measurement:
-        """A measurement of the initial state (published before the first step)."""
+        """A measurement of the initial state (published before the first step; take it
+        before the initial :meth:`truth`, which reports its error)."""
         due = self.sensor.step(self.t, self.h, self.w)
         if due:
             return due[0]

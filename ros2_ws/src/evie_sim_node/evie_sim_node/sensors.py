@@ -1,16 +1,18 @@
-"""Height and velocity sensors: seeded Gaussian noise, a sampling rate and a fixed latency."""
+"""Height and velocity sensors: seeded Gaussian noise, a sampling rate, a fixed latency and the
+gap sensor's faults (``sensor_faults``)."""
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from evie_ros_common import robot
 from evie_ros_common.robot import HEIGHT_NOISE, RANGE_RATE_HZ, SLOPE_WINDOW, VELOCITY_NOISE
 from evie_sim_node.errors import ParameterError
+from evie_sim_node.sensor_faults import GapFaults, SensorFaults
 
 __all__ = ["SensorParams", "Measurement", "Sensor", "measure_series", "slope_noise",
            "HEIGHT_NOISE", "VELOCITY_NOISE", "RANGE_RATE_HZ", "SLOPE_WINDOW"]
@@ -41,6 +43,8 @@ class SensorParams:
         Delay [s] from the physical sample to its delivery (the stamp stays the sample time).
     force_noise : float
         sigma of a force sensor [N]; 0.005 (the paper's repeatability), for rig-like data.
+    faults : SensorFaults
+        The gap sensor's faults (none by default).
     """
 
     height_noise: float = HEIGHT_NOISE
@@ -48,6 +52,7 @@ class SensorParams:
     rate_hz: float = 0.0
     latency: float = 0.0
     force_noise: float = 0.005
+    faults: SensorFaults = field(default_factory=SensorFaults)
 
     def __post_init__(self) -> None:
         for name in ("height_noise", "velocity_noise", "rate_hz", "latency", "force_noise"):
@@ -57,6 +62,8 @@ class SensorParams:
             if not math.isfinite(value) or value < 0.0:
                 raise ParameterError(name, f"must be finite and >= 0, got {value}")
             object.__setattr__(self, name, float(value))
+        if not isinstance(self.faults, SensorFaults):
+            raise ParameterError("faults", f"must be a SensorFaults, got {self.faults!r}")
 
 
 @dataclass(frozen=True)
@@ -74,8 +81,11 @@ class Sensor:
     """Streaming sensor for a simulator stepping at ``dt``.
 
     Samples every ``round(1/(rate_hz dt))``-th step (every step when rate_hz = 0 or faster
-    than the simulation), adds N(0, sigma^2) noise drawn from ``rng`` and delivers each sample
-    ``latency`` seconds later (rounded to whole steps).
+    than the simulation), adds N(0, sigma^2) noise drawn from ``rng``, applies the gap
+    sensor's faults (``sensor_faults.GapFaults``, whose draws never come from the noise
+    stream) and delivers each sample ``latency`` seconds later (rounded to whole steps).
+    ``sample`` holds what the sample taken at the last step was: its ``SENSOR_*`` fault bits
+    and its measured-minus-true height and velocity (NaN without a reading).
 
     Parameters
     ----------
@@ -97,10 +107,13 @@ class Sensor:
         self.delay_steps = int(round(params.latency / dt))
         self._queue: deque[tuple[int, Measurement]] = deque()
         self._step = 0
+        self._faults = GapFaults(params.faults, rng) if params.faults.active else None
+        self.sample: tuple[int, float, float] = (0, math.nan, math.nan)
 
     def step(self, t: float, h: float, w: float) -> list[Measurement]:
         """Feed the true state at step time t; returns the samples due now (maybe none)."""
         p = self.params
+        self.sample = (0, math.nan, math.nan)
         if self._step % self.decimation == 0:
             nh, nw = self.rng.standard_normal(2)
             m = Measurement(
@@ -110,6 +123,17 @@ class Sensor:
                 height_variance=p.height_noise**2,
                 velocity_variance=p.velocity_noise**2,
             )
+            fault = 0
+            if self._faults is not None:
+                out = self._faults.apply(t, m.height, m.velocity, p.velocity_noise * nw,
+                                         p.velocity_noise)
+                if out is not None:
+                    fault = out.fault
+                    m = Measurement(t, out.height, out.velocity, m.height_variance,
+                                    out.velocity_variance)
+            no_echo = not math.isfinite(m.height)
+            self.sample = (fault, math.nan if no_echo else m.height - h,
+                           math.nan if no_echo else m.velocity - w)
             self._queue.append((self._step + self.delay_steps, m))
         due = []
         while self._queue and self._queue[0][0] <= self._step:
@@ -124,7 +148,7 @@ def measure_series(
     """Noisy measurements of a whole trajectory (offline counterpart of :class:`Sensor`).
 
     Returns ``stamp`` (sample times), ``height``, ``velocity`` at the sensor rate, and
-    ``arrival`` = stamp + latency.
+    ``arrival`` = stamp + latency. Fault-free: ``params.faults`` is not applied.
     """
     t = np.asarray(t, dtype=float)
     dt = float(t[1] - t[0]) if t.size > 1 else 1.0

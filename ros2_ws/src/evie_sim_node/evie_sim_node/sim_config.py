@@ -14,13 +14,14 @@ from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.sources import source_param
 from evie_sim_node.analysis import equilibria
-from evie_sim_node.errors import SimError
+from evie_sim_node.errors import ParameterError, SimError
 from evie_sim_node.plant_params import PlantParams, plant_parameter_table
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+from evie_sim_node.sensor_faults import SensorFaults
 from evie_sim_node.sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
 
 __all__ = ["MODES", "NODE_PARAMETERS", "SimSetup", "StartGate", "answers_sample",
-           "build_setup", "initial_state", "make_runtime", "parameter_table"]
+           "build_setup", "initial_state", "make_runtime", "parameter_table", "sensor_faults"]
 
 MODES = ("realtime", "lockstep")
 
@@ -53,6 +54,31 @@ NODE_PARAMETERS: dict[str, Param] = {
                             read_only=True),
     "sensor_latency": Param(0.0, "[s] delay of /evie/state behind the sample it stamps",
                             (0.0, 10.0), read_only=True),
+    # the gap sensor's faults (evie_sim_node.sensor_faults), all off by default
+    "sensor_spike_rate": Param(0.0, "[-] probability that a gap reading (the sensor reads at "
+                               "1 kHz) is a multipath echo, off by +-sensor_spike_size; 0 = "
+                               "none", (0.0, 1.0), read_only=True),
+    "sensor_spike_size": Param(5e-3, "[m] how far a multipath reading is off (either sign, "
+                               "equal odds)", (0.0, 1.0), read_only=True),
+    "sensor_dropout_rate": Param(0.0, "[1/s] dropouts (no echo: /evie/state height +inf, "
+                                 "velocity NaN) per second of good readings, on average; 0 = "
+                                 "none", (0.0, 100.0), read_only=True),
+    "sensor_dropout_length": Param(0.1, "[s] length of each dropout", (0.0, 60.0),
+                                   read_only=True),
+    "sensor_stuck_times": Param([0.0], "[s] sim times at which the gap reading sticks "
+                                "(repeats the reading before it, bit for bit), one per "
+                                "sensor_stuck_lengths", (0.0, 1e9), read_only=True,
+                                any_length=True),
+    "sensor_stuck_lengths": Param([0.0], "[s] length of each stuck episode; 0 = none (the "
+                                  "default [0.0]: ROS 2 gives an empty list no type)",
+                                  (0.0, 3600.0), read_only=True, any_length=True),
+    "sensor_bias_time": Param(0.0, "[s] sim time from which every gap reading is "
+                              "sensor_bias_step off (a transducer shifted in a bump)",
+                              (0.0, 1e9), read_only=True),
+    "sensor_bias_step": Param(0.0, "[m] offset of the gap readings from sensor_bias_time on; "
+                              "0 = none", (-0.1, 0.1), read_only=True),
+    "sensor_max_range": Param(0.0, "[m] largest gap reading (a farther surface reads this); "
+                              "0 = no limit", (0.0, 100.0), read_only=True),
     "max_push_force": Param(50.0, "[N] largest |force| apply_force accepts, in sum over the "
                             "pushes acting at once", (0.0, 1e4)),
     "max_push_duration": Param(10.0, "[s] longest push apply_force accepts", (0.0, 3600.0)),
@@ -142,8 +168,30 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         velocity_noise=full["sensor_velocity_noise"],
         rate_hz=full["sensor_rate_hz"],
         latency=full["sensor_latency"],
+        faults=sensor_faults(full),
     )
     return SimSetup(plant, runtime, sensor, full, tuple(notes))
+
+
+def sensor_faults(full: Mapping[str, Any]) -> SensorFaults:
+    """The gap sensor's faults of a resolved parameter set (``sensor_*``).
+
+    Raises
+    ------
+    SimError
+        A check across values (one length per stuck time), naming the parameter.
+    """
+    try:
+        return SensorFaults(
+            spike_rate=full["sensor_spike_rate"], spike_size=full["sensor_spike_size"],
+            dropout_rate=full["sensor_dropout_rate"],
+            dropout_length=full["sensor_dropout_length"],
+            stuck_times=tuple(full["sensor_stuck_times"]),
+            stuck_lengths=tuple(full["sensor_stuck_lengths"]),
+            bias_time=full["sensor_bias_time"], bias_step=full["sensor_bias_step"],
+            max_range=full["sensor_max_range"])
+    except ParameterError as exc:
+        raise SimError(f"parameter sensor_{exc.field}: {exc.reason}") from None
 
 
 #: [N] largest max_push_force without the override: ten times the paper's 5 N test push.

@@ -252,8 +252,9 @@ class SimNode(Node):
     def _begin(self) -> None:
         self._started = True
         self._last_cmd_wall = time.monotonic()
+        first = self._runtime.initial_measurement()  # before the truth that reports it
         self._publish_truth(self._runtime.truth())
-        self._publish_state([self._runtime.initial_measurement()])
+        self._publish_state([first])
 
     def destroy_node(self) -> None:
         destroy_trusted(self)  # the input subscriptions are Waitables rclpy does not free

@@ -139,6 +139,10 @@ class Scenario:
         Scheduled events, sorted by time.
     excitation : Excitation or None
         Random open-loop profile (``controller_mode: excitation``).
+    sensor_faults : dict
+        The simulated gap sensor's faults, as the simulator parameters they set
+        (``sensor_spike_rate``, ...; the file's ``sensor_faults`` mapping, see
+        :data:`SENSOR_FAULT_KEYS`); the ``sim`` overrides may not set them again.
     sim, observer, controller : dict
         Extra ROS parameters for each node, passed through unchanged.
     record : bool
@@ -164,6 +168,7 @@ class Scenario:
     buoyancy_changes: tuple[BuoyancyChange, ...] = ()
     voltage_steps: tuple[VoltageStep, ...] = ()
     excitation: Excitation | None = None
+    sensor_faults: dict[str, Any] = field(default_factory=dict)
     sim: dict[str, Any] = field(default_factory=dict)
     observer: dict[str, Any] = field(default_factory=dict)
     controller: dict[str, Any] = field(default_factory=dict)
@@ -269,12 +274,64 @@ _EVENT_TYPES = {
 #: Every key a scenario file may have.
 SCENARIO_KEYS = _TOP_KEYS = {
     "name", "duration", "mode", "rate_hz", "process", "seed", "model_file", "controller_mode",
-    "excitation", "sim", "observer", "controller", "record", "compression", "namespace",
-    *_EVENT_TYPES}
+    "excitation", "sensor_faults", "sim", "observer", "controller", "record", "compression",
+    "namespace", *_EVENT_TYPES}
+#: The keys of a scenario's ``sensor_faults`` mapping and the simulator parameter each sets
+#: (``stuck`` is a list of ``{time, duration}`` [s], ``bias`` one ``{time [s], step [m]}``).
+SENSOR_FAULT_KEYS = {
+    "spike_rate": "sensor_spike_rate", "spike_size": "sensor_spike_size",
+    "dropout_rate": "sensor_dropout_rate", "dropout_length": "sensor_dropout_length",
+    "max_range": "sensor_max_range", "stuck": ("sensor_stuck_times", "sensor_stuck_lengths"),
+    "bias": ("sensor_bias_time", "sensor_bias_step"),
+}
 
 
-def _events(key: str, raw: Any) -> tuple:
-    cls, fields = _EVENT_TYPES[key]
+def _sensor_faults(raw: Any) -> dict[str, Any]:
+    """The simulator parameters of a scenario's ``sensor_faults`` mapping, each checked
+    against the simulator's table (an error names the scenario key)."""
+    from evie_sim_node.sim_config import parameter_table
+
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ScenarioError("sensor_faults: must be a mapping of "
+                            f"{', '.join(SENSOR_FAULT_KEYS)}")
+    unknown = sorted(set(raw) - set(SENSOR_FAULT_KEYS))
+    if unknown:
+        raise ScenarioError(f"sensor_faults: unknown key(s) {', '.join(unknown)}; known: "
+                            f"{', '.join(SENSOR_FAULT_KEYS)}")
+    values: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key == "stuck":
+            events = _events("sensor_faults.stuck", value, ("time", "duration"))
+            if events:
+                values["sensor_stuck_times"] = [e["time"] for e in events]
+                values["sensor_stuck_lengths"] = [e["duration"] for e in events]
+        elif key == "bias":
+            if not isinstance(value, dict) or set(value) != {"time", "step"}:
+                raise ScenarioError(f"sensor_faults.bias: needs exactly the keys time, step, "
+                                    f"got {value!r}")
+            values["sensor_bias_time"], values["sensor_bias_step"] = value["time"], \
+                value["step"]
+        else:
+            values[SENSOR_FAULT_KEYS[key]] = value
+    table = parameter_table()
+    names = {v: k for k, v in SENSOR_FAULT_KEYS.items() if isinstance(v, str)}
+    names.update({"sensor_stuck_times": "stuck[].time", "sensor_stuck_lengths":
+                  "stuck[].duration", "sensor_bias_time": "bias.time",
+                  "sensor_bias_step": "bias.step"})
+    for name, value in values.items():  # coerced: an int for a float is a float to ROS
+        try:
+            values[name] = param_table.coerce(name, table[name], value)
+        except ParameterValueError as exc:
+            raise ScenarioError(f"sensor_faults.{names[name]}: {exc.reason}") from None
+    return values
+
+
+def _events(key: str, raw: Any, fields: tuple[str, ...] | None = None) -> tuple:
+    """The events of list ``key``: of its ``_EVENT_TYPES`` class, or with ``fields`` given,
+    mappings of those fields (each a finite float)."""
+    cls, fields = (_EVENT_TYPES[key] if fields is None else (dict, fields))
     if raw is None:
         return ()
     if not isinstance(raw, list):
@@ -332,6 +389,10 @@ def scenario_from_mapping(raw: Any, path: Path) -> Scenario:
     kwargs: dict[str, Any] = {k: raw[k] for k in raw if k not in _EVENT_TYPES}
     for key in _EVENT_TYPES:
         kwargs[key] = _events(key, raw.get(key))
+    kwargs["sensor_faults"] = _sensor_faults(raw.get("sensor_faults"))
+    both = sorted(set(kwargs["sensor_faults"]) & set(kwargs.get("sim") or {}))
+    if both:
+        raise ScenarioError(f"sim.{both[0]}: set by sensor_faults already; give it once")
     if raw.get("excitation") is not None:
         ex = raw["excitation"]
         if not isinstance(ex, dict) or set(ex) - {"voltage", "hold", "dither", "seed"}:
@@ -431,7 +492,8 @@ def node_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
         # nor may a slow MPC solve: its fallback (the shifted plan) would make the run
         # depend on the machine's load
         controller["mpc.time_budget"] = LOCKSTEP_MPC_BUDGET
-    params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sim}}
+    params: dict[str, dict[str, Any]] = {SIM: {**sim, **scenario.sensor_faults,
+                                               **scenario.sim}}
     if scenario.controller_mode != "excitation":
         model = str(scenario.model_path())
         params[OBSERVER] = {"use_sim_time": True, "model_file": model, **observer,
