@@ -97,6 +97,43 @@ evie_observer:
     # take an innovation_threshold beyond its safety limit, with a warning in the log; false
     # refuses it in one line [read-only]
     allow_unsafe_limits: false
+    # --- the measurement gate (evie_estimator.observers.measurement_gate), counted in
+    # /diagnostics: spikes_rejected, changes_confirmed, gate_forced, stuck_rejected, no_echo.
+    # Each measurement's innovation is measured per channel against the sensor sigmas above
+    # and a recent scale: q = (nu_h / (height_sigma s_h))^2 + (nu_w / (velocity_sigma s_w))^2
+    # (chi^2, 2 dof; s_h the median height innovation of the last gate_scale_window kept
+    # ones, at least 1; s_w = 1, since the velocity carries every spike of its 20 readings).
+    # A measurement with q above spike_gate is a suspect: predicted, not filtered, and judged
+    # by the next height. Had it been real (a push, a buoyancy change, a bias step move the
+    # velocity and the following readings the same way) the next height would have moved by
+    # its displacement carried one step on; if it did (log-likelihood ratio above 2), both
+    # are filtered, one sample late (changes_confirmed); else it was a spike. The sample
+    # after a spike is a suspect too when its velocity is off the other way by 2 sigma (the
+    # reading is still in its slope window). 0 = no spike gate.
+    spike_gate: 25.0
+    # kept measurements whose median height innovation sets the height's recent scale
+    gate_scale_window: 10
+    # suspect spikes in a row after which a measurement is filtered anyway (the gate never
+    # blinds the observer for long)
+    gate_max_rejections: 5
+    # [N] a change of the known external force by more than this opens a push window: the
+    # model fits worst then (velocity innovations of 10 sigma as the shipped closed loop's
+    # 5 N push presses the robot into the surface), so both scales are at least
+    # gate_push_scale until gate_push_hold after the last such change
+    gate_push_change: 0.2
+    # [s] how long a push window stays open after the last change of the known force
+    gate_push_hold: 0.3
+    # least scale of each channel in a push window
+    gate_push_scale: 3.0
+    # heights in a row within stuck_tolerance that make a stuck sensor (or one capped at its
+    # maximum range): predicted until a height differs; STALE once every measurement has
+    # been refused for sensor_timeout. 0 = off, else >= 2. A height of +inf (no echo,
+    # REP 117) is a missing sample: predicted, counted as no_echo, not a dropped input.
+    stuck_samples: 3
+    # [m] largest difference of two heights that counts as the same reading (0: bit-
+    # identical; Gaussian noise of sigma gives two readings within d with probability about
+    # d / (sigma sqrt(pi)): 1 % for 0.9 um at 0.05 mm)
+    stuck_tolerance: 0.0
     # [N/V^2] Pump k_T, used only when the model file's `source` does not record it.
     thrust_coefficient: 2.43e-3
     # Known external force input (read-only); '' = none, so an unknown push shows up as

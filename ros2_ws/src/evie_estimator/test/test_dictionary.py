@@ -20,6 +20,7 @@ from evie_estimator.models.dictionary_model import DictionaryModel
 from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.gains import ObserverConfig
+from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
 
 DT = 0.01
@@ -375,9 +376,11 @@ class TestObserver:
 
 class TestRuntime:
     def test_an_update_out_of_range_is_degraded_and_counted(self, model):
-        # No innovation threshold: the status is the range alone.
+        # No innovation threshold and no gate (the heights repeat, and one jumps): the status
+        # is the range alone.
         cfg = RuntimeConfig(thrust_coefficient=KT, sensor_timeout=10.0,
-                            innovation_threshold=1e12)
+                            innovation_threshold=1e12,
+                            gate=GateConfig(spike_gate=0.0, stuck_samples=0))
         rt = ObserverRuntime(DictionaryObserver(model), cfg)
         lo, hi = model.dictionary.height_range
         heights = [2.5e-3] * 5 + [hi + 2e-3] + [2.5e-3] * 3

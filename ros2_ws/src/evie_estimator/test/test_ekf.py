@@ -8,6 +8,7 @@ import pytest
 from evie_estimator.errors import ObserverDesignError
 from evie_estimator.linsys import nrmse_fit
 from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
+from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.open_loop import simulate_scenario
@@ -72,7 +73,9 @@ class TestEstimates:
 
     def test_runs_inside_the_observer_runtime(self, run):
         ekf = PhysicsEKF(Plant(PlantParams()), DT)
-        rt = ObserverRuntime(ekf, RuntimeConfig())
+        # the gate off: this run's unknown push would be held a sample at a time
+        # (test_measurement_gate), the comparison is of the runtime's plumbing
+        rt = ObserverRuntime(ekf, RuntimeConfig(gate=GateConfig(spike_gate=0.0)))
         out = []
         for k in range(100):
             t = int(round(run["t"][k] * 1e9))

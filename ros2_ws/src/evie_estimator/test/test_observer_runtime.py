@@ -12,6 +12,7 @@ from evie_estimator.errors import ObserverModelError
 from evie_estimator.models.lifted import LiftedModel, lift
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
 from evie_estimator.timebase import TimeLine
 
@@ -302,7 +303,9 @@ class TestGatingAndStatus:
 
     def test_large_innovations_degrade(self, model, record):
         V, F, U, Ym = record
-        rt = self._started(model, record, dataclasses.replace(OPEN, innovation_threshold=13.8))
+        # the spike gate off: a 5 mm jump is a spike to it (test_measurement_gate)
+        rt = self._started(model, record, dataclasses.replace(
+            OPEN, innovation_threshold=13.8, gate=GateConfig(spike_gate=0.0)))
         t = 11 * DT_NS
         _inputs(rt, V, F, 10, t)
         rt.add_measurement(t, Ym[10, 0] + 0.005, Ym[10, 1], t, WALL)

@@ -62,6 +62,7 @@ class OfflineResult:
     wall_time: float               # [s]
     steps: int                     # simulator steps
     messages: dict[str, int] = field(default_factory=dict)  # per topic
+    observer: Any = None           # the observer's runtime at the end (its counts), if any
 
     @property
     def real_time_factor(self) -> float:
@@ -148,7 +149,8 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
     answer = _answerer(out, sim, loop, volts, scenario)
     start = time.monotonic()
     _lockstep(scenario, sim, loop, publish_sample, answer, progress, start)
-    return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)
+    return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts,
+                         loop.observer if loop is not None else None)
 
 
 def _start_cores(scenario: Scenario,
@@ -241,7 +243,8 @@ def _lockstep(scenario: Scenario, sim: Any, loop: _Loop | None,
 
     last_print = start
     end = scenario.duration
-    publish_sample(sim.truth(), [sim.initial_measurement()])
+    first = sim.initial_measurement()  # before the truth that reports it
+    publish_sample(sim.truth(), [first])
     while True:
         if loop is not None:
             while loop.setpoints and loop.setpoints[0][0] <= sim.t + 1e-9:

@@ -13,6 +13,7 @@ from evie_estimator.models.lifted import LiftedModel
 from evie_estimator.models.model_file import check_node_dt
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import ObserverConfig
+from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import Estimator, RuntimeConfig
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
@@ -77,6 +78,27 @@ PARAMETERS: dict[str, Param] = {
     "innovation_threshold": Param(25.0, "normalised innovation squared (chi^2, 2 dof) above "
                                    "which the status is DEGRADED; at most 100 unless "
                                    "allow_unsafe_limits", (0.0, 1e12)),
+    "spike_gate": Param(25.0, "normalised innovation squared (chi^2, 2 dof: each channel "
+                        "against its sensor sigma and its recent scale) above which a "
+                        "measurement is a suspect spike: predicted, and judged by the next "
+                        "height (a spike, or a real change filtered one sample late); 0 = "
+                        "no spike gate", (0.0, 1e6)),
+    "gate_scale_window": Param(10, "kept measurements whose median height innovation sets "
+                               "the height's recent scale", (1, 1000)),
+    "gate_max_rejections": Param(5, "suspect spikes in a row after which a measurement is "
+                                 "filtered anyway", (1, 1000)),
+    "gate_push_change": Param(0.2, "[N] a change of the known external force by more than "
+                              "this opens a push window (the model fits worst then)",
+                              (0.0, 1e4)),
+    "gate_push_hold": Param(0.3, "[s] a push window stays open this long after the last "
+                            "such change", (0.0, 60.0)),
+    "gate_push_scale": Param(3.0, "least scale of each channel's innovation in a push "
+                             "window", (1.0, 1e3)),
+    "stuck_samples": Param(3, "heights in a row within stuck_tolerance that make a stuck "
+                           "sensor (predicted until a height differs); 0 = off, else >= 2",
+                           (0, 1000)),
+    "stuck_tolerance": Param(0.0, "[m] largest difference of two heights that counts as the "
+                             "same reading (0: bit-identical)", (0.0, 0.01)),
     "thrust_coefficient": Param(K_THRUST, "[N/V^2] pump k_T in thrust = k_T V^2, used when the "
                                  "model file does not record it", (1e-9, 10.0)),
     "external_force_topic": Param("", "known external force input; '' = none (zero)",
@@ -124,6 +146,9 @@ def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
     for lo, hi in (("height_min", "height_max"), ("velocity_min", "velocity_max")):
         if not v[lo] < v[hi]:
             raise ObserverModelError(f"{lo} must be < {hi}, got {v[lo]} and {v[hi]}")
+    if v["stuck_samples"] == 1:
+        raise ObserverModelError("parameter stuck_samples must be 0 (off) or >= 2 (one "
+                                 "height is always the same as itself), got 1")
     safety_note(v)
     return v
 
@@ -207,7 +232,13 @@ def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeCo
         velocity_range=(v["velocity_min"], v["velocity_max"]),
         innovation_threshold=v["innovation_threshold"], thrust_coefficient=thrust_coefficient,
         voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
-        stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"])
+        stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"],
+        gate=GateConfig(spike_gate=v["spike_gate"], scale_window=v["gate_scale_window"],
+                        max_rejections=v["gate_max_rejections"],
+                        stuck_samples=v["stuck_samples"], stuck_tolerance=v["stuck_tolerance"],
+                        height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
+                        push_change=v["gate_push_change"], push_hold=v["gate_push_hold"],
+                        push_scale=v["gate_push_scale"]))
 
 
 def external_kind(v: Mapping[str, Any]) -> str | None:

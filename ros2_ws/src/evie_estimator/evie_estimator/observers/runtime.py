@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
 
@@ -148,6 +149,8 @@ class RuntimeConfig:
         A stamp more than this [s] ahead of the time line is not on it.
     timeline_confirm : int
         Measurements in a row on a time line of their own that start a new one.
+    gate : GateConfig
+        The measurement gate (``measurement_gate``: spikes, stuck readings, no echo).
     """
 
     sensor_timeout: float = 0.1
@@ -161,6 +164,7 @@ class RuntimeConfig:
     input_timeout: float = 0.02
     stamp_jump: float = 1.0
     timeline_confirm: int = 5
+    gate: GateConfig = GateConfig()
 
 
 @dataclass(frozen=True)
@@ -232,6 +236,7 @@ class ObserverRuntime:
         self._cfg = config
         self._dt_ns = round(observer.dt * 1e9)
         self._set_observer(observer)
+        self._gate = MeasurementGate(config.gate, observer.dt)
         self._voltage = InputHold("command", math.nan)
         self._external = InputHold(external, 0.0) if external is not None else None
         self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm)
@@ -291,7 +296,13 @@ class ObserverRuntime:
             "new_timelines": self._n.new_timelines,
             "stale_episodes": self._stale_events,
             "out_of_range": self._n.out_of_range,
+            **self._gate.counts,
         }
+
+    @property
+    def gate(self) -> MeasurementGate:
+        """The measurement gate (its counts and its latest verdicts)."""
+        return self._gate
 
     @property
     def started(self) -> bool:
@@ -317,12 +328,14 @@ class ObserverRuntime:
         """
         if config is not None:
             self._cfg = config
+            self._gate.config = config.gate
             self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
                                       self._timeline.newest)
         if observer is None:
             return
         if round(observer.dt * 1e9) != self._dt_ns:
             raise ObserverModelError("a new observer must run at the same dt")
+        self._gate.reset()
         if self._anchor is None:
             self._set_observer(observer)
             return
@@ -353,6 +366,11 @@ class ObserverRuntime:
         lo_h, hi_h = self._cfg.height_range
         lo_w, hi_w = self._cfg.velocity_range
         reason = None
+        if height == math.inf:  # no echo (REP 117): a missing sample, answered predicted
+            self._gate.no_echo()
+            if self._is_next_sample(stamp_ns):
+                self._pending.append((stamp_ns, height, velocity, wall_ns, False))
+            return None
         if not (math.isfinite(height) and math.isfinite(velocity)):
             reason = "non_finite"
         elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
@@ -390,6 +408,7 @@ class ObserverRuntime:
             self._external.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
         self._out_of_range = False
+        self._gate.reset()
 
     def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
         newest = self._timeline.newest
@@ -462,10 +481,13 @@ class ObserverRuntime:
             obs.restore(self._anchor)
             # Bridge a gap open loop on the model grid, at most max_predict_steps.
             first = max(1, n - self._cfg.max_predict_steps)
+            if first > 1:  # the model has forgotten its state: nothing to gate against
+                self._gate.reset()
             for j in range(first, n):
                 obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
-        X = obs.update((h, w), self._inputs_at(stamp))
+        known = self._external.value_at(stamp) if self._external is not None else None
+        X = self._gate.filter(obs, (h, w), self._inputs_at(stamp), stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
         self._n.accepted += 1
@@ -474,7 +496,9 @@ class ObserverRuntime:
         self._n.out_of_range += self._out_of_range
 
     def _stale(self, now_ns: int) -> bool:
-        return self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9
+        timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
+        return (self._last_rx is None or now_ns - self._last_rx > timeout
+                or self._gate.blind_ns > timeout)
 
     def _quality(self, now_ns: int, nis: float) -> Status:
         recent_drop = (self._last_drop is not None
@@ -548,10 +572,10 @@ class ObserverRuntime:
                 # correction (a controller has answered that sample already and drops it)
                 self._n.late_measurements += 1
                 t_pub = self._t_pub
-                out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+                out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.kept))
                 self._t_pub = t_pub
                 continue
-            out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+            out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.kept))
         if not self._pending and self._anchor is not None:
             # the node clock on the samples' time base (they differ when the node does not
             # run on the source's sim time): the offset seen at the last accepted sample
