@@ -31,7 +31,9 @@ both scales are at least ``push_scale``.
   ``(e^2 - (e - m)^2) / (2 sigma^2)`` for the next height innovation ``e``; above
   ``CONFIRM_LLR`` the suspect was real (``changes_confirmed``): it is filtered after all and
   the next sample is judged again after it; else it was a spike (``spikes_rejected``). A
-  suspect with no sample one step after it stays a spike. After ``max_rejections`` suspects
+  confirmed change goes on for a while (the filter catches up over many samples): until the
+  innovations are back within the gate, the samples that move the same way are filtered at
+  once. A suspect with no sample one step after it stays a spike. After ``max_rejections`` suspects
   in a row a sample is filtered whatever it says (``gate_forced``): the gate never blinds the
   observer for long.
 - **Stuck.** ``stuck_samples`` heights in a row within ``stuck_tolerance`` of each other are
@@ -180,6 +182,7 @@ class MeasurementGate:
         self._push_until: int | None = None  # end of the push window [ns]
         self._scales = (1.0, 1.0)
         self._start = True
+        self._change = 0.0  # the direction of a confirmed change in progress (+-1, 0: none)
         self.kept = True
 
     # -- read-only state -------------------------------------------------------------------
@@ -230,7 +233,7 @@ class MeasurementGate:
         least = cfg.push_scale if (self._push_until is not None
                                    and stamp_ns <= self._push_until) else 1.0
         height = float(np.median(self._sizes)) / _MEDIAN_ABS if self._sizes else 1.0
-        self._scales = (max(least, height), least)
+        self._scales = (max(least, height), max(least, min(height, self.config.push_scale)))
 
     def _keep(self, stamp_ns: int, X: NDArray[np.float64], nu: ArrayLike
               ) -> NDArray[np.float64]:
@@ -274,6 +277,7 @@ class MeasurementGate:
                 self._verdict(suspect.stamp_ns, "spike", "spikes_rejected")
             self._verdict(stamp_ns, "stuck", "stuck_rejected")
             self._rejected_run = 0
+            self._change = 0.0
             self.kept = False
             return obs.predict(u)
         before = obs.snapshot()
@@ -286,6 +290,7 @@ class MeasurementGate:
             obs.update(suspect.y, suspect.u)
             self._verdict(suspect.stamp_ns, "confirmed", "changes_confirmed")
             self._keep(suspect.stamp_ns, X, suspect.nu)
+            self._change = math.copysign(1.0, self._moved(suspect.nu))
             before = obs.snapshot()
             X = obs.update(y, u)
             suspect = None
@@ -298,21 +303,29 @@ class MeasurementGate:
                 and (nu[1] / (self.config.velocity_sigma * self._scales[1])) ** 2 > TAIL_Q)
         if not tail and (self.config.spike_gate <= 0.0
                          or self._q(nu) <= self.config.spike_gate):
+            self._change = 0.0  # the innovations are back: a change in progress is over
             return self._keep(stamp_ns, X, nu)
+        if not tail and self._change * self._moved(nu) > 0.0:
+            return self._keep(stamp_ns, X, nu)  # a confirmed change going on the same way
         if self._rejected_run >= self.config.max_rejections:
             self._verdict(stamp_ns, "forced", "gate_forced")
             return self._keep(stamp_ns, X, nu)
         obs.restore(before)
+        self._change = 0.0
         self._suspect = _Suspect(before, y, u, stamp_ns, nu,
                                  self.config.height_sigma * self._scales[0], tail)
         self._rejected_run += 1
         self.kept = False
         return obs.predict(u)
 
+    def _moved(self, nu: ArrayLike) -> float:
+        """[m] the displacement an innovation stands for, carried one step on."""
+        return float(nu[0] + nu[1] * self._dt)
+
     def _real(self, obs: Any, suspect: _Suspect) -> bool:
         """Whether this sample's height, filtered on the spike hypothesis (``obs`` holds that
         update), says the suspect was real (module docstring)."""
-        moved = float(suspect.nu[0] + suspect.nu[1] * self._dt)
+        moved = self._moved(suspect.nu)
         seen = float(obs.innovation[0])
         var = suspect.sigma * suspect.sigma
         return (seen * seen - (seen - moved) ** 2) / (2.0 * var) > CONFIRM_LLR
