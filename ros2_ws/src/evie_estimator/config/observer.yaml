@@ -102,7 +102,8 @@ evie_observer:
     # Each measurement's innovation is measured per channel against the sensor sigmas above
     # and a recent scale: q = (nu_h / (height_sigma s_h))^2 + (nu_w / (velocity_sigma s_w))^2
     # (chi^2, 2 dof; s_h the median height innovation of the last gate_scale_window kept
-    # ones, at least 1; s_w = 1, since the velocity carries every spike of its 20 readings).
+    # ones, at least 1; s_w follows it up to gate_push_scale only, since the velocity carries
+    # every spike of its 20 readings).
     # A measurement with q above spike_gate is a suspect: predicted, not filtered, and judged
     # by the next height. Had it been real (a push, a buoyancy change, a bias step move the
     # velocity and the following readings the same way) the next height would have moved by

@@ -109,21 +109,28 @@ class TestSpikes:
         assert np.all(trace < [2e-5, 2e-4, 3e-3, 1e-2]), trace  # h, w (the noise), Fg, Fd
         assert np.abs(ungated.X[k_spike:, 3] - clean.X[k_spike:, 3]).max() > 0.2
 
-    def test_one_percent_of_spikes_is_mostly_rejected_and_no_clean_sample(self, model):
+    def test_one_percent_of_spikes_is_rejected_and_the_heights_are_kept(self, model):
+        """1 % of the readings 5 mm off: a fifth of the samples carry one (the velocity is a
+        slope over 20 readings); the gate judges nearly all of them spikes, filters most on
+        their height alone, calls hardly a clean sample a spike, and the drag estimate is as
+        good as without the spikes (the same readings unguarded: 60 times worse)."""
         f = SensorFaults(spike_rate=0.01, spike_size=5e-3)
         run = _run(model, faults=f, seconds=6.0)
         clean = _run(model, seconds=6.0)
+        ungated = _run(model, faults=f, seconds=6.0, observer={"spike_gate": 0.0})
         spiked = run.fault & SENSOR_SPIKE > 0
-        assert 0.1 < spiked.mean() < 0.3  # the velocity carries every spike of 20 readings
-        # most spiked samples predicted (the velocity errors of readings near the window's
-        # middle weigh under 5 sigma and pass)
-        assert np.mean(~run.fresh[spiked]) > 0.7
-        false = [t for t in run.verdicts("spike")
-                 if not run.fault[round(t / DT)] & (SENSOR_SPIKE | SENSOR_DROPOUT)]
-        assert len(false) <= 2, false
-        err = np.sqrt(np.mean((run.X[:, 3] - run.truth[:, 3]) ** 2))
-        err0 = np.sqrt(np.mean((clean.X[:, 3] - clean.truth[:, 3]) ** 2))
-        assert err < 2.0 * err0, (err, err0)
+        assert 0.1 < spiked.mean() < 0.3
+        judged = {round(t / DT) for t in run.verdicts("spike")}
+        assert np.mean([k in judged for k in np.flatnonzero(spiked)]) > 0.85
+        false = judged - set(np.flatnonzero(spiked))  # clean samples called spikes (the
+        assert len(false) <= 2, false                  # tail rule's 2 sigma, now and then)
+        counts = run.runtime.counts
+        assert counts["heights_kept"] > 0.8 * counts["spikes_rejected"]
+
+        def fd_rms(r: Run) -> float:
+            return float(np.sqrt(np.mean((r.X[:, 3] - r.truth[:, 3]) ** 2)))
+
+        assert fd_rms(run) < 1.2 * fd_rms(clean) and fd_rms(ungated) > 10 * fd_rms(clean)
 
 
 class TestPushes:

@@ -11,9 +11,11 @@ chi^2 with 2 dof when the model holds (``q > 25`` has probability 3.7e-6). The h
 scale ``s_h`` is the median ``|nu_h| / sigma_h`` of the last ``scale_window`` kept samples
 over the Gaussian's 0.6745, at least 1: where the model fits worse (near the surface its
 height predictions are 0.2 to 0.4 mm off for a while) every innovation is larger, and a spike
-still stands out. The velocity's ``s_w`` is 1: the velocity is the slope of 20 readings and
-carries every spike among them (a fifth of the samples at 1 % spikes), so a scale learnt from
-the samples kept would follow the spikes it lets in (measured: it grew to 14 within 0.1 s).
+still stands out. The velocity's ``s_w`` follows the height's but only up to
+``push_scale``: the velocity is the slope of 20 readings and carries every spike among them
+(a fifth of the samples at 1 % spikes), so a scale learnt from the velocities kept would
+follow the spikes it lets in (measured: it grew to 14 within 0.1 s); the height, one reading,
+says when the model is off.
 A known external force is in the prediction already (a model input), but a push is where the
 model fits worst (on the shipped closed loop, velocity innovations of 10 sigma as a 5 N push
 presses the body into the surface, against about 1 in free flight): from a change of the
@@ -63,8 +65,8 @@ from evie_ros_common.robot import HEIGHT_NOISE, VELOCITY_NOISE
 __all__ = ["GateConfig", "MeasurementGate", "GATE_COUNTS", "VERDICTS", "CONFIRM_LLR"]
 
 #: The gate's counters (``ObserverRuntime.counts`` and the observer's /diagnostics).
-GATE_COUNTS = ("spikes_rejected", "changes_confirmed", "gate_forced", "stuck_rejected",
-               "no_echo")
+GATE_COUNTS = ("spikes_rejected", "heights_kept", "changes_confirmed", "gate_forced",
+               "stuck_rejected", "no_echo")
 #: What ``recent`` records of a sample the gate did not simply filter.
 VERDICTS = ("spike", "confirmed", "forced", "stuck")
 #: Verdicts kept in ``recent``.
@@ -76,6 +78,11 @@ _MEDIAN_ABS = 0.6745
 #: velocity-only spike whose real counterpart would have moved the height by m = 2.6 sigma
 #: passes it 2 % of the time; a 1.5 N push (m about 3 sigma after one step) scores about 7.
 CONFIRM_LLR = 2.0
+#: A real change moves the height at most by twice its velocity innovation times dt (the
+#: velocity changed within the step) plus this many height sigmas: a suspect whose height
+#: jumped further (two multipath readings in a row, 5 mm each, with a velocity of 70 mm/s)
+#: is a spike whatever the next height says.
+KINEMATIC = 5.0
 #: The sample after a spike is a suspect when its velocity innovation has the opposite sign
 #: and exceeds this many sigma squared (2 sigma): the slope of 20 readings at 1 kHz holds a
 #: reading in two 100 Hz samples, weighted (i - 9.5) and (i - 19.5) at its position i.
@@ -146,6 +153,7 @@ class _Suspect:
     stamp_ns: int
     nu: NDArray[np.float64]  # its innovation [m, m/s]
     sigma: float             # [m] the height's noise it was held with
+    moved: float             # [m] how far the next height would be off were it real
     tail: bool = False       # held as the sample after a spike
 
 
@@ -183,7 +191,7 @@ class MeasurementGate:
         self._scales = (1.0, 1.0)
         self._start = True
         self._change = 0.0  # the direction of a confirmed change in progress (+-1, 0: none)
-        self.kept = True
+        self.kept = self.fresh = True
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -240,7 +248,7 @@ class MeasurementGate:
         self._sizes.append(self._size(nu)[0])
         self._rejected_run = 0
         self._kept = stamp_ns
-        self.kept = True
+        self.kept = self.fresh = True
         return X
 
     def _stuck(self, height: float) -> bool:
@@ -255,12 +263,13 @@ class MeasurementGate:
     # -- one sample ------------------------------------------------------------------------
     def filter(self, obs: Any, ym: ArrayLike, u: ArrayLike, stamp_ns: int,
                force: float | None = None) -> NDArray[np.float64]:
-        """Filter or predict the sample ``ym = [h, w]`` stamped ``stamp_ns`` on ``obs``, an
-        ``ObserverRuntime.Estimator`` at that sample's prior, under input ``u``; ``force``
-        [N] is the known external force of the sample (None without one).
+        """Filter, half-filter or predict the sample ``ym = [h, w]`` stamped ``stamp_ns`` on
+        ``obs``, an ``ObserverRuntime.Estimator`` at that sample's prior, under input ``u``;
+        ``force`` [N] is the known external force of the sample (None without one).
 
-        Returns the estimate ``X^ = [h, w, Fg, Fd]`` (the prediction when refused) with the
-        estimator advanced to the next sample; ``kept`` says whether the sample was filtered.
+        Returns the estimate ``X^ = [h, w, Fg, Fd]`` with the estimator advanced to the next
+        sample: filtered whole (``kept``), filtered on its height alone (a suspect whose
+        height passes the gate: ``fresh`` but not ``kept``), or predicted.
         """
         y = (float(ym[0]), float(ym[1]))
         u = np.asarray(u, dtype=float)
@@ -278,7 +287,7 @@ class MeasurementGate:
             self._verdict(stamp_ns, "stuck", "stuck_rejected")
             self._rejected_run = 0
             self._change = 0.0
-            self.kept = False
+            self.kept = self.fresh = False
             return obs.predict(u)
         before = obs.snapshot()
         X = obs.update(y, u)
@@ -286,7 +295,7 @@ class MeasurementGate:
             self._start = False
             return self._keep(stamp_ns, X, obs.innovation)
         if suspect is not None and self._real(obs, suspect):
-            obs.restore(suspect.before)  # filter the suspect, then this sample after it
+            obs.restore(suspect.before)  # filter the suspect whole, then this sample after it
             obs.update(suspect.y, suspect.u)
             self._verdict(suspect.stamp_ns, "confirmed", "changes_confirmed")
             self._keep(suspect.stamp_ns, X, suspect.nu)
@@ -297,26 +306,50 @@ class MeasurementGate:
         elif suspect is not None:
             self._verdict(suspect.stamp_ns, "spike", "spikes_rejected")
         nu = np.array(obs.innovation, dtype=float)
+        sigma = self.config.height_sigma * self._scales[0]
         # the spike's reading may still be in this velocity's slope window, weighted with
         # the opposite sign: then this sample is a suspect from 2 sigma on
         tail = (suspect is not None and not suspect.tail and nu[1] * suspect.nu[1] < 0.0
                 and (nu[1] / (self.config.velocity_sigma * self._scales[1])) ** 2 > TAIL_Q)
-        if not tail and (self.config.spike_gate <= 0.0
-                         or self._q(nu) <= self.config.spike_gate):
-            self._change = 0.0  # the innovations are back: a change in progress is over
-            return self._keep(stamp_ns, X, nu)
-        if not tail and self._change * self._moved(nu) > 0.0:
-            return self._keep(stamp_ns, X, nu)  # a confirmed change going on the same way
+        if not tail:
+            if self.config.spike_gate <= 0.0 or self._q(nu) <= self.config.spike_gate:
+                self._change = 0.0  # the innovations are back: a change in progress is over
+                return self._keep(stamp_ns, X, nu)
+            if self._change * self._moved(nu) > 0.0 and self._possible(nu, sigma):
+                return self._keep(stamp_ns, X, nu)  # a confirmed change going on that way
         if self._rejected_run >= self.config.max_rejections:
             self._verdict(stamp_ns, "forced", "gate_forced")
             return self._keep(stamp_ns, X, nu)
+        return self._hold(obs, before, y, u, stamp_ns, nu, sigma, tail)
+
+    def _hold(self, obs: Any, before: Any, y: tuple[float, float], u: NDArray[np.float64],
+              stamp_ns: int, nu: NDArray[np.float64], sigma: float, tail: bool
+              ) -> NDArray[np.float64]:
+        """Hold the sample as the suspect: filtered on its height alone when the height
+        passes the gate (the velocity replaced by its prediction: a velocity carries every
+        spike of its 20 readings, the height only its newest), else predicted."""
         obs.restore(before)
         self._change = 0.0
-        self._suspect = _Suspect(before, y, u, stamp_ns, nu,
-                                 self.config.height_sigma * self._scales[0], tail)
         self._rejected_run += 1
         self.kept = False
-        return obs.predict(u)
+        height_ok = (float(nu[0]) / sigma) ** 2 <= self.config.spike_gate
+        if height_ok:
+            X = obs.update((y[0], float(obs.prior(u)[1])), u)
+            self._counts["heights_kept"] += 1
+            self._sizes.append(self._size(nu)[0])
+            self._kept = stamp_ns
+            moved = float(nu[1]) * self._dt  # the height is in: only the velocity tells
+        else:
+            X = obs.predict(u)
+            moved = self._moved(nu)
+        self.fresh = height_ok
+        self._suspect = _Suspect(before, y, u, stamp_ns, nu, sigma, moved, tail)
+        return X
+
+    def _possible(self, nu: ArrayLike, sigma: float) -> bool:
+        """Whether a body could have made this innovation: a height jump its own velocity
+        cannot have made (``KINEMATIC``) is never real."""
+        return abs(float(nu[0])) <= 2.0 * abs(float(nu[1])) * self._dt + KINEMATIC * sigma
 
     def _moved(self, nu: ArrayLike) -> float:
         """[m] the displacement an innovation stands for, carried one step on."""
@@ -325,7 +358,9 @@ class MeasurementGate:
     def _real(self, obs: Any, suspect: _Suspect) -> bool:
         """Whether this sample's height, filtered on the spike hypothesis (``obs`` holds that
         update), says the suspect was real (module docstring)."""
-        moved = self._moved(suspect.nu)
+        if not self._possible(suspect.nu, suspect.sigma):
+            return False
+        moved = suspect.moved
         seen = float(obs.innovation[0])
         var = suspect.sigma * suspect.sigma
         return (seen * seen - (seen - moved) ** 2) / (2.0 * var) > CONFIRM_LLR

@@ -572,10 +572,10 @@ class ObserverRuntime:
                 # correction (a controller has answered that sample already and drops it)
                 self._n.late_measurements += 1
                 t_pub = self._t_pub
-                out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.kept))
+                out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
                 self._t_pub = t_pub
                 continue
-            out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.kept))
+            out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
         if not self._pending and self._anchor is not None:
             # the node clock on the samples' time base (they differ when the node does not
             # run on the source's sim time): the offset seen at the last accepted sample
