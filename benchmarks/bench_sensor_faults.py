@@ -24,9 +24,10 @@ Where a target is missed, the benchmark measures why:
 - the bias step: the Fg error it leaves against the plant's own ``Fg(h + 0.3 mm) - Fg(h)``
   at the true heights (the observer sees only the biased gap, and the controller holds that
   at the setpoint);
+- the other faults: all of them but the bias step;
 - the spikes: the same runs with an oracle gate that knows from /evie/truth which samples
-  carry a spike (what any gate could reach), and where the squared drag error lies (the
-  0.5 s after the 5 N push against the rest);
+  carry a spike and whether the height is the spike (what any gate could reach), and where
+  the squared drag error lies (the 0.6 s of the 5 N push against the rest);
 - the spread over other seeds (their own faults and noise), and the same with the force
   unknown to the observer.
 
@@ -61,6 +62,8 @@ CASES: dict[str, dict[str, Any]] = {
     "bias": {"bias": {"time": 4.15, "step": 0.0003}},
 }
 CASES["all"] = {k: v for case in CASES.values() for k, v in case.items()}
+#: The observable faults together: what is lost beyond the bias step's share.
+ALL_BUT_BIAS = {k: v for k, v in CASES["all"].items() if k != "bias"}
 #: Fault bits of a sample whose reading was bad (a bias leaves the readings consistent).
 BAD = SimTruth.SENSOR_SPIKE | SimTruth.SENSOR_DROPOUT | SimTruth.SENSOR_STUCK \
     | SimTruth.SENSOR_CAPPED
@@ -83,14 +86,19 @@ def _mapping(faults: dict[str, Any], seed: int | None, known: bool) -> dict[str,
 
 
 @contextlib.contextmanager
-def _oracle(flags: dict[int, int]):
-    """The gate replaced by one that predicts exactly the samples /evie/truth flags as
-    carrying a spike (and gates the rest as the real one)."""
+def _oracle(flags: dict[int, int], height_errors: dict[int, float]):
+    """The gate replaced by one that knows from /evie/truth which samples carry a spike: it
+    filters their height alone when the height is not the spike, else predicts them (and
+    gates the rest as the real one)."""
     real = measurement_gate.MeasurementGate.filter
 
     def filter(self, obs, ym, u, stamp_ns, force=None):
         if flags.get(stamp_ns, 0) & SimTruth.SENSOR_SPIKE:
             self.kept = False
+            if abs(height_errors.get(stamp_ns, 0.0)) < 1e-3:
+                self.fresh = True
+                return obs.update((ym[0], float(obs.prior(u)[1])), u)
+            self.fresh = False
             return obs.predict(u)
         return real(self, obs, ym, u, stamp_ns, force)
 
@@ -109,6 +117,7 @@ def run(faults: dict[str, Any], seed: int | None = None, known: bool = True,
     scenario = scenario_from_mapping(raw, SCENARIO)
     series = Series()
     flags: dict[int, int] = {}
+    height_errors: dict[int, float] = {}
     fg: list[tuple[int, float, float, float, float, float]] = []
     statuses = {GroundEffectEstimate.STATUS_STALE: 0, GroundEffectEstimate.STATUS_DEGRADED: 0}
 
@@ -116,6 +125,7 @@ def run(faults: dict[str, Any], seed: int | None = None, known: bool = True,
         if topic == "/evie/truth":
             s = stamp_ns(msg.header.stamp)
             flags[s] = msg.sensor_fault
+            height_errors[s] = msg.measured_height_error
             series.truth.append((s, msg.height, msg.ground_force, msg.drag_force))
             fg.append((s, msg.height, msg.velocity, msg.pump_voltage, msg.ground_force,
                        msg.external_force))
@@ -130,7 +140,7 @@ def run(faults: dict[str, Any], seed: int | None = None, known: bool = True,
             series.command.append(msg.voltage)
 
     start = time.process_time()
-    with _oracle(flags) if oracle else contextlib.nullcontext():
+    with _oracle(flags, height_errors) if oracle else contextlib.nullcontext():
         result = run_offline(scenario, emit, progress=False)
     cpu = time.process_time() - start
     pushes = [(p.time, p.time + p.duration) for p in scenario.pushes]
@@ -157,7 +167,8 @@ def _row(name: str, r: dict[str, Any], clean: dict[str, Any]) -> str:
             f"{r['contact_time']:.2f} s | {'yes' if r['escaped'] else 'no'} | "
             f"{r['fg_fit']:.1f} ({r['fg_fit'] - clean['fg_fit']:+.1f}) | "
             f"{r['fd_fit']:.1f} ({r['fd_fit'] - clean['fd_fit']:+.1f}) | "
-            f"{c['spikes_rejected']} / {c['changes_confirmed']} / {c['stuck_rejected']} / "
+            f"{c['spikes_rejected']} ({c['heights_kept']}) / {c['changes_confirmed']} / "
+            f"{c['stuck_rejected']} / "
             f"{c['no_echo']} / {c['gate_forced']} | {r['stale']} | "
             f"{len(r['false_spikes'])} ({len(r['false_in_push'])}) |")
 
@@ -216,7 +227,7 @@ def _fd_share(r: dict[str, Any], start: float, seconds: float) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="*", default=[3, 4, 5],
+    parser.add_argument("--seeds", type=int, nargs="*", default=[3, 4, 5, 6, 7, 8, 9],
                         help="other seeds for the spread of the 'all' case")
     parser.add_argument("--quick", action="store_true", help="the shipped seed only")
     args = parser.parse_args()
@@ -229,9 +240,15 @@ def main() -> int:
           f"{'identical to the bit' if same else 'DIFFERENT'}; CPU {clean['cpu']:.2f} s "
           f"against {gate_off['cpu']:.2f} s ({clean['cpu'] / gate_off['cpu']:.2f}x, the "
           f"same process)")
+    blind = run({}, known=False)
+    blind_off = run({}, known=False, observer={"spike_gate": 0.0, "stuck_samples": 0})
+    print(f"fault-free run, the force unknown to the observer: gate on Fg / Fd "
+          f"{blind['fg_fit']:.1f} / {blind['fd_fit']:.1f} %, off {blind_off['fg_fit']:.1f} / "
+          f"{blind_off['fd_fit']:.1f} %; gate verdicts {blind['counts']}")
     print()
     print("| case (shipped seed) | height error RMS | contact | escape | Fg fit [%] | "
-          "Fd fit [%] | spikes / confirmed / stuck / no echo / forced | STALE | false "
+          "Fd fit [%] | spikes (heights kept) / confirmed / stuck / no echo / forced | STALE | "
+          "false "
           "spikes (in a push) |")
     print("|---|---|---|---|---|---|---|---|---|")
     print(_row("fault-free", clean, clean))
@@ -247,10 +264,16 @@ def main() -> int:
     print()
     print("Why, measured:")
     print("- " + _bias_why(results["bias"], 3e-4, 4.15))
+    rest = run(ALL_BUT_BIAS)
+    ratio = rest["height_error_rms"] / clean["height_error_rms"]
+    print(f"- all but the bias step: height {ratio:.2f}x, Fg {rest['fg_fit']:.1f} % "
+          f"({rest['fg_fit'] - clean['fg_fit']:+.1f}), Fd "
+          f"{rest['fd_fit']:.1f} % ({rest['fd_fit'] - clean['fd_fit']:+.1f}), "
+          f"{len(rest['false_in_push'])} push samples judged spikes")
     for name in ("spikes", "all"):
         o = run(CASES[name], oracle=True)
-        print(f"- {name} with an oracle gate (the samples with a spike predicted, known from "
-              f"/evie/truth): Fg {o['fg_fit']:.1f} %, Fd {o['fd_fit']:.1f} % "
+        print(f"- {name} with an oracle gate (knows from /evie/truth which samples carry a "
+              f"spike): Fg {o['fg_fit']:.1f} %, Fd {o['fd_fit']:.1f} % "
               f"({o['fd_fit'] - clean['fd_fit']:+.1f}), height {o['height_error_rms'] * 1e3:.3f}"
               f" mm; the gate: Fd {results[name]['fd_fit']:.1f} %")
     for name, r in (("fault-free", clean), ("spikes", results["spikes"])):
@@ -259,20 +282,33 @@ def main() -> int:
     if args.quick:
         return 0
     print()
-    print("| seed | known force | clean Fg / Fd [%] | all faults: Fg / Fd [%] | height RMS "
-          "ratio | contact clean / faults [s] | escape | false spikes in a push |")
-    print("|---|---|---|---|---|---|---|---|")
-    for seed in [None, *args.seeds]:
-        for known in (True, False):
-            if seed is None and known:
-                c, r = clean, results["all"]
-            else:
-                c, r = run({}, seed, known), run(CASES["all"], seed, known)
-            print(f"| {'2 (shipped)' if seed is None else seed} | {'yes' if known else 'no'} "
-                  f"| {c['fg_fit']:.1f} / {c['fd_fit']:.1f} | {r['fg_fit']:.1f} / "
-                  f"{r['fd_fit']:.1f} | {r['height_error_rms'] / c['height_error_rms']:.2f}x |"
-                  f" {c['contact_time']:.2f} / {r['contact_time']:.2f} | "
-                  f"{'yes' if r['escaped'] else 'no'} | {len(r['false_in_push'])} |")
+    print("| seed | known force | clean Fg / Fd [%] | all: Fg / Fd [%] | all but the bias: "
+          "Fg / Fd [%] | height RMS ratio, all | contact clean / all [s] | escape | push "
+          "samples judged spikes (all, all but the bias) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    spread = []
+    for seed, known in [(None, True), *((s, True) for s in args.seeds), (None, False)]:
+        if seed is None and known:
+            c, r = clean, results["all"]
+        else:
+            c, r = run({}, seed, known), run(CASES["all"], seed, known)
+        rest = run(ALL_BUT_BIAS, seed, known)
+        if known:
+            spread.append((r["fd_fit"] - c["fd_fit"], rest["fd_fit"] - c["fd_fit"],
+                           rest["fg_fit"] - c["fg_fit"]))
+        print(f"| {'2 (shipped)' if seed is None else seed} | {'yes' if known else 'no'} "
+              f"| {c['fg_fit']:.1f} / {c['fd_fit']:.1f} | {r['fg_fit']:.1f} / "
+              f"{r['fd_fit']:.1f} | {rest['fg_fit']:.1f} / {rest['fd_fit']:.1f} | "
+              f"{r['height_error_rms'] / c['height_error_rms']:.2f}x | "
+              f"{c['contact_time']:.2f} / {r['contact_time']:.2f} | "
+              f"{'yes' if r['escaped'] or rest['escaped'] else 'no'} | "
+              f"{len(r['false_in_push'])}, {len(rest['false_in_push'])} |")
+    d = np.array(spread)
+    print()
+    print(f"Fd fit lost over the {len(d)} seeds with the force known: all faults median "
+          f"{np.median(d[:, 0]):+.1f} points (worst {d[:, 0].min():+.1f}); all but the bias "
+          f"median {np.median(d[:, 1]):+.1f} (worst {d[:, 1].min():+.1f}), its Fg median "
+          f"{np.median(d[:, 2]):+.1f} (worst {d[:, 2].min():+.1f})")
     return 0
 
 

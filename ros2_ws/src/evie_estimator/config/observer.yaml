@@ -98,19 +98,19 @@ evie_observer:
     # refuses it in one line [read-only]
     allow_unsafe_limits: false
     # --- the measurement gate (evie_estimator.observers.measurement_gate), counted in
-    # /diagnostics: spikes_rejected, changes_confirmed, gate_forced, stuck_rejected, no_echo.
-    # Each measurement's innovation is measured per channel against the sensor sigmas above
-    # and a recent scale: q = (nu_h / (height_sigma s_h))^2 + (nu_w / (velocity_sigma s_w))^2
-    # (chi^2, 2 dof; s_h the median height innovation of the last gate_scale_window kept
-    # ones, at least 1; s_w follows it up to gate_push_scale only, since the velocity carries
-    # every spike of its 20 readings).
-    # A measurement with q above spike_gate is a suspect: predicted, not filtered, and judged
-    # by the next height. Had it been real (a push, a buoyancy change, a bias step move the
-    # velocity and the following readings the same way) the next height would have moved by
-    # its displacement carried one step on; if it did (log-likelihood ratio above 2), both
-    # are filtered, one sample late (changes_confirmed); else it was a spike. The sample
-    # after a spike is a suspect too when its velocity is off the other way by 2 sigma (the
-    # reading is still in its slope window). 0 = no spike gate.
+    # /diagnostics: spikes_rejected, heights_kept, changes_confirmed, gate_forced,
+    # stuck_rejected, no_echo. Each measurement's innovation is measured per channel against
+    # the sensor sigmas above and a recent scale: q = (nu_h / (height_sigma s_h))^2 +
+    # (nu_w / (velocity_sigma s_w))^2 (chi^2, 2 dof; s_h the median height innovation of the
+    # last gate_scale_window kept ones over 0.6745, at least 1; s_w follows it up to
+    # gate_push_scale only, since the velocity carries every spike of its 20 readings). A
+    # measurement with q above spike_gate is a suspect: filtered on its height alone when
+    # that passes (the velocity replaced by its prediction), else predicted, and judged by
+    # the next height. Had it been real (a push, a buoyancy change, a bias step move the
+    # velocity and the following readings the same way) the next height would have moved
+    # with it; if it did (log-likelihood ratio above 2) it is filtered whole, one sample late
+    # (changes_confirmed), and the change is followed while it goes on; else it was a spike.
+    # 0 = no spike gate.
     spike_gate: 25.0
     # kept measurements whose median height innovation sets the height's recent scale
     gate_scale_window: 10
@@ -124,8 +124,9 @@ evie_observer:
     gate_push_change: 0.2
     # [s] how long a push window stays open after the last change of the known force
     gate_push_hold: 0.3
-    # least scale of each channel in a push window
-    gate_push_scale: 3.0
+    # least scale of each channel in a push window: the contact's innovations need about 3
+    # (q 26 at 3 on one seed of eight), spikes there pass as it grows
+    gate_push_scale: 3.5
     # heights in a row within stuck_tolerance that make a stuck sensor (or one capped at its
     # maximum range): predicted until a height differs; STALE once every measurement has
     # been refused for sensor_timeout. 0 = off, else >= 2. A height of +inf (no echo,

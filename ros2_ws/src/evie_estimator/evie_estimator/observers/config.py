@@ -92,7 +92,7 @@ PARAMETERS: dict[str, Param] = {
                               (0.0, 1e4)),
     "gate_push_hold": Param(0.3, "[s] a push window stays open this long after the last "
                             "such change", (0.0, 60.0)),
-    "gate_push_scale": Param(3.0, "least scale of each channel's innovation in a push "
+    "gate_push_scale": Param(3.5, "least scale of each channel's innovation in a push "
                              "window", (1.0, 1e3)),
     "stuck_samples": Param(3, "heights in a row within stuck_tolerance that make a stuck "
                            "sensor (predicted until a height differs); 0 = off, else >= 2",

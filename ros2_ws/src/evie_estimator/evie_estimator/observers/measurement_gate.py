@@ -20,29 +20,38 @@ A known external force is in the prediction already (a model input), but a push 
 model fits worst (on the shipped closed loop, velocity innovations of 10 sigma as a 5 N push
 presses the body into the surface, against about 1 in free flight): from a change of the
 known force by more than ``push_change`` until ``push_hold`` after the last such change,
-both scales are at least ``push_scale``.
+both scales are at least ``push_scale`` (3.5: the contact's samples need about 3, q = 26 at
+3 on one seed of eight; the spikes of those 0.4 s pass the more, the larger it is).
 
 - **Spike or real change.** A sample with ``q <= spike_gate`` is filtered. One above is a
-  *suspect*: predicted (not filtered), held, and judged by the next sample's height, the
-  channel a spike rarely touches (the velocity, a slope over 20 readings, carries every spike
-  of its window). Had the suspect been real (a push, a buoyancy change, a bias step: they
-  move the velocity and the following readings the same way), the next height, seen from the
-  prediction that skipped it, would be off by the suspect's own displacement carried one
-  step on, ``m = nu_h + nu_w dt``; had it been a spike, by nothing. With the height's noise
-  ``sigma = sigma_h s_h`` the log-likelihood ratio of the two is
-  ``(e^2 - (e - m)^2) / (2 sigma^2)`` for the next height innovation ``e``; above
-  ``CONFIRM_LLR`` the suspect was real (``changes_confirmed``): it is filtered after all and
-  the next sample is judged again after it; else it was a spike (``spikes_rejected``). A
+  *suspect*, held until the next sample judges it. Meanwhile it is filtered on its height
+  alone (the velocity replaced by its prediction) when the height passes the gate: the
+  velocity, a slope over 20 readings, carries every spike of its window, the height only its
+  newest reading (measured on the shipped closed loop: an oracle that predicts every sample
+  with a spike loses up to 51 points of Fd fit, one that keeps their heights none). Otherwise
+  it is predicted. Had the suspect been real (a push, a buoyancy change, a bias step: they
+  move the velocity and the following readings the same way), the next height, seen from
+  that held state, would be off by ``m``: the suspect's velocity innovation carried one step,
+  ``nu_w dt``, plus its height innovation when that was not taken, ``nu_h``; had it been a
+  spike, by nothing. With the height's noise ``sigma = sigma_h s_h`` the log-likelihood ratio
+  of the two is ``(e^2 - (e - m)^2) / (2 sigma^2)`` for the next height innovation ``e``;
+  above ``CONFIRM_LLR`` the suspect was real (``changes_confirmed``): it is filtered whole
+  after all and the next sample is judged again after it; else it was a spike
+  (``spikes_rejected``; ``heights_kept`` counts the suspects whose height was filtered). A
+  height jump the suspect's own velocity cannot have made (``KINEMATIC``) is never real. A
   confirmed change goes on for a while (the filter catches up over many samples): until the
   innovations are back within the gate, the samples that move the same way are filtered at
-  once. A suspect with no sample one step after it stays a spike. After ``max_rejections`` suspects
-  in a row a sample is filtered whatever it says (``gate_forced``): the gate never blinds the
-  observer for long.
+  once. The sample after a spike is a suspect from 2 sigma the other way (``TAIL_Q``). A
+  suspect with no sample one step after it stays a spike. After ``max_rejections`` suspects
+  in a row a sample is filtered whatever it says (``gate_forced``): the gate never blinds
+  the observer for long.
 - **Stuck.** ``stuck_samples`` heights in a row within ``stuck_tolerance`` of each other are
   a stuck sensor (Gaussian noise of sigma gives two readings within ``d`` with probability
   about ``d / (sigma sqrt(pi))``: 0 for bit-identical floats, 1 % for ``d = 0.9 um`` at
   0.05 mm); from the last of them on the samples are predicted until a height differs
-  (``stuck_rejected``). A reading capped at the sensor's maximum range repeats too.
+  (``stuck_rejected``), and for the slope's 20 ms after that filtered on their height alone
+  (their velocities still hold frozen readings: 130 mm/s off at a 1.4 mm jump). A reading
+  capped at the sensor's maximum range repeats too.
 - **No echo.** A sample whose height is ``+inf`` (REP 117's "no return") is a missing
   sample: ``ObserverRuntime`` predicts it without an update and counts it here (``no_echo``).
 
@@ -60,7 +69,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_ros_common.robot import HEIGHT_NOISE, VELOCITY_NOISE
+from evie_ros_common.robot import HEIGHT_NOISE, RANGE_RATE_HZ, SLOPE_WINDOW, VELOCITY_NOISE
 
 __all__ = ["GateConfig", "MeasurementGate", "GATE_COUNTS", "VERDICTS", "CONFIRM_LLR"]
 
@@ -71,6 +80,9 @@ GATE_COUNTS = ("spikes_rejected", "heights_kept", "changes_confirmed", "gate_for
 VERDICTS = ("spike", "confirmed", "forced", "stuck")
 #: Verdicts kept in ``recent``.
 RECENT = 4096
+#: [ns] how long a reading stays in the velocity's slope window (20 readings at 1 kHz): after
+#: a stuck run ends, the velocities of this long still hold frozen readings.
+SLOPE_SPAN_NS = round(SLOPE_WINDOW / RANGE_RATE_HZ * 1e9)
 #: Median of |z| for a standard Gaussian z.
 _MEDIAN_ABS = 0.6745
 #: Log-likelihood ratio of "real" over "spike", from the next height, above which a suspect
@@ -78,10 +90,10 @@ _MEDIAN_ABS = 0.6745
 #: velocity-only spike whose real counterpart would have moved the height by m = 2.6 sigma
 #: passes it 2 % of the time; a 1.5 N push (m about 3 sigma after one step) scores about 7.
 CONFIRM_LLR = 2.0
-#: A real change moves the height at most by twice its velocity innovation times dt (the
-#: velocity changed within the step) plus this many height sigmas: a suspect whose height
-#: jumped further (two multipath readings in a row, 5 mm each, with a velocity of 70 mm/s)
-#: is a spike whatever the next height says.
+#: A real change moves the height innovation from one sample to the next at most by twice
+#: the velocity innovation times dt (the velocity changed within the step) plus this many
+#: height sigmas: a suspect whose height jumped further (two multipath readings in a row,
+#: 5 mm each, with a velocity of 70 mm/s) is a spike whatever the next height says.
 KINEMATIC = 5.0
 #: The sample after a spike is a suspect when its velocity innovation has the opposite sign
 #: and exceeds this many sigma squared (2 sigma): the slope of 20 readings at 1 kHz holds a
@@ -125,7 +137,7 @@ class GateConfig:
     velocity_sigma: float = VELOCITY_NOISE
     push_change: float = 0.2
     push_hold: float = 0.3
-    push_scale: float = 3.0
+    push_scale: float = 3.5
 
     def __post_init__(self) -> None:
         for name in ("spike_gate", "stuck_tolerance", "push_change", "push_hold"):
@@ -154,6 +166,7 @@ class _Suspect:
     nu: NDArray[np.float64]  # its innovation [m, m/s]
     sigma: float             # [m] the height's noise it was held with
     moved: float             # [m] how far the next height would be off were it real
+    possible: bool           # whether a body could have made its height innovation
     tail: bool = False       # held as the sample after a spike
 
 
@@ -191,6 +204,8 @@ class MeasurementGate:
         self._scales = (1.0, 1.0)
         self._start = True
         self._change = 0.0  # the direction of a confirmed change in progress (+-1, 0: none)
+        self._slope_blind_until = -1  # [ns] the velocities up to then hold stuck readings
+        self._last_nu_h = 0.0  # [m] the height innovation of the last sample kept
         self.kept = self.fresh = True
 
     # -- read-only state -------------------------------------------------------------------
@@ -246,16 +261,19 @@ class MeasurementGate:
     def _keep(self, stamp_ns: int, X: NDArray[np.float64], nu: ArrayLike
               ) -> NDArray[np.float64]:
         self._sizes.append(self._size(nu)[0])
+        self._last_nu_h = float(nu[0])
         self._rejected_run = 0
         self._kept = stamp_ns
         self.kept = self.fresh = True
         return X
 
-    def _stuck(self, height: float) -> bool:
+    def _stuck(self, height: float, stamp_ns: int) -> bool:
         cfg = self.config
         if abs(height - self._last_height) <= cfg.stuck_tolerance:
             self._same += 1
         else:
+            if 0 < cfg.stuck_samples <= self._same:  # a stuck run just ended
+                self._slope_blind_until = stamp_ns + SLOPE_SPAN_NS
             self._same = 1
         self._last_height = height
         return 0 < cfg.stuck_samples <= self._same
@@ -281,7 +299,7 @@ class MeasurementGate:
         if suspect is not None and stamp_ns - suspect.stamp_ns != self._dt_ns:
             self._verdict(suspect.stamp_ns, "spike", "spikes_rejected")  # nothing to judge by
             suspect = None
-        if self._stuck(y[0]):
+        if self._stuck(y[0], stamp_ns):
             if suspect is not None:
                 self._verdict(suspect.stamp_ns, "spike", "spikes_rejected")
             self._verdict(stamp_ns, "stuck", "stuck_rejected")
@@ -289,6 +307,14 @@ class MeasurementGate:
             self._change = 0.0
             self.kept = self.fresh = False
             return obs.predict(u)
+        if stamp_ns < self._slope_blind_until:
+            # frozen readings are still in this velocity's slope: its height alone (the
+            # prediction drifted while the sensor was stuck, so no gate either)
+            if suspect is not None:
+                self._verdict(suspect.stamp_ns, "spike", "spikes_rejected")
+            self._counts["heights_kept"] += 1
+            self._kept, self.kept, self.fresh = stamp_ns, False, True
+            return obs.update((y[0], float(obs.prior(u)[1])), u)
         before = obs.snapshot()
         X = obs.update(y, u)
         if self._start:  # no prediction to judge it by
@@ -315,7 +341,7 @@ class MeasurementGate:
             if self.config.spike_gate <= 0.0 or self._q(nu) <= self.config.spike_gate:
                 self._change = 0.0  # the innovations are back: a change in progress is over
                 return self._keep(stamp_ns, X, nu)
-            if self._change * self._moved(nu) > 0.0 and self._possible(nu, sigma):
+            if self._change * self._moved(nu) > 0.0 and self._possible(nu, sigma, stamp_ns):
                 return self._keep(stamp_ns, X, nu)  # a confirmed change going on that way
         if self._rejected_run >= self.config.max_rejections:
             self._verdict(stamp_ns, "forced", "gate_forced")
@@ -329,6 +355,7 @@ class MeasurementGate:
         passes the gate (the velocity replaced by its prediction: a velocity carries every
         spike of its 20 readings, the height only its newest), else predicted."""
         obs.restore(before)
+        possible = self._possible(nu, sigma, stamp_ns)
         self._change = 0.0
         self._rejected_run += 1
         self.kept = False
@@ -337,19 +364,26 @@ class MeasurementGate:
             X = obs.update((y[0], float(obs.prior(u)[1])), u)
             self._counts["heights_kept"] += 1
             self._sizes.append(self._size(nu)[0])
+            self._last_nu_h = float(nu[0])
             self._kept = stamp_ns
             moved = float(nu[1]) * self._dt  # the height is in: only the velocity tells
         else:
             X = obs.predict(u)
             moved = self._moved(nu)
         self.fresh = height_ok
-        self._suspect = _Suspect(before, y, u, stamp_ns, nu, sigma, moved, tail)
+        self._suspect = _Suspect(before, y, u, stamp_ns, nu, sigma, moved, possible, tail)
         return X
 
-    def _possible(self, nu: ArrayLike, sigma: float) -> bool:
-        """Whether a body could have made this innovation: a height jump its own velocity
-        cannot have made (``KINEMATIC``) is never real."""
-        return abs(float(nu[0])) <= 2.0 * abs(float(nu[1])) * self._dt + KINEMATIC * sigma
+    def _possible(self, nu: ArrayLike, sigma: float, stamp_ns: int) -> bool:
+        """Whether a body could have made this innovation: a jump of the height innovation
+        from the last kept one, a step before, that its own velocity cannot have made
+        (``KINEMATIC``) is never real (an observer lagging a push has a large height
+        innovation, but one that grows step by step). After a gap the prediction has drifted
+        on its own: no such test."""
+        if self._kept is None or stamp_ns - self._kept != self._dt_ns:
+            return True
+        jump = abs(float(nu[0]) - self._last_nu_h)
+        return jump <= 2.0 * abs(float(nu[1])) * self._dt + KINEMATIC * sigma
 
     def _moved(self, nu: ArrayLike) -> float:
         """[m] the displacement an innovation stands for, carried one step on."""
@@ -358,7 +392,7 @@ class MeasurementGate:
     def _real(self, obs: Any, suspect: _Suspect) -> bool:
         """Whether this sample's height, filtered on the spike hypothesis (``obs`` holds that
         update), says the suspect was real (module docstring)."""
-        if not self._possible(suspect.nu, suspect.sigma):
+        if not suspect.possible:
             return False
         moved = suspect.moved
         seen = float(obs.innovation[0])
