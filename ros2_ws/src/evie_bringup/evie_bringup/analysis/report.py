@@ -1,8 +1,9 @@
 """Reports of recorded runs: the plots a researcher expects and a markdown summary of metrics.
 
 ``ros2 run evie_bringup report BAG.mcap -o DIR`` writes ``DIR/overview.png`` (height, velocity,
-pump voltage and disturbance on one time axis), ``DIR/forces.png`` (Fg and Fd, estimated against
-true, as in the paper's Figs. 14-15) and ``DIR/summary.md``. It reads the bag with evie_bag and
+pump voltage and disturbance on one time axis, the gap sensor's faults marked), ``DIR/forces.png``
+(Fg and Fd, estimated against true, as in the paper's Figs. 14-15) and ``DIR/summary.md``
+(with the samples of each sensor fault /evie/truth records). It reads the bag with evie_bag and
 needs no running ROS graph.
 """
 
@@ -51,6 +52,11 @@ class RunMetrics:
         [m] largest true height.
     complete : bool
         False when the bag was recovered from a killed recorder.
+    sensor_faults : dict[str, int]
+        /evie/truth samples whose gap-sensor sample had each fault (``spike``, ``dropout``,
+        ``stuck``, ``bias``, ``capped``; empty for a bag whose truth does not say).
+    measured_error_rms, measured_error_max : float
+        [m] the measured minus the true height, over the samples with a reading.
     """
 
     duration: float
@@ -65,6 +71,9 @@ class RunMetrics:
     escape_height: float
     complete: bool
     compared: dict[str, tuple[float, float]] = field(default_factory=dict)
+    sensor_faults: dict[str, int] = field(default_factory=dict)
+    measured_error_rms: float = math.nan
+    measured_error_max: float = math.nan
 
     def table(self) -> str:
         """The metrics as a markdown table."""
@@ -79,6 +88,11 @@ class RunMetrics:
         for label, (fg, fd) in self.compared.items():
             rows += [(f"Fg estimate fit, {label}", _pct(fg)),
                      (f"Fd estimate fit, {label}", _pct(fd))]
+        if self.sensor_faults:
+            faults = ", ".join(f"{k} {n}" for k, n in self.sensor_faults.items() if n)
+            rows += [("sensor faults (samples, /evie/truth)", faults or "none"),
+                     ("measured minus true height RMS / max",
+                      f"{_mm(self.measured_error_rms)} / {_mm(self.measured_error_max)}")]
         rows += [
             ("height estimate fit", _pct(self.height_fit)),
             (f"escapes (h > {self.escape_height * 1e3:.0f} mm)", str(self.escapes)),
@@ -158,7 +172,23 @@ def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
                             _fit(truth["drag_force"][ti], other["drag_force"][ei]))
                            if len(ti) else (nan, nan))
     return RunMetrics(duration, messages, rms, emax, fg, fd, fh, escapes, hmax, escape_height,
-                      bool(arrays.complete), compared)
+                      bool(arrays.complete), compared, *_sensor_faults(truth))
+
+
+def _sensor_faults(truth) -> tuple[dict[str, int], float, float]:
+    """Samples per gap-sensor fault, and the RMS and largest measured-minus-true height [m]
+    (nothing for a bag recorded before /evie/truth carried them)."""
+    from evie_sim_node.sensor_faults import FAULT_NAMES
+
+    if truth is None or not len(truth) or "sensor_fault" not in truth:
+        return {}, math.nan, math.nan
+    bits = truth["sensor_fault"].astype(np.int64)
+    faults = {name: int(np.count_nonzero(bits & bit)) for bit, name in FAULT_NAMES.items()}
+    err = truth["measured_height_error"]
+    err = err[np.isfinite(err)]
+    if not err.size:
+        return faults, math.nan, math.nan
+    return faults, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
 
 
 def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> list[Path]:
@@ -173,14 +203,35 @@ def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> li
     def line(ax, topic, field, scale=1.0, **kw):
         if topic in series and field in series[topic][0]:
             a, t = series[topic]
-            ax.plot(t, a[field] * scale, **kw)
+            y = a[field] * scale
+            ax.plot(t, np.where(np.isfinite(y), y, np.nan), **kw)  # no echo: +inf, a gap
 
-    return [_overview(line, arrays.path, out_dir / "overview.png"),
+    def faults(ax):
+        """The true height at the samples of each gap-sensor fault, as marks."""
+        from evie_sim_node.sensor_faults import FAULT_NAMES
+
+        if TRUTH not in series or "sensor_fault" not in series[TRUTH][0]:
+            return
+        a, t = series[TRUTH]
+        bits = a["sensor_fault"].astype(np.int64)
+        for bit, name in FAULT_NAMES.items():
+            sel = (bits & bit) > 0
+            if not sel.any():
+                continue
+            if name == "bias":  # a state from then on, not an event: where it starts
+                ax.axvline(t[sel][0], color="0.3", lw=0.8, ls="-.", label="sensor: bias step")
+            else:
+                ax.plot(t[sel], a["height"][sel] * 1e3, ls="", marker="|", ms=4,
+                        label=f"sensor: {name}")
+
+    return [_overview(line, arrays.path, out_dir / "overview.png", faults),
             _forces(line, origin, compare, out_dir / "forces.png")]
 
 
-def _overview(line: Callable[..., None], bag: str, path: Path) -> Path:
-    """Height, velocity, pump voltage and disturbance on one time axis, saved to ``path``."""
+def _overview(line: Callable[..., None], bag: str, path: Path,
+              faults: Callable[[Any], None]) -> Path:
+    """Height (and the gap sensor's faults), velocity, pump voltage and disturbance on one
+    time axis, saved to ``path``."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
@@ -189,6 +240,7 @@ def _overview(line: Callable[..., None], bag: str, path: Path) -> Path:
     line(ax, TRUTH, "height", 1e3, color="k", lw=1.2, label="true")
     line(ax, ESTIMATE, "height", 1e3, color="tab:blue", lw=0.9, ls="--", label="estimated")
     line(ax, PUMP, "height_setpoint", 1e3, color="tab:red", lw=1.0, ls=":", label="setpoint")
+    faults(ax)
     ax.set_ylabel("height [mm]")
     ax = axes[1]
     line(ax, STATE, "velocity", 1e3, color="0.6", lw=0.6, label="measured")

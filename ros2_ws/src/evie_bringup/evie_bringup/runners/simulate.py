@@ -124,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simulate: {scenario.name}: {result.sim_time:.2f} s simulated in "
           f"{result.wall_time:.2f} s ({result.real_time_factor:.1f}x real time)")
     print(f"simulate: bag {bag}")
+    if result.observer is not None:  # what the observer's measurement gate did (/diagnostics)
+        from evie_estimator.observers.measurement_gate import GATE_COUNTS
+
+        counts = result.observer.counts
+        print("simulate: observer gate: " + ", ".join(f"{k} {counts[k]}" for k in GATE_COUNTS))
     return 0
 
 
