@@ -111,7 +111,9 @@ def flat(obj: object, prefix: str = "") -> dict[str, object]:
     if hasattr(obj, "get_fields_and_field_types"):
         names = list(obj.get_fields_and_field_types())
     elif hasattr(obj, "__dataclass_fields__"):
-        names = [n for n in obj.__dataclass_fields__ if not n.startswith("__")]
+        # rosbags makes a type's constants fields too; ROS 2 spells constants in upper case
+        names = [n for n in obj.__dataclass_fields__
+                 if not n.startswith("__") and not n.isupper()]
     else:
         names = list(obj.__slots__)
     out: dict[str, object] = {}

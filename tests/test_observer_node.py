@@ -229,7 +229,9 @@ class TestEstimates:
         model = synthetic_model()
         V, U, Ym = _record(model, N=40)
         F = np.where(np.arange(40) >= 20, -2.0, 0.0)
-        r = rig(external_force_topic="/evie/truth")
+        # the spike gate off: the record has no such push, so it would hold samples; this
+        # test is of the force's way into the core
+        r = rig(external_force_topic="/evie/truth", spike_gate=0.0)
         got = [r.step1(h=Ym[k, 0], w=Ym[k, 1], v=V[k], f_ext=F[k]) for k in range(40)]
         X = np.array([[e.height, e.velocity, e.ground_force, e.drag_force] for e in got])
         # /evie/truth's force of a sample is its mean over the step that led to it: the input

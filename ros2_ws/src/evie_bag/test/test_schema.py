@@ -107,7 +107,8 @@ class TestUnits:
             "header.stamp.sec": "", "header.stamp.nanosec": "", "header.frame_id": "",
             "height": "m", "velocity": "m/s", "ground_force": "N", "drag_force": "N",
             "jet_force": "N", "external_force": "N", "contact_force": "N", "net_weight": "N",
-            "pump_voltage": "V",
+            "pump_voltage": "V", "sensor_fault": "", "measured_height_error": "m",
+            "measured_velocity_error": "m/s",
         }
         state = field_units("evie_msgs/msg/VerticalState",
                             message_definition("evie_msgs/msg/VerticalState"))
