@@ -139,6 +139,7 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
     lo, hi = voltage_limits
     status = est[:, 3].astype(int)
     measured = np.array(series.state, dtype=float)
+    measured = measured[measured != np.inf]  # no echo (a sensor dropout): no reading at all
     return {
         "height_error_rms": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
         "height_error_max": float(np.max(np.abs(err))) if err.size else math.nan,
