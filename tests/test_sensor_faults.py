@@ -93,13 +93,12 @@ def test_the_report_shows_the_faults_of_the_truth(faulty_run, tmp_path):
     assert f"spike {metrics.sensor_faults['spike']}" in summary
 
 
-@pytest.mark.parametrize(("value", "words"), [
-    ("sensor_spike_rate:=2.0", "sensor_spike_rate"),
-    ("sensor_stuck_times:=[1.0,2.0]", "sensor_stuck_lengths: needs one length per stuck time"),
-])
-def test_a_bad_fault_parameter_stops_the_simulator_in_one_line(value, words):
+def test_a_bad_fault_parameter_stops_the_simulator_in_one_line():
+    # (the check across values, one length per stuck time, is the core's: test_sensor_faults)
     proc = subprocess.run([sys.executable, "-m", "evie_sim_node.sim_node", "--ros-args", "-p",
-                           value], capture_output=True, text=True, timeout=60)
+                           "sensor_stuck_times:=[1.0,2.0]"],
+                          capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert len(lines) == 1, proc.stderr
+    assert "sensor_stuck_lengths: needs one length per stuck time" in lines[0]

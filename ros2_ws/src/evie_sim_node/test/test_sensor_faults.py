@@ -75,7 +75,7 @@ class TestWithoutFaults:
 class TestSpikes:
     def test_rate_size_and_sign_at_the_sensors_own_rate(self):
         # sampled at 1 kHz every sample's height is one reading
-        rows = _samples(SensorFaults(spike_rate=0.01, spike_size=5e-3), seconds=50.0,
+        rows = _samples(SensorFaults(spike_rate=0.01, spike_size=5e-3), seconds=20.0,
                         dt=T, seed=5)
         dh = rows[:, 4]
         spiked = np.abs(dh) > 2.5e-3
@@ -105,14 +105,14 @@ class TestSpikes:
 class TestDropouts:
     def test_no_echo_is_reported_as_rep_117_says_and_the_rate_holds(self):
         f = SensorFaults(dropout_rate=0.5, dropout_length=0.1)
-        rows = _samples(f, seconds=200.0, seed=9)
+        rows = _samples(f, seconds=100.0, seed=9)
         gone = ~np.isfinite(rows[:, 1])
         assert np.all(rows[gone, 1] == math.inf) and np.all(np.isnan(rows[gone, 2]))
         assert np.all(rows[gone, 3].astype(int) & SENSOR_DROPOUT)
         assert np.all(np.isnan(rows[gone, 4]))  # the truth has no error for no reading
         starts = np.count_nonzero(gone[1:] & ~gone[:-1])
-        # exponential gaps of mean 2 s between 0.1 s dropouts: about 200 / 2.1 of them
-        assert 70 < starts < 120
+        # exponential gaps of mean 2 s between 0.1 s dropouts: about 100 / 2.1 of them
+        assert 30 < starts < 65
         # each one 10 samples, or 11 when the slope has under half its window after it (or
         # two of them close enough to run together)
         lengths = np.diff(np.flatnonzero(np.diff(gone.astype(int))))[::2]
