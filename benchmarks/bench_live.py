@@ -13,19 +13,22 @@ interpreter):
    tool's process over ``--seconds`` (from /proc), in % of one core. Latency: the client's
    receive time minus the message's header stamp, for the bridge; the bag's log time (the
    recorder's receive time) minus the stamp, for the recorder: that is DDS's own delivery,
-   so the bridge's *added* latency is the difference of the two medians.
+   so the bridge's *added* latency is the difference of the two medians (most of it the wait
+   for the next batch: the bridge forwards every ``FLUSH_PERIOD``, 40 ms).
 2. The stack. ``stack SCENARIO --live PORT`` in realtime at 100 Hz (sim, observer, LQR
-   controller, recorder in one process; the bridge its child), three ways: without
-   ``--live``, with ``--live`` and no client, with one client subscribed to what the shipped
-   layout shows (/evie/state, /evie/truth, /evie/estimate, /evie/pump_cmd, /diagnostics).
-   CPU is utime + stime of the stack's whole process tree over ``--seconds`` of the run
-   (from 2 s of sim time on, read off /clock by a probe node in this process, the same in
-   every run), in % of one core. Target: the bridge with its client adds <= 10 % to the
-   stack's CPU. ``--rounds`` repeats the three runs in turn, so load drift hits all alike.
-
-0. The receive time: ``rclpy.clock.Clock().now().nanoseconds`` (a ROS_TIME clock without sim
-   time, what a node's clock is) against ``time.time_ns()`` (the same system time), per call;
-   the bridge reads the second when the node has no sim time.
+   controller, recorder and, with ``--live``, the bridge, all in one process): with one
+   client subscribed to what the shipped layout shows (/evie/state, /evie/truth,
+   /evie/estimate, /evie/pump_cmd, /diagnostics), and with no client, each run at the same
+   time as a stack without ``--live`` (on its own domain): this machine is shared and never
+   idle, and two runs of one way one after the other differ by more than the bridge costs.
+   CPU is utime + stime of each stack's process tree over the same ``--seconds`` of wall
+   time (from 2 s of sim time on, read off /clock by a probe node in this process), in % of
+   one core and per simulated second (the work per unit of the loop's progress, which a
+   stack that falls behind real time under load does not inflate). Target (issue 36): with
+   one client, <= 1.2x the stack without ``--live`` (CPU per simulated second; the median of
+   the ``--rounds`` pairs' ratios, as a round in which the machine's other work hits one
+   stack of a pair harder than the other moves a mean by more than the bridge costs; the
+   mean is printed beside it).
 
 Run: python benchmarks/bench_live.py [--seconds 8] [--rounds 2]
 """
@@ -62,13 +65,6 @@ def _free_port() -> int:
 
 def _cpu_ticks(pids: list[int]) -> int:
     return sum(p["ticks"] for p in cpu_snapshot(pids)["procs"].values())
-
-
-def _cpu_split(pids: list[int]) -> tuple[int, int]:
-    """(ticks of pids[0], ticks of the others)."""
-    procs = cpu_snapshot(pids)["procs"]
-    first = procs.get(str(pids[0]), {"ticks": 0})["ticks"]
-    return first, sum(p["ticks"] for p in procs.values()) - first
 
 
 def _start(args: list[str]) -> subprocess.Popen:
@@ -118,23 +114,6 @@ def _publish(rate: float) -> int:
     except KeyboardInterrupt:
         pass
     return 0
-
-
-# ------------------------------------------------------------------------ 0. receive time
-def bench_clock(calls: int = 20000) -> None:
-    from rclpy.clock import Clock
-
-    clock = Clock()
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        _ = clock.now().nanoseconds
-    ros = (time.perf_counter() - t0) / calls
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        time.time_ns()
-    plain = (time.perf_counter() - t0) / calls
-    print(f"0. receive time per call: Clock.now() {ros * 1e6:.2f} us, time.time_ns() "
-          f"{plain * 1e6:.3f} us ({ros / plain:.0f}x)")
 
 
 # ------------------------------------------------------------------------ 1. traffic alone
@@ -244,7 +223,7 @@ def layout_topics() -> list[str]:
 class _SimClock:
     """A probe node on the run's domain: the latest /clock [s] (sim time)."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, name: str = "bench_live_clock") -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -253,7 +232,7 @@ class _SimClock:
         self.t = -1.0
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = Node("bench_live_clock", context=self.context)
+        self.node = Node(name, context=self.context)
         self.node.create_subscription(Clock, "/clock", self._on, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -278,67 +257,78 @@ class _SimClock:
         rclpy.try_shutdown(context=self.context)
 
 
-async def _stack_run(way: str, seconds: float, tmp: Path, domain: int) -> tuple[float, float]:
-    """CPU [% of one core] of the stack's process and of its children (the bridge) over
-    ``seconds`` from sim t = 2 s."""
+BASE, IDLE, WATCHED = "without --live", "--live, no client", "--live, 1 client"
+
+
+async def _stack_pair(way: str, seconds: float, tmp: Path,
+                      domains: list[int]) -> tuple[tuple, tuple]:
+    """The stack without ``--live`` and the stack ``way`` at the same time, each on its own
+    domain, so that the machine's load (shared, never idle) weighs on both alike: for each,
+    (CPU of its process tree [% of one core], CPU per simulated second [ms/s]) over the same
+    ``seconds`` of wall time, from sim t = 2 s of the slower."""
     scenario = tmp / "bench_live.yaml"
-    scenario.write_text(SCENARIO.format(duration=seconds + 4.0))
+    scenario.write_text(SCENARIO.format(duration=seconds + 8.0))
     port = _free_port()
-    args = [str(BIN / "stack"), str(scenario), "-o", str(tmp), "--domain-id", str(domain)]
-    if way != "without --live":
-        args += ["--live", str(port)]
-    clock = _SimClock(domain)
-    proc = _start(args)
+    clocks = [_SimClock(d, f"bench_live_clock_{k}") for k, d in enumerate(domains)]
+    procs = []
+    for k, domain in enumerate(domains):
+        args = [str(BIN / "stack"), str(scenario), "-o", str(tmp / str(k)),
+                "--domain-id", str(domain)]
+        procs.append(_start(args + (["--live", str(port)] if k else [])))
     client = None
     try:
-        if way == "--live, 1 client":
+        if way == WATCHED:
             client = await Client.open(port)
             topics = layout_topics()
             await client.until_advertised(topics)
             for i, topic in enumerate(topics):
                 await client.subscribe(i + 1, topic)
-        while clock.t < 2.0:
-            await (client.read(0.05) if client else asyncio.sleep(0.05))
-            if proc.poll() is not None:
-                raise RuntimeError(f"stack exited with {proc.returncode}")
-        tree = descendants(proc.pid, set())
-        c0, t0 = _cpu_split(tree), time.monotonic()
-        end = t0 + seconds
-        while time.monotonic() < end:
-            await (client.read(end - time.monotonic()) if client else asyncio.sleep(seconds))
-        c1, t1 = _cpu_split(tree), time.monotonic()
+        wait = client.read if client else asyncio.sleep
+        while min(c.t for c in clocks) < 2.0:
+            await wait(0.05)
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError("a stack exited before the measurement")
+        trees = [descendants(p.pid, set()) for p in procs]
+        c0, s0, t0 = [_cpu_ticks(t) for t in trees], [c.t for c in clocks], time.monotonic()
+        await wait(seconds)
+        c1, s1, t1 = [_cpu_ticks(t) for t in trees], [c.t for c in clocks], time.monotonic()
         if client is not None:
             await client.ws.close()
     finally:
-        proc.wait(timeout=60)
-        clock.close()
-    return tuple(100.0 * (b - a) / _TICKS / (t1 - t0) for a, b in zip(c0, c1, strict=True))
+        for p in procs:
+            p.wait(timeout=60)
+        for c in clocks:
+            c.close()
+    figures = []
+    for k in range(2):
+        cpu_s = (c1[k] - c0[k]) / _TICKS
+        figures.append((100.0 * cpu_s / (t1 - t0), 1000.0 * cpu_s / (s1[k] - s0[k])))
+    return figures[0], figures[1]
 
 
 def bench_stack(seconds: float, rounds: int) -> None:
     from evie_ros_common.processes import reserve_domain
 
-    ways = ("without --live", "--live, no client", "--live, 1 client")
-    cpu: dict[str, list[float]] = {w: [] for w in ways}
-    parts: dict[str, list[tuple[float, float]]] = {w: [] for w in ways}
-    with tempfile.TemporaryDirectory() as tmp, reserve_domain() as domain:
+    runs: dict[str, list[tuple[tuple, tuple]]] = {IDLE: [], WATCHED: []}
+    with tempfile.TemporaryDirectory() as tmp, reserve_domain() as d0, reserve_domain() as d1:
         for _ in range(rounds):
-            for way in ways:
-                parts[way].append(asyncio.run(_stack_run(way, seconds, Path(tmp), domain)))
-                cpu[way].append(sum(parts[way][-1]))
-    print("\n2. the stack at 100 Hz realtime (one process + the bridge's), CPU of its tree")
-    base = statistics.mean(cpu[ways[0]])
-    for way in ways:
-        runs = ", ".join(f"{c:.1f}" for c in cpu[way])
-        m = statistics.mean(cpu[way])
-        own = statistics.mean(p[0] for p in parts[way])
-        child = statistics.mean(p[1] for p in parts[way])
-        print(f"  {way:<20} {m:6.1f} % of a core (runs: {runs})  {m / base:.3f}x; "
-              f"stack process {own:.1f}, bridge {child:.1f}")
-    added = statistics.mean(cpu[ways[2]]) / base - 1.0
-    verdict = "met" if added <= 0.10 else "MISSED"
-    print(f"  the bridge with one client adds {100 * added:+.1f} % to the stack's CPU "
-          f"(target <= +10 %: {verdict})")
+            for way in (WATCHED, IDLE):
+                runs[way].append(asyncio.run(_stack_pair(way, seconds, Path(tmp), [d0, d1])))
+    print("\n2. the stack at 100 Hz realtime (one process, the bridge a node of it), each way "
+          "at the same time as one without --live")
+    for way in (WATCHED, IDLE):
+        pairs = runs[way]
+        ratios = [w[1] / b[1] for b, w in pairs]
+        for name, k in ((BASE, 0), (way, 1)):
+            core = statistics.mean(p[k][0] for p in pairs)
+            per_sim = statistics.mean(p[k][1] for p in pairs)
+            print(f"  {name:<20} {core:5.1f} % of a core, {per_sim:5.0f} ms CPU per "
+                  f"simulated s (rounds: {', '.join(f'{p[k][1]:.0f}' for p in pairs)})")
+        print(f"  {way} / {BASE}: median {statistics.median(ratios):.2f}x, mean "
+              f"{statistics.mean(ratios):.2f}x (rounds: {', '.join(f'{r:.2f}' for r in ratios)})")
+    ratio = statistics.median(w[1] / b[1] for b, w in runs[WATCHED])
+    print(f"  with one client showing the layout: {ratio:.2f}x the stack without --live, the "
+          f"median of the pairs (target <= 1.2x: {'PASS' if ratio <= 1.2 else 'MISS'})")
 
 
 def main() -> int:
@@ -357,8 +347,6 @@ def main() -> int:
 
     BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    if args.only is None:
-        bench_clock()
     if args.only != "stack":
         with reserve_domain() as domain:
             os.environ["ROS_DOMAIN_ID"] = str(domain)

@@ -131,7 +131,8 @@ def run(faults: dict[str, Any], seed: int | None = None, known: bool = True,
                        msg.external_force))
         elif topic == "/evie/estimate":
             series.estimate.append((stamp_ns(msg.header.stamp), msg.ground_force,
-                                    msg.drag_force, msg.status))
+                                    msg.drag_force, msg.status, msg.ground_force_std,
+                                    msg.drag_force_std))
             if msg.status in statuses:
                 statuses[msg.status] += 1
         elif topic == "/evie/state":

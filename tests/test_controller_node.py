@@ -34,7 +34,6 @@ from evie_sim_node.plant_params import PlantParams
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 W_NET = 0.315
 H0 = 3.0e-3
-SAFE = 8.5
 
 
 @pytest.fixture(scope="module")
@@ -135,9 +134,21 @@ class TestMessages:
         assert c.voltage == pytest.approx(11.0) and math.isnan(c.height_setpoint)
 
 
+def _auto_safe_voltage(node) -> float:
+    """[V] safe_voltage 'auto' of the node's model: 20 % of thrust below its safety limit."""
+    from evie_controller.controller_setup import model_net_weight
+    from evie_ros_common.safety import fallback_voltage_range
+
+    _, escape = fallback_voltage_range(model_net_weight(node.model),
+                                       node.config.limits.k_thrust)
+    return math.sqrt(0.8) * escape
+
+
 class TestWatchdog:
     def test_stale_and_non_finite_estimates_give_safe_voltage_then_recovery(self, rig):
         r = rig()
+        SAFE = r.node.config.safe_voltage
+        assert SAFE == pytest.approx(_auto_safe_voltage(r.node), rel=1e-12)
         for _ in range(5):
             r.send()
         assert r.send(status=GroundEffectEstimate.STATUS_STALE).voltage == SAFE
@@ -153,6 +164,7 @@ class TestWatchdog:
 
     def test_missing_estimates_give_safe_voltage_within_the_timeout(self, rig):
         r = rig(estimate_timeout=0.2)
+        SAFE = r.node.config.safe_voltage
         for _ in range(5):
             r.send()
         n = len(r.driver.cmds)
@@ -239,6 +251,15 @@ class TestStartFailures:
         res = _run_node("-p", f"model_file:={bad}")
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert res.returncode == 1 and len(lines) == 1 and "bad.yaml" in lines[0]
+
+    @pytest.mark.parametrize(("value", "says"), [
+        ("fast", "safe_voltage must be 'auto' or a number in [0, 48], got 'fast'"),
+        ("60.0", "safe_voltage = 60.0 outside [0, 48]"),
+        ("12.0", "safe_voltage = 12 is outside its safe range [0, 8.86")])
+    def test_a_bad_safe_voltage_at_start(self, model_file, value, says):
+        res = _run_node("-p", f"model_file:={model_file}", "-p", f"safe_voltage:={value}")
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.returncode == 1 and len(lines) == 1 and says in lines[0], res.stderr
 
     def test_refused_setpoint_at_start(self, model_file):
         res = _run_node("-p", f"model_file:={model_file}", "-p", "height_setpoint:=0.05")

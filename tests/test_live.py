@@ -1,12 +1,18 @@
 """`live`, the Foxglove bridge: a real stack (``stack --live PORT``, real nodes and a real
-server in its child process) watched by a client of the Foxglove WebSocket protocol on
-``websockets`` (benchmarks/foxglove_client.py, which says why its subprotocol is
-``foxglove.sdk.v1``)."""
+server) watched by two clients of the Foxglove WebSocket protocol: one on ``websockets``
+(benchmarks/foxglove_client.py) offering ``foxglove.sdk.v1``, and the protocol's reference
+client, ``@foxglove/ws-protocol`` from npm on node (tests/live_reference_client.cjs),
+offering ``foxglove.websocket.v1``."""
 
 from __future__ import annotations
 
 import asyncio
+import fcntl
+import hashlib
+import json
+import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -22,6 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from websockets.asyncio.client import connect
+from websockets.exceptions import InvalidStatus
 
 from evie_bag import BagReader
 from evie_bag.schema import message_definition
@@ -38,6 +45,11 @@ STACK_TYPES = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 BIN = Path(get_package_prefix("evie_bringup")) / "lib" / "evie_bringup"
+ROOT = Path(__file__).resolve().parents[1]
+#: The reference client's pinned npm packages (package.json, package-lock.json).
+NPM_PINS = ROOT / "requirements" / "npm"
+REFERENCE_CLIENT = Path(__file__).resolve().parent / "live_reference_client.cjs"
+LEGACY_SUBPROTOCOL = "foxglove.websocket.v1"
 
 SCENARIO = """
 name: live
@@ -61,7 +73,8 @@ def _free_port() -> int:
 
 
 class Stack:
-    """``stack SCENARIO --live PORT`` as a process on the test's domain."""
+    """``stack SCENARIO --live PORT`` as a process on the test's domain (its output, stdout
+    and stderr, in one)."""
 
     def __init__(self, tmp_path: Path, duration: float, *extra: str) -> None:
         path = tmp_path / "live.yaml"
@@ -107,12 +120,12 @@ class Graph:
             self.executor.spin_once(timeout_sec=0.05)
 
     def bridge_subscriptions(self) -> list[str] | None:
-        """Topics the bridge node (evie_live) has a subscription on, as this node's graph
-        shows them now (None while it has not discovered the bridge)."""
-        if "evie_live" not in self.node.get_node_names():
+        """Topics the bridge (its node evie_live_taps) has a subscription on, as this node's
+        graph shows them now (None while it has not discovered the bridge)."""
+        if "evie_live_taps" not in self.node.get_node_names():
             return None
         return sorted(t for t, _ in self.node.get_subscriber_names_and_types_by_node(
-            "evie_live", "/"))
+            "evie_live_taps", "/"))
 
     async def until_subscriptions(self, client: Client, want: list[str],
                                   timeout: float = 10.0) -> list[str] | None:
@@ -147,7 +160,8 @@ def _bag_estimates(path: Path) -> dict[int, GroundEffectEstimate]:
 
 
 async def _watch_estimates(stack: Stack, graph: Graph) -> dict:
-    """Connect, check the channels, watch /evie/estimate for 2 s, then unsubscribe."""
+    """Connect, check the channels, watch /evie/estimate for 150 messages, then
+    unsubscribe."""
     client = await Client.open(stack.port)
     result = {"subprotocol": client.ws.subprotocol}
     await client.until_advertised(STACK_TYPES)
@@ -155,8 +169,8 @@ async def _watch_estimates(stack: Stack, graph: Graph) -> dict:
     result["before"] = await graph.until_subscriptions(client, [])
     await client.subscribe(1, "/evie/estimate")
     result["during"] = await graph.until_subscriptions(client, ["/evie/estimate"])
-    await client.until_frames(1)  # the simulator starts once the stack is all up
-    await client.read(2.0)
+    # 1.5 s at 100 Hz, however far a loaded machine holds the run behind real time
+    await client.until_frames(150, timeout=60.0)
     await client.unsubscribe(1)
     result["after"] = await graph.until_subscriptions(client, [])
     await client.read(0.2)  # frames already in flight when the subscription went
@@ -196,7 +210,7 @@ def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, g
     assert seen["after"] == []
     assert seen["after_unsubscribe"] == 0
     frames = seen["frames"]
-    assert len(frames) >= 100  # 2 s at 100 Hz, with a generous margin
+    assert len(frames) >= 150
     assert {f[0] for f in frames} == {1}
     recorded = _bag_estimates(stack.bag)
     for _, log_time, cdr, received in frames:
@@ -208,6 +222,175 @@ def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, g
     stamps = [stamp_ns(deserialize_message(f[2], GroundEffectEstimate).header.stamp)
               for f in frames]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+# -- the protocol's reference client (node, @foxglove/ws-protocol) -------------------------
+
+def _npm_install() -> Path:
+    """``node_modules`` of the pinned packages (requirements/npm), installed by ``npm ci``
+    into ``.cache/npm/<hash of the pins>`` the first time, then reused: one install per
+    version of the pins, shared by the sessions and workers that run at once (a file lock),
+    complete or absent (installed beside it, then renamed)."""
+    pins = [NPM_PINS / "package.json", NPM_PINS / "package-lock.json"]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in pins)).hexdigest()[:16]
+    cache = ROOT / ".cache" / "npm"
+    target = cache / digest
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (target / "node_modules").is_dir():
+            return target / "node_modules"
+        npm = shutil.which("npm")
+        if npm is None:
+            pytest.fail("node is installed but npm is not: the reference-client test needs "
+                        "npm to install requirements/npm (Debian: apt-get install npm)")
+        work = cache / f".{digest}.{os.getpid()}"
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir()
+        for p in pins:
+            shutil.copy(p, work / p.name)
+        try:
+            done = subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--ignore-scripts"],
+                                  cwd=work, capture_output=True, text=True, timeout=600)
+        except subprocess.TimeoutExpired:
+            shutil.rmtree(work, ignore_errors=True)
+            pytest.fail("npm ci of requirements/npm took over 600 s (is the registry reachable?)")
+        if done.returncode != 0:
+            shutil.rmtree(work, ignore_errors=True)
+            pytest.fail(f"npm ci of requirements/npm failed (exit {done.returncode}):\n"
+                        f"{done.stderr[-3000:]}")
+        work.rename(target)
+    return target / "node_modules"
+
+
+@pytest.fixture(scope="session")
+def reference_client() -> tuple[str, dict[str, str]]:
+    """(node, environment) to run tests/live_reference_client.cjs; skips where node is
+    absent, fails (never skips) where it is present and the pinned packages cannot be had."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node (Node.js >= 20) is not installed: the test with the protocol's "
+                    "reference client, @foxglove/ws-protocol, needs it (and npm)")
+    version = subprocess.run([node, "--version"], capture_output=True, text=True).stdout
+    major = int(version.strip().lstrip("v").split(".")[0] or 0)
+    if major < 20:
+        pytest.fail(f"node {version.strip()} is too old: @foxglove/rosmsg2-serialization, "
+                    "which the reference-client test decodes with, needs Node.js >= 20")
+    return node, dict(os.environ, NODE_PATH=str(_npm_install()))
+
+
+def _json_value(value):
+    """A value the reference client printed, as Python compares it: the strings it writes
+    for non-finite floats as floats, 64-bit integers (strings) as ints."""
+    if isinstance(value, dict):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_value(v) for v in value]
+    if value in ("NaN", "Infinity", "-Infinity"):
+        return float(value.replace("Infinity", "inf"))
+    return value
+
+
+def _fields(msg) -> dict:
+    """A ROS message as nested plain values (the reference client's JSON shape)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {name: _fields(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
+    return msg
+
+
+def _same(a, b) -> bool:
+    """Equal, with NaN equal to NaN (the observer's external_force when it has none)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not _port_open(port):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, f"nothing listens on port {port}"
+        time.sleep(0.1)
+
+
+def test_the_protocols_reference_client_decodes_the_estimates_of_the_run(
+        tmp_path, ros_domain, reference_client):
+    node, env = reference_client
+    want = 150  # 1.5 s at 100 Hz
+    stack = Stack(tmp_path, duration=10.0)
+    try:
+        _wait_for_port(stack.port, stack.proc)
+        client = subprocess.run(
+            [node, str(REFERENCE_CLIENT), f"ws://127.0.0.1:{stack.port}", "/evie/estimate",
+             str(want), "30"], capture_output=True, text=True, env=env, timeout=120)
+        stack.wait(timeout=90)
+    finally:
+        stack.close()
+    assert client.returncode == 0, client.stderr
+    events = [_json_value(json.loads(line)) for line in client.stdout.splitlines()]
+    assert events[0] == {"event": "open", "protocol": LEGACY_SUBPROTOCOL}
+    channels = {c["topic"]: c for e in events if e["event"] == "advertise"
+                for c in e["channels"]}
+    assert {"/evie/state", "/evie/estimate", "/diagnostics"} <= set(channels)
+    for topic, channel in channels.items():
+        type_name = STACK_TYPES[topic]
+        assert (channel["schemaName"], channel["encoding"], channel["schemaEncoding"]) == \
+            (type_name, "cdr", "ros2msg")
+        assert channel["schema"] == message_definition(type_name)
+    messages = [e["message"] for e in events if e["event"] == "message"]
+    assert len(messages) == want
+    recorded = _bag_estimates(stack.bag)
+    stamps = []
+    for msg in messages:
+        stamp = msg["header"]["stamp"]
+        stamps.append(stamp["sec"] * 1_000_000_000 + stamp["nanosec"])
+        same = _fields(recorded[stamps[-1]])  # KeyError: a stamp the run never had
+        assert _same(msg, same), (msg, same)  # every field, to the last bit
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert {m["status"] for m in messages} <= {0, 1, 2}
+
+
+async def _handshake(port: int, offered: list[str] | None) -> str | None:
+    """The subprotocol the bridge answers a client offering ``offered`` with, once the
+    client has its advertisements (raises InvalidStatus when it refuses)."""
+    async with connect(f"ws://127.0.0.1:{port}", subprotocols=offered) as ws:
+        client = Client(ws)
+        await client.until_advertised(["/diagnostics"], timeout=10.0)
+        assert client.channels["/diagnostics"]["schemaName"] == \
+            "diagnostic_msgs/msg/DiagnosticArray"
+        return ws.subprotocol
+
+
+def test_each_client_is_answered_with_the_name_it_offered_sdk_first(ros_context):
+    from evie_bringup.live.bridge import LiveBridge
+
+    bridge = LiveBridge(port=0, context=ros_context)  # its own /diagnostics: one channel
+    try:
+        deadline = time.monotonic() + 10.0
+        while "/diagnostics" not in bridge.advertised and time.monotonic() < deadline:
+            bridge.discover()  # nothing spins the bridge here: its graph poll, by hand
+        answers = {tuple(o): asyncio.run(_handshake(bridge.port, o)) for o in (
+            [SUBPROTOCOL], [LEGACY_SUBPROTOCOL], [LEGACY_SUBPROTOCOL, SUBPROTOCOL],
+            [SUBPROTOCOL, LEGACY_SUBPROTOCOL], ["other", LEGACY_SUBPROTOCOL])}
+        refused = []
+        for offered in (["other"], None):  # the SDK's own refusal, passed through
+            with pytest.raises(InvalidStatus) as err:
+                asyncio.run(_handshake(bridge.port, offered))
+            refused.append(err.value.response.status_code)
+    finally:
+        bridge.destroy_node()
+    assert answers == {
+        (SUBPROTOCOL,): SUBPROTOCOL,
+        (LEGACY_SUBPROTOCOL,): LEGACY_SUBPROTOCOL,
+        (LEGACY_SUBPROTOCOL, SUBPROTOCOL): SUBPROTOCOL,
+        (SUBPROTOCOL, LEGACY_SUBPROTOCOL): SUBPROTOCOL,
+        ("other", LEGACY_SUBPROTOCOL): LEGACY_SUBPROTOCOL,
+    }
+    assert refused == [400, 400]
+    with pytest.raises(ConnectionRefusedError):  # the front stopped with the bridge
+        socket.create_connection(("127.0.0.1", bridge.port), timeout=5).close()
 
 
 def _tcp_queues(local_port: int, remote_port: int) -> tuple[int, int]:
@@ -225,18 +408,20 @@ def _tcp_queues(local_port: int, remote_port: int) -> tuple[int, int]:
 
 
 async def _stuck_client_rates(stack: Stack, graph: Graph) -> dict:
-    """The loop's state rate for 3 s with no client, then 3 s with a client subscribed to
-    every channel that never reads (its socket fills; the server must drop, not wait): as
-    the test's own subscriber receives /evie/state. A watcher that reads stays connected
-    throughout, so both windows have the bridge up."""
+    """The loop's state rate, as the test's own subscriber receives /evie/state, for 3 s
+    with a watcher that reads /evie/state, then 3 s with, besides it, a client subscribed to
+    every channel that never reads (its socket fills; the server must drop, not wait). The
+    watcher's frames are read in this process, beside the test's subscriber: one topic of
+    them, so that this process keeps up on a loaded machine."""
     watcher = await Client.open(stack.port)
     await watcher.until_advertised(STACK_TYPES)
+    await watcher.subscribe(1, "/evie/state")
     deadline = time.monotonic() + 30.0
     while not graph.states and time.monotonic() < deadline:  # until the simulator runs
         await watcher.read(0.1)
     await watcher.read(1.0)
     t0 = time.monotonic_ns()
-    await asyncio.sleep(3.0)
+    await watcher.read(3.0)
     t1 = time.monotonic_ns()
     # a small receive buffer: the kernel holds little for it, the server's backlog the rest
     sock = socket.create_connection(("127.0.0.1", stack.port))
@@ -246,11 +431,13 @@ async def _stuck_client_rates(stack: Stack, graph: Graph) -> dict:
     await stuck.until_advertised(STACK_TYPES)  # its last read
     for i, topic in enumerate(STACK_TYPES):
         await stuck.subscribe(i + 1, topic)
-    await asyncio.sleep(1.0)  # its socket buffers fill
+    await watcher.read(1.0)  # its socket buffers fill
     t2 = time.monotonic_ns()
-    await asyncio.sleep(3.0)
+    n2 = len(watcher.frames)
+    await watcher.read(3.0)
     t3 = time.monotonic_ns()
     result = {"without": graph.state_rate(t0, t1), "with": graph.state_rate(t2, t3),
+              "watcher_rate": (len(watcher.frames) - n2) / ((t3 - t2) * 1e-9),
               "watched": await graph.until_subscriptions(watcher, sorted(STACK_TYPES))}
     # the kernel's view of the stuck connection: bytes the server could not send yet
     result["server_unsent"] = _tcp_queues(stack.port, sock.getsockname()[1])[0]
@@ -272,6 +459,8 @@ def test_a_client_that_never_reads_does_not_slow_the_loop(tmp_path, graph):
     assert rates["server_unsent"] > 0, rates
     assert rates["without"] > 70.0  # realtime at 100 Hz (a loaded machine skips some ticks)
     assert rates["with"] >= 0.8 * rates["without"], rates
+    # and the watcher beside it was served all along
+    assert rates["watcher_rate"] >= 0.8 * rates["with"], rates
 
 
 def test_a_taken_port_is_one_line_and_a_non_zero_exit(ros_domain):
@@ -317,6 +506,36 @@ def test_the_bridge_dies_with_a_killed_stack(tmp_path, ros_domain):
         stack.close()
 
 
+def test_live_under_a_namespace_writes_that_robots_layout(tmp_path, ros_domain):
+    import signal
+
+    layout = tmp_path / "lab.json"
+    live = subprocess.Popen([sys.executable, str(BIN / "live"), "--port", "0", "--namespace",
+                             "lab", "--layout", str(layout)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not layout.exists() and live.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        live.send_signal(signal.SIGINT)
+        out, err = live.communicate(timeout=30)
+    finally:
+        if live.poll() is None:
+            live.kill()
+            live.communicate()
+    assert live.returncode == 0, err
+    assert f"live: layout of /lab in {layout} (Foxglove: Layouts, import from file)" in \
+        out.splitlines()
+    assert _layout_topics(json.loads(layout.read_text())) == {
+        "/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate", "/lab/evie/pump_cmd",
+        "/diagnostics"}
+    bad = subprocess.run([sys.executable, str(BIN / "live"), "--namespace", "2lab"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert bad.stderr.startswith("live: error: namespace must be /name") and \
+        len(bad.stderr.strip().splitlines()) == 1
+
+
 def test_relative_topics_are_served_in_the_bridges_namespace(ros_context, spin_until):
     from rclpy.experimental import EventsExecutor
 
@@ -358,15 +577,30 @@ async def _advertised(port: int, topics: list[str]) -> dict:
     return client.channels
 
 
-def test_under_a_namespace_the_stack_serves_its_robots_topics(tmp_path, ros_domain):
+def _layout_topics(layout: dict) -> set[str]:
+    """Every topic the panels of a Foxglove layout name."""
+    configs = layout["configById"].values()
+    return ({p["value"].split(".")[0] for c in configs for p in c.get("paths", [])}
+            | {c["topicToRender"] for c in configs if "topicToRender" in c})
+
+
+def test_under_a_namespace_the_stack_serves_its_robots_topics_and_their_layout(
+        tmp_path, ros_domain):
     stack = Stack(tmp_path, 6.0, "--namespace", "lab")
-    want = ["/lab/evie/state", "/lab/evie/estimate", "/lab/evie/pump_cmd", "/lab/clock",
-            "/diagnostics"]
+    want = ["/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate", "/lab/evie/pump_cmd",
+            "/lab/clock", "/diagnostics"]
     try:
         channels = asyncio.run(_advertised(stack.port, want))
-        stack.wait(timeout=90)
+        out = stack.wait(timeout=90)
     finally:
         stack.close()
     assert set(want) <= set(channels)
     assert not {"/evie/state", "/evie/estimate"} & set(channels)
     assert channels["/lab/evie/estimate"]["schemaName"] == "evie_msgs/msg/GroundEffectEstimate"
+    layout = tmp_path / "out" / "evie_live_lab.json"
+    assert f"stack: Foxglove layout of this robot: {layout}" in out.splitlines()
+    shown = _layout_topics(json.loads(layout.read_text()))
+    # every panel shows a topic the bridge serves for this robot: none is left empty
+    assert shown == {"/lab/evie/state", "/lab/evie/truth", "/lab/evie/estimate",
+                     "/lab/evie/pump_cmd", "/diagnostics"}
+    assert shown <= set(channels)

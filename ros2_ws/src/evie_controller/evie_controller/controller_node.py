@@ -87,7 +87,8 @@ class ControllerNode(ManagedNode):
         self._msg = PumpCommand()  # refilled for every command
         self._estimates = TrustedSubscription(self, GroundEffectEstimate, ESTIMATE,
                                               self._on_estimate, CONTROL_QOS,
-                                              self._values["estimate_source"])
+                                              self._values["estimate_source"],
+                                              "estimate_source")
         # Watchdog on the steady clock: it guards the link from the observer, so a stalled
         # (sim) clock must not stall it. (Diagnostics too, in every state: ManagedNode.)
         self._wd_timer = self.create_timer(self._runtime.watchdog.tick,
@@ -100,10 +101,12 @@ class ControllerNode(ManagedNode):
             f"{self._setup.delay_source}")
         if self._setup.safety_note:  # a safety limit allow_unsafe_limits let through
             self.get_logger().warning(self._setup.safety_note)
+        if self._setup.derived_note:
+            self.get_logger().info(self._setup.derived_note)
 
     def _new_runtime(self) -> ControllerRuntime:
         return ControllerRuntime(self._law, self._config, self._values["stamp_jump"],
-                                 self._values["timeline_confirm"])
+                                 self._values["timeline_confirm"], self.plant)
 
     def _activate(self) -> None:
         """Command from a fresh watchdog; after a deactivate, from a law designed afresh (its
@@ -240,6 +243,10 @@ class ControllerNode(ManagedNode):
             level, message = diagnostics.WARN, "no estimate yet"
         else:
             level, message = diagnostics.OK, f"{law.mode} control"
+            if self._runtime.reacting:
+                level = diagnostics.WARN
+                message = (f"model mismatch: {self._config.on_model_mismatch} in charge "
+                           f"(law {law.mode})")
         v_eq = self._config.limits.voltage(law.equilibrium.thrust)
         values = {
             "mode": law.mode,
@@ -253,6 +260,7 @@ class ControllerNode(ManagedNode):
             "setpoint range [m]": f"[{law.setpoints.h_min:.6g}, {law.setpoints.h_max:.6g}]",
             "setpoint range source": self._setup.region_note,
             "k_T [N/V^2]": f"{self._config.limits.k_thrust:.6g} ({self._setup.kt_source})",
+            "safe voltage [V]": f"{self._config.safe_voltage:.4g}",
             "input delay": f"{self._config.input_delay} ({self._setup.delay_source})",
             "model_file": str(self.model_path),
         }

@@ -51,7 +51,7 @@ from evie_controller.messages import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common.node import LOOP_QOS, freeze_heap
-from evie_ros_common.processes import PARENT_ENV, discovery_range, reserve_domain
+from evie_ros_common.processes import child_env, discovery_range, enclave_args, reserve_domain
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.topics import (
     APPLY_FORCE,
@@ -77,6 +77,9 @@ EXECUTABLES = {
 }
 #: The lifecycle nodes, in the order the stack configures and activates them.
 MANAGED = (OBSERVER, CONTROLLER)
+#: The SROS2 enclave of the stack's own process (docs/security.md): its director, its
+#: recorder, and in one process every node.
+STACK_ENCLAVE = "evie_stack"
 # The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
 CONTROL_QOS = LOOP_QOS
 
@@ -233,7 +236,8 @@ def _remaps(namespace: str, node: str) -> list[str]:
 
 
 def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
-    args = ["--ros-args", *_remaps(namespace, node)]
+    """A node process's ``--ros-args``: its remaps, its SROS2 enclave, its parameters."""
+    args = ["--ros-args", *_remaps(namespace, node), *enclave_args(namespace, node)]
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -305,7 +309,9 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
         Overrides the scenario's: the robot's namespace (every node, topic and service of
         the run under it; ``/clock`` and ``/diagnostics`` stay global).
     live : int, optional
-        Serve the run to Foxglove on this port (``evie_bringup.live``, a child process).
+        Serve the run to Foxglove on this port (``evie_bringup.live``, a node of this
+        process), and write the layout of its robot to ``output_dir``
+        (``live_cli.layout_path``).
 
     Raises
     ------
@@ -324,14 +330,17 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range()
     with _domain(domain_id) as domain:
         context = rclpy.Context()
-        rclpy.init(context=context, domain_id=domain)
+        # The stack's own participant (recorder, director, in-process nodes): its enclave.
+        rclpy.init(args=["stack", "--ros-args", *enclave_args(ns, STACK_ENCLAVE)],
+                   context=context, domain_id=domain)
         children: dict[str, subprocess.Popen] = {}
-        recorder = live_child = None
+        recorder = bridge = None
         executor = EventsExecutor(context=context)
         start = time.monotonic()
         try:
-            if live is not None:  # as the other node processes: the robot's namespace
-                live_child = live_cli.spawn(live, domain, _remaps(ns, "evie_live"))
+            if live is not None:
+                bridge = _live_bridge(live, output_dir, ns, context, progress)
+                executor.add_node(bridge)
             if bag is not None:
                 recorder = _make_recorder(scenario, bag, context, overwrite)  # under ns
                 executor.add_node(recorder)
@@ -355,11 +364,37 @@ def run(scenario: Scenario, output_dir: Path, *, process: str | None = None,
                 executor.add_node(nodes["evie_excitation"])
             _run_to_end(executor, director, nodes, children, recorder, OBSERVER in params)
         finally:
+            if bridge is not None:
+                bridge.close()  # its clients disconnected before the nodes stop
             summary = _shut_down(executor, children, recorder, context, progress)
-            _stop_children({"live": live_child} if live_child else {})
     wall = time.monotonic() - start
     messages = {t.topic: t.messages for t in summary.topics} if summary is not None else {}
     return RunResult(scenario, bag, director.sim_time, wall, director.steps, messages)
+
+
+def _live_bridge(port: int, output_dir: Path, ns: str, context: Any, progress: bool) -> Node:
+    """The Foxglove bridge of ``stack --live``, after writing the layout of the run's robot
+    beside its bag (``live_cli.layout_path``).
+
+    It is a node of the stack's own process, on its executor: the loop's messages reach it
+    inside the process (DDS's intra-process delivery: no transport, no receiving thread) and
+    wait in its queues until it forwards them, every 40 ms, in one batch
+    (``evie_bringup.live.bridge``). As a process of its own it cost about a third more of
+    the stack's CPU with one client watching (docs/live.md has the figures).
+    """
+    from evie_bringup.live.bridge import LiveBridge  # foxglove only with --live
+    from evie_bringup.live.layout import write_layout
+
+    live_cli.check_port(port)  # the stack's own one line (--live PORT)
+    path = live_cli.layout_path(output_dir, ns)
+    try:
+        write_layout(path, ns)
+    except OSError as err:
+        raise StackError(f"cannot write the Foxglove layout {path}: "
+                         f"{err.strerror or err}") from None
+    if progress:
+        print(f"stack: Foxglove layout of this robot: {path}", file=sys.stderr)
+    return LiveBridge(port=port, **_under(ns, context, "evie_live"))
 
 
 def _make_recorder(scenario: Scenario, bag: Path, context: Any, overwrite: bool) -> Any:
@@ -580,8 +615,7 @@ def _spawn(params: dict[str, dict[str, Any]], domain: int,
            namespace: str = "") -> dict[str, subprocess.Popen]:
     from ament_index_python.packages import get_package_prefix
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range(), **{PARENT_ENV: str(os.getpid())})
+    env = child_env(domain)  # the SROS2 variables among what passes through
     children = {}
     for name, node_params in params.items():
         package, exe = EXECUTABLES[name]

@@ -23,6 +23,10 @@ An estimator may say that its last update left the region it was identified on (
 ``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
 height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
 
+Every estimate carries its standard deviations, and every filtered sample feeds the online
+model check (``evie_estimator.observers.trust``, ``model_check``): while the check is in
+alarm, the estimates are MISMATCH (the model no longer fits the robot).
+
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
 that lie on a time line of their own (each a little after the previous) start a new time line
@@ -43,7 +47,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.models.error_model import ErrorModel
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
+from evie_estimator.observers.model_check import CheckConfig
+from evie_estimator.observers.trust import EstimateTrust
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
 
@@ -75,7 +82,10 @@ class Estimator(Protocol):
     ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``reset`` makes
     ``X0`` the estimate of the coming sample; ``update`` and ``predict`` return the estimate
     ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``; ``restore`` takes back a state that
-    ``snapshot`` gave (of the estimator's own type, opaque to the runtime).
+    ``snapshot`` gave (of the estimator's own type, opaque to the runtime). ``variance(n)``
+    is the variance of ``X`` from its own error covariance ``n`` samples after the last
+    update (0: at it), ``innovation_variance`` that of the height and velocity innovations
+    (``evie_estimator.observers.trust``).
     Optionally an estimator has a bool attribute ``out_of_range``, read after each update
     (True: that update left the estimator's identified region).
     """
@@ -94,6 +104,11 @@ class Estimator(Protocol):
 
     @property
     def nis(self) -> float: ...
+
+    @property
+    def innovation_variance(self) -> NDArray[np.float64]: ...
+
+    def variance(self, steps: int = 0) -> NDArray[np.float64]: ...
 
     def reset(self, X0: ArrayLike, u: ArrayLike | None = None) -> None: ...
 
@@ -114,6 +129,7 @@ class Status(IntEnum):
     OK = 0
     STALE = 1
     DEGRADED = 2
+    MISMATCH = 3
 
 
 @dataclass(frozen=True)
@@ -149,6 +165,8 @@ class RuntimeConfig:
         A stamp more than this [s] ahead of the time line is not on it.
     timeline_confirm : int
         Measurements in a row on a time line of their own that start a new one.
+    check : CheckConfig
+        The online model check (``evie_estimator.observers.model_check``).
     gate : GateConfig
         The measurement gate (``measurement_gate``: spikes, stuck readings, no echo).
     """
@@ -164,6 +182,7 @@ class RuntimeConfig:
     input_timeout: float = 0.02
     stamp_jump: float = 1.0
     timeline_confirm: int = 5
+    check: CheckConfig = field(default_factory=CheckConfig)
     gate: GateConfig = GateConfig()
 
 
@@ -188,6 +207,11 @@ class Estimate:
         [N] the known external force of the step that ended at the sample, as the estimator
         was fed it; NaN without an external force stream (a controller's measured
         disturbance, `evie_controller.mpc`).
+    std : ndarray, shape (4,)
+        Standard deviations of ``X`` [m, m/s, N, N] (NaN where unknown).
+    check : float
+        The model check's statistic over its threshold at the last filtered sample
+        (>= 1: in alarm; 0 during its warm-up).
     """
 
     stamp_ns: int
@@ -197,6 +221,8 @@ class Estimate:
     status: Status
     fresh: bool
     external_force: float = math.nan
+    std: NDArray[np.float64] = field(default_factory=lambda: np.full(4, math.nan))
+    check: float = 0.0
 
 
 @dataclass
@@ -224,6 +250,9 @@ class ObserverRuntime:
     external : {"sample", "command"} or None
         How a known external force stream is stamped (``evie_estimator.timebase``); None:
         no such stream, the external force input is 0.
+    error_model : ErrorModel, optional
+        The model's held-out error (``evie_estimator.observers.trust.error_model_of``): the
+        bands and the check's calibration; None: the filter's own variance.
 
     Raises
     ------
@@ -232,9 +261,11 @@ class ObserverRuntime:
     """
 
     def __init__(self, observer: Estimator, config: RuntimeConfig,
-                 external: InputKind | None = None) -> None:
+                 external: InputKind | None = None,
+                 error_model: ErrorModel | None = None) -> None:
         self._cfg = config
         self._dt_ns = round(observer.dt * 1e9)
+        self._error_model = error_model
         self._set_observer(observer)
         self._gate = MeasurementGate(config.gate, observer.dt)
         self._voltage = InputHold("command", math.nan)
@@ -256,6 +287,7 @@ class ObserverRuntime:
         self._was_stale = False
         self._X_anchor = np.zeros(4)
         self._out_of_range = False  # the last filtered update left the identified region
+        self._mismatch = False  # the model check is in alarm at the last filtered sample
 
     def _set_observer(self, observer: Estimator) -> None:
         names = tuple(observer.inputs)
@@ -267,6 +299,8 @@ class ObserverRuntime:
         self._obs = observer
         self._kinds = [KNOWN_INPUTS.index(n) for n in names]
         self._u0 = np.asarray(observer.u0, dtype=float)
+        self._i_push = names.index("external_force") if "external_force" in names else None
+        self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -327,10 +361,13 @@ class ObserverRuntime:
         a change of lifted form is fine).
         """
         if config is not None:
+            check_changed = config.check != self._cfg.check
             self._cfg = config
             self._gate.config = config.gate
             self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
                                       self._timeline.newest)
+            if check_changed and observer is None:
+                self.trust = EstimateTrust(self._obs, self._error_model, config.check)
         if observer is None:
             return
         if round(observer.dt * 1e9) != self._dt_ns:
@@ -408,6 +445,8 @@ class ObserverRuntime:
             self._external.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
         self._out_of_range = False
+        self._mismatch = False
+        self.trust.restart()
         self._gate.reset()
 
     def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
@@ -486,14 +525,18 @@ class ObserverRuntime:
             for j in range(first, n):
                 obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
+        u = self._inputs_at(stamp)
         known = self._external.value_at(stamp) if self._external is not None else None
-        X = self._gate.filter(obs, (h, w), self._inputs_at(stamp), stamp, known)
+        X = self._gate.filter(obs, (h, w), u, stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
         self._n.accepted += 1
         self._X_anchor = X
         self._out_of_range = bool(getattr(obs, "out_of_range", False))
         self._n.out_of_range += self._out_of_range
+        push = float(u[self._i_push]) if self._i_push is not None else 0.0
+        if self._gate.kept:  # a refused sample is no evidence for or against the model
+            self._mismatch = self.trust.on_update(X, push, obs.innovation, self._out_of_range)
 
     def _stale(self, now_ns: int) -> bool:
         timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
@@ -501,6 +544,8 @@ class ObserverRuntime:
                 or self._gate.blind_ns > timeout)
 
     def _quality(self, now_ns: int, nis: float) -> Status:
+        if self._mismatch:
+            return Status.MISMATCH
         recent_drop = (self._last_drop is not None
                        and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
         bad = recent_drop or nis > self._cfg.innovation_threshold or self._out_of_range
@@ -508,9 +553,10 @@ class ObserverRuntime:
 
     def status(self, now_ns: int) -> Status:
         """Status at node time ``now_ns``: STALE without an accepted measurement for
-        ``sensor_timeout``, else DEGRADED (an input dropped within ``degraded_hold``, the
-        last innovation above ``innovation_threshold``, or the last update out of the
-        estimator's identified range), else OK."""
+        ``sensor_timeout``, else MISMATCH while the model check is in alarm, else DEGRADED
+        (an input dropped within ``degraded_hold``, the last innovation above
+        ``innovation_threshold``, or the last update out of the estimator's identified
+        range), else OK."""
         return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
 
     def wall_status(self, now_ns: int, wall_ns: int) -> Status:
@@ -533,9 +579,16 @@ class ObserverRuntime:
         self._was_stale = status is Status.STALE
         ext = (self._external.value_at(int(stamp)) if self._external is not None
                else math.nan)
+        # steps since the last sample filtered (the gate's refused ones are predictions)
+        steps = 0 if fresh else round((int(stamp) - self._t_anchor + self._gate.blind_ns)
+                                      / self._dt_ns)
+        # (the trust's arrays are new ones each update, never changed in place)
+        std = self.trust.std if steps == 0 else self.trust.predicted_std(steps)
+        check = self.trust.check
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh, external_force=ext)
+                       fresh=fresh, external_force=ext, std=std,
+                       check=check.statistic / check.threshold if check.ready else 0.0)
         self._t_pub = int(stamp)
         self._last = est
         return est
