@@ -11,8 +11,11 @@ known external force, the force stamped t_k). In lockstep that is always at once
 the simulator publishes sample k only after that command; in real time the runtime waits
 for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
 filter predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k -
-t_last) / dt)``, then corrects; a measurement less than half a step after the last one is
-superseded (a sensor faster than the model).
+t_last) / dt)``, then corrects through the measurement gate
+(``evie_estimator.observers.measurement_gate``), which filters a sample, filters its height
+alone, or predicts it (a spike, a stuck reading); a measurement whose height is ``+inf`` (no
+echo) is a missing sample, predicted; a measurement less than half a step after the last one
+is superseded (a sensor faster than the model).
 
 Without measurements the runtime publishes the open-loop prediction of each sample once the
 node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
@@ -23,9 +26,9 @@ An estimator may say that its last update left the region it was identified on (
 ``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
 height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
 
-Every estimate carries its standard deviations, and every filtered sample feeds the online
-model check (``evie_estimator.observers.trust``, ``model_check``): while the check is in
-alarm, the estimates are MISMATCH (the model no longer fits the robot).
+Every estimate carries its standard deviations, and every sample the gate filtered whole
+feeds the online model check (``evie_estimator.observers.trust``, ``model_check``): while
+the check is in alarm, the estimates are MISMATCH (the model no longer fits the robot).
 
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
