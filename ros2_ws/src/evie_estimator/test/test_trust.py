@@ -197,7 +197,9 @@ class TestRuntime:
     def runtime(self):
         from evie_estimator.observers.config import build_observer, resolve_values
 
-        v = resolve_values({"external_force_topic": "evie/truth"})
+        # the records are noise-free: every height repeats, which the measurement gate takes
+        # for a stuck sensor
+        v = resolve_values({"external_force_topic": "evie/truth", "stuck_samples": 0})
         return build_observer(v, load_model(resolve_model_path("default"))).runtime()
 
     @staticmethod

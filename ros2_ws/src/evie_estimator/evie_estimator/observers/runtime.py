@@ -11,8 +11,11 @@ known external force, the force stamped t_k). In lockstep that is always at once
 the simulator publishes sample k only after that command; in real time the runtime waits
 for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
 filter predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k -
-t_last) / dt)``, then corrects; a measurement less than half a step after the last one is
-superseded (a sensor faster than the model).
+t_last) / dt)``, then corrects through the measurement gate
+(``evie_estimator.observers.measurement_gate``), which filters a sample, filters its height
+alone, or predicts it (a spike, a stuck reading); a measurement whose height is ``+inf`` (no
+echo) is a missing sample, predicted; a measurement less than half a step after the last one
+is superseded (a sensor faster than the model).
 
 Without measurements the runtime publishes the open-loop prediction of each sample once the
 node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
@@ -23,9 +26,9 @@ An estimator may say that its last update left the region it was identified on (
 ``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
 height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
 
-Every estimate carries its standard deviations, and every filtered sample feeds the online
-model check (``evie_estimator.observers.trust``, ``model_check``): while the check is in
-alarm, the estimates are MISMATCH (the model no longer fits the robot).
+Every estimate carries its standard deviations, and every sample the gate filtered whole
+feeds the online model check (``evie_estimator.observers.trust``, ``model_check``): while
+the check is in alarm, the estimates are MISMATCH (the model no longer fits the robot).
 
 Stamps must lie on one time line: a measurement older than the newest accepted one, or more
 than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
@@ -48,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.models.error_model import ErrorModel
+from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig
 from evie_estimator.observers.trust import EstimateTrust
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
@@ -166,6 +170,8 @@ class RuntimeConfig:
         Measurements in a row on a time line of their own that start a new one.
     check : CheckConfig
         The online model check (``evie_estimator.observers.model_check``).
+    gate : GateConfig
+        The measurement gate (``measurement_gate``: spikes, stuck readings, no echo).
     """
 
     sensor_timeout: float = 0.1
@@ -180,6 +186,7 @@ class RuntimeConfig:
     stamp_jump: float = 1.0
     timeline_confirm: int = 5
     check: CheckConfig = field(default_factory=CheckConfig)
+    gate: GateConfig = GateConfig()
 
 
 @dataclass(frozen=True)
@@ -263,6 +270,7 @@ class ObserverRuntime:
         self._dt_ns = round(observer.dt * 1e9)
         self._error_model = error_model
         self._set_observer(observer)
+        self._gate = MeasurementGate(config.gate, observer.dt)
         self._voltage = InputHold("command", math.nan)
         self._external = InputHold(external, 0.0) if external is not None else None
         self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm)
@@ -325,7 +333,13 @@ class ObserverRuntime:
             "new_timelines": self._n.new_timelines,
             "stale_episodes": self._stale_events,
             "out_of_range": self._n.out_of_range,
+            **self._gate.counts,
         }
+
+    @property
+    def gate(self) -> MeasurementGate:
+        """The measurement gate (its counts and its latest verdicts)."""
+        return self._gate
 
     @property
     def started(self) -> bool:
@@ -352,6 +366,7 @@ class ObserverRuntime:
         if config is not None:
             check_changed = config.check != self._cfg.check
             self._cfg = config
+            self._gate.config = config.gate
             self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
                                       self._timeline.newest)
             if check_changed and observer is None:
@@ -360,6 +375,7 @@ class ObserverRuntime:
             return
         if round(observer.dt * 1e9) != self._dt_ns:
             raise ObserverModelError("a new observer must run at the same dt")
+        self._gate.reset()
         if self._anchor is None:
             self._set_observer(observer)
             return
@@ -390,6 +406,11 @@ class ObserverRuntime:
         lo_h, hi_h = self._cfg.height_range
         lo_w, hi_w = self._cfg.velocity_range
         reason = None
+        if height == math.inf:  # no echo (REP 117): a missing sample, answered predicted
+            self._gate.no_echo()
+            if self._is_next_sample(stamp_ns):
+                self._pending.append((stamp_ns, height, velocity, wall_ns, False))
+            return None
         if not (math.isfinite(height) and math.isfinite(velocity)):
             reason = "non_finite"
         elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
@@ -429,6 +450,7 @@ class ObserverRuntime:
         self._out_of_range = False
         self._mismatch = False
         self.trust.restart()
+        self._gate.reset()
 
     def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
         newest = self._timeline.newest
@@ -501,11 +523,14 @@ class ObserverRuntime:
             obs.restore(self._anchor)
             # Bridge a gap open loop on the model grid, at most max_predict_steps.
             first = max(1, n - self._cfg.max_predict_steps)
+            if first > 1:  # the model has forgotten its state: nothing to gate against
+                self._gate.reset()
             for j in range(first, n):
                 obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
         u = self._inputs_at(stamp)
-        X = obs.update((h, w), u)
+        known = self._external.value_at(stamp) if self._external is not None else None
+        X = self._gate.filter(obs, (h, w), u, stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
         self._n.accepted += 1
@@ -513,10 +538,13 @@ class ObserverRuntime:
         self._out_of_range = bool(getattr(obs, "out_of_range", False))
         self._n.out_of_range += self._out_of_range
         push = float(u[self._i_push]) if self._i_push is not None else 0.0
-        self._mismatch = self.trust.on_update(X, push, obs.innovation, self._out_of_range)
+        if self._gate.kept:  # a refused sample is no evidence for or against the model
+            self._mismatch = self.trust.on_update(X, push, obs.innovation, self._out_of_range)
 
     def _stale(self, now_ns: int) -> bool:
-        return self._last_rx is None or now_ns - self._last_rx > self._cfg.sensor_timeout * 1e9
+        timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
+        return (self._last_rx is None or now_ns - self._last_rx > timeout
+                or self._gate.blind_ns > timeout)
 
     def _quality(self, now_ns: int, nis: float) -> Status:
         if self._mismatch:
@@ -554,7 +582,9 @@ class ObserverRuntime:
         self._was_stale = status is Status.STALE
         ext = (self._external.value_at(int(stamp)) if self._external is not None
                else math.nan)
-        steps = 0 if fresh else round((int(stamp) - self._t_anchor) / self._dt_ns)
+        # steps since the last sample filtered (the gate's refused ones are predictions)
+        steps = 0 if fresh else round((int(stamp) - self._t_anchor + self._gate.blind_ns)
+                                      / self._dt_ns)
         # (the trust's arrays are new ones each update, never changed in place)
         std = self.trust.std if steps == 0 else self.trust.predicted_std(steps)
         check = self.trust.check
@@ -598,10 +628,10 @@ class ObserverRuntime:
                 # correction (a controller has answered that sample already and drops it)
                 self._n.late_measurements += 1
                 t_pub = self._t_pub
-                out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+                out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
                 self._t_pub = t_pub
                 continue
-            out.append(self._estimate(now_ns, stamp, self._X_anchor, fresh=True))
+            out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
         if not self._pending and self._anchor is not None:
             # the node clock on the samples' time base (they differ when the node does not
             # run on the source's sim time): the offset seen at the last accepted sample
