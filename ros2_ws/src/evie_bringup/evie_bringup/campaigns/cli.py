@@ -29,8 +29,12 @@ def _parser() -> OneLineParser:
                    " a LocalCluster of this machine's cores)")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one "
                    "per core)")
-    p.add_argument("--batch-size", type=int, help="runs per Dask task (default: about eight "
-                   "tasks a worker, at most 25 runs each)")
+    p.add_argument("--batch-size", type=int, help="runs per Dask task (default: from the "
+                   "measured cost of a run, 100 ms or more: batched, an even share per worker "
+                   "of at most 256 runs stepped together)")
+    p.add_argument("--one-at-a-time", action="store_true", help="run every run alone "
+                   "through simulate's cores, as before the batched loop (the runs' figures "
+                   "are the same; the rows' path says which ran them)")
     p.add_argument("--resume", action="store_true", help="go on with the campaign in DIR: "
                    "run only what is missing")
     p.add_argument("--keep-bags", choices=KEEP_BAGS, default="failed", help="write the bags "
@@ -94,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = load_campaign(args.campaign)
         run = run_campaign(spec, args.output, scheduler=args.scheduler, workers=args.workers,
                            batch_size=args.batch_size, resume=args.resume,
+                           batched=not args.one_at_a_time,
                            progress=lambda d, n, f, r: line.show(
                                f"{d}/{n} runs, {f} failed to run, {r:.2f} runs/s"))
         line.done()

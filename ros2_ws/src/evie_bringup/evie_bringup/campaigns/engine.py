@@ -3,7 +3,8 @@
 By default a ``LocalCluster`` of worker processes (one thread each: the cores are
 single-threaded numpy) on this machine; with ``scheduler`` an existing cluster
 (``tcp://HOST:8786``), whose workers need this workspace installed and sourced. The client
-submits one task per batch of runs (:func:`evie_bringup.campaigns.runner.run_batch`), writes
+submits one task per batch of runs (:func:`evie_bringup.campaigns.runner.run_batch`: by
+default through the batched loop, the runs of a task stepped together as arrays), writes
 each batch's rows as a part the moment it comes back (:class:`.results.PartStore`), and shows
 runs done, failed and the rate. A worker that dies takes its tasks with it and the scheduler
 runs them again elsewhere; a batch's part is written once, by the client, so no run is lost
@@ -27,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from evie_bringup.campaigns.results import PartStore
-from evie_bringup.campaigns.runner import run_batch, run_one
+from evie_bringup.campaigns.runner import run_batch
 from evie_bringup.campaigns.spec import CampaignError, CampaignSpec
 
 __all__ = ["CampaignRun", "SchedulerLostError", "batches", "fingerprint", "run_campaign",
@@ -37,6 +38,13 @@ __all__ = ["CampaignRun", "SchedulerLostError", "batches", "fingerprint", "run_c
 CONNECT_TIMEOUT = 10.0
 #: How long closing the client may take once its scheduler is gone [s].
 CLOSE_TIMEOUT = 5.0
+#: [s] least a task should cost (Dask's advice: tasks of 100 ms or more).
+MIN_TASK_SECONDS = 0.1
+#: Most runs a batched task steps together: past about this many the arrays cost as much
+#: per run as they save (benchmarks/bench_campaign.py prints the best size).
+BATCH_RUNS = 256
+#: Most runs a task of the one-at-a-time path takes (progress and balance).
+SINGLE_RUNS = 25
 
 
 class SchedulerLostError(CampaignError):
@@ -121,19 +129,36 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     return Client(cluster), cluster
 
 
-def _batch_size(pending: int, workers: int, size: int | None) -> int:
-    """``size``, or about eight batches a worker (progress and balance) of at most 25 runs."""
+def _batch_size(pending: int, workers: int, size: int | None, per_run: float,
+                batched: bool) -> int:
+    """``size``, or the runs a task takes: at least ``MIN_TASK_SECONDS`` of measured cost
+    (``per_run`` [s], a worker's warm-up run), and, batched, an even share of the pending
+    runs per worker up to ``BATCH_RUNS`` (the larger the batch, the cheaper a run), else
+    about eight tasks a worker of at most ``SINGLE_RUNS``."""
     if size:
         return size
-    return max(1, min(25, math.ceil(pending / max(1, 8 * workers))))
+    least = max(1, math.ceil(MIN_TASK_SECONDS / per_run)) if per_run > 0 else 1
+    if batched:
+        share = min(BATCH_RUNS, math.ceil(pending / max(1, workers)))
+    else:
+        share = min(SINGLE_RUNS, math.ceil(pending / max(1, 8 * workers)))
+    return max(1, least, share)
+
+
+def _warm(spec: CampaignSpec, index: int, batched: bool) -> float:
+    """A worker's first run (imports, the model files read): its cost [s]."""
+    start = time.perf_counter()
+    run_batch(spec, [index], batched)
+    return time.perf_counter() - start
 
 
 def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
                  workers: int | None = None, batch_size: int | None = None,
                  resume: bool = False,
-                 progress: Callable[[int, int, int, float], None] | None = None
-                 ) -> CampaignRun:
-    """Run every run of ``spec`` without a part in ``out`` on Dask; write their parts.
+                 progress: Callable[[int, int, int, float], None] | None = None,
+                 batched: bool = True) -> CampaignRun:
+    """Run every run of ``spec`` without a part in ``out`` on Dask; write their parts
+    (``batched`` false: every run through the one-at-a-time path).
 
     ``progress(done, total, failed, rate)`` is called as batches come back.
 
@@ -155,17 +180,18 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
         done = store.done()
         pending = [i for i in range(spec.n_runs) if i not in done]
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
-        size = _batch_size(len(pending), n_workers, batch_size)
         failed = 0
         warm = time.monotonic()
+        per_run = 0.0
         if pending:  # every worker imports the cores and reads the models once, untimed
-            client.run(run_one, spec, pending[0])
+            per_run = max(client.run(_warm, spec, pending[0], batched).values())
+        size = _batch_size(len(pending), n_workers, batch_size, per_run, batched)
         start = time.monotonic()
         if pending:
             from distributed import as_completed
 
             spec_future = client.scatter(spec, broadcast=True)
-            futures = [client.submit(run_batch, spec_future, b, pure=False)
+            futures = [client.submit(run_batch, spec_future, b, batched, pure=False)
                        for b in batches(pending, size)]
             for future in as_completed(futures):
                 rows = future.result()

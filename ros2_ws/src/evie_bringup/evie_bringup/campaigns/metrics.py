@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["CONTACT_HEIGHT", "ESCAPE_HEIGHT", "SETTLE_BAND", "METRIC_UNITS", "Series",
-           "run_metrics"]
+           "run_metrics", "figures"]
 
 #: Below this gap [m] the robot touches the surface.
 CONTACT_HEIGHT = 0.2e-3
@@ -130,6 +130,20 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
         The observer's physically possible heights [m].
     """
     truth, est = series.arrays()
+    return figures(truth, est, np.array(series.state, dtype=float),
+                   np.array(series.command, dtype=float), dt=dt, setpoints=setpoints,
+                   default_setpoint=default_setpoint, pushes=pushes, duration=duration,
+                   voltage_limits=voltage_limits, height_range=height_range)
+
+
+def figures(truth: NDArray[np.float64], est: NDArray[np.float64],
+            measured: NDArray[np.float64], volts: NDArray[np.float64], *, dt: float,
+            setpoints: Sequence[tuple[float, float]], default_setpoint: float,
+            pushes: Sequence[tuple[float, float]], duration: float,
+            voltage_limits: tuple[float, float], height_range: tuple[float, float]
+            ) -> dict[str, Any]:
+    """:func:`run_metrics` of a run's series as arrays (``Series.arrays``, the measured
+    heights and the commands): what a batched run hands over, no message built."""
     t, h = truth[:, 0] * 1e-9, truth[:, 1]
     err = h - _setpoints(t, setpoints, default_setpoint)
     above = np.nonzero(h > ESCAPE_HEIGHT)[0]
@@ -143,11 +157,9 @@ def run_metrics(series: Series, *, dt: float, setpoints: Sequence[tuple[float, f
     idx = np.array([r for r in rows if r is not None], dtype=int)
     fg_fit, fg_rmse = _fit(truth[idx, 2], est[have, 1])
     fd_fit, fd_rmse = _fit(truth[idx, 3], est[have, 2])
-    volts = np.array(series.command, dtype=float)
     lo, hi = voltage_limits
     status = est[:, 3].astype(int)
     flagged = np.nonzero(status == _MISMATCH)[0]
-    measured = np.array(series.state, dtype=float)
     return {
         "height_error_rms": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
         "height_error_max": float(np.max(np.abs(err))) if err.size else math.nan,

@@ -22,7 +22,7 @@ from evie_bringup.campaigns.spec import CampaignSpec
 
 __all__ = ["PartStore", "write_table", "read_table"]
 
-_FIXED_UNITS = {"run": "", "seed": "", "outcome": "", "failed": "", "error": ""}
+_FIXED_UNITS = {"run": "", "seed": "", "outcome": "", "failed": "", "error": "", "path": ""}
 
 
 class PartStore:

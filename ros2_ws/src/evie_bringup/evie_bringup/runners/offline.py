@@ -47,7 +47,8 @@ from evie_bringup.runners.scenario import (
 )
 from evie_ros_common.topics import TRUTH, resolve
 
-__all__ = ["OfflineResult", "run_offline", "Emit"]
+__all__ = ["OfflineResult", "run_offline", "Emit", "ControllerCore", "ModelLoader",
+           "load_model_file", "loop_values", "schedule_forces"]
 
 #: ``emit(topic, message, log_time_ns)``: where the run's messages go.
 Emit = Callable[[str, Any, int], None]
@@ -73,48 +74,87 @@ def _node_values(params: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in params.items() if k != "use_sim_time"}
 
 
-class _Loop:
-    """Observer and controller cores as the two nodes wire them."""
+#: ``load(path) -> model``: how a run reads its model file (a campaign's worker keeps them).
+ModelLoader = Callable[[str], Any]
 
-    def __init__(self, scenario: Scenario, params: dict[str, dict[str, Any]]) -> None:
+
+def load_model_file(name: str) -> Any:
+    """The model a node's ``model_file`` parameter names (``""`` or ``default``: the shipped
+    one), read from its file."""
+    from evie_estimator.models.model_file import load_model, resolve_model_path
+
+    return load_model(resolve_model_path(name))
+
+
+class ControllerCore:
+    """The controller node's core as simulate runs it: its runtime on the parameter values
+    ``values`` and ``model``, and what the node does on a ``height_setpoint`` change."""
+
+    def __init__(self, values: dict[str, Any], model: Any) -> None:
         from evie_controller.controller_setup import configure
-        from evie_controller.controller_setup import resolve_values as controller_values
         from evie_controller.design import LiftedPlant
         from evie_controller.factory import build_law
         from evie_controller.runtime import ControllerRuntime
-        from evie_estimator.models.model_file import load_model, resolve_model_path
-        from evie_estimator.observers.config import build_observer
-        from evie_estimator.observers.config import resolve_values as observer_values
 
-        ov = observer_values(_node_values(params[OBSERVER]))
-        if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
-            raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
-                               f"offline, only {_TRUTH_TOPIC} (or none) exists")
-        model = load_model(resolve_model_path(ov["model_file"]))
-        self.external = bool(ov["external_force_topic"])
-        self.observer = build_observer(ov, model).runtime()
-        cv = controller_values(_node_values(params[CONTROLLER]))
-        cmodel = load_model(resolve_model_path(cv["model_file"]))
-        self._plant = LiftedPlant.from_lifted(cmodel)
-        self._model, self._values = cmodel, cv
+        self._plant = LiftedPlant.from_lifted(model)
+        self._model, self._values = model, values
         self._configure, self._build_law = configure, build_law
-        setup = configure(cv, cmodel)
-        self.controller = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
-                                            cv["stamp_jump"], cv["timeline_confirm"],
-                                            self._plant)
-        self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
+        setup = configure(values, model)
+        self.runtime = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
+                                         values["stamp_jump"], values["timeline_confirm"],
+                                         self._plant)
 
     def set_setpoint(self, height: float) -> None:
         """What the controller node does on a ``height_setpoint`` parameter change."""
         values = {**self._values, "height_setpoint": height}
         setup = self._configure(values, self._model)
-        law = self._build_law(setup.config, self._plant, previous=self.controller.law)
+        law = self._build_law(setup.config, self._plant, previous=self.runtime.law)
         self._values = values
-        self.controller.reconfigure(law, setup.config)
+        self.runtime.reconfigure(law, setup.config)
 
 
-def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> OfflineResult:
-    """Run ``scenario`` to its end through the cores; every message goes to ``emit``.
+def loop_values(params: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The observer's and the controller's resolved parameter values of a scenario's node
+    parameters.
+
+    Raises
+    ------
+    BringupError
+        An observer external_force_topic the offline run cannot provide.
+    """
+    from evie_controller.controller_setup import resolve_values as controller_values
+    from evie_estimator.observers.config import resolve_values as observer_values
+
+    ov = observer_values(_node_values(params[OBSERVER]))
+    if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
+        raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
+                           f"offline, only {_TRUTH_TOPIC} (or none) exists")
+    return ov, controller_values(_node_values(params[CONTROLLER]))
+
+
+class _Loop:
+    """Observer and controller cores as the two nodes wire them."""
+
+    def __init__(self, scenario: Scenario, params: dict[str, dict[str, Any]],
+                 load: ModelLoader) -> None:
+        from evie_estimator.observers.config import build_observer
+
+        ov, cv = loop_values(params)
+        self.external = bool(ov["external_force_topic"])
+        self.observer = build_observer(ov, load(ov["model_file"])).runtime()
+        self._core = ControllerCore(cv, load(cv["model_file"]))
+        self.controller = self._core.runtime
+        self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
+
+    def set_setpoint(self, height: float) -> None:
+        """What the controller node does on a ``height_setpoint`` parameter change."""
+        self._core.set_setpoint(height)
+
+
+def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True,
+                load: ModelLoader = load_model_file) -> OfflineResult:
+    """Run ``scenario`` to its end through the cores; every message goes to ``emit``
+    (``load`` reads the model files).
 
     Raises
     ------
@@ -123,8 +163,8 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
         reason), or a topic the offline run cannot provide.
     """
     params = node_parameters(scenario)
-    sim, loop, frame = _start_cores(scenario, params)
-    _schedule_forces(sim, scenario)
+    sim, loop, frame = _start_cores(scenario, params, load)
+    schedule_forces(sim, scenario)
     volts = excitation_voltage(scenario) if loop is None else None
     counts: dict[str, int] = {}
 
@@ -139,21 +179,21 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
     return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)
 
 
-def _start_cores(scenario: Scenario,
-                 params: dict[str, dict[str, Any]]) -> tuple[Any, _Loop | None, str]:
+def _start_cores(scenario: Scenario, params: dict[str, dict[str, Any]],
+                 load: ModelLoader) -> tuple[Any, _Loop | None, str]:
     """The simulator's runtime, the loop's cores (none for excitation) and the frame id."""
     from evie_sim_node.sim_config import build_setup, make_runtime
 
     try:
         setup = build_setup(params[SIM])
         sim = make_runtime(setup)
-        loop = _Loop(scenario, params) if OBSERVER in params else None
+        loop = _Loop(scenario, params, load) if OBSERVER in params else None
     except ValueError as exc:  # the cores' named errors (SimError, ObserverError, ...)
         raise BringupError(str(exc)) from None
     return sim, loop, setup.values["frame_id"]
 
 
-def _schedule_forces(sim: Any, scenario: Scenario) -> None:
+def schedule_forces(sim: Any, scenario: Scenario) -> None:
     """Give the simulator every push and buoyancy change with its exact time."""
     for p in scenario.pushes:
         ok, why = sim.request_push(p.force, p.duration, p.time)

@@ -297,6 +297,26 @@ class RbfDictionary:
             J[:, k + j, 1] = 2.0 * np.abs(v) / self.velocity_scale
         return J
 
+    def measure_rows(self, h: NDArray[np.float64], w: NDArray[np.float64],
+                     T: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """What :meth:`measurer` computes for one sample, for many at once (a batch of
+        runs; the same arithmetic, element by element): g (N, p) of the measured heights
+        (clamped to ``height_range``), velocities and thrusts, the RBFs r(h) (N, q) and
+        whether each height was clamped."""
+        lo, hi = self.height_range
+        n = len(h)
+        hc = np.minimum(np.maximum(h, lo), hi)
+        a, b = self._a, self._b
+        E = np.column_stack([-0.5 * a * a, a * b, -0.5 * b * b])
+        r = np.exp(np.column_stack([hc * hc, hc, np.ones(n)]) @ E.T)
+        v = w * (1.0 / self.velocity_scale)
+        f = np.column_stack([np.ones(n), T * (1.0 / self.thrust_scale), v])
+        g = (r[:, :, None] * f[:, None, list(self._pidx)]).reshape(n, -1)
+        if self.extras:
+            g = np.hstack([g, (v * np.abs(v))[:, None]])
+        return g, r, hc != h
+
     def measurer(self, out: NDArray[np.float64] | None = None) -> _Measurer:
         """A fast evaluator of ``[h, w, g]`` for one sample (the observer's update), writing
         into ``out`` (shape ``(2 + p,)``; a new buffer when None)."""

@@ -43,7 +43,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ModelError
 
-__all__ = ["FEATURES", "FEATURE_SCALES", "ErrorModel", "feature_vector", "feature_matrix"]
+__all__ = ["FEATURES", "FEATURE_SCALES", "ErrorModel", "feature_vector", "feature_rows",
+           "feature_matrix"]
 
 #: The features, in the order of the coefficients' columns.
 FEATURES: tuple[str, ...] = ("velocity", "drag", "drag_change", "push", "near_surface",
@@ -72,6 +73,23 @@ def feature_vector(previous: ArrayLike, before: ArrayLike, push: float, decay: f
     psi[4] = math.exp(-max(h, 0.0) / _HS) if math.isfinite(h) else 1.0
     psi[5] = max(decay * psi[5], psi[3])
     return psi
+
+
+def feature_rows(previous: NDArray[np.float64], before: NDArray[np.float64],
+                 push: NDArray[np.float64], decay: float, out: NDArray[np.float64]
+                 ) -> NDArray[np.float64]:
+    """:func:`feature_vector` of many runs at once, each row a run's sample: ``previous``
+    and ``before`` (N, 4), ``push`` (N,), ``out`` (N, len(FEATURES)) in place (the same
+    arithmetic, element by element)."""
+    h, w, fd = previous[:, 0], previous[:, 1], previous[:, 3]
+    out[:, 0] = (w / _WS) ** 2
+    out[:, 1] = (fd / _FS) ** 2
+    out[:, 2] = ((fd - before[:, 3]) / _FC) ** 2
+    out[:, 3] = np.where(np.isfinite(push), (push / _FE) ** 2, 0.0)
+    with np.errstate(invalid="ignore"):
+        out[:, 4] = np.where(np.isfinite(h), np.exp(-np.maximum(h, 0.0) / _HS), 1.0)
+    out[:, 5] = np.maximum(decay * out[:, 5], out[:, 3])
+    return out
 
 
 def feature_matrix(X: ArrayLike, push: ArrayLike, dt: float) -> NDArray[np.float64]:
@@ -168,6 +186,18 @@ class ErrorModel:
                             ) -> NDArray[np.float64]:
         """``b_i S_ii + d_i^T psi`` of the height and velocity innovations [m^2, m^2/s^2]."""
         return self.innovation_filter * filter_var + self.innovation_coef @ psi
+
+    def output_variances(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
+                         ) -> NDArray[np.float64]:
+        """:meth:`output_variance` of many samples, ``psi`` (N, len(FEATURES)) -> (N, 4)."""
+        return self.output_scale**2 * (self.output_filter * filter_var
+                                       + psi @ self.output_coef.T)
+
+    def innovation_variances(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
+                             ) -> NDArray[np.float64]:
+        """:meth:`innovation_variance` of many samples, ``psi`` (N, len(FEATURES)) ->
+        (N, 2)."""
+        return self.innovation_filter * filter_var + psi @ self.innovation_coef.T
 
     def to_dict(self) -> dict:
         """Plain YAML values (the model file's ``uncertainty`` entry of a form)."""

@@ -78,6 +78,10 @@ class _ConstantError(ErrorModel):
                         ) -> NDArray[np.float64]:
         return filter_var + self._rms_sq
 
+    def output_variances(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
+                         ) -> NDArray[np.float64]:
+        return np.broadcast_to(filter_var + self._rms_sq, (len(psi), 4))
+
 
 class EstimateTrust:
     """Bands and the model check of one estimator (module docstring).

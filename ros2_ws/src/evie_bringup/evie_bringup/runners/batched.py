@@ -1,0 +1,304 @@
+"""Many scenarios through the ROS-free cores at once: ``simulate``'s lockstep loop over arrays
+of runs, for a campaign's throughput.
+
+Runs that share a design (the sample period and the run's length, the observer's and the
+controller's parameters and model files; the setpoints may differ) are stepped together, in
+the order :mod:`evie_bringup.runners.offline` steps one run: the truth and the measurement
+of sample k, the estimate, the command answering it, the plant's step. The cores are the
+single runs' batched twins (``evie_sim_node.batched``, ``evie_estimator.observers.batched``,
+``evie_controller.batched``); the MPC keeps a ``ControllerRuntime`` per run (its QP is a
+solve per run anyway), inside the same loop. Each run keeps its own robot, pushes, plant
+changes, sensor noise and setpoints, and its numbers are the ones it gets alone (to the last
+bits of ``exp``; ``tests`` compare them to 1e-9).
+
+What a batch leaves to the one-at-a-time path (``run_offline``), with the reason as the
+run's outcome (:class:`Deferred`): a scenario the batch does not step (an excitation, a
+sensor with its own rate or latency, a plant family it has not, an estimator or a law
+without a batched twin where it has no per-run one), one that fails to start, and a run that
+leaves the envelope mid-run (a measurement the observer drops, an integration that
+diverges): from then on the single run does what no array here does (predictions, STALE
+estimates, the safe voltage, the error), so the whole run is given to it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from evie_bringup.errors import BringupError
+from evie_bringup.runners.offline import (
+    ControllerCore,
+    ModelLoader,
+    load_model_file,
+    loop_values,
+    schedule_forces,
+)
+from evie_bringup.runners.scenario import OBSERVER, SIM, Scenario, node_parameters
+
+__all__ = ["BatchRun", "Deferred", "run_batched", "MAX_BATCH_BYTES"]
+
+FloatArray = NDArray[np.float64]
+#: [bytes] most memory a batch's recorded series may take (a batch of long runs is cut).
+MAX_BATCH_BYTES = 256 * 2**20
+_SERIES = 11  # float64 series recorded per sample and run
+
+
+@dataclass
+class BatchRun:
+    """What one run of a batch carried, as the figures read it
+    (``evie_bringup.campaigns.metrics.Series.arrays``): one row a sample.
+
+    Attributes
+    ----------
+    truth : ndarray, shape (n, 4)
+        Stamp [ns], h [m], Fg [N], Fd [N] of /evie/truth.
+    estimate : ndarray, shape (n, 6)
+        Stamp [ns], Fg, Fd [N], status, sigma Fg, sigma Fd [N] of /evie/estimate.
+    state : ndarray, shape (n,)
+        The measured heights [m].
+    command : ndarray, shape (n,)
+        The pump commands [V].
+    """
+
+    truth: FloatArray
+    estimate: FloatArray
+    state: FloatArray
+    command: FloatArray
+
+
+@dataclass(frozen=True)
+class Deferred:
+    """A run the batch gave to the one-at-a-time path, and why."""
+
+    reason: str
+
+
+@dataclass
+class _Prepared:
+    """One run, set up for a batch."""
+
+    index: int
+    scenario: Scenario
+    setup: Any           # SimSetup
+    runtime: Any         # SimRuntime, its forces scheduled
+    observer_values: dict[str, Any]
+    controller_values: dict[str, Any]
+    key: str
+
+
+def _prepare(index: int, scenario: Scenario) -> _Prepared | Deferred:
+    """A run's simulator and parameters, or why it cannot be batched."""
+    from evie_sim_node.batched import batch_support
+    from evie_sim_node.sim_config import build_setup, make_runtime
+
+    if scenario.controller_mode == "excitation":
+        return Deferred("open loop (excitation)")
+    try:
+        params = node_parameters(scenario)
+        setup = build_setup(params[SIM])
+        why = batch_support(setup)
+        if why:
+            return Deferred(why)
+        sim = make_runtime(setup)
+        schedule_forces(sim, scenario)
+        if OBSERVER not in params:
+            return Deferred("no observer")
+        ov, cv = loop_values(params)
+    except (ValueError, BringupError) as exc:  # the single run says it the same way
+        return Deferred(f"does not start: {str(exc).splitlines()[0]}")
+    dt = setup.runtime.dt
+    jump = min(ov["stamp_jump"], cv["stamp_jump"])
+    if round(jump * 1e9) < round(dt * 1e9):
+        return Deferred(f"stamp_jump {jump:g} s shorter than a sample")
+    if cv["v_max"] > ov["voltage_limit"]:
+        return Deferred("commands above the observer's voltage_limit")
+    design = {k: v for k, v in cv.items() if k != "height_setpoint"}
+    key = json.dumps([dt, setup.runtime.substeps, scenario.duration, ov, design],
+                     sort_keys=True, default=str)
+    return _Prepared(index, scenario, setup, sim, ov, cv, key)
+
+
+def _steps(duration: float, dt: float) -> int:
+    """Steps the lockstep loop takes: until ``k dt >= duration - 1e-9`` (offline's end)."""
+    k = max(0, int(duration / dt) - 2)
+    while not k * dt >= duration - 1e-9:
+        k += 1
+    return k
+
+
+class _PerRun:
+    """A controller runtime per run (the MPC): the same calls as ``run_offline`` makes."""
+
+    def __init__(self, cores: list[ControllerCore]) -> None:
+        self.cores = cores
+
+    def set_setpoint(self, rows: NDArray[np.intp], heights: FloatArray) -> None:
+        for i, h in zip(rows.tolist(), heights.tolist(), strict=True):
+            self.cores[i].set_setpoint(h)
+
+    def answer(self, stamp: float, X: FloatArray, status: NDArray[np.int64],
+               external: FloatArray) -> tuple[FloatArray, list[int]]:
+        volts = np.full(len(self.cores), math.nan)
+        dropped = []
+        for i, core in enumerate(self.cores):
+            cmd = core.runtime.on_estimate(stamp, stamp, X[i], int(status[i]),
+                                           float(external[i]))
+            if cmd is None:
+                dropped.append(i)
+            else:
+                volts[i] = cmd.output.voltage
+        return volts, dropped
+
+
+class _Arrays:
+    """The batched controller with ``_PerRun``'s interface."""
+
+    def __init__(self, controller: Any) -> None:
+        self.c = controller
+
+    def set_setpoint(self, rows: NDArray[np.intp], heights: FloatArray) -> None:
+        self.c.set_setpoint(rows, heights)
+
+    def answer(self, stamp: float, X: FloatArray, status: NDArray[np.int64],
+               external: FloatArray) -> tuple[FloatArray, list[int]]:
+        return self.c.answer(stamp, X, status), []
+
+
+def _template(group: list[_Prepared], load: ModelLoader) -> tuple[Any, dict[int, str]]:
+    """The group's controller design (a ``ControllerCore`` of the first run it starts for)
+    and the runs whose controller does not start or refuses one of their setpoints (the
+    single run ends there with that error): run index -> why."""
+    refused: dict[int, str] = {}
+    template = None
+    for p in group:
+        try:
+            if template is None:
+                template = ControllerCore(p.controller_values,
+                                          load(p.controller_values["model_file"]))
+            law = template.runtime.law
+            for height in [p.controller_values["height_setpoint"],
+                           *(sp.height for sp in p.scenario.setpoints[1:])]:
+                law.check_setpoint(height)
+        except (ValueError, BringupError) as exc:
+            refused[p.index] = f"does not start: {str(exc).splitlines()[0]}"
+    return template, refused
+
+
+def _controllers(group: list[_Prepared], template: Any, load: ModelLoader) -> Any:
+    """The group's controllers: arrays for the LQR and the PID, else one runtime per run."""
+    from evie_controller.batched import BatchedController, law_support
+
+    model = load(group[0].controller_values["model_file"])
+    if not law_support(template.runtime):
+        setpoints = [p.controller_values["height_setpoint"] for p in group]
+        return _Arrays(BatchedController(template.runtime, setpoints,
+                                         getattr(model, "dictionary", None)))
+    return _PerRun([ControllerCore(p.controller_values, model) for p in group])
+
+
+def run_batched(scenarios: Sequence[Scenario], *, load: ModelLoader = load_model_file
+                ) -> list[BatchRun | Deferred]:
+    """Run every scenario, those that share a design together (module docstring).
+
+    Returns, per scenario in order, its series (:class:`BatchRun`) or why the batch left it
+    to the one-at-a-time path (:class:`Deferred`). Never raises for a run's own failure.
+    """
+    out: list[BatchRun | Deferred | None] = [None] * len(scenarios)
+    groups: dict[str, list[_Prepared]] = {}
+    for i, scenario in enumerate(scenarios):
+        prepared = _prepare(i, scenario)
+        if isinstance(prepared, Deferred):
+            out[i] = prepared
+        else:
+            groups.setdefault(prepared.key, []).append(prepared)
+    for members in groups.values():
+        template, refused = _template(members, load)
+        for index, why in refused.items():
+            out[index] = Deferred(why)
+        group = [p for p in members if p.index not in refused]
+        if not group:
+            continue
+        samples = _steps(group[0].scenario.duration, group[0].setup.runtime.dt) + 1
+        per_run = samples * _SERIES * 8
+        size = max(1, MAX_BATCH_BYTES // per_run)
+        for start in range(0, len(group), size):
+            chunk = group[start:start + size]
+            try:
+                results = _run_group(chunk, template, samples, load)
+            except (ValueError, BringupError) as exc:  # the design refused: run them alone
+                results = [Deferred(f"does not start: {str(exc).splitlines()[0]}")] * len(chunk)
+            for p, r in zip(chunk, results, strict=True):
+                out[p.index] = r
+    return out  # type: ignore[return-value]
+
+
+def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelLoader
+               ) -> list[BatchRun | Deferred]:
+    """Step one group to its end (offline's lockstep order, over the runs)."""
+    from evie_estimator.observers.batched import BatchedObserver
+    from evie_estimator.observers.config import build_observer
+    from evie_sim_node.batched import BatchedSim
+
+    n = len(group)
+    ov = group[0].observer_values
+    observer = BatchedObserver(build_observer(ov, load(ov["model_file"])).runtime(), n)
+    controller = _controllers(group, template, load)
+    sim = BatchedSim([p.runtime for p in group], [p.setup for p in group], samples)
+    # setpoint changes: step -> (rows, heights), each at the first sample at or after it
+    changes: dict[int, list[tuple[int, float]]] = {}
+    for row, p in enumerate(group):
+        for sp in p.scenario.setpoints[1:]:
+            k = max(0, int(sp.time / sim.dt) - 2)
+            while not sp.time <= k * sim.dt + 1e-9:
+                k += 1
+            if k < samples:
+                changes.setdefault(k, []).append((row, sp.height))
+    t_ns = np.array([round(k * sim.dt * 1e9) for k in range(samples)], dtype=np.int64)
+    rec = np.full((_SERIES - 1, samples, n), math.nan)
+    H, FG, FD, EFG, EFD, ST, SFG, SFD, HM, V = rec
+    deferred: dict[int, str] = {}
+    v_prev = np.full(n, math.nan)
+    for k in range(samples):
+        t = k * sim.dt
+        FG[k], FD[k] = sim.forces()
+        H[k] = sim.h
+        hm, wm, _, _ = sim.measurement(k)
+        HM[k] = hm
+        for i in np.nonzero(observer.unusable(hm, wm))[0].tolist():
+            deferred.setdefault(i, f"its measurement left the observer's range at t = {t:g} s")
+        for i, why in sim.failed.items():
+            deferred.setdefault(i, why)
+        for row, height in changes.get(k, ()):
+            controller.set_setpoint(np.array([row]), np.array([height]))
+        ext = sim.external
+        X, std, status, check = observer.update(hm, wm, observer.inputs(v_prev, ext))
+        EFG[k], EFD[k], ST[k], SFG[k], SFD[k] = X[:, 2], X[:, 3], status, std[:, 2], std[:, 3]
+        known = ext if observer.external else np.full(n, math.nan)
+        volts, dropped = controller.answer(t_ns[k] * 1e-9, X, status, known)
+        for i in dropped:
+            deferred.setdefault(i, f"no command answered the sample at t = {t:.3f} s")
+        V[k] = volts
+        if k == samples - 1:
+            break
+        safe = np.where(np.isfinite(volts), volts, 0.0)  # (a deferred run's only)
+        sim.command(safe)
+        sim.step()
+        v_prev = safe
+    stamps = t_ns.astype(float)
+    results: list[BatchRun | Deferred] = []
+    for i in range(n):
+        if i in deferred:
+            results.append(Deferred(deferred[i]))
+            continue
+        results.append(BatchRun(
+            truth=np.column_stack([stamps, H[:, i], FG[:, i], FD[:, i]]),
+            estimate=np.column_stack([stamps, EFG[:, i], EFD[:, i], ST[:, i], SFG[:, i],
+                                      SFD[:, i]]),
+            state=HM[:, i].copy(), command=V[:, i].copy()))
+    return results
