@@ -67,6 +67,24 @@ def _collector(series: Series) -> Any:
     return emit
 
 
+def _raw_collector(series: Series) -> Any:
+    """The same for ``run_offline(messages=False)``: the cores' samples, the same numbers."""
+
+    def emit(topic: str, sample: Any, t_ns: int) -> None:
+        if topic == "/evie/truth":
+            series.truth.append((round(sample.t * 1e9), sample.height, sample.ground_force,
+                                 sample.drag_force))
+        elif topic == "/evie/estimate":
+            series.estimate.append((sample.stamp_ns, float(sample.X[2]), float(sample.X[3]),
+                                    int(sample.status), float(sample.std[2]),
+                                    float(sample.std[3])))
+        elif topic == "/evie/state":
+            series.state.append(sample.height)
+        elif topic == "/evie/pump_cmd":
+            series.command.append(sample)
+    return emit
+
+
 def _limits(scenario: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     """The controller's voltage limits and the observer's height range of a scenario."""
     from evie_bringup.runners.scenario import node_table
@@ -90,12 +108,14 @@ def _figure_args(scenario: Any) -> dict[str, Any]:
                 duration=scenario.duration, voltage_limits=volts, height_range=heights)
 
 
-def scenario_metrics(scenario: Any) -> dict[str, Any]:
-    """One scenario run through simulate's cores, reduced to its figures (:mod:`.metrics`)."""
+def scenario_metrics(scenario: Any, messages: bool = True) -> dict[str, Any]:
+    """One scenario run through simulate's cores, reduced to its figures (:mod:`.metrics`);
+    ``messages`` false: no message built (the same figures)."""
     from evie_bringup.runners.offline import run_offline
 
     series = Series()
-    run_offline(scenario, _collector(series), progress=False, load=load_model_cached)
+    run_offline(scenario, (_collector if messages else _raw_collector)(series),
+                progress=False, load=load_model_cached, messages=messages)
     return run_metrics(series, **_figure_args(scenario))
 
 
@@ -121,11 +141,12 @@ def _error(row: dict[str, Any], exc: Exception, path: str) -> dict[str, Any]:
 def run_one(spec: CampaignSpec, index: int, why: str = "") -> dict[str, Any]:
     """Run ``index`` of the campaign alone (the one-at-a-time path), as one row (never
     raises for a run that fails: its ``error`` says why, in one line); ``why`` the batch
-    left it to this path."""
+    left it to this path (then no message is built: the same figures, sooner)."""
     path = f"single: {why}" if why else "single"
     row = _row(spec, index)
     try:
-        return _finished(row, scenario_metrics(scenario_of(spec, index)), path)
+        return _finished(row, scenario_metrics(scenario_of(spec, index), messages=not why),
+                         path)
     except Exception as exc:  # noqa: BLE001 - one run's failure is its row, not the campaign's
         return _error(row, exc, path)
 

@@ -6,18 +6,22 @@ controller's parameters and model files; the setpoints may differ) are stepped t
 the order :mod:`evie_bringup.runners.offline` steps one run: the truth and the measurement
 of sample k, the estimate, the command answering it, the plant's step. The cores are the
 single runs' batched twins (``evie_sim_node.batched``, ``evie_estimator.observers.batched``,
-``evie_controller.batched``); the MPC keeps a ``ControllerRuntime`` per run (its QP is a
-solve per run anyway), inside the same loop. Each run keeps its own robot, pushes, plant
-changes, sensor noise and setpoints, and its numbers are the ones it gets alone (to the last
-bits of ``exp``; ``tests`` compare them to 1e-9).
+``evie_controller.batched``). Each run keeps its own robot, pushes, plant changes, sensor
+noise and setpoints, and its numbers are the ones it gets alone to the last bits (numpy's
+``exp`` and the order of a matrix product's sums may differ from the single run's in the
+last bit; the tests compare them to 1e-9).
 
 What a batch leaves to the one-at-a-time path (``run_offline``), with the reason as the
 run's outcome (:class:`Deferred`): a scenario the batch does not step (an excitation, a
 sensor with its own rate or latency, a plant family it has not, an estimator or a law
-without a batched twin where it has no per-run one), one that fails to start, and a run that
-leaves the envelope mid-run (a measurement the observer drops, an integration that
+without a batched twin), one that fails to start, and a run that leaves the envelope
+mid-run (a measurement the observer drops, an integration that
 diverges): from then on the single run does what no array here does (predictions, STALE
-estimates, the safe voltage, the error), so the whole run is given to it.
+estimates, the safe voltage, the error), so the whole run is given to it. The MPC is left to
+it too: its QP (OSQP to a tolerance of 1e-6, in at most ``max_iter`` iterations) turns a
+last-bit difference of its input into another plan (measured: a 5e-9 N difference of the
+drag 0.15 s after a push grew to 2.5 mN within 0.2 s), so only the single run's own
+arithmetic gives the single run's numbers; run alone, it costs a QP per step either way.
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ class BatchRun:
     estimate: FloatArray
     state: FloatArray
     command: FloatArray
+    full: dict[str, FloatArray] | None = None  # with ``full=True``: every series (n, ...)
 
 
 @dataclass(frozen=True)
@@ -132,48 +137,13 @@ def _steps(duration: float, dt: float) -> int:
     return k
 
 
-class _PerRun:
-    """A controller runtime per run (the MPC): the same calls as ``run_offline`` makes."""
-
-    def __init__(self, cores: list[ControllerCore]) -> None:
-        self.cores = cores
-
-    def set_setpoint(self, rows: NDArray[np.intp], heights: FloatArray) -> None:
-        for i, h in zip(rows.tolist(), heights.tolist(), strict=True):
-            self.cores[i].set_setpoint(h)
-
-    def answer(self, stamp: float, X: FloatArray, status: NDArray[np.int64],
-               external: FloatArray) -> tuple[FloatArray, list[int]]:
-        volts = np.full(len(self.cores), math.nan)
-        dropped = []
-        for i, core in enumerate(self.cores):
-            cmd = core.runtime.on_estimate(stamp, stamp, X[i], int(status[i]),
-                                           float(external[i]))
-            if cmd is None:
-                dropped.append(i)
-            else:
-                volts[i] = cmd.output.voltage
-        return volts, dropped
-
-
-class _Arrays:
-    """The batched controller with ``_PerRun``'s interface."""
-
-    def __init__(self, controller: Any) -> None:
-        self.c = controller
-
-    def set_setpoint(self, rows: NDArray[np.intp], heights: FloatArray) -> None:
-        self.c.set_setpoint(rows, heights)
-
-    def answer(self, stamp: float, X: FloatArray, status: NDArray[np.int64],
-               external: FloatArray) -> tuple[FloatArray, list[int]]:
-        return self.c.answer(stamp, X, status), []
-
-
 def _template(group: list[_Prepared], load: ModelLoader) -> tuple[Any, dict[int, str]]:
     """The group's controller design (a ``ControllerCore`` of the first run it starts for)
-    and the runs whose controller does not start or refuses one of their setpoints (the
-    single run ends there with that error): run index -> why."""
+    and the runs left to the single path: those whose controller does not start or refuses
+    one of their setpoints (the single run ends there with that error), and all of them when
+    the law has no batched twin (run index -> why)."""
+    from evie_controller.batched import law_support
+
     refused: dict[int, str] = {}
     template = None
     for p in group:
@@ -181,6 +151,9 @@ def _template(group: list[_Prepared], load: ModelLoader) -> tuple[Any, dict[int,
             if template is None:
                 template = ControllerCore(p.controller_values,
                                           load(p.controller_values["model_file"]))
+                why = law_support(template.runtime)
+                if why:
+                    return None, {q.index: why for q in group}
             law = template.runtime.law
             for height in [p.controller_values["height_setpoint"],
                            *(sp.height for sp in p.scenario.setpoints[1:])]:
@@ -190,24 +163,15 @@ def _template(group: list[_Prepared], load: ModelLoader) -> tuple[Any, dict[int,
     return template, refused
 
 
-def _controllers(group: list[_Prepared], template: Any, load: ModelLoader) -> Any:
-    """The group's controllers: arrays for the LQR and the PID, else one runtime per run."""
-    from evie_controller.batched import BatchedController, law_support
-
-    model = load(group[0].controller_values["model_file"])
-    if not law_support(template.runtime):
-        setpoints = [p.controller_values["height_setpoint"] for p in group]
-        return _Arrays(BatchedController(template.runtime, setpoints,
-                                         getattr(model, "dictionary", None)))
-    return _PerRun([ControllerCore(p.controller_values, model) for p in group])
-
-
-def run_batched(scenarios: Sequence[Scenario], *, load: ModelLoader = load_model_file
-                ) -> list[BatchRun | Deferred]:
+def run_batched(scenarios: Sequence[Scenario], *, load: ModelLoader = load_model_file,
+                full: bool = False) -> list[BatchRun | Deferred]:
     """Run every scenario, those that share a design together (module docstring).
 
     Returns, per scenario in order, its series (:class:`BatchRun`) or why the batch left it
     to the one-at-a-time path (:class:`Deferred`). Never raises for a run's own failure.
+    ``full`` also keeps every series a run's messages carry (``BatchRun.full``: truth
+    ``h, w, Fg, Fd, F_ext``; estimate ``X``, ``std``, ``status``, ``check``; measured
+    ``hm, wm``; ``command``), to compare with the run alone.
     """
     out: list[BatchRun | Deferred | None] = [None] * len(scenarios)
     groups: dict[str, list[_Prepared]] = {}
@@ -230,7 +194,7 @@ def run_batched(scenarios: Sequence[Scenario], *, load: ModelLoader = load_model
         for start in range(0, len(group), size):
             chunk = group[start:start + size]
             try:
-                results = _run_group(chunk, template, samples, load)
+                results = _run_group(chunk, template, samples, load, full)
             except (ValueError, BringupError) as exc:  # the design refused: run them alone
                 results = [Deferred(f"does not start: {str(exc).splitlines()[0]}")] * len(chunk)
             for p, r in zip(chunk, results, strict=True):
@@ -238,9 +202,10 @@ def run_batched(scenarios: Sequence[Scenario], *, load: ModelLoader = load_model
     return out  # type: ignore[return-value]
 
 
-def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelLoader
-               ) -> list[BatchRun | Deferred]:
+def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelLoader,
+               full: bool) -> list[BatchRun | Deferred]:
     """Step one group to its end (offline's lockstep order, over the runs)."""
+    from evie_controller.batched import BatchedController
     from evie_estimator.observers.batched import BatchedObserver
     from evie_estimator.observers.config import build_observer
     from evie_sim_node.batched import BatchedSim
@@ -248,7 +213,10 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
     n = len(group)
     ov = group[0].observer_values
     observer = BatchedObserver(build_observer(ov, load(ov["model_file"])).runtime(), n)
-    controller = _controllers(group, template, load)
+    controller = BatchedController(template.runtime,
+                                   [p.controller_values["height_setpoint"] for p in group],
+                                   getattr(load(group[0].controller_values["model_file"]),
+                                           "dictionary", None))
     sim = BatchedSim([p.runtime for p in group], [p.setup for p in group], samples)
     # setpoint changes: step -> (rows, heights), each at the first sample at or after it
     changes: dict[int, list[tuple[int, float]]] = {}
@@ -263,6 +231,10 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
     rec = np.full((_SERIES - 1, samples, n), math.nan)
     H, FG, FD, EFG, EFD, ST, SFG, SFD, HM, V = rec
     deferred: dict[int, str] = {}
+    more: dict[str, FloatArray] = {}
+    if full:
+        more = {k: np.full((samples, n) + shape, math.nan) for k, shape in (
+            ("w", ()), ("ext", ()), ("X", (4,)), ("std", (4,)), ("check", ()), ("wm", ()))}
     v_prev = np.full(n, math.nan)
     for k in range(samples):
         t = k * sim.dt
@@ -279,17 +251,17 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
         ext = sim.external
         X, std, status, check = observer.update(hm, wm, observer.inputs(v_prev, ext))
         EFG[k], EFD[k], ST[k], SFG[k], SFD[k] = X[:, 2], X[:, 3], status, std[:, 2], std[:, 3]
-        known = ext if observer.external else np.full(n, math.nan)
-        volts, dropped = controller.answer(t_ns[k] * 1e-9, X, status, known)
-        for i in dropped:
-            deferred.setdefault(i, f"no command answered the sample at t = {t:.3f} s")
+        if full:
+            for key, value in (("w", sim.w), ("ext", ext), ("X", X), ("std", std),
+                               ("check", check), ("wm", wm)):
+                more[key][k] = value
+        volts = controller.answer(t_ns[k] * 1e-9, X, status)
         V[k] = volts
         if k == samples - 1:
             break
-        safe = np.where(np.isfinite(volts), volts, 0.0)  # (a deferred run's only)
-        sim.command(safe)
+        sim.command(volts)
         sim.step()
-        v_prev = safe
+        v_prev = volts
     stamps = t_ns.astype(float)
     results: list[BatchRun | Deferred] = []
     for i in range(n):
@@ -300,5 +272,8 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
             truth=np.column_stack([stamps, H[:, i], FG[:, i], FD[:, i]]),
             estimate=np.column_stack([stamps, EFG[:, i], EFD[:, i], ST[:, i], SFG[:, i],
                                       SFD[:, i]]),
-            state=HM[:, i].copy(), command=V[:, i].copy()))
+            state=HM[:, i].copy(), command=V[:, i].copy(),
+            full={"h": H[:, i], "Fg": FG[:, i], "Fd": FD[:, i], "status": ST[:, i],
+                  "hm": HM[:, i], "command": V[:, i],
+                  **{k: v[:, i] for k, v in more.items()}} if full else None))
     return results

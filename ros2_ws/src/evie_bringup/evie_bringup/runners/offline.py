@@ -152,9 +152,11 @@ class _Loop:
 
 
 def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True,
-                load: ModelLoader = load_model_file) -> OfflineResult:
+                load: ModelLoader = load_model_file, messages: bool = True) -> OfflineResult:
     """Run ``scenario`` to its end through the cores; every message goes to ``emit``
-    (``load`` reads the model files).
+    (``load`` reads the model files). With ``messages`` false no message is built: ``emit``
+    gets the cores' own samples instead (a ``TruthSample``, a ``Measurement``, an
+    ``Estimate``, a pump command's voltage [V]; no /clock), the same numbers.
 
     Raises
     ------
@@ -172,8 +174,8 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True,
         counts[topic] = counts.get(topic, 0) + 1
         emit(topic, msg, t_ns)
 
-    publish_sample = _sample_publisher(out, loop, frame)
-    answer = _answerer(out, sim, loop, volts, scenario)
+    publish_sample = _sample_publisher(out, loop, frame, messages)
+    answer = _answerer(out, sim, loop, volts, scenario, messages)
     start = time.monotonic()
     _lockstep(scenario, sim, loop, publish_sample, answer, progress, start)
     return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts)
@@ -205,21 +207,22 @@ def schedule_forces(sim: Any, scenario: Scenario) -> None:
             raise BringupError(f"{SIM} refused the force at t = {b.time:g} s: {why}")
 
 
-def _sample_publisher(out: Emit, loop: _Loop | None,
-                      frame: str) -> Callable[[Any, list], None]:
+def _sample_publisher(out: Emit, loop: _Loop | None, frame: str,
+                      messages: bool) -> Callable[[Any, list], None]:
     """``publish_sample(truth, due)``: a sample's messages out, and into the observer."""
     from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
 
     def publish_sample(truth: Any, due: list) -> None:
         t_ns = int(round(truth.t * 1e9))
-        stamp = sample_stamp(truth.t)
-        out("/clock", clock_message(stamp), t_ns)
-        msg = truth_message(truth, frame)
-        out(_TRUTH_TOPIC, msg, t_ns)
-        if loop is not None and loop.external:
-            loop.observer.add_external_force(t_ns, msg.external_force, t_ns)
+        if messages:
+            out("/clock", clock_message(sample_stamp(truth.t)), t_ns)
+            out(_TRUTH_TOPIC, truth_message(truth, frame), t_ns)
+        else:
+            out(_TRUTH_TOPIC, truth, t_ns)
+        if loop is not None and loop.external:  # (a SimTruth's float64: the same number)
+            loop.observer.add_external_force(t_ns, truth.external_force, t_ns)
         for m in due:
-            out("/evie/state", state_message(m, frame), t_ns)
+            out("/evie/state", state_message(m, frame) if messages else m, t_ns)
             if loop is not None:
                 loop.observer.add_measurement(int(round(m.stamp * 1e9)), m.height, m.velocity,
                                               t_ns, 0)
@@ -228,7 +231,7 @@ def _sample_publisher(out: Emit, loop: _Loop | None,
 
 
 def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
-              scenario: Scenario) -> Callable[[], float]:
+              scenario: Scenario, messages: bool) -> Callable[[], float]:
     """``answer()``: the loop's (or the excitation's) commands for the current sample."""
     from evie_controller.messages import command_message
     from evie_estimator.observers.messages import estimate_message
@@ -241,21 +244,26 @@ def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
         t_ns = int(round(sim.t * 1e9))
         if loop is None:
             k = min(int(round(sim.t * scenario.rate_hz)), len(volts) - 1)  # as the driver
-            msg = command_message(float(volts[k]), sample_stamp(sim.t), math.nan)
-            out("/evie/pump_cmd", msg, t_ns)
-            return msg.voltage
+            volt = float(volts[k])
+            out("/evie/pump_cmd", command_message(volt, sample_stamp(sim.t), math.nan)
+                if messages else volt, t_ns)
+            return volt
         voltage = math.nan
         for est in loop.observer.poll(t_ns, 0):
-            out("/evie/estimate", estimate_message(est), t_ns)
+            out("/evie/estimate", estimate_message(est) if messages else est, t_ns)
             cmd = loop.controller.on_estimate(sim.t, est.stamp_ns * 1e-9, est.X,
                                               int(est.status), est.external_force)
             if cmd is None:
                 continue
-            msg = command_message(cmd.output.voltage, to_stamp(est.stamp_ns), cmd.setpoint)
-            out("/evie/pump_cmd", msg, t_ns)
-            loop.observer.add_pump_voltage(est.stamp_ns, msg.voltage, t_ns)
+            volt = float(cmd.output.voltage)
+            if messages:
+                out("/evie/pump_cmd", command_message(volt, to_stamp(est.stamp_ns),
+                                                      cmd.setpoint), t_ns)
+            else:
+                out("/evie/pump_cmd", volt, t_ns)
+            loop.observer.add_pump_voltage(est.stamp_ns, volt, t_ns)
             if answers_sample(est.stamp_ns, t_ns):
-                voltage = msg.voltage
+                voltage = volt
         return voltage
 
     return answer
