@@ -57,16 +57,20 @@ def _cli(*args: str, **kwargs) -> subprocess.Popen:
                             text=True, **kwargs)
 
 
-def _same_rows(a: list[dict], b: list[dict]) -> None:
+def _same_rows(a: list[dict], b: list[dict], tol: float = 0.0) -> None:
+    """The same rows, to the last bit (``tol`` 0: the same path) or to ``tol`` (a batched
+    run against the run alone: numpy's exp and sums may differ in the last bit)."""
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys()
         for key in ra:
             va, vb = ra[key], rb[key]
             if isinstance(va, float) and va != va:
-                assert vb != vb, (ra["run"], key)
+                assert vb != vb, (ra.get("run"), key)
+            elif isinstance(va, float) and tol:
+                assert va == pytest.approx(vb, rel=tol, abs=tol), (ra.get("run"), key, va, vb)
             else:
-                assert va == vb, (ra["run"], key, va, vb)
+                assert va == vb, (ra.get("run"), key, va, vb)
 
 
 @pytest.mark.slow
@@ -227,7 +231,7 @@ def test_the_outputs_of_a_campaign(tmp_path):
     worst = sorted((out / "scenarios").glob("run-*.yaml"))[-1]
     row = rows[int(worst.stem.split("-")[1])]
     _same_rows([scenario_metrics(load_scenario(worst))],
-               [{k: row[k] for k in METRIC_UNITS}])
+               [{k: row[k] for k in METRIC_UNITS}], tol=1e-9 if row["path"] == "batch" else 0)
 
 
 @pytest.mark.slow

@@ -100,7 +100,7 @@ class _Laws:
             g, _, _ = self.dictionary.measure_rows(X[:, 0], X[:, 1], u_prev)
             Xf = np.hstack([X, g])
         xi = Xf - self.y0 - self.D * (u_prev - self.u0)[:, None]
-        k_dxi = xi @ self.gain - self.k_xi_a - self.k_xi_b * r
+        k_dxi = np.einsum("nk,k->n", xi, self.gain) - self.k_xi_a - self.k_xi_b * r
         u = u_s - k_dxi - self.k_prev * (u_prev - u_s) - self.k_int * z
         return u, -self.k_int * (X[:, 0] - r)
 

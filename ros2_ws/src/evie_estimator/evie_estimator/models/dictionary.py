@@ -309,7 +309,7 @@ class RbfDictionary:
         hc = np.minimum(np.maximum(h, lo), hi)
         a, b = self._a, self._b
         E = np.column_stack([-0.5 * a * a, a * b, -0.5 * b * b])
-        r = np.exp(np.column_stack([hc * hc, hc, np.ones(n)]) @ E.T)
+        r = np.exp(np.einsum("nk,jk->nj", np.column_stack([hc * hc, hc, np.ones(n)]), E))
         v = w * (1.0 / self.velocity_scale)
         f = np.column_stack([np.ones(n), T * (1.0 / self.thrust_scale), v])
         g = (r[:, :, None] * f[:, None, list(self._pidx)]).reshape(n, -1)

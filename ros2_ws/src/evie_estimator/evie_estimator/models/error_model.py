@@ -191,13 +191,14 @@ class ErrorModel:
                          ) -> NDArray[np.float64]:
         """:meth:`output_variance` of many samples, ``psi`` (N, len(FEATURES)) -> (N, 4)."""
         return self.output_scale**2 * (self.output_filter * filter_var
-                                       + psi @ self.output_coef.T)
+                                       + np.einsum("nk,jk->nj", psi, self.output_coef))
 
     def innovation_variances(self, psi: NDArray[np.float64], filter_var: NDArray[np.float64]
                              ) -> NDArray[np.float64]:
         """:meth:`innovation_variance` of many samples, ``psi`` (N, len(FEATURES)) ->
         (N, 2)."""
-        return self.innovation_filter * filter_var + psi @ self.innovation_coef.T
+        return self.innovation_filter * filter_var + np.einsum("nk,jk->nj", psi,
+                                                                 self.innovation_coef)
 
     def to_dict(self) -> dict:
         """Plain YAML values (the model file's ``uncertainty`` entry of a form)."""

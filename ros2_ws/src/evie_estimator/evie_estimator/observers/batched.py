@@ -44,6 +44,13 @@ __all__ = ["BatchedObserver", "BatchedCheck", "estimator_support"]
 FloatArray = NDArray[np.float64]
 
 
+def _rows(A: FloatArray, M: FloatArray) -> FloatArray:
+    """``A @ M.T``, each row by the same loop whatever the number of rows (einsum, not
+    BLAS, whose kernels for a matrix of N rows may sum a row otherwise than for N + 1): a
+    run's numbers do not depend on the batch it is in."""
+    return np.einsum("nk,jk->nj", A, M)
+
+
 def estimator_support(estimator: Any) -> str:
     """Why a batch cannot run this estimator ("" when it can): the physics EKF's gains
     change from sample to sample."""
@@ -236,17 +243,17 @@ class BatchedObserver:
         """Every run's update (the estimator's ``update``, over the runs)."""
         n = self.n
         if not self._dictionary:
-            out = np.hstack([self._Z, h[:, None], w[:, None], u]) @ self._G.T + self._c
+            out = _rows(np.hstack([self._Z, h[:, None], w[:, None], u]), self._G) + self._c
             self._Z = out[:, 6:]
             return out[:, 2:6], out[:, :2], np.zeros(n, dtype=bool)
         Z = self._Z
         if self._fi is not None and self._Es is not None:
-            push = (self._RP @ self._Es.T) * u[:, self._fi][:, None]
+            push = _rows(self._RP, self._Es) * u[:, self._fi][:, None]
             Z = Z.copy()
             Z[:, :self._n_x] += push
         g, r, clamped = self._dict.measure_rows(h, w, u[:, self._it])
         cols = [Z, h[:, None], w[:, None], g]
-        out = np.hstack([*cols, u, np.ones((n, 1))]) @ self._G.T
+        out = _rows(np.hstack([*cols, u, np.ones((n, 1))]), self._G)
         self._Z = out[:, 6:]
         if self._Es is not None:
             self._RP = r
