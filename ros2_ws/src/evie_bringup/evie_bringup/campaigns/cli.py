@@ -31,7 +31,7 @@ def _parser() -> OneLineParser:
                    "per core)")
     p.add_argument("--batch-size", type=int, help="runs per Dask task (default: from the "
                    "measured cost of a run, 100 ms or more: batched, an even share per worker "
-                   "of at most 256 runs stepped together)")
+                   "of at most 512 runs stepped together)")
     p.add_argument("--one-at-a-time", action="store_true", help="run every run alone "
                    "through simulate's cores, as before the batched loop (the runs' figures "
                    "are the same; the rows' path says which ran them)")

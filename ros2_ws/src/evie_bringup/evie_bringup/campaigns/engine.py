@@ -42,7 +42,7 @@ CLOSE_TIMEOUT = 5.0
 MIN_TASK_SECONDS = 0.1
 #: Most runs a batched task steps together: past about this many the arrays cost as much
 #: per run as they save (benchmarks/bench_campaign.py prints the best size).
-BATCH_RUNS = 256
+BATCH_RUNS = 512
 #: Most runs a task of the one-at-a-time path takes (progress and balance).
 SINGLE_RUNS = 25
 
