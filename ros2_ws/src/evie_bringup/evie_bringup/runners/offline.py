@@ -47,7 +47,8 @@ from evie_bringup.runners.scenario import (
 )
 from evie_ros_common.topics import TRUTH, resolve
 
-__all__ = ["OfflineResult", "run_offline", "Emit"]
+__all__ = ["OfflineResult", "run_offline", "Emit", "ControllerCore", "ModelLoader",
+           "load_model_file", "loop_values", "schedule_forces"]
 
 #: ``emit(topic, message, log_time_ns)``: where the run's messages go.
 Emit = Callable[[str, Any, int], None]
@@ -74,48 +75,89 @@ def _node_values(params: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in params.items() if k != "use_sim_time"}
 
 
-class _Loop:
-    """Observer and controller cores as the two nodes wire them."""
+#: ``load(path) -> model``: how a run reads its model file (a campaign's worker keeps them).
+ModelLoader = Callable[[str], Any]
 
-    def __init__(self, scenario: Scenario, params: dict[str, dict[str, Any]]) -> None:
+
+def load_model_file(name: str) -> Any:
+    """The model a node's ``model_file`` parameter names (``""`` or ``default``: the shipped
+    one), read from its file."""
+    from evie_estimator.models.model_file import load_model, resolve_model_path
+
+    return load_model(resolve_model_path(name))
+
+
+class ControllerCore:
+    """The controller node's core as simulate runs it: its runtime on the parameter values
+    ``values`` and ``model``, and what the node does on a ``height_setpoint`` change."""
+
+    def __init__(self, values: dict[str, Any], model: Any) -> None:
         from evie_controller.controller_setup import configure
-        from evie_controller.controller_setup import resolve_values as controller_values
         from evie_controller.design import LiftedPlant
         from evie_controller.factory import build_law
         from evie_controller.runtime import ControllerRuntime
-        from evie_estimator.models.model_file import load_model, resolve_model_path
-        from evie_estimator.observers.config import build_observer
-        from evie_estimator.observers.config import resolve_values as observer_values
 
-        ov = observer_values(_node_values(params[OBSERVER]))
-        if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
-            raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
-                               f"offline, only {_TRUTH_TOPIC} (or none) exists")
-        model = load_model(resolve_model_path(ov["model_file"]))
-        self.external = bool(ov["external_force_topic"])
-        self.observer = build_observer(ov, model).runtime()
-        cv = controller_values(_node_values(params[CONTROLLER]))
-        cmodel = load_model(resolve_model_path(cv["model_file"]))
-        self._plant = LiftedPlant.from_lifted(cmodel)
-        self._model, self._values = cmodel, cv
+        self._plant = LiftedPlant.from_lifted(model)
+        self._model, self._values = model, values
         self._configure, self._build_law = configure, build_law
-        setup = configure(cv, cmodel)
-        self.controller = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
-                                            cv["stamp_jump"], cv["timeline_confirm"],
-                                            self._plant)
-        self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
+        setup = configure(values, model)
+        self.runtime = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
+                                         values["stamp_jump"], values["timeline_confirm"],
+                                         self._plant)
 
     def set_setpoint(self, height: float) -> None:
         """What the controller node does on a ``height_setpoint`` parameter change."""
         values = {**self._values, "height_setpoint": height}
         setup = self._configure(values, self._model)
-        law = self._build_law(setup.config, self._plant, previous=self.controller.law)
+        law = self._build_law(setup.config, self._plant, previous=self.runtime.law)
         self._values = values
-        self.controller.reconfigure(law, setup.config)
+        self.runtime.reconfigure(law, setup.config)
 
 
-def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> OfflineResult:
-    """Run ``scenario`` to its end through the cores; every message goes to ``emit``.
+def loop_values(params: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The observer's and the controller's resolved parameter values of a scenario's node
+    parameters.
+
+    Raises
+    ------
+    BringupError
+        An observer external_force_topic the offline run cannot provide.
+    """
+    from evie_controller.controller_setup import resolve_values as controller_values
+    from evie_estimator.observers.config import resolve_values as observer_values
+
+    ov = observer_values(_node_values(params[OBSERVER]))
+    if ov["external_force_topic"] not in ("", _TRUTH_TOPIC, TRUTH):
+        raise BringupError(f"observer external_force_topic {ov['external_force_topic']}: "
+                           f"offline, only {_TRUTH_TOPIC} (or none) exists")
+    return ov, controller_values(_node_values(params[CONTROLLER]))
+
+
+class _Loop:
+    """Observer and controller cores as the two nodes wire them."""
+
+    def __init__(self, scenario: Scenario, params: dict[str, dict[str, Any]],
+                 load: ModelLoader) -> None:
+        from evie_estimator.observers.config import build_observer
+
+        ov, cv = loop_values(params)
+        self.external = bool(ov["external_force_topic"])
+        self.observer = build_observer(ov, load(ov["model_file"])).runtime()
+        self._core = ControllerCore(cv, load(cv["model_file"]))
+        self.controller = self._core.runtime
+        self.setpoints = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
+
+    def set_setpoint(self, height: float) -> None:
+        """What the controller node does on a ``height_setpoint`` parameter change."""
+        self._core.set_setpoint(height)
+
+
+def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True,
+                load: ModelLoader = load_model_file, messages: bool = True) -> OfflineResult:
+    """Run ``scenario`` to its end through the cores; every message goes to ``emit``
+    (``load`` reads the model files). With ``messages`` false no message is built: ``emit``
+    gets the cores' own samples instead (a ``TruthSample``, a ``Measurement``, an
+    ``Estimate``, a pump command's voltage [V]; no /clock), the same numbers.
 
     Raises
     ------
@@ -124,8 +166,8 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
         reason), or a topic the offline run cannot provide.
     """
     params = node_parameters(scenario)
-    sim, loop, frame = _start_cores(scenario, params)
-    _schedule_forces(sim, scenario)
+    sim, loop, frame = _start_cores(scenario, params, load)
+    schedule_forces(sim, scenario)
     volts = excitation_voltage(scenario) if loop is None else None
     counts: dict[str, int] = {}
 
@@ -133,29 +175,29 @@ def run_offline(scenario: Scenario, emit: Emit, *, progress: bool = True) -> Off
         counts[topic] = counts.get(topic, 0) + 1
         emit(topic, msg, t_ns)
 
-    publish_sample = _sample_publisher(out, loop, frame)
-    answer = _answerer(out, sim, loop, volts, scenario)
+    publish_sample = _sample_publisher(out, loop, frame, messages)
+    answer = _answerer(out, sim, loop, volts, scenario, messages)
     start = time.monotonic()
     _lockstep(scenario, sim, loop, publish_sample, answer, progress, start)
     return OfflineResult(sim.t, time.monotonic() - start, sim.counters.steps, counts,
                          loop.observer if loop is not None else None)
 
 
-def _start_cores(scenario: Scenario,
-                 params: dict[str, dict[str, Any]]) -> tuple[Any, _Loop | None, str]:
+def _start_cores(scenario: Scenario, params: dict[str, dict[str, Any]],
+                 load: ModelLoader) -> tuple[Any, _Loop | None, str]:
     """The simulator's runtime, the loop's cores (none for excitation) and the frame id."""
     from evie_sim_node.sim_config import build_setup, make_runtime
 
     try:
         setup = build_setup(params[SIM])
         sim = make_runtime(setup)
-        loop = _Loop(scenario, params) if OBSERVER in params else None
+        loop = _Loop(scenario, params, load) if OBSERVER in params else None
     except ValueError as exc:  # the cores' named errors (SimError, ObserverError, ...)
         raise BringupError(str(exc)) from None
     return sim, loop, setup.values["frame_id"]
 
 
-def _schedule_forces(sim: Any, scenario: Scenario) -> None:
+def schedule_forces(sim: Any, scenario: Scenario) -> None:
     """Give the simulator every push and buoyancy change with its exact time."""
     for p in scenario.pushes:
         ok, why = sim.request_push(p.force, p.duration, p.time)
@@ -167,21 +209,22 @@ def _schedule_forces(sim: Any, scenario: Scenario) -> None:
             raise BringupError(f"{SIM} refused the force at t = {b.time:g} s: {why}")
 
 
-def _sample_publisher(out: Emit, loop: _Loop | None,
-                      frame: str) -> Callable[[Any, list], None]:
+def _sample_publisher(out: Emit, loop: _Loop | None, frame: str,
+                      messages: bool) -> Callable[[Any, list], None]:
     """``publish_sample(truth, due)``: a sample's messages out, and into the observer."""
     from evie_sim_node.messages import clock_message, sample_stamp, state_message, truth_message
 
     def publish_sample(truth: Any, due: list) -> None:
         t_ns = int(round(truth.t * 1e9))
-        stamp = sample_stamp(truth.t)
-        out("/clock", clock_message(stamp), t_ns)
-        msg = truth_message(truth, frame)
-        out(_TRUTH_TOPIC, msg, t_ns)
-        if loop is not None and loop.external:
-            loop.observer.add_external_force(t_ns, msg.external_force, t_ns)
+        if messages:
+            out("/clock", clock_message(sample_stamp(truth.t)), t_ns)
+            out(_TRUTH_TOPIC, truth_message(truth, frame), t_ns)
+        else:
+            out(_TRUTH_TOPIC, truth, t_ns)
+        if loop is not None and loop.external:  # (a SimTruth's float64: the same number)
+            loop.observer.add_external_force(t_ns, truth.external_force, t_ns)
         for m in due:
-            out("/evie/state", state_message(m, frame), t_ns)
+            out("/evie/state", state_message(m, frame) if messages else m, t_ns)
             if loop is not None:
                 loop.observer.add_measurement(int(round(m.stamp * 1e9)), m.height, m.velocity,
                                               t_ns, 0)
@@ -190,7 +233,7 @@ def _sample_publisher(out: Emit, loop: _Loop | None,
 
 
 def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
-              scenario: Scenario) -> Callable[[], float]:
+              scenario: Scenario, messages: bool) -> Callable[[], float]:
     """``answer()``: the loop's (or the excitation's) commands for the current sample."""
     from evie_controller.messages import command_message
     from evie_estimator.observers.messages import estimate_message
@@ -203,21 +246,26 @@ def _answerer(out: Emit, sim: Any, loop: _Loop | None, volts: np.ndarray | None,
         t_ns = int(round(sim.t * 1e9))
         if loop is None:
             k = min(int(round(sim.t * scenario.rate_hz)), len(volts) - 1)  # as the driver
-            msg = command_message(float(volts[k]), sample_stamp(sim.t), math.nan)
-            out("/evie/pump_cmd", msg, t_ns)
-            return msg.voltage
+            volt = float(volts[k])
+            out("/evie/pump_cmd", command_message(volt, sample_stamp(sim.t), math.nan)
+                if messages else volt, t_ns)
+            return volt
         voltage = math.nan
         for est in loop.observer.poll(t_ns, 0):
-            out("/evie/estimate", estimate_message(est), t_ns)
+            out("/evie/estimate", estimate_message(est) if messages else est, t_ns)
             cmd = loop.controller.on_estimate(sim.t, est.stamp_ns * 1e-9, est.X,
                                               int(est.status), est.external_force)
             if cmd is None:
                 continue
-            msg = command_message(cmd.output.voltage, to_stamp(est.stamp_ns), cmd.setpoint)
-            out("/evie/pump_cmd", msg, t_ns)
-            loop.observer.add_pump_voltage(est.stamp_ns, msg.voltage, t_ns)
+            volt = float(cmd.output.voltage)
+            if messages:
+                out("/evie/pump_cmd", command_message(volt, to_stamp(est.stamp_ns),
+                                                      cmd.setpoint), t_ns)
+            else:
+                out("/evie/pump_cmd", volt, t_ns)
+            loop.observer.add_pump_voltage(est.stamp_ns, volt, t_ns)
             if answers_sample(est.stamp_ns, t_ns):
-                voltage = msg.voltage
+                voltage = volt
         return voltage
 
     return answer
