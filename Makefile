@@ -8,15 +8,19 @@ PYTEST_ARGS ?=
 setup:
 	@bash scripts/setup.sh
 
+# Both cores: each pytest-xdist worker is its own session with its own ROS_DOMAIN_ID, and a
+# test marked solo (it asserts wall-clock timing) runs with no other beside it (conftest.py).
+# --dist loadfile keeps a file on one worker, so its module fixtures are built once.
+# One BLAS thread: the matrices here are small and the machine has 2 cores; threads only
+# oversubscribe (the estimator tests take 38 s threaded, 5 s single-threaded under load).
+PYTEST := OPENBLAS_NUM_THREADS=1 python -m pytest -n 2 --dist loadfile
+
 test: setup
-	@# One BLAS thread: the matrices here are small and the machine has 2 cores; threads only
-	@# oversubscribe (the estimator tests take 38 s threaded, 5 s single-threaded under load).
-	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest $(PYTEST_ARGS)
+	@$(ENV) $(PYTEST) $(PYTEST_ARGS)
 
 test-fast: setup
-	@# Every package test and the integration tests not marked slow (pytest.mark.slow), on both
-	@# cores: each pytest-xdist worker is its own session with its own ROS_DOMAIN_ID.
-	@$(ENV) OPENBLAS_NUM_THREADS=1 python -m pytest -m "not slow" -n 2 $(PYTEST_ARGS)
+	@# Every package test and the integration tests not marked slow (pytest.mark.slow).
+	@$(ENV) $(PYTEST) -m "not slow" $(PYTEST_ARGS)
 
 test-load: setup
 	@# The whole suite again with two busy CPU loops beside it, started and stopped here.

@@ -7,12 +7,21 @@ Context on it, as rclpy's own tests do. Reservations (``evie_ros_common.processe
 reserve_domain``) stay held for a while after a test and rotate through the ids, so the next
 test never shares a domain with processes or DDS participants an earlier one is still
 shutting down.
+
+Under pytest-xdist (``make test``, ``make test-fast``: ``-n 2``) the workers share the
+machine through a lock: a test marked ``solo`` (it asserts wall-clock timing: a loop's rate,
+a latency, a timeout) runs with no other test beside it, so it sees no more load than it did
+when the suite ran in one process; the other tests run two at a time.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -36,6 +45,53 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 def pytest_unconfigure(config: pytest.Config) -> None:
     _session_domain.__exit__(None, None, None)
+    lock_dir = getattr(config, "_evie_lock_dir", None)
+    if lock_dir is not None:  # the xdist controller, after its workers are gone
+        shutil.rmtree(lock_dir, ignore_errors=True)
+
+
+# -- solo tests under pytest-xdist ----------------------------------------------------------
+
+_LOCK_KEY = "evie_lock_dir"
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node) -> None:
+    """(xdist controller) One lock directory for this run's workers, removed at the end."""
+    config = node.config
+    if getattr(config, "_evie_lock_dir", None) is None:
+        config._evie_lock_dir = tempfile.mkdtemp(prefix="evie-pytest-lock-")
+    node.workerinput[_LOCK_KEY] = config._evie_lock_dir
+
+
+@contextlib.contextmanager
+def _machine_share(lock_dir: str, alone: bool) -> Iterator[None]:
+    """Hold the run's readers-writer lock: shared for a test, exclusive for a solo one.
+
+    ``gate`` makes it fair: a solo test holds it while it waits for the tests running to
+    end, so no worker starts another meanwhile (flock alone would let shared holders take
+    turns for ever).
+    """
+    with open(os.path.join(lock_dir, "gate"), "a") as gate, \
+            open(os.path.join(lock_dir, "run"), "a") as run:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(run, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(run, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    lock_dir = getattr(item.config, "workerinput", {}).get(_LOCK_KEY)
+    if lock_dir is None:  # one process: every test runs alone already
+        return (yield)
+    with _machine_share(lock_dir, alone=item.get_closest_marker("solo") is not None):
+        return (yield)
 
 
 @pytest.fixture
