@@ -279,6 +279,7 @@ class TestReplay:
             replayer.destroy_node()
         return path, summary
 
+    @pytest.mark.solo
     @pytest.mark.slow
     def test_record_replay_record_same_messages_and_timing(self, recorded, tmp_path,
                                                            ros_context, executor, spin_until):
@@ -302,6 +303,7 @@ class TestReplay:
         assert np.percentile(err, 99) <= RELATIVE_TIMING_P99_TOL, ms
         assert err.max() <= RELATIVE_TIMING_MAX_TOL, ms
 
+    @pytest.mark.solo
     @pytest.mark.slow
     def test_rate_zero_remap_and_start(self, recorded, tmp_path, ros_context, executor,
                                        spin_until):
@@ -339,6 +341,7 @@ class TestReplay:
         assert np.all(np.diff(clocks) >= 0)
         assert scan.start_ns <= clocks[0] and clocks[-1] <= scan.end_ns
 
+    @pytest.mark.solo
     def test_rate_scales_recorded_timing(self, recorded, ros_context):
         source, _ = recorded
         replayer = Replayer(str(source), context=ros_context, rate=4.0)
@@ -370,6 +373,7 @@ class TestReplay:
 
 
 class TestSimulator:
+    @pytest.mark.solo
     @pytest.mark.filterwarnings("ignore::DeprecationWarning:mcap_ros2")
     def test_recorded_simulator_decodes_to_published_values(self, tmp_path, ros_context,
                                                             executor, spin_until):
@@ -495,6 +499,7 @@ class TestCommandLine:
         assert "exists" in run.stderr and "--overwrite" in run.stderr
         assert path.read_bytes() == b"precious"
 
+    @pytest.mark.solo
     @pytest.mark.slow
     def test_sigterm_closes_cleanly_and_sigkill_keeps_closed_chunks(
             self, tmp_path, ros_context, executor, spin_until):

@@ -151,6 +151,7 @@ class TestWatchdog:
         assert (counts["stale"], counts["non_finite"], counts["trips"], counts["recoveries"],
                 counts["safe_commands"]) == (1, 1, 1, 1, 2)
 
+    @pytest.mark.solo
     def test_missing_estimates_give_safe_voltage_within_the_timeout(self, rig):
         r = rig(estimate_timeout=0.2)
         for _ in range(5):
@@ -208,6 +209,7 @@ class TestParameters:
         assert not r.node.set_parameters([Parameter("model_file", value="x.yaml")])[0].successful
         assert not r.node.set_parameters([Parameter("v_max", value=100.0)])[0].successful
 
+    @pytest.mark.solo
     def test_diagnostics_once_a_second(self, rig):
         r = rig()
         r.send()

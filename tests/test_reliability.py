@@ -173,6 +173,7 @@ def test_a_forged_estimate_never_reaches_a_pump_command(loop):
     assert len(est) >= len(truth) - 1
 
 
+@pytest.mark.solo
 def test_forged_and_unstamped_commands_and_states_are_dropped(loop):
     """A pump command 1000 s ahead, and unstamped (zero) pump and state messages, with the
     observer on the system clock as when it is started by hand next to a simulator."""
@@ -273,6 +274,7 @@ class _Latency(Node):
                          if k > after_ns and k in self.est])
 
 
+@pytest.mark.solo
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["valid", "nan"])
 def test_a_10_khz_flood_from_another_process_costs_the_loop_nothing(loop, ros_domain,
@@ -350,6 +352,7 @@ rclpy.shutdown()
 """
 
 
+@pytest.mark.solo
 @pytest.mark.slow
 def test_a_1_khz_flood_of_1e9_v_commands_never_reaches_the_pump(loop, ros_domain):
     """Issue 26: 1e9 V pump commands at 1 kHz from another process were applied (clamped to
@@ -374,6 +377,7 @@ def test_a_1_khz_flood_of_1e9_v_commands_never_reaches_the_pump(loop, ros_domain
     assert np.max(np.abs(h - H0)) < 2e-4
 
 
+@pytest.mark.solo
 @pytest.mark.slow
 def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, spin_until,
                                                                   ros_domain):
@@ -415,6 +419,7 @@ def test_a_frozen_simulator_turns_the_observers_diagnostics_stale(ros_context, s
         probe.destroy_node()
 
 
+@pytest.mark.solo
 @pytest.mark.slow
 def test_without_a_controller_the_pump_falls_back_to_a_voltage_that_keeps_the_film(loop):
     """The controller dies; after pump_timeout the simulator's pump driver takes its safe

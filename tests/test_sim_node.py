@@ -92,6 +92,7 @@ def rig(ros_context, spin_until):
         probe.node.destroy_node()
 
 
+@pytest.mark.solo
 def test_publishes_at_rate_hz(rig, spin_until):
     ex, sim, probe = rig(rate_hz=100.0, diagnostics_period=0.25, pump_timeout=0.0)
     assert spin_until(ex, lambda: len(probe.truth) >= 5, 5.0)
@@ -115,6 +116,7 @@ def test_publishes_at_rate_hz(rig, spin_until):
     assert float(d["publish_rate_hz"]) == pytest.approx(100.0, rel=0.3)
 
 
+@pytest.mark.solo
 def test_reacts_to_pump_commands_timeout_and_apply_force(rig, spin_until):
     ex, sim, probe = rig(rate_hz=200.0, pump_timeout=0.1, pump_timeout_voltage=11.0,
                          diagnostics_period=0.1)

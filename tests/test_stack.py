@@ -160,6 +160,7 @@ def test_in_process_stack_closes_the_loop_and_holds_the_setpoint_through_a_push(
     assert h.max() < 0.01  # never near the unstable equilibrium (27 mm at this weight)
 
 
+@pytest.mark.solo
 @pytest.mark.slow  # 8 s of realtime
 def test_the_mpc_holds_the_realtime_loop_at_100_hz(tmp_path):
     """controller_mode mpc in the realtime stack (one process, the default 4 ms budget): a
@@ -248,6 +249,7 @@ def test_multi_process_lockstep_run_records_every_sample_once_from_the_start(tmp
     assert np.max(np.abs(h[100:200] - 0.003)) < 1e-4  # holds 3 mm (1 to 2 s)
 
 
+@pytest.mark.solo
 @pytest.mark.slow  # starts the nodes as processes (15 to 30 s)
 def test_multi_process_stack_stops_on_sigterm_with_a_readable_bag(tmp_path, ros_domain):
     domain = str(ros_domain)
