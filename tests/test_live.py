@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -77,6 +78,12 @@ class Stack:
         out, _ = self.proc.communicate(timeout=timeout)
         assert self.proc.returncode == 0, out
         return out
+
+    def stop(self, timeout: float) -> str:
+        """SIGTERM, the stack's normal stop on request: nodes stopped, bag closed, exit 0."""
+        assert self.proc.poll() is None, "the stack ended before it was stopped"
+        self.proc.send_signal(signal.SIGTERM)
+        return self.wait(timeout)
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -175,6 +182,8 @@ def graph(ros_domain):
     g.close()
 
 
+@pytest.mark.solo
+@pytest.mark.slow  # a 14 s realtime stack: alone, it would be a third of make test-fast
 def test_a_client_sees_the_channels_and_the_observers_very_estimates(tmp_path, graph):
     stack = Stack(tmp_path, duration=14.0)
     try:
@@ -259,12 +268,14 @@ async def _stuck_client_rates(stack: Stack, graph: Graph) -> dict:
     return result
 
 
+@pytest.mark.solo
 @pytest.mark.slow
 def test_a_client_that_never_reads_does_not_slow_the_loop(tmp_path, graph):
-    stack = Stack(tmp_path, duration=16.0)
+    # stopped once both windows are measured (it ran 16 s of sim, half of it after them)
+    stack = Stack(tmp_path, duration=120.0)
     try:
         rates = asyncio.run(_stuck_client_rates(stack, graph))
-        stack.wait(timeout=90)
+        stack.stop(timeout=90)
     finally:
         stack.close()
     assert rates["watched"] == sorted(STACK_TYPES)  # it was really served every topic
