@@ -9,6 +9,9 @@
 # RBFs of the sample a step starts from times the push over the step).
 # noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
 # noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
+# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
+# features (P_jj the filter's own variance).
 format: evie_lifted_model
 version: 2
 kind: dictionary
@@ -788,31 +791,31 @@ noise:
   - [0.0, 141.66189580702928, 0.0, 0.0, 46.08511285479259, 0.0, 0.0, 169.62919391823647, 0.0, 0.0, 596.237643454772,
     0.0, 0.0, 1902.164242747256, 0.0, 0.0, 7557.866629009249, 0.0, 0.0, 15661.10421769775, 0.0, 0.0, 15252.552607806845,
     0.0, 0.0, 6979.6825829288055, 74936.39930906973]
-fit: {observer/height: 97.75258163239788, observer_rms/height: 2.5348677501943932e-05, observer_p95/height: 4.646330090945186e-05,
-  observer/velocity: 89.47608465769605, observer_rms/velocity: 0.0007688841946391253, observer_p95/velocity: 0.0012105088500306942,
-  observer/ground_force: 97.11143427719404, observer_rms/ground_force: 0.005086812482164056, observer_p95/ground_force: 0.00784604486377682,
-  observer/drag_force: 79.86527550485395, observer_rms/drag_force: 0.073398099384761, observer_p95/drag_force: 0.06177224171896701,
-  one_step/height: 99.83572184457074, one_step/velocity: 95.74710100631204, one_step/ground_force: 94.49298987938067,
-  one_step/drag_force: 74.00627122960677, horizon/height: 19.684324137943975, horizon/velocity: 0.05628591116991766,
-  horizon/ground_force: 33.864095916825974, horizon/drag_force: 36.52261921366771, fold_spread/height: 0.0018425531311656587,
-  fold_spread/velocity: 0.010539495814756075, fold_spread/ground_force: 0.002072072325300321, fold_spread/drag_force: 0.029261676506277506,
-  feedthrough/observer/height: 96.47441739900646, feedthrough/observer_rms/height: 3.976511790032296e-05,
-  feedthrough/observer_p95/height: 7.795503943054956e-05, feedthrough/observer/velocity: 79.32325462831488,
-  feedthrough/observer_rms/velocity: 0.001510656651613266, feedthrough/observer_p95/velocity: 0.002592848835899915,
-  feedthrough/observer/ground_force: 66.50499544547884, feedthrough/observer_rms/ground_force: 0.058985262448025565,
-  feedthrough/observer_p95/ground_force: 0.10475915740503407, feedthrough/observer/drag_force: 37.18174585512131,
-  feedthrough/observer_rms/drag_force: 0.22899446486166278, feedthrough/observer_p95/drag_force: 0.2085367378916117,
-  feedthrough/one_step/height: 97.29013333995029, feedthrough/one_step/velocity: 83.64361248825712, feedthrough/one_step/ground_force: 92.80118665711838,
-  feedthrough/one_step/drag_force: 38.75384178558495, feedthrough/horizon/height: 32.866349312423694,
-  feedthrough/horizon/velocity: 18.37156631041248, feedthrough/horizon/ground_force: 45.36385485138098,
-  feedthrough/horizon/drag_force: 34.79472737387108, paper/observer/height: 96.28033304559283, paper/observer_rms/height: 4.1954199271987995e-05,
-  paper/observer_p95/height: 8.215648175165551e-05, paper/observer/velocity: 78.61715065497533, paper/observer_rms/velocity: 0.0015622450735279006,
-  paper/observer_p95/velocity: 0.0028771738869170747, paper/observer/ground_force: 66.18583409511385,
-  paper/observer_rms/ground_force: 0.059547310916593515, paper/observer_p95/ground_force: 0.10497395517702943,
-  paper/observer/drag_force: 32.73845089662122, paper/observer_rms/drag_force: 0.2451918260442515, paper/observer_p95/drag_force: 0.17706071442800042,
-  paper/one_step/height: 96.11646063853992, paper/one_step/velocity: 80.32823879598858, paper/one_step/ground_force: 93.14490175243012,
-  paper/one_step/drag_force: 37.00989228293913, paper/horizon/height: 32.83206576098758, paper/horizon/velocity: 15.709025767244967,
-  paper/horizon/ground_force: 45.323989996292, paper/horizon/drag_force: 32.23376321902456}
+fit: {observer/height: 97.84828429138663, observer_rms/height: 2.4269245263711956e-05, observer_p95/height: 4.625149772731072e-05,
+  observer/velocity: 89.93201087433856, observer_rms/velocity: 0.0007355739246021858, observer_p95/velocity: 0.0012073066575272531,
+  observer/ground_force: 97.09673658745443, observer_rms/ground_force: 0.0051126953592736885, observer_p95/ground_force: 0.00791160869507057,
+  observer/drag_force: 79.71366263194751, observer_rms/drag_force: 0.07395078123130323, observer_p95/drag_force: 0.062442632172313446,
+  one_step/height: 99.8449225633033, one_step/velocity: 95.77164965241978, one_step/ground_force: 94.49327999786155,
+  one_step/drag_force: 73.81028892078301, horizon/height: 22.400634053291803, horizon/velocity: 5.952564196006271,
+  horizon/ground_force: 39.355200855328384, horizon/drag_force: 36.02197919714028, fold_spread/height: 0.0016003319526101715,
+  fold_spread/velocity: 0.010506935900019741, fold_spread/ground_force: 0.0025483194274995803, fold_spread/drag_force: 0.03270739496037139,
+  feedthrough/observer/height: 96.47441739900606, feedthrough/observer_rms/height: 3.976511790032748e-05,
+  feedthrough/observer_p95/height: 7.795503943065774e-05, feedthrough/observer/velocity: 79.3232546283127,
+  feedthrough/observer_rms/velocity: 0.0015106566516134275, feedthrough/observer_p95/velocity: 0.0025928488359002705,
+  feedthrough/observer/ground_force: 66.50499544548785, feedthrough/observer_rms/ground_force: 0.05898526244800971,
+  feedthrough/observer_p95/ground_force: 0.10475915740548615, feedthrough/observer/drag_force: 37.18174585512023,
+  feedthrough/observer_rms/drag_force: 0.2289944648616667, feedthrough/observer_p95/drag_force: 0.20853673789082233,
+  feedthrough/one_step/height: 97.29013333995019, feedthrough/one_step/velocity: 83.64361248825698, feedthrough/one_step/ground_force: 92.80118665711832,
+  feedthrough/one_step/drag_force: 38.75384178558494, feedthrough/horizon/height: 32.86634931242367, feedthrough/horizon/velocity: 18.371566310412433,
+  feedthrough/horizon/ground_force: 45.36385485138089, feedthrough/horizon/drag_force: 34.794727373871105,
+  paper/observer/height: 96.28033304559212, paper/observer_rms/height: 4.195419927199602e-05, paper/observer_p95/height: 8.215648175165923e-05,
+  paper/observer/velocity: 78.61715065497539, paper/observer_rms/velocity: 0.0015622450735278965, paper/observer_p95/velocity: 0.002877173886913471,
+  paper/observer/ground_force: 66.18583409511342, paper/observer_rms/ground_force: 0.05954731091659428,
+  paper/observer_p95/ground_force: 0.10497395517703874, paper/observer/drag_force: 32.738450896621515,
+  paper/observer_rms/drag_force: 0.24519182604425038, paper/observer_p95/drag_force: 0.17706071442737883,
+  paper/one_step/height: 96.1164606385398, paper/one_step/velocity: 80.32823879598855, paper/one_step/ground_force: 93.14490175243006,
+  paper/one_step/drag_force: 37.00989228293906, paper/horizon/height: 32.83206576098746, paper/horizon/velocity: 15.709025767244732,
+  paper/horizon/ground_force: 45.32398999629189, paper/horizon/drag_force: 32.23376321902428}
 source:
   generator: evie_estimator.identification.pipeline.identify
   date: '2026-12-18T20:46:38+00:00'
@@ -900,6 +903,38 @@ source:
   bags: [/tmp/reid/out/excitation.mcap]
   validation_bags: []
   voltage_source: command
+  uncertainty_from: 'identify on the same excitation (scenarios/excitation.yaml through simulate), 2026-12-25:
+    its cross-validation folds give the error models and the fit figures of the observer as it runs now
+    (disturbance_rate 0.03)'
+uncertainty:
+  dictionary:
+    features: [velocity, drag, drag_change, push, near_surface, after_push]
+    feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005, after_push: 0.5}
+    output_coef:
+    - [6.679149779800202e-11, 5.013530188310398e-12, 5.889749730186758e-12, 0.0, 2.1984734021582904e-10,
+      8.105230138147212e-11]
+    - [2.773479988447366e-07, 3.50382860562086e-08, 2.4684448746107637e-08, 1.8558506182013448e-07, 0.0,
+      7.627881444842348e-08]
+    - [7.655665680452755e-07, 2.2533883674421687e-06, 5.8186260764996145e-08, 0.0, 2.1357070993752813e-05,
+      3.0869465126177036e-06]
+    - [0.00047972602482871036, 0.0004146664641476385, 0.0007445703215716124, 0.004613900453585402, 0.004291297698453699,
+      5.450057587875168e-05]
+    output_filter: [0.8340552942188358, 0.38761099206059796, 0.6527247239890083, 0.020056241158108817]
+    output_scale: [0.9813335883481743, 0.9940057078348215, 0.9887136700737532, 0.9507332090092582]
+    innovation_coef:
+    - [1.273173066568426e-10, 7.639217998568595e-12, 4.0845767805334725e-12, 0.0, 3.2983287142645927e-10,
+      1.739868527858666e-10]
+    - [5.188240872730937e-07, 4.9461097288677765e-08, 5.706068700167025e-10, 0.0, 5.873932853229748e-07,
+      1.2282487592931543e-07]
+    innovation_filter: [0.9465982575947719, 0.9167856816244061]
+    check:
+      windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+      mean: [45.720520951763646, 96.48525182376734, 197.42523376473943, 397.8988821802865, 798.9715022695657]
+      var: [119.94727292543182, 328.92325173242097, 772.6373499170323, 1701.7960605918536, 3335.1124919581102]
+    summary:
+      samples: 35500
+      coverage: 0.95
+      width_over_rms: [3.438151119492411, 2.0863604999491563, 3.1324273247341305, 0.7729257540977584]
 lifted:
   dt: 0.01
   inputs: [thrust, external_force]
@@ -954,3 +989,58 @@ lifted:
     - [-2.5980649021368535e-06, -0.00016291226270141843, -0.00153820535151757, -0.06487841356098162]
     - [-7.282512320119056e-06, 0.000113611416657384, -0.0018497919371971464, -0.010583603021166921]
     - [-1.021882552312812e-05, 0.0002090656449472828, -0.0005785062903146058, -0.0152140701032905]
+  uncertainty:
+    feedthrough:
+      features: [velocity, drag, drag_change, push, near_surface, after_push]
+      feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005, after_push: 0.5}
+      output_coef:
+      - [6.705173043530311e-12, 1.8584275036378753e-12, 1.982450926966762e-11, 0.0, 1.7342519626600046e-11,
+        1.880982641376797e-11]
+      - [8.19498505434915e-08, 6.378603029732126e-08, 2.408248937919592e-08, 9.657914797039852e-07, 1.2233696063816523e-09,
+        1.9977428138530887e-08]
+      - [0.0009646406010487329, 4.917442069894767e-05, 0.0, 0.0, 0.003443605009142197, 0.0011929566817973994]
+      - [0.003377705009927533, 0.0009318525289810193, 0.0, 0.23471274395884859, 0.03875903169974531, 0.0013204425643652009]
+      output_filter: [0.7866390158221673, 0.6538394067537873, 0.0467883753667905, 0.09032234722314084]
+      output_scale: [0.9791846327011119, 0.9808854525881001, 1.0111941431010665, 0.982819279230746]
+      innovation_coef:
+      - [1.0442239196572736e-10, 5.58503994653995e-11, 1.673784223228131e-10, 1.0995616769794986e-09,
+        5.6278299761753964e-12, 7.942103740374367e-11]
+      - [4.390615153661698e-07, 3.741049779426863e-07, 1.0318570520017204e-07, 5.216244808389339e-06,
+        1.7161499869916331e-06, 8.666424142495712e-08]
+      innovation_filter: [0.3716380972513916, 0.5222150232214493]
+      check:
+        windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+        mean: [46.94214747496699, 96.60255549624118, 196.67375171824816, 396.3239367619928, 796.4441228071436]
+        var: [115.7126726460292, 235.95308039194643, 482.72630007389535, 1055.2845655427054, 2326.7321756001793]
+      summary:
+        samples: 35500
+        coverage: 0.95
+        width_over_rms: [3.8574317862674823, 3.184695604134303, 1.4442280741731852, 1.3743628816668638]
+    paper:
+      features: [velocity, drag, drag_change, push, near_surface, after_push]
+      feature_scales: {velocity: 0.01, drag: 0.1, drag_change: 0.1, push: 1.0, near_surface: 0.0005, after_push: 0.5}
+      output_coef:
+      - [6.2603097535087465e-12, 1.5070100524613782e-12, 3.1293605816114696e-11, 1.2738839768285167e-10,
+        0.0, 2.1142674485487514e-11]
+      - [5.0034640026883346e-08, 2.5732752045858003e-08, 2.159848872116342e-08, 2.491568074789547e-06,
+        1.3506183287200308e-07, 0.0]
+      - [0.0009885210024357432, 0.00011740411528670073, 2.4265268366425262e-05, 0.0, 0.001855800355833971,
+        0.0012722933253471696]
+      - [0.0037873991750755702, 0.0018464120931305677, 0.00014546061298873156, 0.21639314714942237, 0.04177142891645542,
+        0.0005481317535082359]
+      output_filter: [0.8226035498216481, 0.731186318962508, 0.04917987306264741, 0.014010385875599708]
+      output_scale: [0.9811206877468919, 0.979059455898026, 1.0176363657447947, 0.9632203172911783]
+      innovation_coef:
+      - [5.193348975997087e-10, 5.464016526988034e-11, 6.925793189297232e-10, 6.569715302141244e-09, 0.0,
+        2.0464640439629024e-10]
+      - [5.764989703920809e-07, 1.9272106901418537e-07, 3.6571604319015483e-07, 2.8743494739875877e-05,
+        3.931897657881891e-06, 6.041812248925383e-08]
+      innovation_filter: [0.29761941641621653, 0.3934097855034246]
+      check:
+        windows: [25.0, 50.0, 100.0, 200.0, 400.0]
+        mean: [44.199949592083605, 92.18242925908581, 190.37246607152636, 385.28615858125977, 780.5884950811844]
+        var: [111.3180248505277, 237.24264231036855, 558.433809165957, 1339.1763240397536, 3188.900539397921]
+      summary:
+        samples: 35500
+        coverage: 0.95
+        width_over_rms: [3.8401411317579477, 3.489061909571486, 1.4437847770212426, 0.7812572179536552]

@@ -33,7 +33,11 @@ from evie_ros_common.topics import (
     TRUTH,
     resolve,
 )
-from evie_ros_common.trusted_subscription import TrustedSubscription, destroy_trusted
+from evie_ros_common.trusted_subscription import (
+    TakeRefusedError,
+    TrustedSubscription,
+    destroy_trusted,
+)
 from evie_sim_node.errors import SimError
 from evie_sim_node.messages import clock_message, fill_state, fill_truth, sample_stamp
 from evie_sim_node.runtime import SimRuntime, TruthSample
@@ -96,6 +100,8 @@ class SimNode(Node):
         self._setup = build_setup(values)  # raises SimError: main() reports it in one line
         for note in self._setup.notes:  # a safety limit the override let through
             self.get_logger().warning(note)
+        for line in self._setup.derived:
+            self.get_logger().info(line)
         v = self._setup.values
         self._mode = v["mode"]
         self._frame = v["frame_id"]
@@ -114,8 +120,13 @@ class SimNode(Node):
             [self.create_publisher(ClockMsg, ROBOT_CLOCK, QOS)]
             if resolve(ROBOT_CLOCK, self.get_namespace()) != CLOCK else [])
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
-        self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC, self._on_pump_cmd,
-                                             QOS, v["pump_cmd_source"])
+        try:
+            self._pump_sub = TrustedSubscription(self, PumpCommand, PUMP_TOPIC,
+                                                 self._on_pump_cmd, QOS, v["pump_cmd_source"],
+                                                 "pump_cmd_source")
+        except TakeRefusedError as exc:
+            self.destroy_node()
+            raise SimError(str(exc)) from None
         self.create_service(ApplyForce, APPLY_FORCE, self._on_apply_force)
         self.create_service(StartSimulation, START, self._on_start)
         # Keyed by the resolved names (under the node's namespace), as the start requests.
@@ -166,7 +177,8 @@ class SimNode(Node):
             return
         self._setup, self._pending = self._pending, None
         # swap whole objects once; the next step uses them
-        self._runtime.set_params(self._setup.plant)
+        setup = self._setup
+        self._runtime.schedule_plant_changes(setup.plant, list(setup.plant_changes))
         self._runtime.config = self._setup.runtime
         if self._failed:  # a diverged state is garbage: the body starts afresh, here and now
             h0, w0 = initial_state(self._setup)
@@ -369,7 +381,7 @@ class SimNode(Node):
             level, message = diagnostics.OK, f"stopped at end_time {self._end_time:g} s"
         elif rt.timed_out:
             level = diagnostics.WARN
-            message = f"no pump command: {rt.config.pump_timeout_voltage} V fallback"
+            message = f"no pump command: {rt.config.pump_timeout_voltage:.3f} V fallback"
         elif c.refused:
             level = diagnostics.WARN
             message = f"{c.refused} pump commands refused; regime {self._regime}"
@@ -393,6 +405,7 @@ class SimNode(Node):
             "commands_ignored": self._ignored,
             "started": str(self._started).lower(),
             "pump_timeout_active": str(rt.timed_out).lower(),
+            "pump_timeout_voltage_v": f"{rt.config.pump_timeout_voltage:.3f}",
             "timeout_steps": c.timeout_steps,
             "pushes_applied": c.pushes,
             "pushes_refused": c.pushes_refused,
