@@ -16,7 +16,6 @@ when the suite ran in one process; the other tests run two at a time.
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import os
 import shutil
@@ -64,34 +63,70 @@ def pytest_configure_node(node) -> None:
     node.workerinput[_LOCK_KEY] = config._evie_lock_dir
 
 
-@contextlib.contextmanager
-def _machine_share(lock_dir: str, alone: bool) -> Iterator[None]:
-    """Hold the run's readers-writer lock: shared for a test, exclusive for a solo one.
+def _solo(item: pytest.Item) -> bool:
+    return item.get_closest_marker("solo") is not None
+
+
+class _MachineShare:
+    """A worker's hold on the run's readers-writer lock: shared for a test, exclusive for a
+    solo one.
 
     ``gate`` makes it fair: a solo test holds it while it waits for the tests running to
     end, so no worker starts another meanwhile (flock alone would let shared holders take
     turns for ever).
     """
-    with open(os.path.join(lock_dir, "gate"), "a") as gate, \
-            open(os.path.join(lock_dir, "run"), "a") as run:
-        fcntl.flock(gate, fcntl.LOCK_EX)
+
+    def __init__(self, lock_dir: str) -> None:
+        # open for the worker's whole session (closed with the process)
+        self._gate = open(os.path.join(lock_dir, "gate"), "a")
+        self._run = open(os.path.join(lock_dir, "run"), "a")
+        self.held: str | None = None  # "shared", "exclusive" or None
+
+    def acquire(self, exclusive: bool) -> None:
+        want = "exclusive" if exclusive else "shared"
+        if self.held == want:
+            return
+        self.release()
+        fcntl.flock(self._gate, fcntl.LOCK_EX)
         try:
-            fcntl.flock(run, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+            fcntl.flock(self._run, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         finally:
-            fcntl.flock(gate, fcntl.LOCK_UN)
-        try:
-            yield
-        finally:
-            fcntl.flock(run, fcntl.LOCK_UN)
+            fcntl.flock(self._gate, fcntl.LOCK_UN)
+        self.held = want
+
+    def release(self) -> None:
+        if self.held is not None:
+            fcntl.flock(self._run, fcntl.LOCK_UN)
+            self.held = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    lock_dir = getattr(config, "workerinput", {}).get(_LOCK_KEY)
+    if lock_dir is not None:  # an xdist worker
+        config._evie_share = _MachineShare(lock_dir)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """(xdist workers) The solo tests of a file last in it, one after another: each hands the
+    machine on to the next, where apart each waited for the other worker's test to end."""
+    if hasattr(config, "_evie_share"):
+        files = {}
+        for item in items:
+            files.setdefault(item.nodeid.split("::", 1)[0], len(files))
+        items.sort(key=lambda item: (files[item.nodeid.split("::", 1)[0]], _solo(item)))
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    lock_dir = getattr(item.config, "workerinput", {}).get(_LOCK_KEY)
-    if lock_dir is None:  # one process: every test runs alone already
+    share = getattr(item.config, "_evie_share", None)
+    if share is None:  # one process: every test runs alone already
         return (yield)
-    with _machine_share(lock_dir, alone=item.get_closest_marker("solo") is not None):
+    share.acquire(exclusive=_solo(item))
+    try:
         return (yield)
+    finally:
+        if not (_solo(item) and nextitem is not None and _solo(nextitem)):
+            share.release()
 
 
 @pytest.fixture
