@@ -3,11 +3,12 @@ set of changes against it (for an on-set-parameters callback)."""
 
 from __future__ import annotations
 
+import copy
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -39,8 +40,6 @@ def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
         desc.additional_constraints = (f"'{AUTO}' or a number in [{spec.range[0]:g}, "
                                        f"{spec.range[1]:g}]")
         return desc
-    if isinstance(default, list | tuple) and spec.item is str:
-        desc.type = ParameterType.PARAMETER_STRING_ARRAY  # (an empty default names no type)
     if spec.range is not None and isinstance(default, int) and not isinstance(default, bool):
         desc.integer_range = [IntegerRange(from_value=int(spec.range[0]),
                                            to_value=int(spec.range[1]), step=1)]
@@ -58,15 +57,34 @@ def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
 
 def _declared(node: Node, name: str, default: Any, desc: ParameterDescriptor,
               spec: Param) -> Any:
-    """``node.declare_parameter(name, default, desc).value``. An empty default of a string
-    list is a byte array to rclpy, which then refuses the strings given for it: declared
-    again as the type alone (its value NOT_SET without one, read as [] by the caller)."""
-    try:
-        return node.declare_parameter(name, default, desc).value
-    except InvalidParameterTypeException:
-        if not (spec.item is str and isinstance(default, list | tuple) and not default):
-            raise
-        return node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc).value
+    """``node.declare_parameter(name, default, desc).value``; a string list through
+    :func:`_declared_strings`."""
+    if spec.item is str and isinstance(default, list | tuple):
+        return _declared_strings(node, name, list(default), desc)
+    return node.declare_parameter(name, default, desc).value
+
+
+def _declared_strings(node: Node, name: str, default: list[str],
+                      desc: ParameterDescriptor) -> list[str]:
+    """A string-list parameter, always initialised.
+
+    rclpy takes an empty default list for a byte array (and then refuses the strings given
+    for it), and rcl reads an empty list in a params file as no value at all, which leaves
+    a statically typed parameter uninitialised: its node's get_parameters service then
+    answers nothing (``ros2 param dump`` fails). So the parameter is declared as a string
+    array, writable; given ``default`` when no value came; and only then made read-only
+    when its descriptor says so (``set_descriptor``).
+    """
+    writable = copy.deepcopy(desc)  # rclpy keeps the descriptor object it is given
+    writable.read_only = False
+    value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, writable).value
+    if value is None:
+        node.set_parameters([Parameter(name, Parameter.Type.STRING_ARRAY, default)])
+        value = default
+    if desc.read_only:
+        desc.type = writable.type
+        node.set_descriptor(name, desc)
+    return list(value)
 
 
 def declare(node: Node, table: Mapping[str, Param],
@@ -96,8 +114,6 @@ def declare(node: Node, table: Mapping[str, Param],
         except InvalidParameterTypeException:
             raise ParameterValueError(f"{name} must be a {type(spec.default).__name__}, "
                                       f"got another type") from None
-        if value is None and spec.item is str and isinstance(spec.default, list | tuple):
-            value = []  # an empty list in a params file leaves the parameter NOT_SET
         values[name] = coerce(name, spec, value)
     return values
 
