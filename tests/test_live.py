@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import socket
@@ -589,10 +590,15 @@ async def _advertised(port: int, topics: list[str]) -> dict:
 
 
 def _layout_topics(layout: dict) -> set[str]:
-    """Every topic the panels of a Foxglove layout name."""
+    """The robot topics the panels of a Foxglove layout name, and the inputs of its
+    user scripts (their outputs, ``/studio_script/...``, are the client's own)."""
     configs = layout["configById"].values()
-    return ({p["value"].split(".")[0] for c in configs for p in c.get("paths", [])}
-            | {c["topicToRender"] for c in configs if "topicToRender" in c})
+    shown = ({p["value"].split(".")[0] for c in configs for p in c.get("paths", [])}
+             | {c["topicToRender"] for c in configs if "topicToRender" in c})
+    scripts = [n["sourceCode"] for n in layout.get("userNodes", {}).values()]
+    inputs = {t for code in scripts for t in re.findall(r'inputs = \["([^"]+)"\]', code)}
+    assert scripts and inputs, "the layout's band script reads no topic"
+    return {t for t in shown if not t.startswith("/studio_script/")} | inputs
 
 
 def test_under_a_namespace_the_stack_serves_its_robots_topics_and_their_layout(

@@ -129,7 +129,9 @@ def merge_changes(table: Mapping[str, Param], current: Mapping[str, Any],
                   params: Sequence[Parameter]) -> dict[str, Any]:
     """``current`` with the table's parameters among ``params`` changed, all or nothing.
 
-    Parameters not in the table (``use_sim_time``) are left to rclpy.
+    Parameters not in the table (``use_sim_time``) are left to rclpy, and so is a string
+    list without a value: the declaration of :func:`_declared_strings`, whose value it sets
+    right after.
 
     Raises
     ------
@@ -138,6 +140,7 @@ def merge_changes(table: Mapping[str, Param], current: Mapping[str, Any],
     """
     values = dict(current)
     for p in params:
-        if p.name in table:
-            values[p.name] = coerce(p.name, table[p.name], p.value)
+        spec = table.get(p.name)
+        if spec is not None and not (p.value is None and spec.item is str):
+            values[p.name] = coerce(p.name, spec, p.value)
     return values
