@@ -7,7 +7,11 @@ dictionary form.
    ``add_measurement`` + ``poll``: what the node's callbacks call), and the physics EKF
    baseline's update for comparison. The runtime period of each form is timed again with
    the estimates' bands and the online model check taken out (a stand-in that does
-   nothing), in the same run: what they add (target: at most 20 %, PASS/MISS).
+   nothing), in the same run: what they add (target: at most 20 %, PASS/MISS). Timings on
+   a shared machine move by tens of per cent from run to run, so the verdict is taken on
+   instructions, counted by valgrind's callgrind (the same count whatever else runs):
+   each variant's period is run twice under it, for N and 3N ticks, and the difference
+   divided by 2N is one tick's count.
 2. Node CPU share: ``observer_node`` runs as its own process (``python -m
    evie_estimator.observer_node``, its EventsExecutor) on a model with dt = 10 ms and one with
    dt = 1 ms, of each form; this process feeds /evie/state and /evie/pump_cmd at the same
@@ -65,11 +69,13 @@ def synthetic_model(dt: float):
 
 
 def _best_us(fn, n: int, repeats: int = 5) -> float:
+    """Least CPU time of this process per call [us] over ``repeats`` runs of ``n`` calls (CPU
+    time, not wall time: on a shared machine the wall clock also counts the other loads)."""
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(n)
-        best = min(best, (time.perf_counter() - t0) / n)
+        best = min(best, (time.process_time() - t0) / n)
     return best * 1e6
 
 
@@ -124,6 +130,46 @@ def _runtime_period(make, ym: np.ndarray, trust: bool = True):
             rt.poll(t, t)
         state["k"] = k0 + m
     return period
+
+
+def _period_maker(form: str, trust: bool, n: int):
+    """One runtime period of ``form`` (with or without the bands and check), for n ticks."""
+    from evie_estimator.observers.dictionary_observer import DictionaryObserver
+
+    rng = np.random.default_rng(0)
+    ym = 2.5e-3 + rng.normal(size=(n, 2)) * [5e-5, 2e-3]
+    ym[:, 1] -= 2.5e-3
+    if form == "lifted":
+        model = synthetic_model(0.01)
+        return _runtime_period(lambda: LiftedObserver(model), ym, trust=trust)
+    dmodel = dictionary_model(0.01)
+    return _runtime_period(lambda: DictionaryObserver(dmodel), ym, trust=trust)
+
+
+def _count_instructions(form: str, trust: bool, ticks: int) -> int:
+    """Instructions callgrind counts for this script's ``--ticks`` run of one variant."""
+    import re
+
+    # the whole process is counted (callgrind's toggles name C functions, not Python's):
+    # the start-up is the same for every tick count, so it cancels in the difference
+    cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
+           __file__, "--ticks", form, "on" if trust else "off", str(ticks)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
+                         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    found = re.search(r"Collected\s*:\s*(\d+)", out.stderr)
+    if not found:
+        raise RuntimeError(f"callgrind gave no count: {out.stderr[-300:]}")
+    return int(found.group(1))
+
+
+#: Ticks of the shorter callgrind run (the longer has 3x): about a minute each under valgrind.
+TICKS = 300
+
+
+def instructions_per_tick(form: str, trust: bool, n: int = TICKS) -> float:
+    """One runtime tick's instructions (the difference of an n- and a 3n-tick run)."""
+    return (_count_instructions(form, trust, 3 * n)
+            - _count_instructions(form, trust, n)) / (2.0 * n)
 
 
 def core_costs(n: int = 20000) -> dict[str, float]:
@@ -239,9 +285,17 @@ def node_share(rate_hz: float, window: float, workdir: Path, form: str = "lifted
 
 
 def main() -> int:
+    if len(sys.argv) == 5 and sys.argv[1] == "--ticks":  # one variant, under callgrind
+        form, trust, ticks = sys.argv[2], sys.argv[3] == "on", int(sys.argv[4])
+        period = _period_maker(form, trust, 4 * ticks)
+        period(200)  # warm: imports, first designs
+        period(ticks)
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--window", type=float, default=10.0, help="[s] CPU measurement window")
     ap.add_argument("--skip-node", action="store_true", help="core costs only")
+    ap.add_argument("--skip-instructions", action="store_true",
+                    help="no callgrind count of the bands' and check's cost")
     args = ap.parse_args()
     print("core cost per tick (best of 5):")
     costs = core_costs()
@@ -252,7 +306,15 @@ def main() -> int:
             "runtime period, dictionary"
         ratio = costs[key] / costs[f"runtime period, {form}, no bands/check"]
         print(f"  bands and model check, {form} form: x{ratio:.2f} the runtime period without "
-              f"them: {'PASS' if ratio <= 1.2 else 'MISS'} (<= 1.2)")
+              f"them (CPU time, load {os.getloadavg()[0]:.1f})")
+    if not args.skip_instructions:
+        print("instructions per runtime tick (callgrind; the verdict):")
+        for form in ("lifted", "dictionary"):
+            on = instructions_per_tick(form, True, TICKS)
+            off = instructions_per_tick(form, False, TICKS)
+            ratio = on / off
+            print(f"  {form:10s}: {on:9.0f} with the bands and check, {off:9.0f} without: "
+                  f"x{ratio:.3f}: {'PASS' if ratio <= 1.2 else 'MISS'} (<= 1.2)")
     if args.skip_node:
         return 0
     print(f"node CPU share (observer_node process, {args.window:.0f} s window; 1.0 = one core):")

@@ -98,6 +98,7 @@ class EstimateTrust:
         self._b = em.innovation_filter if em is not None else np.ones(2)
         self._M = (np.vstack([k2[:, None] * em.output_coef, em.innovation_coef])
                    if em is not None else np.zeros((6, nf)))
+        self._base = self._kf * self._p0 + self._floor  # the fresh estimate's constant part
         null: Mapping | None = error_model.check if error_model is not None else None
         self.check = ModelCheck(check, float(estimator.dt), null)
         self._psi = np.zeros(len(FEATURES))
@@ -128,12 +129,13 @@ class EstimateTrust:
         psi = feature_vector(prev, before, push, self._decay, self._psi)
         if self._varying:
             self._s, self._p0 = self._estimator.innovation_variance, self._variance(0)
+            self._base = self._kf * self._p0 + self._floor
         v = self._M @ psi
         s_h = self._b[0] * self._s[0] + v[4]
         s_w = self._b[1] * self._s[1] + v[5]
         z_h, z_w = float(innovation[0]) / math.sqrt(s_h), float(innovation[1]) / math.sqrt(s_w)
         self.z = (z_h, z_w)
-        self.std = np.sqrt(self._kf * self._p0 + self._floor + v[:4])
+        self.std = np.sqrt(self._base + v[:4])
         self._before, self._prev = prev, X
         return self.check.update(z_h, z_w, out_of_region)
 
