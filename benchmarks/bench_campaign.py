@@ -83,13 +83,23 @@ def _direct(spec, n: int) -> float:
     return _timed(run_batch, spec, range(n), False) / n
 
 
+#: How many runs each batched measurement stepped in its batch (the rest went alone: the
+#: measurement gate would hold one of their samples), by (mode, size).
+STEPPED: dict[tuple[str, int], int] = {}
+
+
 def _batched(spec, n: int, size: int) -> float:
-    """Seconds per run, batched ``size`` at a time."""
+    """Seconds per run, batched ``size`` at a time; how many were stepped in the batch goes
+    into ``STEPPED``."""
     from evie_bringup.campaigns.runner import run_batch
 
-    t = 0.0
+    t, stepped = 0.0, 0
     for i in range(0, n, size):
-        t += _timed(run_batch, spec, list(range(i, min(n, i + size))))
+        t0 = time.perf_counter()
+        rows = run_batch(spec, list(range(i, min(n, i + size))))
+        t += time.perf_counter() - t0
+        stepped += sum(str(r.get("path", "")).startswith("batch") for r in rows)
+    STEPPED[(spec.name, size)] = stepped
     return t / n
 
 
@@ -120,13 +130,14 @@ def _laws(folder: Path, args) -> None:
         per = {s: _batched(spec, args.runs, s) for s in sizes}
         best = min(per, key=per.get)
         print(f"\n### {mode.upper()}: {args.runs} closed loops of {args.seconds:g} s")
-        print("| way | s/run | runs/s on one core | per core against one at a time |")
-        print("|---|---|---|---|")
+        print("| way | s/run | runs/s on one core | per core against one at a time | "
+              "stepped in the batch |")
+        print("|---|---|---|---|---|")
         print(f"| one at a time ({args.direct_runs} runs, reference) | {direct:.4f} | "
-              f"{1 / direct:.2f} | 1.00x |")
+              f"{1 / direct:.2f} | 1.00x | |")
         for s in sizes:
             print(f"| batched, {s} runs at once | {per[s]:.4f} | {1 / per[s]:.2f} | "
-                  f"{direct / per[s]:.2f}x |")
+                  f"{direct / per[s]:.2f}x | {STEPPED[(spec.name, s)]} of {args.runs} |")
         print(f"throughput per core against one at a time: {direct / per[best]:.2f}x at the "
               f"best batch size {best} (target >= 10x) {_mark(direct / per[best] >= 10)}")
         if mode != "lqr":
