@@ -76,7 +76,7 @@ def dictionary_model(dt: float):
     from evaluation import identification_data
 
     from evie_estimator.identification.dictionary_fit import identify_dictionary
-    from evie_estimator.identification.pipeline import Record
+    from evie_estimator.identification.records import Record
     from evie_sim_node.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), 0.01, 60.0,

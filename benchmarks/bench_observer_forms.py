@@ -46,8 +46,8 @@ from evaluation import run_scenario  # noqa: E402
 from evie_bringup.runners.scenario import load_scenario  # noqa: E402
 from evie_estimator.errors import IdentificationError  # noqa: E402
 from evie_estimator.identification.dictionary_fit import identify_dictionary  # noqa: E402
-from evie_estimator.identification.pipeline import (  # noqa: E402
-    identify,
+from evie_estimator.identification.pipeline import identify  # noqa: E402
+from evie_estimator.identification.records import (  # noqa: E402
     records_from_arrays,
     split_holdout,
 )

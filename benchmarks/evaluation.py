@@ -412,7 +412,7 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
               "operating_region": {"height": [float(lo), float(hi)]}}
     if lifting == "dictionary":
         from evie_estimator.identification.dictionary_fit import identify_dictionary
-        from evie_estimator.identification.pipeline import Record
+        from evie_estimator.identification.records import Record
 
         volts = np.sqrt(u[:, 0] / float(params.k_thrust))
         rec = Record(np.arange(len(u)) * dt, u, y, "plant", volts)

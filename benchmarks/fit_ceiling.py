@@ -36,7 +36,8 @@ from evaluation import scenario_excitation, scenario_params
 from numpy.lib.stride_tricks import sliding_window_view
 
 from evie_bringup.runners.scenario import excitation_voltage, load_scenario
-from evie_estimator.identification.pipeline import identify, records_from_arrays
+from evie_estimator.identification.pipeline import identify
+from evie_estimator.identification.records import records_from_arrays
 from evie_estimator.linsys import nrmse_fit
 from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.lifted_observer import LiftedObserver

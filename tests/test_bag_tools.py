@@ -35,7 +35,8 @@ from evie_bringup.bag_tools.rig_import import import_rig_log
 from evie_bringup.errors import ExportError
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.stack import run
-from evie_estimator.identification.pipeline import DEFAULT_K_THRUST, identify, read_bag
+from evie_estimator.identification.pipeline import identify
+from evie_estimator.identification.records import DEFAULT_K_THRUST, read_bag
 
 # [s] of the shipped excitation scenario (identification's run): 30 s is about 1 MB of
 # messages, two chunks or more by size alone (768 KiB), however fast the recorder runs

@@ -25,7 +25,7 @@ from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.simulate import simulate_to_bag
 from evie_bringup.runners.stack import run
 from evie_estimator.bags import read_robot_arrays
-from evie_estimator.identification.pipeline import read_bag
+from evie_estimator.identification.records import read_bag
 from evie_ros_common.topics import NamespaceError
 
 BIN = Path(get_package_prefix("evie_bringup")) / "lib/evie_bringup"

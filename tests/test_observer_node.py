@@ -249,7 +249,8 @@ def dictionary_model_file(tmp_path_factory) -> Path:
     identified from 60 s of excitation without ROS."""
     from evaluation import identification_data
 
-    from evie_estimator.identification.pipeline import Record, identify
+    from evie_estimator.identification.pipeline import identify
+    from evie_estimator.identification.records import Record
     from evie_sim_node.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, 60.0,

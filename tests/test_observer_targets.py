@@ -32,7 +32,8 @@ def excitation():
     from evaluation import scenario_excitation
 
     from evie_bringup.runners.scenario import excitation_voltage, load_scenario
-    from evie_estimator.identification.pipeline import identify, records_from_arrays, split_holdout
+    from evie_estimator.identification.pipeline import identify
+    from evie_estimator.identification.records import records_from_arrays, split_holdout
 
     sc = load_scenario(SCENARIOS / "excitation.yaml")
     run = scenario_excitation(sc, excitation_voltage(sc), DT)

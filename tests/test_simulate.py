@@ -84,7 +84,8 @@ def test_open_loop_truth_is_identical_to_the_lockstep_stack(excitation_bags):
 
 
 def test_identify_builds_the_same_model_from_either_bag(excitation_bags):
-    from evie_estimator.identification.pipeline import identify, read_bag
+    from evie_estimator.identification.pipeline import identify
+    from evie_estimator.identification.records import read_bag
 
     a, b = (identify(read_bag(bag)) for bag in excitation_bags)
     for name in ("A", "B", "C", "D", "Al", "Bl"):  # the lifted N4SID model

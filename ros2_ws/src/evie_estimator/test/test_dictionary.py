@@ -14,7 +14,9 @@ from evie_estimator.identification.dictionary_fit import (
     identify_dictionary,
     one_step_residuals,
 )
-from evie_estimator.identification.pipeline import Record, evaluate, identify, records_from_arrays
+from evie_estimator.identification.pipeline import identify
+from evie_estimator.identification.records import Record, records_from_arrays
+from evie_estimator.identification.validation import evaluate
 from evie_estimator.models.dictionary import RbfDictionary, generic_dictionary
 from evie_estimator.models.dictionary_model import DictionaryModel
 from evie_estimator.models.lifted import OUTPUTS

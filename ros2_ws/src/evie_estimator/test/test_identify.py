@@ -9,10 +9,10 @@ import pytest
 
 from evie_estimator.errors import DataTooShortError, IdentificationError
 from evie_estimator.identification.cli import main
-from evie_estimator.identification.pipeline import (
+from evie_estimator.identification.pipeline import identify
+from evie_estimator.identification.records import (
     DEFAULT_K_THRUST,
     Record,
-    identify,
     read_bag,
     records_from_arrays,
     resample,

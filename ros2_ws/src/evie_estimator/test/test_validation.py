@@ -22,18 +22,16 @@ from evie_estimator.identification.dictionary_fit import (
     spectral_radius,
 )
 from evie_estimator.identification.dictionary_search import _Fold, search_dictionary
-from evie_estimator.identification.pipeline import (
-    MAX_SAMPLES,
+from evie_estimator.identification.gates import check_finite, check_stability, check_weak
+from evie_estimator.identification.pipeline import MAX_SAMPLES, identify
+from evie_estimator.identification.records import Record, records_from_arrays
+from evie_estimator.identification.report import format_report
+from evie_estimator.identification.validation import (
     SPREAD_LIMIT,
-    Record,
-    check_finite,
-    check_stability,
-    check_weak,
-    format_report,
-    identify,
-    records_from_arrays,
+    cross_validate,
+    evaluate,
+    make_folds,
 )
-from evie_estimator.identification.validation import cross_validate, evaluate, make_folds
 from evie_estimator.models.lifted import INPUTS, OUTPUTS
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import filter_record

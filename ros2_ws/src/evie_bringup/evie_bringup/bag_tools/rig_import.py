@@ -43,7 +43,7 @@ from evie_bringup.bag_tools.rig_log import (
 )
 from evie_bringup.bag_tools.ros_types import recorded_loop_qos
 from evie_bringup.errors import BringupError, RigLogError
-from evie_estimator.identification.pipeline import DEFAULT_K_THRUST
+from evie_estimator.identification.records import DEFAULT_K_THRUST
 
 __all__ = ["FRAME_ID", "TOPICS", "import_rig_log", "main"]
 

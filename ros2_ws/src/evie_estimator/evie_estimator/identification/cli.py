@@ -36,7 +36,8 @@ data: what they cover and what to record when they are not enough."""
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     from evie_estimator.identification.dictionary_search import N_RBF_GRID, RIDGE_GRID
-    from evie_estimator.identification.pipeline import DEFAULT_K_THRUST, LIFTINGS
+    from evie_estimator.identification.pipeline import LIFTINGS
+    from evie_estimator.identification.records import DEFAULT_K_THRUST
     from evie_estimator.identification.validation import DEFAULT_FOLDS
     from evie_estimator.models.dictionary_model import METHODS
 
@@ -96,7 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (0 ok, 2 bad input or data)."""
     from evie_bag import BagError
     from evie_estimator.errors import IdentificationError
-    from evie_estimator.identification.pipeline import format_report, identify, read_bag
+    from evie_estimator.identification.pipeline import identify
+    from evie_estimator.identification.records import read_bag
+    from evie_estimator.identification.report import format_report
     from evie_estimator.models.model_file import save_model
 
     args = build_parser().parse_args(argv)
@@ -163,7 +166,7 @@ def _plot_observer(ident, rec, t, path: Path) -> Path:
     """Ground and drag force of ``rec``: truth and every form's observer estimate."""
     import matplotlib.pyplot as plt
 
-    from evie_estimator.identification.pipeline import FORM_LABELS
+    from evie_estimator.identification.report import FORM_LABELS
     from evie_estimator.observers.factory import make_observer
 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)

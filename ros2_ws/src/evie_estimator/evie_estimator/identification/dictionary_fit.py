@@ -383,7 +383,7 @@ def identify_dictionary(
 
     Parameters
     ----------
-    records : sequence of evie_estimator.identification.pipeline.Record
+    records : sequence of evie_estimator.identification.records.Record
         Estimation data on the model grid (``u`` (N, m), ``y`` (N, 4)).
     dt : float
         Sample time [s].
