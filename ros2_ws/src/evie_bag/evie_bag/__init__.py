@@ -1,6 +1,13 @@
 """ROS-free reading and writing of bags in rosbag2's MCAP form."""
 
-from .arrays import BagArrays, TopicArrays, decoded_messages, decoder_for, read_arrays
+from .arrays import (
+    BagArrays,
+    TopicArrays,
+    decoded_messages,
+    decoder_for,
+    read_arrays,
+    reader_arrays,
+)
 from .errors import (
     BagClosedError,
     BagDamagedError,
@@ -44,6 +51,7 @@ __all__ = [
     "offered_qos_profiles_yaml",
     "parse_offered_qos_profiles",
     "read_arrays",
+    "reader_arrays",
     "schema_name",
     "type_description_hash",
 ]

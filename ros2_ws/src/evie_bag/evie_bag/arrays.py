@@ -1,4 +1,5 @@
-"""Bag topics as numpy arrays (log time + one column per scalar field), decoded with rosbags."""
+"""Bag topics as numpy arrays (log time + one column per scalar field), decoded with rosbags
+(or, for a topic of fixed layout, read at once: ``flat_cdr``)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from .errors import BagError, BagFormatError, TopicNotFoundError, UnknownMessageTypeError
+from .flat_cdr import NotFlat, flat_columns
 from .reader import BagReader, ChannelInfo, RawMessage, ReadReport
 
 __all__ = [
@@ -19,26 +21,20 @@ __all__ = [
     "decoded_messages",
     "decoder_for",
     "read_arrays",
+    "reader_arrays",
 ]
 
 Decoder = Callable[[bytes], Any]
 
 
-def decoder_for(channel: ChannelInfo) -> Decoder:
-    """A CDR decoder for a channel, built by rosbags from the schema stored in the bag.
-
-    No message package needs to be installed: the bag carries the definitions. rosbags'
-    deserializer (code generated per type) rather than mcap_ros2's: the same arrays, to the
-    bit and dtype, and ``read_arrays`` of the 360 s excitation bag 1.3x faster (1.15 s
-    against 1.52 s of CPU, best of 4 in one run, when the decoder was swapped;
-    ``benchmarks/bench_bag_libraries.py`` times it against the libraries' own readers).
+def _typestore(channel: ChannelInfo) -> tuple[Any, str]:
+    """A rosbags typestore with the channel's type registered from the bag's schema, and
+    the type's name.
 
     Raises
     ------
-    UnknownMessageTypeError
-        If the bag has no usable ``ros2msg`` definition for the channel's type.
-    BagFormatError
-        If the channel is not CDR encoded.
+    UnknownMessageTypeError, BagFormatError
+        As :func:`decoder_for`.
     """
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -62,6 +58,26 @@ def decoder_for(channel: ChannelInfo) -> Decoder:
         ) from None
     if name not in store.types:
         raise UnknownMessageTypeError(name, "its definition in the bag does not define it")
+    return store, name
+
+
+def decoder_for(channel: ChannelInfo) -> Decoder:
+    """A CDR decoder for a channel, built by rosbags from the schema stored in the bag.
+
+    No message package needs to be installed: the bag carries the definitions. rosbags'
+    deserializer (code generated per type) rather than mcap_ros2's: the same arrays, to the
+    bit and dtype, and ``read_arrays`` of the 360 s excitation bag 1.3x faster (1.15 s
+    against 1.52 s of CPU, best of 4 in one run, when the decoder was swapped;
+    ``benchmarks/bench_bag_libraries.py`` times it against the libraries' own readers).
+
+    Raises
+    ------
+    UnknownMessageTypeError
+        If the bag has no usable ``ros2msg`` definition for the channel's type.
+    BagFormatError
+        If the channel is not CDR encoded.
+    """
+    store, name = _typestore(channel)
 
     def decode(data: bytes) -> Any:
         return store.deserialize_cdr(data, name)
@@ -86,14 +102,18 @@ def decoded_messages(
         decode = decoders.get(raw.topic)
         if decode is None:
             decode = decoders[raw.topic] = decoder_for(reader.channels[raw.topic])
-        try:
-            value = decode(raw.data)
-        except Exception as err:  # noqa: BLE001  the CDR reader raises struct/index errors
-            raise BagFormatError(
-                f"a {reader.channels[raw.topic].type_name} message on {raw.topic} at log time "
-                f"{raw.log_time_ns} ns does not decode ({type(err).__name__}: {err})"
-            ) from None
-        yield raw, value
+        yield raw, _decoded(decode, reader.channels[raw.topic], raw.data, raw.log_time_ns)
+
+
+def _decoded(decode: Decoder, channel: ChannelInfo, data: bytes, log_time_ns: int) -> Any:
+    """``decode(data)``, a corrupt payload as a BagFormatError naming the topic and time."""
+    try:
+        return decode(data)
+    except Exception as err:  # noqa: BLE001  the CDR reader raises struct/index errors
+        raise BagFormatError(
+            f"a {channel.type_name} message on {channel.topic} at log time "
+            f"{log_time_ns} ns does not decode ({type(err).__name__}: {err})"
+        ) from None
 
 
 def _columns(value: Any, prefix: str = "") -> Iterator[tuple[str, tuple[str, ...]]]:
@@ -249,17 +269,32 @@ def read_arrays(
         A requested field is not in the topic's type.
     """
     with BagReader(path, strict=strict) as reader:
-        reader.ensure_scanned()
-        available = dict(reader.channels)
-        wanted = _requested(reader, available, topics)
-        times, paths, values = _collect(reader, available, wanted, fields, start_ns, end_ns)
-        result: dict[str, TopicArrays] = {
-            topic: _topic_arrays(topic, available[topic].type_name, times[topic],
-                                 paths.get(topic, []), values.get(topic, []))
-            for topic in wanted
-        }
-        assert reader.report is not None
-        return BagArrays(reader.path, reader.report, result)
+        return reader_arrays(reader, topics, fields=fields, start_ns=start_ns, end_ns=end_ns)
+
+
+def reader_arrays(
+    reader: BagReader,
+    topics: Sequence[str] | None = None,
+    *,
+    fields: Mapping[str, Sequence[str]] | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+) -> BagArrays:
+    """:func:`read_arrays` of a bag already open (scanned once, by this call or before it:
+    a caller that looked at its channels first reads the file twice, not three times)."""
+    reader.ensure_scanned()
+    available = dict(reader.channels)
+    wanted = _requested(reader, available, topics)
+    times, payloads = _collect(reader, wanted, start_ns, end_ns)
+    result: dict[str, TopicArrays] = {
+        topic: TopicArrays(topic=topic, type_name=available[topic].type_name,
+                           log_time_ns=np.asarray(times[topic], dtype=np.int64),
+                           fields=_fields(available[topic], payloads[topic], times[topic],
+                                          fields))
+        for topic in wanted
+    }
+    assert reader.report is not None
+    return BagArrays(reader.path, reader.report, result)
 
 
 def _requested(reader: BagReader, available: dict[str, ChannelInfo],
@@ -278,43 +313,40 @@ def _requested(reader: BagReader, available: dict[str, ChannelInfo],
     return wanted
 
 
-def _collect(
-    reader: BagReader,
-    available: dict[str, ChannelInfo],
-    wanted: list[str],
-    fields: Mapping[str, Sequence[str]] | None,
-    start_ns: int | None,
-    end_ns: int | None,
-) -> tuple[dict[str, list[int]], dict[str, list[tuple[str, tuple[str, ...]]]],
-           dict[str, list[list[Any]]]]:
-    """One pass over the bag: per topic, the log times, the columns and their values."""
+def _collect(reader: BagReader, wanted: list[str], start_ns: int | None,
+             end_ns: int | None) -> tuple[dict[str, list[int]], dict[str, list[bytes]]]:
+    """One pass over the bag: per topic, the log times and the CDR payloads."""
     times: dict[str, list[int]] = {t: [] for t in wanted}
-    values: dict[str, list[list[Any]]] = {}
-    paths: dict[str, list[tuple[str, tuple[str, ...]]]] = {}
-    for raw, msg in decoded_messages(reader, wanted, start_ns=start_ns, end_ns=end_ns):
-        cols = paths.get(raw.topic)
-        if cols is None:
-            cols = paths[raw.topic] = _select(raw.topic, available[raw.topic], msg, fields)
-            values[raw.topic] = [[] for _ in cols]
+    payloads: dict[str, list[bytes]] = {t: [] for t in wanted}
+    for raw in reader.messages(wanted, start_ns=start_ns, end_ns=end_ns):
         times[raw.topic].append(raw.log_time_ns)
-        for column, (_, attr_path) in zip(values[raw.topic], cols, strict=True):
+        payloads[raw.topic].append(raw.data)
+    return times, payloads
+
+
+def _fields(channel: ChannelInfo, payloads: list[bytes], times: list[int],
+            fields: Mapping[str, Sequence[str]] | None) -> dict[str, np.ndarray]:
+    """One topic's columns: read at once where the payloads have a fixed layout
+    (:mod:`.flat_cdr`), else decoded message by message."""
+    if not payloads:
+        return {}
+    store, name = _typestore(channel)
+
+    def decode(i: int) -> Any:
+        return _decoded(lambda d: store.deserialize_cdr(d, name), channel, payloads[i],
+                        times[i])
+
+    cols = _select(channel.topic, channel, decode(0), fields)
+    try:
+        return flat_columns(store.fielddefs, name, payloads, cols, decode)
+    except NotFlat:
+        pass
+    values: list[list[Any]] = [[] for _ in cols]
+    for i in range(len(payloads)):
+        msg = decode(i)
+        for column, (_, attr_path) in zip(values, cols, strict=True):
             column.append(_get(msg, attr_path))
-    return times, paths, values
-
-
-def _topic_arrays(topic: str, type_name: str, times: list[int],
-                  cols: list[tuple[str, tuple[str, ...]]],
-                  values: list[list[Any]]) -> TopicArrays:
-    """One topic's collected columns as arrays."""
-    return TopicArrays(
-        topic=topic,
-        type_name=type_name,
-        log_time_ns=np.asarray(times, dtype=np.int64),
-        fields={
-            name: np.asarray(column)
-            for (name, _), column in zip(cols, values, strict=True)
-        },
-    )
+    return {col: np.asarray(v) for (col, _), v in zip(cols, values, strict=True)}
 
 
 def _select(

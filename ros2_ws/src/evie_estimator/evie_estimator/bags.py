@@ -12,7 +12,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-from evie_bag import BagArrays, bag_topics, read_arrays
+from evie_bag import BagArrays, BagReader, bag_topics, reader_arrays
 from evie_ros_common.topics import bag_namespace, robot_view, under
 
 __all__ = ["bag_robot", "read_robot_arrays"]
@@ -45,12 +45,15 @@ def read_robot_arrays(path: str | os.PathLike[str], topics: Sequence[str],
     evie_ros_common.topics.NamespaceError
         As :func:`bag_robot`.
     """
-    in_bag = bag_topics(path)
-    ns = bag_namespace(in_bag, namespace, os.fspath(path))
-    wanted = [under(t, ns) for t in topics]
-    if missing_ok:
-        wanted = [t for t in wanted if t in in_bag]
-    if kwargs.get("fields") is not None:
-        kwargs["fields"] = {under(t, ns): f for t, f in kwargs["fields"].items()}
-    arrays = read_arrays(path, wanted, **kwargs)
+    strict = kwargs.pop("strict", False)
+    with BagReader(path, strict=strict) as reader:  # one scan finds the robot and reads it
+        reader.ensure_scanned()
+        in_bag = list(reader.channels)
+        ns = bag_namespace(in_bag, namespace, os.fspath(path))
+        wanted = [under(t, ns) for t in topics]
+        if missing_ok:
+            wanted = [t for t in wanted if t in in_bag]
+        if kwargs.get("fields") is not None:
+            kwargs["fields"] = {under(t, ns): f for t, f in kwargs["fields"].items()}
+        arrays = reader_arrays(reader, wanted, **kwargs)
     return BagArrays(arrays.path, arrays.report, robot_view(arrays, ns))
