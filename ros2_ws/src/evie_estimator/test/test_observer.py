@@ -83,6 +83,23 @@ def _riccati_iteration(Al, Qz, Rm, Nz, iters=5000):
 
 
 class TestKalman:
+    def test_the_gain_is_python_controls_dlqe_to_the_bit(self):
+        """``_dlqe`` computes what ``control.dlqe`` computes (without importing it)."""
+        import control
+
+        from evie_estimator.observers.gains import _dlqe
+
+        rng = np.random.default_rng(4)
+        V = rng.normal(size=(6, 6))
+        A = V @ np.diag([0.99, 0.95, 0.9, 0.7, -0.3, 0.2]) @ np.linalg.inv(V)
+        C = rng.normal(size=(2, 6))
+        G = rng.normal(size=(6, 6))
+        Q, R = G @ G.T * 1e-3, np.array([[2.0, 0.3], [0.3, 1.0]]) * 1e-4
+        L, P = _dlqe(A, C, Q, R)
+        Lc, Pc, _ = control.dlqe(A, np.eye(6), C, Q, R)
+        np.testing.assert_array_equal(L, Lc)
+        np.testing.assert_array_equal(P, Pc)
+
     def test_matches_riccati_iteration_with_cross_covariance(self):
         model = _random_model()
         nz = lifted_noise(model, 5e-5, 5e-3)

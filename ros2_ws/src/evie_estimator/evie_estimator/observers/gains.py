@@ -7,10 +7,10 @@ The lifted observer (``evie_estimator.observers.lifted_observer``) runs
 
 as a predictor-corrector pair with a filter gain ``M`` and a predictor gain ``L``; the
 prior's error evolves with ``Al - L Cl``. This module designs ``M`` and ``L`` once, from the
-model's identified noise covariances (``kalman_gains``, ``control.dlqe``) or from chosen
-error-dynamics eigenvalues (``pole_placement_gains``, ``control.place``), and refuses gains
-unless every eigenvalue of ``Al - L Cl`` lies strictly inside the unit circle. The
-dictionary observer uses ``kalman_gains`` on its larger state.
+model's identified noise covariances (``kalman_gains``: python-control's ``dlqe``
+computation, ``_dlqe``) or from chosen error-dynamics eigenvalues (``pole_placement_gains``,
+``control.place``), and refuses gains unless every eigenvalue of ``Al - L Cl`` lies strictly
+inside the unit circle. The dictionary observer uses ``kalman_gains`` on its larger state.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import control
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
@@ -64,7 +63,7 @@ class ObserverConfig:
     Attributes
     ----------
     gain : {"kalman", "poles"}
-        ``kalman``: steady-state Kalman gain (``control.dlqe``) from the model's identified
+        ``kalman``: steady-state Kalman gain (``dlqe``) from the model's identified
         noise covariances lifted to output coordinates plus the sensor noise. ``poles``:
         Luenberger gain with the error-dynamics eigenvalues ``poles`` (``control.place``).
     poles : sequence of complex
@@ -273,6 +272,25 @@ def _prior_covariance(
     return 0.5 * (P + P.T)
 
 
+def _dlqe(A: NDArray[np.float64], C: NDArray[np.float64], Q: NDArray[np.float64],
+          R: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The steady-state Kalman predictor gain ``L`` and prior covariance ``P`` of
+    ``x+ = A x + w``, ``y = C x + v`` (``cov w = Q``, ``cov v = R``):
+
+        P = A P A^T - A P C^T (C P C^T + R)^-1 C P A^T + Q,   L = A P C^T (C P C^T + R)^-1.
+
+    What ``control.dlqe(A, I, C, Q, R)`` returns, computed as python-control computes it
+    without slycot (``mateqn.dare`` with scipy: ``scipy.linalg.solve_discrete_are`` of the
+    dual problem, then ``scipy.linalg.solve``), to the bit (``test_observer.py``) but without
+    importing python-control: its import loads scipy.signal, scipy.stats and matplotlib,
+    about 1.5 s of CPU, which was half of ``identify`` on 40 s of data. The controller's
+    designs stay python-control's.
+    """
+    P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+    Lt = scipy.linalg.solve(C @ P @ C.T + R, C @ P @ A.T)
+    return Lt.T, P
+
+
 def kalman_gains(
     Al: ArrayLike,
     Qz: ArrayLike,
@@ -283,7 +301,7 @@ def kalman_gains(
 ) -> ObserverGains:
     """Steady-state Kalman gains of ``z[k+1] = Al z + Bl u + w``, ``ym = Cl z + vm``.
 
-    ``control.dlqe`` has no cross-covariance, so correlated noise (``Nz = E{w vm^T}``) is
+    ``dlqe`` has no cross-covariance, so correlated noise (``Nz = E{w vm^T}``) is
     first decorrelated, ``w = Nz Rm^-1 vm + w~``:
 
         A~ = Al - Nz Rm^-1 Cl,   Q~ = Qz - Nz Rm^-1 Nz^T,   L = L~ + Nz Rm^-1,
@@ -321,8 +339,8 @@ def kalman_gains(
     Qt = (V * np.clip(w, 0.0, None)) @ V.T
     Qt = 0.5 * (Qt + Qt.T)  # the product is symmetric only to round-off (dlqe checks)
     try:
-        Lt, P, _ = control.dlqe(Al - K @ Cl, np.eye(n), Cl, Qt, Rm)
-    except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
+        Lt, P = _dlqe(Al - K @ Cl, Cl, Qt, Rm)
+    except (ValueError, np.linalg.LinAlgError) as exc:
         raise ObserverDesignError(f"steady-state Kalman design failed: {exc}") from None
     P = 0.5 * (np.asarray(P) + np.asarray(P).T)
     L = np.asarray(Lt) + K
@@ -377,6 +395,8 @@ def pole_placement_gains(
         )
     if not np.allclose(np.sort_complex(p), np.sort_complex(p.conj())):
         raise ObserverDesignError("complex observer poles must come in conjugate pairs")
+    import control  # only here: its import costs about 1.5 s (see _dlqe)
+
     try:
         Mt = control.place(Al.T, (Cl @ Al).T, p)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
