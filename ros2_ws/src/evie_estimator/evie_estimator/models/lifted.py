@@ -279,6 +279,17 @@ class LiftedModel:
         return self.y0 + simulate(self.Al, self.Bl, np.eye(n), D2, du, xi0)
 
 
+def _distinct_eigenvalues(A: np.ndarray) -> tuple[list, np.ndarray]:
+    """The eigenvalues of a real ``A`` as the PBH test needs them, and how many each stands
+    for: one of each complex-conjugate pair (the PBH matrix of the conjugate has the same
+    singular values; 2) and the real ones as reals (a real SVD, about four times cheaper
+    than a complex one; 1)."""
+    eig = np.linalg.eigvals(A)
+    real = eig.imag == 0
+    lams = [*eig[real].real, *eig[eig.imag > 0]]
+    return lams, np.array([1] * int(real.sum()) + [2] * int((eig.imag > 0).sum()))
+
+
 def check_observable(
     Al: np.ndarray, Cl: np.ndarray, measured: Sequence[str] = MEASURED
 ) -> float:
@@ -302,14 +313,14 @@ def check_observable(
     rows = np.linalg.norm(Cb, axis=1)
     Cb = Cb / np.where(rows > 0, rows, 1.0)[:, None]
     norm = max(float(np.linalg.norm(np.vstack([Ab, Cb]), 2)), 1e-300)
-    eig = np.linalg.eigvals(Ab)
+    lams, count = _distinct_eigenvalues(Ab)
     margins = np.array([
         np.linalg.svd(np.vstack([Ab - lam * np.eye(n), Cb]), compute_uv=False)[-1] / norm
-        for lam in eig
+        for lam in lams
     ])
     margin = float(margins.min()) if n else 1.0
     if margin < _OBSERVABILITY_TOL:
-        hidden = int(np.sum(margins < _OBSERVABILITY_TOL))
+        hidden = int(np.sum(count[margins < _OBSERVABILITY_TOL]))
         raise UnobservableError(
             f"(Al, Cl) is not observable from {tuple(measured)}: observability rank "
             f"{n - hidden} of {n} (PBH margin {margin:.3g}); the other outputs do not act on "
