@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (0 ok, 2 bad input or data)."""
+    from evie_estimator.blas_threads import limit_blas_threads
+
+    limit_blas_threads()  # before numpy loads (the parser's imports load it)
     from evie_bag import BagError
     from evie_estimator.errors import IdentificationError
     from evie_estimator.identification.pipeline import identify

@@ -310,8 +310,6 @@ def resample(record: Record, dt: float) -> Record:
     mean of the r fine inputs in effect over each coarse interval. Any other ratio
     interpolates outputs linearly and holds inputs (zero order).
     """
-    from scipy.signal import decimate
-
     src = record.dt
     if not (math.isfinite(dt) and dt > 0):
         raise IdentificationError(f"dt must be > 0 s, got {dt}")
@@ -320,6 +318,8 @@ def resample(record: Record, dt: float) -> Record:
     if r == 1 and abs(ratio - 1) < 0.01:
         return record
     if r >= 2 and abs(ratio - r) < 0.01 * r:
+        from scipy.signal import decimate  # 1 s to import: only when a record is decimated
+
         n = (len(record) - 1) // r  # coarse samples after the first
         if n < 2:
             raise DataTooShortError(f"{record.name}: too short to decimate by {r}")
