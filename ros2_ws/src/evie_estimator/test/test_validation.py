@@ -12,6 +12,7 @@ from evie_estimator.errors import (
     UnstableModelError,
     WeakModelError,
 )
+from evie_estimator.identification import dictionary_search
 from evie_estimator.identification.data_verdict import ENOUGH_SECONDS, coverage, verdict
 from evie_estimator.identification.dictionary_fit import (
     STABLE_RADIUS,
@@ -21,13 +22,20 @@ from evie_estimator.identification.dictionary_fit import (
     solve_scaled,
     spectral_radius,
 )
-from evie_estimator.identification.dictionary_search import _Fold, search_dictionary
+from evie_estimator.identification.dictionary_search import (
+    N_RBF_GRID,
+    RIDGE_GRID,
+    coarse_cells,
+    search_dictionary,
+)
+from evie_estimator.identification.fold_sums import fold_sums
 from evie_estimator.identification.gates import check_finite, check_stability, check_weak
 from evie_estimator.identification.pipeline import MAX_SAMPLES, identify
 from evie_estimator.identification.records import Record, records_from_arrays
 from evie_estimator.identification.report import format_report
 from evie_estimator.identification.validation import (
     SPREAD_LIMIT,
+    Fold,
     cross_validate,
     evaluate,
     make_folds,
@@ -150,17 +158,26 @@ class TestStability:
 
 
 class TestSearch:
-    def test_a_fold_model_is_identify_dictionary_on_the_fold(self, short):
-        """The normal equations reused across ridges give exactly the per-fold fit."""
-        folds = make_folds([short], 5)
+    @pytest.mark.parametrize("shared", [True, False])
+    def test_a_fold_model_is_identify_dictionary_on_the_fold(self, short, shared):
+        """The normal equations reused across ridges give the per-fold fit (to rounding),
+        whether the folds' sums come from one pass over the record (their spans) or from
+        each fold's training parts."""
+        folds = make_folds([short, short.part(100, 2100, " (b)")], 5)
+        assert all(f.spans for f in folds)
+        if not shared:
+            folds = [Fold(f.train, f.test) for f in folds]
         d = dictionary_for([short], 6)
-        sums = _Fold(d, folds[2].train, INPUTS)
-        for ridge in (1e-6, 1e-2):
-            got, _ = sums.model(d, ridge, DT, INPUTS)
-            want = identify_dictionary(list(folds[2].train), dt=DT, dictionary=d, ridge=ridge)
-            for key in ("Al", "D", "E", "x0", "u0", "v0", "Q", "R_height"):
-                np.testing.assert_allclose(getattr(got, key), getattr(want, key), rtol=1e-7,
-                                           atol=1e-12, err_msg=key)
+        sums = fold_sums(d, [short, short.part(100, 2100, " (b)")], folds, INPUTS)
+        for k in (0, 2, 4):
+            for ridge in (1e-6, 1e-2):
+                got, _ = sums[k].model(d, ridge, DT, INPUTS)
+                want = identify_dictionary(list(folds[k].train), dt=DT, dictionary=d,
+                                           ridge=ridge)
+                for key in ("Al", "D", "E", "x0", "u0", "v0", "Q", "R_height", "R_velocity"):
+                    w = getattr(want, key)  # to rounding of the ill-posed ridge 1e-6 fit
+                    np.testing.assert_allclose(getattr(got, key), w, rtol=0, err_msg=key,
+                                               atol=1e-7 * np.max(np.abs(w)))
 
     def test_the_choice_is_the_best_stable_candidate(self, short):
         folds = make_folds([short], 5)
@@ -175,7 +192,28 @@ class TestSearch:
         assert any(c.stabilised for c in s.candidates)  # 16 RBFs, ridge 1e-6 on 40 s
         assert s.chosen.fit[0] > 85.0 and s.chosen.fit[1] > 60.0
         text = "\n".join(s.table())
-        assert "(stabilised)" in text and text.count("*") == 1
+        assert "stabilised in a fold: not scored" in text and text.count("*") == 1
+
+    def test_coarse_cells_keep_the_simplest_end_of_each_axis(self):
+        assert coarse_cells(8, 6) == [(i, j) for i in (0, 2, 4, 6) for j in (1, 3, 5)]
+        assert coarse_cells(3, 2) == [(i, j) for i in range(3) for j in range(2)]
+
+    def test_the_climb_ends_on_a_cell_no_neighbour_beats(self, short, monkeypatch):
+        """Past WHOLE_GRID_SECONDS of held-out data: the coarse cells and a climb, fewer
+        candidates than the grid, and the choice is a local best (every grid neighbour
+        looked at)."""
+        monkeypatch.setattr(dictionary_search, "WHOLE_GRID_SECONDS", 10.0)
+        s = search_dictionary([short], make_folds([short], 5), dt=DT)
+        cells = {(N_RBF_GRID.index(c.n_rbf), RIDGE_GRID.index(c.ridge)): c
+                 for c in s.candidates}
+        assert set(coarse_cells(len(N_RBF_GRID), len(RIDGE_GRID))) <= set(cells)
+        assert len(cells) < s.grid_size == len(N_RBF_GRID) * len(RIDGE_GRID)
+        best = max((c for c in s.candidates if not c.skipped and not c.error),
+                   key=lambda c: c.score)
+        i, j = N_RBF_GRID.index(best.n_rbf), RIDGE_GRID.index(best.ridge)
+        for cell in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            if 0 <= cell[0] < len(N_RBF_GRID) and 0 <= cell[1] < len(RIDGE_GRID):
+                assert cell in cells and not cells[cell].score > best.score
 
 
 class TestIdentifyValidation:

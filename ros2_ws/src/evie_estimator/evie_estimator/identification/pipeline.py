@@ -250,7 +250,7 @@ def identify(
     options, search = _choose_dictionary(est, fold_list, options, dt, method,
                                          observer_config, grids, scheme)
     models, results, fits = _fit_forms(est, fold_list, options, dt, order, horizon, method,
-                                       observer_config)
+                                       observer_config, search)
     notes = check_form(models, fits, lifting, allow_unstable, allow_weak)
     common, verdict_lines = _shared_source(est, fold_list, scheme, dt, k_thrust,
                                            models["dictionary"], fits[lifting], search)
@@ -274,9 +274,12 @@ def _fit_lifted(data: Sequence[Record], feedthrough: bool, dt: float, order: int
 
 
 def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: float, order: int,
-               horizon: int | None, method: str, observer_config
+               horizon: int | None, method: str, observer_config, search: Search | None
                ) -> tuple[dict, dict[str, N4SIDResult], dict[str, dict[str, float]]]:
-    """Every form fitted on all records and cross-validated: models, N4SID results, fits."""
+    """Every form fitted on all records and cross-validated: models, N4SID results, fits.
+
+    The dictionary form's fold spread is the search's, when it chose the dictionary: the
+    same fold models (to rounding), whose observers it ran over every held-out record."""
     from evie_estimator.identification.dictionary_fit import identify_dictionary
 
     def fit_dictionary(data: Sequence[Record]) -> DictionaryModel:
@@ -286,14 +289,18 @@ def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: floa
     paper_result, paper_model = _fit_lifted(est, False, dt, order, horizon)
     dict_model = fit_dictionary(est)
     cv = {"observer_config": observer_config}
+    searched = search is not None and search.chosen_spread is not None
     fits = {
-        "dictionary": cross_validate(fit_dictionary, fold_list, spread=len(fold_list) > 1,
-                                     **cv),
+        "dictionary": cross_validate(fit_dictionary, fold_list,
+                                     spread=len(fold_list) > 1 and not searched, **cv),
         "feedthrough": cross_validate(lambda d: _fit_lifted(d, True, dt, order, horizon)[1],
                                       fold_list, **cv),
         "paper": cross_validate(lambda d: _fit_lifted(d, False, dt, order, horizon)[1],
                                 fold_list, **cv),
     }
+    if searched and len(fold_list) > 1:
+        fits["dictionary"].update({f"fold_spread/{o}": v
+                                   for o, v in search.chosen_spread.items()})
     models = {"dictionary": dict_model, "feedthrough": exact_model, "paper": paper_model}
     return models, {"feedthrough": exact_result, "paper": paper_result}, fits
 

@@ -38,6 +38,7 @@ __all__ = [
     "error_figures",
     "observer_feed",
     "fold_spread",
+    "observer_spread",
     "SPREAD_LIMIT",
 ]
 
@@ -57,10 +58,14 @@ _MIN_PART = 20        # samples; a shorter held-out or training part is not used
 
 @dataclass(frozen=True)
 class Fold:
-    """One split: fit on ``train``, score on ``test`` (lists of ``Record``)."""
+    """One split: fit on ``train``, score on ``test`` (lists of ``Record``). ``spans``:
+    where each training part lies in the records ``make_folds`` was given, ``(record
+    index, start, stop)`` (empty for folds made otherwise), so that sums over the training
+    data of every fold can share one pass over the records."""
 
     train: tuple
     test: tuple
+    spans: tuple[tuple[int, int, int], ...] = ()
 
 
 def fold_scheme(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> str:
@@ -78,7 +83,8 @@ def make_folds(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> list[Fold]:
     """
     if k < 2:
         raise IdentificationError(f"cross-validation needs 2 folds or more, got {k}")
-    recs = [r for r in records if len(r) >= 2]
+    index = [i for i, r in enumerate(records) if len(r) >= 2]
+    recs = [records[i] for i in index]
     if fold_scheme(recs, k) == "leave-records-out":
         groups: list[list[int]] = [[] for _ in range(k)]
         sizes = [0] * k
@@ -87,11 +93,13 @@ def make_folds(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> list[Fold]:
             groups[g].append(i)
             sizes[g] += len(recs[i])
         return [Fold(tuple(recs[i] for i in range(len(recs)) if i not in g),
-                     tuple(recs[i] for i in sorted(g))) for g in groups]
+                     tuple(recs[i] for i in sorted(g)),
+                     tuple((index[i], 0, len(recs[i])) for i in range(len(recs))
+                           if i not in g)) for g in groups]
     folds = []
     for b in range(k):
-        train, test = [], []
-        for r in recs:
+        train, test, spans = [], [], []
+        for i, r in zip(index, recs, strict=True):
             edges = np.linspace(0, len(r), k + 1).astype(int)
             a, e = int(edges[b]), int(edges[b + 1])
             if e - a >= _MIN_PART:
@@ -99,8 +107,9 @@ def make_folds(records: Sequence[Any], k: int = DEFAULT_FOLDS) -> list[Fold]:
             for lo, hi in ((0, a), (e, len(r))):
                 if hi - lo >= _MIN_PART:
                     train.append(r.part(lo, hi, ""))
+                    spans.append((i, lo, hi))
         if train and test:
-            folds.append(Fold(tuple(train), tuple(test)))
+            folds.append(Fold(tuple(train), tuple(test), tuple(spans)))
     if len(folds) < 2:
         raise DataTooShortError(
             f"{sum(len(r) for r in recs)} samples cannot make 2 validation folds of "
@@ -247,8 +256,12 @@ def fold_spread(models: Sequence[Any], records: Sequence[Any], observer_config: 
     the observers of ``models`` disagree over ``records`` (each fed ``observed``)."""
     from evie_estimator.observers.factory import make_observer
 
-    runs = [np.vstack([make_observer(m, observer_config).run(r.observed, r.u)[0]
-                       for r in records]) for m in models]
+    return observer_spread([make_observer(m, observer_config) for m in models], records)
+
+
+def observer_spread(observers: Sequence[Any], records: Sequence[Any]) -> np.ndarray:
+    """``fold_spread`` of observers already designed (each ``run`` over ``records``)."""
+    runs = [np.vstack([o.run(r.observed, r.u)[0] for r in records]) for o in observers]
     sd = np.vstack([r.y for r in records]).std(axis=0)
     dev = np.sqrt(np.mean(np.stack(runs).var(axis=0), axis=0))
     with np.errstate(divide="ignore", invalid="ignore"):
