@@ -244,7 +244,12 @@ class _Grid:
             return self.candidates[cell]
         q, ridge = self.n_rbfs[cell[0]], self.ridges[cell[1]]
         d, sums = self._sums(q)
-        models, rho = _fold_models(d, sums, ridge, self.dt, self.inputs)
+        try:
+            models, rho = _fold_models(d, sums, ridge, self.dt, self.inputs)
+        except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a Q not semi-definite
+            c = self.candidates[cell] = Candidate(q, ridge,
+                                                  error=str(exc).splitlines()[0][:120])
+            return c
         if rho >= STABLE_RADIUS and not self.fallback:
             c = Candidate(q, ridge, rho_fit=rho, skipped="stabilised in a fold: not scored")
         else:
