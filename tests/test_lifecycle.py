@@ -386,17 +386,23 @@ def test_standalone_nodes_autostart_active_or_wait_unconfigured(ros_context, spi
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(probe)
 
-    def call(client, request):
+    def call(client, request, again: bool = False):
+        """The answer; ``again``: a question without side effects, asked again every 5 s (an
+        answer can be lost while the probe's reply reader is still matching)."""
         assert spin_until(executor, client.service_is_ready, 60.0), client.srv_name
-        future = client.call_async(request)
-        assert spin_until(executor, future.done, 15.0), f"{client.srv_name}: no answer"
-        return future.result()
+        for _ in range(3 if again else 1):
+            future = client.call_async(request)
+            if spin_until(executor, future.done, 5.0 if again else 15.0):
+                return future.result()
+            client.remove_pending_request(future)
+        pytest.fail(f"{client.srv_name}: no answer")
 
     try:
         get = {n: probe.create_client(GetState, f"/{n}/get_state")
                for n in (OBSERVER, CONTROLLER)}
-        assert call(get[OBSERVER], GetState.Request()).current_state.label == "active"
-        assert call(get[CONTROLLER], GetState.Request()).current_state.label == \
+        assert call(get[OBSERVER], GetState.Request(), again=True).current_state.label == \
+            "active"
+        assert call(get[CONTROLLER], GetState.Request(), again=True).current_state.label == \
             "unconfigured"
         change = probe.create_client(ChangeState, f"/{CONTROLLER}/change_state")
         # a transition the state does not have is refused, and the node lives on (rclpy's
@@ -408,7 +414,8 @@ def test_standalone_nodes_autostart_active_or_wait_unconfigured(ros_context, spi
                                   (T.TRANSITION_ACTIVATE, "active")):
             assert call(change, ChangeState.Request(transition=Transition(id=transition)))\
                 .success
-            assert call(get[CONTROLLER], GetState.Request()).current_state.label == label
+            state = call(get[CONTROLLER], GetState.Request(), again=True).current_state
+            assert state.label == label
         assert observer.poll() is None and controller.poll() is None
     finally:
         executor.shutdown()

@@ -26,6 +26,10 @@ __all__ = ["LifecycleManager"]
 #: (label, transition id, the primary state it leads to), in the order of a bring-up.
 _STEPS = (("configure", Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_INACTIVE),
           ("activate", Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_ACTIVE))
+#: [s] how long a call waits for its answer before the node's state is asked (and the call
+#: made again): longer than a transition takes on a loaded machine (about 2 s for the
+#: observer's configure).
+RETRY = 5.0
 
 
 class LifecycleManager:
@@ -55,6 +59,7 @@ class LifecycleManager:
         ns = node.get_namespace().rstrip("/")
         self._by_status = {f"{ns}/{n}".lstrip("/"): n for n in names}
         self._errors: dict[str, str] = {}
+        self._timeout = 30.0
         self._diagnostics = node.create_subscription(DiagnosticArray, DIAGNOSTICS,
                                                      self._on_diagnostics, 10)
 
@@ -62,14 +67,16 @@ class LifecycleManager:
         """Configure every node, then activate every node, each in order.
 
         ``settle`` [s]: how long to wait after the services appear before the first call (a
-        response can be lost while the client's reply reader is still matching, and a
-        transition cannot just be asked again).
+        response can be lost while the client's reply reader is still matching; a call left
+        unanswered for ``RETRY`` s is followed by the node's state, and asked again only if
+        the node is not where it would have led).
 
         Raises
         ------
         StackError
             ``<node>: <transition> failed: <reason>``, or a node that does not answer.
         """
+        self._timeout = timeout
         self._wait_for_services(timeout)
         self._spin_for(settle)
         for label, transition, goal in _STEPS:
@@ -97,19 +104,49 @@ class LifecycleManager:
                     timeout: float) -> None:
         self._errors.pop(name, None)
         request = ChangeState.Request(transition=Transition(id=transition))
-        if not self._call(self._change[name], request, timeout).success:
-            raise StackError(f"{name}: {self._reason(name, label)}")
-        state = self._call(self._get[name], GetState.Request(), timeout).current_state
+        deadline = time.monotonic() + timeout
+        while True:
+            answer = self._call(self._change[name], request, deadline, RETRY)
+            if answer is not None:
+                if not answer.success:
+                    raise StackError(f"{name}: {self._reason(name, label)}")
+                break
+            # No answer yet: the node may be busy with the transition, or its answer was lost
+            # (a reply reader still matching, under load). Where it stands says which: at the
+            # goal, the transition happened; else it is asked again.
+            if self._state(name, deadline).id == goal:
+                return
+        state = self._state(name, deadline)
         if state.id != goal:
             raise StackError(f"{name}: {label} answered success but the node is "
                              f"{state.label}")
 
-    def _call(self, client: object, request: object, timeout: float) -> object:
+    def _state(self, name: str, deadline: float) -> State:
+        """The node's lifecycle state, asked again every ``RETRY`` s until ``deadline`` (a
+        question without side effects)."""
+        while True:
+            answer = self._call(self._get[name], GetState.Request(), deadline, RETRY)
+            if answer is not None:
+                return answer.current_state
+
+    def _call(self, client: object, request: object, deadline: float,
+              patience: float) -> object | None:
+        """The answer to ``request``; None after ``patience`` [s] without one.
+
+        Raises
+        ------
+        StackError
+            Still no answer at ``deadline`` (monotonic [s]).
+        """
         future = client.call_async(request)
-        deadline = time.monotonic() + timeout
+        give_up = min(deadline, time.monotonic() + patience)
         while not future.done():
             if time.monotonic() > deadline:
-                raise StackError(f"no answer from {client.srv_name} after {timeout:.0f} s")
+                raise StackError(f"no answer from {client.srv_name} after "
+                                 f"{self._timeout:.0f} s")
+            if time.monotonic() > give_up:
+                client.remove_pending_request(future)
+                return None
             self._spin()
         return future.result()
 
