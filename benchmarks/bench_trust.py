@@ -216,7 +216,7 @@ def envelope_run(group: str, case: str, model: str, model_file: str, seed: int,
     mapping["sim"] = {**base.get("sim", {}), **sim}
     # the observer is told its sensor's noise, as a lab sets it up
     mapping["observer"] = {**base.get("observer", {}), "height_sigma": 5e-5 * noise,
-                           "velocity_sigma": 1.939e-3 * noise}
+                           "velocity_sigma": 1.939e-3 * noise, **OBSERVER}
     mapping["controller"] = dict(controller or {})
     if changes:
         mapping["plant_changes"] = [{"time": change_at, **changes}]
@@ -525,6 +525,8 @@ def plan(args: argparse.Namespace, mods: dict[str, str], odd: dict[str, str]
 
 
 SECTIONS = ("calibration", "nominal", "mismatch", "reaction")
+#: Observer parameters every run gets (``--observer``).
+OBSERVER: dict[str, object] = {}
 
 
 def _save(results: dict[str, list[Row]], path: Path) -> None:
@@ -548,7 +550,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS),
                     help="the sections to run")
+    ap.add_argument("--observer", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="observer parameters for every run (e.g. spike_gate=0)")
     args = ap.parse_args(argv)
+    OBSERVER.update({k: yaml.safe_load(v) for k, v in (a.split("=", 1) for a in args.observer)})
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     mods, odd = models(args.out), odd_models(args.out)

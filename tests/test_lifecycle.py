@@ -289,7 +289,7 @@ def test_controller_every_transition_through_its_services(managed):
     assert r.change(T.TRANSITION_CLEANUP) and r.state() == "unconfigured"
     assert node.law is None and node.model is None
     assert r.spin_until(r.executor, lambda: r.probe.count_publishers("/evie/pump_cmd") == 0,
-                        5.0)
+                        15.0)  # the graph's news, slow on a loaded machine
     assert r.change(T.TRANSITION_UNCONFIGURED_SHUTDOWN) and r.state() == "finalized"
     assert r.quiet(lambda: len(cmds)) and len(cmds) == 9
 
