@@ -250,12 +250,15 @@ class TestReplay:
         """
         path = tmp_path / "b.mcap"
         written = [0]
+        subscribed: set[str] = set()  # the topics the recorder process says it records
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for status in msg.status:
                 for value in status.values:
                     if value.key == "messages":
                         written[0] = max(written[0], int(value.value))
+                    elif value.key.startswith("count "):
+                        subscribed.add(value.key.removeprefix("count "))
 
         listener = Node("diagnostics_listener", context=ros_context)
         listener.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
@@ -267,6 +270,11 @@ class TestReplay:
         replayer = Replayer(str(source), context=ros_context, **replay_args)
         try:
             assert replayer.wait_for_subscribers(1, 30.0), "recorder did not subscribe"
+            # the replayer's count can be another subscription's, and a match is seen by the
+            # writer before the reader: the recorder's own word, then a moment
+            want = set(record_topics) if record_topics else set(TYPES)
+            assert spin_until(executor, lambda: want <= subscribed, 30.0), subscribed
+            spin_until(executor, lambda: False, 0.3)
             summary = replayer.play()
             # then stop it; a shortfall shows up as a clear data mismatch in the caller
             spin_until(executor, lambda: written[0] >= summary.messages, 10.0)
