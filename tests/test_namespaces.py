@@ -133,9 +133,19 @@ def test_ros_args_namespace_moves_the_nodes_topics_and_services(ros_context, spi
         topics, found = _until_graph(executor, probe,
                                      moved | {"/clock", "/evie2/clock", "/diagnostics"},
                                      services | lifecycle, spin_until)
-        assert topics == moved | {"/clock", "/evie2/clock", "/diagnostics"} | ROS_OWN
         assert {s for s in found if s.startswith("/evie2/evie_sim/")} == services
-        assert not {s for s in found if s.startswith("/evie_")}  # nothing left at the root
+        # nothing of these nodes left at the root, asked of each node (the domain's graph
+        # can still hold an earlier user's participant for a while after its id was freed)
+        own = {(t, kind) for n in nodes for kind, names in (
+            ("pub", probe.get_publisher_names_and_types_by_node(n.get_name(), "/evie2")),
+            ("sub", probe.get_subscriber_names_and_types_by_node(n.get_name(), "/evie2")))
+            for t, _ in names}
+        own_topics = {t for t, _ in own}
+        assert own_topics <= moved | {"/clock", "/evie2/clock", "/diagnostics"} | ROS_OWN
+        assert moved <= own_topics | topics
+        servers = {name for n in nodes for name, _ in probe.get_service_names_and_types_by_node(
+            n.get_name(), "/evie2") if name.rsplit("/", 1)[-1] not in ROS_SERVICES}
+        assert not {s for s in servers if not s.startswith("/evie2/")}
         # the inputs subscribe under the namespace too (not only the publishers moved): the
         # observer to the state, the controller to the estimate, sim and observer to the pump
         inputs = {"/evie2/evie/state": 1, "/evie2/evie/estimate": 1, "/evie2/evie/pump_cmd": 2}
