@@ -170,10 +170,14 @@ def test_the_installed_sim_node_moves_with_ros_args(ros_domain, ros_context, spi
         topics, services = _until_graph(
             executor, probe, {"/evie2/evie/state", "/evie2/evie/truth", "/clock"},
             {"/evie2/evie_sim/start", "/evie2/evie_sim/apply_force"}, spin_until)
-        assert "/evie/state" not in topics and "/evie_sim/start" not in services
         # (the graph learns node names apart from the endpoints, sometimes later)
         assert spin_until(executor, lambda: ("evie_sim", "/evie2")
                           in probe.get_node_names_and_namespaces(), timeout=20.0)
+        # asked of the node itself: the domain may still show an earlier user's root sim
+        pubs = {t for t, _ in probe.get_publisher_names_and_types_by_node("evie_sim", "/evie2")}
+        servers = {n for n, _ in probe.get_service_names_and_types_by_node("evie_sim", "/evie2")}
+        assert {"/evie2/evie/state", "/evie2/evie/truth"} <= pubs and "/evie/state" not in pubs
+        assert "/evie2/evie_sim/start" in servers and "/evie_sim/start" not in servers
     finally:
         proc.terminate()
         proc.wait(timeout=10)
