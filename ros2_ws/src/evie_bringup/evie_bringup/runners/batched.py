@@ -218,15 +218,7 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
                                    getattr(load(group[0].controller_values["model_file"]),
                                            "dictionary", None))
     sim = BatchedSim([p.runtime for p in group], [p.setup for p in group], samples)
-    # setpoint changes: step -> (rows, heights), each at the first sample at or after it
-    changes: dict[int, list[tuple[int, float]]] = {}
-    for row, p in enumerate(group):
-        for sp in p.scenario.setpoints[1:]:
-            k = max(0, int(sp.time / sim.dt) - 2)
-            while not sp.time <= k * sim.dt + 1e-9:
-                k += 1
-            if k < samples:
-                changes.setdefault(k, []).append((row, sp.height))
+    changes = _setpoint_changes(group, sim.dt, samples)
     t_ns = np.array([round(k * sim.dt * 1e9) for k in range(samples)], dtype=np.int64)
     rec = np.full((_SERIES - 1, samples, n), math.nan)
     H, FG, FD, EFG, EFD, ST, SFG, SFD, HM, V = rec
@@ -264,9 +256,32 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
         sim.command(volts)
         sim.step()
         v_prev = volts
-    stamps = t_ns.astype(float)
+    return _results(t_ns.astype(float), rec, more if full else None, deferred)
+
+
+def _setpoint_changes(group: list[_Prepared], dt: float, samples: int
+                      ) -> dict[int, list[tuple[int, float]]]:
+    """The runs' setpoint changes: step -> [(row, height)], each at the first sample at or
+    after its time."""
+    changes: dict[int, list[tuple[int, float]]] = {}
+    for row, p in enumerate(group):
+        for sp in p.scenario.setpoints[1:]:
+            k = max(0, int(sp.time / dt) - 2)
+            while not sp.time <= k * dt + 1e-9:
+                k += 1
+            if k < samples:
+                changes.setdefault(k, []).append((row, sp.height))
+    return changes
+
+
+def _results(stamps: FloatArray, rec: FloatArray, more: dict[str, FloatArray] | None,
+             deferred: dict[int, str]) -> list[BatchRun | Deferred]:
+    """Each run's series out of the group's arrays (``rec``: h, Fg, Fd, the estimates' Fg,
+    Fd, status and sigmas, the measured height and the command, by sample and run), or why
+    it was deferred; ``more`` the extra series of a full record."""
+    H, FG, FD, EFG, EFD, ST, SFG, SFD, HM, V = rec
     results: list[BatchRun | Deferred] = []
-    for i in range(n):
+    for i in range(rec.shape[2]):
         if i in deferred:
             results.append(Deferred(deferred[i]))
             continue
@@ -277,5 +292,5 @@ def _run_group(group: list[_Prepared], template: Any, samples: int, load: ModelL
             state=HM[:, i].copy(), command=V[:, i].copy(),
             full={"h": H[:, i], "Fg": FG[:, i], "Fd": FD[:, i], "status": ST[:, i],
                   "hm": HM[:, i], "command": V[:, i],
-                  **{k: v[:, i] for k, v in more.items()}} if full else None))
+                  **{k: v[:, i] for k, v in more.items()}} if more is not None else None))
     return results
