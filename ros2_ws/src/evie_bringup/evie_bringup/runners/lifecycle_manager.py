@@ -59,7 +59,6 @@ class LifecycleManager:
         ns = node.get_namespace().rstrip("/")
         self._by_status = {f"{ns}/{n}".lstrip("/"): n for n in names}
         self._errors: dict[str, str] = {}
-        self._timeout = 30.0
         self._diagnostics = node.create_subscription(DiagnosticArray, DIAGNOSTICS,
                                                      self._on_diagnostics, 10)
 
@@ -76,7 +75,6 @@ class LifecycleManager:
         StackError
             ``<node>: <transition> failed: <reason>``, or a node that does not answer.
         """
-        self._timeout = timeout
         self._wait_for_services(timeout)
         self._spin_for(settle)
         for label, transition, goal in _STEPS:
@@ -106,7 +104,7 @@ class LifecycleManager:
         request = ChangeState.Request(transition=Transition(id=transition))
         deadline = time.monotonic() + timeout
         while True:
-            answer = self._call(self._change[name], request, deadline, RETRY)
+            answer = self._call(self._change[name], request, deadline, timeout)
             if answer is not None:
                 if not answer.success:
                     raise StackError(f"{name}: {self._reason(name, label)}")
@@ -114,36 +112,36 @@ class LifecycleManager:
             # No answer yet: the node may be busy with the transition, or its answer was lost
             # (a reply reader still matching, under load). Where it stands says which: at the
             # goal, the transition happened; else it is asked again.
-            if self._state(name, deadline).id == goal:
+            if self._state(name, deadline, timeout).id == goal:
                 return
-        state = self._state(name, deadline)
+        state = self._state(name, deadline, timeout)
         if state.id != goal:
             raise StackError(f"{name}: {label} answered success but the node is "
                              f"{state.label}")
 
-    def _state(self, name: str, deadline: float) -> State:
+    def _state(self, name: str, deadline: float, timeout: float) -> State:
         """The node's lifecycle state, asked again every ``RETRY`` s until ``deadline`` (a
         question without side effects)."""
         while True:
-            answer = self._call(self._get[name], GetState.Request(), deadline, RETRY)
+            answer = self._call(self._get[name], GetState.Request(), deadline, timeout)
             if answer is not None:
                 return answer.current_state
 
-    def _call(self, client: object, request: object, deadline: float,
-              patience: float) -> object | None:
-        """The answer to ``request``; None after ``patience`` [s] without one.
+    def _call(self, client: object, request: object, deadline: float, timeout: float
+              ) -> object | None:
+        """The answer to ``request``; None after ``RETRY`` s without one.
 
         Raises
         ------
         StackError
-            Still no answer at ``deadline`` (monotonic [s]).
+            Still no answer at ``deadline`` (monotonic [s], ``timeout`` after the step
+            began).
         """
         future = client.call_async(request)
-        give_up = min(deadline, time.monotonic() + patience)
+        give_up = min(deadline, time.monotonic() + RETRY)
         while not future.done():
             if time.monotonic() > deadline:
-                raise StackError(f"no answer from {client.srv_name} after "
-                                 f"{self._timeout:.0f} s")
+                raise StackError(f"no answer from {client.srv_name} after {timeout:.0f} s")
             if time.monotonic() > give_up:
                 client.remove_pending_request(future)
                 return None
