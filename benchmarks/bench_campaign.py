@@ -83,14 +83,9 @@ def _direct(spec, n: int) -> float:
     return _timed(run_batch, spec, range(n), False) / n
 
 
-#: How many runs each batched measurement stepped in its batch (the rest went alone: the
-#: measurement gate would hold one of their samples), by (mode, size).
-STEPPED: dict[tuple[str, int], int] = {}
-
-
-def _batched(spec, n: int, size: int) -> float:
-    """Seconds per run, batched ``size`` at a time; how many were stepped in the batch goes
-    into ``STEPPED``."""
+def _batched(spec, n: int, size: int) -> tuple[float, int]:
+    """Seconds per run, batched ``size`` at a time, and how many runs were stepped in the
+    batch (the rest went alone: the measurement gate would hold one of their samples)."""
     from evie_bringup.campaigns.runner import run_batch
 
     t, stepped = 0.0, 0
@@ -99,8 +94,7 @@ def _batched(spec, n: int, size: int) -> float:
         rows = run_batch(spec, list(range(i, min(n, i + size))))
         t += time.perf_counter() - t0
         stepped += sum(str(r.get("path", "")).startswith("batch") for r in rows)
-    STEPPED[(spec.name, size)] = stepped
-    return t / n
+    return t / n, stepped
 
 
 def _engine(path: Path, out: Path, workers: int, batched: bool = True):
@@ -127,7 +121,8 @@ def _laws(folder: Path, args) -> None:
         run_batch(spec, [0], False)
         direct = _direct(spec, args.direct_runs)
         sizes = [s for s in SIZES if s <= args.runs]
-        per = {s: _batched(spec, args.runs, s) for s in sizes}
+        measured = {s: _batched(spec, args.runs, s) for s in sizes}
+        per = {s: m[0] for s, m in measured.items()}
         best = min(per, key=per.get)
         print(f"\n### {mode.upper()}: {args.runs} closed loops of {args.seconds:g} s")
         print("| way | s/run | runs/s on one core | per core against one at a time | "
@@ -137,7 +132,7 @@ def _laws(folder: Path, args) -> None:
               f"{1 / direct:.2f} | 1.00x | |")
         for s in sizes:
             print(f"| batched, {s} runs at once | {per[s]:.4f} | {1 / per[s]:.2f} | "
-                  f"{direct / per[s]:.2f}x | {STEPPED[(spec.name, s)]} of {args.runs} |")
+                  f"{direct / per[s]:.2f}x | {measured[s][1]} of {args.runs} |")
         print(f"throughput per core against one at a time: {direct / per[best]:.2f}x at the "
               f"best batch size {best} (target >= 10x) {_mark(direct / per[best] >= 10)}")
         if mode != "lqr":
@@ -145,7 +140,7 @@ def _laws(folder: Path, args) -> None:
         one = _engine(path, folder / f"one_{mode}", 1)
         two = _engine(path, folder / f"two_{mode}", 2)
         size = min(256, args.runs)
-        ref = _batched(spec, args.runs, size)
+        ref, _ = _batched(spec, args.runs, size)
         c1 = one.wall_time / args.runs
         print(f"campaign 1 worker: {c1:.4f} s/run; 2 workers: {two.wall_time / args.runs:.4f}"
               f" s/run")
@@ -164,7 +159,7 @@ def _mpc(folder: Path, args) -> None:
     run_batch(spec, [0])
     run_batch(spec, [0], False)
     direct = _direct(spec, args.mpc_runs)
-    batched = _batched(spec, args.mpc_runs, args.mpc_runs)
+    batched, _ = _batched(spec, args.mpc_runs, args.mpc_runs)
     print(f"\n### MPC: {args.mpc_runs} closed loops of {args.seconds:g} s")
     print(f"one at a time {direct:.4f} s/run, batched ({args.mpc_runs} at once) "
           f"{batched:.4f} s/run: {direct / batched:.2f}x per core (target >= 3x) "
