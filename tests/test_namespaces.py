@@ -174,10 +174,18 @@ def test_the_installed_sim_node_moves_with_ros_args(ros_domain, ros_context, spi
         assert spin_until(executor, lambda: ("evie_sim", "/evie2")
                           in probe.get_node_names_and_namespaces(), timeout=20.0)
         # asked of the node itself: the domain may still show an earlier user's root sim
-        pubs = {t for t, _ in probe.get_publisher_names_and_types_by_node("evie_sim", "/evie2")}
-        servers = {n for n, _ in probe.get_service_names_and_types_by_node("evie_sim", "/evie2")}
-        assert {"/evie2/evie/state", "/evie2/evie/truth"} <= pubs and "/evie/state" not in pubs
-        assert "/evie2/evie_sim/start" in servers and "/evie_sim/start" not in servers
+        def by_node() -> tuple[set[str], set[str]]:
+            return ({t for t, _ in probe.get_publisher_names_and_types_by_node(
+                        "evie_sim", "/evie2")},
+                    {n for n, _ in probe.get_service_names_and_types_by_node(
+                        "evie_sim", "/evie2")})
+
+        # (the node's own endpoints reach the graph one by one, too)
+        assert spin_until(executor, lambda: {"/evie2/evie/state", "/evie2/evie/truth"}
+                          <= by_node()[0] and "/evie2/evie_sim/start" in by_node()[1],
+                          timeout=20.0), by_node()
+        pubs, servers = by_node()
+        assert "/evie/state" not in pubs and "/evie_sim/start" not in servers
     finally:
         proc.terminate()
         proc.wait(timeout=10)
