@@ -53,6 +53,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from evie_ros_common.robot import ESCAPE_HEIGHT
+
 SCENARIOS = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"
              / "scenarios")
 CLOSED_LOOP = SCENARIOS / "closed_loop.yaml"
@@ -78,7 +80,6 @@ PUSH_EVERY = 4.0         # [s] mean gap of alternating_pushes
 EXCITATION_SEED = 100    # excitation seed = sensor seed + this
 PUSH_SEED = 200          # push seed = sensor seed + this
 
-ESCAPE_HEIGHT = 25e-3    # [m] above it the robot escaped the film
 PIN_HEIGHT = 0.4e-3      # [m] below it the robot sits on the surface
 PIN_FRACTION = 20.0      # [%] of the run below PIN_HEIGHT: pinned
 #: Closed-loop targets per case group: (least Fg fit, least Fd fit) [%].

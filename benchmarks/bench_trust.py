@@ -53,13 +53,14 @@ from typing import Any
 import numpy as np
 import yaml
 
+from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE_SCENARIO = ROOT / "ros2_ws/src/evie_bringup/scenarios/closed_loop.yaml"
 DURATION = 30.0          # [s] each closed loop
 CHANGE_AT = 10.0         # [s] mid-run plant changes
 REST = 2.0               # [s] "at rest": no push or setpoint step for this long before
-PIN_TIME = 2.0           # [s] in contact (h < 0.2 mm) for longer: pinned
-ESCAPE = 25e-3           # [m]
+PIN_TIME = 2.0           # [s] in contact (h < CONTACT_HEIGHT) for longer: pinned
 #: The plant changes that spoil the estimates (PlantParams fields), and those that do not.
 MISMATCHES = {
     "pump k_T -30 %": {"k_thrust": 0.7 * 2.43e-3},
@@ -273,8 +274,9 @@ def execute(run: Run) -> Row:
     row.first_alarm = float(t[flagged[0]]) if flagged.size else math.nan
     row.alarms = int(flagged.size)
     h, th = truth[:, 1], truth[:, 0] * 1e-9
-    row.escaped = bool(np.any(h > ESCAPE))
-    row.pinned = bool(np.count_nonzero((h < 0.2e-3) & (th >= run.change_at)) * 0.01 > PIN_TIME)
+    row.escaped = bool(np.any(h > ESCAPE_HEIGHT))
+    row.pinned = bool(np.count_nonzero((h < CONTACT_HEIGHT) & (th >= run.change_at)) * 0.01
+                      > PIN_TIME)
     sp = np.full_like(th, 3e-3)
     for s in run.mapping["setpoints"]:
         sp[th >= s["time"]] = s["height"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["K_THRUST", "HEIGHT_NOISE", "RANGE_RATE_HZ", "SLOPE_WINDOW", "VELOCITY_NOISE",
-           "slope_noise"]
+           "CONTACT_HEIGHT", "ESCAPE_HEIGHT", "slope_noise"]
 
 #: Pump thrust coefficient k_T [N/V^2] in T = k_T V^2 (T = 0.35 N at 12 V).
 K_THRUST = 2.43e-3
@@ -20,6 +20,11 @@ HEIGHT_NOISE = 5e-5
 RANGE_RATE_HZ = 1000.0
 #: Samples in the least-squares slope that gives the velocity (20 ms at RANGE_RATE_HZ).
 SLOPE_WINDOW = 20
+#: Gap [m] below which the robot touches the surface (in contact).
+CONTACT_HEIGHT = 0.2e-3
+#: Gap [m] above which the ground effect is gone (free stream): past the venturi region
+#: (docs/design.md: suction at about 5 to 25 mm) a robot that gets there has left its film.
+ESCAPE_HEIGHT = 25e-3
 
 
 def slope_noise(height_noise: float, rate_hz: float, window: int) -> float:

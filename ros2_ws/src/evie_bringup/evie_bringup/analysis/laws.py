@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evie_bringup.analysis.report import PUMP, TRUTH, _save, run_metrics, setpoint_in_force
+from evie_bringup.analysis.report import PUMP, TRUTH, run_metrics, save_figure, setpoint_in_force
 
 __all__ = ["LawFigures", "law_figures", "compare_laws"]
 
@@ -107,6 +107,6 @@ def _plot(arrays: Mapping[str, object], path: Path) -> Path:
     fig.suptitle("One scenario under each control law")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    path = _save(fig, path)
+    path = save_figure(fig, path)
     plt.close(fig)
     return path

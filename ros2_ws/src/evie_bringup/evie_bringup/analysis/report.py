@@ -22,13 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from evie_ros_common.robot import ESCAPE_HEIGHT
+
 __all__ = ["RunMetrics", "main", "run_metrics", "write_report"]
 
 # The robot's topics as under no namespace (a namespaced bag's are read under these names).
 STATE, TRUTH, ESTIMATE, PUMP = "/evie/state", "/evie/truth", "/evie/estimate", "/evie/pump_cmd"
-#: Default escape threshold [m]: past the venturi region (docs/design.md: suction at about 5
-#: to 25 mm) the constant-voltage robot does not come back.
-ESCAPE_HEIGHT = 0.025
 
 
 @dataclass(frozen=True)
@@ -306,7 +305,7 @@ def _overview(line: Callable[..., None], bag: str, path: Path,
             ax.legend(loc="upper right", fontsize=8)
     fig.suptitle(f"EVIE run: {Path(bag).name}")
     fig.tight_layout()
-    path = _save(fig, path)
+    path = save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -356,12 +355,12 @@ def _forces(line: Callable[..., None], origin: int, compare: Mapping[str, Any] |
     axes[1].set_xlabel("time [s]")
     fig.suptitle("Ground force and drag: observer estimate against truth")
     fig.tight_layout()
-    path = _save(fig, path)
+    path = save_figure(fig, path)
     plt.close(fig)
     return path
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     # Write beside the target and rename, so an interrupted report leaves no half PNG.
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".png")
     os.close(fd)

@@ -30,13 +30,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CONTACT_HEIGHT", "ESCAPE_HEIGHT", "SETTLE_BAND", "METRIC_UNITS", "Series",
+from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT
+
+__all__ = ["SETTLE_BAND", "METRIC_UNITS", "Series",
            "run_metrics", "figures"]
 
-#: Below this gap [m] the robot touches the surface.
-CONTACT_HEIGHT = 0.2e-3
-#: Above this gap [m] the robot has left the film (past the unstable equilibrium).
-ESCAPE_HEIGHT = 25e-3
 #: Settled: |h - setpoint| within this [m].
 SETTLE_BAND = 0.1e-3
 # GroundEffectEstimate.STATUS_STALE, STATUS_DEGRADED, STATUS_MISMATCH

@@ -2,7 +2,7 @@
 
 What the data cover, measured on all estimation records: heights against the dictionary's
 centres, time in contact (below ``CONTACT_HEIGHT``) and in free stream (above
-``FREE_STREAM_HEIGHT``), the pump voltage and the pushes, and the number of samples per
+``ESCAPE_HEIGHT``), the pump voltage and the pushes, and the number of samples per
 identified parameter. The verdict compares them with what a closed loop on the robot asks
 of a model (measured with ``benchmarks/bench_identify.py``: models from less than
 ``ENOUGH_SECONDS`` of excitation, or from a voltage range narrower than ``VOLTAGE_SPAN``,
@@ -18,14 +18,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CONTACT_HEIGHT", "FREE_STREAM_HEIGHT", "ENOUGH_SECONDS", "VOLTAGE_SPAN",
+from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT
+
+__all__ = ["ENOUGH_SECONDS", "VOLTAGE_SPAN",
            "WORKING_HEIGHTS",
            "Coverage", "coverage", "verdict"]
 
-#: [m] below this the plate is in (near) contact with the surface.
-CONTACT_HEIGHT = 2e-4
-#: [m] above this the ground effect is gone (free stream).
-FREE_STREAM_HEIGHT = 25e-3
 #: [s] of excitation below which the verdict asks for more.
 ENOUGH_SECONDS = 90.0
 #: (low, high) [V]: the voltage range a closed loop uses (the controller reaches it when it
@@ -115,7 +113,7 @@ def coverage(records: Sequence[Any], centres: np.ndarray | None = None,
     v_pct = tuple(float(x) for x in np.percentile(vf, [2, 98])) if vf.size else (math.nan,) * 2
     return Coverage(seconds=seconds, samples=int(h.size), records=len(records),
                     contact_share=float(np.mean(h < CONTACT_HEIGHT)),
-                    free_stream_share=float(np.mean(h > FREE_STREAM_HEIGHT)),
+                    free_stream_share=float(np.mean(h > ESCAPE_HEIGHT)),
                     height_pct=tuple(float(x) for x in np.percentile(h, [2, 98])),
                     voltage_pct=v_pct, pushes_toward=toward, pushes_away=away,
                     strongest_toward=strongest, thin_bands=tuple(thin),
@@ -135,7 +133,7 @@ def verdict(cov: Coverage, figures: dict[str, float]) -> tuple[bool, list[str]]:
         f"({cov.samples_per_parameter:.0f} per identified parameter); heights "
         f"{cov.height_pct[0] * 1e3:.2f} to {cov.height_pct[1] * 1e3:.2f} mm (2nd to 98th "
         f"pct), {100 * cov.contact_share:.1f} % in contact (< {CONTACT_HEIGHT * 1e3:.1f} mm), "
-        f"{100 * cov.free_stream_share:.1f} % in free stream (> {FREE_STREAM_HEIGHT * 1e3:.0f}"
+        f"{100 * cov.free_stream_share:.1f} % in free stream (> {ESCAPE_HEIGHT * 1e3:.0f}"
         f" mm); voltage {cov.voltage_pct[0]:.1f} to {cov.voltage_pct[1]:.1f} V; pushes "
         f"{cov.pushes_toward} toward the surface (strongest {cov.strongest_toward:.1f} N), "
         f"{cov.pushes_away} away"]
