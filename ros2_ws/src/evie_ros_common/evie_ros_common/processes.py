@@ -11,10 +11,10 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 __all__ = ["PARENT_ENV", "SECURITY_ENV", "reserve_domain", "discovery_range", "child_env",
-           "enclave_args", "die_with_parent", "stop_process"]
+           "enclave_args", "die_with_parent", "stop_process", "stop_processes"]
 
 #: Set by the stack in its children's environment to its own pid: such a node dies with it.
 PARENT_ENV = "EVIE_PARENT_PID"
@@ -107,10 +107,23 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0,
                  signum: int = signal.SIGTERM) -> int:
     """Send ``signum`` to ``proc`` unless it has exited, wait up to ``timeout`` seconds, then
     kill it; returns its exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signum)
-    try:
-        return proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        return proc.wait()
+    return stop_processes([proc], timeout, signum)[0]
+
+
+def stop_processes(procs: Sequence[subprocess.Popen], timeout: float = 10.0,
+                   signum: int = signal.SIGTERM) -> list[int]:
+    """:func:`stop_process` for several at once: each is sent ``signum`` first (they shut
+    down side by side), then waited for until ``timeout`` seconds in all have passed (at
+    least 0.1 s each), and killed if still running; returns their exit codes."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signum)
+    deadline = time.monotonic() + timeout
+    codes = []
+    for proc in procs:
+        try:
+            codes.append(proc.wait(timeout=max(0.1, deadline - time.monotonic())))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            codes.append(proc.wait())
+    return codes

@@ -51,7 +51,13 @@ from evie_controller.messages import command_message
 from evie_msgs.msg import PumpCommand, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common.node import LOOP_QOS, freeze_heap
-from evie_ros_common.processes import child_env, discovery_range, enclave_args, reserve_domain
+from evie_ros_common.processes import (
+    child_env,
+    discovery_range,
+    enclave_args,
+    reserve_domain,
+    stop_processes,
+)
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.topics import (
     APPLY_FORCE,
@@ -474,7 +480,7 @@ def _shut_down(executor: Any, children: dict[str, subprocess.Popen], recorder: A
                context: Any, progress: bool) -> Any:
     """Stop the executor and the processes, close the bag, destroy the nodes; the bag's summary."""
     executor.shutdown()
-    _stop_children(children)
+    stop_processes(list(children.values()), timeout=5.0, signum=signal.SIGINT)
     summary = recorder.close() if recorder is not None else None
     for node in list(executor.get_nodes()):
         node.destroy_node()
@@ -625,19 +631,6 @@ def _spawn(params: dict[str, dict[str, Any]], domain: int,
         argv = [sys.executable, str(path), *_ros_args(node_params, namespace, name)]
         children[name] = subprocess.Popen(argv, env=env, start_new_session=True)
     return children
-
-
-def _stop_children(children: dict[str, subprocess.Popen]) -> None:
-    for child in children.values():
-        if child.poll() is None:
-            child.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + 5.0
-    for child in children.values():
-        try:
-            child.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
 
 
 def _spin_until_done(executor: Any, director: Director,
