@@ -100,6 +100,11 @@ def test_dictionary_lqr_and_pid_runs_are_the_runs_alone(tmp_path):
                   sim={"net_weight": 0.30}),
         _scenario(tmp_path, name="heavy", sim={"net_weight": 0.34, "sensor_height_noise": 1e-4},
                   seed=7),
+        # the check skipping the pump voltages the model was not identified on (0 V here)
+        _scenario(tmp_path, name="escape_skip", pushes=[{"time": 1.2561, "force": 6.0,
+                                                         "duration": 0.1}], seed=6,
+                  sim={"net_weight": 0.30},
+                  observer={"model_check.outside_voltage": "skip"}),
         _scenario(tmp_path, name="pid", controller_mode="pid", seed=8),
         _scenario(tmp_path, name="pid_contact", controller_mode="pid", seed=9,
                   pushes=[{"time": 2.0011, "force": -8.0, "duration": 0.1}]),
@@ -114,6 +119,9 @@ def test_dictionary_lqr_and_pid_runs_are_the_runs_alone(tmp_path):
     assert alone["escape"]["truth"][:, 1].max() > 25e-3
     assert np.isclose(alone["contact"]["command"].max(), 15.0)
     assert np.isclose(alone["escape"]["command"].min(), 0.0)
+    # skipped at 0 V: the check's statistic is not the judging one's
+    skip, judge = alone["escape_skip"]["estimate"][:, 9], alone["escape"]["estimate"][:, 9]
+    assert not np.allclose(skip, judge)
 
 
 def test_lifted_forms_are_the_runs_alone(tmp_path):

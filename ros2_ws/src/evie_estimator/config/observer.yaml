@@ -117,6 +117,16 @@ evie_observer:
       window: 1.0
       # [s] no alarm this long after the filter starts or restarts (its own start-up)
       warmup: 4.0
+      # auto | judge | skip: skip leaves unjudged the samples whose pump voltage lies
+      # outside the voltages the model was identified on (source.operating_region in its
+      # file, +-0.25 V); a whole window of them alarms out_of_region. auto: skip for a model
+      # identified on less than a closed loop's 9 to 15 V, judge for the others. By
+      # measurement (docs/trust.md): a model identified on 10-14 V mispredicts where the
+      # controller drives the pump below that, after a push away, although it fits, and
+      # skip removed all of its 18 false alarms in 60 nominal runs and detected as many
+      # spoiled runs; the shipped model (8.5-15.5 V) shows its misfits there, and skip
+      # would have missed 4 more of its 25 spoiled runs
+      outside_voltage: auto
     # --- the measurement gate (evie_estimator.observers.measurement_gate), counted in
     # /diagnostics: spikes_rejected, heights_kept, changes_confirmed, gate_forced,
     # stuck_rejected, no_echo. Each measurement's innovation is measured per channel against

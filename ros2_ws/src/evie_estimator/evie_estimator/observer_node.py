@@ -19,6 +19,7 @@ from evie_estimator.observers.config import (
     DESIGN_PARAMETERS,
     PARAMETERS,
     build_observer,
+    identified_voltages,
     make_estimator,
     resolve_values,
     runtime_config,
@@ -202,7 +203,7 @@ class ObserverNode(ManagedNode):
             if not self.lifecycle.configured:  # checked now, used by the next configure
                 self._pending = (values, None, None)
                 return SetParametersResult(successful=True)
-            cfg = runtime_config(values, self._kt)
+            cfg = runtime_config(values, self._kt, identified_voltages(self.model))
             redesign = any(values[k] != self._values[k] for k in DESIGN_PARAMETERS)
             est = make_estimator(values, self.model) if redesign else None
         except ValueError as exc:  # the named errors: ParameterValueError, ObserverError, ...

@@ -10,13 +10,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evie_estimator.errors import ModelError, ModelFileError
+from evie_estimator.errors import ModelError, ModelFileError, ObserverDesignError
 from evie_estimator.identification.error_fit import HeldOutRun, fit_error_model
 from evie_estimator.models.error_model import FEATURES, ErrorModel, feature_matrix
 from evie_estimator.models.model_file import load_model, resolve_model_path, save_model
 from evie_estimator.observers.model_check import (
+    VOLTAGE_MARGIN,
     CheckConfig,
     ModelCheck,
+    input_band,
     null_moments,
     window_statistics,
 )
@@ -181,6 +183,24 @@ class TestCheck:
             assert not check.update(0.0, 0.0, True)
         assert check.update(0.0, 0.0, True) and check.reason == "out_of_region"
 
+    def test_the_voltage_band_is_the_identified_voltages_widened_in_the_inputs_units(self):
+        region = (9.0, 13.0)
+        judge = CheckConfig(outside_voltage="judge", voltage_region=region)
+        assert input_band(judge, ("thrust",), 2e-3) is None
+        assert input_band(CheckConfig(outside_voltage="skip"), ("thrust",), 2e-3) is None
+        # auto: skip on a model identified short of a closed loop's 9 to 15 V, else judge
+        assert input_band(CheckConfig(voltage_region=region), ("thrust",), 2e-3) is not None
+        assert input_band(CheckConfig(voltage_region=(8.5, 15.5)), ("thrust",), 2e-3) is None
+        skip = CheckConfig(outside_voltage="skip", voltage_region=region)
+        i, lo, hi = input_band(skip, ("external_force", "thrust"), 2e-3)
+        assert i == 1
+        assert lo == pytest.approx(2e-3 * (9.0 - VOLTAGE_MARGIN) ** 2)
+        assert hi == pytest.approx(2e-3 * (13.0 + VOLTAGE_MARGIN) ** 2)
+        assert input_band(skip, ("voltage",), 2e-3) == (0, 9.0 - VOLTAGE_MARGIN,
+                                                       13.0 + VOLTAGE_MARGIN)
+        with pytest.raises(ObserverDesignError, match="outside_voltage must be one of"):
+            CheckConfig(outside_voltage="ignore")
+
     def test_no_alarm_during_the_warmup(self):
         check = ModelCheck(CheckConfig(warmup=3.0), 0.01)
         for _ in range(299):
@@ -232,6 +252,26 @@ class TestRuntime:
         # after the 4 s warm-up, not before
         assert Status.MISMATCH in status[400:] and Status.MISMATCH not in status[:399]
         assert runtime.trust.check.alarms >= 1
+
+    @pytest.mark.parametrize("mode, volts, reason", [
+        ("judge", 12.0, "innovations"), ("skip", 12.0, "innovations"),
+        ("judge", 5.0, "innovations"), ("skip", 5.0, "out_of_region"),
+        ("auto", 5.0, "innovations")])  # auto judges the shipped model: it covers 9 to 15 V
+    def test_skip_leaves_the_samples_outside_the_identified_voltages_unjudged(
+            self, mode, volts, reason):
+        from evie_estimator.observers.config import build_observer, resolve_values
+
+        # the shipped model was identified on 8.5 to 15.5 V: 5 V lies outside
+        v = resolve_values({"external_force_topic": "evie/truth", "stuck_samples": 0,
+                            "model_check.outside_voltage": mode})
+        rt = build_observer(v, load_model(resolve_model_path("default"))).runtime()
+        h = 2.9e-3 + 0.4e-3 * np.random.default_rng(5).standard_normal(900)
+        status = [e.status for e in self._feed(rt, h, volts)]
+        assert Status.MISMATCH in status[400:]
+        check = rt.trust.check
+        assert check.reason == reason
+        # skipped: the window held no judged innovation at all
+        assert (check.statistic == 0.0) == (reason == "out_of_region")
 
     def test_a_rate_of_zero_switches_the_check_off(self):
         from evie_estimator.observers.config import build_observer, resolve_values

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["K_THRUST", "HEIGHT_NOISE", "RANGE_RATE_HZ", "SLOPE_WINDOW", "VELOCITY_NOISE",
-           "CONTACT_HEIGHT", "ESCAPE_HEIGHT", "slope_noise"]
+           "CONTACT_HEIGHT", "ESCAPE_HEIGHT", "VOLTAGE_SPAN", "narrow_voltages", "slope_noise"]
 
 #: Pump thrust coefficient k_T [N/V^2] in T = k_T V^2 (T = 0.35 N at 12 V).
 K_THRUST = 2.43e-3
@@ -25,6 +25,16 @@ CONTACT_HEIGHT = 0.2e-3
 #: Gap [m] above which the ground effect is gone (free stream): past the venturi region
 #: (docs/design.md: suction at about 5 to 25 mm) a robot that gets there has left its film.
 ESCAPE_HEIGHT = 25e-3
+#: (low, high) [V]: the voltage range a closed loop uses (the controller reaches it when it
+#: rejects a push or a change of buoyancy); a model identified on less extrapolates there.
+VOLTAGE_SPAN = (9.0, 15.0)
+
+
+def narrow_voltages(low: float, high: float) -> bool:
+    """Whether pump voltages from ``low`` to ``high`` [V] fall short of ``VOLTAGE_SPAN`` by
+    more than 0.5 V at either end (an excitation, or a model identified on it, that leaves
+    part of a closed loop's range to extrapolation)."""
+    return low > VOLTAGE_SPAN[0] + 0.5 or high < VOLTAGE_SPAN[1] - 0.5
 
 
 def slope_noise(height_noise: float, rate_hz: float, window: int) -> float:

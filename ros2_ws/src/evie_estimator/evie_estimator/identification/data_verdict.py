@@ -5,7 +5,8 @@ centres, time in contact (below ``CONTACT_HEIGHT``) and in free stream (above
 ``ESCAPE_HEIGHT``), the pump voltage and the pushes, and the number of samples per
 identified parameter. The verdict compares them with what a closed loop on the robot asks
 of a model (measured with ``benchmarks/bench_identify.py``: models from less than
-``ENOUGH_SECONDS`` of excitation, or from a voltage range narrower than ``VOLTAGE_SPAN``,
+``ENOUGH_SECONDS`` of excitation, or from a voltage range narrower than
+``evie_ros_common.robot.VOLTAGE_SPAN``,
 estimate the drag force of a closed loop markedly worse) and says what to add.
 """
 
@@ -18,17 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT
+from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT, VOLTAGE_SPAN, narrow_voltages
 
-__all__ = ["ENOUGH_SECONDS", "VOLTAGE_SPAN",
-           "WORKING_HEIGHTS",
+__all__ = ["ENOUGH_SECONDS", "WORKING_HEIGHTS",
            "Coverage", "coverage", "verdict"]
 
 #: [s] of excitation below which the verdict asks for more.
 ENOUGH_SECONDS = 90.0
-#: (low, high) [V]: the voltage range a closed loop uses (the controller reaches it when it
-#: rejects a push or a change of buoyancy); narrower excitation leaves it to extrapolation.
-VOLTAGE_SPAN = (9.0, 15.0)
 #: (low, high) [m]: heights a stand-off controller holds (the shipped closed loop: 2.5 to
 #: 3 mm); a thin band there asks for more data, a thin band elsewhere is only shown.
 WORKING_HEIGHTS = (1e-3, 5e-3)
@@ -147,7 +144,7 @@ def verdict(cov: Coverage, figures: dict[str, float]) -> tuple[bool, list[str]]:
                      f"{100 * share:.1f} % of samples")
     todo = []
     lo_v, hi_v = VOLTAGE_SPAN
-    narrow = cov.voltage_pct[0] > lo_v + 0.5 or cov.voltage_pct[1] < hi_v - 0.5
+    narrow = narrow_voltages(*cov.voltage_pct)
     if cov.seconds < ENOUGH_SECONDS:
         more = f"record about {max(10, round((ENOUGH_SECONDS - cov.seconds) / 10) * 10)} s more"
         todo.append(more + (f" between {lo_v:g} and {hi_v:g} V" if narrow else ""))

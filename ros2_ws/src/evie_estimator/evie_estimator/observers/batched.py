@@ -40,8 +40,8 @@ from numpy.typing import NDArray
 from evie_estimator.models.error_model import AFTER_PUSH, FEATURES, feature_rows
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import LiftedObserver
-from evie_estimator.observers.measurement_gate import _MEDIAN_ABS, GateConfig
-from evie_estimator.observers.model_check import CLIP, ModelCheck, _tau2
+from evie_estimator.observers.measurement_gate import MEDIAN_ABS, GateConfig
+from evie_estimator.observers.model_check import CLIP, ModelCheck, input_band, tau_squares
 from evie_estimator.observers.runtime import KNOWN_INPUTS, RuntimeConfig, Status
 
 __all__ = ["BatchedObserver", "BatchedCheck", "estimator_support"]
@@ -129,7 +129,7 @@ class BatchedCheck:
         self._i += 1
         centre = i - (n - 1) / 2.0
         th, tw = s[2] - centre * s[0], s[3] - centre * s[1]
-        trend = (th * th + tw * tw) / _tau2(n) if n > 1 else 0.0
+        trend = (th * th + tw * tw) / tau_squares(n) if n > 1 else 0.0
         self.statistic = np.maximum(0.0, s[4] - (s[0] * s[0] + s[1] * s[1]) / n - trend)
         if self._i >= self._warmup:
             self.alarm = (self._n_out >= W) | (self.statistic > self.threshold)
@@ -170,7 +170,7 @@ class _GatePass:
         size_h = np.abs(nu[:, 0]) / cfg.height_sigma
         if self._count:
             height = np.median(self._sizes[:, :min(self._count, cfg.scale_window)],
-                               axis=1) / _MEDIAN_ABS
+                               axis=1) / MEDIAN_ABS
         else:
             height = np.ones(len(h))
         s_h = np.maximum(least, height)
@@ -227,6 +227,7 @@ class BatchedObserver:
         self._prev: FloatArray | None = None
         self._before: FloatArray | None = None
         self.check = BatchedCheck(trust.check, n)
+        self._band = input_band(self.config.check, names, self.config.thrust_coefficient)
         self._Z: FloatArray | None = None
         self._RP: FloatArray | None = None
         self._gate = _GatePass(self.config.gate, n)
@@ -355,7 +356,10 @@ class BatchedObserver:
         z = NU / np.sqrt(s)
         std = np.sqrt(var)
         self._before, self._prev = prev, X
-        alarm = self.check.update(z[:, 0], z[:, 1], oor)
+        band = self._band  # outside the identified voltages: not judged (outside_voltage)
+        outside = oor if band is None else oor | ~((band[1] <= u[:, band[0]])
+                                                   & (u[:, band[0]] <= band[2]))
+        alarm = self.check.update(z[:, 0], z[:, 1], outside)
         bad = (nis > self.config.innovation_threshold) | oor
         status = np.where(alarm, int(Status.MISMATCH),
                           np.where(bad, int(Status.DEGRADED), int(Status.OK)))

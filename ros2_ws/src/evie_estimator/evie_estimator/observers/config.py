@@ -16,7 +16,7 @@ from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.measurement_gate import GateConfig
-from evie_estimator.observers.model_check import CheckConfig
+from evie_estimator.observers.model_check import OUTSIDE_VOLTAGE, CheckConfig
 from evie_estimator.observers.runtime import Estimator, ObserverRuntime, RuntimeConfig
 from evie_estimator.observers.trust import error_model_of
 from evie_ros_common.errors import ParameterValueError
@@ -26,7 +26,8 @@ from evie_ros_common.sources import source_param
 
 __all__ = ["ESTIMATORS", "FORMS", "GAINS", "RELIABILITIES", "EXTERNAL_TYPES", "PARAMETERS",
            "DESIGN_PARAMETERS", "resolve_values", "make_estimator", "runtime_config",
-           "external_kind", "check_period", "ObserverSetup", "build_observer", "error_form"]
+           "external_kind", "check_period", "ObserverSetup", "build_observer", "error_form",
+           "identified_voltages"]
 
 ESTIMATORS = ("lifted", "ekf")
 FORMS = ("model", "feedthrough", "paper", "dictionary")
@@ -131,6 +132,12 @@ PARAMETERS: dict[str, Param] = {
     "model_check.warmup": Param(4.0, "[s] no model-check alarm this long after the filter "
                                 "starts or restarts (its own start-up transient)",
                                 (0.0, 600.0)),
+    "model_check.outside_voltage": Param(
+        "auto", "judge: the model check judges every sample; skip: not the samples whose "
+        "pump voltage lies outside the voltages the model was identified on (its file's "
+        "source.operating_region), a whole window of them alarms out_of_region; auto: skip "
+        "for a model identified on less than a closed loop's 9 to 15 V, judge for the "
+        "others (docs/trust.md)", choices=OUTSIDE_VOLTAGE),
     "state_source": source_param("/evie/state"),
     "pump_cmd_source": source_param("/evie/pump_cmd"),
     "external_force_source": source_param("the external force topic"),
@@ -238,9 +245,11 @@ def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -
     return make_observer(model, cfg)
 
 
-def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeConfig:
+def runtime_config(v: Mapping[str, Any], thrust_coefficient: float,
+                   voltage_region: tuple[float, float] | None = None) -> RuntimeConfig:
     """The runtime's gating and timing from the parameters (``thrust_coefficient`` [N/V^2]:
-    the model file's k_T, or the parameter)."""
+    the model file's k_T, or the parameter; ``voltage_region`` [V]: the model's identified
+    pump voltages, :func:`identified_voltages`)."""
     return RuntimeConfig(
         sensor_timeout=v["sensor_timeout"], height_range=(v["height_min"], v["height_max"]),
         velocity_range=(v["velocity_min"], v["velocity_max"]),
@@ -248,13 +257,26 @@ def runtime_config(v: Mapping[str, Any], thrust_coefficient: float) -> RuntimeCo
         voltage_limit=v["voltage_limit"], input_timeout=v["input_timeout"],
         stamp_jump=v["stamp_jump"], timeline_confirm=v["timeline_confirm"],
         check=CheckConfig(false_alarm_rate=v["model_check.false_alarm_rate"],
-                          window=v["model_check.window"], warmup=v["model_check.warmup"]),
+                          window=v["model_check.window"], warmup=v["model_check.warmup"],
+                          outside_voltage=v["model_check.outside_voltage"],
+                          voltage_region=voltage_region),
         gate=GateConfig(spike_gate=v["spike_gate"], scale_window=v["gate_scale_window"],
                         max_rejections=v["gate_max_rejections"],
                         stuck_samples=v["stuck_samples"], stuck_tolerance=v["stuck_tolerance"],
                         height_sigma=v["height_sigma"], velocity_sigma=v["velocity_sigma"],
                         push_change=v["gate_push_change"], push_hold=v["gate_push_hold"],
                         push_scale=v["gate_push_scale"]))
+
+
+def identified_voltages(model: LiftedModel | DictionaryModel) -> tuple[float, float] | None:
+    """[V] the pump voltages ``model`` was identified on (its file's
+    ``source.operating_region.voltage``), or None where the file does not say."""
+    region = ((model.source or {}).get("operating_region") or {}).get("voltage")
+    try:
+        lo, hi = (float(x) for x in region)
+    except (TypeError, ValueError):
+        return None
+    return (lo, hi) if math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi else None
 
 
 def error_form(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> str:
@@ -320,7 +342,8 @@ def build_observer(v: Mapping[str, Any], model: LiftedModel | DictionaryModel
     if v["estimator"] != "ekf":
         error_model, note = error_model_of(model, error_form(v, model))
         notes = (note,) if note else ()
-    return ObserverSetup(model, estimator, runtime_config(v, kt), external_kind(v),
+    return ObserverSetup(model, estimator, runtime_config(v, kt, identified_voltages(model)),
+                         external_kind(v),
                          error_model, kt, kt_source, notes)
 
 

@@ -71,7 +71,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_ros_common.robot import HEIGHT_NOISE, RANGE_RATE_HZ, SLOPE_WINDOW, VELOCITY_NOISE
 
-__all__ = ["GateConfig", "MeasurementGate", "GATE_COUNTS", "VERDICTS", "CONFIRM_LLR"]
+__all__ = ["GateConfig", "MeasurementGate", "GATE_COUNTS", "VERDICTS", "CONFIRM_LLR",
+           "MEDIAN_ABS"]
 
 #: The gate's counters (``ObserverRuntime.counts`` and the observer's /diagnostics).
 GATE_COUNTS = ("spikes_rejected", "heights_kept", "changes_confirmed", "gate_forced",
@@ -84,7 +85,7 @@ RECENT = 4096
 #: a stuck run ends, the velocities of this long still hold frozen readings.
 SLOPE_SPAN_NS = round(SLOPE_WINDOW / RANGE_RATE_HZ * 1e9)
 #: Median of |z| for a standard Gaussian z.
-_MEDIAN_ABS = 0.6745
+MEDIAN_ABS = 0.6745
 #: Log-likelihood ratio of "real" over "spike", from the next height, above which a suspect
 #: is real: odds of e^2 = 7.4 to 1, since spikes are far more common than unknown pushes. A
 #: velocity-only spike whose real counterpart would have moved the height by m = 2.6 sigma
@@ -255,7 +256,7 @@ class MeasurementGate:
             self._force = force
         least = cfg.push_scale if (self._push_until is not None
                                    and stamp_ns <= self._push_until) else 1.0
-        height = float(np.median(self._sizes)) / _MEDIAN_ABS if self._sizes else 1.0
+        height = float(np.median(self._sizes)) / MEDIAN_ABS if self._sizes else 1.0
         self._scales = (max(least, height), max(least, min(height, self.config.push_scale)))
 
     def _keep(self, stamp_ns: int, X: NDArray[np.float64], nu: ArrayLike

@@ -34,8 +34,10 @@ only: their innovations enter the window as zero (a push pressing the robot into
 its rebound are not a misfit of the film's dynamics; measured on 30 nominal closed loops of
 benchmarks/bench_trust.py: the two runs whose 4.8 and 5.0 N pushes reached contact took the
 scatter to 1.17 and 1.39 times the threshold with those samples, 0.83 and 0.90 without, and
-no mismatch case moved). The check starts once a window has filled after the filter's start
-(its own start-up transient is not the robot's) and ``warmup`` has passed.
+no mismatch case moved). With ``outside_voltage`` ``skip`` a sample whose pump voltage lies
+outside the voltages identify saw counts as outside the region too (``input_band``). The
+check starts once a window has filled after the filter's start (its own start-up transient
+is not the robot's) and ``warmup`` has passed.
 """
 
 from __future__ import annotations
@@ -49,15 +51,21 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from evie_estimator.errors import ObserverDesignError
+from evie_ros_common.robot import narrow_voltages
 
 __all__ = ["CheckConfig", "ModelCheck", "null_moments", "window_statistics", "CLIP",
-           "AFTER_REGION"]
+           "AFTER_REGION", "OUTSIDE_VOLTAGE", "VOLTAGE_MARGIN", "input_band", "tau_squares"]
 
 #: Largest contribution of one normalised innovation channel to T [-]: a single wild sample
 #: (a sensor fault the gate let through) is not a window of misfit.
 CLIP = 25.0
 #: [s] after a sample outside the identified region its innovations are not judged either.
 AFTER_REGION = 0.5
+#: What the check does with a sample whose pump voltage lies outside the voltages the model
+#: was identified on (``CheckConfig.outside_voltage``).
+OUTSIDE_VOLTAGE = ("auto", "judge", "skip")
+#: [V] how far past the identified voltages a command still counts as inside them.
+VOLTAGE_MARGIN = 0.25
 
 
 @dataclass(frozen=True)
@@ -74,11 +82,24 @@ class CheckConfig:
     warmup : float
         [s] after the filter starts (or restarts on a new time line), no alarm for this long
         (and not before a whole window has filled).
+    outside_voltage : str
+        ``judge``: every sample's innovations count. ``skip``: a sample whose pump voltage
+        lies more than ``VOLTAGE_MARGIN`` outside ``voltage_region`` counts as outside the
+        identified region (not judged; a whole window of them alarms ``out_of_region``):
+        a model identified on a narrow voltage range mispredicts where the controller
+        drives the pump beyond it (docs/trust.md, Measured). ``auto``: ``skip`` for a
+        model whose voltages fall short of a closed loop's
+        (``evie_ros_common.robot.narrow_voltages``), ``judge`` for the others.
+    voltage_region : (float, float) or None
+        [V] the pump voltages the model was identified on (the model file's
+        ``source.operating_region.voltage``); None: unknown, every sample is judged.
     """
 
     false_alarm_rate: float = 10.0
     window: float = 1.0
     warmup: float = 4.0
+    outside_voltage: str = "auto"
+    voltage_region: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.false_alarm_rate) and self.false_alarm_rate >= 0):
@@ -88,9 +109,33 @@ class CheckConfig:
             raise ObserverDesignError(f"check window must be > 0 s, got {self.window}")
         if not (math.isfinite(self.warmup) and self.warmup >= 0):
             raise ObserverDesignError(f"check warmup must be >= 0 s, got {self.warmup}")
+        if self.outside_voltage not in OUTSIDE_VOLTAGE:
+            raise ObserverDesignError(f"outside_voltage must be one of "
+                                      f"{', '.join(OUTSIDE_VOLTAGE)}, got "
+                                      f"{self.outside_voltage!r}")
 
 
-def _tau2(samples: int) -> float:
+def input_band(config: CheckConfig, inputs: tuple[str, ...], k_thrust: float
+               ) -> tuple[int, float, float] | None:
+    """The model input the check's voltage region bounds, and its bounds: ``(index, low,
+    high)`` in the input's units (thrust ``k_T V^2`` [N], or voltage [V]), the identified
+    voltages widened by ``VOLTAGE_MARGIN``; None when every sample is judged
+    (``outside_voltage`` ``judge``, or ``auto`` on a model identified on a closed loop's
+    range; no region known; no pump input)."""
+    if config.outside_voltage == "judge" or config.voltage_region is None:
+        return None
+    lo, hi = config.voltage_region
+    if config.outside_voltage == "auto" and not narrow_voltages(lo, hi):
+        return None
+    lo, hi = max(0.0, lo - VOLTAGE_MARGIN), hi + VOLTAGE_MARGIN
+    if "thrust" in inputs:
+        return inputs.index("thrust"), k_thrust * lo * lo, k_thrust * hi * hi
+    if "voltage" in inputs:
+        return inputs.index("voltage"), lo, hi
+    return None
+
+
+def tau_squares(samples: int) -> float:
     """``sum tau_i^2`` over a window of ``samples`` (tau from the window's centre)."""
     return samples * (samples * samples - 1) / 12.0
 
@@ -127,7 +172,8 @@ def window_statistics(z: NDArray[np.float64], samples: int,
     s2 = c2[samples:] - c2[:-samples]
     centre = (np.arange(samples - 1, len(zc), dtype=float) - (samples - 1) / 2.0)[:, None]
     st = s1 - centre * s0  # sum of tau z
-    return s2 - np.sum(s0 * s0, axis=1) / samples - np.sum(st * st, axis=1) / _tau2(samples)
+    return (s2 - np.sum(s0 * s0, axis=1) / samples
+            - np.sum(st * st, axis=1) / tau_squares(samples))
 
 
 def null_moments(samples: int) -> tuple[float, float]:
@@ -166,7 +212,7 @@ class ModelCheck:
         w = self.samples
         self._zh, self._zw, self._out = [0.0] * w, [0.0] * w, [False] * w
         self._cap = math.sqrt(CLIP)
-        self._tau2 = _tau2(w)
+        self._tau_squares = tau_squares(w)
         self._reset_window()
         self.statistic = 0.0
         self.alarm = False
@@ -279,7 +325,7 @@ class ModelCheck:
         self._since_start += 1
         centre = (n - 1) / 2.0
         th, tw = s[2] - centre * s[0], s[3] - centre * s[1]
-        tau2 = self._tau2 if n == w else _tau2(n)
+        tau2 = self._tau_squares if n == w else tau_squares(n)
         trend = (th * th + tw * tw) / tau2 if n > 1 else 0.0
         stat = s[4] - (s[0] * s[0] + s[1] * s[1]) / n - trend
         self.statistic = stat if stat > 0.0 else 0.0

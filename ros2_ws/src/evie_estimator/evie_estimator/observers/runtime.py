@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.models.error_model import ErrorModel
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
-from evie_estimator.observers.model_check import CheckConfig
+from evie_estimator.observers.model_check import CheckConfig, input_band
 from evie_estimator.observers.trust import EstimateTrust
 from evie_estimator.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
@@ -304,6 +304,7 @@ class ObserverRuntime:
         self._u0 = np.asarray(observer.u0, dtype=float)
         self._i_push = names.index("external_force") if "external_force" in names else None
         self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
+        self._band = input_band(self._cfg.check, names, self._cfg.thrust_coefficient)
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -371,6 +372,8 @@ class ObserverRuntime:
                                       self._timeline.newest)
             if check_changed and observer is None:
                 self.trust = EstimateTrust(self._obs, self._error_model, config.check)
+            self._band = input_band(config.check, tuple(self._obs.inputs),
+                                    config.thrust_coefficient)
         if observer is None:
             return
         if round(observer.dt * 1e9) != self._dt_ns:
@@ -538,8 +541,11 @@ class ObserverRuntime:
         self._out_of_range = bool(getattr(obs, "out_of_range", False))
         self._n.out_of_range += self._out_of_range
         push = float(u[self._i_push]) if self._i_push is not None else 0.0
+        band = self._band  # outside the identified voltages: not judged (outside_voltage)
+        outside = self._out_of_range or (band is not None
+                                         and not band[1] <= u[band[0]] <= band[2])
         if self._gate.kept:  # a refused sample is no evidence for or against the model
-            self._mismatch = self.trust.on_update(X, push, obs.innovation, self._out_of_range)
+            self._mismatch = self.trust.on_update(X, push, obs.innovation, outside)
 
     def _stale(self, now_ns: int) -> bool:
         timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
