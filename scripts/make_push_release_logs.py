@@ -6,7 +6,7 @@ released, then pushed away (``evie_sim_node.open_loop.push_and_release``). Each 
 simulated for 6 s by ``simulate``'s ROS-free cores and written as a rig log (height as the
 simulated sensor measured it, in mm; no velocity; the commanded voltage and the forces), one
 CSV file per experiment, for ``import`` and then one ``identify`` call over all the bags
-(README: "Identifying from your own rig").
+(docs/identify.md).
 
 Run: python scripts/make_push_release_logs.py DIR [--count 10] [--seed 110]
 (after scripts/setup.sh; source scripts/env.sh)

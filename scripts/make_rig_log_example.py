@@ -25,7 +25,7 @@ OUTPUT = ROOT / "ros2_ws/src/evie_bringup/examples/rig_log_example.csv"
 #: The run: the start of the shipped excitation scenario (identification's), this long [s].
 DURATION = 30.0
 HEADER = """\
-# Example rig log for `ros2 run evie_bringup import` (README: "Identifying from your own rig").
+# Example rig log for `ros2 run evie_bringup import` (docs/identify.md).
 # Made by scripts/make_rig_log_example.py from the first 30 s of the simulated excitation
 # run (scenarios/excitation.yaml, 100 Hz):
 # height as the simulated sensor measured it (0.05 mm noise), no velocity column (import

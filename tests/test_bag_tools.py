@@ -353,7 +353,7 @@ class TestImport:
 
 @pytest.mark.slow
 def test_ten_short_experiments_identify_with_whole_records_held_out(tmp_path):
-    """The README's many-short-records path: ten 6 s rig logs (the script), imported one
+    """The many-short-records path of docs/identify.md: ten 6 s rig logs (the script), imported one
     by one, identified in one call: each log is its own record and whole logs are held
     out, so the short records are judged on all of their samples."""
     import importlib.util

@@ -88,7 +88,7 @@ evie_controller:
     mpc:
       horizon: 20              # [steps]
       contact_margin: 0.0005   # [m]
-      height_max: 0.05         # [m] (8 mm, about the unstable equilibrium, cost IAE: README)
+      height_max: 0.05         # [m] (8 mm, about the unstable equilibrium, cost IAE: docs/control.md)
       soft_weight: 1.0e+12     # [1/m^2]
       time_budget: 0.004       # [s]
       # its own weights on the height error and its integral, 10 and 100 times the LQR's
