@@ -1,9 +1,9 @@
 """How long ``identify`` takes as a user runs it: the installed command, no environment variables.
 
 Two bags: the shipped 360 s excitation (``simulate scenarios/excitation.yaml``, as
-docs/pipeline.md makes it) and a 40 s user-style excitation (``bench_identify``'s case A: 8 to 12 V, pushes
-every 4 s). Each is identified by the workspace's installed ``identify`` in a child process
-whose environment has no BLAS thread variable (OPENBLAS_NUM_THREADS, OMP_NUM_THREADS,
+docs/pipeline.md makes it) and a 40 s user-style excitation (``bench_identify``'s case A: 8
+to 12 V, pushes every 4 s). Each is identified by the workspace's installed ``identify`` in a
+child process whose environment has no BLAS thread variable (OPENBLAS_NUM_THREADS, OMP_NUM_THREADS,
 MKL_NUM_THREADS unset), timed on the wall clock with its CPU time and peak resident memory
 (``os.wait4``). With ``--reference DIR`` (another checkout with its own ``scripts/env.sh`` and
 install, e.g. the main branch), its ``identify`` runs on the same bags alternately with this

@@ -3,8 +3,9 @@ dropouts, stuck readings, a bias step and the maximum range.
 
 The robot's sensor takes a gap reading every ``T = 1 / reading_rate_hz`` (1 kHz) and its driver
 publishes, at each /evie/state sample t_k, the newest reading as the height and the
-least-squares slope of the last ``N = window`` (20) readings as the velocity (docs/pipeline.md, "What a
-sample means"). The fault-free sensor (``sensors.Sensor``) gives the noise of both directly.
+least-squares slope of the last ``N = window`` (20) readings as the velocity
+(docs/pipeline.md, "What a sample means"). The fault-free sensor (``sensors.Sensor``) gives
+the noise of both directly.
 With faults, the readings of a sample's window are rebuilt around that fault-free sample, a
 line through its height with its velocity as slope,
 
