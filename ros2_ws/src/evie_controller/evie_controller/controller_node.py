@@ -5,14 +5,13 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
-from evie_controller.controller_setup import PARAMETERS, Configured, configure, resolve_values
+from evie_controller.controller_setup import PARAMETERS, configure, resolve_values
 from evie_controller.design import LiftedPlant
-from evie_controller.errors import ControllerError, LimitsError
+from evie_controller.errors import LimitsError
 from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.messages import command_message
 from evie_controller.runtime import ControllerRuntime
@@ -61,11 +60,9 @@ class ControllerNode(ManagedNode):
             self._values = declare(self, PARAMETERS, managed=True)
         except ParameterValueError as exc:
             raise LimitsError(f"parameter {exc}") from None
-        self._refused = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._released()
-        self.add_on_set_parameters_callback(self._validate)
-        self.add_post_set_parameters_callback(self._apply)
+        self.watch_parameters()
         if self._values["autostart"]:
             self.autostart()
 
@@ -134,36 +131,19 @@ class ControllerNode(ManagedNode):
         """What configure makes, as before it (or after cleanup)."""
         self.model = self.model_path = self.plant = self._setup = self._config = None
         self._law = self._runtime = self._pub = self._estimates = self._wd_timer = None
-        self._pending: tuple[dict[str, Any], Configured, Any] | None = None
 
     # ---------------------------------------------------------------- configuration
-    def _validate(self, params: list[Parameter]) -> SetParametersResult:
-        refusal = self.lifecycle_refusal(params)
-        if refusal is not None:
-            return self._refuse(refusal)
-        try:
-            values = resolve_values(merge_changes(PARAMETERS, self._values, params))
-            if not self.lifecycle.configured:  # checked now, used by the next configure
-                self._pending = (values, None, None)
-                return SetParametersResult(successful=True)
-            setup = configure(values, self.model)
-            law = build_law(setup.config, self.plant, previous=self._law)
-        except (ControllerError, ParameterValueError) as exc:
-            return self._refuse(str(exc))
-        self._pending = (values, setup, law)
-        return SetParametersResult(successful=True)
+    def _checked_changes(self, params: list[Parameter]) -> tuple:
+        """The new values, and the set-up and law they ask for (None, None while
+        unconfigured: the next configure uses the values)."""
+        values = resolve_values(merge_changes(PARAMETERS, self._values, params))
+        if not self.lifecycle.configured:
+            return values, None, None
+        setup = configure(values, self.model)
+        return values, setup, build_law(setup.config, self.plant, previous=self._law)
 
-    def _refuse(self, reason: str) -> SetParametersResult:
-        self._refused += 1
-        self._pending = None
-        self.get_logger().warning(f"parameter change refused: {reason}")
-        return SetParametersResult(successful=False, reason=reason)
-
-    def _apply(self, params: list[Parameter]) -> None:
-        if self._pending is None:
-            return
-        values, setup, law = self._pending
-        self._pending = None
+    def _apply_changes(self, pending: tuple) -> None:
+        values, setup, law = pending
         if setup is None:
             self._values = values
             return
@@ -228,7 +208,7 @@ class ControllerNode(ManagedNode):
         """The runtime's counters (the watchdog's among them; none while unconfigured) and
         refused parameter sets."""
         counts = self._runtime.counts if self._runtime is not None else {}
-        return {**counts, "refused_parameters": self._refused}
+        return {**counts, "refused_parameters": self.parameter_refusals}
 
     def _status(self) -> tuple[bytes, str, dict[str, str]]:
         """The controller's /diagnostics while configured (ManagedNode publishes them)."""

@@ -7,7 +7,6 @@ import sys
 import time
 from typing import Any
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
@@ -73,8 +72,7 @@ class ObserverNode(ManagedNode):
         self._released()
         self._rx = {"state": 0, "pump_cmd": 0, "external_force": 0}
         self._published = self._ticks = 0
-        self.add_on_set_parameters_callback(self._validate)
-        self.add_post_set_parameters_callback(self._apply)
+        self.watch_parameters()
         if self._values["autostart"]:
             self.autostart()
 
@@ -118,7 +116,6 @@ class ObserverNode(ManagedNode):
         self.model = self.model_path = self._runtime = self._pub = None
         self._timers_made: list[Any] = []
         self._inputs: dict[str, TrustedSubscription] = {}
-        self._pending: tuple[dict[str, Any], Any, Any] | None = None
         self._last: Estimate | None = None
 
     def _build_core(self, v: dict[str, Any]) -> None:
@@ -194,33 +191,18 @@ class ObserverNode(ManagedNode):
                     f"kalman gain, |poles| max {max(abs(p) for p in est.gains.poles):.4f}")
         return "physics EKF baseline"
 
-    def _validate(self, params: list[Parameter]) -> SetParametersResult:
-        refusal = self.lifecycle_refusal(params)
-        if refusal is not None:
-            return self._refuse(refusal)
-        try:
-            values = resolve_values(merge_changes(PARAMETERS, self._values, params))
-            if not self.lifecycle.configured:  # checked now, used by the next configure
-                self._pending = (values, None, None)
-                return SetParametersResult(successful=True)
-            cfg = runtime_config(values, self._kt, identified_voltages(self.model))
-            redesign = any(values[k] != self._values[k] for k in DESIGN_PARAMETERS)
-            est = make_estimator(values, self.model) if redesign else None
-        except ValueError as exc:  # the named errors: ParameterValueError, ObserverError, ...
-            return self._refuse(str(exc))
-        self._pending = (values, est, cfg)
-        return SetParametersResult(successful=True)
+    def _checked_changes(self, params: list[Parameter]) -> tuple:
+        """The new values, and the estimator and runtime configuration they ask for (None,
+        None while unconfigured: the next configure uses the values)."""
+        values = resolve_values(merge_changes(PARAMETERS, self._values, params))
+        if not self.lifecycle.configured:
+            return values, None, None
+        cfg = runtime_config(values, self._kt, identified_voltages(self.model))
+        redesign = any(values[k] != self._values[k] for k in DESIGN_PARAMETERS)
+        return values, make_estimator(values, self.model) if redesign else None, cfg
 
-    def _refuse(self, reason: str) -> SetParametersResult:
-        self._pending = None
-        self.get_logger().warning(f"parameter change refused: {reason}")
-        return SetParametersResult(successful=False, reason=reason)
-
-    def _apply(self, params: list[Parameter]) -> None:
-        if self._pending is None:
-            return
-        values, est, cfg = self._pending
-        self._pending = None
+    def _apply_changes(self, pending: tuple) -> None:
+        values, est, cfg = pending
         self._values = values
         if cfg is None:
             return

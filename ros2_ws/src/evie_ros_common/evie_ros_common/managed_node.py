@@ -31,6 +31,7 @@ from rclpy.parameter import Parameter
 
 from evie_ros_common import diagnostics
 from evie_ros_common.lifecycle import Lifecycle, State
+from evie_ros_common.node_params import ParameterChanges
 from evie_ros_common.param_table import Param
 from evie_ros_common.topics import DIAGNOSTICS
 
@@ -39,14 +40,15 @@ __all__ = ["ManagedNode"]
 _SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
-class ManagedNode(LifecycleNode):
+class ManagedNode(ParameterChanges, LifecycleNode):
     """A lifecycle node whose parameters are a table (:mod:`evie_ros_common.param_table`).
 
     Subclasses implement ``_configure`` (raise with a one-line reason), ``_activate``,
     ``_deactivate`` (called while the managed publishers still publish), ``_release`` (undo
     whatever part of ``_configure`` was done) and ``_status`` (level, message and values of
-    /diagnostics while configured). The table's read-only parameters are declared settable
-    and fixed while configured (:meth:`Lifecycle.refusal`).
+    /diagnostics while configured), and the hooks of :class:`ParameterChanges`. The table's
+    read-only parameters are declared settable and fixed while configured
+    (:meth:`Lifecycle.refusal`).
     """
 
     def __init__(self, name: str, table: Mapping[str, Param], diagnostics_task: str,
@@ -97,8 +99,8 @@ class ManagedNode(LifecycleNode):
         """The table's parameters as the node holds them now."""
         return {name: self.get_parameter(name).value for name in self._table}
 
-    def lifecycle_refusal(self, params: list[Parameter]) -> str | None:
-        """Why this state refuses a change of ``params``, or None."""
+    def _change_refusal(self, params: list[Parameter]) -> str | None:
+        """Why this lifecycle state refuses a change of ``params``, or None."""
         return self.lifecycle.refusal(p.name for p in params)
 
     # ---------------------------------------------------------------- transitions

@@ -1,5 +1,6 @@
-"""Declaring a parameter table (:mod:`evie_ros_common.param_table`) on a node, and checking a
-set of changes against it (for an on-set-parameters callback)."""
+"""Declaring a parameter table (:mod:`evie_ros_common.param_table`) on a node, checking a set
+of changes against it, and the nodes' on-set-parameters callback as a template
+(:class:`ParameterChanges`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,12 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -18,7 +24,7 @@ from evie_ros_common.param_table import AUTO, Param, coerce, quote
 
 _REFUSED = re.compile(r"Invalid parameter value \((.*)\) for parameter", re.DOTALL)
 
-__all__ = ["descriptor", "declare", "merge_changes"]
+__all__ = ["descriptor", "declare", "merge_changes", "ParameterChanges"]
 
 
 def descriptor(spec: Param, managed: bool = False) -> ParameterDescriptor:
@@ -144,3 +150,52 @@ def merge_changes(table: Mapping[str, Param], current: Mapping[str, Any],
         if spec is not None and not (p.value is None and spec.item is str):
             values[p.name] = coerce(p.name, spec, p.value)
     return values
+
+
+class ParameterChanges:
+    """A node's parameter changes, checked as a whole before rclpy takes them and applied
+    after: validate, hold as pending, apply.
+
+    A node (a subclass beside ``rclpy.node.Node``) calls :meth:`watch_parameters` once and
+    gives two hooks: ``_checked_changes(params)`` returns what to apply (raising a
+    ``ValueError`` with a one-line reason refuses the whole set) and
+    ``_apply_changes(pending)`` applies it. ``_change_refusal(params)`` may refuse a set
+    before it is checked (a managed node: what its lifecycle state fixes). Every refusal is
+    logged as a warning and counted in ``parameter_refusals``.
+    """
+
+    parameter_refusals = 0
+
+    def watch_parameters(self) -> None:
+        """Register the two callbacks (the node's constructor, once)."""
+        self._pending_changes: Any = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+
+    def _change_refusal(self, params: list[Parameter]) -> str | None:
+        """Why ``params`` are refused before any check, or None (the default: never)."""
+        return None
+
+    def _checked_changes(self, params: list[Parameter]) -> Any:
+        raise NotImplementedError
+
+    def _apply_changes(self, pending: Any) -> None:
+        raise NotImplementedError
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        reason = self._change_refusal(params)
+        if reason is None:
+            try:
+                self._pending_changes = self._checked_changes(params)
+                return SetParametersResult(successful=True)
+            except ValueError as exc:  # the named errors: ParameterValueError, SimError, ...
+                reason = str(exc)
+        self._pending_changes = None
+        self.parameter_refusals += 1
+        self.get_logger().warning(f"parameter change refused: {reason}")
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _on_parameters_set(self, params: list[Parameter]) -> None:
+        pending, self._pending_changes = self._pending_changes, None
+        if pending is not None:
+            self._apply_changes(pending)

@@ -9,7 +9,6 @@ from typing import Any
 import rclpy
 import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -20,7 +19,7 @@ from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.node import LOOP_QOS, run_node
-from evie_ros_common.node_params import declare, merge_changes
+from evie_ros_common.node_params import ParameterChanges, declare, merge_changes
 from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.topics import (
     APPLY_FORCE,
@@ -43,6 +42,7 @@ from evie_sim_node.messages import clock_message, fill_state, fill_truth, sample
 from evie_sim_node.runtime import SimRuntime, TruthSample
 from evie_sim_node.sensors import Measurement
 from evie_sim_node.sim_config import (
+    SimSetup,
     StartGate,
     answers_sample,
     build_setup,
@@ -58,7 +58,7 @@ QOS = LOOP_QOS
 PUMP_TOPIC = PUMP_CMD
 
 
-class SimNode(Node):
+class SimNode(ParameterChanges, Node):
     """Node ``evie_sim``: publishes /evie/state, /evie/truth, /clock, /diagnostics.
 
     Subscribes /evie/pump_cmd (evie_msgs/PumpCommand); serves /evie_sim/apply_force and
@@ -107,9 +107,7 @@ class SimNode(Node):
         self._frame = v["frame_id"]
         self._end_time = v["end_time"]
         self._runtime = make_runtime(self._setup)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._pending = None
+        self.watch_parameters()
 
         self._state_pub = self.create_publisher(VerticalState, STATE, QOS)
         self._truth_pub = self.create_publisher(SimTruth, TRUTH, QOS)
@@ -163,19 +161,12 @@ class SimNode(Node):
         self.create_timer(v["diagnostics_period"], self._on_diagnostics, clock=steady)
 
     # ------------------------------------------------------------------ parameters
-    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        try:
-            self._pending = build_setup(merge_changes(self._table, self._setup.values,
-                                                      params))
-        except (ParameterValueError, SimError) as exc:
-            self._pending = None
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
+    def _checked_changes(self, params: list[Parameter]) -> SimSetup:
+        """The set-up the changed values give (raises ParameterValueError, SimError)."""
+        return build_setup(merge_changes(self._table, self._setup.values, params))
 
-    def _apply_parameters(self, params: list[Parameter]) -> None:
-        if self._pending is None:
-            return
-        self._setup, self._pending = self._pending, None
+    def _apply_changes(self, pending: SimSetup) -> None:
+        self._setup = pending
         # swap whole objects once; the next step uses them
         setup = self._setup
         self._runtime.schedule_plant_changes(setup.plant, list(setup.plant_changes))
