@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from evie_bringup.campaigns.metrics import Series, run_metrics
+from evie_bringup.analysis.metrics import Series, series_metrics
 from evie_bringup.runners.offline import run_offline
 from evie_bringup.runners.scenario import scenario_from_mapping
 from evie_estimator.observers import measurement_gate
@@ -145,7 +145,7 @@ def run(faults: dict[str, Any], seed: int | None = None, known: bool = True,
         result = run_offline(scenario, emit, progress=False)
     cpu = time.process_time() - start
     pushes = [(p.time, p.time + p.duration) for p in scenario.pushes]
-    m = run_metrics(series, dt=1.0 / scenario.rate_hz,
+    m = series_metrics(series, dt=1.0 / scenario.rate_hz,
                     setpoints=[(s.time, s.height) for s in scenario.setpoints],
                     default_setpoint=3e-3, pushes=pushes, duration=scenario.duration,
                     voltage_limits=(0.0, 15.0), height_range=(-0.005, 0.2))

@@ -224,7 +224,7 @@ def test_the_outputs_of_a_campaign(tmp_path):
     failed = [r["run"] for r in rows if r["outcome"] != "ok"]
     assert sorted(int(b.stem.split("-")[1]) for b in (out / "bags").glob("*.mcap")) == failed
     # a worst run's scenario file replays it: the same figures from the file alone
-    from evie_bringup.campaigns.metrics import METRIC_UNITS
+    from evie_bringup.analysis.metrics import METRIC_UNITS
     from evie_bringup.campaigns.runner import scenario_metrics
     from evie_bringup.runners.scenario import load_scenario
 

@@ -19,7 +19,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from evie_bag import BagReader, BagWriter, decoded_messages, read_arrays
-from evie_bringup.analysis.report import run_metrics, write_report
+from evie_bringup.analysis.metrics import run_metrics
+from evie_bringup.analysis.report import write_report
 from evie_bringup.bag_tools.replay import Replayer
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.simulate import simulate_to_bag

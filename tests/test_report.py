@@ -11,7 +11,8 @@ import pytest
 from ament_index_python.packages import get_package_prefix
 
 from evie_bag import read_arrays
-from evie_bringup.analysis.report import run_metrics, write_report
+from evie_bringup.analysis.metrics import run_metrics
+from evie_bringup.analysis.report import write_report
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.stack import run
 from evie_estimator.linsys import nrmse_fit

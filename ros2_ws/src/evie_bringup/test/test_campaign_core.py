@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evie_bringup.campaigns.metrics import Series, run_metrics
+from evie_bringup.analysis.metrics import Series, series_metrics
 from evie_bringup.campaigns.spec import CampaignError, load_campaign
 
 SCENARIO = """
@@ -104,7 +104,7 @@ def test_run_figures_of_a_known_trajectory():
     h = np.full(300, 3e-3)
     h[100:110] = 0.1e-3          # 0.1 s in contact after the push at 1.0-1.1 s
     h[110:150] = 3.5e-3          # 0.5 mm off until 1.5 s
-    out = run_metrics(_series(h), dt=0.01, setpoints=[(0.0, 3e-3)], default_setpoint=3e-3,
+    out = series_metrics(_series(h), dt=0.01, setpoints=[(0.0, 3e-3)], default_setpoint=3e-3,
                       pushes=[(1.0, 1.1)], duration=3.0, voltage_limits=(0.0, 15.0),
                       height_range=(-0.005, 0.2))
     assert out["contact_time"] == pytest.approx(0.10)
@@ -125,7 +125,7 @@ def test_run_figures_of_a_known_trajectory():
 def test_an_escape_is_found_and_timed_and_its_push_never_settles():
     h = np.full(300, 3e-3)
     h[150:] = np.linspace(3e-3, 0.3, 150)  # leaves the film from 1.5 s
-    out = run_metrics(_series(h), dt=0.01, setpoints=[], default_setpoint=3e-3,
+    out = series_metrics(_series(h), dt=0.01, setpoints=[], default_setpoint=3e-3,
                       pushes=[(1.0, 1.1)], duration=3.0, voltage_limits=(0.0, 15.0),
                       height_range=(-0.005, 0.2))
     assert out["escaped"] and out["escape_time"] == pytest.approx(1.62)  # h > 25 mm at 1.62 s
@@ -134,7 +134,7 @@ def test_an_escape_is_found_and_timed_and_its_push_never_settles():
 
 
 def test_a_run_without_pushes_has_no_settling_figures():
-    out = run_metrics(_series(np.full(100, 3e-3)), dt=0.01, setpoints=[],
+    out = series_metrics(_series(np.full(100, 3e-3)), dt=0.01, setpoints=[],
                       default_setpoint=3e-3, pushes=[], duration=1.0,
                       voltage_limits=(0.0, 15.0), height_range=(-0.005, 0.2))
     assert math.isnan(out["settling_max"]) and out["unsettled_pushes"] == 0

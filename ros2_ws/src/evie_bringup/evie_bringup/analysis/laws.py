@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from evie_bringup.analysis.report import PUMP, TRUTH, run_metrics, save_figure, setpoint_in_force
+from evie_bringup.analysis.metrics import PUMP, TRUTH, run_metrics, setpoint_in_force
+from evie_bringup.analysis.report import save_figure
 
 __all__ = ["LawFigures", "law_figures", "compare_laws"]
 
@@ -30,7 +31,7 @@ class LawFigures:
     Attributes
     ----------
     height_rms_error, height_max_error : float
-        [m] true height minus the setpoint in force (`report.RunMetrics`).
+        [m] true height minus the setpoint in force (`metrics.RunMetrics`).
     iae : float
         [m s] integral of ``|h - setpoint|`` over the run.
     lowest_height : float

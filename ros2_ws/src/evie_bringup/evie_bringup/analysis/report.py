@@ -11,228 +11,27 @@ needs no running ROS graph.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import tempfile
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from evie_bringup.analysis.metrics import (
+    ESTIMATE,
+    MISMATCH,
+    PUMP,
+    STATE,
+    TRUTH,
+    RunMetrics,
+    run_metrics,
+)
 from evie_ros_common.robot import ESCAPE_HEIGHT
 
-__all__ = ["RunMetrics", "main", "run_metrics", "write_report"]
-
-# The robot's topics as under no namespace (a namespaced bag's are read under these names).
-STATE, TRUTH, ESTIMATE, PUMP = "/evie/state", "/evie/truth", "/evie/estimate", "/evie/pump_cmd"
-
-
-@dataclass(frozen=True)
-class RunMetrics:
-    """Figures of one recorded run (NaN where the bag lacks the topics they need).
-
-    Attributes
-    ----------
-    duration : float
-        [s] from the first to the last /evie/truth sample.
-    messages : dict[str, int]
-        Messages per topic in the bag.
-    height_rms_error, height_max_error : float
-        [m] true height minus the controller's setpoint, over closed-loop samples.
-    ground_force_fit, drag_force_fit : float
-        [%] NRMSE fit of the observer's Fg and Fd against /evie/truth, matched by stamp.
-    height_fit : float
-        [%] the same for the estimated height.
-    escapes : int
-        Number of times the true height crossed ``escape_height`` upward.
-    max_height : float
-        [m] largest true height.
-    complete : bool
-        False when the bag was recovered from a killed recorder.
-    ground_force_coverage, drag_force_coverage : float
-        [-] share of the true Fg and Fd inside the estimates' +-2 sigma band (NaN without
-        bands: a bag recorded before estimates carried them).
-    mismatch_share : float
-        [-] share of the estimates the model check flagged MISMATCH.
-    first_mismatch : float
-        [s] from the first /evie/truth sample to the first MISMATCH estimate (NaN: none).
-    sensor_faults : dict[str, int]
-        /evie/truth samples whose gap-sensor sample had each fault (``spike``, ``dropout``,
-        ``stuck``, ``bias``, ``capped``; empty for a bag whose truth does not say).
-    measured_error_rms, measured_error_max : float
-        [m] the measured minus the true height, over the samples with a reading.
-    """
-
-    duration: float
-    messages: dict[str, int]
-    height_rms_error: float
-    height_max_error: float
-    ground_force_fit: float
-    drag_force_fit: float
-    height_fit: float
-    escapes: int
-    max_height: float
-    escape_height: float
-    complete: bool
-    compared: dict[str, tuple[float, float]] = field(default_factory=dict)
-    ground_force_coverage: float = math.nan
-    drag_force_coverage: float = math.nan
-    mismatch_share: float = math.nan
-    first_mismatch: float = math.nan
-    sensor_faults: dict[str, int] = field(default_factory=dict)
-    measured_error_rms: float = math.nan
-    measured_error_max: float = math.nan
-
-    def table(self) -> str:
-        """The metrics as a markdown table."""
-        rows = [
-            ("duration", f"{self.duration:.2f} s"),
-            ("height error RMS", _mm(self.height_rms_error)),
-            ("height error max", _mm(self.height_max_error)),
-        ]
-        own = ", the run's observer" if self.compared else ""
-        rows += [(f"Fg estimate fit{own}", _pct(self.ground_force_fit)),
-                 (f"Fd estimate fit{own}", _pct(self.drag_force_fit))]
-        for label, (fg, fd) in self.compared.items():
-            rows += [(f"Fg estimate fit, {label}", _pct(fg)),
-                     (f"Fd estimate fit, {label}", _pct(fd))]
-        if self.sensor_faults:
-            faults = ", ".join(f"{k} {n}" for k, n in self.sensor_faults.items() if n)
-            rows += [("sensor faults (samples, /evie/truth)", faults or "none"),
-                     ("measured minus true height RMS / max",
-                      f"{_mm(self.measured_error_rms)} / {_mm(self.measured_error_max)}")]
-        rows += [
-            ("Fg +-2 sigma band holds the truth", _pct(100 * self.ground_force_coverage)),
-            ("Fd +-2 sigma band holds the truth", _pct(100 * self.drag_force_coverage)),
-            ("estimates MISMATCH (model check)", _pct(100 * self.mismatch_share)),
-            ("first MISMATCH", "none" if not math.isfinite(self.first_mismatch)
-             else f"{self.first_mismatch:.2f} s"),
-            ("height estimate fit", _pct(self.height_fit)),
-            (f"escapes (h > {self.escape_height * 1e3:.0f} mm)", str(self.escapes)),
-            ("max height", _mm(self.max_height)),
-            ("bag complete", "yes" if self.complete else "no (recovered)"),
-        ]
-        lines = ["| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {v} |" for k, v in rows]
-        return "\n".join(lines)
-
-
-def _mm(x: float) -> str:
-    return "n/a" if not math.isfinite(x) else f"{x * 1e3:.3f} mm"
-
-
-def _pct(x: float) -> str:
-    return "n/a" if not math.isfinite(x) else f"{x:.1f} %"
-
-
-def _fit(y: np.ndarray, y_hat: np.ndarray) -> float:
-    """NRMSE fit [%] over the finite pairs; NaN if fewer than two or y is constant."""
-    from evie_estimator.linsys import nrmse_fit
-
-    ok = np.isfinite(y) & np.isfinite(y_hat)
-    if ok.sum() < 2:
-        return math.nan
-    return float(nrmse_fit(y[ok], y_hat[ok]))
-
-
-def _matched(truth_ns: np.ndarray, est_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into truth and estimate of samples with the same stamp."""
-    _, ti, ei = np.intersect1d(truth_ns, est_ns, assume_unique=False, return_indices=True)
-    return ti, ei
-
-
-def setpoint_in_force(truth, pump) -> np.ndarray:
-    """[m] the controller's setpoint at each /evie/truth sample: that of the last pump
-    command stamped at or before it (NaN before the first, and for open-loop commands)."""
-    idx = np.searchsorted(pump.stamp_ns, truth.stamp_ns, side="right") - 1
-    return np.where(idx >= 0, pump["height_setpoint"][np.clip(idx, 0, None)], math.nan)
-
-
-def run_metrics(arrays, escape_height: float = ESCAPE_HEIGHT,
-                compare: Mapping[str, Any] | None = None) -> RunMetrics:
-    """Compute :class:`RunMetrics` from :func:`evie_bag.read_arrays` output (and the
-    estimates of other observers on the same run, by label)."""
-    nan = math.nan
-    truth = arrays.get(TRUTH)
-    messages = {topic: len(a) for topic, a in arrays.items()}
-    duration = rms = emax = fg = fd = fh = hmax = nan
-    trust = {}
-    escapes = 0
-    if truth is not None and len(truth):
-        t_ns = truth.stamp_ns
-        h = truth["height"]
-        duration = float((t_ns[-1] - t_ns[0]) * 1e-9)
-        hmax = float(np.nanmax(h))
-        above = h > escape_height
-        escapes = int(np.count_nonzero(above[1:] & ~above[:-1]) + int(above[0]))
-        pump = arrays.get(PUMP)
-        if pump is not None and len(pump) and "height_setpoint" in pump:
-            err = h - setpoint_in_force(truth, pump)
-            err = err[np.isfinite(err)]
-            if err.size:
-                rms = float(np.sqrt(np.mean(err ** 2)))
-                emax = float(np.max(np.abs(err)))
-        est = arrays.get(ESTIMATE)
-        if est is not None and len(est):
-            ti, ei = _matched(t_ns, est.stamp_ns)
-            if ti.size:
-                fg = _fit(truth["ground_force"][ti], est["ground_force"][ei])
-                fd = _fit(truth["drag_force"][ti], est["drag_force"][ei])
-                fh = _fit(h[ti], est["height"][ei])
-                trust = _trust(truth, est, ti, ei)
-    compared = {}
-    for label, other in (compare or {}).items():
-        ti, ei = _matched(truth.stamp_ns, other.stamp_ns) if truth is not None else ([], [])
-        compared[label] = ((_fit(truth["ground_force"][ti], other["ground_force"][ei]),
-                            _fit(truth["drag_force"][ti], other["drag_force"][ei]))
-                           if len(ti) else (nan, nan))
-    return RunMetrics(duration, messages, rms, emax, fg, fd, fh, escapes, hmax, escape_height,
-                      bool(arrays.complete), compared, **trust, **_sensor_faults(truth))
-
-
-#: GroundEffectEstimate.STATUS_MISMATCH
-_MISMATCH = 3
-
-
-def _trust(truth, est, ti: np.ndarray, ei: np.ndarray) -> dict[str, float]:
-    """The bands' coverage and the model check's flags of matched estimates."""
-    out: dict[str, float] = {}
-    for force in ("ground_force", "drag_force"):
-        std = f"{force}_std"
-        if std in est:
-            sd = est[std][ei]
-            ok = np.isfinite(sd)
-            inside = np.abs(est[force][ei] - truth[force][ti])[ok] <= 2.0 * sd[ok]
-            out[f"{force}_coverage"] = float(np.mean(inside)) if ok.any() else math.nan
-    if "status" in est:
-        flagged = np.asarray(est["status"]) == _MISMATCH
-        out["mismatch_share"] = float(np.mean(flagged))
-        first = np.nonzero(flagged)[0]
-        out["first_mismatch"] = (float((est.stamp_ns[first[0]] - truth.stamp_ns[0]) * 1e-9)
-                                 if first.size else math.nan)
-    return out
-
-
-def _sensor_faults(truth) -> dict[str, Any]:
-    """Samples per gap-sensor fault, and the RMS and largest measured-minus-true height [m]
-    (nothing for a bag recorded before /evie/truth carried them)."""
-    from evie_sim_node.sensor_faults import FAULT_NAMES
-
-    if truth is None or not len(truth) or "sensor_fault" not in truth:
-        return {}
-    bits = truth["sensor_fault"].astype(np.int64)
-    out: dict[str, Any] = {"sensor_faults": {name: int(np.count_nonzero(bits & bit))
-                                             for bit, name in FAULT_NAMES.items()}}
-    err = truth["measured_height_error"]
-    err = err[np.isfinite(err)]
-    if err.size:
-        out["measured_error_rms"] = float(np.sqrt(np.mean(err**2)))
-        out["measured_error_max"] = float(np.max(np.abs(err)))
-    return out
-
+__all__ = ["main", "write_report"]
 
 def _plot(arrays, out_dir: Path, compare: Mapping[str, Any] | None = None) -> list[Path]:
     """Write the overview and the forces figures into ``out_dir``; their paths."""
@@ -322,7 +121,7 @@ def _flagged(ax, t: np.ndarray, est: Any) -> None:
     """Shade the spans the model check flagged MISMATCH."""
     if "status" not in est:
         return
-    flagged = np.asarray(est["status"]) == _MISMATCH
+    flagged = np.asarray(est["status"]) == MISMATCH
     edges = np.diff(np.concatenate([[0], flagged.astype(int), [0]]))
     for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0], strict=True):
         ax.axvspan(t[a], t[b - 1], color="tab:red", alpha=0.12, lw=0,

@@ -17,7 +17,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from evie_bringup.campaigns.metrics import METRIC_UNITS
+from evie_bringup.analysis.metrics import METRIC_UNITS
 from evie_bringup.campaigns.spec import CampaignSpec
 
 __all__ = ["PartStore", "write_table", "read_table"]

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from evie_bringup.campaigns.metrics import METRIC_UNITS, Series, figures, run_metrics
+from evie_bringup.analysis.metrics import METRIC_UNITS, Series, figures, series_metrics
 from evie_bringup.campaigns.spec import CampaignSpec
 
 __all__ = ["run_batch", "run_one", "scenario_metrics", "scenario_of", "load_model_cached"]
@@ -116,7 +116,7 @@ def scenario_metrics(scenario: Any, messages: bool = True) -> dict[str, Any]:
     series = Series()
     run_offline(scenario, (_collector if messages else _raw_collector)(series),
                 progress=False, load=load_model_cached, messages=messages)
-    return run_metrics(series, **_figure_args(scenario))
+    return series_metrics(series, **_figure_args(scenario))
 
 
 def _row(spec: CampaignSpec, index: int) -> dict[str, Any]:

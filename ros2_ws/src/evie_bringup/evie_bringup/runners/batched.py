@@ -56,7 +56,7 @@ _SERIES = 11  # float64 series recorded per sample and run
 @dataclass
 class BatchRun:
     """What one run of a batch carried, as the figures read it
-    (``evie_bringup.campaigns.metrics.Series.arrays``): one row a sample.
+    (``evie_bringup.analysis.metrics.Series.arrays``): one row a sample.
 
     Attributes
     ----------
