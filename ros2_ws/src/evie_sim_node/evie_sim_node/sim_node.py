@@ -108,7 +108,12 @@ class SimNode(ParameterChanges, Node):
         self._end_time = v["end_time"]
         self._runtime = make_runtime(self._setup)
         self.watch_parameters()
+        self._make_endpoints(v)
+        self._reset_counters()
+        self._start_timers(v)
 
+    def _make_endpoints(self, v: dict[str, Any]) -> None:
+        """The publishers, the pump command's trusted subscription and the services."""
         self._state_pub = self.create_publisher(VerticalState, STATE, QOS)
         self._truth_pub = self.create_publisher(SimTruth, TRUTH, QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK, QOS)
@@ -131,7 +136,8 @@ class SimNode(ParameterChanges, Node):
         self._outputs = {p.topic_name: p for p in (self._state_pub, self._truth_pub,
                                                     *self._clock_pubs)}
 
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+    def _reset_counters(self) -> None:
+        """The counts /diagnostics reports, the last samples and the reused messages."""
         self._published = self._published_at_diag = 0
         self._diag_wall = self._wall_start = self._last_cmd_wall = time.monotonic()
         self._duplicates = 0
@@ -146,6 +152,11 @@ class SimNode(ParameterChanges, Node):
             msg.header.frame_id = self._frame
         self._started = False
         self._regime = self._runtime.truth().regime
+
+    def _start_timers(self, v: dict[str, Any]) -> None:
+        """Begin now (``autostart``) or wait for /evie_sim/start; the mode's step timer and
+        the diagnostics timer (steady clock)."""
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._gate = StartGate((*self._outputs, self._pump_sub.topic), v["start_settle"],
                                v["start_match_timeout"])
         if v["autostart"]:
