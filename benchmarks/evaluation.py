@@ -150,7 +150,7 @@ def run_closed_loop(
     from evie_estimator.observers.factory import make_observer
     from evie_estimator.observers.gains import ObserverConfig
     from evie_sim_node.disturbances import ExternalForce
-    from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+    from evie_sim_node.runtime import SimRuntime, StepConfig
     from evie_sim_node.sensors import SensorParams
 
     dt = float(model.dt if observer is None else observer.dt)
@@ -173,7 +173,7 @@ def run_closed_loop(
     x_start = (setpoint, 0.0) if x0 is None else (float(x0[0]), float(x0[1]))
     v_prev = float(getattr(law, "voltage", 0.0))
     # The simulator node's stepping core, commanded every sample (no pump timeout).
-    sim = SimRuntime(params, RuntimeConfig(dt=dt, max_step=max_step, initial_voltage=v_prev,
+    sim = SimRuntime(params, StepConfig(dt=dt, max_step=max_step, initial_voltage=v_prev,
                                            pump_timeout=0.0),
                      sensor, np.random.default_rng(seed), x_start)
     sim.external = external if external is not None else ExternalForce()

@@ -16,8 +16,7 @@ from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGat
 from evie_estimator.observers.runtime import ObserverRuntime, Status
 from evie_ros_common.robot import K_THRUST
 from evie_sim_node.plant_params import PlantParams
-from evie_sim_node.runtime import RuntimeConfig as SimConfig
-from evie_sim_node.runtime import SimRuntime
+from evie_sim_node.runtime import SimRuntime, StepConfig
 from evie_sim_node.sensor_faults import SENSOR_DROPOUT, SENSOR_SPIKE, SensorFaults
 from evie_sim_node.sensors import SensorParams
 
@@ -58,7 +57,7 @@ def _run(model, faults=None, pushes=(), known=False, seconds=5.0, seed=2,
                         "external_force_topic": "evie/truth" if known else ""})
     rt = ObserverRuntime(make_estimator(v, model), runtime_config(v, K_THRUST),
                          "sample" if known else None)
-    sim = SimRuntime(PLANT, SimConfig(dt=DT, pump_timeout=0.0, initial_voltage=VOLTAGE),
+    sim = SimRuntime(PLANT, StepConfig(dt=DT, pump_timeout=0.0, initial_voltage=VOLTAGE),
                      SensorParams(faults=faults or SensorFaults()), np.random.default_rng(seed),
                      (FILM, 0.0))
     for start, force, duration in pushes:

@@ -30,7 +30,7 @@ from enum import Enum
 
 from evie_ros_common import diagnostics
 
-__all__ = ["State", "Lifecycle", "STATE_KEY", "ERROR_KEY", "IGNORED_KEY"]
+__all__ = ["ManagedState", "Lifecycle", "STATE_KEY", "ERROR_KEY", "IGNORED_KEY"]
 
 #: /diagnostics keys: the lifecycle state, the last failed transition's reason and the inputs
 #: ignored while not active.
@@ -39,7 +39,7 @@ ERROR_KEY = "transition_error"
 IGNORED_KEY = "inputs_ignored_not_active"
 
 
-class State(Enum):
+class ManagedState(Enum):
     """A lifecycle state (its label is ROS 2's): the four primary states, and the transition
     states a node passes through between them."""
 
@@ -62,7 +62,7 @@ class Lifecycle:
     Attributes
     ----------
     state_of : callable
-        ``state_of() -> State``: the node's state now (its state machine's).
+        ``state_of() -> ManagedState``: the node's state now (its state machine's).
     error : str
         ``"<transition> failed: <reason>"`` of the last failed transition; "" after a
         successful one.
@@ -70,29 +70,29 @@ class Lifecycle:
         Input messages that arrived while the node was not active.
     """
 
-    state_of: Callable[[], State]
+    state_of: Callable[[], ManagedState]
     error: str = ""
     ignored: int = 0
     _fixed: frozenset[str] = field(default_factory=frozenset)
 
     @classmethod
-    def with_fixed(cls, state_of: Callable[[], State], names: Iterable[str]) -> Lifecycle:
+    def with_fixed(cls, state_of: Callable[[], ManagedState], names: Iterable[str]) -> Lifecycle:
         """A lifecycle of the node whose state ``state_of`` gives, whose parameters ``names``
         are fixed while configured."""
         return cls(state_of=state_of, _fixed=frozenset(names))
 
     @property
-    def state(self) -> State:
+    def state(self) -> ManagedState:
         return self.state_of()
 
     @property
     def active(self) -> bool:
-        return self.state is State.ACTIVE
+        return self.state is ManagedState.ACTIVE
 
     @property
     def configured(self) -> bool:
         """True while inactive or active: what configure made exists."""
-        return self.state in (State.INACTIVE, State.ACTIVE)
+        return self.state in (ManagedState.INACTIVE, ManagedState.ACTIVE)
 
     def succeeded(self) -> None:
         """A transition succeeded: the last failure no longer stands."""
@@ -115,26 +115,26 @@ class Lifecycle:
         """Why a change of the parameters ``names`` is refused in this state, or None."""
         fixed = sorted(set(names) & self._fixed)
         state = self.state
-        if not fixed or state is State.UNCONFIGURED:
+        if not fixed or state is ManagedState.UNCONFIGURED:
             return None
         return (f"{', '.join(fixed)} can only change while the node is unconfigured (it is "
                 f"{state.value}: deactivate and cleanup, set it, configure again)")
 
     def summary(self, level: bytes, message: str,
-                state: State | None = None) -> tuple[bytes, str]:
+                state: ManagedState | None = None) -> tuple[bytes, str]:
         """The /diagnostics level and message in ``state`` (default: now): the node's own
         while active, the state's otherwise (an error level after a failed transition)."""
         state = self.state if state is None else state
         if self.error:
             return diagnostics.ERROR, self.error
-        if state is State.ACTIVE:
+        if state is ManagedState.ACTIVE:
             return level, message
-        waiting = {State.UNCONFIGURED: "unconfigured: waiting for configure",
-                   State.INACTIVE: "inactive: configured, waiting for activate",
-                   State.FINALIZED: "finalized: shut down"}.get(state, f"{state.value}")
+        waiting = {ManagedState.UNCONFIGURED: "unconfigured: waiting for configure",
+                   ManagedState.INACTIVE: "inactive: configured, waiting for activate",
+                   ManagedState.FINALIZED: "finalized: shut down"}.get(state, f"{state.value}")
         return diagnostics.WARN, waiting
 
-    def values(self, state: State | None = None) -> dict[str, str]:
+    def values(self, state: ManagedState | None = None) -> dict[str, str]:
         """The /diagnostics values in ``state`` (default: now)."""
         state = self.state if state is None else state
         return {STATE_KEY: state.value, ERROR_KEY: self.error, IGNORED_KEY: str(self.ignored)}

@@ -30,7 +30,7 @@ from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.parameter import Parameter
 
 from evie_ros_common import diagnostics
-from evie_ros_common.lifecycle import Lifecycle, State
+from evie_ros_common.lifecycle import Lifecycle, ManagedState
 from evie_ros_common.node_params import ParameterChanges
 from evie_ros_common.param_table import Param
 from evie_ros_common.topics import DIAGNOSTICS
@@ -90,10 +90,10 @@ class ManagedNode(ParameterChanges, LifecycleNode):
             raise error
         self.trigger_activate()
 
-    def _rclpy_state(self) -> State:
+    def _rclpy_state(self) -> ManagedState:
         """The state rclpy's state machine is in now (its get_state handler's answer)."""
         label = self._get_state(*self._state_query).current_state.label
-        return State(label)
+        return ManagedState(label)
 
     def parameter_values(self) -> dict[str, Any]:
         """The table's parameters as the node holds them now."""
@@ -129,7 +129,7 @@ class ManagedNode(ParameterChanges, LifecycleNode):
             self._start_error = exc
             self._release()
             return self._failed("configure", exc, state)
-        return self._entered(State.INACTIVE)
+        return self._entered(ManagedState.INACTIVE)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
@@ -137,30 +137,30 @@ class ManagedNode(ParameterChanges, LifecycleNode):
         except Exception as exc:  # noqa: BLE001 - stays inactive, with the reason
             return self._failed("activate", exc, state)
         super().on_activate(state)  # the managed publishers publish from now on
-        return self._entered(State.ACTIVE)
+        return self._entered(ManagedState.ACTIVE)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._deactivate()
         super().on_deactivate(state)
-        return self._entered(State.INACTIVE)
+        return self._entered(ManagedState.INACTIVE)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._release()
         super().on_cleanup(state)
-        return self._entered(State.UNCONFIGURED)
+        return self._entered(ManagedState.UNCONFIGURED)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        if state.label == State.ACTIVE.value:  # shut down from active: deactivated first
+        if state.label == ManagedState.ACTIVE.value:  # shut down from active: deactivated first
             self._deactivate()  # (the controller's last command: the safe voltage)
             super().on_deactivate(state)
         self._release()
-        return self._entered(State.FINALIZED)
+        return self._entered(ManagedState.FINALIZED)
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._release()
-        return self._entered(State.UNCONFIGURED)
+        return self._entered(ManagedState.UNCONFIGURED)
 
-    def _entered(self, state: State) -> TransitionCallbackReturn:
+    def _entered(self, state: ManagedState) -> TransitionCallbackReturn:
         """A transition callback succeeded: rclpy enters ``state`` once it returns, so its
         /diagnostics go out for ``state`` now."""
         self.lifecycle.succeeded()
@@ -174,16 +174,16 @@ class ManagedNode(ParameterChanges, LifecycleNode):
         line = self.lifecycle.failed(transition, str(exc) or type(exc).__name__)
         if not self._autostarting:
             self.get_logger().error(line)
-        self.publish_diagnostics(State(previous.label))
+        self.publish_diagnostics(ManagedState(previous.label))
         return _FAILURE
 
     # ---------------------------------------------------------------- diagnostics
-    def publish_diagnostics(self, state: State | None = None) -> None:
+    def publish_diagnostics(self, state: ManagedState | None = None) -> None:
         """Publish this node's /diagnostics status now (the timer does, once a second), in
         ``state`` (default: rclpy's state now; a transition callback names the one it
         leads to)."""
         state = self.lifecycle.state if state is None else state
-        configured = state in (State.INACTIVE, State.ACTIVE)
+        configured = state in (ManagedState.INACTIVE, ManagedState.ACTIVE)
         level, message, values = (self._status() if configured
                                   else (diagnostics.WARN, "", {}))
         level, message = self.lifecycle.summary(level, message, state)

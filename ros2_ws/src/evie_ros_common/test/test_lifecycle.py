@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from evie_ros_common import diagnostics
-from evie_ros_common.lifecycle import ERROR_KEY, IGNORED_KEY, STATE_KEY, Lifecycle, State
+from evie_ros_common.lifecycle import ERROR_KEY, IGNORED_KEY, STATE_KEY, Lifecycle, ManagedState
 
 
 class Machine:
     """A state machine's state, as a node's would hold it (rclpy's, on a node)."""
 
     def __init__(self) -> None:
-        self.state = State.UNCONFIGURED
+        self.state = ManagedState.UNCONFIGURED
 
     def lifecycle(self, fixed=()) -> Lifecycle:
         return Lifecycle.with_fixed(lambda: self.state, fixed)
@@ -21,31 +21,31 @@ class TestInputs:
         m = Machine()
         lc = m.lifecycle()
         assert [lc.take() for _ in range(3)] == [False] * 3
-        m.state = State.INACTIVE
+        m.state = ManagedState.INACTIVE
         assert not lc.take() and lc.ignored == 4
-        m.state = State.ACTIVE
+        m.state = ManagedState.ACTIVE
         assert lc.take() and lc.take() and lc.ignored == 4
-        m.state = State.FINALIZED
+        m.state = ManagedState.FINALIZED
         assert not lc.take() and lc.ignored == 5
 
     def test_configured_means_inactive_or_active(self):
         m = Machine()
         lc = m.lifecycle()
         seen = {}
-        for state in State:
+        for state in ManagedState:
             m.state = state
             seen[state] = (lc.configured, lc.active)
-        assert seen.pop(State.INACTIVE) == (True, False)
-        assert seen.pop(State.ACTIVE) == (True, True)
+        assert seen.pop(ManagedState.INACTIVE) == (True, False)
+        assert seen.pop(ManagedState.ACTIVE) == (True, True)
         assert set(seen.values()) == {(False, False)}  # the rest, transition states too
-        assert State.CONFIGURING in seen and State.ERRORPROCESSING in seen
+        assert ManagedState.CONFIGURING in seen and ManagedState.ERRORPROCESSING in seen
 
     def test_the_state_is_the_machines_never_a_copy(self):
         m = Machine()
         lc = m.lifecycle()
-        m.state = State.ACTIVE  # the machine moves: the rules follow at once
-        assert lc.state is State.ACTIVE and lc.take() and lc.values()[STATE_KEY] == "active"
-        assert lc.values(State.INACTIVE)[STATE_KEY] == "inactive"  # a state to come
+        m.state = ManagedState.ACTIVE  # the machine moves: the rules follow at once
+        assert lc.state is ManagedState.ACTIVE and lc.take() and lc.values()[STATE_KEY] == "active"
+        assert lc.values(ManagedState.INACTIVE)[STATE_KEY] == "inactive"  # a state to come
 
 
 class TestParameters:
@@ -53,14 +53,14 @@ class TestParameters:
         m = Machine()
         lc = m.lifecycle(["model_file", "input_depth"])
         assert lc.refusal(["model_file", "gain"]) is None
-        m.state = State.INACTIVE
+        m.state = ManagedState.INACTIVE
         reason = lc.refusal(["gain", "model_file"])
         assert reason.startswith("model_file can only change while the node is unconfigured")
         assert "it is inactive" in reason and "cleanup" in reason
         assert lc.refusal(["gain"]) is None  # not fixed: left to the node's own checks
-        m.state = State.ACTIVE
+        m.state = ManagedState.ACTIVE
         assert "input_depth, model_file" in lc.refusal(["input_depth", "model_file"])
-        m.state = State.UNCONFIGURED
+        m.state = ManagedState.UNCONFIGURED
         assert lc.refusal(["model_file"]) is None
 
 
@@ -70,10 +70,10 @@ class TestDiagnostics:
         lc = m.lifecycle()
         line = lc.failed("configure", "model file /x.yaml does not exist\nTraceback ...")
         assert line == "configure failed: model file /x.yaml does not exist"
-        assert lc.state is State.UNCONFIGURED
+        assert lc.state is ManagedState.UNCONFIGURED
         assert lc.summary(diagnostics.OK, "estimating") == (diagnostics.ERROR, line)
         assert lc.values() == {STATE_KEY: "unconfigured", ERROR_KEY: line, IGNORED_KEY: "0"}
-        m.state = State.INACTIVE
+        m.state = ManagedState.INACTIVE
         assert lc.error == line  # until a transition succeeds
         lc.succeeded()
         assert lc.error == "" and lc.values()[ERROR_KEY] == ""
@@ -83,15 +83,15 @@ class TestDiagnostics:
         m = Machine()
         lc = m.lifecycle()
         got = {}
-        for state in State:
+        for state in ManagedState:
             m.state = state
             got[state] = lc.summary(diagnostics.OK, "estimating")
-        assert got[State.ACTIVE] == (diagnostics.OK, "estimating")
-        assert got[State.UNCONFIGURED] == (diagnostics.WARN,
+        assert got[ManagedState.ACTIVE] == (diagnostics.OK, "estimating")
+        assert got[ManagedState.UNCONFIGURED] == (diagnostics.WARN,
                                            "unconfigured: waiting for configure")
-        assert got[State.INACTIVE][0] == diagnostics.WARN
-        assert got[State.INACTIVE][1].startswith("inactive")
-        assert got[State.FINALIZED] == (diagnostics.WARN, "finalized: shut down")
-        assert got[State.CONFIGURING] == (diagnostics.WARN, "configuring")
-        assert lc.summary(diagnostics.OK, "estimating", State.ACTIVE) == (diagnostics.OK,
+        assert got[ManagedState.INACTIVE][0] == diagnostics.WARN
+        assert got[ManagedState.INACTIVE][1].startswith("inactive")
+        assert got[ManagedState.FINALIZED] == (diagnostics.WARN, "finalized: shut down")
+        assert got[ManagedState.CONFIGURING] == (diagnostics.WARN, "configuring")
+        assert lc.summary(diagnostics.OK, "estimating", ManagedState.ACTIVE) == (diagnostics.OK,
                                                                           "estimating")

@@ -15,7 +15,7 @@ from evie_sim_node.plant import Plant
 from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.sensors import Measurement, Sensor, SensorParams
 
-__all__ = ["RuntimeConfig", "TruthSample", "Counters", "SimRuntime"]
+__all__ = ["StepConfig", "TruthSample", "Counters", "SimRuntime"]
 
 #: [m], [m/s]: a state beyond this is a diverged integration, not a body in water.
 _STATE_BOUND = (100.0, 1000.0)
@@ -27,7 +27,7 @@ COMMAND_LIMIT = 48.0
 
 
 @dataclass(frozen=True)
-class RuntimeConfig:
+class StepConfig:
     """Stepping and safety settings of :class:`SimRuntime`.
 
     Attributes
@@ -120,7 +120,7 @@ class SimRuntime:
     Parameters
     ----------
     params : PlantParams
-    config : RuntimeConfig
+    config : StepConfig
     sensor : SensorParams
     rng : numpy.random.Generator
         Sensor noise source.
@@ -131,7 +131,7 @@ class SimRuntime:
     def __init__(
         self,
         params: PlantParams,
-        config: RuntimeConfig,
+        config: StepConfig,
         sensor: SensorParams,
         rng: np.random.Generator,
         x0: tuple[float, float],

@@ -17,7 +17,7 @@ from evie_sim_node.analysis import equilibria
 from evie_sim_node.errors import ParameterError, SimError
 from evie_sim_node.plant_changes import parse_plant_changes, schedule
 from evie_sim_node.plant_params import PlantParams, plant_parameter_table
-from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+from evie_sim_node.runtime import SimRuntime, StepConfig
 from evie_sim_node.sensor_faults import SensorFaults
 from evie_sim_node.sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
 
@@ -129,7 +129,7 @@ class SimSetup:
     """A validated simulator configuration."""
 
     plant: PlantParams
-    runtime: RuntimeConfig
+    runtime: StepConfig
     sensor: SensorParams
     values: dict[str, Any]
     notes: tuple[str, ...] = ()  # the safety limits allow_unsafe_limits let through
@@ -156,7 +156,7 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
 
         make_ground_force(plant)  # a bad table refuses here, naming the row
     fallback, derived = pump_fallback(plant, full["pump_timeout_voltage"])
-    runtime = RuntimeConfig(
+    runtime = StepConfig(
         dt=1.0 / full["rate_hz"],
         max_step=full["max_step"],
         initial_voltage=full["initial_voltage"],
@@ -227,7 +227,7 @@ def sensor_faults(full: Mapping[str, Any]) -> SensorFaults:
 SAFE_PUSH_FORCE = 50.0
 
 
-def safety_notes(plant: PlantParams, runtime: RuntimeConfig, allowed: bool) -> list[str]:
+def safety_notes(plant: PlantParams, runtime: StepConfig, allowed: bool) -> list[str]:
     """The safety limits of the simulator's parameters (``evie_ros_common.safety``): the
     pump driver's fallback voltage must not be able to throw this plant off its film with
     nobody controlling it (``analysis.fallback_voltage_range``), and pushes stay within

@@ -10,12 +10,12 @@ from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate
 from evie_sim_node.plant import Plant
 from evie_sim_node.plant_params import PlantParams
-from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+from evie_sim_node.runtime import SimRuntime, StepConfig
 from evie_sim_node.sensors import SensorParams
 
 
 def make(**cfg):
-    return SimRuntime(PlantParams(), RuntimeConfig(**cfg), SensorParams(),
+    return SimRuntime(PlantParams(), StepConfig(**cfg), SensorParams(),
                       np.random.default_rng(0), (1.5e-3, 0.0))
 
 
@@ -109,12 +109,12 @@ def test_truth_impulse_equals_the_applied_impulse(rate_hz, duration):
 
 
 def test_config_validation_and_substeps():
-    assert RuntimeConfig(dt=5e-3, max_step=1e-3).substeps == 5
-    assert RuntimeConfig(dt=1e-3, max_step=1e-3).substeps == 1
+    assert StepConfig(dt=5e-3, max_step=1e-3).substeps == 5
+    assert StepConfig(dt=1e-3, max_step=1e-3).substeps == 1
     with pytest.raises(ParameterError, match="pump_timeout"):
-        RuntimeConfig(pump_timeout=-1.0)
+        StepConfig(pump_timeout=-1.0)
     with pytest.raises(ParameterError, match="dt"):
-        RuntimeConfig(dt=0.0)
+        StepConfig(dt=0.0)
 
 
 @pytest.mark.parametrize(("fallback", "escapes"), [(8.5, False), (8.92, False), (12.0, True),
@@ -128,7 +128,7 @@ def test_the_safe_fallback_keeps_the_film_through_a_push_away(fallback, escapes)
 
     params = PlantParams(net_weight=0.315)
     assert fallback_voltage_range(params)[1] == pytest.approx(8.923, abs=1e-3)
-    rt = SimRuntime(params, RuntimeConfig(dt=0.01, pump_timeout=0.05,
+    rt = SimRuntime(params, StepConfig(dt=0.01, pump_timeout=0.05,
                                           pump_timeout_voltage=fallback, initial_voltage=12.0),
                     SensorParams(), np.random.default_rng(0), (2.7e-3, 0.0))
     assert rt.request_push(3.0, 0.05, start=1.0)[0]

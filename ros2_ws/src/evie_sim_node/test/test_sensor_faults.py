@@ -11,7 +11,7 @@ import pytest
 from evie_ros_common.robot import RANGE_RATE_HZ, SLOPE_WINDOW
 from evie_sim_node.errors import ParameterError, SimError
 from evie_sim_node.plant_params import PlantParams
-from evie_sim_node.runtime import RuntimeConfig, SimRuntime
+from evie_sim_node.runtime import SimRuntime, StepConfig
 from evie_sim_node.sensor_faults import (
     SENSOR_BIAS,
     SENSOR_CAPPED,
@@ -46,7 +46,7 @@ class TestWithoutFaults:
     def test_the_samples_are_those_of_the_code_before_the_faults(self):
         """A stored figure: the truth and every measurement of a 5 s open-loop run with a push,
         hashed; the same digest as before the faults existed (main at bdfd536)."""
-        rt = SimRuntime(PlantParams(net_weight=0.315), RuntimeConfig(dt=DT, pump_timeout=0.0),
+        rt = SimRuntime(PlantParams(net_weight=0.315), StepConfig(dt=DT, pump_timeout=0.0),
                         SensorParams(), np.random.default_rng(7), (2.7e-3, 0.0))
         rt.request_push(-3.0, 0.1, 1.0)
         vals = []
