@@ -256,7 +256,7 @@ def last_line(text: str) -> str:
 def report_figures(model: Path) -> tuple[dict[str, float], dict[str, str]]:
     """The report's observer figures from the model file (REPORT_FG, REPORT_FD, then any
     other observer force figure of model.fit) and notes from its SOURCE_EXTRAS."""
-    from evie_estimator.models.model_file import load_model
+    from evie_model.model_file import load_model
 
     loaded = load_model(model)
     fit = loaded.fit
@@ -307,7 +307,7 @@ def loop_metrics(bag: Path) -> dict[str, float]:
     """Fg, Fd fit [%] of the estimate, max true height [mm], time below PIN_HEIGHT [%] and,
     when the commands carry it, the height error rms against the setpoint [mm]."""
     from evie_bag import read_arrays
-    from evie_estimator.linsys import nrmse_fit
+    from evie_model.linsys import nrmse_fit
 
     arrays = read_arrays(bag, topics=[TRUTH, ESTIMATE, PUMP_CMD])
     truth, est, cmd = arrays[TRUTH], arrays[ESTIMATE], arrays[PUMP_CMD]

@@ -124,7 +124,7 @@ def law_steps(n: int = 3000) -> None:
     from evie_controller.controller_setup import configure, resolve_values
     from evie_controller.design import LiftedPlant
     from evie_controller.factory import build_law
-    from evie_estimator.models.model_file import load_model, resolve_model_path
+    from evie_model.model_file import load_model, resolve_model_path
 
     model = load_model(resolve_model_path("default"))
     plant = LiftedPlant.from_lifted(model)
@@ -155,7 +155,7 @@ def node_cpu(seconds: float, rounds: int) -> None:
 
     from bench_stack import measure_stack
 
-    from evie_estimator.models.model_file import resolve_model_path
+    from evie_model.model_file import resolve_model_path
 
     workdir = Path(tempfile.mkdtemp(prefix="bench_mpc_node_"))
     try:

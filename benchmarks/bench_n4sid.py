@@ -192,7 +192,7 @@ PEER_MODULE = {"nfoursid": "nfoursid", "sippy": "sippy_unipi"}
 
 
 def validation_fit(model, uv, yv) -> list[float]:
-    from evie_estimator.linsys import estimate_initial_state, nrmse_fit, simulate
+    from evie_model.linsys import estimate_initial_state, nrmse_fit, simulate
 
     (A, B, C, D), u0, y0 = model
     du, dy = uv - u0, yv - y0
@@ -212,7 +212,7 @@ def fit_qr_reduced(u, y, horizon):
 
 
 FITS["qr_reduced"] = fit_qr_reduced
-IMPORTS = {"evie": ["evie_estimator.identification.n4sid", "evie_estimator.linsys"],
+IMPORTS = {"evie": ["evie_estimator.identification.n4sid", "evie_model.linsys"],
            "nfoursid": ["pandas", "nfoursid.nfoursid"], "sippy": ["sippy_unipi"],
            "qr_bound": [], "qr_reduced": []}
 

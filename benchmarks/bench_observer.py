@@ -42,10 +42,10 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from evie_estimator.models.lifted import lift
-from evie_estimator.models.model_file import save_model
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
+from evie_model.lifted import lift
+from evie_model.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, VerticalState
 from evie_ros_common.processes import stop_process
 

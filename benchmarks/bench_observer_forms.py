@@ -51,8 +51,6 @@ from evie_estimator.identification.records import (  # noqa: E402
     records_from_arrays,
     split_holdout,
 )
-from evie_estimator.linsys import nrmse_fit  # noqa: E402
-from evie_estimator.models.lifted import OUTPUTS  # noqa: E402
 from evie_estimator.observers.ekf import PhysicsEKF  # noqa: E402
 from evie_estimator.observers.factory import make_observer  # noqa: E402
 from evie_estimator.observers.gains import (  # noqa: E402
@@ -60,6 +58,9 @@ from evie_estimator.observers.gains import (  # noqa: E402
     VELOCITY_SIGMA,
     ObserverConfig,
 )
+from evie_model.errors import EvieModelError  # noqa: E402
+from evie_model.lifted import OUTPUTS  # noqa: E402
+from evie_model.linsys import nrmse_fit  # noqa: E402
 from evie_sim_node.plant import Plant  # noqa: E402
 
 CLOSED_LOOP = fc.SCENARIO.parent / "closed_loop.yaml"
@@ -101,7 +102,8 @@ def excitation_data(path: Path, method: str, options: dict) -> dict:
     try:
         alt = identify_dictionary(list(ident.estimation), dt=DT, method=other, **options)
         models[f"dictionary ({other})"] = alt.with_(source=ident.dictionary_model.source)
-    except IdentificationError as exc:  # shown, not fatal: it is the option, not the default
+    except (IdentificationError, EvieModelError) as exc:
+        # shown, not fatal: it is the option, not the default
         print(f"dictionary ({other}): not identified: {exc}")
     models.update({"feedthrough": ident.exact_model, "paper": ident.paper_model})
     return {"ident": ident, "models": models, "val": val, "meas": meas,

@@ -98,7 +98,7 @@ def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
     from evaluation import identify_from_plant
 
-    from evie_estimator.models.model_file import save_model
+    from evie_model.model_file import save_model
     from evie_sim_node.plant_params import PlantParams
 
     params = PlantParams(net_weight=W_NET)

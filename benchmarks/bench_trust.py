@@ -440,8 +440,8 @@ RATES = (0.1, 1.0, 3.0, 10.0, 30.0, 100.0)
 def _threshold_ratio(model_file: str, rate: float) -> float:
     """The check's threshold at ``rate`` over its threshold at the default rate, for the
     model ``model_file`` (a run alarms at ``rate`` when its check_max exceeds this)."""
-    from evie_estimator.models.model_file import load_model, resolve_model_path
     from evie_estimator.observers.model_check import CheckConfig, ModelCheck
+    from evie_model.model_file import load_model, resolve_model_path
 
     model = load_model(resolve_model_path(model_file))
     null = model.uncertainty["dictionary"].check if model.uncertainty else None

@@ -62,7 +62,7 @@ from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
 from evie_controller.mpc import MpcLaw, MpcSettings
 from evie_controller.pid import PidGains, PidLaw
-from evie_estimator.models.model_file import thrust_coefficient
+from evie_model.model_file import thrust_coefficient
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.plant_params import PlantParams
@@ -199,7 +199,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _first_model(args: argparse.Namespace, params: PlantParams) -> tuple[object, str]:
     if args.model:
-        from evie_estimator.models.model_file import load_model
+        from evie_model.model_file import load_model
 
         return load_model(args.model), args.model
     model = identify_from_plant(params, duration=60.0, seed=1, lifting=args.lifting)

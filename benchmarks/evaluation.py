@@ -115,7 +115,7 @@ def run_closed_loop(
     ----------
     params : evie_sim_node.plant_params.PlantParams
         The true plant.
-    model : evie_estimator.models.lifted.LiftedModel or DictionaryModel or None
+    model : evie_model.lifted.LiftedModel or DictionaryModel or None
         Model the observer runs (and the law was designed on); None when `observer` is
         given.
     law : ControlLaw
@@ -243,7 +243,7 @@ def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
     from evie_controller.factory import ControllerConfig, build_law
     from evie_controller.law import ActuatorLimits
     from evie_controller.metadata import input_delay, usable_setpoints
-    from evie_estimator.models.model_file import thrust_coefficient
+    from evie_model.model_file import thrust_coefficient
 
     defaults = ControllerConfig()
     k_t = thrust_coefficient(model.source, defaults.limits.k_thrust)[0]
@@ -399,11 +399,11 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
 
     Returns
     -------
-    evie_estimator.models.lifted.LiftedModel or
-    evie_estimator.models.dictionary_model.DictionaryModel
+    evie_model.lifted.LiftedModel or
+    evie_model.dictionary_model.DictionaryModel
     """
+    from evie_estimator.identification.lift import lift_identified
     from evie_estimator.identification.n4sid import n4sid
-    from evie_estimator.models.lifted import lift_identified
 
     u, y = identification_data(params, dt, duration, np.random.default_rng(seed), **excitation)
     lo, hi = np.percentile(y[:, 0], [2.0, 98.0])

@@ -38,9 +38,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 from evie_bringup.runners.scenario import excitation_voltage, load_scenario
 from evie_estimator.identification.pipeline import identify
 from evie_estimator.identification.records import records_from_arrays
-from evie_estimator.linsys import nrmse_fit
-from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_model.lifted import OUTPUTS
+from evie_model.linsys import nrmse_fit
 from evie_sim_node.plant_params import PlantParams
 
 SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"

@@ -25,7 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from evie_controller.controller_node import ControllerNode
-from evie_estimator.models.model_file import save_model
+from evie_model.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce
 from evie_ros_common.stamps import to_stamp
@@ -397,7 +397,7 @@ class TestLockstepLoop:
 @pytest.mark.slow
 def test_shipped_default_model_holds_and_recovers(loop):
     """The same loop on evie_estimator's shipped default model."""
-    from evie_estimator.models.model_file import resolve_model_path
+    from evie_model.model_file import resolve_model_path
 
     path = resolve_model_path("")
     assert path.is_file(), f"no shipped default model at {path}"

@@ -9,17 +9,18 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "ros2_ws" / "src"
-PACKAGES = ("evie_ros_common", "evie_bag", "evie_sim_node", "evie_estimator", "evie_controller",
-            "evie_bringup")
+PACKAGES = ("evie_ros_common", "evie_bag", "evie_model", "evie_sim_node", "evie_estimator",
+            "evie_controller", "evie_bringup")
 #: What each package may import of the others (evie_msgs is the interface: anyone may).
 MAY_IMPORT = {
     "evie_ros_common": set(),
     "evie_bag": set(),
+    "evie_model": {"evie_ros_common"},
     "evie_sim_node": {"evie_ros_common"},
-    "evie_estimator": {"evie_ros_common", "evie_bag"},
-    "evie_controller": {"evie_ros_common", "evie_estimator"},
-    "evie_bringup": {"evie_ros_common", "evie_bag", "evie_sim_node", "evie_estimator",
-                     "evie_controller"},
+    "evie_estimator": {"evie_ros_common", "evie_bag", "evie_model"},
+    "evie_controller": {"evie_ros_common", "evie_model", "evie_estimator"},
+    "evie_bringup": {"evie_ros_common", "evie_bag", "evie_model", "evie_sim_node",
+                     "evie_estimator", "evie_controller"},
 }
 #: Imports a module may make inside a function only (optional: they say what to install):
 #: the physics EKF baseline (estimator ekf) runs the simulator's own plant model.

@@ -39,7 +39,7 @@ QUIET = 0.5  # [s] how long "nothing more" is watched for (the controller's watc
 
 
 def _default_model() -> str:
-    from evie_estimator.models.model_file import resolve_model_path
+    from evie_model.model_file import resolve_model_path
 
     return str(resolve_model_path("default"))
 
@@ -47,7 +47,7 @@ def _default_model() -> str:
 def _default_safe_voltage() -> float:
     """[V] the controller's default safe_voltage ('auto') on the shipped model."""
     from evie_controller.controller_setup import configure, resolve_values
-    from evie_estimator.models.model_file import load_model
+    from evie_model.model_file import load_model
 
     return configure(resolve_values({}), load_model(_default_model())).config.safe_voltage
 

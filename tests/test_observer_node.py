@@ -26,10 +26,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from evie_estimator.models.lifted import lift
-from evie_estimator.models.model_file import save_model
 from evie_estimator.observer_node import ObserverNode
 from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_model.lifted import lift
+from evie_model.model_file import save_model
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common.stamps import to_stamp
 
@@ -283,8 +283,8 @@ def _plant_record(N: int, seed: int):
 class TestDictionaryForm:
     def test_publishes_the_dictionary_observers_estimate(self, ros_context, spin_until,
                                                          dictionary_model_file):
-        from evie_estimator.models.model_file import load_model
         from evie_estimator.observers.dictionary_observer import DictionaryObserver
+        from evie_model.model_file import load_model
 
         model = load_model(dictionary_model_file)
         V, U, Ym = _plant_record(150, seed=8)
@@ -304,7 +304,7 @@ class TestDictionaryForm:
 
     def test_out_of_range_height_is_degraded_and_counted(self, ros_context, spin_until,
                                                          dictionary_model_file):
-        from evie_estimator.models.model_file import load_model
+        from evie_model.model_file import load_model
 
         hi = load_model(dictionary_model_file).dictionary.height_range[1]
         # the innovation test off (beyond its safety limit: the override), so that only the
@@ -324,8 +324,8 @@ class TestDictionaryForm:
 
     def test_lifted_forms_from_the_same_file(self, ros_context, spin_until,
                                             dictionary_model_file):
-        from evie_estimator.models.model_file import load_model
         from evie_estimator.observers.gains import ObserverConfig
+        from evie_model.model_file import load_model
 
         model = load_model(dictionary_model_file)
         V, U, Ym = _plant_record(40, seed=9)
@@ -579,7 +579,7 @@ DEFAULT_MODEL = None
 
 def default_model_path() -> Path | None:
     """The shipped default model, or None while identification has not shipped it."""
-    from evie_estimator.models.model_file import resolve_model_path
+    from evie_model.model_file import resolve_model_path
 
     try:
         path = resolve_model_path("default")
@@ -708,7 +708,7 @@ def fit_table(context, spin_until, model_path: Path, plant_file: Path,
               observers=FIT_OBSERVERS):
     """Run the held-out scenario once with every observer; fit % of Fg, Fd per observer
     (whole run and outside the push windows). ``plant_file``: the EKF's physics."""
-    from evie_estimator.linsys import nrmse_fit
+    from evie_model.linsys import nrmse_fit
 
     params = {}
     for name, p in observers.items():

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evie_estimator.linsys import nrmse_fit
-from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import HEIGHT_SIGMA, VELOCITY_SIGMA, ObserverConfig
+from evie_model.lifted import OUTPUTS
+from evie_model.linsys import nrmse_fit
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup" / \
     "scenarios"

@@ -14,7 +14,7 @@ from evie_bag import read_arrays
 from evie_bringup.analysis.report import run_metrics, write_report
 from evie_bringup.runners.scenario import load_scenario
 from evie_bringup.runners.stack import run
-from evie_estimator.linsys import nrmse_fit
+from evie_model.linsys import nrmse_fit
 
 SCENARIO = """
 name: report_run
@@ -127,7 +127,7 @@ def test_reobserving_the_bag_with_the_runs_own_parameters_gives_the_recorded_est
 
 
 def test_report_compares_another_form_side_by_side(closed_loop_bag, tmp_path):
-    from evie_estimator.models.model_file import resolve_model_path
+    from evie_model.model_file import resolve_model_path
 
     paper = {"model_file": str(resolve_model_path("default")), "form": "paper",
              "external_force_topic": "/evie/truth"}

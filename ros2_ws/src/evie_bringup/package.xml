@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>evie_bag</exec_depend>
+  <exec_depend>evie_model</exec_depend>
   <exec_depend>evie_sim_node</exec_depend>
   <exec_depend>evie_estimator</exec_depend>
   <exec_depend>evie_controller</exec_depend>

@@ -11,6 +11,7 @@
   <exec_depend>evie_msgs</exec_depend>
   <exec_depend>evie_ros_common</exec_depend>
   <!-- model_file.load_model and the LiftedModel the design reads -->
+  <exec_depend>evie_model</exec_depend>
   <exec_depend>evie_estimator</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>evie_msgs</exec_depend>
   <exec_depend>evie_ros_common</exec_depend>
+  <!-- the model forms, their file, linsys and the time base -->
+  <exec_depend>evie_model</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

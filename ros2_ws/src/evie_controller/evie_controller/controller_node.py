@@ -16,7 +16,7 @@ from evie_controller.errors import ControllerError, LimitsError
 from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.messages import command_message
 from evie_controller.runtime import ControllerRuntime
-from evie_estimator.models.model_file import resolve_model_path
+from evie_model.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
@@ -72,7 +72,7 @@ class ControllerNode(ManagedNode):
     # ---------------------------------------------------------------- lifecycle
     def _configure(self) -> None:
         """Resolve the parameters, load the model, design the law, create the topics."""
-        from evie_estimator.models.model_file import load_model
+        from evie_model.model_file import load_model
 
         self._values = resolve_values(self.parameter_values())
         path = resolve_model_path(self._values["model_file"])

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
+from evie_model.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.robot import K_THRUST

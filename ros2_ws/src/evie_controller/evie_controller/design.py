@@ -10,7 +10,7 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
-from evie_estimator.linsys import finite_array
+from evie_model.linsys import finite_array
 
 from .errors import DesignError, SetpointError, UnstableDesignError
 
@@ -36,7 +36,7 @@ FloatArray = NDArray[np.float64]
 
 
 class LiftedLike(Protocol):
-    """What the design reads from ``evie_estimator.models.lifted.LiftedModel``."""
+    """What the design reads from ``evie_model.lifted.LiftedModel``."""
 
     dt: float
     inputs: Sequence[str]
@@ -139,7 +139,7 @@ class LiftedPlant:
                     reduction: str = "full") -> LiftedPlant:
         """Take the thrust channel of a lifted model, checking names, shapes and values.
 
-        A dictionary-lifted model (``evie_estimator.models.dictionary_model.DictionaryModel``,
+        A dictionary-lifted model (``evie_model.dictionary_model.DictionaryModel``,
         state ``[h, w, Fg, Fd, g]``) gives, by `reduction`:
 
         ``"outputs"``

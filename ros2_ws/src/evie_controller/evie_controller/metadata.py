@@ -1,6 +1,6 @@
 """What the controller reads from a model file's metadata: operating region, input delay.
 
-k_T comes from :func:`evie_estimator.models.model_file.thrust_coefficient`, as the observer's does.
+k_T comes from :func:`evie_model.model_file.thrust_coefficient`, as the observer's does.
 """
 
 from __future__ import annotations

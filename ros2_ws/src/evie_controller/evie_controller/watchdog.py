@@ -8,7 +8,7 @@ from enum import Enum
 
 from numpy.typing import ArrayLike
 
-from evie_estimator.timebase import TimeLine
+from evie_model.timebase import TimeLine
 
 from .errors import LimitsError
 
@@ -31,7 +31,7 @@ class Watchdog:
     measurements), when any of ``[h, w, Fg, Fd]`` is not finite, or when none has arrived
     for `timeout` seconds once one has (the watchdog guards an established link: before the
     first estimate the controller sends nothing); then the output goes to safe voltage.
-    Estimate stamps must lie on one time line (``evie_estimator.timebase.TimeLine``): an
+    Estimate stamps must lie on one time line (``evie_model.timebase.TimeLine``): an
     estimate stamped no later than the last accepted one (a duplicate, reordered) or more
     than `stamp_jump` after it (a forged stamp) is dropped, so it can never end up in a
     pump command; `timeline_confirm` estimates in a row on a line of their own (a restarted

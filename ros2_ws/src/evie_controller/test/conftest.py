@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evie_controller.design import LiftedPlant
-from evie_estimator.models.lifted import LiftedModel, lift
+from evie_model.lifted import LiftedModel, lift
 
 DT = 0.01
 Y0 = np.array([3.0e-3, 0.0, -0.12, 0.0])

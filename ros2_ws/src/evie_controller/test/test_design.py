@@ -18,7 +18,7 @@ from evie_controller.design import (
 from evie_controller.errors import DesignError, SetpointError, UnstableDesignError
 from evie_controller.law import ActuatorLimits, LqrLaw, SetpointRange
 from evie_controller.pid import PidGains, PidLaw
-from evie_estimator.models.lifted import lift
+from evie_model.lifted import lift
 
 
 class TestDesign:

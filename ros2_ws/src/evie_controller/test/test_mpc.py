@@ -13,7 +13,7 @@ from evie_controller.design import LiftedPlant
 from evie_controller.errors import DesignError
 from evie_controller.factory import build_law
 from evie_controller.mpc import MpcLaw, MpcSettings
-from evie_estimator.models.model_file import load_model, resolve_model_path
+from evie_model.model_file import load_model, resolve_model_path
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from evie_controller.controller_setup import (
     resolve_values,
 )
 from evie_controller.errors import LimitsError
-from evie_estimator.models.model_file import load_model, resolve_model_path
+from evie_model.model_file import load_model, resolve_model_path
 from evie_ros_common.robot import K_THRUST
 from evie_ros_common.safety import FALLBACK_THRUST_MARGIN, fallback_voltage_range
 

@@ -1,7 +1,11 @@
-"""Named errors of the estimator package (identification, lifting, the model file, the
-observers and their node), under one base; each says what to change."""
+"""Named errors of the estimator package (identification, the observers and their node), under
+one base; each says what to change. The model forms and their file raise the model layer's
+errors (``evie_model.errors``); identification's data-shape and conditioning errors are those
+of the model layer too, so one ``except`` of ``evie_model.errors.DataShapeError`` takes both."""
 
 from __future__ import annotations
+
+from evie_model import errors as _model
 
 __all__ = [
     "EstimatorError",
@@ -13,9 +17,6 @@ __all__ = [
     "ConstantInputError",
     "OrderTooHighError",
     "IllConditionedError",
-    "UnobservableError",
-    "ModelError",
-    "ModelFileError",
     "ObserverError",
     "ObserverModelError",
     "ObserverDesignError",
@@ -33,8 +34,9 @@ class IdentificationError(EstimatorError):
     """The data or the model cannot give a trustworthy identification."""
 
 
-class DataShapeError(IdentificationError):
-    """Input/output arrays have the wrong number of dimensions, rows or channels."""
+class DataShapeError(IdentificationError, _model.DataShapeError):
+    """Input/output arrays have the wrong number of dimensions, rows or channels (an
+    identification error, and the model layer's ``DataShapeError``)."""
 
 
 class DataTooShortError(IdentificationError):
@@ -57,12 +59,9 @@ class OrderTooHighError(IdentificationError):
     """The requested model order exceeds what the horizon or the data support."""
 
 
-class IllConditionedError(IdentificationError):
-    """A matrix that must be inverted is (numerically) singular: poor excitation or a bad C."""
-
-
-class UnobservableError(IdentificationError):
-    """The measured outputs do not observe the whole lifted state."""
+class IllConditionedError(IdentificationError, _model.IllConditionedError):
+    """A matrix that must be inverted is (numerically) singular: poor excitation (an
+    identification error, and the model layer's ``IllConditionedError``)."""
 
 
 class UnstableModelError(IdentificationError):
@@ -73,25 +72,6 @@ class UnstableModelError(IdentificationError):
 class WeakModelError(IdentificationError):
     """An identified model whose deployment-like validation is too poor to hand to the
     robot: refused unless asked for."""
-
-
-class ModelError(IdentificationError):
-    """A model's fields are inconsistent (shapes, non-finite values, dt <= 0)."""
-
-    def __init__(self, key: str, reason: str) -> None:
-        self.key = key
-        self.reason = reason
-        super().__init__(f"{key}: {reason}")
-
-
-class ModelFileError(ModelError):
-    """A model file cannot be read or written; names the file, the offending key and why."""
-
-    def __init__(self, key: str, reason: str, path: str | None = None) -> None:
-        self.path = path
-        ModelError.__init__(self, key, reason)
-        if path is not None:
-            self.args = (f"{path}: {key}: {reason}",)
 
 
 class ObserverError(EstimatorError):

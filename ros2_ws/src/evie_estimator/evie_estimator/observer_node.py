@@ -14,7 +14,6 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.models.model_file import resolve_model_path
 from evie_estimator.observers.config import (
     DESIGN_PARAMETERS,
     PARAMETERS,
@@ -28,6 +27,7 @@ from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.messages import fill_estimate
 from evie_estimator.observers.runtime import Estimate, ObserverRuntime, Status
+from evie_model.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState
 from evie_ros_common import diagnostics
 from evie_ros_common.errors import ParameterValueError
@@ -122,7 +122,7 @@ class ObserverNode(ManagedNode):
 
     def _build_core(self, v: dict[str, Any]) -> None:
         """Load the model and build the observer core (``ObserverRuntime``) on it."""
-        from evie_estimator.models.model_file import load_model
+        from evie_model.model_file import load_model
 
         path = resolve_model_path(v["model_file"])
         if not path.is_file():

@@ -1,4 +1,4 @@
-# EVIE dictionary-lifted ground-effect model (evie_estimator.models.model_file, format version
+# EVIE dictionary-lifted ground-effect model (evie_model.model_file, format version
 # 2, kind dictionary). SI units: height m, velocity m/s, forces N, time s.
 # State X = [height, velocity, ground_force, drag_force, g(h, w, T)] (names: states), g the
 # observables of `dictionary` (its equation, centres, widths, products and scales rebuild
@@ -9,7 +9,7 @@
 # RBFs of the sample a step starts from times the push over the step).
 # noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
 # noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
-# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# uncertainty: each form's error on held-out data (evie_model.error_model): an
 # estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
 # features (P_jj the filter's own variance).
 format: evie_lifted_model

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from evie_estimator.errors import ModelError, ObserverDesignError, UnobservableError
+from evie_estimator.errors import ObserverDesignError
 from evie_estimator.identification.dictionary_fit import (
     fit_edmdc,
     identify_dictionary,
@@ -17,13 +17,14 @@ from evie_estimator.identification.dictionary_fit import (
 from evie_estimator.identification.pipeline import identify
 from evie_estimator.identification.records import Record, records_from_arrays
 from evie_estimator.identification.validation import evaluate
-from evie_estimator.models.dictionary import RbfDictionary, generic_dictionary
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_model.dictionary import RbfDictionary, generic_dictionary
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.errors import ModelError, UnobservableError
+from evie_model.lifted import OUTPUTS
 
 DT = 0.01
 DT_NS = 10_000_000
@@ -213,7 +214,7 @@ class TestIdentification:
         for key, value in ident.dictionary_fit.items():
             assert model.fit[key] == value
         # ... and the observer run by hand gives the stored observer fit.
-        from evie_estimator.linsys import nrmse_fit
+        from evie_model.linsys import nrmse_fit
 
         X, _ = DictionaryObserver(model).run(val.y[:, :2], val.u)
         fit = nrmse_fit(val.y, X)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from evie_estimator.errors import ObserverDesignError
-from evie_estimator.linsys import nrmse_fit
 from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
+from evie_model.linsys import nrmse_fit
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.open_loop import simulate_scenario
 from evie_sim_node.plant import Plant

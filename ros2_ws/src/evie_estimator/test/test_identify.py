@@ -18,8 +18,8 @@ from evie_estimator.identification.records import (
     resample,
     split_holdout,
 )
-from evie_estimator.models.lifted import OUTPUTS
-from evie_estimator.models.model_file import load_model
+from evie_model.lifted import OUTPUTS
+from evie_model.model_file import load_model
 
 DT = 0.01
 
@@ -141,11 +141,11 @@ class TestOneAlignment:
                                                                            wide_run):
         """The observer runtime fed the bag's messages one by one (commands stamped with the
         sample they answer, the truth's force stamped with its sample, true h and w) gives
-        exactly the observer fit identify reports: both use evie_estimator.timebase, so no
+        exactly the observer fit identify reports: both use evie_model.timebase, so no
         module can shift inputs by itself without this failing."""
-        from evie_estimator.linsys import nrmse_fit
         from evie_estimator.observers.factory import make_observer
         from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
+        from evie_model.linsys import nrmse_fit
 
         # The default form (the dictionary-lifted one) validated on the last quarter; the
         # bag has no /evie/state, so identify's observer is fed the true h, w, as here.

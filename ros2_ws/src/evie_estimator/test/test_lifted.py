@@ -7,15 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from evie_estimator.errors import (
-    DataShapeError,
-    IllConditionedError,
-    ModelError,
-    UnobservableError,
-)
+from evie_estimator.identification.lift import lift_identified
 from evie_estimator.identification.n4sid import n4sid
-from evie_estimator.linsys import simulate
-from evie_estimator.models.lifted import OUTPUTS, LiftedModel, lift, lift_identified
+from evie_model.errors import DataShapeError, IllConditionedError, ModelError, UnobservableError
+from evie_model.lifted import OUTPUTS, LiftedModel, lift
+from evie_model.linsys import simulate
 
 U0 = np.array([0.35, 0.0])  # thrust [N], external force [N]
 Y0 = np.array([1.5e-3, 0.0, 0.2, 0.0])  # height [m], velocity [m/s], forces [N]

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from evie_estimator.errors import ModelError, ObserverModelError
-from evie_estimator.linsys import finite_array
+from evie_estimator.errors import ObserverModelError
+from evie_model.errors import ModelError
+from evie_model.linsys import finite_array
 
 
 class TestFiniteArray:

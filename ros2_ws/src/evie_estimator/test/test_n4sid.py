@@ -17,7 +17,7 @@ from evie_estimator.errors import (
     OrderTooHighError,
 )
 from evie_estimator.identification.n4sid import auto_horizon, n4sid, select_order
-from evie_estimator.linsys import (
+from evie_model.linsys import (
     estimate_initial_state,
     markov_parameters,
     nrmse_fit,

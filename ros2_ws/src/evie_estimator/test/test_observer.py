@@ -8,13 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from evie_estimator.errors import (
-    ObserverDesignError,
-    ObserverModelError,
-    UnobservableError,
-    UnstableObserverError,
-)
-from evie_estimator.models.lifted import LiftedModel, lift
+from evie_estimator.errors import ObserverDesignError, ObserverModelError, UnstableObserverError
 from evie_estimator.observers.gains import (
     CL,
     ObserverConfig,
@@ -23,6 +17,8 @@ from evie_estimator.observers.gains import (
     pole_placement_gains,
 )
 from evie_estimator.observers.lifted_observer import LiftedObserver
+from evie_model.errors import UnobservableError
+from evie_model.lifted import LiftedModel, lift
 
 DT = 0.01
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.models.lifted import LiftedModel, lift
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
-from evie_estimator.timebase import TimeLine
+from evie_model.lifted import LiftedModel, lift
+from evie_model.timebase import TimeLine
 
 DT = 0.01
 DT_NS = 10_000_000

@@ -10,10 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evie_estimator.errors import ModelError, ModelFileError
 from evie_estimator.identification.error_fit import HeldOutRun, fit_error_model
-from evie_estimator.models.error_model import FEATURES, ErrorModel, feature_matrix
-from evie_estimator.models.model_file import load_model, resolve_model_path, save_model
 from evie_estimator.observers.model_check import (
     CheckConfig,
     ModelCheck,
@@ -22,6 +19,9 @@ from evie_estimator.observers.model_check import (
 )
 from evie_estimator.observers.runtime import ObserverRuntime, Status
 from evie_estimator.observers.trust import error_model_of
+from evie_model.error_model import FEATURES, ErrorModel, feature_matrix
+from evie_model.errors import ModelError, ModelFileError
+from evie_model.model_file import load_model, resolve_model_path, save_model
 
 NF = len(FEATURES)
 

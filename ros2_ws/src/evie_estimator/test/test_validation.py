@@ -40,9 +40,9 @@ from evie_estimator.identification.validation import (
     evaluate,
     make_folds,
 )
-from evie_estimator.models.lifted import INPUTS, OUTPUTS
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import filter_record
+from evie_model.lifted import INPUTS, OUTPUTS
 
 DT = 0.01
 

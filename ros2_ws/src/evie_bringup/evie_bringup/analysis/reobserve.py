@@ -60,8 +60,8 @@ def reobserve(arrays: Any, parameters: Mapping[str, Any]) -> Estimates:
     ValueError
         (named subclasses) parameters or a model the node would refuse.
     """
-    from evie_estimator.models.model_file import load_model, resolve_model_path
     from evie_estimator.observers.config import build_observer, resolve_values
+    from evie_model.model_file import load_model, resolve_model_path
 
     v = resolve_values({k: p for k, p in parameters.items() if k != "use_sim_time"})
     model = load_model(resolve_model_path(v["model_file"]))

@@ -131,7 +131,7 @@ def _pct(x: float) -> str:
 
 def _fit(y: np.ndarray, y_hat: np.ndarray) -> float:
     """NRMSE fit [%] over the finite pairs; NaN if fewer than two or y is constant."""
-    from evie_estimator.linsys import nrmse_fit
+    from evie_model.linsys import nrmse_fit
 
     ok = np.isfinite(y) & np.isfinite(y_hat)
     if ok.sum() < 2:

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evie_bringup.errors import RigLogError
-from evie_estimator.timebase import inputs_into_samples
+from evie_model.timebase import inputs_into_samples
 from evie_ros_common.errors import FileRefusedError
 from evie_ros_common.files import check_file
 from evie_ros_common.param_table import quote

@@ -98,8 +98,8 @@ def _settling(t: NDArray[np.float64], err: NDArray[np.float64],
 
 
 def _fit(x: NDArray[np.float64], xhat: NDArray[np.float64]) -> tuple[float, float]:
-    """Fit [%] (``evie_estimator.linsys.nrmse_fit``) and RMS error of an estimate."""
-    from evie_estimator.linsys import nrmse_fit
+    """Fit [%] (``evie_model.linsys.nrmse_fit``) and RMS error of an estimate."""
+    from evie_model.linsys import nrmse_fit
 
     if x.size == 0:
         return math.nan, math.nan

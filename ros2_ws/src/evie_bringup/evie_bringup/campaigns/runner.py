@@ -31,7 +31,7 @@ _MODELS: dict[tuple[str, int, int], Any] = {}
 def load_model_cached(name: str) -> Any:
     """The model a ``model_file`` parameter names, read once per process (again when the
     file changes)."""
-    from evie_estimator.models.model_file import load_model, resolve_model_path
+    from evie_model.model_file import load_model, resolve_model_path
 
     path = resolve_model_path(name)
     st = path.stat()

@@ -82,7 +82,7 @@ ModelLoader = Callable[[str], Any]
 def load_model_file(name: str) -> Any:
     """The model a node's ``model_file`` parameter names (``""`` or ``default``: the shipped
     one), read from its file."""
-    from evie_estimator.models.model_file import load_model, resolve_model_path
+    from evie_model.model_file import load_model, resolve_model_path
 
     return load_model(resolve_model_path(name))
 

@@ -233,7 +233,7 @@ class Scenario:
     def model_path(self) -> Path:
         """The lifted model file this scenario uses, as an absolute path."""
         if self.model_file == "default":
-            from evie_estimator.models.model_file import resolve_model_path
+            from evie_model.model_file import resolve_model_path
 
             return resolve_model_path("default")
         path = Path(self.model_file)

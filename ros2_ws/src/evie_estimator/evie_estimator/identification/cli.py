@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     from evie_estimator.identification.pipeline import LIFTINGS
     from evie_estimator.identification.records import DEFAULT_K_THRUST
     from evie_estimator.identification.validation import DEFAULT_FOLDS
-    from evie_estimator.models.dictionary_model import METHODS
+    from evie_model.dictionary_model import METHODS
 
     p = argparse.ArgumentParser(prog="identify", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -103,7 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from evie_estimator.identification.pipeline import identify
     from evie_estimator.identification.records import read_bag
     from evie_estimator.identification.report import format_report
-    from evie_estimator.models.model_file import save_model
+    from evie_model.errors import EvieModelError
+    from evie_model.model_file import save_model
 
     args = build_parser().parse_args(argv)
     argv_list = list(sys.argv[1:] if argv is None else argv)
@@ -137,8 +138,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.plot:
             for path in write_plots(ident, Path(args.plot)):
                 print(f"plot {path}")
-    except (IdentificationError, BagError, OSError, ValueError) as exc:
-        # ValueError covers the observer's design errors; everything named says what to change.
+    except (IdentificationError, EvieModelError, BagError, OSError, ValueError) as exc:
+        # EvieModelError: the model forms and their file (evie_model); ValueError covers the
+        # observer's design errors; everything named says what to change.
         print(f"identify: {exc}", file=sys.stderr)
         return 2
     return 0
@@ -192,7 +194,7 @@ def _plot_simulation(ident, rec, t, path: Path) -> Path:
     """The four outputs of ``rec``: truth and the exact form's free run."""
     import matplotlib.pyplot as plt
 
-    from evie_estimator.models.lifted import OUTPUTS
+    from evie_model.lifted import OUTPUTS
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     sim = ident.exact_model.simulate(rec.u, rec.y[0])

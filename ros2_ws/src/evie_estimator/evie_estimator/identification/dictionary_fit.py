@@ -15,7 +15,7 @@ and six of the same statistics), 1e-4 kept the closed-loop scenario's Fd fit at 
 in every one, where 1e-8 fell to 57 % in one.
 
 ``n4sid``: ``evie_estimator.identification.n4sid`` with the observables as extra outputs (order n
-= 4 + p, so C is square), lifted to output coordinates by ``evie_estimator.models.lifted.lift``.
+= 4 + p, so C is square), lifted to output coordinates by ``evie_model.lifted.lift``.
 
 Stability (``project_stable``): a least-squares fit is not stable by construction; with
 few data or many observables its ``Al`` can have eigenvalues outside the unit circle (the
@@ -34,7 +34,7 @@ Noise model of both: ``Q`` the covariance of the lifted one-step residuals on th
 identification data, optionally out of fold (``q_folds``: the residuals of each contiguous
 fold under the model fitted without it, which include the model's generalisation error);
 ``R_height``, ``R_velocity`` from the dictionary's Jacobian (see
-``evie_estimator.models.dictionary_model``).
+``evie_model.dictionary_model``).
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ from numpy.typing import NDArray
 
 from evie_estimator.errors import DataTooShortError, IdentificationError
 from evie_estimator.identification.n4sid import n4sid
-from evie_estimator.models.dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
-from evie_estimator.models.dictionary_model import METHODS, DictionaryModel
-from evie_estimator.models.lifted import INPUTS, OUTPUTS, lift
+from evie_model.dictionary import INPUT_PRODUCTS, RbfDictionary, generic_dictionary
+from evie_model.dictionary_model import METHODS, DictionaryModel
+from evie_model.lifted import INPUTS, OUTPUTS, lift
 
 __all__ = [
     "DEFAULT_RIDGE",
@@ -401,7 +401,7 @@ def identify_dictionary(
     horizon : int or None
         N4SID block rows (``method="n4sid"``).
     input_products : sequence of str
-        Inputs the RBFs lift into the model input (see ``evie_estimator.models.dictionary``):
+        Inputs the RBFs lift into the model input (see ``evie_model.dictionary``):
         ``("external_force",)`` by default, ``()`` for none; EDMDc only (N4SID ignores it).
     inputs : sequence of str
         Input names (must contain ``thrust``).

@@ -51,9 +51,9 @@ from evie_estimator.identification.validation import (
     observer_feed,
     observer_spread,
 )
-from evie_estimator.models.dictionary import RbfDictionary
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import INPUTS, OUTPUTS
+from evie_model.dictionary import RbfDictionary
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.lifted import INPUTS, OUTPUTS
 
 __all__ = ["N_RBF_GRID", "RIDGE_GRID", "SPREAD_CHECKS", "WHOLE_GRID_SECONDS", "Candidate",
            "Search", "coarse_cells", "search_dictionary"]

@@ -3,7 +3,7 @@
 Each held-out record's observer run (``validation.cross_validate`` with ``held``) gives the
 errors ``e = X^ - y`` of the estimates and the innovations ``nu``, beside the filter's own
 variances. ``fit_error_model`` fits, per output and per measured channel, the variance model
-of ``evie_estimator.models.error_model`` by maximum likelihood,
+of ``evie_model.error_model`` by maximum likelihood,
 
     min_{a, c}  sum_k  log(a p_k + psi_k^T c) + e_k^2 / (a p_k + psi_k^T c),   a, c >= 0
 
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from evie_estimator.models.error_model import ErrorModel, feature_matrix
 from evie_estimator.observers.model_check import AFTER_REGION, window_statistics
+from evie_model.error_model import ErrorModel, feature_matrix
 
 __all__ = ["HeldOutRun", "fit_error_model", "SKIP", "COVERAGE", "CHECK_WINDOWS"]
 

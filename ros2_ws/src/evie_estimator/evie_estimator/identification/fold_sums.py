@@ -29,9 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from evie_estimator.identification.dictionary_fit import NormalEquations, lift_records
-from evie_estimator.models.dictionary import RbfDictionary
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import OUTPUTS
+from evie_model.dictionary import RbfDictionary
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.lifted import OUTPUTS
 
 __all__ = ["FoldSums", "fold_sums"]
 

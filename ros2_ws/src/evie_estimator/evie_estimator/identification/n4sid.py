@@ -48,7 +48,7 @@ from evie_estimator.errors import (
     NonFiniteDataError,
     OrderTooHighError,
 )
-from evie_estimator.linsys import estimate_initial_state, observability_matrix, simulate
+from evie_model.linsys import estimate_initial_state, observability_matrix, simulate
 
 __all__ = ["N4SIDResult", "n4sid", "auto_horizon", "select_order", "WEIGHTINGS", "ALGORITHMS"]
 

@@ -1,7 +1,7 @@
 """Identification pipeline without ROS: records -> models of every form -> validation -> gates.
 
 Three forms from the same records (``evie_estimator.identification.records``): the lifted
-N4SID model with feedthrough D, the paper's D = 0 form (both ``evie_estimator.models.lifted``),
+N4SID model with feedthrough D, the paper's D = 0 form (both ``evie_model.lifted``),
 and the dictionary-lifted model (``evie_estimator.identification.dictionary_fit``, EDMDc or
 N4SID on the outputs and the observables), its dictionary chosen by validation
 (``dictionary_search``). Every form is validated like deployment (``validation``), the form to
@@ -27,6 +27,7 @@ from evie_estimator.identification.dictionary_search import (
     search_dictionary,
 )
 from evie_estimator.identification.gates import check_form
+from evie_estimator.identification.lift import lift_identified
 from evie_estimator.identification.n4sid import N4SIDResult, n4sid
 from evie_estimator.identification.records import (
     DEFAULT_K_THRUST,
@@ -43,8 +44,8 @@ from evie_estimator.identification.validation import (
     make_folds,
     observer_feed,
 )
-from evie_estimator.models.dictionary_model import METHODS, DictionaryModel
-from evie_estimator.models.lifted import INPUTS, OUTPUTS, LiftedModel, lift_identified
+from evie_model.dictionary_model import METHODS, DictionaryModel
+from evie_model.lifted import INPUTS, OUTPUTS, LiftedModel
 
 __all__ = [
     "LIFTINGS",

@@ -6,7 +6,7 @@ is the input over the step that ends at it, ``[t_(k-1), t_k)``,
     u[k] = [k_T V[k]^2, F_ext[k]],
 
 with ``F_ext[k]`` the truth's mean external force of sample k and ``V[k]`` its applied voltage
-or the last /evie/pump_cmd stamped before t_k (``evie_estimator.timebase``); the outputs
+or the last /evie/pump_cmd stamped before t_k (``evie_model.timebase``); the outputs
 ``y[k] = [h, w, Fg, Fd](t_k)`` are /evie/truth at t_k (whose ground force is computed with that
 same voltage, so ``D`` carries the instantaneous jet response).
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from evie_estimator.errors import DataShapeError, DataTooShortError, IdentificationError
-from evie_estimator.models.lifted import OUTPUTS
+from evie_model.lifted import OUTPUTS
 from evie_ros_common.robot import K_THRUST
 
 __all__ = [
@@ -260,7 +260,7 @@ def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool,
 
 def _sample_voltages(arrays, voltage_source: str, path: str | Path) -> np.ndarray:
     """The pump voltage of each truth sample: the last command before it, or the applied."""
-    from evie_estimator.timebase import inputs_into_samples
+    from evie_model.timebase import inputs_into_samples
 
     truth = arrays[TRUTH_TOPIC]
     if voltage_source == "command":

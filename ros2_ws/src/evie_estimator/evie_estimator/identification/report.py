@@ -10,8 +10,8 @@ import numpy as np
 
 from evie_estimator.identification.dictionary_fit import spectral_radius
 from evie_estimator.identification.dictionary_search import Search
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import OUTPUTS
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.lifted import OUTPUTS
 
 if TYPE_CHECKING:
     from evie_estimator.identification.pipeline import Identification

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from evie_estimator.errors import DataTooShortError, IdentificationError
-from evie_estimator.models.lifted import OUTPUTS
+from evie_model.lifted import OUTPUTS
 
 __all__ = [
     "DEFAULT_FOLDS",
@@ -171,9 +171,9 @@ def _parts(model: Any, records: Sequence[Any], observer_config: Any, horizon: fl
            held: list | None = None) -> dict[str, tuple[list[np.ndarray], list[np.ndarray]]]:
     """Truth and predictions of every kind over ``records`` (``evaluate``); each record's
     observer run also goes to ``held`` (``error_fit.HeldOutRun``) when it is a list."""
-    from evie_estimator.models.dictionary_model import DictionaryModel
     from evie_estimator.observers.factory import make_observer
     from evie_estimator.observers.gains import ObserverConfig
+    from evie_model.dictionary_model import DictionaryModel
 
     obs = make_observer(model, observer_config or ObserverConfig())
     lifted = isinstance(model, DictionaryModel)

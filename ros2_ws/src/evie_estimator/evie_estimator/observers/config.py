@@ -9,16 +9,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.error_model import ErrorModel
-from evie_estimator.models.lifted import LiftedModel
-from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.model_check import CheckConfig
 from evie_estimator.observers.runtime import Estimator, ObserverRuntime, RuntimeConfig
 from evie_estimator.observers.trust import error_model_of
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.error_model import ErrorModel
+from evie_model.lifted import LiftedModel
+from evie_model.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, resolve
 from evie_ros_common.robot import HEIGHT_NOISE, K_THRUST, VELOCITY_NOISE

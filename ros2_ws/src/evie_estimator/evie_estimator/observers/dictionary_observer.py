@@ -1,6 +1,6 @@
 """Steady-state Kalman observer on the dictionary-lifted model: Fg, Fd from measured h, w, T.
 
-The model (``evie_estimator.models.dictionary_model``) is linear in ``X = [h, w, Fg, Fd, g]``; the
+The model (``evie_model.dictionary_model``) is linear in ``X = [h, w, Fg, Fd, g]``; the
 observer measures every state but the two forces, computing the observables from the
 measured height and velocity and the thrust of the sample (docs/conventions.md),
 
@@ -47,9 +47,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverDesignError, ObserverModelError
-from evie_estimator.linsys import finite_array
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import OUTPUTS, check_observable
 from evie_estimator.observers.gains import (
     FilterVariance,
     ObserverConfig,
@@ -57,6 +54,9 @@ from evie_estimator.observers.gains import (
     kalman_gains,
 )
 from evie_estimator.observers.lifted_observer import filter_record
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.lifted import OUTPUTS, check_observable
+from evie_model.linsys import finite_array
 
 __all__ = ["DictionaryObserver", "R_FLOOR", "DISTURBANCE_RATE"]
 

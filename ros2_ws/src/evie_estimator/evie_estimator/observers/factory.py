@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from evie_estimator.models.dictionary_model import DictionaryModel
 from evie_estimator.observers.gains import ObserverConfig
+from evie_model.dictionary_model import DictionaryModel
 
 __all__ = ["make_observer"]
 

@@ -28,8 +28,8 @@ from evie_estimator.errors import (
     ObserverModelError,
     UnstableObserverError,
 )
-from evie_estimator.linsys import finite_array
-from evie_estimator.models.lifted import check_observable
+from evie_model.lifted import check_observable
+from evie_model.linsys import finite_array
 from evie_ros_common.robot import HEIGHT_NOISE, VELOCITY_NOISE
 
 __all__ = [

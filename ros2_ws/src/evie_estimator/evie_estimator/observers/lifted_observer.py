@@ -1,6 +1,6 @@
 """Luenberger and steady-state Kalman observer of Fg and Fd on the lifted model (state X = y).
 
-The lifted model (``evie_estimator.models.lifted.LiftedModel``) has the outputs as its state,
+The lifted model (``evie_model.lifted.LiftedModel``) has the outputs as its state,
 ``X = [height, velocity, ground_force, drag_force]`` in SI units, and inputs ``u`` (pump thrust
 ``k_T V^2`` and, where known, the external force) [N]. In coordinates centred on the
 operating point, ``Xc = X - y0``, ``uc = u - u0``, the exact lifted form with feedthrough is
@@ -35,8 +35,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.linsys import finite_array
-from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.gains import (
     CL,
     FilterVariance,
@@ -45,6 +43,8 @@ from evie_estimator.observers.gains import (
     design_gains,
     lifted_noise,
 )
+from evie_model.lifted import OUTPUTS
+from evie_model.linsys import finite_array
 
 __all__ = ["LiftedObserver", "filter_record"]
 

@@ -6,7 +6,7 @@ filter sees is keyed by the messages' own stamps (never by arrival times), so a 
 the same measurements and inputs gives the same estimates whatever the timing.
 
 A measurement of sample t_k is filtered **as soon as its inputs are in**
-(``evie_estimator.timebase``: the pump command answering the previous sample, and, with a
+(``evie_model.timebase``: the pump command answering the previous sample, and, with a
 known external force, the force stamped t_k). In lockstep that is always at once, because
 the simulator publishes sample k only after that command; in real time the runtime waits
 for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
@@ -50,11 +50,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.models.error_model import ErrorModel
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig
 from evie_estimator.observers.trust import EstimateTrust
-from evie_estimator.timebase import InputHold, InputKind, TimeLine
+from evie_model.error_model import ErrorModel
+from evie_model.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
 
 __all__ = [
@@ -251,7 +251,7 @@ class ObserverRuntime:
         The lifted or the dictionary observer, or the physics EKF.
     config : RuntimeConfig
     external : {"sample", "command"} or None
-        How a known external force stream is stamped (``evie_estimator.timebase``); None:
+        How a known external force stream is stamped (``evie_model.timebase``); None:
         no such stream, the external force input is 0.
     error_model : ErrorModel, optional
         The model's held-out error (``evie_estimator.observers.trust.error_model_of``): the

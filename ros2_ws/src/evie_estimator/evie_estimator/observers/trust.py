@@ -5,7 +5,7 @@ it takes the estimate, the known push and the innovation, and gives
 
 - the standard deviation of ``[h, w, Fg, Fd]``: the filter's own variance (``variance``,
   fresh or predicted ``n`` steps) combined with the model's held-out error at the sample's
-  features (``evie_estimator.models.error_model``):
+  features (``evie_model.error_model``):
   ``sigma_j = kappa_j sqrt(P_jj + c_j^T psi)``;
 - the innovations normalised by their variance ``S_ii + d_i^T psi``, which feed the windowed
   check (``evie_estimator.observers.model_check``).
@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evie_estimator.models.error_model import AFTER_PUSH, FEATURES, ErrorModel, feature_vector
-from evie_estimator.models.lifted import OUTPUTS
 from evie_estimator.observers.model_check import CheckConfig, ModelCheck
+from evie_model.error_model import AFTER_PUSH, FEATURES, ErrorModel, feature_vector
+from evie_model.lifted import OUTPUTS
 
 __all__ = ["EstimateTrust", "error_model_of"]
 

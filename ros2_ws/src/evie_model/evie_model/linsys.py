@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import DataShapeError, ModelError
+from evie_model.errors import DataShapeError, ModelError
 
 __all__ = [
     "finite_array",

@@ -1,6 +1,6 @@
 """The generic dictionary of observables g(h, w, T): Gaussian RBFs in height times {1, T, w}.
 
-For the dictionary-lifted model (``evie_estimator.models.dictionary_model``) the lifted state is
+For the dictionary-lifted model (``evie_model.dictionary_model``) the lifted state is
 ``X = [h, w, Fg, Fd, g(h, w, T)]``: the four outputs and p observables, functions of what the
 robot measures (gap h [m], velocity w [m/s]) and of the thrust T [N] it commands. The
 dictionary is generic, no physics formula: with ``r_i(h) = exp(-((h - c_i) / s_i)^2 / 2)``,
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.errors import DataShapeError, ModelError
+from evie_model.errors import DataShapeError, ModelError
 from evie_ros_common import param_table
 from evie_ros_common.errors import ParameterValueError
 

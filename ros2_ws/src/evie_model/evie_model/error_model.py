@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.errors import ModelError
+from evie_model.errors import ModelError
 
 __all__ = ["FEATURES", "FEATURE_SCALES", "ErrorModel", "feature_vector", "feature_rows",
            "feature_matrix"]

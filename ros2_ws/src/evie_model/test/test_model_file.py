@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from evie_estimator.errors import ModelFileError
-from evie_estimator.models.lifted import OUTPUTS, lift
-from evie_estimator.models.model_file import FORMAT, load_model, model_to_dict, save_model
+from evie_model.errors import ModelFileError
+from evie_model.lifted import OUTPUTS, lift
+from evie_model.model_file import FORMAT, load_model, model_to_dict, save_model
 
 ARRAYS = ("A", "B", "C", "D", "Al", "Bl", "u0", "y0")
 
@@ -238,12 +238,12 @@ class TestModelMetadata:
         ({}, (1e-3, "parameter")),
     ])
     def test_thrust_coefficient_from_source_or_fallback(self, source, expected):
-        from evie_estimator.models.model_file import thrust_coefficient
+        from evie_model.model_file import thrust_coefficient
 
         assert thrust_coefficient(source, 1e-3) == expected
 
     def test_default_model_path_is_the_installed_one(self, tmp_path):
-        from evie_estimator.models.model_file import resolve_model_path
+        from evie_model.model_file import resolve_model_path
 
         default = resolve_model_path("default")
         assert default == resolve_model_path("")
@@ -266,7 +266,7 @@ class TestHostileFiles:
             load_model(path)
 
     def test_a_file_larger_than_a_model_is_refused_unread(self, tmp_path):
-        from evie_estimator.models.model_file import MAX_MODEL_BYTES
+        from evie_model.model_file import MAX_MODEL_BYTES
 
         path = tmp_path / "big.yaml"
         save_model(make_model(), path)
@@ -288,7 +288,7 @@ class TestHostileFiles:
 
     @pytest.mark.parametrize("dt", [1e-6, 1000.0])
     def test_a_dt_no_node_can_run_is_refused_by_the_node_setup(self, tmp_path, dt):
-        from evie_estimator.models.model_file import check_node_dt
+        from evie_model.model_file import check_node_dt
 
         path = tmp_path / "dt.yaml"
         save_model(make_model(), path)
@@ -305,8 +305,8 @@ class TestHostileFiles:
 
 def make_dictionary_model(seed: int = 3, lifted: bool = True):
     """A synthetic dictionary-lifted model (values random, shapes and structure real)."""
-    from evie_estimator.models.dictionary import RbfDictionary
-    from evie_estimator.models.dictionary_model import DictionaryModel
+    from evie_model.dictionary import RbfDictionary
+    from evie_model.dictionary_model import DictionaryModel
 
     d = RbfDictionary(centres=[0.0, 1e-3, 3e-3], widths=[5e-4, 1e-3, 2e-3],
                       products=("one", "thrust", "velocity"),
@@ -334,7 +334,7 @@ class TestDictionaryFile:
 
     @pytest.mark.parametrize("lifted", [True, False])
     def test_round_trip_is_exact(self, tmp_path, lifted):
-        from evie_estimator.models.dictionary_model import DictionaryModel
+        from evie_model.dictionary_model import DictionaryModel
 
         model = make_dictionary_model(lifted=lifted)
         loaded = load_model(save_model(model, tmp_path / "dict.yaml"))

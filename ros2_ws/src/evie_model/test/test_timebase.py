@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evie_estimator.timebase import InputHold, inputs_into_samples
+from evie_model.timebase import InputHold, inputs_into_samples
 
 DT_NS = 10_000_000
 

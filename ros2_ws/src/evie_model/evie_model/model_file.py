@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from evie_estimator.errors import ModelError, ModelFileError
-from evie_estimator.models.dictionary import RbfDictionary
-from evie_estimator.models.dictionary_model import DictionaryModel
-from evie_estimator.models.lifted import LiftedModel
+from evie_model.dictionary import RbfDictionary
+from evie_model.dictionary_model import DictionaryModel
+from evie_model.errors import ModelError, ModelFileError
+from evie_model.lifted import LiftedModel
 from evie_ros_common.errors import FileRefusedError
 from evie_ros_common.files import read_text_file
 
@@ -74,7 +74,7 @@ FORMAT_VERSION = 2
 KINDS = ("lifted", "dictionary")
 
 _HEADER = """\
-# EVIE lifted ground-effect model (evie_estimator.models.model_file, format version {version}).
+# EVIE lifted ground-effect model (evie_model.model_file, format version {version}).
 # SI units: height m, velocity m/s, forces N, time s. Matrices are in deviation coordinates
 # around operating_point: du = u - u0, dy = y - y0.
 #   latent:  x[k+1] = A x[k] + B du[k],   dy[k] = C x[k] + D du[k]
@@ -82,12 +82,12 @@ _HEADER = """\
 #            feedthrough: true   X[k+1] = Al X[k] + (Bl - Al D) du[k] + D du[k+1]
 #            feedthrough: false  X[k+1] = Al X[k] + Bl du[k]           (the paper's form)
 # noise: latent process (Q), output (R) and cross (S) covariances; fit: validation % NRMSE.
-# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# uncertainty: each form's error on held-out data (evie_model.error_model): an
 # estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
 # features (P_jj the filter's own variance).
 """
 _HEADER_DICTIONARY = """\
-# EVIE dictionary-lifted ground-effect model (evie_estimator.models.model_file, format version
+# EVIE dictionary-lifted ground-effect model (evie_model.model_file, format version
 # {version}, kind dictionary). SI units: height m, velocity m/s, forces N, time s.
 # State X = [height, velocity, ground_force, drag_force, g(h, w, T)] (names: states), g the
 # observables of `dictionary` (its equation, centres, widths, products and scales rebuild
@@ -98,7 +98,7 @@ _HEADER_DICTIONARY = """\
 # RBFs of the sample a step starts from times the push over the step).
 # noise: Q process noise of dX (one-step residuals); the measured [h, w, g] have the sensor
 # noise R = sigma_h^2 R_height + sigma_w^2 R_velocity. fit: validation % NRMSE.
-# uncertainty: each form's error on held-out data (evie_estimator.models.error_model): an
+# uncertainty: each form's error on held-out data (evie_model.error_model): an
 # estimate's sigma_j = output_scale_j sqrt(output_filter_j P_jj + output_coef_j . psi), psi its
 # features (P_jj the filter's own variance).
 """

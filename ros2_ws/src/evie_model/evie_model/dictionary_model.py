@@ -7,7 +7,7 @@ centred on the operating point, ``dX = X - x0``, ``du = u - u0``,
 
     dX[k+1] = Al dX[k] + (Bl - Al D) du[k] + D du[k+1] + E (v[k+1] - v0),
 
-the lifted form of ``evie_estimator.models.lifted`` with n = 4 + p states, plus the dictionary's
+the lifted form of ``evie_model.lifted`` with n = 4 + p states, plus the dictionary's
 input observables ``v[k+1] = r(h[k]) F_ext[k+1] / F_s`` (``RbfDictionary.input_observables``:
 the RBFs of the sample a step starts from times the push over the step; none when the
 dictionary has no ``input_products``, and zero whenever there is no push). Least squares
@@ -33,10 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evie_estimator.errors import DataShapeError, ModelError
-from evie_estimator.linsys import finite_array
-from evie_estimator.models.dictionary import RbfDictionary
-from evie_estimator.models.lifted import (
+from evie_model.dictionary import RbfDictionary
+from evie_model.errors import DataShapeError, ModelError
+from evie_model.lifted import (
     MEASURED,
     OUTPUTS,
     LiftedModel,
@@ -47,6 +46,7 @@ from evie_estimator.models.lifted import (
     _source,
     _uncertainty,
 )
+from evie_model.linsys import finite_array
 
 __all__ = ["DictionaryModel", "METHODS"]
 
@@ -89,12 +89,12 @@ class DictionaryModel:
         Validation fit [% NRMSE], keyed like ``"observer/ground_force"``.
     source : dict
         Provenance (plain YAML values).
-    lifted : evie_estimator.models.lifted.LiftedModel or None
+    lifted : evie_model.lifted.LiftedModel or None
         The 4-state lifted N4SID model identified from the same data, carried along so that
         one model file serves the feedthrough and the paper's forms too (the observer node's
         ``form``); None when not given.
     uncertainty : dict of str to ErrorModel
-        The held-out error of the ``dictionary`` form (``evie_estimator.models.error_model``;
+        The held-out error of the ``dictionary`` form (``evie_model.error_model``;
         the lifted model carries its own forms'); empty for a model identified before.
     """
 
@@ -344,7 +344,7 @@ class DictionaryModel:
         -------
         ndarray, shape (N, n)
         """
-        from evie_estimator.linsys import simulate
+        from evie_model.linsys import simulate
 
         u = np.asarray(u, dtype=float)
         X0 = self.x0 if X0 is None else np.asarray(X0, dtype=float)

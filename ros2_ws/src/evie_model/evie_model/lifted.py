@@ -22,14 +22,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from evie_estimator.errors import (
+from evie_model.errors import (
     DataShapeError,
     IllConditionedError,
     ModelError,
     UnobservableError,
 )
-from evie_estimator.identification.n4sid import N4SIDResult
-from evie_estimator.linsys import finite_array, simulate
+from evie_model.linsys import finite_array, simulate
 
 __all__ = [
     "OUTPUTS",
@@ -37,7 +36,6 @@ __all__ = [
     "MEASURED",
     "LiftedModel",
     "lift",
-    "lift_identified",
     "check_observable",
 ]
 
@@ -113,9 +111,9 @@ ERROR_FORMS = ("dictionary", "feedthrough", "paper")
 
 
 def _uncertainty(value) -> dict:
-    """A model's error models by form (``evie_estimator.models.error_model``), a copy;
+    """A model's error models by form (``evie_model.error_model``), a copy;
     plain mappings (as a model file holds them) are read."""
-    from evie_estimator.models.error_model import ErrorModel
+    from evie_model.error_model import ErrorModel
 
     if not isinstance(value, Mapping):
         raise ModelError("uncertainty", "must be a mapping of model form to error model")
@@ -166,7 +164,7 @@ class LiftedModel:
         Where the data came from (files, commands, dates, samples); plain YAML-able values.
     uncertainty : dict of str to ErrorModel
         The held-out error of the forms this model runs as (``feedthrough``, ``paper``:
-        ``evie_estimator.models.error_model``); empty for a model identified before.
+        ``evie_model.error_model``); empty for a model identified before.
     """
 
     dt: float
@@ -463,26 +461,3 @@ def _selection(measured: Sequence[str], outputs: tuple[str, ...]) -> np.ndarray:
         Cl[r, outputs.index(name)] = 1.0
     return Cl
 
-
-def lift_identified(
-    result: N4SIDResult,
-    *,
-    dt: float,
-    inputs: Sequence[str] = INPUTS,
-    outputs: Sequence[str] = OUTPUTS,
-    feedthrough: bool | None = None,
-    fit: Mapping[str, float] | None = None,
-    source: Mapping | None = None,
-    measured: Sequence[str] = MEASURED,
-    max_cond: float = MAX_COND_C,
-) -> LiftedModel:
-    """:func:`lift` an :class:`N4SIDResult`, carrying its operating point and Q, R, S.
-
-    ``feedthrough`` defaults to whether the identification estimated D.
-    """
-    return lift(
-        result.A, result.B, result.C, result.D, dt=dt, inputs=inputs, outputs=outputs,
-        feedthrough=result.feedthrough if feedthrough is None else feedthrough,
-        u0=result.u0, y0=result.y0, Q=result.Q, R=result.R, S=result.S, fit=fit,
-        source=source, measured=measured, max_cond=max_cond,
-    )
