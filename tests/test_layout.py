@@ -18,7 +18,7 @@ MAY_IMPORT = {
     "evie_model": {"evie_ros_common"},
     "evie_sim_node": {"evie_ros_common"},
     "evie_estimator": {"evie_ros_common", "evie_bag", "evie_model"},
-    "evie_controller": {"evie_ros_common", "evie_model", "evie_estimator"},
+    "evie_controller": {"evie_ros_common", "evie_model"},
     "evie_bringup": {"evie_ros_common", "evie_bag", "evie_model", "evie_sim_node",
                      "evie_estimator", "evie_controller"},
 }

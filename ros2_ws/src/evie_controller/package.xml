@@ -12,7 +12,6 @@
   <exec_depend>evie_ros_common</exec_depend>
   <!-- model_file.load_model and the LiftedModel the design reads -->
   <exec_depend>evie_model</exec_depend>
-  <exec_depend>evie_estimator</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
@@ -21,6 +20,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-control</exec_depend>
 
+  <!-- the tests' shipped default model lies in evie_estimator's share -->
+  <test_depend>evie_estimator</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evie_estimator.observers.runtime import Status
+from evie_model.status import Status
 
 from .law import LqrLaw
 from .mpc import MpcLaw

@@ -29,7 +29,7 @@ PARAMETERS: dict[str, Param] = {
     "autostart": Param(True, "configure and activate at start (a standalone node); false = "
                        "start unconfigured and wait for the lifecycle transitions (the "
                        "stack drives them through change_state)", read_only=True),
-    "model_file": Param("", "lifted model YAML; '' = evie_estimator's shipped default model",
+    "model_file": Param("", "lifted model YAML; '' = the shipped default model",
                          read_only=True),
     "mode": Param("lqr", "control law: lqr | pid | constant | mpc", choices=MODES),
     "height_setpoint": Param(3.0e-3, "[m] commanded gap; refused outside the usable range",

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from evie_estimator.observers.runtime import Status
+from evie_model.status import Status
 
 from .factory import ControllerConfig, build_fallback
 from .law import LawOutput

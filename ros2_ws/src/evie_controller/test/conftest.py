@@ -37,7 +37,7 @@ def known_system(feedthrough: float = 0.4, seed: int = 1):
 
 
 def lifted_model(A, B, C, D) -> LiftedModel:
-    """The known system as evie_estimator's LiftedModel (feedthrough form)."""
+    """The known system as evie_model's LiftedModel (feedthrough form)."""
     return lift(A, B, C, D, dt=DT, u0=np.array([U0, 0.0]), y0=Y0, feedthrough=True)
 
 

@@ -12,7 +12,7 @@ from evie_controller.errors import LimitsError
 from evie_controller.factory import ControllerConfig, build_fallback, build_law
 from evie_controller.law import ActuatorLimits, SetpointRange
 from evie_controller.runtime import ControllerRuntime
-from evie_estimator.observers.runtime import Status
+from evie_model.status import Status
 
 from .conftest import DT, Y0, known_system, lifted_plant
 

@@ -20,11 +20,12 @@ from evie_estimator.identification.validation import evaluate
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.measurement_gate import GateConfig
-from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_model.dictionary import RbfDictionary, generic_dictionary
 from evie_model.dictionary_model import DictionaryModel
 from evie_model.errors import ModelError, UnobservableError
 from evie_model.lifted import OUTPUTS
+from evie_model.status import Status
 
 DT = 0.01
 DT_NS = 10_000_000

@@ -12,8 +12,9 @@ import pytest
 from evie_estimator.errors import ObserverModelError
 from evie_estimator.observers.config import make_estimator, resolve_values, runtime_config
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
-from evie_estimator.observers.runtime import ObserverRuntime, Status
+from evie_estimator.observers.runtime import ObserverRuntime
 from evie_model.model_file import load_model, resolve_model_path
+from evie_model.status import Status
 from evie_ros_common.robot import K_THRUST
 from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import RuntimeConfig as SimConfig

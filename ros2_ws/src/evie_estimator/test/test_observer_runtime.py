@@ -12,8 +12,9 @@ from evie_estimator.errors import ObserverModelError
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.measurement_gate import GateConfig
-from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig, Status
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_model.lifted import LiftedModel, lift
+from evie_model.status import Status
 from evie_model.timebase import TimeLine
 
 DT = 0.01

@@ -17,11 +17,12 @@ from evie_estimator.observers.model_check import (
     null_moments,
     window_statistics,
 )
-from evie_estimator.observers.runtime import ObserverRuntime, Status
+from evie_estimator.observers.runtime import ObserverRuntime
 from evie_estimator.observers.trust import error_model_of
 from evie_model.error_model import FEATURES, ErrorModel, feature_matrix
 from evie_model.errors import ModelError, ModelFileError
 from evie_model.model_file import load_model, resolve_model_path, save_model
+from evie_model.status import Status
 
 NF = len(FEATURES)
 

@@ -41,8 +41,9 @@ from evie_estimator.observers.dictionary_observer import DictionaryObserver
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.measurement_gate import _MEDIAN_ABS, GateConfig
 from evie_estimator.observers.model_check import CLIP, ModelCheck, _tau2
-from evie_estimator.observers.runtime import KNOWN_INPUTS, RuntimeConfig, Status
+from evie_estimator.observers.runtime import KNOWN_INPUTS, RuntimeConfig
 from evie_model.error_model import AFTER_PUSH, FEATURES, feature_rows
+from evie_model.status import Status
 
 __all__ = ["BatchedObserver", "BatchedCheck", "estimator_support"]
 

@@ -43,7 +43,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -54,12 +53,12 @@ from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGat
 from evie_estimator.observers.model_check import CheckConfig
 from evie_estimator.observers.trust import EstimateTrust
 from evie_model.error_model import ErrorModel
+from evie_model.status import Status
 from evie_model.timebase import InputHold, InputKind, TimeLine
 from evie_ros_common.robot import K_THRUST
 
 __all__ = [
     "Estimator",
-    "Status",
     "RuntimeConfig",
     "Estimate",
     "ObserverRuntime",
@@ -124,15 +123,6 @@ class Estimator(Protocol):
     def snapshot(self) -> Any: ...
 
     def restore(self, snapshot: Any) -> None: ...
-
-
-class Status(IntEnum):
-    """Estimate status; the values are ``evie_msgs/GroundEffectEstimate.STATUS_*``."""
-
-    OK = 0
-    STALE = 1
-    DEGRADED = 2
-    MISMATCH = 3
 
 
 @dataclass(frozen=True)
