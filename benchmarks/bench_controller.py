@@ -15,7 +15,7 @@ from evie_controller.design import LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
-from evie_sim_node.plant_params import PlantParams
+from evie_model.plant_params import PlantParams
 
 
 def best_of(fn, repeat: int = 5, number: int = 1) -> float:

@@ -77,8 +77,8 @@ def _excitation(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
 
 
 def _plant_run(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.open_loop import simulate_scenario
-    from evie_sim_node.plant_params import PlantParams
 
     volts, force = _excitation(n, np.random.default_rng(seed))
     r = simulate_scenario(PlantParams(), DT, (n - 1) * DT, volts, force, seed=seed)

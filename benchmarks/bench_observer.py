@@ -85,7 +85,7 @@ def dictionary_model(dt: float):
 
     from evie_estimator.identification.dictionary_fit import identify_dictionary
     from evie_estimator.identification.records import Record
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), 0.01, 60.0,
                                np.random.default_rng(3))
@@ -189,8 +189,8 @@ def core_costs(n: int = 20000) -> dict[str, float]:
         return run
 
     from evie_estimator.observers.ekf import PhysicsEKF
-    from evie_sim_node.plant import Plant
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant import Plant
+    from evie_model.plant_params import PlantParams
 
     ekf = PhysicsEKF(Plant(PlantParams()), 0.01)
     ekf.reset((1.46e-3, 0.0))

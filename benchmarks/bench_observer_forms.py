@@ -61,7 +61,7 @@ from evie_estimator.observers.gains import (  # noqa: E402
 from evie_model.errors import EvieModelError  # noqa: E402
 from evie_model.lifted import OUTPUTS  # noqa: E402
 from evie_model.linsys import nrmse_fit  # noqa: E402
-from evie_sim_node.plant import Plant  # noqa: E402
+from evie_model.plant import Plant  # noqa: E402
 
 CLOSED_LOOP = fc.SCENARIO.parent / "closed_loop.yaml"
 DT = 0.01

@@ -193,8 +193,8 @@ def _targets(r: dict[str, Any], clean: dict[str, Any]) -> list[tuple[str, str, b
 
 def _bias_why(r: dict[str, Any], step: float, t_from: float) -> str:
     """The bias case's Fg error against what the plant's Fg does over the bias."""
-    from evie_sim_node.plant import Plant
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant import Plant
+    from evie_model.plant_params import PlantParams
 
     raw = yaml.safe_load(SCENARIO.read_text())
     plant = Plant(PlantParams(net_weight=raw["sim"]["net_weight"]))

@@ -21,10 +21,10 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import simulate, simulate_batch
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 T12 = 2.43e-3 * 144.0
 DT, DURATION, PUSH = 1e-3, 10.0, (1.0, 0.1, -5.0)

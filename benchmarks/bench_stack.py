@@ -99,7 +99,7 @@ def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     from evaluation import identify_from_plant
 
     from evie_model.model_file import save_model
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant_params import PlantParams
 
     params = PlantParams(net_weight=W_NET)
     paths = {}

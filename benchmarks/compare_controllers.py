@@ -63,9 +63,9 @@ from evie_controller.metadata import usable_setpoints
 from evie_controller.mpc import MpcLaw, MpcSettings
 from evie_controller.pid import PidGains, PidLaw
 from evie_model.model_file import thrust_coefficient
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
-from evie_sim_node.plant_params import PlantParams
 
 H0 = 3.0e-3
 BAND = 1.0e-4

@@ -113,7 +113,7 @@ def run_closed_loop(
 
     Parameters
     ----------
-    params : evie_sim_node.plant_params.PlantParams
+    params : evie_model.plant_params.PlantParams
         The true plant.
     model : evie_model.lifted.LiftedModel or DictionaryModel or None
         Model the observer runs (and the law was designed on); None when `observer` is
@@ -270,7 +270,7 @@ def run_scenario(scenario: Any, model: Any, *, observer: Any = None,
     Returns
     -------
     ClosedLoopRun
-    evie_sim_node.plant_params.PlantParams
+    evie_model.plant_params.PlantParams
         The plant it ran.
     """
     params = scenario_params(scenario)

@@ -41,7 +41,7 @@ from evie_estimator.identification.records import records_from_arrays
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_model.lifted import OUTPUTS
 from evie_model.linsys import nrmse_fit
-from evie_sim_node.plant_params import PlantParams
+from evie_model.plant_params import PlantParams
 
 SCENARIO = (Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "evie_bringup"
             / "scenarios" / "excitation.yaml")

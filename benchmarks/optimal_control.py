@@ -2,7 +2,7 @@ r"""The clairvoyant optimum of a benchmark case: the best pump voltages for the 
 
 The physical limit a law is measured against in ``compare_controllers.py``. The plant is the
 simulator's own (``evie_sim_node.integrate.simulate`` and ``integrate_step`` on
-``evie_sim_node.plant.Plant``: RK4 with ``ceil(dt / max_step)`` sub-steps and the pushes'
+``evie_model.plant.Plant``: RK4 with ``ceil(dt / max_step)`` sub-steps and the pushes'
 exact edges), sampled every ``dt`` with the voltage held over each step (zero-order hold).
 The disturbance and the state are known exactly (no sensor, no observer); the commands are
 those of the pump, the laws' ``ActuatorLimits``:
@@ -41,10 +41,10 @@ from numpy.typing import NDArray
 from scipy.optimize import linprog
 
 from evie_controller.law import ActuatorLimits
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import integrate_step, simulate, substeps_for
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 __all__ = ["OptimumProblem", "OptimumResult", "Replay", "solve_optimum", "pick_cases"]
 

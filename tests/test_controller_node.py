@@ -26,10 +26,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from evie_controller.controller_node import ControllerNode
 from evie_model.model_file import save_model
+from evie_model.plant_params import PlantParams
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth
 from evie_msgs.srv import ApplyForce
 from evie_ros_common.stamps import to_stamp
-from evie_sim_node.plant_params import PlantParams
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 W_NET = 0.315

@@ -20,9 +20,9 @@ from evie_controller.errors import SetpointError
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
-from evie_sim_node.plant_params import PlantParams
 
 W_NET = 0.315
 PARAMS = PlantParams(net_weight=W_NET)
@@ -142,7 +142,7 @@ def test_constant_voltage_has_steady_error_under_weight_change(model, plant, set
 
 
 def _phi(h):
-    from evie_sim_node.plant import Plant
+    from evie_model.plant import Plant
 
     p = Plant(PARAMS)
     fb = p.forces(np.array([h, 0.0]), np.array([12.0, 0.0]))

@@ -16,15 +16,15 @@ MAY_IMPORT = {
     "evie_ros_common": set(),
     "evie_bag": set(),
     "evie_model": {"evie_ros_common"},
-    "evie_sim_node": {"evie_ros_common"},
+    "evie_sim_node": {"evie_ros_common", "evie_model"},
     "evie_estimator": {"evie_ros_common", "evie_bag", "evie_model"},
     "evie_controller": {"evie_ros_common", "evie_model"},
     "evie_bringup": {"evie_ros_common", "evie_bag", "evie_model", "evie_sim_node",
                      "evie_estimator", "evie_controller"},
 }
-#: Imports a module may make inside a function only (optional: they say what to install):
-#: the physics EKF baseline (estimator ekf) runs the simulator's own plant model.
-OPTIONAL = {"evie_estimator.observers.config": {"evie_sim_node"}}
+#: Imports a module may make inside a function only (optional: they say what to install);
+#: none today (the physics EKF baseline runs evie_model's plant, a dependency).
+OPTIONAL: dict[str, set[str]] = {}
 #: The one part of rclpy a core may use: CDR serialisation of the messages a tool writes to
 #: a bag (simulate, import); it starts no node and needs no context.
 SERIALIZATION = "rclpy.serialization"

@@ -253,7 +253,7 @@ def dictionary_model_file(tmp_path_factory) -> Path:
 
     from evie_estimator.identification.pipeline import identify
     from evie_estimator.identification.records import Record
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, 60.0,
                                np.random.default_rng(4))
@@ -270,7 +270,7 @@ def _plant_record(N: int, seed: int):
     """Voltages, pushes and noisy h, w of the simulator's plant (a run the model never saw)."""
     from evaluation import identification_data
 
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant_params import PlantParams
 
     u, y = identification_data(PlantParams(net_weight=0.315), DT, N * DT + 1.5,
                                np.random.default_rng(seed))

@@ -250,9 +250,9 @@ def test_every_fig10_weight_and_a_rough_surface_start_with_the_default_fallback(
     """Round two's defaults refused a valid robot (net_weight 0.175 N: "pump_timeout_voltage =
     8.5 is outside its safe range [0, 6.651]"); 'auto' derives the fallback from the plant,
     20 % of thrust below its limit."""
+    from evie_model.plant_params import PlantParams
     from evie_ros_common.safety import FALLBACK_THRUST_MARGIN
     from evie_sim_node.analysis import fallback_voltage_range
-    from evie_sim_node.plant_params import PlantParams
 
     if "net_weight" in params:  # beta -> W_net at 12 V
         params = {**params, "net_weight": params["net_weight"] * PlantParams().thrust(12.0)}
@@ -314,7 +314,7 @@ def test_config_file_documents_every_parameter_with_its_default(ros_context):
 
     import yaml
 
-    from evie_sim_node.plant_params import PlantParams
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.sim_config import parameter_table
 
     path = Path(__file__).resolve().parents[1] / "ros2_ws/src/evie_sim_node/config/sim.yaml"

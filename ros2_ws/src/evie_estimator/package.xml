@@ -18,8 +18,8 @@
   <exec_depend>ament_index_python</exec_depend>
   <!-- the observer node's optional WrenchStamped external-force input -->
   <exec_depend>geometry_msgs</exec_depend>
-  <!-- the physics EKF baseline (estimator: ekf) runs the simulator's plant when it is
-       installed; the robot-side observer needs nothing of the simulator -->
+  <!-- the tests simulate their data with the simulator; the physics EKF baseline
+       (estimator: ekf) runs evie_model's plant, and nothing of the simulator ships here -->
   <test_depend>evie_sim_node</test_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>evie_msgs</exec_depend>
   <exec_depend>evie_ros_common</exec_depend>
+  <!-- the plant physics (parameters, ground force, drag, plant) -->
+  <exec_depend>evie_model</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -1,5 +1,5 @@
-"""The controller's messages (no rclpy: the offline tools use them too, as the simulator's
-``evie_sim_node.messages``)."""
+"""The controller's messages (no rclpy: the offline tools use them too, as they do the
+simulator's own messages module)."""
 
 from __future__ import annotations
 

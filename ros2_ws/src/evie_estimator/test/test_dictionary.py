@@ -44,8 +44,8 @@ def small_dictionary(**kw) -> RbfDictionary:
 def plant_record(duration: float, seed: int) -> tuple[Record, dict]:
     """The simulator's plant (beta 0.9 at 12 V) under random voltage levels with dither and
     alternating pushes, as records of the identification (docs/conventions.md)."""
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.open_loop import alternating_pushes, random_level_voltage, simulate_scenario
-    from evie_sim_node.plant_params import PlantParams
 
     rng = np.random.default_rng(seed)
     v = random_level_voltage(int(round(duration / DT)) + 1, DT, (9.0, 15.0), (0.4, 2.5), 0.15,

@@ -10,10 +10,10 @@ from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_model.linsys import nrmse_fit
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce, Push
 from evie_sim_node.open_loop import simulate_scenario
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 DT = 0.01
 

@@ -29,8 +29,8 @@ def plant_run(duration: float, seed: int, volts=(9.0, 15.0), push=(1.0, 5.0),
     """The simulator's plant under random voltage levels, dither and alternating pushes,
     sample-indexed as /evie/truth (docs/conventions.md; beta = 0.9, as evie_bringup's
     excitation scenario), with the commands that drove it (command k acts after t_k)."""
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.open_loop import alternating_pushes, random_level_voltage, simulate_scenario
-    from evie_sim_node.plant_params import PlantParams
 
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz

@@ -14,9 +14,9 @@ from evie_estimator.observers.config import make_estimator, resolve_values, runt
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.runtime import ObserverRuntime
 from evie_model.model_file import load_model, resolve_model_path
+from evie_model.plant_params import PlantParams
 from evie_model.status import Status
 from evie_ros_common.robot import K_THRUST
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import RuntimeConfig as SimConfig
 from evie_sim_node.runtime import SimRuntime
 from evie_sim_node.sensor_faults import SENSOR_DROPOUT, SENSOR_SPIKE, SensorFaults

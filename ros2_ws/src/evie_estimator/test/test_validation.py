@@ -51,8 +51,8 @@ def excitation(duration: float, seed: int, volts=(9.0, 15.0), every: float = 2.0
                x0: float = 2.7e-3) -> Record:
     """The simulator's plant (beta 0.9 at 12 V) under random voltage levels, dither and
     alternating pushes, with the sensors' noisy height and velocity as ``measured``."""
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.open_loop import alternating_pushes, random_level_voltage, simulate_scenario
-    from evie_sim_node.plant_params import PlantParams
 
     rng = np.random.default_rng(seed)
     v = random_level_voltage(int(round(duration / DT)) + 1, DT, volts, (0.4, 2.5), 0.15, rng)

@@ -3,7 +3,7 @@
 The observer's error covariance (``evie_estimator.observers.gains``) says how far the
 estimate strays from the model's own output when the model is right; it does not know how
 wrong the model is. identify measures that on data the model never saw (the cross-validation
-folds, ``evie_estimator.identification.error_fit``): the held-out errors of the observer's
+folds, the estimator's ``error_fit``): the held-out errors of the observer's
 estimates and its innovations. Both are strongly heteroscedastic (a drag estimate is off by
 newtons during a push into the surface and by millinewtons at rest), so the error variance
 is a function of where the robot is, from features of the sample known before its update:

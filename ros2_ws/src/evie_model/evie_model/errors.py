@@ -10,6 +10,8 @@ __all__ = [
     "UnobservableError",
     "ModelError",
     "ModelFileError",
+    "ParameterError",
+    "GroundForceTableError",
 ]
 
 
@@ -46,3 +48,42 @@ class ModelFileError(ModelError):
         ModelError.__init__(self, key, reason)
         if path is not None:
             self.args = (f"{path}: {key}: {reason}",)
+
+
+class ParameterError(EvieModelError):
+    """A plant, sensor or scenario parameter is invalid.
+
+    Parameters
+    ----------
+    field : str
+        Name of the offending parameter (as spelled in the dataclass / ROS parameter).
+    reason : str
+        Why the value is refused, e.g. ``"must be > 0, got -0.3"``.
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"parameter '{field}': {reason}")
+
+
+class GroundForceTableError(EvieModelError):
+    """A ground-force table (CSV of h [m], Fg [N]) is malformed.
+
+    Parameters
+    ----------
+    source : str
+        File name (or ``"<array>"``) of the table.
+    row : int or None
+        1-based data row (after the header) that is wrong; None when the whole table is at
+        fault (too few rows, wrong columns).
+    reason : str
+        What is wrong.
+    """
+
+    def __init__(self, source: str, row: int | None, reason: str) -> None:
+        self.source = source
+        self.row = row
+        self.reason = reason
+        where = f"row {row}" if row is not None else "table"
+        super().__init__(f"ground-force table {source}: {where}: {reason}")

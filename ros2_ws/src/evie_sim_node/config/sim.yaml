@@ -109,7 +109,7 @@ evie_sim:
     start_settle: 0.25
     # [s] wall time; after /evie_sim/start, start anyway once this long has passed, naming the unmatched endpoints [read-only]
     start_match_timeout: 5.0
-    # --- plant (evie_sim_node.plant_params.PlantParams; docs/design.md's defaults)
+    # --- plant (evie_model.plant_params.PlantParams; docs/design.md's defaults)
     # - mass and geometry
     # [kg] moving mass
     mass: 0.3

@@ -9,9 +9,9 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.errors import ParameterError
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 __all__ = [
     "Equilibrium",

@@ -8,7 +8,7 @@ their common output grid ``t_k = k dt``:
 
 - the plant: the same RK4 sub-steps (:func:`evie_sim_node.integrate.rk4_heave`) on arrays of
   shape (N,), with every coefficient an array over the runs (the same arithmetic, term by
-  term, as :meth:`evie_sim_node.plant.Plant.scalar_accel`: only ``exp`` may differ in the
+  term, as :meth:`evie_model.plant.Plant.scalar_accel`: only ``exp`` may differ in the
   last bit); a run whose external force jumps inside a step (a push starts or ends, a
   buoyancy change) is stepped alone that step by :func:`~evie_sim_node.integrate.integrate_step`
   with its own scalar plant, exactly as the single run splits its sub-steps there;
@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evie_sim_node.ground_force import ForwardMotionGroundForce, JetGroundForce, make_ground_force
+from evie_model.ground_force import ForwardMotionGroundForce, JetGroundForce, make_ground_force
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.integrate import integrate_step, rk4_heave
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import _STATE_BOUND, SimRuntime
 from evie_sim_node.sim_config import SimSetup
 

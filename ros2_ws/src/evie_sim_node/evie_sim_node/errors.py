@@ -1,16 +1,23 @@
-"""Named errors of the EVIE plant core: every refusal says which field or row and why."""
+"""Named errors of the EVIE simulator core: every refusal says which field or row and why.
+
+The plant physics (``evie_model``: parameters, ground force, drag) raises the model layer's
+``evie_model.errors.ParameterError`` and ``GroundForceTableError``; a sensor, scenario or
+simulator parameter raises this package's :class:`ParameterError`, which is both a
+:class:`SimError` and the model layer's ``ParameterError``."""
 
 from __future__ import annotations
 
-__all__ = ["SimError", "ParameterError", "GroundForceTableError"]
+from evie_model import errors as _model
+
+__all__ = ["SimError", "ParameterError"]
 
 
 class SimError(ValueError):
     """Base of every error the simulator core raises on bad input."""
 
 
-class ParameterError(SimError):
-    """A plant, sensor or scenario parameter is invalid.
+class ParameterError(SimError, _model.ParameterError):
+    """A sensor, scenario or simulator parameter is invalid.
 
     Parameters
     ----------
@@ -19,30 +26,3 @@ class ParameterError(SimError):
     reason : str
         Why the value is refused, e.g. ``"must be > 0, got -0.3"``.
     """
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"parameter '{field}': {reason}")
-
-
-class GroundForceTableError(SimError):
-    """A ground-force table (CSV of h [m], Fg [N]) is malformed.
-
-    Parameters
-    ----------
-    source : str
-        File name (or ``"<array>"``) of the table.
-    row : int or None
-        1-based data row (after the header) that is wrong; None when the whole table is at
-        fault (too few rows, wrong columns).
-    reason : str
-        What is wrong.
-    """
-
-    def __init__(self, source: str, row: int | None, reason: str) -> None:
-        self.source = source
-        self.row = row
-        self.reason = reason
-        where = f"row {row}" if row is not None else "table"
-        super().__init__(f"ground-force table {source}: {where}: {reason}")

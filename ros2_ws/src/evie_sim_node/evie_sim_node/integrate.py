@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from evie_model.plant import ForceBreakdown, Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
-from evie_sim_node.plant import ForceBreakdown, Plant
-from evie_sim_node.plant_params import PlantParams
 
 __all__ = ["rk4_step", "rk4_heave", "substeps_for", "integrate_step", "simulate", "simulate_batch",
            "SimResult", "InputLike"]

@@ -9,12 +9,12 @@ from typing import Any
 
 import numpy as np
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate, substeps_for
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.sensors import SensorParams, measure_series
 
 __all__ = ["simulate_scenario", "step_schedule", "held_levels", "prbs_voltage",

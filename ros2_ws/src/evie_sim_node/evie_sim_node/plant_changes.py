@@ -21,10 +21,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from evie_model.errors import ParameterError as PlantParameterError
+from evie_model.plant_params import PlantParams, plant_parameter_table
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import coerce, quote
 from evie_sim_node.errors import ParameterError
-from evie_sim_node.plant_params import PlantParams, plant_parameter_table
 
 __all__ = ["PlantChange", "parse_plant_changes", "format_plant_change", "schedule"]
 
@@ -118,7 +119,7 @@ def schedule(plant: PlantParams, changes: Sequence[PlantChange]
     for change in changes:
         try:
             current = current.replace(**change.values)
-        except ParameterError as exc:
+        except PlantParameterError as exc:
             raise ParameterError(exc.field, f"{exc.reason} (plant change at "
                                  f"{change.time:g} s)") from None
         out.append((float(change.time), current))

@@ -7,12 +7,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import regime
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import integrate_step, substeps_for
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.sensors import Measurement, Sensor, SensorParams
 
 __all__ = ["RuntimeConfig", "TruthSample", "Counters", "SimRuntime"]

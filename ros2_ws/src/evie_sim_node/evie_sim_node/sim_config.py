@@ -10,13 +10,14 @@ from typing import Any
 
 import numpy as np
 
+from evie_model.errors import ParameterError as PlantParameterError
+from evie_model.plant_params import PlantParams, plant_parameter_table
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.sources import source_param
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.errors import ParameterError, SimError
 from evie_sim_node.plant_changes import parse_plant_changes, schedule
-from evie_sim_node.plant_params import PlantParams, plant_parameter_table
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
 from evie_sim_node.sensor_faults import SensorFaults
 from evie_sim_node.sensors import HEIGHT_NOISE, VELOCITY_NOISE, SensorParams
@@ -150,9 +151,12 @@ def build_setup(values: Mapping[str, Any]) -> SimSetup:
         full = resolve(parameter_table(), values)
     except ParameterValueError as exc:
         raise SimError(f"parameter {exc}") from None
-    plant = PlantParams.from_dict({k: full[k] for k in PlantParams.field_names()})
+    try:
+        plant = PlantParams.from_dict({k: full[k] for k in PlantParams.field_names()})
+    except PlantParameterError as exc:  # the plant's own (evie_model): a SimError here too
+        raise ParameterError(exc.field, exc.reason) from None
     if plant.ground_force == "table":
-        from evie_sim_node.ground_force import make_ground_force
+        from evie_model.ground_force import make_ground_force
 
         make_ground_force(plant)  # a bad table refuses here, naming the row
     fallback, derived = pump_fallback(plant, full["pump_timeout_voltage"])

@@ -15,6 +15,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from evie_model.errors import EvieModelError
 from evie_msgs.msg import PumpCommand, SimTruth, VerticalState
 from evie_msgs.srv import ApplyForce, StartSimulation
 from evie_ros_common import diagnostics
@@ -97,7 +98,7 @@ class SimNode(Node):
             values = declare(self, self._table)
         except ParameterValueError as exc:
             raise SimError(f"parameter {exc}") from None
-        self._setup = build_setup(values)  # raises SimError: main() reports it in one line
+        self._setup = build_setup(values)  # SimError, EvieModelError: main() says it in one line
         for note in self._setup.notes:  # a safety limit the override let through
             self.get_logger().warning(note)
         for line in self._setup.derived:
@@ -167,7 +168,7 @@ class SimNode(Node):
         try:
             self._pending = build_setup(merge_changes(self._table, self._setup.values,
                                                       params))
-        except (ParameterValueError, SimError) as exc:
+        except (ParameterValueError, SimError, EvieModelError) as exc:
             self._pending = None
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -324,7 +325,7 @@ class SimNode(Node):
     def _step_and_publish(self) -> bool:
         try:
             truth, due = self._runtime.step()
-        except SimError as exc:
+        except (SimError, EvieModelError) as exc:  # the plant's (evie_model) too
             self._failed = str(exc)
             self.get_logger().error(f"simulation stopped: {exc}")
             return True
@@ -433,7 +434,7 @@ class SimNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Run the node until Ctrl-C; exit 2 with one line when it cannot start."""
     return run_node(SimNode, "evie_sim",
-                    (SimError, rclpy.exceptions.ParameterException, TypeError),
+                    (SimError, EvieModelError, rclpy.exceptions.ParameterException, TypeError),
                     args=args, failure_code=2)
 
 

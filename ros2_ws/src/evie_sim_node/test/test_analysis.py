@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import (
     equilibria,
     linearise,
@@ -16,8 +18,6 @@ from evie_sim_node.analysis import (
 )
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 T12 = 2.43e-3 * 144.0
 

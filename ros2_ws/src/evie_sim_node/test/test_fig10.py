@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import classify_push_response, equilibria
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import simulate_batch
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 BETAS = (1.6, 0.9, 0.5, 0.25)
 T12 = 2.43e-3 * 144.0

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import rk4_step, simulate, simulate_batch
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 
 
 def test_rk4_step_on_harmonic_oscillator():

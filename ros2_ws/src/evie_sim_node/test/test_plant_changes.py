@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
+from evie_model.plant_params import PlantParams
 from evie_ros_common.errors import ParameterValueError
 from evie_sim_node.errors import ParameterError, SimError
 from evie_sim_node.plant_changes import format_plant_change, parse_plant_changes, schedule
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.sim_config import build_setup, make_runtime
 
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.errors import ParameterError
 from evie_sim_node.integrate import simulate
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
 from evie_sim_node.sensors import SensorParams
 
@@ -123,8 +123,8 @@ def test_the_safe_fallback_keeps_the_film_through_a_push_away(fallback, escapes)
     """With nobody commanding the pump, the fallback voltage and a +3 N push for 50 ms away
     from the surface: at or below the safety limit (8.92 V for W_net 0.315 N) the robot is
     thrown to about 2 cm and falls back onto its film; at 12 and 15 V it leaves for good."""
+    from evie_model.plant_params import PlantParams
     from evie_sim_node.analysis import fallback_voltage_range
-    from evie_sim_node.plant_params import PlantParams
 
     params = PlantParams(net_weight=0.315)
     assert fallback_voltage_range(params)[1] == pytest.approx(8.923, abs=1e-3)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce
 from evie_sim_node.integrate import substeps_for
 from evie_sim_node.open_loop import (
@@ -13,7 +14,6 @@ from evie_sim_node.open_loop import (
     simulate_scenario,
     step_schedule,
 )
-from evie_sim_node.plant_params import PlantParams
 
 
 def test_signals_are_consistent_and_seeded():

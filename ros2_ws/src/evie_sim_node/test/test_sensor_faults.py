@@ -8,9 +8,9 @@ import struct
 import numpy as np
 import pytest
 
+from evie_model.plant_params import PlantParams
 from evie_ros_common.robot import RANGE_RATE_HZ, SLOPE_WINDOW
 from evie_sim_node.errors import ParameterError, SimError
-from evie_sim_node.plant_params import PlantParams
 from evie_sim_node.runtime import RuntimeConfig, SimRuntime
 from evie_sim_node.sensor_faults import (
     SENSOR_BIAS,

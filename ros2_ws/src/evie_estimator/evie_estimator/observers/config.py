@@ -47,7 +47,7 @@ PARAMETERS: dict[str, Param] = {
     "ekf_disturbance": Param(False, "estimator ekf: also estimate an unknown extra force as a "
                               "random walk (for runs where the push is not known)",
                               read_only=True),
-    "ekf_plant_file": Param("", "estimator ekf: the plant's parameters (evie_sim_node "
+    "ekf_plant_file": Param("", "estimator ekf: the plant's parameters (evie_model "
                              "PlantParams YAML, flat or the simulator's params file); '' = the "
                              "simulator's defaults", read_only=True),
     "period": Param(0.0, "[s] timer period; 0 = the model's dt. Any other value must equal "
@@ -191,8 +191,8 @@ def safety_note(v: Mapping[str, Any]) -> str:
 def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -> Estimator:
     """The estimator the parameters ask for, designed on ``model``.
 
-    ``estimator: ekf`` needs the simulator's physics (``evie_sim_node``, not a dependency of
-    this package: the EKF is a baseline for simulated runs). ``form``: ``model`` is the
+    ``estimator: ekf`` runs the plant physics of the model layer (``evie_model.plant``, the
+    simulator's own; the EKF is a baseline for simulated runs). ``form``: ``model`` is the
     file's own form, ``dictionary`` needs a dictionary-lifted model, ``feedthrough`` and
     ``paper`` run the lifted model (the file's, or the one a dictionary file carries).
 
@@ -203,14 +203,9 @@ def make_estimator(v: Mapping[str, Any], model: LiftedModel | DictionaryModel) -
         form the model file does not hold.
     """
     if v["estimator"] == "ekf":
-        try:
-            from evie_sim_node.plant import Plant
-            from evie_sim_node.plant_params import PlantParams
-        except ImportError:
-            raise ObserverModelError("estimator ekf needs the simulator package "
-                                     "evie_sim_node (its physics) installed") from None
-
         from evie_estimator.observers.ekf import EKFConfig, PhysicsEKF
+        from evie_model.plant import Plant
+        from evie_model.plant_params import PlantParams
 
         plant_file = v["ekf_plant_file"]
         params = PlantParams.from_yaml(plant_file) if plant_file else PlantParams()

@@ -1,7 +1,7 @@
 """Extended Kalman filter on the simulator's true physics: the upper-bound baseline for Fg, Fd.
 
 The EKF knows what the lifted observer has to learn from data: the plant of
-``evie_sim_node.plant.Plant`` (ground-force shape phi(h), drag law, contact, mass),
+``evie_model.plant.Plant`` (ground-force shape phi(h), drag law, contact, mass),
 
     dh/dt = w,    Sz dw/dt = -W_net + k_T V^2 + Fg(h, V) + Fd(h, w) + F_c(h, w) + F_ext + d,
 
@@ -28,7 +28,7 @@ __all__ = ["EKFConfig", "HeavePlant", "PhysicsEKF"]
 
 
 class HeavePlant(Protocol):
-    """What the EKF needs of a plant (``evie_sim_node.plant.Plant`` is one; this package
+    """What the EKF needs of a plant (``evie_model.plant.Plant`` is one; this package
     does not depend on the simulator)."""
 
     @property
@@ -82,7 +82,7 @@ class PhysicsEKF:
     Parameters
     ----------
     plant : HeavePlant
-        The physics (e.g. ``evie_sim_node.plant.Plant``, a single parameter set).
+        The physics (e.g. ``evie_model.plant.Plant``, a single parameter set).
     dt : float
         Sample time [s].
     config : EKFConfig, optional

@@ -1,5 +1,5 @@
 """The observer's messages from its core's estimates (no rclpy: the offline tools use them too,
-as the simulator's ``evie_sim_node.messages``)."""
+as they do the simulator's own messages module)."""
 
 from __future__ import annotations
 

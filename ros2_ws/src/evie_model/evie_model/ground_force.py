@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from evie_model.errors import GroundForceTableError, ParameterError
+from evie_model.plant_params import PlantParams, param_value
 from evie_ros_common.errors import FileRefusedError
 from evie_ros_common.files import read_text_file
 from evie_ros_common.robot import K_THRUST
-from evie_sim_node.errors import GroundForceTableError, ParameterError
-from evie_sim_node.plant_params import PlantParams, param_value
 
 #: Largest ground-force table file [bytes] (a CFD curve of thousands of rows is 100 kB).
 MAX_TABLE_BYTES = 2**20

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from evie_sim_node.errors import ParameterError, SimError
-from evie_sim_node.plant_params import PlantParams
+from evie_model.errors import EvieModelError, ParameterError
+from evie_model.plant_params import PlantParams
 
 
 class TestDefaults:
@@ -44,7 +44,7 @@ class TestValidation:
         with pytest.raises(ParameterError, match=match) as info:
             PlantParams(**{field: value})
         assert info.value.field == field
-        assert isinstance(info.value, SimError) and isinstance(info.value, ValueError)
+        assert isinstance(info.value, EvieModelError) and isinstance(info.value, ValueError)
 
     def test_v_max_must_exceed_v_min(self):
         with pytest.raises(ParameterError, match="v_max.*v_min"):
@@ -95,5 +95,6 @@ class TestLoading:
     def test_shipped_config_loads(self):
         from pathlib import Path
 
-        cfg = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
+        # the simulator's shipped parameters (its package beside this one in ros2_ws/src)
+        cfg = Path(__file__).resolve().parents[2] / "evie_sim_node" / "config" / "sim.yaml"
         assert PlantParams.from_yaml(cfg) == PlantParams()

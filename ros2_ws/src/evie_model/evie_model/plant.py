@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from evie_sim_node.drag import Drag, make_drag
-from evie_sim_node.ground_force import GroundForce, make_ground_force
-from evie_sim_node.plant_params import PlantParams, param_value
+from evie_model.drag import Drag, make_drag
+from evie_model.ground_force import GroundForce, make_ground_force
+from evie_model.plant_params import PlantParams, param_value
 
 __all__ = ["Plant", "ForceBreakdown", "ScalarAccel"]
 

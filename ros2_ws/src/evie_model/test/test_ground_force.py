@@ -4,14 +4,14 @@
 import numpy as np
 import pytest
 
-from evie_sim_node.errors import GroundForceTableError, ParameterError
-from evie_sim_node.ground_force import (
+from evie_model.errors import GroundForceTableError, ParameterError
+from evie_model.ground_force import (
     ForwardMotionGroundForce,
     JetGroundForce,
     TabulatedGroundForce,
     make_ground_force,
 )
-from evie_sim_node.plant_params import PlantParams
+from evie_model.plant_params import PlantParams
 
 H = np.linspace(0.0, 0.1, 100001)
 
@@ -151,8 +151,8 @@ def test_a_table_error_never_quotes_the_file(tmp_path):
     and why, and nothing of its contents."""
     import pytest
 
-    from evie_sim_node.errors import GroundForceTableError
-    from evie_sim_node.ground_force import TabulatedGroundForce
+    from evie_model.errors import GroundForceTableError
+    from evie_model.ground_force import TabulatedGroundForce
 
     secret = tmp_path / "secret.txt"
     secret.write_text("root:x:0:0:TOPSECRET:/root:/bin/bash\nPATH=/very/secret\n")

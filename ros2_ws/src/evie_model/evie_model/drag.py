@@ -6,8 +6,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from evie_sim_node.errors import ParameterError
-from evie_sim_node.plant_params import PlantParams, param_value
+from evie_model.errors import ParameterError
+from evie_model.plant_params import PlantParams, param_value
 
 __all__ = [
     "Drag",

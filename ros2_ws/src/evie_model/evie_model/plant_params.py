@@ -9,10 +9,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from evie_model.errors import ParameterError
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import Param, coerce
 from evie_ros_common.robot import K_THRUST
-from evie_sim_node.errors import ParameterError
 
 __all__ = [
     "PlantParams",
@@ -36,7 +36,7 @@ class PlantParams:
     """Parameters of ``Sz dw/dt = -W_net + Fj(V) + Fg(h, V) + Fd(h, w) + F_c + F_ext``.
 
     All SI. Defaults are docs/design.md's estimated defaults. Validated at construction: a bad
-    value raises :class:`~evie_sim_node.errors.ParameterError` naming the field and the rule.
+    value raises :class:`~evie_model.errors.ParameterError` naming the field and the rule.
 
     Attributes
     ----------
@@ -249,9 +249,9 @@ MAX_PLANT_FILE_BYTES = 256 * 1024
 _CHOICES = {"drag_model": DRAG_MODELS, "ground_force": GROUND_FORCE_FAMILIES}
 #: Every field: its description (unit first) and the range a value must lie in. One source
 #: for the validation, the simulator node's parameter descriptors (which any ROS client sees
-#: and rclpy enforces) and config/sim.yaml (a test checks that the file agrees). The ranges
-#: bound what the fixed-step RK4 can integrate and a loop can survive (net_weight 1e9 N
-#: diverged the integration), not what is plausible for one robot.
+#: and rclpy enforces) and the simulator's config/sim.yaml (a test checks that the file
+#: agrees). The ranges bound what the fixed-step RK4 can integrate and a loop can survive
+#: (net_weight 1e9 N diverged the integration), not what is plausible for one robot.
 FIELDS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "mass": ("[kg] moving mass", (1e-3, 100.0)),
     "added_mass": ("[kg] heave added mass", (0.0, 100.0)),

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from evie_sim_node.plant import Plant
-from evie_sim_node.plant_params import PlantParams
+from evie_model.plant import Plant
+from evie_model.plant_params import PlantParams
 
 
 @pytest.fixture
