@@ -25,8 +25,8 @@ from evie_msgs.srv import ApplyForce
 from evie_ros_common.processes import stop_process
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ["evie_msgs", "evie_rmw_layout", "evie_ros_common", "evie_bag", "evie_sim_node",
-            "evie_estimator", "evie_controller", "evie_bringup"]
+PACKAGES = ["evie_msgs", "evie_rmw_layout", "evie_ros_common", "evie_bag", "evie_model",
+            "evie_sim_node", "evie_estimator", "evie_controller", "evie_bringup"]
 # Every executable named in docs/design.md: (package, executable).
 EXECUTABLES = [
     ("evie_sim_node", "sim_node"),
