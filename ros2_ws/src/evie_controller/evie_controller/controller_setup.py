@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from evie_estimator.models.model_file import check_node_dt, thrust_coefficient
+from evie_model.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.robot import K_THRUST
@@ -29,7 +29,7 @@ PARAMETERS: dict[str, Param] = {
     "autostart": Param(True, "configure and activate at start (a standalone node); false = "
                        "start unconfigured and wait for the lifecycle transitions (the "
                        "stack drives them through change_state)", read_only=True),
-    "model_file": Param("", "lifted model YAML; '' = evie_estimator's shipped default model",
+    "model_file": Param("", "lifted model YAML; '' = the shipped default model",
                          read_only=True),
     "mode": Param("lqr", "control law: lqr | pid | constant | mpc", choices=MODES),
     "height_setpoint": Param(3.0e-3, "[m] commanded gap; refused outside the usable range",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evie_controller.design import LiftedPlant
-from evie_estimator.models.lifted import LiftedModel, lift
+from evie_model.lifted import LiftedModel, lift
 
 DT = 0.01
 Y0 = np.array([3.0e-3, 0.0, -0.12, 0.0])
@@ -37,7 +37,7 @@ def known_system(feedthrough: float = 0.4, seed: int = 1):
 
 
 def lifted_model(A, B, C, D) -> LiftedModel:
-    """The known system as evie_estimator's LiftedModel (feedthrough form)."""
+    """The known system as evie_model's LiftedModel (feedthrough form)."""
     return lift(A, B, C, D, dt=DT, u0=np.array([U0, 0.0]), y0=Y0, feedthrough=True)
 
 
