@@ -51,10 +51,10 @@ one process and across processes); realtime 1 kHz in one process achieved with 0
 100 Hz latency median <= 1.5x the relay's; at 100 Hz across processes each node's CPU <= 2x a
 relay node's (the mean of its three).
 
-The models are of the form ``identify`` ships by default (``--lifting dictionary``), or the
-lifted N4SID form (``--lifting feedthrough``).
+The models are of the form ``identify`` ships by default (``--form dictionary``), or the
+lifted N4SID form (``--form feedthrough``).
 
-Run: python benchmarks/bench_stack.py [--seconds 60] [--lifting dictionary] [--keep DIR]
+Run: python benchmarks/bench_stack.py [--seconds 60] [--form dictionary] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ _STAMP = struct.Struct("<iI")
 
 
 # ------------------------------------------------------------------------------ models
-def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
+def build_models(workdir: Path, form: str) -> dict[float, Path]:
     """Identify the 100 Hz and 1 kHz models from offline simulator data; returns paths."""
     from evaluation import identify_from_plant
 
@@ -106,7 +106,7 @@ def build_models(workdir: Path, lifting: str) -> dict[float, Path]:
     for rate in (100.0, 1000.0):
         t0 = time.perf_counter()
         model = identify_from_plant(params, dt=1.0 / rate, duration=60.0, seed=1,
-                                    lifting=lifting)
+                                    form=form)
         paths[rate] = save_model(model, workdir / f"model_{int(rate)}hz.yaml")
         lo, hi = model.source["operating_region"]["height"]
         print(f"model dt = {model.dt:g} s: identified from {model.source['samples']} samples "
@@ -538,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="realtime configurations to run, e.g. 1000:multi (default: all); "
                          "lockstep runs unless --no-lockstep")
     ap.add_argument("--no-lockstep", action="store_true")
-    ap.add_argument("--lifting", choices=("dictionary", "feedthrough"), default="dictionary",
+    ap.add_argument("--form", choices=("dictionary", "feedthrough"), default="dictionary",
                     help="the models' form (default dictionary: what identify ships)")
     ap.add_argument("--relay-executor", choices=("events", "single_threaded"),
                     default="events", help="executor of the relay chain's processes "
@@ -555,7 +555,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.seconds:g}; messages: {_message_sizes()}")
     t_start = time.monotonic()
     try:
-        models = build_models(workdir, args.lifting)
+        models = build_models(workdir, args.form)
         rows: list[tuple[Measured, Measured | None]] = []
         for rate, process in configs:
             for what in ("stack", "relay"):

@@ -12,10 +12,10 @@ the plant's unstable equilibrium of the law's final voltage (or in free stream).
 
     python benchmarks/compare_controllers.py [--cases 60] [--seed 7] [--model FILE]
                                              [--lqr Q_H,Q_W,Q_G,Q_D,Q_Z,R,R_D]
-                                             [--lifting feedthrough|dictionary]
+                                             [--form feedthrough|dictionary]
                                              [--reduction full|outputs]
 
-``--lifting dictionary`` identifies the dictionary-lifted model from the same 60 s and runs
+``--form dictionary`` identifies the dictionary-lifted model from the same 60 s and runs
 its observer; ``--reduction`` says what the LQR is designed on then: the whole
 lifted state (``full``, the estimate lifted through the dictionary) or its 4-output part
 linearised at the operating point (``outputs``; ``LiftedPlant.from_lifted``).
@@ -177,7 +177,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--height-max", type=float, default=MpcSettings.height_max,
                     help="MPC's highest predicted height [m]")
     ap.add_argument("--per-case", action="store_true", help="print every case")
-    ap.add_argument("--lifting", choices=("feedthrough", "dictionary"), default="feedthrough",
+    ap.add_argument("--form", choices=("feedthrough", "dictionary"), default="feedthrough",
                     help="model identified here (without --model)")
     ap.add_argument("--reduction", choices=REDUCTIONS, default="full",
                     help="design plant of a dictionary-lifted model (default full)")
@@ -202,14 +202,14 @@ def _first_model(args: argparse.Namespace, params: PlantParams) -> tuple[object,
         from evie_model.model_file import load_model
 
         return load_model(args.model), args.model
-    model = identify_from_plant(params, duration=60.0, seed=1, lifting=args.lifting)
-    return model, f"identify_from_plant(60 s, seed 1, {args.lifting})"
+    model = identify_from_plant(params, duration=60.0, seed=1, form=args.form)
+    return model, f"identify_from_plant(60 s, seed 1, {args.form})"
 
 
 def _second_model(args: argparse.Namespace, params: PlantParams) -> tuple[object, str]:
     model = identify_from_plant(params, duration=90.0, seed=args.second_seed,
-                                lifting=args.lifting, **USER_EXCITATION)
-    return model, (f"identify_from_plant(90 s, seed {args.second_seed}, {args.lifting}, "
+                                form=args.form, **USER_EXCITATION)
+    return model, (f"identify_from_plant(90 s, seed {args.second_seed}, {args.form}, "
                    f"user excitation {USER_EXCITATION})")
 
 

@@ -389,12 +389,12 @@ def scenario_excitation(scenario: Any, voltages: Any, dt: float) -> dict:
 
 
 def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, seed: int = 0,
-                        lifting: str = "feedthrough", **excitation: Any) -> Any:
+                        form: str = "feedthrough", **excitation: Any) -> Any:
     """A model of the true plant from `identification_data`, with the identified height
     range (2nd to 98th percentile) stored as ``source["operating_region"]["height"]``.
 
-    ``lifting="feedthrough"``: N4SID (order 4, with feedthrough) -> lift, a ``LiftedModel``;
-    ``lifting="dictionary"``: the dictionary-lifted model (EDMDc,
+    ``form="feedthrough"``: N4SID (order 4, with feedthrough) -> lift, a ``LiftedModel``;
+    ``form="dictionary"``: the dictionary-lifted model (EDMDc,
     ``evie_estimator.identification.dictionary_fit.identify_dictionary``), a ``DictionaryModel``.
 
     Returns
@@ -411,14 +411,14 @@ def identify_from_plant(params: Any, dt: float = 0.01, duration: float = 60.0, s
               "seed": int(seed), "duration": float(duration), "samples": int(u.shape[0]),
               "k_thrust": float(params.k_thrust), "input_delay": 1,
               "operating_region": {"height": [float(lo), float(hi)]}}
-    if lifting == "dictionary":
+    if form == "dictionary":
         from evie_estimator.identification.dictionary_fit import identify_dictionary
         from evie_estimator.identification.records import Record
 
         volts = np.sqrt(u[:, 0] / float(params.k_thrust))
         rec = Record(np.arange(len(u)) * dt, u, y, "plant", volts)
         return identify_dictionary([rec], dt=dt, source=source)
-    if lifting != "feedthrough":
-        raise ValueError(f"lifting must be 'feedthrough' or 'dictionary', got {lifting!r}")
+    if form != "feedthrough":
+        raise ValueError(f"form must be 'feedthrough' or 'dictionary', got {form!r}")
     result = n4sid(u, y, order=4, feedthrough=True)
     return lift_identified(result, dt=dt, source=source)

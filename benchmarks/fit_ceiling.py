@@ -147,7 +147,7 @@ def case(run: dict, dt: float, noisy: bool, memory: float, edges: np.ndarray) ->
     y = np.column_stack([run[name] for name in OUTPUTS])
     # Sample-indexed as /evie/truth (docs/conventions.md): identify reads them as they are.
     recs = records_from_arrays(run["t"], run["voltage"], run["external_force"], y)
-    ident = identify(recs, dt=dt, holdout=HOLDOUT, lifting="feedthrough")
+    ident = identify(recs, dt=dt, holdout=HOLDOUT, form="feedthrough")
     est, val = ident.estimation[0], ident.validation[0]
     meas = (np.column_stack([run["meas_height"], run["meas_velocity"]]) if noisy
             else y[:, :2])

@@ -35,7 +35,7 @@ LIMITS = ActuatorLimits(k_thrust=PARAMS.k_thrust, v_min=0.0, v_max=15.0, slew_ra
 @pytest.fixture(scope="module", params=["feedthrough", "dictionary"])
 def model(request):
     """The lifted N4SID model and the dictionary-lifted one, same data."""
-    return identify_from_plant(PARAMS, duration=60.0, seed=1, lifting=request.param)
+    return identify_from_plant(PARAMS, duration=60.0, seed=1, form=request.param)
 
 
 @pytest.fixture(scope="module")

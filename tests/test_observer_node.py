@@ -258,7 +258,7 @@ def dictionary_model_file(tmp_path_factory) -> Path:
     u, y = identification_data(PlantParams(net_weight=0.315), DT, 60.0,
                                np.random.default_rng(4))
     rec = Record(np.arange(len(u)) * DT, u, y, "plant", np.sqrt(u[:, 0] / KT))
-    ident = identify([rec], dt=DT, lifting="dictionary",
+    ident = identify([rec], dt=DT, form="dictionary",
                      dictionary_options={"n_rbf": 10, "ridge": 1e-4})
     path = tmp_path_factory.mktemp("observer") / "dictionary.yaml"
     save_model(ident.model.with_(source={**ident.model.source, "thrust_coefficient": KT}),

@@ -71,7 +71,7 @@ def _fit(y: np.ndarray, X: np.ndarray) -> tuple[float, float]:
 class TestTargets:
     def test_the_default_form_is_the_dictionary(self, excitation):
         ident, _, _ = excitation
-        assert ident.lifting == "dictionary" and ident.model.method == "edmdc"
+        assert ident.form == "dictionary" and ident.model.method == "edmdc"
 
     def test_excitation_held_out_with_sensor_noise(self, excitation):
         ident, val, meas = excitation

@@ -68,7 +68,7 @@ def data():
 @pytest.fixture(scope="module")
 def ident(data):
     est, val, _ = data
-    return identify([est], validation=[val], lifting="dictionary",
+    return identify([est], validation=[val], form="dictionary",
                     dictionary_options={"n_rbf": 10, "ridge": 1e-4})
 
 

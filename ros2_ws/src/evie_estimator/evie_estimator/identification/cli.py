@@ -17,7 +17,7 @@ voltage (thrust input k_T V^2), /evie/state the sensors' height and velocity (wh
 observer node is fed). Every form is identified from the same data: the dictionary-lifted
 model (state [h, w, Fg, Fd, g(h, w, thrust)] with a generic dictionary of Gaussian RBFs in
 height times {1, thrust, velocity}; EDMDc least squares or N4SID, --method), the lifted N4SID
-model (order 4) with feedthrough D, and the paper's D = 0 form. The form --lifting asks for is
+model (order 4) with feedthrough D, and the paper's D = 0 form. The form --form asks for is
 written to -o MODEL.yaml.
 
 Validation is run as the node runs: each form's observer is fed the measured height and
@@ -36,7 +36,7 @@ data: what they cover and what to record when they are not enough."""
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     from evie_estimator.identification.dictionary_search import N_RBF_GRID, RIDGE_GRID
-    from evie_estimator.identification.pipeline import LIFTINGS
+    from evie_estimator.identification.pipeline import MODEL_FORMS
     from evie_estimator.identification.records import DEFAULT_K_THRUST
     from evie_estimator.identification.validation import DEFAULT_FOLDS
     from evie_model.dictionary_model import METHODS
@@ -51,9 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.01, help="model sample time [s] (0.01)")
     p.add_argument("--horizon", type=int, default=None,
                    help="N4SID block rows i (default: chosen from the data)")
-    p.add_argument("--lifting", choices=LIFTINGS, default=None,
+    p.add_argument("--form", "--lifting", dest="form", choices=MODEL_FORMS, default=None,
                    help="form written: dictionary (default), feedthrough (lifted N4SID with "
-                        "D) or paper (D = 0)")
+                        "D) or paper (D = 0), as the observer's parameter form names them "
+                        "(--lifting: its former name)")
     p.add_argument("--method", choices=METHODS, default="edmdc",
                    help="identification of the dictionary form: edmdc (least squares, "
                         "default) or n4sid (observables as extra outputs)")
@@ -65,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{', '.join(f'{r:g}' for r in RIDGE_GRID)})")
     p.add_argument("--feedthrough", action=argparse.BooleanOptionalAction, default=None,
                    help="former switch between the lifted forms: --feedthrough is "
-                        "--lifting feedthrough, --no-feedthrough --lifting paper")
+                        "--form feedthrough, --no-feedthrough --form paper")
     p.add_argument("--validate", nargs="+", metavar="BAG", default=None,
                    help="validation bag(s) instead of holding out part of the data")
     p.add_argument("--folds", type=int, default=DEFAULT_FOLDS,
@@ -122,19 +123,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             "validation_bags": [str(Path(b)) for b in args.validate or []],
             "voltage_source": args.voltage_source,
         }
-        lifting = args.lifting
-        if lifting is None:
-            lifting = ("dictionary" if args.feedthrough is None
-                       else "feedthrough" if args.feedthrough else "paper")
+        form = args.form
+        if form is None:
+            form = ("dictionary" if args.feedthrough is None
+                    else "feedthrough" if args.feedthrough else "paper")
         ident = identify(records, dt=args.dt, order=args.order, horizon=args.horizon,
-                         lifting=lifting, method=args.method,
+                         form=form, method=args.method,
                          dictionary_options={"n_rbf": args.n_rbf, "ridge": args.ridge},
                          holdout=args.holdout, validation=validation, folds=args.folds,
                          k_thrust=args.k_thrust, source=source,
                          allow_unstable=args.allow_unstable, allow_weak=args.allow_weak)
         save_model(ident.model, args.output)
         print(format_report(ident))
-        print(f"\nmodel written to {args.output} ({lifting} form)")
+        print(f"\nmodel written to {args.output} ({form} form)")
         if args.plot:
             for path in write_plots(ident, Path(args.plot)):
                 print(f"plot {path}")

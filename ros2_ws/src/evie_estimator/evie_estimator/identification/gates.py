@@ -25,25 +25,25 @@ _CORE_FIGURES = ("observer", "one_step", "horizon")
 WEAK_FLOORS = {"observer/ground_force": 80.0, "observer/drag_force": 50.0}
 
 
-def check_form(models: dict, fits: dict, lifting: str, allow_unstable: bool,
+def check_form(models: dict, fits: dict, form: str, allow_unstable: bool,
                allow_weak: bool) -> list[str]:
     """Every refusal rule on the form to be written; the notes of what passed with a flag."""
-    notes = check_stability(models, lifting, allow_unstable)
-    notes += check_finite(fits[lifting], lifting, allow_unstable)
-    if lifting == "dictionary":
+    notes = check_stability(models, form, allow_unstable)
+    notes += check_finite(fits[form], form, allow_unstable)
+    if form == "dictionary":
         dm = models["dictionary"]
         what = f"{dm.dictionary.n_rbf} RBFs, ridge {dm.source['ridge']:g}"
         notes += check_weak(fits["dictionary"], allow_weak, what)
     return notes
 
 
-def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[str]:
-    """One line per stabilised or unstable form of ``models`` (keyed by ``LIFTINGS``).
+def check_stability(models: dict, form: str, allow_unstable: bool) -> list[str]:
+    """One line per stabilised or unstable form of ``models`` (keyed by ``MODEL_FORMS``).
 
     Raises
     ------
     UnstableModelError
-        The form ``lifting`` (the one to be written) has ``rho(Al) >= 1`` and
+        ``form`` (the one to be written) has ``rho(Al) >= 1`` and
         ``allow_unstable`` is False.
     """
     notes = []
@@ -56,13 +56,13 @@ def check_stability(models: dict, lifting: str, allow_unstable: bool) -> list[st
         rho = spectral_radius(mdl.Al)
         if rho < 1.0:
             continue
-        if name == lifting and not allow_unstable:
+        if name == form and not allow_unstable:
             raise UnstableModelError(
                 f"refused: the {name} form's Al has spectral radius {rho:.3f} >= 1 (an "
                 f"unstable model would drive the observer and the controller's design); "
                 f"record more data or use fewer RBFs, or --allow-unstable to write it anyway")
         notes.append(f"unstable: the {name} form's Al has spectral radius {rho:.3f}"
-                     + (" (written: --allow-unstable)" if name == lifting else
+                     + (" (written: --allow-unstable)" if name == form else
                         " (carried in the file; its observer form would inherit it)"))
     return notes
 

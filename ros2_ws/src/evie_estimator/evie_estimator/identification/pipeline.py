@@ -48,7 +48,7 @@ from evie_model.dictionary_model import METHODS, DictionaryModel
 from evie_model.lifted import INPUTS, OUTPUTS, LiftedModel
 
 __all__ = [
-    "LIFTINGS",
+    "MODEL_FORMS",
     "MAX_SAMPLES",
     "Identification",
     "identify",
@@ -56,7 +56,7 @@ __all__ = [
 
 #: Model forms ``identify`` can return: the dictionary-lifted model (default), the lifted
 #: N4SID model with feedthrough, the paper's D = 0 form.
-LIFTINGS: tuple[str, ...] = ("dictionary", "feedthrough", "paper")
+MODEL_FORMS: tuple[str, ...] = ("dictionary", "feedthrough", "paper")
 #: Most samples identify takes, after resampling (an hour at 100 Hz: the shipped excitation
 #: is 36,000; a million samples took 48 s and 1.9 GB before and gave a diverging model).
 MAX_SAMPLES = 360_000
@@ -66,7 +66,7 @@ MAX_SAMPLES = 360_000
 class Identification:
     """What :func:`identify` produced: the model to save and what the report shows.
 
-    ``model`` is the requested form (``lifting``) with its ``fit`` and ``source``;
+    ``model`` is the requested form (``form``) with its ``fit`` and ``source``;
     ``exact_*``, ``paper_*`` and ``dictionary_*`` are the three forms, all identified,
     with their validation figures (``evie_estimator.identification.validation``). ``estimation``
     holds the records the models were fitted on, ``validation`` every held-out part; ``search`` the
@@ -86,7 +86,7 @@ class Identification:
     source: dict = field(default_factory=dict)
     dictionary_model: DictionaryModel | None = None
     dictionary_fit: dict = field(default_factory=dict)
-    lifting: str = "feedthrough"
+    form: str = "feedthrough"
     search: Search | None = None
     verdict: tuple[str, ...] = ()
     notes: tuple[str, ...] = ()
@@ -95,28 +95,28 @@ class Identification:
     def result(self) -> N4SIDResult:
         """The N4SID result of the lifted form behind ``model`` (the feedthrough one for the
         dictionary form)."""
-        return self.paper_result if self.lifting == "paper" else self.exact_result
+        return self.paper_result if self.form == "paper" else self.exact_result
 
     @property
     def forms(self) -> dict[str, tuple[LiftedModel | DictionaryModel, dict]]:
-        """Every identified form and its validation fit, keyed by ``LIFTINGS`` names."""
+        """Every identified form and its validation fit, keyed by ``MODEL_FORMS`` names."""
         out = {"dictionary": (self.dictionary_model, self.dictionary_fit),
                "feedthrough": (self.exact_model, self.exact_fit),
                "paper": (self.paper_model, self.paper_fit)}
         return {k: v for k, v in out.items() if v[0] is not None}
 
 
-def _form(lifting: str, feedthrough: bool | None, method: str) -> str:
-    """The form to write (``feedthrough`` overrides ``lifting``), ``method`` checked."""
+def _form(form: str, feedthrough: bool | None, method: str) -> str:
+    """The form to write (``feedthrough`` overrides ``form``), ``method`` checked."""
     if feedthrough is not None:
-        lifting = "feedthrough" if feedthrough else "paper"
-    if lifting not in LIFTINGS:
-        raise IdentificationError(f"lifting must be one of {', '.join(LIFTINGS)}, got "
-                                  f"{lifting!r}")
+        form = "feedthrough" if feedthrough else "paper"
+    if form not in MODEL_FORMS:
+        raise IdentificationError(f"form must be one of {', '.join(MODEL_FORMS)}, got "
+                                  f"{form!r}")
     if method not in METHODS:
         raise IdentificationError(f"method must be one of {', '.join(METHODS)}, got "
                                   f"{method!r}")
-    return lifting
+    return form
 
 
 def _plan(recs: list[Record], holdout: float | None, validation: Sequence[Record] | None,
@@ -167,7 +167,7 @@ def identify(
     order: int = len(OUTPUTS),
     horizon: int | None = None,
     feedthrough: bool | None = None,
-    lifting: str = "dictionary",
+    form: str = "dictionary",
     method: str = "edmdc",
     dictionary_options: dict | None = None,
     holdout: float | None = None,
@@ -195,7 +195,7 @@ def identify(
     by ``evie_estimator.identification.dictionary_fit.identify_dictionary`` with ``method``, its
     RBF count and ridge chosen on the folds by ``evie_estimator.identification.dictionary_search``
     unless ``dictionary_options`` fixes them (a fixed one leaves the other searched). The model
-    returned is the requested form (``lifting``); its ``fit`` holds its own figures and the
+    returned is the requested form (``form``); its ``fit`` holds its own figures and the
     other forms' under ``<form>/...`` (e.g. ``paper/observer/drag_force``), so the
     comparison travels with the file.
 
@@ -208,10 +208,10 @@ def identify(
     order, horizon : int
         N4SID order (must equal the number of outputs to lift) and horizon (None: auto).
     feedthrough : bool, optional
-        Former switch between the lifted forms: True is ``lifting="feedthrough"``, False
-        ``lifting="paper"`` (overrides ``lifting`` when given).
-    lifting : {"dictionary", "feedthrough", "paper"}
-        Form of the model returned (``LIFTINGS``).
+        Former switch between the lifted forms: True is ``form="feedthrough"``, False
+        ``form="paper"`` (overrides ``form`` when given).
+    form : {"dictionary", "feedthrough", "paper"}
+        Form of the model returned (``MODEL_FORMS``).
     method : {"edmdc", "n4sid"}
         Identification of the dictionary form.
     dictionary_options : dict, optional
@@ -244,7 +244,7 @@ def identify(
     WeakModelError
         The requested dictionary form fails ``check_weak`` (and ``allow_weak`` is False).
     """
-    lifting = _form(lifting, feedthrough, method)
+    form = _form(form, feedthrough, method)
     est, fold_list, scheme = _plan([resample(r, dt) for r in records], holdout, validation,
                                    dt, folds)
     options = {k: v for k, v in (dictionary_options or {}).items() if v is not None}
@@ -252,22 +252,22 @@ def identify(
                                          observer_config, grids, scheme)
     models, results, fits = _fit_forms(est, fold_list, options, dt, order, horizon, method,
                                        observer_config, search)
-    notes = check_form(models, fits, lifting, allow_unstable, allow_weak)
+    notes = check_form(models, fits, form, allow_unstable, allow_weak)
     common, verdict_lines = _shared_source(est, fold_list, scheme, dt, k_thrust,
-                                           models["dictionary"], fits[lifting], search)
+                                           models["dictionary"], fits[form], search)
     finals = _final_forms(models, fits, results, common, source)
     held = tuple(r for f in fold_list for r in f.test)
-    return Identification(finals[lifting], finals["feedthrough"], results["feedthrough"],
+    return Identification(finals[form], finals["feedthrough"], results["feedthrough"],
                           fits["feedthrough"], finals["paper"], results["paper"], fits["paper"],
-                          tuple(est), held, dict(finals[lifting].source),
+                          tuple(est), held, dict(finals[form].source),
                           dictionary_model=finals["dictionary"],
-                          dictionary_fit=fits["dictionary"], lifting=lifting, search=search,
+                          dictionary_fit=fits["dictionary"], form=form, search=search,
                           verdict=tuple(verdict_lines), notes=tuple(notes))
 
 
 def _fit_lifted(data: Sequence[Record], feedthrough: bool, dt: float, order: int,
                 horizon: int | None) -> tuple[N4SIDResult, LiftedModel]:
-    """N4SID on ``data`` and its lifting: the exact form (with D) or the paper's (D = 0)."""
+    """N4SID on ``data``, lifted: the exact form (with D) or the paper's (D = 0)."""
     res = n4sid([r.u for r in data], [r.y for r in data], order=order, horizon=horizon,
                 feedthrough=feedthrough)
     return res, lift_identified(res, dt=dt, inputs=INPUTS, outputs=OUTPUTS,
@@ -291,7 +291,7 @@ def _fit_forms(est: list[Record], fold_list: list[Fold], options: dict, dt: floa
     paper_result, paper_model = _fit_lifted(est, False, dt, order, horizon)
     dict_model = fit_dictionary(est)
     cv = {"observer_config": observer_config}
-    held: dict[str, list] = {form: [] for form in LIFTINGS}
+    held: dict[str, list] = {form: [] for form in MODEL_FORMS}
     searched = search is not None and search.chosen_spread is not None
     fits = {
         "dictionary": cross_validate(fit_dictionary, fold_list,
@@ -333,9 +333,9 @@ def _shared_source(est: list[Record], fold_list: list[Fold], scheme: str, dt: fl
 
 def _final_forms(models: dict, fits: dict, results: dict, common: dict,
                  source: dict | None) -> dict[str, LiftedModel | DictionaryModel]:
-    """Every form with its fits and provenance (``_final_form``), keyed by ``LIFTINGS``."""
+    """Every form with its fits and provenance (``_final_form``), keyed by ``MODEL_FORMS``."""
     finals = {name: _final_form(name, models, fits, results, common, source)
-              for name in LIFTINGS}
+              for name in MODEL_FORMS}
     # The dictionary model carries the lifted one (feedthrough and paper forms from one file).
     finals["dictionary"] = finals["dictionary"].with_(lifted=finals["feedthrough"])
     return finals
@@ -377,10 +377,10 @@ def _final_form(name: str, models: dict, fits: dict, results: dict, common: dict
     fit = {k: v for k, v in fit.items() if math.isfinite(v)}
     mdl = models[name]
     if name == "dictionary":
-        meta = {**common, "lifting": name, **mdl.source, **(source or {})}
+        meta = {**common, "form": name, **mdl.source, **(source or {})}
         return mdl.with_(fit=fit, source=meta)
     res = results[name]
-    meta = {**common, "lifting": name, "order": int(res.order),
+    meta = {**common, "form": name, "order": int(res.order),
             "horizon": int(res.horizon), "algorithm": res.algorithm,
             "weighting": res.weighting,
             "singular_values": [float(x) for x in res.singular_values[:8]],

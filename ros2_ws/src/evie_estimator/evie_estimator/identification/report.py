@@ -47,7 +47,7 @@ def format_report(ident: Identification) -> str:
            " (no /evie/state in the data: the node will see noisier inputs)"),
         f"dt {m.dt:g} s, N4SID order {res.order}, horizon {res.horizon}, heights "
         f"{hr[0] * 1e3:.2f}..{hr[1] * 1e3:.2f} mm (2nd..98th pct), k_T "
-        f"{src['k_thrust']:.4g} N/V^2; model written: {ident.lifting} form", ""]
+        f"{src['k_thrust']:.4g} N/V^2; model written: {ident.form} form", ""]
     forms = ident.forms
     lines.append(f"{'validation':<34}" + "".join(f"{FORM_LABELS[f]:>15}" for f in forms))
     for key, label, outs, fmt in _ROWS:
@@ -66,7 +66,7 @@ def format_report(ident: Identification) -> str:
     lines.append("")
     sv = ident.result.singular_values
     lines.append("N4SID singular values: " + " ".join(f"{s:.3g}" for s in sv[:8]))
-    lifted = "paper" if ident.lifting == "paper" else "feedthrough"
+    lifted = "paper" if ident.form == "paper" else "feedthrough"
     lm = ident.paper_model if lifted == "paper" else ident.exact_model
     eig = np.linalg.eigvals(lm.Al)
     lines.append(f"eigenvalues of Al ({FORM_LABELS[lifted]}): "
