@@ -128,7 +128,7 @@ class ObserverNode(ManagedNode):
             raise ObserverModelError(f"model file {path} does not exist")
         self.model, self.model_path = load_model(path), path
         self._setup = build_observer(v, self.model)
-        self._kt, self._kt_source = self._setup.k_thrust, self._setup.k_thrust_source
+        self._kt, self._kt_origin = self._setup.k_thrust, self._setup.k_thrust_origin
         self._ext_topic = v["external_force_topic"]
         self._runtime = self._setup.runtime()
 
@@ -173,7 +173,7 @@ class ObserverNode(ManagedNode):
         self._last_tick_wall = time.monotonic()
         self.get_logger().info(
             f"model {self.model_path} (dt {self.model.dt} s, inputs {self.model.inputs}), "
-            f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_source}")
+            f"{self._describe()}, k_T {self._kt:.4g} N/V^2 from the {self._kt_origin}")
         note = safety_note(self._values)
         if note:  # a safety limit allow_unsafe_limits let through
             self.get_logger().warning(note)
@@ -328,7 +328,7 @@ class ObserverNode(ManagedNode):
             "estimator": self._describe(),
             "model_file": str(self.model_path),
             "dt [s]": f"{self.model.dt:g}",
-            "thrust_coefficient [N/V^2]": f"{self._kt:.6g} ({self._kt_source})",
+            "thrust_coefficient [N/V^2]": f"{self._kt:.6g} ({self._kt_origin})",
             "external_force_topic": self._ext_topic or "(none: zero)",
             "published": str(self._published),
             "seconds since last tick (steady)": f"{time.monotonic() - self._last_tick_wall:.3f}",

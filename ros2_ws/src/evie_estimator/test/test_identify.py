@@ -104,9 +104,9 @@ class TestAlignment:
         np.testing.assert_allclose(rec.u[:, 1], wide_run["external_force"][1:])
         np.testing.assert_allclose(rec.y[:, 2], wide_run["ground_force"][1:])
 
-    def test_applied_voltage_source_agrees_with_commands(self, wide_bag):
+    def test_the_applied_voltage_agrees_with_commands(self, wide_bag):
         (cmd,) = read_bag(wide_bag)
-        (applied,) = read_bag(wide_bag, voltage_source="applied")
+        (applied,) = read_bag(wide_bag, voltage_from="applied")
         # the truth also knows the voltage of sample 0 (the one in effect before the start)
         np.testing.assert_allclose(applied.u[1:], cmd.u, atol=1e-12)
 
@@ -123,7 +123,7 @@ class TestAlignment:
         bag = write_bag(tmp_path / "nopump.mcap", wide_run, pump=False)
         with pytest.raises(TopicNotFoundError, match="/evie/pump_cmd"):
             read_bag(bag)
-        (rec,) = read_bag(bag, voltage_source="applied")
+        (rec,) = read_bag(bag, voltage_from="applied")
         assert len(rec) == len(wide_run["t"])
 
     def test_bad_arrays(self):

@@ -82,8 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "otherwise)")
     p.add_argument("--k-thrust", type=float, default=DEFAULT_K_THRUST,
                    help=f"pump thrust coefficient k_T [N/V^2] ({DEFAULT_K_THRUST})")
-    p.add_argument("--voltage-source", choices=("command", "applied"), default="command",
-                   help="pump voltage from /evie/pump_cmd (default) or the truth's applied one")
+    p.add_argument("--voltage-from", "--voltage-source", dest="voltage_from",
+                   choices=("command", "applied"), default="command",
+                   help="pump voltage from /evie/pump_cmd (default) or the truth's applied one "
+                        "(--voltage-source: its former name)")
     p.add_argument("--accept-damaged", action="store_true",
                    help="identify from what a truncated or damaged bag still holds (refused "
                         "otherwise, with what was recovered)")
@@ -112,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         def records_of(bags):
             return [r for bag in bags for r in read_bag(
-                bag, k_thrust=args.k_thrust, voltage_source=args.voltage_source,
+                bag, k_thrust=args.k_thrust, voltage_from=args.voltage_from,
                 accept_damaged=args.accept_damaged, namespace=args.namespace)]
 
         records = records_of(args.bags)
@@ -121,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "command": "ros2 run evie_estimator identify " + shlex.join(argv_list),
             "bags": [str(Path(b)) for b in args.bags],
             "validation_bags": [str(Path(b)) for b in args.validate or []],
-            "voltage_source": args.voltage_source,
+            "voltage_from": args.voltage_from,
         }
         form = args.form
         if form is None:

@@ -194,7 +194,7 @@ def read_bag(
     path: str | Path,
     *,
     k_thrust: float = DEFAULT_K_THRUST,
-    voltage_source: str = "command",
+    voltage_from: str = "command",
     accept_damaged: bool = False,
     namespace: str | None = None,
 ) -> list[Record]:
@@ -206,7 +206,7 @@ def read_bag(
         A rosbag2 MCAP bag with ``/evie/truth`` (and ``/evie/pump_cmd``).
     k_thrust : float
         k_T [N/V^2].
-    voltage_source : {"command", "applied"}
+    voltage_from : {"command", "applied"}
         ``command``: the last ``/evie/pump_cmd`` stamped strictly before each truth sample
         (what the observer and controller know on the robot); ``applied``: the truth's
         ``pump_voltage`` (after the simulator's limits).
@@ -223,10 +223,10 @@ def read_bag(
     DataTooShortError
         No truth sample has a command before it.
     """
-    arrays = _bag_arrays(path, voltage_source, accept_damaged, namespace)
+    arrays = _bag_arrays(path, voltage_from, accept_damaged, namespace)
     truth = arrays[TRUTH_TOPIC]
     y = np.column_stack([truth[name] for name in OUTPUTS])
-    volts = _sample_voltages(arrays, voltage_source, path)
+    volts = _sample_voltages(arrays, voltage_from, path)
     measured = None
     if STATE_TOPIC in arrays:
         measured = measurements_at(truth.stamp_ns, arrays[STATE_TOPIC])
@@ -234,18 +234,18 @@ def read_bag(
                                k_thrust=k_thrust, name=Path(path).name, measured=measured)
 
 
-def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool,
+def _bag_arrays(path: str | Path, voltage_from: str, accept_damaged: bool,
                 namespace: str | None = None):
     """The ``evie_bag.BagArrays`` of the topics ``read_bag`` reads, refused when damaged."""
     from evie_estimator.bags import read_robot_arrays
 
-    if voltage_source not in ("command", "applied"):
+    if voltage_from not in ("command", "applied"):
         raise IdentificationError(
-            f"voltage_source must be 'command' or 'applied', got {voltage_source!r}"
+            f"voltage_from must be 'command' or 'applied', got {voltage_from!r}"
         )
     from evie_bag import TopicNotFoundError
 
-    topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_source == "command" else [])
+    topics = [TRUTH_TOPIC] + ([PUMP_TOPIC] if voltage_from == "command" else [])
     try:
         arrays = read_robot_arrays(path, [*topics, STATE_TOPIC], namespace)
     except TopicNotFoundError:  # a bag without the sensors' stream: validated on truth
@@ -258,12 +258,12 @@ def _bag_arrays(path: str | Path, voltage_source: str, accept_damaged: bool,
     return arrays
 
 
-def _sample_voltages(arrays, voltage_source: str, path: str | Path) -> np.ndarray:
+def _sample_voltages(arrays, voltage_from: str, path: str | Path) -> np.ndarray:
     """The pump voltage of each truth sample: the last command before it, or the applied."""
     from evie_model.timebase import inputs_into_samples
 
     truth = arrays[TRUTH_TOPIC]
-    if voltage_source == "command":
+    if voltage_from == "command":
         cmd = arrays[PUMP_TOPIC]
         volts = inputs_into_samples(truth.stamp_ns, cmd.stamp_ns, cmd["voltage"], "command")
         if not np.any(np.isfinite(volts)):

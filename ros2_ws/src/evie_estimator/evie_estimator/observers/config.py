@@ -299,7 +299,7 @@ class ObserverSetup:
     error_model : ErrorModel or None
         The held-out error of the form that runs (the bands and the check's calibration).
     k_thrust : float
-        [N/V^2] pump k_T, and ``k_thrust_source`` where it came from.
+        [N/V^2] pump k_T, and ``k_thrust_origin`` where it came from.
     notes : tuple of str
         What to say once at start (a model file without an error model).
     """
@@ -310,7 +310,7 @@ class ObserverSetup:
     external: str | None
     error_model: ErrorModel | None
     k_thrust: float
-    k_thrust_source: str
+    k_thrust_origin: str
     notes: tuple[str, ...] = ()
 
     def runtime(self) -> ObserverRuntime:
@@ -330,7 +330,7 @@ def build_observer(v: Mapping[str, Any], model: LiftedModel | DictionaryModel
         (named subclasses) as ``check_period`` and ``make_estimator``.
     """
     check_period(v, model)
-    kt, kt_source = thrust_coefficient(model.source or {}, v["thrust_coefficient"])
+    kt, kt_origin = thrust_coefficient(model.source or {}, v["thrust_coefficient"])
     estimator = make_estimator(v, model)
     notes: tuple[str, ...] = ()
     error_model = None
@@ -339,7 +339,7 @@ def build_observer(v: Mapping[str, Any], model: LiftedModel | DictionaryModel
         notes = (note,) if note else ()
     return ObserverSetup(model, estimator, runtime_config(v, kt, identified_voltages(model)),
                          external_kind(v),
-                         error_model, kt, kt_source, notes)
+                         error_model, kt, kt_origin, notes)
 
 
 def external_kind(v: Mapping[str, Any]) -> str | None:
