@@ -20,8 +20,6 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-control</exec_depend>
 
-  <!-- the tests' shipped default model lies in evie_estimator's share -->
-  <test_depend>evie_estimator</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

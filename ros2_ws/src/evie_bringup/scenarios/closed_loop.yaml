@@ -6,7 +6,7 @@ mode: lockstep
 rate_hz: 100.0           # [Hz] = 1 / model dt
 process: single
 seed: 2
-model_file: default      # evie_estimator's shipped models/default.yaml
+model_file: default      # the shipped model, evie_model's models/default.yaml
 controller_mode: lqr
 sim:
   net_weight: 0.315      # [N] as in the excitation run the model was identified on

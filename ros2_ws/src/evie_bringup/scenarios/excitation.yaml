@@ -2,7 +2,7 @@
 # toward and away from the surface, so that N4SID sees the whole operating region.
 # Regenerate the shipped default model with:
 #   ros2 run evie_bringup stack excitation.yaml -o out && \
-#   ros2 run evie_estimator identify out/excitation.mcap -o models/default.yaml
+#   ros2 run evie_estimator identify out/excitation.mcap -o ros2_ws/src/evie_model/models/default.yaml
 name: excitation
 # 360 s, not 180: the dictionary model learns from the longer run (bench_observer_forms.py:
 # closed-loop Fd 82.7 -> 86.5 % with sensor noise, 87.3 -> 90.7 % with true h, w), while a

@@ -15,7 +15,7 @@ evie_controller:
     # configure and activate at start (a standalone node); false = start unconfigured and
     # wait for the lifecycle transitions (the stack drives them) [read-only]
     autostart: true
-    # lifted model YAML (evie_model.model_file format); "" = evie_estimator's share/models/default.yaml
+    # lifted model YAML (evie_model.model_file format); "" = evie_model's share/models/default.yaml
     # [read-only]. A missing or malformed file fails configure with one line; with autostart
     # the node then stops with that line, exit code 1.
     model_file: ""

@@ -36,7 +36,7 @@ evie_observer:
     # configure and activate at start (a standalone node); false = start unconfigured and
     # wait for the lifecycle transitions (the stack drives them) [read-only]
     autostart: true
-    # Lifted model YAML (read-only). '' or 'default': share/evie_estimator/models/default.yaml.
+    # Lifted model YAML (read-only). '' or 'default': share/evie_model/models/default.yaml.
     model_file: ""
     # lifted (default): the identified lifted model. ekf: an EKF on the simulator's default
     # physics (knows phi(h) and the drag law), the upper-bound baseline (read-only).

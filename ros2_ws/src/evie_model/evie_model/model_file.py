@@ -36,11 +36,12 @@ KT_KEYS = ("thrust_coefficient", "k_thrust", "k_T")
 
 
 def resolve_model_path(value: str) -> Path:
-    """A model file path; ``''`` or ``'default'`` is evie_estimator's ``models/default.yaml``."""
+    """A model file path; ``''`` or ``'default'`` is the shipped model, evie_model's
+    ``share/evie_model/models/default.yaml``."""
     if value in ("", "default"):
         from ament_index_python.packages import get_package_share_directory
 
-        return Path(get_package_share_directory("evie_estimator")) / "models" / "default.yaml"
+        return Path(get_package_share_directory("evie_model")) / "models" / "default.yaml"
     return Path(value)
 
 

@@ -247,7 +247,7 @@ class TestModelMetadata:
 
         default = resolve_model_path("default")
         assert default == resolve_model_path("")
-        assert default.parts[-3:] == ("evie_estimator", "models", "default.yaml")
+        assert default.parts[-3:] == ("evie_model", "models", "default.yaml")
         assert default.is_file()
         assert resolve_model_path(str(tmp_path / "m.yaml")) == tmp_path / "m.yaml"
 

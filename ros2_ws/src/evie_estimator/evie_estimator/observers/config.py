@@ -41,7 +41,7 @@ PARAMETERS: dict[str, Param] = {
                        "start unconfigured and wait for the lifecycle transitions (the "
                        "stack drives them through change_state)", read_only=True),
     "model_file": Param("", "lifted model YAML; '' or 'default' = the model shipped in "
-                         "share/evie_estimator/models/default.yaml", read_only=True),
+                         "share/evie_model/models/default.yaml", read_only=True),
     "estimator": Param("lifted", "lifted (the identified lifted model, default) or ekf (EKF "
                         "on the simulator's default physics: an upper-bound baseline)",
                         read_only=True, choices=ESTIMATORS),
