@@ -35,15 +35,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from evie_model.dictionary import RbfDictionary
 from evie_model.errors import DataShapeError, ModelError
+from evie_model.fields import (
+    check_covariance,
+    check_fit,
+    check_names,
+    check_seconds,
+    check_source,
+)
 from evie_model.lifted import (
     MEASURED,
     OUTPUTS,
     LiftedModel,
-    _covariance,
-    _fit_figures,
-    _names,
-    _seconds,
-    _source,
     _uncertainty,
 )
 from evie_model.linsys import finite_array
@@ -124,16 +126,16 @@ class DictionaryModel:
         n, m, qi = self._check_sizes()
         self._store_arrays(n, m, qi)
         self._store_noise(n)
-        setf(self, "fit", _fit_figures(self.fit))
-        setf(self, "source", _source(self.source))
+        setf(self, "fit", check_fit(self.fit))
+        setf(self, "source", check_source(self.source))
         setf(self, "uncertainty", _uncertainty(self.uncertainty))
         self._check_lifted()
 
     def _check_names(self) -> None:
         """Check and store dt, inputs and outputs; check the dictionary's type and method."""
         setf = object.__setattr__
-        setf(self, "dt", _seconds(self.dt))
-        inputs, outputs = _names("inputs", self.inputs), _names("outputs", self.outputs)
+        setf(self, "dt", check_seconds(self.dt))
+        inputs, outputs = check_names("inputs", self.inputs), check_names("outputs", self.outputs)
         if outputs != OUTPUTS:
             raise ModelError("outputs", f"must be {list(OUTPUTS)}, got {list(outputs)}")
         if "thrust" not in inputs:
@@ -186,15 +188,15 @@ class DictionaryModel:
         """Store Q and the sensor-noise propagations as checked covariances (both R or none)."""
         setf = object.__setattr__
         if self.Q is not None:
-            setf(self, "Q", _covariance("Q", self.Q, (n, n), True))
+            setf(self, "Q", check_covariance("Q", self.Q, (n, n), True))
         pair = (self.R_height, self.R_velocity)
         if any(x is None for x in pair) and not all(x is None for x in pair):
             raise ModelError("R_height/R_velocity", "give both sensor-noise propagations or "
                                                     "neither")
         if self.R_height is not None:
             nm = 2 + self.dictionary.size
-            setf(self, "R_height", _covariance("R_height", self.R_height, (nm, nm), True))
-            setf(self, "R_velocity", _covariance("R_velocity", self.R_velocity, (nm, nm),
+            setf(self, "R_height", check_covariance("R_height", self.R_height, (nm, nm), True))
+            setf(self, "R_velocity", check_covariance("R_velocity", self.R_velocity, (nm, nm),
                                                  True))
 
     def _check_lifted(self) -> None:

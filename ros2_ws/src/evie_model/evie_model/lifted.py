@@ -15,7 +15,6 @@ All of it in deviation coordinates around the operating point (u0, y0); the publ
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -27,6 +26,13 @@ from evie_model.errors import (
     IllConditionedError,
     ModelError,
     UnobservableError,
+)
+from evie_model.fields import (
+    check_covariance,
+    check_fit,
+    check_names,
+    check_seconds,
+    check_source,
 )
 from evie_model.linsys import finite_array, simulate
 
@@ -50,60 +56,6 @@ MAX_COND_C = 1e8
 _OBSERVABILITY_TOL = 1e-8
 # Relative tolerance of the consistency checks Al C = C A and Bl = C B.
 _CONSISTENCY_RTOL = 1e-6
-
-
-def _names(key: str, value) -> tuple[str, ...]:
-    if isinstance(value, str) or not isinstance(value, Sequence):
-        raise ModelError(key, f"must be a list of names, got {type(value).__name__}")
-    names = tuple(value)
-    if not names or not all(isinstance(s, str) and s for s in names):
-        raise ModelError(key, f"must be a non-empty list of non-empty strings, got {value!r}")
-    if len(set(names)) != len(names):
-        raise ModelError(key, f"names must be unique, got {list(names)}")
-    return names
-
-
-def _covariance(key: str, value, shape: tuple[int, int], symmetric: bool) -> np.ndarray:
-    arr = finite_array(value, shape, key, readonly=True)
-    if symmetric:
-        scale = max(float(np.max(np.abs(arr))), np.finfo(float).tiny)
-        if np.max(np.abs(arr - arr.T)) > 1e-9 * scale:
-            raise ModelError(key, "must be symmetric (it is a covariance)")
-        if np.min(np.linalg.eigvalsh(arr)) < -1e-9 * scale:
-            raise ModelError(key, "must be positive semi-definite (it is a covariance)")
-    return arr
-
-
-def _seconds(value) -> float:
-    """A model's sample time [s]: a finite number > 0, else ModelError("dt")."""
-    try:
-        dt = float(value)
-    except (TypeError, ValueError):
-        raise ModelError("dt", f"must be a number of seconds, got {value!r}") from None
-    if not (math.isfinite(dt) and dt > 0):
-        raise ModelError("dt", f"must be a finite sample time > 0 s, got {value!r}")
-    return dt
-
-
-def _fit_figures(value) -> dict[str, float]:
-    """A model's fit mapping, names to finite % figures, else ModelError("fit")."""
-    if not isinstance(value, Mapping):
-        raise ModelError("fit", "must be a mapping of names to % figures")
-    fit = {}
-    for k, v in value.items():
-        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
-            raise ModelError("fit", f"entry {k!r}: {v!r} must map a name to a number (%)")
-        if not math.isfinite(v):
-            raise ModelError("fit", f"entry {k!r} is not finite ({v!r})")
-        fit[k] = float(v)
-    return fit
-
-
-def _source(value) -> dict:
-    """A model's provenance mapping (a copy), else ModelError("source")."""
-    if not isinstance(value, Mapping):
-        raise ModelError("source", "must be a mapping (files, commands, dates, samples)")
-    return dict(value)
 
 
 #: The model forms an error model may be kept for (``uncertainty``).
@@ -188,10 +140,10 @@ class LiftedModel:
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
-        dt = _seconds(self.dt)
+        dt = check_seconds(self.dt)
         setf(self, "dt", dt)
-        inputs = _names("inputs", self.inputs)
-        outputs = _names("outputs", self.outputs)
+        inputs = check_names("inputs", self.inputs)
+        outputs = check_names("outputs", self.outputs)
         setf(self, "inputs", inputs)
         setf(self, "outputs", outputs)
         if not isinstance(self.feedthrough, bool | np.bool_):
@@ -206,17 +158,17 @@ class LiftedModel:
         if any(x is None for x in noise) and not all(x is None for x in noise):
             raise ModelError("Q/R/S", "give all three noise covariances or none")
         if self.Q is not None:
-            setf(self, "Q", _covariance("Q", self.Q, (n, n), True))
-            setf(self, "R", _covariance("R", self.R, (n, n), True))
-            setf(self, "S", _covariance("S", self.S, (n, n), False))
+            setf(self, "Q", check_covariance("Q", self.Q, (n, n), True))
+            setf(self, "R", check_covariance("R", self.R, (n, n), True))
+            setf(self, "S", check_covariance("S", self.S, (n, n), False))
         ok, rel = _close(self.Al @ self.C, self.C @ self.A)
         if not ok:
             raise ModelError("Al", f"is not C A C^-1 (relative mismatch {rel:.3g} in Al C = C A)")
         ok, rel = _close(self.Bl, self.C @ self.B)
         if not ok:
             raise ModelError("Bl", f"is not C B (relative mismatch {rel:.3g})")
-        setf(self, "fit", _fit_figures(self.fit))
-        setf(self, "source", _source(self.source))
+        setf(self, "fit", check_fit(self.fit))
+        setf(self, "source", check_source(self.source))
         setf(self, "uncertainty", _uncertainty(self.uncertainty))
 
     def with_(self, **changes: object) -> LiftedModel:
