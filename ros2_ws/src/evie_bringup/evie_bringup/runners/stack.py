@@ -16,10 +16,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import math
 import os
 import signal
-import struct
 import subprocess
 import sys
 import time
@@ -28,16 +26,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
 
 from evie_bringup.errors import BringupError, StackError
 from evie_bringup.live import cli as live_cli
+from evie_bringup.runners.director import Director, ExcitationDriver
+from evie_bringup.runners.node_processes import (
+    check_children,
+    remaps,
+    spawn_nodes,
+    wait_for_service,
+)
 from evie_bringup.runners.scenario import (
     CONTROLLER,
     OBSERVER,
@@ -47,20 +50,15 @@ from evie_bringup.runners.scenario import (
     load_scenario,
     node_parameters,
 )
-from evie_controller.messages import command_message
-from evie_msgs.msg import PumpCommand, VerticalState
-from evie_msgs.srv import ApplyForce, StartSimulation
-from evie_ros_common.node import LOOP_QOS, freeze_heap
+from evie_msgs.srv import StartSimulation
+from evie_ros_common.node import freeze_heap
 from evie_ros_common.processes import (
-    child_env,
     discovery_range,
     enclave_args,
     reserve_domain,
     stop_processes,
 )
-from evie_ros_common.stamps import stamp_ns
 from evie_ros_common.topics import (
-    APPLY_FORCE,
     CLOCK,
     DIAGNOSTICS,
     ESTIMATE,
@@ -69,25 +67,16 @@ from evie_ros_common.topics import (
     START,
     STATE,
     TRUTH,
-    check_namespace,
-    clock_remap,
     resolve,
 )
 
-__all__ = ["Director", "ExcitationDriver", "RunResult", "main", "run"]
+__all__ = ["RunResult", "main", "run"]
 
-EXECUTABLES = {
-    SIM: ("evie_sim_node", "sim_node"),
-    OBSERVER: ("evie_estimator", "observer_node"),
-    CONTROLLER: ("evie_controller", "controller_node"),
-}
 #: The lifecycle nodes, in the order the stack configures and activates them.
 MANAGED = (OBSERVER, CONTROLLER)
 #: The SROS2 enclave of the stack's own process (docs/security.md): its director, its
 #: recorder, and in one process every node.
 STACK_ENCLAVE = "evie_stack"
-# The excitation driver's topics use the nodes' loop QoS (lockstep may drop nothing).
-CONTROL_QOS = LOOP_QOS
 
 
 @dataclass
@@ -106,122 +95,6 @@ class RunResult:
         return self.sim_time / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-class ExcitationDriver(Node):
-    """Open-loop pump driver for identification runs.
-
-    Publishes one PumpCommand per received /evie/state sample, the scenario's voltage for that
-    sample's step, so the simulator's lockstep mode advances exactly one step per sample.
-    """
-
-    def __init__(self, voltages: np.ndarray, rate_hz: float, **kwargs: Any) -> None:
-        super().__init__("evie_excitation", **kwargs)
-        self._volts = np.asarray(voltages, dtype=float)
-        self._rate = float(rate_hz)
-        self._pub = self.create_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
-        self.create_subscription(VerticalState, STATE, self._on_state, CONTROL_QOS)
-
-    def _on_state(self, msg: VerticalState) -> None:
-        k = min(round(stamp_ns(msg.header.stamp) * 1e-9 * self._rate), len(self._volts) - 1)
-        self._pub.publish(command_message(float(self._volts[k]), msg.header.stamp, math.nan))
-
-
-class Director(Node):
-    """Plays the scenario's events and says when the run is over.
-
-    Pushes and buoyancy changes go to the simulator before it starts, each with its exact
-    start time (ApplyForce ``start_time``; a buoyancy change is a persistent force step of
-    ``-delta`` N), so that they act at the same instants in every run, whatever the
-    machine's speed. Setpoint changes are applied when /clock (the simulator drives it)
-    passes their time, as a parameter set on the controller.
-    """
-
-    def __init__(self, scenario: Scenario, controller: Node | None = None,
-                 progress: bool = True, **kwargs: Any) -> None:
-        super().__init__("evie_director", **kwargs)
-        self.scenario = scenario
-        self.sim_time = 0.0
-        self.steps = 0
-        self.done = False
-        self.failures: list[str] = []
-        self._controller = controller
-        self._progress = progress
-        self._last_print = 0.0
-        self._events = [(sp.time, sp.height) for sp in scenario.setpoints[1:]]
-        self._force = self.create_client(ApplyForce, APPLY_FORCE)
-        self._param_client = None
-        if controller is None and scenario.controller_mode != "excitation":
-            from rcl_interfaces.srv import SetParameters
-
-            self._param_client = self.create_client(SetParameters,
-                                                    f"{CONTROLLER}/set_parameters")
-        # Raw: the director reads two integers of every /clock message; taking it as CDR
-        # spares building a message object each step. Its robot's clock: /clock, or /NS/clock
-        # under a namespace (another robot's simulator may drive the global one).
-        self.create_subscription(Clock, ROBOT_CLOCK, self._on_clock, 10, raw=True)
-
-    def schedule_forces(self, executor: Any, children: dict[str, subprocess.Popen],
-                        timeout: float = 15.0) -> None:
-        """Send every push and buoyancy change to the simulator (before it starts).
-
-        Raises
-        ------
-        StackError
-            The service did not come up, or the simulator refused a request.
-        """
-        s = self.scenario
-        requests = [ApplyForce.Request(force=p.force, duration=p.duration,
-                                       start_time=p.time) for p in s.pushes]
-        requests += [ApplyForce.Request(force=-b.delta, start_time=b.time, persistent=True)
-                     for b in s.buoyancy_changes]
-        if not requests:
-            return
-        deadline = time.monotonic() + timeout
-        _wait_for_service(executor, self._force, children, deadline, timeout)
-        for request in requests:
-            future = self._force.call_async(request)
-            while not future.done():
-                _check_children(children, "at start")
-                if time.monotonic() > deadline:
-                    raise StackError(f"{SIM}: no answer from {self._force.srv_name}")
-                executor.spin_once(timeout_sec=0.02)
-            if not future.result().accepted:
-                raise StackError(f"{SIM} refused the force at t = {request.start_time:g} s: "
-                                 f"{future.result().message}")
-
-    def _on_clock(self, data: bytes) -> None:
-        if len(data) < _CLOCK_CDR.size:
-            return
-        sec, nanosec = _CLOCK_CDR.unpack_from(data)
-        self.sim_time = sec + nanosec * 1e-9
-        self.steps += 1
-        while self._events and self._events[0][0] <= self.sim_time + 1e-9:
-            self._set_setpoint(self._events.pop(0)[1])
-        if self.sim_time >= self.scenario.duration - 1e-9:
-            self.done = True
-        if self._progress:
-            now = time.monotonic()
-            if now - self._last_print >= 1.0 or self.done:
-                self._last_print = now
-                pct = 100.0 * min(self.sim_time / self.scenario.duration, 1.0)
-                print(f"\r[{self.scenario.name}] sim t = {self.sim_time:7.2f} / "
-                      f"{self.scenario.duration:.2f} s ({pct:5.1f} %)", end="",
-                      file=sys.stderr, flush=True)
-
-    def _set_setpoint(self, height: float) -> None:
-        param = Parameter("height_setpoint", Parameter.Type.DOUBLE, height)
-        if self._controller is not None:
-            result = self._controller.set_parameters([param])[0]
-            if not result.successful:
-                self.failures.append(f"setpoint {height} m refused: {result.reason}")
-        elif self._param_client is not None and self._param_client.service_is_ready():
-            from rcl_interfaces.srv import SetParameters
-
-            self._param_client.call_async(
-                SetParameters.Request(parameters=[param.to_parameter_msg()]))
-        else:
-            self.failures.append(f"controller parameters unavailable at t = {self.sim_time:.3f}")
-
-
 @contextlib.contextmanager
 def _domain(domain_id: int | None) -> Iterator[int]:
     if domain_id is not None:
@@ -231,35 +104,11 @@ def _domain(domain_id: int | None) -> Iterator[int]:
         yield reserved
 
 
-def _remaps(namespace: str, node: str) -> list[str]:
-    """The ``--ros-args`` remaps of stack node ``node`` under ``namespace``: the namespace
-    and, for every node but the simulator (which publishes both), its robot's clock
-    (``evie_ros_common.topics.clock_remap``)."""
-    namespace = check_namespace(namespace)
-    if not namespace:
-        return []
-    return ["-r", f"__ns:={namespace}", *(clock_remap(namespace) if node != SIM else [])]
-
-
-def _ros_args(params: dict[str, Any], namespace: str = "", node: str = "") -> list[str]:
-    """A node process's ``--ros-args``: its remaps, its SROS2 enclave, its parameters."""
-    args = ["--ros-args", *_remaps(namespace, node), *enclave_args(namespace, node)]
-    for name, value in params.items():
-        if isinstance(value, bool):
-            text = "true" if value else "false"
-        elif isinstance(value, (list, tuple)):
-            text = "[" + ",".join(str(v) for v in value) + "]"
-        else:
-            text = str(value)
-        args += ["-p", f"{name}:={text}"]
-    return args
-
-
 def _under(namespace: str, context: Any, node: str = "") -> dict[str, Any]:
     """Keyword arguments of in-process stack node ``node`` under ``namespace`` (as
-    :func:`_remaps` for a process)."""
-    remaps = _remaps(namespace, node)
-    return {"context": context, "cli_args": ["--ros-args", *remaps] if remaps else None}
+    :func:`remaps` for a process)."""
+    args = remaps(namespace, node)
+    return {"context": context, "cli_args": ["--ros-args", *args] if args else None}
 
 
 def _make_nodes(scenario: Scenario, params: dict[str, dict[str, Any]],
@@ -431,7 +280,7 @@ def _bring_up(executor: Any, director: Director, params: dict[str, dict[str, Any
         return
 
     def spin() -> None:
-        _check_children(children, "at start")
+        check_children(children, "at start")
         executor.spin_once(timeout_sec=0.02)
 
     manager = LifecycleManager(director, names, spin)
@@ -448,7 +297,7 @@ def _spawn_nodes(director: Director, recorder: Any, params: dict[str, dict[str, 
     # from its start, so it starts only once the nodes that close the loop are up.
     loop = {n: p for n, p in params.items() if n != SIM}
     ns = director.get_namespace()
-    children.update(_spawn(loop, domain, ns))
+    children.update(spawn_nodes(loop, domain, ns))
     _wait_for_nodes(director, set(loop), children)
     _bring_up(executor, director, params, children)
     if recorder is not None and loop:
@@ -456,7 +305,7 @@ def _spawn_nodes(director: Director, recorder: Any, params: dict[str, dict[str, 
         # to start, in which they discover the recorder's readers (a writer that
         # has not matched a reader yet does not send it the first estimate).
         _wait_for_topics(recorder, _expected_topics(params, ns) - _sim_topics(ns), children)
-    children.update(_spawn({SIM: params[SIM]}, domain, ns))
+    children.update(spawn_nodes({SIM: params[SIM]}, domain, ns))
 
 
 def _run_to_end(executor: Any, director: Director, nodes: dict[str, Node],
@@ -490,8 +339,6 @@ def _shut_down(executor: Any, children: dict[str, subprocess.Popen], recorder: A
     return summary
 
 
-# rosgraph_msgs/Clock in CDR: the 4-byte encapsulation header, then int32 sec, uint32 nanosec.
-_CLOCK_CDR = struct.Struct("<4xiI")
 
 
 def _sim_topics(ns: str) -> set[str]:
@@ -521,7 +368,7 @@ def _wait_for_topics(recorder: Any, topics: set[str], children: dict[str, subpro
                 raise StackError(f"recorder: no publisher of {missing} after {timeout:.0f} s")
             raise StackError(f"recorder: publishers of {', '.join(recorder.unmatched())} "
                              f"not matched after {timeout:.0f} s")
-        _check_children(children, "at start")
+        check_children(children, "at start")
         recorder.discover()
         time.sleep(0.02)
 
@@ -554,10 +401,10 @@ def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.P
     request = StartSimulation.Request(topics=list(needs), min_matched=list(needs.values()))
     try:
         deadline = time.monotonic() + timeout
-        _wait_for_service(executor, client, children, deadline, timeout)
+        wait_for_service(executor, client, children, deadline, timeout)
         future, sent = None, 0.0
         while future is None or not future.done():
-            _check_children(children, "at start")
+            check_children(children, "at start")
             if time.monotonic() > deadline:
                 raise StackError(f"{SIM}: no answer from {client.srv_name} after "
                                  f"{timeout:.0f} s")
@@ -570,32 +417,6 @@ def _start_simulator(executor: Any, node: Node, children: dict[str, subprocess.P
         node.destroy_client(client)
 
 
-#: [s] How long a client waits after its service appears before the first call. A server
-#: drops a response (rmw "failed to send response (timeout)") when its reply writer has not
-#: yet matched the client's reply reader, which can lag the client's own view of the service
-#: under load; an apply_force call is not idempotent, so it cannot just be sent again.
-_SERVICE_SETTLE = 0.5
-
-
-def _wait_for_service(executor: Any, client: Any, children: dict[str, subprocess.Popen],
-                      deadline: float, timeout: float) -> None:
-    """Spin until ``client``'s service is ready, then ``_SERVICE_SETTLE`` more (a child that
-    exits fails, and so does passing ``deadline``, a monotonic time)."""
-    while not client.service_is_ready():
-        _check_children(children, "at start")
-        if time.monotonic() > deadline:
-            raise StackError(f"{SIM}: {client.srv_name} not available after {timeout:.0f} s")
-        executor.spin_once(timeout_sec=0.02)
-    settled = time.monotonic() + _SERVICE_SETTLE
-    while time.monotonic() < settled:
-        _check_children(children, "at start")
-        executor.spin_once(timeout_sec=0.02)
-
-
-def _check_children(children: dict[str, subprocess.Popen], when: str) -> None:
-    for name, child in children.items():
-        if child.poll() is not None:
-            raise StackError(f"{name} exited with code {child.returncode} {when}")
 
 
 def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.Popen],
@@ -604,7 +425,7 @@ def _wait_for_nodes(node: Node, names: set[str], children: dict[str, subprocess.
     (another robot's nodes of the same names do not count; a child that exits fails)."""
     deadline = time.monotonic() + timeout
     while not names <= (here := _nodes_in(node)):
-        _check_children(children, "at start")
+        check_children(children, "at start")
         if time.monotonic() > deadline:
             missing = ", ".join(sorted(names - here))
             raise StackError(f"{missing} did not come up within {timeout:.0f} s")
@@ -617,22 +438,6 @@ def _nodes_in(node: Node) -> set[str]:
             if ns == node.get_namespace()}
 
 
-def _spawn(params: dict[str, dict[str, Any]], domain: int,
-           namespace: str = "") -> dict[str, subprocess.Popen]:
-    from ament_index_python.packages import get_package_prefix
-
-    env = child_env(domain)  # the SROS2 variables among what passes through
-    children = {}
-    for name, node_params in params.items():
-        package, exe = EXECUTABLES[name]
-        path = Path(get_package_prefix(package)) / "lib" / package / exe
-        # The console scripts' shebang is the venv interpreter; run it explicitly so the
-        # wheels' bootstrapper sees the same sys.executable.
-        argv = [sys.executable, str(path), *_ros_args(node_params, namespace, name)]
-        children[name] = subprocess.Popen(argv, env=env, start_new_session=True)
-    return children
-
-
 def _spin_until_done(executor: Any, director: Director,
                      children: dict[str, subprocess.Popen], scenario: Scenario) -> None:
     # A stall guard: if sim time stops advancing for this long (wall clock), something died.
@@ -640,7 +445,7 @@ def _spin_until_done(executor: Any, director: Director,
     last_progress, last_time = time.monotonic(), -1.0
     while not director.done:
         executor.spin_once(timeout_sec=0.05)
-        _check_children(children, f"at sim t = {director.sim_time:.3f} s")
+        check_children(children, f"at sim t = {director.sim_time:.3f} s")
         if director.sim_time != last_time:
             last_time, last_progress = director.sim_time, time.monotonic()
         elif time.monotonic() - last_progress > stall_limit:
