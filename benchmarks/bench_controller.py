@@ -11,10 +11,11 @@ import time
 import numpy as np
 from evaluation import identify_from_plant
 
-from evie_controller.design import LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
+from evie_controller.lqr import LqrWeights, design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
+from evie_controller.plant import LiftedPlant
 from evie_model.plant_params import PlantParams
 
 

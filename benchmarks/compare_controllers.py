@@ -57,11 +57,12 @@ from optimal_control import (
     solve_optimum,
 )
 
-from evie_controller.design import REDUCTIONS, LiftedPlant, LqrWeights, design_lqr
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
+from evie_controller.lqr import LqrWeights, design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.mpc import MpcLaw, MpcSettings
 from evie_controller.pid import PidGains, PidLaw
+from evie_controller.plant import REDUCTIONS, LiftedPlant
 from evie_model.model_file import thrust_coefficient
 from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import equilibria

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 from evaluation import identify_from_plant, run_closed_loop, settling_time
 
-from evie_controller.design import LiftedPlant, design_lqr
 from evie_controller.errors import SetpointError
 from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
+from evie_controller.lqr import design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
+from evie_controller.plant import LiftedPlant
 from evie_model.plant_params import PlantParams
 from evie_sim_node.analysis import equilibria
 from evie_sim_node.disturbances import ExternalForce

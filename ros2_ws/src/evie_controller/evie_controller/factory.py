@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from .design import DELAYS, LiftedPlant, LqrWeights, design_lqr
 from .errors import LimitsError
 from .law import ActuatorLimits, ConstantLaw, ControlLaw, LqrLaw, SetpointRange
+from .lqr import LqrWeights, design_lqr
 from .mpc import MpcLaw, MpcSettings
 from .pid import PidGains, PidLaw
+from .plant import DELAYS, LiftedPlant
 
 __all__ = ["MODES", "MISMATCH_REACTIONS", "ControllerConfig", "build_law", "build_fallback"]
 
@@ -48,7 +49,7 @@ class ControllerConfig:
         [s].
     input_delay : int
         Which model input a command is (1: the next sample's, the observer's convention;
-        0: this sample's); see `evie_controller.design.augmented`.
+        0: this sample's); see `evie_controller.plant.augmented`.
     mpc : MpcSettings
         Horizon, stand-off constraints and solver budget of mode ``mpc`` (its costs are the
         LQR weights).

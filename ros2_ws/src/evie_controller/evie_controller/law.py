@@ -11,8 +11,9 @@ from numpy.typing import NDArray
 
 from evie_ros_common.robot import K_THRUST
 
-from .design import Equilibrium, LiftedPlant, LqrDesign
 from .errors import LimitsError, SetpointError
+from .lqr import LqrDesign
+from .plant import Equilibrium, LiftedPlant
 
 __all__ = [
     "ActuatorLimits",

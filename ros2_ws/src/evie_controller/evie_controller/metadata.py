@@ -84,7 +84,7 @@ def usable_setpoints(source: Mapping[str, Any], h_min: float, h_max: float,
 
 
 def input_delay(source: Mapping[str, Any], fallback: int) -> tuple[int, str]:
-    """Which model input a command is (see `evie_controller.design.augmented`).
+    """Which model input a command is (see `evie_controller.plant.augmented`).
 
     ``source["input_delay"]`` (0 or 1) when the identification recorded how it aligned the
     pump command with the samples, else `fallback`. Returns the value and its origin.

@@ -1,6 +1,6 @@
 r"""Model predictive control on the lifted model: one small convex QP per step (OSQP).
 
-The plant is the LQR's augmented one (`evie_controller.design.augmented`): state
+The plant is the LQR's augmented one (`evie_controller.plant.augmented`): state
 ``s = [xi - xi*; u_prev - u*; z]`` in deviations from the reference's equilibrium, input the
 thrust deviation ``v`` the command asks for. Over a horizon of N steps the law minimises the
 LQR's own stage cost and, as terminal cost, the LQR's Riccati solution P,
@@ -43,9 +43,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .design import LqrDesign, _weights, augmented
 from .errors import DesignError
 from .law import ActuatorLimits, ControlLaw, LqrLaw, SetpointRange
+from .lqr import LqrDesign, cost_matrices
+from .plant import augmented
 
 __all__ = ["MpcSettings", "MpcProblem", "MpcLaw", "FALLBACKS"]
 
@@ -130,7 +131,7 @@ class MpcProblem:
 
         plant, N = design.plant, settings.horizon
         Aa, Ba = augmented(plant, design.delay)
-        Q, R, Nc = _weights(plant, design.weights, design.delay)
+        Q, R, Nc = cost_matrices(plant, design.weights, design.delay)
         m = Aa.shape[0]
         Phi = np.zeros(((N + 1) * m, m))
         Gam = np.zeros(((N + 1) * m, N))

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .design import LiftedPlant, check_closed_loop
 from .errors import DesignError
 from .law import ActuatorLimits, ControlLaw, SetpointRange
+from .plant import LiftedPlant, check_closed_loop
 
 __all__ = ["PidGains", "PidLaw"]
 
@@ -43,7 +43,7 @@ class PidGains:
 
     def equivalent_state_gain(self, plant: LiftedPlant, delay: int = 1) -> NDArray[np.float64]:
         """The gain on the augmented state ``s = [xi; p; z]`` of
-        `evie_controller.design.augmented`.
+        `evie_controller.plant.augmented`.
 
         With ``delay = 1``, ``h = xi_h + D_h p`` and ``w = xi_w + D_w p`` give
         ``K = [k_p, k_d, 0, 0, k_p D_h + k_d D_w, k_i]``. With ``delay = 0`` the law is
@@ -63,7 +63,7 @@ class PidLaw(ControlLaw):
     """PID on height with the model's equilibrium thrust as feedforward.
 
     The closed loop of these gains on the model (with the input `delay` of
-    `evie_controller.design.augmented`) is checked at construction, like an LQR design:
+    `evie_controller.plant.augmented`) is checked at construction, like an LQR design:
     unstable gains are refused with the eigenvalues (``UnstableDesignError``).
     """
 

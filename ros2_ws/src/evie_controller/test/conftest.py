@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evie_controller.design import LiftedPlant
+from evie_controller.plant import LiftedPlant
 from evie_model.lifted import LiftedModel, lift
 
 DT = 0.01

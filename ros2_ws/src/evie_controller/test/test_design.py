@@ -7,17 +7,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from evie_controller.design import (
-    LiftedPlant,
-    LqrWeights,
-    _weights,
-    augmented,
-    check_closed_loop,
-    design_lqr,
-)
 from evie_controller.errors import DesignError, SetpointError, UnstableDesignError
 from evie_controller.law import ActuatorLimits, LqrLaw, SetpointRange
+from evie_controller.lqr import LqrWeights, cost_matrices, design_lqr
 from evie_controller.pid import PidGains, PidLaw
+from evie_controller.plant import LiftedPlant, augmented, check_closed_loop
 from evie_model.lifted import lift
 
 
@@ -27,7 +21,7 @@ class TestDesign:
         w = LqrWeights()
         d = design_lqr(plant, w, delay)
         Aa, Ba = augmented(plant, delay)
-        Q, R, N = _weights(plant, w, delay)
+        Q, R, N = cost_matrices(plant, w, delay)
         S = d.S
         G = R + Ba.T @ S @ Ba
         K = np.linalg.solve(G, Ba.T @ S @ Aa + N.T)
@@ -39,7 +33,7 @@ class TestDesign:
     def test_cost_is_the_lifted_output_cost(self, plant, delay):
         # s' Q s + 2 s' N v + v' R v equals dX' Qx dX + q_z z^2 + r v^2 for any s, v.
         w = LqrWeights(ground_force=3.0, drag_force=5.0, thrust_rate=7.0)
-        Q, R, N = _weights(plant, w, delay)
+        Q, R, N = cost_matrices(plant, w, delay)
         rng = np.random.default_rng(4)
         s, v = rng.standard_normal(plant.n + 2), rng.standard_normal()
         du = s[plant.n] if delay else v

@@ -93,8 +93,8 @@ class ControllerCore:
 
     def __init__(self, values: dict[str, Any], model: Any) -> None:
         from evie_controller.controller_setup import configure
-        from evie_controller.design import LiftedPlant
         from evie_controller.factory import build_law
+        from evie_controller.plant import LiftedPlant
         from evie_controller.runtime import ControllerRuntime
 
         self._plant = LiftedPlant.from_lifted(model)
