@@ -11,8 +11,9 @@ import time
 import numpy as np
 from evaluation import identify_from_plant
 
-from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
-from evie_controller.lqr import LqrWeights, design_lqr
+from evie_controller.actuator import ActuatorLimits
+from evie_controller.constant import ConstantLaw
+from evie_controller.lqr import LqrLaw, LqrWeights, design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
 from evie_controller.plant import LiftedPlant

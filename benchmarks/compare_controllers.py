@@ -57,8 +57,9 @@ from optimal_control import (
     solve_optimum,
 )
 
-from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw
-from evie_controller.lqr import LqrWeights, design_lqr
+from evie_controller.actuator import ActuatorLimits
+from evie_controller.constant import ConstantLaw
+from evie_controller.lqr import LqrLaw, LqrWeights, design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.mpc import MpcLaw, MpcSettings
 from evie_controller.pid import PidGains, PidLaw

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.optimize import linprog
 
-from evie_controller.law import ActuatorLimits
+from evie_controller.actuator import ActuatorLimits
 from evie_model.plant import Plant
 from evie_model.plant_params import PlantParams
 from evie_sim_node.disturbances import ExternalForce

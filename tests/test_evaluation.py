@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from evaluation import identify_from_plant, run_closed_loop, settling_time
 
+from evie_controller.actuator import ActuatorLimits, SetpointRange
+from evie_controller.constant import ConstantLaw
 from evie_controller.errors import SetpointError
-from evie_controller.law import ActuatorLimits, ConstantLaw, LqrLaw, SetpointRange
-from evie_controller.lqr import design_lqr
+from evie_controller.lqr import LqrLaw, design_lqr
 from evie_controller.metadata import usable_setpoints
 from evie_controller.pid import PidGains, PidLaw
 from evie_controller.plant import LiftedPlant

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from evie_model.status import Status
 
-from .law import LqrLaw
+from .lqr import LqrLaw
 from .mpc import MpcLaw
 from .pid import PidLaw
 from .runtime import ControllerRuntime

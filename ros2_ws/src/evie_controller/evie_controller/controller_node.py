@@ -41,9 +41,9 @@ class ControllerNode(ManagedNode):
     fresh watchdog; a reactivated node designs its law afresh); ``deactivate`` commands
     ``safe_voltage`` once and stops; ``cleanup`` and ``shutdown`` release the model and the
     topics. With ``autostart`` (the default) the constructor configures and activates. All
-    arithmetic is in the core (`evie_controller.law`, `.design`, `.watchdog`); this class
-    turns messages and parameters into core calls. Keyword arguments go to ``Node`` (tests
-    pass ``context=`` and ``parameter_overrides=``).
+    arithmetic is in the core (`evie_controller.plant`, the laws, `.watchdog`, `.runtime`);
+    this class turns messages and parameters into core calls. Keyword arguments go to
+    ``Node`` (tests pass ``context=`` and ``parameter_overrides=``).
 
     Raises
     ------

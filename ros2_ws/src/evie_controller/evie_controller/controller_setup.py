@@ -13,9 +13,9 @@ from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.robot import K_THRUST
 from evie_ros_common.sources import source_param
 
+from .actuator import ActuatorLimits
 from .errors import LimitsError
 from .factory import MISMATCH_REACTIONS, MODES, ControllerConfig
-from .law import ActuatorLimits
 from .lqr import LqrWeights
 from .metadata import input_delay, usable_setpoints
 from .mpc import MpcSettings

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from .actuator import ActuatorLimits, SetpointRange
+from .constant import ConstantLaw
 from .errors import LimitsError
-from .law import ActuatorLimits, ConstantLaw, ControlLaw, LqrLaw, SetpointRange
-from .lqr import LqrWeights, design_lqr
+from .law import ControlLaw
+from .lqr import LqrLaw, LqrWeights, design_lqr
 from .mpc import MpcLaw, MpcSettings
 from .pid import PidGains, PidLaw
 from .plant import DELAYS, LiftedPlant

@@ -1,15 +1,18 @@
-"""Discrete LQR servo with integral action on the lifted ground-effect model (python-control):
-its weights, the cost they make on the augmented plant, and the design."""
+"""Discrete LQR servo with integral action on the lifted ground-effect model: its weights,
+the cost they make on the augmented plant, the design (python-control) and the law."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import control
 import numpy as np
 from numpy.typing import NDArray
 
+from .actuator import ActuatorLimits, SetpointRange
 from .errors import DesignError
+from .law import ControlLaw
 from .plant import LiftedPlant, augmented, check_closed_loop
 
 __all__ = [
@@ -17,6 +20,7 @@ __all__ = [
     "LqrDesign",
     "cost_matrices",
     "design_lqr",
+    "LqrLaw",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -194,3 +198,33 @@ def design_lqr(plant: LiftedPlant, weights: LqrWeights | None = None, delay: int
     eig = check_closed_loop(plant, K, delay, max_radius)
     return LqrDesign(plant=plant, weights=weights, delay=delay, K=K, eigenvalues=eig,
                      S=np.asarray(S, dtype=float))
+
+
+class LqrLaw(ControlLaw):
+    r"""LQR servo ``u = u*(r) - K s`` on the design's gain.
+
+    ``s = [xi - xi*; u_prev - u*; z]``, with ``xi = X - y0 - D (u_prev - u0)``: the observer
+    forms its estimate of a sample with the latest pump command stamped before it, which is
+    this law's previous output, so subtracting that feedthrough gives the latent state
+    exactly (see `LiftedPlant`).
+    """
+
+    mode = "lqr"
+
+    def __init__(self, design: LqrDesign, limits: ActuatorLimits, setpoints: SetpointRange,
+                 setpoint: float, voltage: float | None = None,
+                 setpoint_rate: float = math.inf) -> None:
+        self.design = design
+        super().__init__(design.plant, limits, setpoints, setpoint, voltage, setpoint_rate)
+        # The gains, and K xi* = K xi*_a + K xi*_b r (affine in the reference), once.
+        self._k = design.k_state.copy()
+        self._k_prev, self._k_int = design.k_previous, design.k_integral
+        self._k_xi_a, self._k_xi_b = float(self._k @ self._xi_a), float(self._k @ self._xi_b)
+
+    def _request(self, X: FloatArray) -> tuple[float, float]:
+        u_prev = self.thrust
+        r = self._reference
+        u_s = self._u_a + self._u_b * r
+        k_dxi = float(self._k @ self.plant.xi(X, u_prev)) - self._k_xi_a - self._k_xi_b * r
+        u = u_s - k_dxi - self._k_prev * (u_prev - u_s) - self._k_int * self.z
+        return u, -self._k_int * (X[0] - r)

@@ -9,8 +9,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from .actuator import SetpointRange
 from .errors import LimitsError
-from .law import SetpointRange
 
 __all__ = ["identified_height_range", "usable_setpoints", "input_delay"]
 

@@ -43,9 +43,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .actuator import ActuatorLimits, SetpointRange
 from .errors import DesignError
-from .law import ActuatorLimits, ControlLaw, LqrLaw, SetpointRange
-from .lqr import LqrDesign, cost_matrices
+from .law import ControlLaw
+from .lqr import LqrDesign, LqrLaw, cost_matrices
 from .plant import augmented
 
 __all__ = ["MpcSettings", "MpcProblem", "MpcLaw", "FALLBACKS"]

@@ -8,8 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .actuator import ActuatorLimits, SetpointRange
 from .errors import DesignError
-from .law import ActuatorLimits, ControlLaw, SetpointRange
+from .law import ControlLaw
 from .plant import LiftedPlant, check_closed_loop
 
 __all__ = ["PidGains", "PidLaw"]

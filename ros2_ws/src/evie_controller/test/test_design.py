@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from evie_controller.actuator import ActuatorLimits, SetpointRange
 from evie_controller.errors import DesignError, SetpointError, UnstableDesignError
-from evie_controller.law import ActuatorLimits, LqrLaw, SetpointRange
-from evie_controller.lqr import LqrWeights, cost_matrices, design_lqr
+from evie_controller.lqr import LqrLaw, LqrWeights, cost_matrices, design_lqr
 from evie_controller.pid import PidGains, PidLaw
 from evie_controller.plant import LiftedPlant, augmented, check_closed_loop
 from evie_model.lifted import lift
