@@ -121,8 +121,8 @@ def main() -> argparse.Namespace:
 def law_steps(n: int = 3000) -> None:
     """Time per control step of the node's law, LQR against MPC, on the shipped default model
     (the whole 29-state dictionary plant) and the same seeded estimates near 3 mm."""
-    from evie_controller.controller_setup import configure, resolve_values
-    from evie_controller.factory import build_law
+    from evie_controller.config import build_law, configure
+    from evie_controller.parameters import resolve_values
     from evie_controller.plant import LiftedPlant
     from evie_model.model_file import load_model, resolve_model_path
 

@@ -240,7 +240,7 @@ def default_law(model: Any, setpoint: float, mode: str = "lqr") -> ControlLaw:
     mode : {"lqr", "pid", "constant"}
     """
     from evie_controller.actuator import ActuatorLimits
-    from evie_controller.factory import ControllerConfig, build_law
+    from evie_controller.config import ControllerConfig, build_law
     from evie_controller.metadata import input_delay, usable_setpoints
     from evie_controller.plant import LiftedPlant
     from evie_model.model_file import thrust_coefficient

@@ -136,7 +136,7 @@ class TestMessages:
 
 def _auto_safe_voltage(node) -> float:
     """[V] safe_voltage 'auto' of the node's model: 20 % of thrust below its safety limit."""
-    from evie_controller.controller_setup import model_net_weight
+    from evie_controller.config import model_net_weight
     from evie_ros_common.safety import fallback_voltage_range
 
     _, escape = fallback_voltage_range(model_net_weight(node.model),

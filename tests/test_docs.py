@@ -35,7 +35,7 @@ OUTSIDE = {"colcon", "kill", "ros2 security"}
 NODE_TABLES = {
     "sim_node": ("evie_sim_node.sim_config", "parameter_table"),
     "observer_node": ("evie_estimator.observers.config", "PARAMETERS"),
-    "controller_node": ("evie_controller.controller_setup", "PARAMETERS"),
+    "controller_node": ("evie_controller.parameters", "PARAMETERS"),
 }
 #: Parameters every rclpy node declares itself.
 ROS_PARAMETERS = {"use_sim_time"}

@@ -46,7 +46,8 @@ def _default_model() -> str:
 
 def _default_safe_voltage() -> float:
     """[V] the controller's default safe_voltage ('auto') on the shipped model."""
-    from evie_controller.controller_setup import configure, resolve_values
+    from evie_controller.config import configure
+    from evie_controller.parameters import resolve_values
     from evie_model.model_file import load_model
 
     return configure(resolve_values({}), load_model(_default_model())).config.safe_voltage

@@ -9,10 +9,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
-from evie_controller.controller_setup import PARAMETERS, configure, resolve_values
+from evie_controller.config import ControllerConfig, build_law, configure
 from evie_controller.errors import LimitsError
-from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.messages import command_message
+from evie_controller.parameters import PARAMETERS, resolve_values
 from evie_controller.plant import LiftedPlant
 from evie_controller.runtime import ControllerRuntime
 from evie_model.model_file import resolve_model_path

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 from evie_model.status import Status
 
 from .actuator import LawOutput
-from .factory import ControllerConfig, build_fallback
+from .config import ControllerConfig, build_fallback
 from .watchdog import Verdict, Watchdog
 
 __all__ = ["Command", "ControllerRuntime", "WATCHDOG_TICKS_PER_TIMEOUT"]

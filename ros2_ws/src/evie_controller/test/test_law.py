@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from evie_controller.actuator import Actuator, ActuatorLimits, SetpointRange
+from evie_controller.config import ControllerConfig, build_law
 from evie_controller.constant import ConstantLaw
 from evie_controller.errors import LimitsError, SetpointError
-from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.lqr import LqrLaw, LqrWeights, design_lqr
 from evie_controller.pid import PidGains, PidLaw
 from evie_controller.watchdog import Verdict, Watchdog

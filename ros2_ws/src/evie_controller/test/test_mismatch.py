@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from evie_controller.actuator import ActuatorLimits, SetpointRange
+from evie_controller.config import ControllerConfig, build_fallback, build_law
 from evie_controller.errors import LimitsError
-from evie_controller.factory import ControllerConfig, build_fallback, build_law
 from evie_controller.runtime import ControllerRuntime
 from evie_model.status import Status
 

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from evie_controller.controller_setup import configure, resolve_values
+from evie_controller.config import build_law, configure
 from evie_controller.errors import DesignError
-from evie_controller.factory import build_law
 from evie_controller.mpc import MpcLaw, MpcSettings
+from evie_controller.parameters import resolve_values
 from evie_controller.plant import LiftedPlant
 from evie_model.model_file import load_model, resolve_model_path
 

@@ -10,12 +10,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from evie_controller.controller_setup import (
-    configure,
-    model_net_weight,
-    resolve_values,
-)
+from evie_controller.config import configure, model_net_weight
 from evie_controller.errors import LimitsError
+from evie_controller.parameters import resolve_values
 from evie_model.model_file import load_model, resolve_model_path
 from evie_ros_common.robot import K_THRUST
 from evie_ros_common.safety import FALLBACK_THRUST_MARGIN, fallback_voltage_range

@@ -3,8 +3,8 @@
 The same scenario files, the same node parameters (``scenario.node_parameters``) and the same
 cores as the nodes: ``evie_sim_node.sim_config`` and ``SimRuntime`` (the plant, its sensor and
 pushes), ``evie_estimator.observers.config`` and ``ObserverRuntime`` (the observer),
-``evie_controller.controller_setup`` and ``ControllerRuntime`` (the law and its watchdog). One
-sample of lockstep, in the nodes' order:
+``evie_controller.parameters``, ``evie_controller.config`` and ``ControllerRuntime`` (the law
+and its watchdog). One sample of lockstep, in the nodes' order:
 
 1. the simulator publishes /clock, /evie/truth and then /evie/state of sample k;
 2. the observer takes the truth's external force (with ``external_force_topic:
@@ -92,8 +92,7 @@ class ControllerCore:
     ``values`` and ``model``, and what the node does on a ``height_setpoint`` change."""
 
     def __init__(self, values: dict[str, Any], model: Any) -> None:
-        from evie_controller.controller_setup import configure
-        from evie_controller.factory import build_law
+        from evie_controller.config import build_law, configure
         from evie_controller.plant import LiftedPlant
         from evie_controller.runtime import ControllerRuntime
 
@@ -123,7 +122,7 @@ def loop_values(params: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict
     BringupError
         An observer external_force_topic the offline run cannot provide.
     """
-    from evie_controller.controller_setup import resolve_values as controller_values
+    from evie_controller.parameters import resolve_values as controller_values
     from evie_estimator.observers.config import resolve_values as observer_values
 
     ov = observer_values(_node_values(params[OBSERVER]))

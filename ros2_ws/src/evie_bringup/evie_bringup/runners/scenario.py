@@ -462,7 +462,7 @@ def node_table(key: str) -> dict:
     if key == "observer":
         from evie_estimator.observers.config import PARAMETERS
     else:
-        from evie_controller.controller_setup import PARAMETERS
+        from evie_controller.parameters import PARAMETERS
     return PARAMETERS
 
 

@@ -1,28 +1,24 @@
-"""The controller's parameters and configuration without ROS: the table and the
-configuration a set of values gives on a model; shared by the node and the offline tools."""
+"""The controller node's parameters without ROS: the table (`PARAMETERS`: defaults, units,
+ranges) and its resolution (`resolve_values`); `evie_controller.config.configure` turns the
+values into a configuration on a model. Shared by the node and the offline tools."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
-from evie_model.model_file import check_node_dt, thrust_coefficient
 from evie_ros_common.errors import ParameterValueError
 from evie_ros_common.param_table import AUTO, Param, resolve
 from evie_ros_common.robot import K_THRUST
 from evie_ros_common.sources import source_param
 
-from .actuator import ActuatorLimits
+from .config import MISMATCH_REACTIONS, MODES, ControllerConfig
 from .errors import LimitsError
-from .factory import MISMATCH_REACTIONS, MODES, ControllerConfig
 from .lqr import LqrWeights
-from .metadata import input_delay, usable_setpoints
 from .mpc import MpcSettings
 from .pid import PidGains
 
-__all__ = ["PARAMETERS", "Configured", "configure", "resolve_values", "model_net_weight",
-           "safe_voltage_of", "check_safe_voltage"]
+__all__ = ["PARAMETERS", "resolve_values"]
 
 #: Every parameter, its unit and its range (config/controller.yaml documents the defaults).
 PARAMETERS: dict[str, Param] = {
@@ -128,114 +124,3 @@ def resolve_values(values: Mapping[str, Any]) -> dict[str, Any]:
         return resolve(PARAMETERS, values)
     except ParameterValueError as exc:
         raise LimitsError(f"parameter {exc}") from None
-
-
-@dataclass(frozen=True)
-class Configured:
-    """A configuration and where its model-derived parts came from (for the log line and
-    /diagnostics)."""
-
-    config: ControllerConfig
-    region_note: str
-    kt_source: str
-    delay_source: str
-    safety_note: str = ""  # a safety limit allow_unsafe_limits let through
-    derived_note: str = ""  # what safe_voltage 'auto' became
-
-
-def configure(v: Mapping[str, Any], model: Any) -> Configured:
-    """The controller configuration of parameter values ``v`` on ``model`` (its k_T, input
-    delay and identified operating region come from the model file unless set).
-
-    Raises
-    ------
-    ControllerError
-        (named subclasses) inconsistent limits, a timeout shorter than two model steps.
-    """
-    check_node_dt(model)
-    source = model.source or {}
-    k_t, kt_source = thrust_coefficient(source, v["thrust_coefficient"])
-    if v["input_delay"] < 0:
-        delay, delay_source = input_delay(source, 1)
-    else:
-        delay, delay_source = v["input_delay"], "parameter"
-    if v["estimate_timeout"] < 2.0 * model.dt:
-        raise LimitsError(f"estimate_timeout {v['estimate_timeout']:g} s is shorter than two "
-                          f"model steps ({2.0 * model.dt:g} s): every command would be the "
-                          f"safe one")
-    limits = ActuatorLimits(k_thrust=k_t, v_min=v["v_min"], v_max=v["v_max"],
-                            slew_rate=v["slew_rate"])
-    if v["setpoint_min"] >= v["setpoint_max"]:
-        raise LimitsError("setpoint_min must be < setpoint_max")
-    setpoints, note = usable_setpoints(source, v["setpoint_min"], v["setpoint_max"],
-                                       v["voltage_margin"])
-    safe, derived_note = safe_voltage_of(v["safe_voltage"], model, k_t, v["v_max"])
-    safety_note = check_safe_voltage(safe, model, k_t, v["allow_unsafe_limits"])
-    weights = LqrWeights(height=v["lqr.q_height"], velocity=v["lqr.q_velocity"],
-                         ground_force=v["lqr.q_ground_force"],
-                         drag_force=v["lqr.q_drag_force"], integral=v["lqr.q_integral"],
-                         thrust=v["lqr.r_thrust"], thrust_rate=v["lqr.r_thrust_rate"])
-    gains = PidGains(kp=v["pid.kp"], ki=v["pid.ki"], kd=v["pid.kd"])
-    mpc = MpcSettings(horizon=v["mpc.horizon"], contact_margin=v["mpc.contact_margin"],
-                      height_max=v["mpc.height_max"], soft_weight=v["mpc.soft_weight"],
-                      time_budget=v["mpc.time_budget"], q_height=v["mpc.q_height"],
-                      q_integral=v["mpc.q_integral"],
-                      measured_disturbance=v["mpc.measured_disturbance"],
-                      disturbance_decay=v["mpc.disturbance_decay"])
-    config = ControllerConfig(
-        mode=v["mode"], height_setpoint=v["height_setpoint"], weights=weights, gains=gains,
-        limits=limits, setpoints=setpoints, setpoint_rate=v["setpoint_rate"],
-        constant_voltage=v["constant_voltage"], safe_voltage=safe,
-        estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc,
-        on_model_mismatch=v["on_model_mismatch"], mismatch_hold=v["mismatch_hold"])
-    return Configured(config, note, kt_source, delay_source, safety_note, derived_note)
-
-
-def model_net_weight(model: Any) -> float:
-    """W_net [N] of the robot a model was identified on: its operating point is a mean of
-    the data, where the forces balance, ``W_net = T0 + Fg0 + Fd0 + F_ext0``."""
-    u0, y0 = dict(zip(model.inputs, model.u0, strict=True)), model.y0
-    return float(u0.get("thrust", 0.0) + y0[2] + y0[3] + u0.get("external_force", 0.0))
-
-
-def safe_voltage_of(value: float | str, model: Any, k_thrust: float,
-                    v_max: float) -> tuple[float, str]:
-    """``safe_voltage`` [V] and, when it is ``auto``, the line saying what it became: the
-    model's safety limit (:func:`check_safe_voltage`'s) less
-    :data:`evie_ros_common.safety.FALLBACK_THRUST_MARGIN` of thrust, at most ``v_max``."""
-    if value != AUTO:
-        return float(value), ""
-    from evie_ros_common.safety import (
-        FALLBACK_THRUST_MARGIN,
-        derived_fallback,
-        fallback_voltage_range,
-    )
-
-    w = model_net_weight(model)
-    film, escape = fallback_voltage_range(w, k_thrust)
-    volts = derived_fallback(escape, v_max)
-    return volts, (f"safe_voltage auto: {volts:.3f} V (the model's W_net {w:.3g} N gives the "
-                   f"limit {escape:.3f} V, less {FALLBACK_THRUST_MARGIN:.0%} of its thrust; "
-                   f"it rides its film from {film:.2f} V)")
-
-
-def check_safe_voltage(voltage: float, model: Any, k_thrust: float, allowed: bool) -> str:
-    """The safety limit of ``safe_voltage`` (``evie_ros_common.safety``): at most the voltage
-    that cannot throw the model's robot off its film, W_net - 30 %, with docs/design.md's fountain.
-
-    Raises
-    ------
-    LimitsError
-        Beyond it without ``allow_unsafe_limits``.
-    """
-    from evie_ros_common.safety import check_safe, fallback_voltage_range
-
-    w = model_net_weight(model)
-    film, escape = fallback_voltage_range(w, k_thrust)
-    try:
-        return check_safe("safe_voltage", voltage, (0.0, escape),
-                          f"above it the pump alone can throw the robot off its film, the "
-                          f"model's W_net {w:.3g} N - 30 %; it rides the film from "
-                          f"{film:.2f} V", allowed)
-    except ParameterValueError as exc:
-        raise LimitsError(str(exc)) from None
