@@ -1,7 +1,8 @@
 """The controller's configuration without ROS: `ControllerConfig` (the node's parameters as
 one value), the configuration a set of parameter values gives on a model (`configure`, with
 the safe voltage it derives and checks), and the law a configuration builds (`build_law`,
-`build_fallback`); shared by the node and the offline tools."""
+`build_fallback`, and `build_controller` for both at once); shared by the node and the
+offline tools."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from .plant import DELAYS, LiftedPlant
 
 __all__ = ["MODES", "MISMATCH_REACTIONS", "ControllerConfig", "Configured", "configure",
            "model_net_weight", "safe_voltage_of", "check_safe_voltage", "build_law",
-           "build_fallback"]
+           "build_fallback", "build_controller"]
 
 MODES = ("lqr", "pid", "constant", "mpc")
 #: What the controller does while the observer says the model no longer fits the robot
@@ -286,3 +287,19 @@ def build_fallback(config: ControllerConfig, plant: LiftedPlant,
     if previous is not None:
         law.continue_from(previous)
     return law
+
+
+def build_controller(values: Mapping[str, Any], model: Any, plant: LiftedPlant,
+                     previous: ControlLaw | None = None) -> tuple[Configured, ControlLaw]:
+    """The configuration of the resolved parameter values ``values`` on ``model``
+    (`configure`) and the law it builds on ``plant``, from ``previous`` when given
+    (`build_law`): what the controller node does on configure and on a parameter change,
+    and what the offline runs do.
+
+    Raises
+    ------
+    ControllerError
+        (named subclasses) as `configure` and `build_law` raise.
+    """
+    setup = configure(values, model)
+    return setup, build_law(setup.config, plant, previous=previous)

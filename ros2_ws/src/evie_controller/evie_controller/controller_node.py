@@ -9,7 +9,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
-from evie_controller.config import ControllerConfig, build_law, configure
+from evie_controller.config import ControllerConfig, build_controller, build_law
 from evie_controller.errors import LimitsError
 from evie_controller.messages import command_message
 from evie_controller.parameters import PARAMETERS, resolve_values
@@ -76,9 +76,8 @@ class ControllerNode(ManagedNode):
         self.model = load_model(path)
         self.model_path = path
         self.plant = LiftedPlant.from_lifted(self.model)
-        self._setup = configure(self._values, self.model)
+        self._setup, self._law = build_controller(self._values, self.model, self.plant)
         self._config = self._setup.config
-        self._law = build_law(self._config, self.plant)
         self._runtime = self._new_runtime()
         self._pub = self.create_lifecycle_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
         self._msg = PumpCommand()  # refilled for every command
@@ -139,8 +138,8 @@ class ControllerNode(ManagedNode):
         values = resolve_values(merge_changes(PARAMETERS, self._values, params))
         if not self.lifecycle.configured:
             return values, None, None
-        setup = configure(values, self.model)
-        return values, setup, build_law(setup.config, self.plant, previous=self._law)
+        setup, law = build_controller(values, self.model, self.plant, previous=self._law)
+        return values, setup, law
 
     def _apply_changes(self, pending: tuple) -> None:
         values, setup, law = pending

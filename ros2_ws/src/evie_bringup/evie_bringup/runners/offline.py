@@ -92,23 +92,21 @@ class ControllerCore:
     ``values`` and ``model``, and what the node does on a ``height_setpoint`` change."""
 
     def __init__(self, values: dict[str, Any], model: Any) -> None:
-        from evie_controller.config import build_law, configure
+        from evie_controller.config import build_controller
         from evie_controller.plant import LiftedPlant
         from evie_controller.runtime import ControllerRuntime
 
         self._plant = LiftedPlant.from_lifted(model)
         self._model, self._values = model, values
-        self._configure, self._build_law = configure, build_law
-        setup = configure(values, model)
-        self.runtime = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
-                                         values["stamp_jump"], values["timeline_confirm"],
-                                         self._plant)
+        self._build = build_controller
+        setup, law = build_controller(values, model, self._plant)
+        self.runtime = ControllerRuntime(law, setup.config, values["stamp_jump"],
+                                         values["timeline_confirm"], self._plant)
 
     def set_setpoint(self, height: float) -> None:
         """What the controller node does on a ``height_setpoint`` parameter change."""
         values = {**self._values, "height_setpoint": height}
-        setup = self._configure(values, self._model)
-        law = self._build_law(setup.config, self._plant, previous=self.runtime.law)
+        setup, law = self._build(values, self._model, self._plant, previous=self.runtime.law)
         self._values = values
         self.runtime.reconfigure(law, setup.config)
 
