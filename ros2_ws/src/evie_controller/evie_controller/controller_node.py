@@ -9,11 +9,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
-from evie_controller.controller_setup import PARAMETERS, configure, resolve_values
-from evie_controller.design import LiftedPlant
+from evie_controller.config import ControllerConfig, build_controller, build_law
 from evie_controller.errors import LimitsError
-from evie_controller.factory import ControllerConfig, build_law
 from evie_controller.messages import command_message
+from evie_controller.parameters import PARAMETERS, resolve_values
+from evie_controller.plant import LiftedPlant
 from evie_controller.runtime import ControllerRuntime
 from evie_model.model_file import resolve_model_path
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand
@@ -41,9 +41,9 @@ class ControllerNode(ManagedNode):
     fresh watchdog; a reactivated node designs its law afresh); ``deactivate`` commands
     ``safe_voltage`` once and stops; ``cleanup`` and ``shutdown`` release the model and the
     topics. With ``autostart`` (the default) the constructor configures and activates. All
-    arithmetic is in the core (`evie_controller.law`, `.design`, `.watchdog`); this class
-    turns messages and parameters into core calls. Keyword arguments go to ``Node`` (tests
-    pass ``context=`` and ``parameter_overrides=``).
+    arithmetic is in the core (`evie_controller.plant`, the laws, `.watchdog`, `.runtime`);
+    this class turns messages and parameters into core calls. Keyword arguments go to
+    ``Node`` (tests pass ``context=`` and ``parameter_overrides=``).
 
     Raises
     ------
@@ -76,9 +76,8 @@ class ControllerNode(ManagedNode):
         self.model = load_model(path)
         self.model_path = path
         self.plant = LiftedPlant.from_lifted(self.model)
-        self._setup = configure(self._values, self.model)
+        self._setup, self._law = build_controller(self._values, self.model, self.plant)
         self._config = self._setup.config
-        self._law = build_law(self._config, self.plant)
         self._runtime = self._new_runtime()
         self._pub = self.create_lifecycle_publisher(PumpCommand, PUMP_CMD, CONTROL_QOS)
         self._msg = PumpCommand()  # refilled for every command
@@ -139,8 +138,8 @@ class ControllerNode(ManagedNode):
         values = resolve_values(merge_changes(PARAMETERS, self._values, params))
         if not self.lifecycle.configured:
             return values, None, None
-        setup = configure(values, self.model)
-        return values, setup, build_law(setup.config, self.plant, previous=self._law)
+        setup, law = build_controller(values, self.model, self.plant, previous=self._law)
+        return values, setup, law
 
     def _apply_changes(self, pending: tuple) -> None:
         values, setup, law = pending

@@ -9,8 +9,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from .actuator import SetpointRange
 from .errors import LimitsError
-from .law import SetpointRange
 
 __all__ = ["identified_height_range", "usable_setpoints", "input_delay"]
 
@@ -84,7 +84,7 @@ def usable_setpoints(source: Mapping[str, Any], h_min: float, h_max: float,
 
 
 def input_delay(source: Mapping[str, Any], fallback: int) -> tuple[int, str]:
-    """Which model input a command is (see `evie_controller.design.augmented`).
+    """Which model input a command is (see `evie_controller.plant.augmented`).
 
     ``source["input_delay"]`` (0 or 1) when the identification recorded how it aligned the
     pump command with the samples, else `fallback`. Returns the value and its origin.

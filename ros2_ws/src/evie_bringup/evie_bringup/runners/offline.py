@@ -3,8 +3,8 @@
 The same scenario files, the same node parameters (``scenario.node_parameters``) and the same
 cores as the nodes: ``evie_sim_node.sim_config`` and ``SimRuntime`` (the plant, its sensor and
 pushes), ``evie_estimator.observers.config`` and ``ObserverRuntime`` (the observer),
-``evie_controller.controller_setup`` and ``ControllerRuntime`` (the law and its watchdog). One
-sample of lockstep, in the nodes' order:
+``evie_controller.parameters``, ``evie_controller.config`` and ``ControllerRuntime`` (the law
+and its watchdog). One sample of lockstep, in the nodes' order:
 
 1. the simulator publishes /clock, /evie/truth and then /evie/state of sample k;
 2. the observer takes the truth's external force (with ``external_force_topic:
@@ -92,24 +92,21 @@ class ControllerCore:
     ``values`` and ``model``, and what the node does on a ``height_setpoint`` change."""
 
     def __init__(self, values: dict[str, Any], model: Any) -> None:
-        from evie_controller.controller_setup import configure
-        from evie_controller.design import LiftedPlant
-        from evie_controller.factory import build_law
+        from evie_controller.config import build_controller
+        from evie_controller.plant import LiftedPlant
         from evie_controller.runtime import ControllerRuntime
 
         self._plant = LiftedPlant.from_lifted(model)
         self._model, self._values = model, values
-        self._configure, self._build_law = configure, build_law
-        setup = configure(values, model)
-        self.runtime = ControllerRuntime(build_law(setup.config, self._plant), setup.config,
-                                         values["stamp_jump"], values["timeline_confirm"],
-                                         self._plant)
+        self._build = build_controller
+        setup, law = build_controller(values, model, self._plant)
+        self.runtime = ControllerRuntime(law, setup.config, values["stamp_jump"],
+                                         values["timeline_confirm"], self._plant)
 
     def set_setpoint(self, height: float) -> None:
         """What the controller node does on a ``height_setpoint`` parameter change."""
         values = {**self._values, "height_setpoint": height}
-        setup = self._configure(values, self._model)
-        law = self._build_law(setup.config, self._plant, previous=self.runtime.law)
+        setup, law = self._build(values, self._model, self._plant, previous=self.runtime.law)
         self._values = values
         self.runtime.reconfigure(law, setup.config)
 
@@ -123,7 +120,7 @@ def loop_values(params: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict
     BringupError
         An observer external_force_topic the offline run cannot provide.
     """
-    from evie_controller.controller_setup import resolve_values as controller_values
+    from evie_controller.parameters import resolve_values as controller_values
     from evie_estimator.observers.config import resolve_values as observer_values
 
     ov = observer_values(_node_values(params[OBSERVER]))
