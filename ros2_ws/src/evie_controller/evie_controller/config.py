@@ -121,8 +121,8 @@ class Configured:
 
     config: ControllerConfig
     region_note: str
-    kt_source: str
-    delay_source: str
+    kt_origin: str
+    delay_origin: str
     safety_note: str = ""  # a safety limit allow_unsafe_limits let through
     derived_note: str = ""  # what safe_voltage 'auto' became
 
@@ -139,11 +139,11 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
     """
     check_node_dt(model)
     source = model.source or {}
-    k_t, kt_source = thrust_coefficient(source, v["thrust_coefficient"])
+    k_t, kt_origin = thrust_coefficient(source, v["thrust_coefficient"])
     if v["input_delay"] < 0:
-        delay, delay_source = input_delay(source, 1)
+        delay, delay_origin = input_delay(source, 1)
     else:
-        delay, delay_source = v["input_delay"], "parameter"
+        delay, delay_origin = v["input_delay"], "parameter"
     if v["estimate_timeout"] < 2.0 * model.dt:
         raise LimitsError(f"estimate_timeout {v['estimate_timeout']:g} s is shorter than two "
                           f"model steps ({2.0 * model.dt:g} s): every command would be the "
@@ -173,7 +173,7 @@ def configure(v: Mapping[str, Any], model: Any) -> Configured:
         constant_voltage=v["constant_voltage"], safe_voltage=safe,
         estimate_timeout=v["estimate_timeout"], input_delay=delay, mpc=mpc,
         on_model_mismatch=v["on_model_mismatch"], mismatch_hold=v["mismatch_hold"])
-    return Configured(config, note, kt_source, delay_source, safety_note, derived_note)
+    return Configured(config, note, kt_origin, delay_origin, safety_note, derived_note)
 
 
 

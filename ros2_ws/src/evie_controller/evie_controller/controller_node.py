@@ -93,8 +93,8 @@ class ControllerNode(ManagedNode):
             f"model {path} (dt {self.plant.dt} s), mode {self._config.mode}, setpoint "
             f"{self._config.height_setpoint * 1e3:.3f} mm, setpoints "
             f"{self._setup.region_note}, k_T {self._config.limits.k_thrust:.4g} N/V^2 from the "
-            f"{self._setup.kt_source}, input delay {self._config.input_delay} from the "
-            f"{self._setup.delay_source}")
+            f"{self._setup.kt_origin}, input delay {self._config.input_delay} from the "
+            f"{self._setup.delay_origin}")
         if self._setup.safety_note:  # a safety limit allow_unsafe_limits let through
             self.get_logger().warning(self._setup.safety_note)
         if self._setup.derived_note:
@@ -238,9 +238,9 @@ class ControllerNode(ManagedNode):
             "equilibrium voltage [V]": f"{v_eq:.4g}",
             "setpoint range [m]": f"[{law.setpoints.h_min:.6g}, {law.setpoints.h_max:.6g}]",
             "setpoint range source": self._setup.region_note,
-            "k_T [N/V^2]": f"{self._config.limits.k_thrust:.6g} ({self._setup.kt_source})",
+            "k_T [N/V^2]": f"{self._config.limits.k_thrust:.6g} ({self._setup.kt_origin})",
             "safe voltage [V]": f"{self._config.safe_voltage:.4g}",
-            "input delay": f"{self._config.input_delay} ({self._setup.delay_source})",
+            "input delay": f"{self._config.input_delay} ({self._setup.delay_origin})",
             "model_file": str(self.model_path),
         }
         if law.mode == "lqr":
