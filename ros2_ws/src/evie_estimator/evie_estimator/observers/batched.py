@@ -38,10 +38,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
+from evie_estimator.observers.inputs import ModelInput
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.measurement_gate import MEDIAN_ABS, GateConfig
 from evie_estimator.observers.model_check import CLIP, ModelCheck, input_band, tau_squares
-from evie_estimator.observers.runtime import KNOWN_INPUTS, RuntimeConfig
+from evie_estimator.observers.runtime import RuntimeConfig
 from evie_model.error_model import AFTER_PUSH, FEATURES, feature_rows
 from evie_model.status import Status
 
@@ -214,7 +215,7 @@ class BatchedObserver:
         self.config: RuntimeConfig = runtime.config
         self.external = runtime._external is not None
         names = tuple(obs.inputs)
-        self._kinds = [KNOWN_INPUTS.index(x) for x in names]
+        self._kinds = [ModelInput(x) for x in names]
         self._u0 = np.asarray(obs.u0, dtype=float)
         self._i_push = names.index("external_force") if "external_force" in names else None
         self._dictionary = isinstance(obs, DictionaryObserver)
@@ -258,10 +259,10 @@ class BatchedObserver:
         u = np.tile(self._u0, (self.n, 1))
         kt = self.config.thrust_coefficient
         for j, kind in enumerate(self._kinds):
-            if kind == 2:
+            if kind is ModelInput.EXTERNAL_FORCE:
                 u[:, j] = force if self.external else 0.0
                 continue
-            value = kt * voltage * voltage if kind == 0 else voltage
+            value = kt * voltage * voltage if kind is ModelInput.THRUST else voltage
             u[:, j] = np.where(np.isfinite(voltage), value, u[:, j])
         return u
 

@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.observers.inputs import KNOWN_INPUTS, ModelInput
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig, input_band
 from evie_estimator.observers.trust import EstimateTrust
@@ -64,16 +65,12 @@ __all__ = [
     "ObserverRuntime",
     "DROP_REASONS",
     "INPUT_STREAMS",
-    "KNOWN_INPUTS",
 ]
 
 #: Why an input was dropped.
 DROP_REASONS: tuple[str, ...] = ("non_finite", "out_of_range", "old_stamp", "future_stamp")
 #: Input streams the runtime counts drops of.
 INPUT_STREAMS: tuple[str, ...] = ("state", "pump_cmd", "external_force")
-#: Input names an estimator may ask for: pump thrust ``k_T V^2`` [N], pump voltage [V]
-#: (the physics EKF), known external force [N].
-KNOWN_INPUTS: tuple[str, ...] = ("thrust", "voltage", "external_force")
 
 
 class Estimator(Protocol):
@@ -290,7 +287,7 @@ class ObserverRuntime:
                 f"model inputs {names}: the observer knows only {KNOWN_INPUTS}, each once"
             )
         self._obs = observer
-        self._kinds = [KNOWN_INPUTS.index(n) for n in names]
+        self._kinds = [ModelInput(n) for n in names]
         self._u0 = np.asarray(observer.u0, dtype=float)
         self._i_push = names.index("external_force") if "external_force" in names else None
         self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
@@ -487,12 +484,12 @@ class ObserverRuntime:
         for what no stream has told yet)."""
         u = self._u0.copy()
         for i, kind in enumerate(self._kinds):
-            if kind == 2:
+            if kind is ModelInput.EXTERNAL_FORCE:
                 u[i] = self._external.value_at(t_ns) if self._external is not None else 0.0
                 continue
             v = self._voltage.value_at(t_ns)
             if math.isfinite(v):
-                u[i] = self._cfg.thrust_coefficient * v * v if kind == 0 else v
+                u[i] = self._cfg.thrust_coefficient * v * v if kind is ModelInput.THRUST else v
         return u
 
     def _inputs_ready(self, t_ns: int) -> bool:
