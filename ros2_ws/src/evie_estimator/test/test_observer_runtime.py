@@ -331,10 +331,10 @@ class TestSetup:
         rt = ObserverRuntime(LiftedObserver(model), dataclasses.replace(OPEN,
                              thrust_coefficient=2e-3))
         assert rt.add_pump_voltage(5 * DT_NS, 10.0, 5 * DT_NS) is None
-        assert rt._inputs_at(6 * DT_NS)[0] == pytest.approx(0.2)
+        assert rt.input_gate.inputs_at(6 * DT_NS)[0] == pytest.approx(0.2)
         # at its own stamp it is not yet in effect: the operating point's thrust is
-        assert rt._inputs_at(5 * DT_NS)[0] == model.u0[0]
-        assert rt._inputs_at(6 * DT_NS)[1] == 0.0  # no external force stream: zero
+        assert rt.input_gate.inputs_at(5 * DT_NS)[0] == model.u0[0]
+        assert rt.input_gate.inputs_at(6 * DT_NS)[1] == 0.0  # no external force stream: zero
 
     def test_reconfigure_swaps_gains_without_a_jump(self, model, record):
         V, F, U, Ym = record

@@ -213,7 +213,7 @@ class BatchedObserver:
             raise ValueError(why)
         self._obs, self.n = obs, n
         self.config: RuntimeConfig = runtime.config
-        self.external = runtime._external is not None
+        self.external = runtime.input_gate.external is not None
         names = tuple(obs.inputs)
         self._kinds = [ModelInput(x) for x in names]
         self._u0 = np.asarray(obs.u0, dtype=float)

@@ -49,28 +49,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.observers.inputs import KNOWN_INPUTS, ModelInput
+from evie_estimator.observers.inputs import DROP_REASONS, INPUT_STREAMS, InputGate
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig, input_band
 from evie_estimator.observers.trust import EstimateTrust
 from evie_model.error_model import ErrorModel
 from evie_model.status import Status
-from evie_model.timebase import InputHold, InputKind, TimeLine
+from evie_model.timebase import InputKind
 from evie_ros_common.robot import K_THRUST
 
-__all__ = [
-    "Estimator",
-    "RuntimeConfig",
-    "Estimate",
-    "ObserverRuntime",
-    "DROP_REASONS",
-    "INPUT_STREAMS",
-]
-
-#: Why an input was dropped.
-DROP_REASONS: tuple[str, ...] = ("non_finite", "out_of_range", "old_stamp", "future_stamp")
-#: Input streams the runtime counts drops of.
-INPUT_STREAMS: tuple[str, ...] = ("state", "pump_cmd", "external_force")
+__all__ = ["Estimator", "RuntimeConfig", "Estimate", "ObserverRuntime"]
 
 
 class Estimator(Protocol):
@@ -78,13 +66,13 @@ class Estimator(Protocol):
     dictionary observer (``dictionary_observer.DictionaryObserver``) and the physics EKF
     (``ekf.PhysicsEKF``) alike.
 
-    ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``reset`` makes
-    ``X0`` the estimate of the coming sample; ``update`` and ``predict`` return the estimate
-    ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``; ``restore`` takes back a state that
-    ``snapshot`` gave (of the estimator's own type, opaque to the runtime). ``variance(n)``
-    is the variance of ``X`` from its own error covariance ``n`` samples after the last
-    update (0: at it), ``innovation_variance`` that of the height and velocity innovations
-    (``evie_estimator.observers.trust``).
+    ``u`` is the input of a sample (names ``inputs``, each a ``observers.inputs.ModelInput``
+    value); ``reset`` makes ``X0`` the estimate of the coming sample; ``update`` and
+    ``predict`` return the estimate ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``;
+    ``restore`` takes back a state that ``snapshot`` gave (of the estimator's own type,
+    opaque to the runtime). ``variance(n)`` is the variance of ``X`` from its own error
+    covariance ``n`` samples after the last update (0: at it), ``innovation_variance`` that
+    of the height and velocity innovations (``evie_estimator.observers.trust``).
     Optionally an estimator has a bool attribute ``out_of_range``, read after each update
     (True: that update left the estimator's identified region).
     """
@@ -247,7 +235,7 @@ class ObserverRuntime:
     Raises
     ------
     ObserverModelError
-        If the estimator has an input not in ``KNOWN_INPUTS``, or one twice.
+        If the estimator has an input not in ``observers.inputs.KNOWN_INPUTS``, or one twice.
     """
 
     def __init__(self, observer: Estimator, config: RuntimeConfig,
@@ -256,11 +244,9 @@ class ObserverRuntime:
         self._cfg = config
         self._dt_ns = round(observer.dt * 1e9)
         self._error_model = error_model
-        self._set_observer(observer)
+        self._inputs = InputGate(config, external, tuple(observer.inputs), observer.u0)
+        self._adopt(observer)
         self._gate = MeasurementGate(config.gate, observer.dt)
-        self._voltage = InputHold("command", math.nan)
-        self._external = InputHold(external, 0.0) if external is not None else None
-        self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm)
         # stamp, h, w, wall arrival, usable: the samples waiting for their inputs
         self._pending: deque[tuple[int, float, float, int, bool]] = deque()
         self._t_anchor: int | None = None  # stamp of the last filtered measurement
@@ -280,18 +266,15 @@ class ObserverRuntime:
         self._mismatch = False  # the model check is in alarm at the last filtered sample
 
     def _set_observer(self, observer: Estimator) -> None:
-        names = tuple(observer.inputs)
-        unknown = [n for n in names if n not in KNOWN_INPUTS]
-        if unknown or len(set(names)) != len(names):
-            raise ObserverModelError(
-                f"model inputs {names}: the observer knows only {KNOWN_INPUTS}, each once"
-            )
+        self._inputs.set_inputs(tuple(observer.inputs), observer.u0)
+        self._adopt(observer)
+
+    def _adopt(self, observer: Estimator) -> None:
+        """Drive ``observer``, whose inputs the input gate has taken."""
         self._obs = observer
-        self._kinds = [ModelInput(n) for n in names]
-        self._u0 = np.asarray(observer.u0, dtype=float)
-        self._i_push = names.index("external_force") if "external_force" in names else None
         self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
-        self._band = input_band(self._cfg.check, names, self._cfg.thrust_coefficient)
+        self._band = input_band(self._cfg.check, tuple(observer.inputs),
+                                self._cfg.thrust_coefficient)
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -325,6 +308,11 @@ class ObserverRuntime:
         }
 
     @property
+    def input_gate(self) -> InputGate:
+        """The input gate (the held inputs, the time line; ``observers.inputs``)."""
+        return self._inputs
+
+    @property
     def gate(self) -> MeasurementGate:
         """The measurement gate (its counts and its latest verdicts)."""
         return self._gate
@@ -355,8 +343,7 @@ class ObserverRuntime:
             check_changed = config.check != self._cfg.check
             self._cfg = config
             self._gate.config = config.gate
-            self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
-                                      self._timeline.newest)
+            self._inputs.reconfigure(config)
             if check_changed and observer is None:
                 self.trust = EstimateTrust(self._obs, self._error_model, config.check)
             self._band = input_band(config.check, tuple(self._obs.inputs),
@@ -371,9 +358,9 @@ class ObserverRuntime:
             return
         self._obs.restore(self._anchor)
         t_next = self._t_anchor + self._dt_ns
-        X_next = self._obs.prior(self._inputs_at(t_next))
+        X_next = self._obs.prior(self._inputs.inputs_at(t_next))
         self._set_observer(observer)
-        observer.reset(X_next, self._inputs_at(t_next))
+        observer.reset(X_next, self._inputs.inputs_at(t_next))
         self._anchor, self._chain = observer.snapshot(), None
 
     # -- inputs ----------------------------------------------------------------------------
@@ -393,23 +380,13 @@ class ObserverRuntime:
         prediction as soon as its inputs are in, so a lockstep loop never waits on a bad
         measurement.
         """
-        lo_h, hi_h = self._cfg.height_range
-        lo_w, hi_w = self._cfg.velocity_range
-        reason = None
-        if height == math.inf:  # no echo (REP 117): a missing sample, answered predicted
-            self._gate.no_echo()
+        verdict = self._inputs.measurement(stamp_ns, height, velocity)
+        if verdict in ("no_echo", "non_finite", "out_of_range"):
+            if verdict == "no_echo":  # (REP 117): a missing sample, answered predicted
+                self._gate.no_echo()
             if self._is_next_sample(stamp_ns):
                 self._pending.append((stamp_ns, height, velocity, wall_ns, False))
-            return None
-        if not (math.isfinite(height) and math.isfinite(velocity)):
-            reason = "non_finite"
-        elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
-            reason = "out_of_range"
-        if reason is not None:
-            if self._is_next_sample(stamp_ns):
-                self._pending.append((stamp_ns, height, velocity, wall_ns, False))
-            return self._drop("state", reason, now_ns)
-        verdict = self._timeline.check(stamp_ns)
+            return None if verdict == "no_echo" else self._drop("state", verdict, now_ns)
         if verdict == "new_timeline":
             self._restart()
         elif verdict != "ok":
@@ -423,7 +400,7 @@ class ObserverRuntime:
         """Whether an unusable measurement stands for the next sample, which nothing has
         answered or claimed yet (the only one it may be answered for: a flood of bad values
         must not publish a prediction each)."""
-        if self._anchor is None or not self._timeline.on_line(stamp_ns):
+        if self._anchor is None or not self._inputs.timeline.on_line(stamp_ns):
             return False
         last = max(self._t_pub or 0, self._t_anchor,
                    self._pending[-1][0] if self._pending else 0)
@@ -433,78 +410,41 @@ class ObserverRuntime:
         """A new time line: forget the filter, the queue and every held input."""
         self._n.new_timelines += 1
         self._pending.clear()
-        self._voltage.clear()
-        if self._external is not None:
-            self._external.clear()
+        self._inputs.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
         self._out_of_range = False
         self._mismatch = False
         self.trust.restart()
         self._gate.reset()
 
-    def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
-        newest = self._timeline.newest
-        if newest is not None and stamp_ns > newest + self._timeline.jump_ns:
-            return self._drop(stream, "future_stamp", now_ns)
-        return None
-
     def add_pump_voltage(self, stamp_ns: int, voltage: float, now_ns: int) -> str | None:
         """A pump command [V] stamped with the sample it answers (thrust ``k_T V^2``).
 
         Returns None if accepted, else the drop reason.
         """
-        if not math.isfinite(voltage):
-            return self._drop("pump_cmd", "non_finite", now_ns)
-        if abs(voltage) > self._cfg.voltage_limit:
-            return self._drop("pump_cmd", "out_of_range", now_ns)
-        if reason := self._input_stamp_ok("pump_cmd", stamp_ns, now_ns):
-            return reason
-        if not self._voltage.push(stamp_ns, voltage):
-            return self._drop("pump_cmd", "old_stamp", now_ns)
-        return None
+        reason = self._inputs.pump_voltage(stamp_ns, voltage)
+        return None if reason is None else self._drop("pump_cmd", reason, now_ns)
 
     def add_external_force(self, stamp_ns: int, force: float, now_ns: int) -> str | None:
         """A known external force [N] (positive away from the surface).
 
         Returns None if accepted, else the drop reason. Ignored without an external stream.
         """
-        if self._external is None:
-            return None
-        if not math.isfinite(force):
-            return self._drop("external_force", "non_finite", now_ns)
-        if reason := self._input_stamp_ok("external_force", stamp_ns, now_ns):
-            return reason
-        if not self._external.push(stamp_ns, force):
-            return self._drop("external_force", "old_stamp", now_ns)
-        return None
+        reason = self._inputs.external_force(stamp_ns, force)
+        return None if reason is None else self._drop("external_force", reason, now_ns)
 
     # -- the filter ------------------------------------------------------------------------
-    def _inputs_at(self, t_ns: int) -> NDArray[np.float64]:
-        """The estimator's input of the sample stamped ``t_ns`` (the model's operating point
-        for what no stream has told yet)."""
-        u = self._u0.copy()
-        for i, kind in enumerate(self._kinds):
-            if kind is ModelInput.EXTERNAL_FORCE:
-                u[i] = self._external.value_at(t_ns) if self._external is not None else 0.0
-                continue
-            v = self._voltage.value_at(t_ns)
-            if math.isfinite(v):
-                u[i] = self._cfg.thrust_coefficient * v * v if kind is ModelInput.THRUST else v
-        return u
-
     def _inputs_ready(self, t_ns: int) -> bool:
         # the sample before this one: the last published, or for a late measurement (its
         # sample already published as a prediction) the last filtered
         previous = self._t_pub if self._t_pub is not None and self._t_pub < t_ns \
             else self._t_anchor
-        if not self._voltage.covers(t_ns, previous):
-            return False
-        return self._external is None or self._external.covers(t_ns, previous)
+        return self._inputs.covers(t_ns, previous)
 
     def _filter(self, stamp: int, h: float, w: float) -> None:
         obs = self._obs
         if self._anchor is None:
-            u = self._inputs_at(stamp)
+            u = self._inputs.inputs_at(stamp)
             X0 = obs.prior(u)
             X0[:2] = (h, w)
             obs.reset(X0, u)
@@ -516,10 +456,10 @@ class ObserverRuntime:
             if first > 1:  # the model has forgotten its state: nothing to gate against
                 self._gate.reset()
             for j in range(first, n):
-                obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
+                obs.predict(self._inputs.inputs_at(self._t_anchor + j * self._dt_ns))
             self._n.predicted_steps += n - first
-        u = self._inputs_at(stamp)
-        known = self._external.value_at(stamp) if self._external is not None else None
+        u = self._inputs.inputs_at(stamp)
+        known = self._inputs.known_force(stamp)
         X = self._gate.filter(obs, (h, w), u, stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
@@ -527,7 +467,7 @@ class ObserverRuntime:
         self._X_anchor = X
         self._out_of_range = bool(getattr(obs, "out_of_range", False))
         self._n.out_of_range += self._out_of_range
-        push = float(u[self._i_push]) if self._i_push is not None else 0.0
+        push = self._inputs.push(u)
         band = self._band  # outside the identified voltages: not judged (outside_voltage)
         outside = self._out_of_range or (band is not None
                                          and not band[1] <= u[band[0]] <= band[2])
@@ -573,8 +513,7 @@ class ObserverRuntime:
         if status is Status.STALE and not self._was_stale:
             self._stale_events += 1
         self._was_stale = status is Status.STALE
-        ext = (self._external.value_at(int(stamp)) if self._external is not None
-               else math.nan)
+        ext = self._inputs.known_force(int(stamp))
         # steps since the last sample filtered (the gate's refused ones are predictions)
         steps = 0 if fresh else round((int(stamp) - self._t_anchor + self._gate.blind_ns)
                                       / self._dt_ns)
@@ -583,7 +522,7 @@ class ObserverRuntime:
         check = self.trust.check
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh, external_force=ext, std=std,
+                       fresh=fresh, external_force=math.nan if ext is None else ext, std=std,
                        check=check.statistic / check.threshold if check.ready else 0.0)
         self._t_pub = int(stamp)
         self._last = est
@@ -643,10 +582,10 @@ class ObserverRuntime:
             if self._chain is None:  # from the last filtered sample up to the last published
                 obs.restore(self._anchor)
                 for j in range(1, round((self._t_pub - self._t_anchor) / self._dt_ns) + 1):
-                    obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
+                    obs.predict(self._inputs.inputs_at(self._t_anchor + j * self._dt_ns))
             else:
                 obs.restore(self._chain)
-            X = obs.predict(self._inputs_at(t_next))
+            X = obs.predict(self._inputs.inputs_at(t_next))
             self._chain = obs.snapshot()
             obs.restore(self._anchor)
             self._n.predicted_steps += 1
