@@ -49,7 +49,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from evie_estimator.errors import ObserverModelError
-from evie_estimator.observers.inputs import DROP_REASONS, INPUT_STREAMS, InputGate
+from evie_estimator.observers.health import StatusTracker
+from evie_estimator.observers.inputs import InputGate
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig, input_band
 from evie_estimator.observers.trust import EstimateTrust
@@ -203,20 +204,6 @@ class Estimate:
     check: float = 0.0
 
 
-@dataclass
-class _Counters:
-    accepted: int = 0
-    superseded: int = 0
-    predicted_steps: int = 0
-    late_inputs: int = 0
-    late_measurements: int = 0
-    new_timelines: int = 0
-    out_of_range: int = 0
-    drops: dict[str, int] = field(
-        default_factory=lambda: {f"{s}.{r}": 0 for s in INPUT_STREAMS for r in DROP_REASONS}
-    )
-
-
 class ObserverRuntime:
     """Feeds stamped measurements and inputs to an estimator on its model grid.
 
@@ -253,17 +240,10 @@ class ObserverRuntime:
         self._anchor: object | None = None  # filter state after it
         self._chain: object | None = None  # prediction state after the last published one
         self._t_pub: int | None = None  # newest published stamp
-        self._last_rx: int | None = None  # node time of the last accepted measurement
-        self._last_rx_wall: int | None = None
         self._clock_offset = 0  # node time minus sample time at the last accepted sample
-        self._last_drop: int | None = None
         self._last: Estimate | None = None
-        self._n = _Counters()
-        self._stale_events = 0
-        self._was_stale = False
+        self._health = StatusTracker(config)
         self._X_anchor = np.zeros(4)
-        self._out_of_range = False  # the last filtered update left the identified region
-        self._mismatch = False  # the model check is in alarm at the last filtered sample
 
     def _set_observer(self, observer: Estimator) -> None:
         self._inputs.set_inputs(tuple(observer.inputs), observer.u0)
@@ -287,25 +267,16 @@ class ObserverRuntime:
 
     @property
     def drops(self) -> dict[str, int]:
-        """Dropped inputs, keyed ``"<stream>.<reason>"`` (``INPUT_STREAMS``, ``DROP_REASONS``)."""
-        return dict(self._n.drops)
+        """Dropped inputs, keyed ``"<stream>.<reason>"`` (``observers.inputs``:
+        ``INPUT_STREAMS``, ``DROP_REASONS``)."""
+        return self._health.drops
 
     @property
     def counts(self) -> dict[str, int]:
         """Accepted, superseded and late measurements, late inputs, open-loop predicted
         steps, new time lines, STALE episodes, and updates out of the estimator's
         identified range."""
-        return {
-            "accepted": self._n.accepted,
-            "superseded": self._n.superseded,
-            "late_measurements": self._n.late_measurements,
-            "late_inputs": self._n.late_inputs,
-            "predicted_steps": self._n.predicted_steps,
-            "new_timelines": self._n.new_timelines,
-            "stale_episodes": self._stale_events,
-            "out_of_range": self._n.out_of_range,
-            **self._gate.counts,
-        }
+        return {**self._health.counts, **self._gate.counts}
 
     @property
     def input_gate(self) -> InputGate:
@@ -342,6 +313,7 @@ class ObserverRuntime:
         if config is not None:
             check_changed = config.check != self._cfg.check
             self._cfg = config
+            self._health.config = config
             self._gate.config = config.gate
             self._inputs.reconfigure(config)
             if check_changed and observer is None:
@@ -364,11 +336,6 @@ class ObserverRuntime:
         self._anchor, self._chain = observer.snapshot(), None
 
     # -- inputs ----------------------------------------------------------------------------
-    def _drop(self, stream: str, reason: str, now_ns: int) -> str:
-        self._n.drops[f"{stream}.{reason}"] += 1
-        self._last_drop = now_ns
-        return reason
-
     def add_measurement(self, stamp_ns: int, height: float, velocity: float, now_ns: int,
                         wall_ns: int) -> str | None:
         """Queue a measurement of sample time ``stamp_ns`` [ns], received at node time
@@ -386,12 +353,12 @@ class ObserverRuntime:
                 self._gate.no_echo()
             if self._is_next_sample(stamp_ns):
                 self._pending.append((stamp_ns, height, velocity, wall_ns, False))
-            return None if verdict == "no_echo" else self._drop("state", verdict, now_ns)
+            return None if verdict == "no_echo" else self._health.drop("state", verdict, now_ns)
         if verdict == "new_timeline":
             self._restart()
         elif verdict != "ok":
-            return self._drop("state", verdict, now_ns)
-        self._last_rx, self._last_rx_wall = now_ns, wall_ns
+            return self._health.drop("state", verdict, now_ns)
+        self._health.received(now_ns, wall_ns)
         self._clock_offset = max(0, now_ns - stamp_ns)  # (a sample may beat its /clock)
         self._pending.append((stamp_ns, height, velocity, wall_ns, True))
         return None
@@ -408,12 +375,10 @@ class ObserverRuntime:
 
     def _restart(self) -> None:
         """A new time line: forget the filter, the queue and every held input."""
-        self._n.new_timelines += 1
+        self._health.restart()
         self._pending.clear()
         self._inputs.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
-        self._out_of_range = False
-        self._mismatch = False
         self.trust.restart()
         self._gate.reset()
 
@@ -423,7 +388,7 @@ class ObserverRuntime:
         Returns None if accepted, else the drop reason.
         """
         reason = self._inputs.pump_voltage(stamp_ns, voltage)
-        return None if reason is None else self._drop("pump_cmd", reason, now_ns)
+        return None if reason is None else self._health.drop("pump_cmd", reason, now_ns)
 
     def add_external_force(self, stamp_ns: int, force: float, now_ns: int) -> str | None:
         """A known external force [N] (positive away from the surface).
@@ -431,7 +396,7 @@ class ObserverRuntime:
         Returns None if accepted, else the drop reason. Ignored without an external stream.
         """
         reason = self._inputs.external_force(stamp_ns, force)
-        return None if reason is None else self._drop("external_force", reason, now_ns)
+        return None if reason is None else self._health.drop("external_force", reason, now_ns)
 
     # -- the filter ------------------------------------------------------------------------
     def _inputs_ready(self, t_ns: int) -> bool:
@@ -457,35 +422,20 @@ class ObserverRuntime:
                 self._gate.reset()
             for j in range(first, n):
                 obs.predict(self._inputs.inputs_at(self._t_anchor + j * self._dt_ns))
-            self._n.predicted_steps += n - first
+            self._health.n.predicted_steps += n - first
         u = self._inputs.inputs_at(stamp)
         known = self._inputs.known_force(stamp)
         X = self._gate.filter(obs, (h, w), u, stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
-        self._n.accepted += 1
         self._X_anchor = X
-        self._out_of_range = bool(getattr(obs, "out_of_range", False))
-        self._n.out_of_range += self._out_of_range
+        self._health.filtered(bool(getattr(obs, "out_of_range", False)))
         push = self._inputs.push(u)
         band = self._band  # outside the identified voltages: not judged (outside_voltage)
-        outside = self._out_of_range or (band is not None
+        outside = self._health.out_of_range or (band is not None
                                          and not band[1] <= u[band[0]] <= band[2])
         if self._gate.kept:  # a refused sample is no evidence for or against the model
-            self._mismatch = self.trust.on_update(X, push, obs.innovation, outside)
-
-    def _stale(self, now_ns: int) -> bool:
-        timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
-        return (self._last_rx is None or now_ns - self._last_rx > timeout
-                or self._gate.blind_ns > timeout)
-
-    def _quality(self, now_ns: int, nis: float) -> Status:
-        if self._mismatch:
-            return Status.MISMATCH
-        recent_drop = (self._last_drop is not None
-                       and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
-        bad = recent_drop or nis > self._cfg.innovation_threshold or self._out_of_range
-        return Status.DEGRADED if bad else Status.OK
+            self._health.mismatch = self.trust.on_update(X, push, obs.innovation, outside)
 
     def status(self, now_ns: int) -> Status:
         """Status at node time ``now_ns``: STALE without an accepted measurement for
@@ -493,14 +443,15 @@ class ObserverRuntime:
         (an input dropped within ``degraded_hold``, the last innovation above
         ``innovation_threshold``, or the last update out of the estimator's identified
         range), else OK."""
-        return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
+        if self._health.stale(now_ns, self._gate.blind_ns):
+            return Status.STALE
+        return self._health.quality(now_ns, self._obs.nis)
 
     def wall_status(self, now_ns: int, wall_ns: int) -> Status:
         """Status for diagnostics: STALE when no measurement was accepted for
         ``sensor_timeout`` of wall time (a frozen simulator stops its clock too), else
         :meth:`status` at node time ``now_ns``."""
-        if (self._last_rx_wall is None
-                or wall_ns - self._last_rx_wall > self._cfg.sensor_timeout * 1e9):
+        if self._health.wall_stale(wall_ns):
             return Status.STALE
         return self.status(now_ns)
 
@@ -508,11 +459,7 @@ class ObserverRuntime:
         """An estimate to publish; a fresh one (a measurement of its own sample) is never
         STALE."""
         nis = self._obs.nis
-        status = (Status.STALE if not fresh and self._stale(now_ns)
-                  else self._quality(now_ns, nis))
-        if status is Status.STALE and not self._was_stale:
-            self._stale_events += 1
-        self._was_stale = status is Status.STALE
+        status = self._health.published(now_ns, fresh, nis, self._gate.blind_ns)
         ext = self._inputs.known_force(int(stamp))
         # steps since the last sample filtered (the gate's refused ones are predictions)
         steps = 0 if fresh else round((int(stamp) - self._t_anchor + self._gate.blind_ns)
@@ -543,12 +490,12 @@ class ObserverRuntime:
             if self._t_anchor is not None and round((stamp - self._t_anchor)
                                                     / self._dt_ns) < 1:
                 self._pending.popleft()  # under half a step after the last: superseded
-                self._n.superseded += 1
+                self._health.n.superseded += 1
                 continue
             if not self._inputs_ready(stamp):
                 if wall_ns - wall < timeout_ns:
                     break
-                self._n.late_inputs += 1
+                self._health.n.late_inputs += 1
             self._pending.popleft()
             if not usable:
                 out += self._predictions(now_ns, through=stamp)
@@ -558,7 +505,7 @@ class ObserverRuntime:
             if self._t_pub is not None and stamp <= self._t_pub:
                 # its sample went out as a prediction: the measured estimate follows as a
                 # correction (a controller has answered that sample already and drops it)
-                self._n.late_measurements += 1
+                self._health.n.late_measurements += 1
                 t_pub = self._t_pub
                 out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
                 self._t_pub = t_pub
@@ -588,6 +535,6 @@ class ObserverRuntime:
             X = obs.predict(self._inputs.inputs_at(t_next))
             self._chain = obs.snapshot()
             obs.restore(self._anchor)
-            self._n.predicted_steps += 1
+            self._health.n.predicted_steps += 1
             out.append(self._estimate(now_ns, t_next, X, fresh=False))
         return out
