@@ -141,7 +141,7 @@ def run_closed_loop(
         Largest RK4 step [s].
     stop_height : float
         Stop early once the body is this far out [m] (an escape; the rest is free stream).
-    observer : evie_estimator.observers.runtime.Estimator, optional
+    observer : evie_estimator.observers.estimates.Estimator, optional
         The estimator to run (a lifted or dictionary observer, the physics EKF); default the
         model's own observer (``evie_estimator.observers.factory.make_observer``) with
         `observer_config`. Its ``inputs`` say what it is fed: ``thrust`` (k_T V^2),

@@ -24,9 +24,10 @@ from evie_estimator.observers.config import (
     safety_note,
 )
 from evie_estimator.observers.dictionary_observer import DictionaryObserver
+from evie_estimator.observers.estimates import Estimate
 from evie_estimator.observers.lifted_observer import LiftedObserver
 from evie_estimator.observers.messages import fill_estimate
-from evie_estimator.observers.runtime import Estimate, ObserverRuntime
+from evie_estimator.observers.runtime import ObserverRuntime
 from evie_model.model_file import resolve_model_path
 from evie_model.status import Status
 from evie_msgs.msg import GroundEffectEstimate, PumpCommand, SimTruth, VerticalState

@@ -9,11 +9,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.observers.estimates import Estimator
 from evie_estimator.observers.factory import make_observer
 from evie_estimator.observers.gains import ObserverConfig
 from evie_estimator.observers.measurement_gate import GateConfig
 from evie_estimator.observers.model_check import OUTSIDE_VOLTAGE, CheckConfig
-from evie_estimator.observers.runtime import Estimator, ObserverRuntime, RuntimeConfig
+from evie_estimator.observers.runtime import ObserverRuntime, RuntimeConfig
 from evie_estimator.observers.trust import error_model_of
 from evie_model.dictionary_model import DictionaryModel
 from evie_model.error_model import ErrorModel

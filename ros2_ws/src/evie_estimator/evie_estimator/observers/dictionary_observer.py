@@ -78,7 +78,7 @@ _NOUT = len(OUTPUTS)
 class DictionaryObserver:
     """Constant-gain Kalman observer of ``[h, w, Fg, Fd]`` on a ``DictionaryModel``.
 
-    Satisfies ``evie_estimator.observers.runtime.Estimator``.
+    Satisfies ``evie_estimator.observers.estimates.Estimator``.
 
     Parameters
     ----------

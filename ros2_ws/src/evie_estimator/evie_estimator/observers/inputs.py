@@ -26,7 +26,7 @@ voltage [V]; the known external force of the sample is stamped as its stream say
 (``"command"`` or ``"sample"``), 0 without a stream. An input no stream has told yet is the
 model's operating point ``u0``.
 
-An estimator names its model inputs in ``inputs`` (``evie_estimator.observers.runtime.
+An estimator names its model inputs in ``inputs`` (``evie_estimator.observers.estimates.
 Estimator``), each one of :class:`ModelInput`, each at most once:
 
 ``"thrust"``

@@ -283,7 +283,7 @@ class MeasurementGate:
     def filter(self, obs: Any, ym: ArrayLike, u: ArrayLike, stamp_ns: int,
                force: float | None = None) -> NDArray[np.float64]:
         """Filter, half-filter or predict the sample ``ym = [h, w]`` stamped ``stamp_ns`` on
-        ``obs``, an ``ObserverRuntime.Estimator`` at that sample's prior, under input ``u``;
+        ``obs``, an ``observers.estimates.Estimator`` at that sample's prior, under input ``u``;
         ``force`` [N] is the known external force of the sample (None without one).
 
         Returns the estimate ``X^ = [h, w, Fg, Fd]`` with the estimator advanced to the next

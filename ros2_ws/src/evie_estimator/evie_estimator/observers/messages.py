@@ -3,7 +3,7 @@ as they do the simulator's own messages module)."""
 
 from __future__ import annotations
 
-from evie_estimator.observers.runtime import Estimate
+from evie_estimator.observers.estimates import Estimate
 from evie_msgs.msg import GroundEffectEstimate
 from evie_ros_common.stamps import set_stamp
 

@@ -1,41 +1,40 @@
-"""Stamped-input scheduling of an observer: input alignment, gating, time lines, outages, status.
+"""Stamped-input scheduling of an observer: when each measurement is filtered, what is published.
 
-The observer node hands every message to an ``ObserverRuntime`` and calls :meth:`poll`
-after each one and on its timers; ``poll`` returns the estimates to publish. Everything the
-filter sees is keyed by the messages' own stamps (never by arrival times), so a replay of
-the same measurements and inputs gives the same estimates whatever the timing.
+The observer node hands every message to an :class:`ObserverRuntime` and calls
+:meth:`~ObserverRuntime.poll` after each one and on its timers; ``poll`` returns the
+estimates to publish (``evie_estimator.observers.estimates.Estimate``). Everything the filter
+sees is keyed by the messages' own stamps (never by arrival times), so a replay of the same
+measurements and inputs gives the same estimates whatever the timing. The runtime keeps the
+schedule and the filter's state and orchestrates three helpers:
 
-A measurement of sample t_k is filtered **as soon as its inputs are in**
-(``evie_model.timebase``: the pump command answering the previous sample, and, with a
-known external force, the force stamped t_k). In lockstep that is always at once, because
-the simulator publishes sample k only after that command; in real time the runtime waits
-for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
-filter predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k -
-t_last) / dt)``, then corrects through the measurement gate
-(``evie_estimator.observers.measurement_gate``), which filters a sample, filters its height
-alone, or predicts it (a spike, a stuck reading); a measurement whose height is ``+inf`` (no
-echo) is a missing sample, predicted; a measurement less than half a step after the last one
-is superseded (a sensor faster than the model).
+- the input gate (``evie_estimator.observers.inputs``): which measurements and inputs are
+  taken (ranges, stamps, the time line and its restarts), the held inputs, the input of a
+  sample;
+- the measurement gate (``evie_estimator.observers.measurement_gate``): whether a taken
+  sample is filtered, its height alone, or predicted (a spike, a stuck reading, no echo);
+- the status tracker (``evie_estimator.observers.health``): STALE, MISMATCH, DEGRADED or
+  OK, and the counters.
+
+The schedule. A measurement of sample t_k is filtered **as soon as its inputs are in**
+(``evie_model.timebase``: the pump command answering the previous sample, and, with a known
+external force, the force stamped t_k). In lockstep that is always at once, because the
+simulator publishes sample k only after that command; in real time the runtime waits for a
+late input at most ``input_timeout`` [s] (wall clock) and then takes what it has. The filter
+predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k - t_last) /
+dt)`` (at most ``max_predict_steps``), then corrects through the measurement gate; a
+measurement whose height is ``+inf`` (no echo) or that the input gate finds unusable is a
+missing sample, answered with its prediction; a measurement less than half a step after the
+last one is superseded (a sensor faster than the model).
 
 Without measurements the runtime publishes the open-loop prediction of each sample once the
 node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
 after its sample's prediction was published is filtered, and its estimate follows as a
 correction with its own (older) stamp; every other estimate is newer than the last.
 
-An estimator may say that its last update left the region it was identified on (an
-``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
-height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
-
 Every estimate carries its standard deviations, and every sample the gate filtered whole
-feeds the online model check (``evie_estimator.observers.trust``, ``model_check``): while
-the check is in alarm, the estimates are MISMATCH (the model no longer fits the robot).
-
-Stamps must lie on one time line: a measurement older than the newest accepted one, or more
-than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
-that lie on a time line of their own (each a little after the previous) start a new time line
-(a restarted source): the filter restarts from them. So one forged stamp never blinds the
-observer, and a restart costs a few samples. An input stamped more than ``stamp_jump`` ahead
-of the newest measurement is dropped too (a command answers a sample the observer has seen).
+feeds the online model check (``evie_estimator.observers.trust``, ``model_check``). A new time
+line (a restarted source, ``observers.inputs``) restarts the filter from its first samples:
+one forged stamp never blinds the observer, and a restart costs a few samples.
 """
 
 from __future__ import annotations
@@ -43,12 +42,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.observers.estimates import Estimate, Estimator
 from evie_estimator.observers.health import StatusTracker
 from evie_estimator.observers.inputs import InputGate
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
@@ -59,56 +58,7 @@ from evie_model.status import Status
 from evie_model.timebase import InputKind
 from evie_ros_common.robot import K_THRUST
 
-__all__ = ["Estimator", "RuntimeConfig", "Estimate", "ObserverRuntime"]
-
-
-class Estimator(Protocol):
-    """What the runtime drives: the lifted observer (``observer.LiftedObserver``), the
-    dictionary observer (``dictionary_observer.DictionaryObserver``) and the physics EKF
-    (``ekf.PhysicsEKF``) alike.
-
-    ``u`` is the input of a sample (names ``inputs``, each a ``observers.inputs.ModelInput``
-    value); ``reset`` makes ``X0`` the estimate of the coming sample; ``update`` and
-    ``predict`` return the estimate ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``;
-    ``restore`` takes back a state that ``snapshot`` gave (of the estimator's own type,
-    opaque to the runtime). ``variance(n)`` is the variance of ``X`` from its own error
-    covariance ``n`` samples after the last update (0: at it), ``innovation_variance`` that
-    of the height and velocity innovations (``evie_estimator.observers.trust``).
-    Optionally an estimator has a bool attribute ``out_of_range``, read after each update
-    (True: that update left the estimator's identified region).
-    """
-
-    @property
-    def dt(self) -> float: ...
-
-    @property
-    def inputs(self) -> tuple[str, ...]: ...
-
-    @property
-    def u0(self) -> NDArray[np.float64]: ...
-
-    @property
-    def innovation(self) -> NDArray[np.float64]: ...
-
-    @property
-    def nis(self) -> float: ...
-
-    @property
-    def innovation_variance(self) -> NDArray[np.float64]: ...
-
-    def variance(self, steps: int = 0) -> NDArray[np.float64]: ...
-
-    def reset(self, X0: ArrayLike, u: ArrayLike | None = None) -> None: ...
-
-    def prior(self, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def update(self, ym: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def predict(self, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def snapshot(self) -> Any: ...
-
-    def restore(self, snapshot: Any) -> None: ...
+__all__ = ["RuntimeConfig", "ObserverRuntime"]
 
 
 @dataclass(frozen=True)
@@ -163,45 +113,6 @@ class RuntimeConfig:
     timeline_confirm: int = 5
     check: CheckConfig = field(default_factory=CheckConfig)
     gate: GateConfig = GateConfig()
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """One published estimate.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        Sample time the estimate is for [ns].
-    X : ndarray, shape (4,)
-        ``[height m, velocity m/s, ground_force N, drag_force N]``.
-    innovation : ndarray, shape (2,)
-        Innovation of the last filtered measurement [m, m/s].
-    nis : float
-        Its normalised innovation squared.
-    status : Status
-    fresh : bool
-        True if the estimate filtered a measurement of its own sample (False: prediction).
-    external_force : float
-        [N] the known external force of the step that ended at the sample, as the estimator
-        was fed it; NaN without an external force stream (a controller's measured
-        disturbance, `evie_controller.mpc`).
-    std : ndarray, shape (4,)
-        Standard deviations of ``X`` [m, m/s, N, N] (NaN where unknown).
-    check : float
-        The model check's statistic over its threshold at the last filtered sample
-        (>= 1: in alarm; 0 during its warm-up).
-    """
-
-    stamp_ns: int
-    X: NDArray[np.float64]
-    innovation: NDArray[np.float64]
-    nis: float
-    status: Status
-    fresh: bool
-    external_force: float = math.nan
-    std: NDArray[np.float64] = field(default_factory=lambda: np.full(4, math.nan))
-    check: float = 0.0
 
 
 class ObserverRuntime:
