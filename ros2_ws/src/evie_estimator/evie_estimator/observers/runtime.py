@@ -252,7 +252,8 @@ class ObserverRuntime:
         """Queue a measurement of sample time ``stamp_ns`` [ns], received at node time
         ``now_ns`` and wall time ``wall_ns``.
 
-        Returns None if accepted, otherwise the drop reason (``DROP_REASONS``). Only a usable
+        Returns None if accepted, otherwise the drop reason (``observers.inputs.DROP_REASONS``;
+        the input gate's verdict, counted by the status tracker). Only a usable
         measurement moves the time line on; a sample on it whose values are unusable
         (non-finite, outside the physical range) is still a sample: it is answered with its
         prediction as soon as its inputs are in, so a lockstep loop never waits on a bad
@@ -344,7 +345,7 @@ class ObserverRuntime:
         push = self._inputs.push(u)
         band = self._band  # outside the identified voltages: not judged (outside_voltage)
         outside = self._health.out_of_range or (band is not None
-                                         and not band[1] <= u[band[0]] <= band[2])
+                                                and not band[1] <= u[band[0]] <= band[2])
         if self._gate.kept:  # a refused sample is no evidence for or against the model
             self._health.mismatch = self.trust.on_update(X, push, obs.innovation, outside)
 
