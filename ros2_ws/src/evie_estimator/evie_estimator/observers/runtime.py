@@ -1,41 +1,40 @@
-"""Stamped-input scheduling of an observer: input alignment, gating, time lines, outages, status.
+"""Stamped-input scheduling of an observer: when each measurement is filtered, what is published.
 
-The observer node hands every message to an ``ObserverRuntime`` and calls :meth:`poll`
-after each one and on its timers; ``poll`` returns the estimates to publish. Everything the
-filter sees is keyed by the messages' own stamps (never by arrival times), so a replay of
-the same measurements and inputs gives the same estimates whatever the timing.
+The observer node hands every message to an :class:`ObserverRuntime` and calls
+:meth:`~ObserverRuntime.poll` after each one and on its timers; ``poll`` returns the
+estimates to publish (``evie_estimator.observers.estimates.Estimate``). Everything the filter
+sees is keyed by the messages' own stamps (never by arrival times), so a replay of the same
+measurements and inputs gives the same estimates whatever the timing. The runtime keeps the
+schedule and the filter's state and orchestrates three helpers:
 
-A measurement of sample t_k is filtered **as soon as its inputs are in**
-(``evie_model.timebase``: the pump command answering the previous sample, and, with a
-known external force, the force stamped t_k). In lockstep that is always at once, because
-the simulator publishes sample k only after that command; in real time the runtime waits
-for a late input at most ``input_timeout`` (wall clock) and then takes what it has. The
-filter predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k -
-t_last) / dt)``, then corrects through the measurement gate
-(``evie_estimator.observers.measurement_gate``), which filters a sample, filters its height
-alone, or predicts it (a spike, a stuck reading); a measurement whose height is ``+inf`` (no
-echo) is a missing sample, predicted; a measurement less than half a step after the last one
-is superseded (a sensor faster than the model).
+- the input gate (``evie_estimator.observers.inputs``): which measurements and inputs are
+  taken (ranges, stamps, the time line and its restarts), the held inputs, the input of a
+  sample;
+- the measurement gate (``evie_estimator.observers.measurement_gate``): whether a taken
+  sample is filtered, its height alone, or predicted (a spike, a stuck reading, no echo);
+- the status tracker (``evie_estimator.observers.health``): STALE, MISMATCH, DEGRADED or
+  OK, and the counters.
+
+The schedule. A measurement of sample t_k is filtered **as soon as its inputs are in**
+(``evie_model.timebase``: the pump command answering the previous sample, and, with a known
+external force, the force stamped t_k). In lockstep that is always at once, because the
+simulator publishes sample k only after that command; in real time the runtime waits for a
+late input at most ``input_timeout`` [s] (wall clock) and then takes what it has. The filter
+predicts ``n - 1`` model steps from the last filtered sample, ``n = round((t_k - t_last) /
+dt)`` (at most ``max_predict_steps``), then corrects through the measurement gate; a
+measurement whose height is ``+inf`` (no echo) or that the input gate finds unusable is a
+missing sample, answered with its prediction; a measurement less than half a step after the
+last one is superseded (a sensor faster than the model).
 
 Without measurements the runtime publishes the open-loop prediction of each sample once the
 node clock is a whole step past it, STALE after ``sensor_timeout``; a measurement that comes
 after its sample's prediction was published is filtered, and its estimate follows as a
 correction with its own (older) stamp; every other estimate is newer than the last.
 
-An estimator may say that its last update left the region it was identified on (an
-``out_of_range`` attribute, True after such an update: the dictionary observer's clamped
-height); that estimate, and the predictions from it, are DEGRADED and ``counts`` counts them.
-
 Every estimate carries its standard deviations, and every sample the gate filtered whole
-feeds the online model check (``evie_estimator.observers.trust``, ``model_check``): while
-the check is in alarm, the estimates are MISMATCH (the model no longer fits the robot).
-
-Stamps must lie on one time line: a measurement older than the newest accepted one, or more
-than ``stamp_jump`` ahead of it, is dropped; ``timeline_confirm`` such measurements in a row
-that lie on a time line of their own (each a little after the previous) start a new time line
-(a restarted source): the filter restarts from them. So one forged stamp never blinds the
-observer, and a restart costs a few samples. An input stamped more than ``stamp_jump`` ahead
-of the newest measurement is dropped too (a command answers a sample the observer has seen).
+feeds the online model check (``evie_estimator.observers.trust``, ``model_check``). A new time
+line (a restarted source, ``observers.inputs``) restarts the filter from its first samples:
+one forged stamp never blinds the observer, and a restart costs a few samples.
 """
 
 from __future__ import annotations
@@ -43,86 +42,23 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from evie_estimator.errors import ObserverModelError
+from evie_estimator.observers.estimates import Estimate, Estimator
+from evie_estimator.observers.health import StatusTracker
+from evie_estimator.observers.inputs import InputGate
 from evie_estimator.observers.measurement_gate import GateConfig, MeasurementGate
 from evie_estimator.observers.model_check import CheckConfig, input_band
 from evie_estimator.observers.trust import EstimateTrust
 from evie_model.error_model import ErrorModel
 from evie_model.status import Status
-from evie_model.timebase import InputHold, InputKind, TimeLine
+from evie_model.timebase import InputKind
 from evie_ros_common.robot import K_THRUST
 
-__all__ = [
-    "Estimator",
-    "RuntimeConfig",
-    "Estimate",
-    "ObserverRuntime",
-    "DROP_REASONS",
-    "INPUT_STREAMS",
-    "KNOWN_INPUTS",
-]
-
-#: Why an input was dropped.
-DROP_REASONS: tuple[str, ...] = ("non_finite", "out_of_range", "old_stamp", "future_stamp")
-#: Input streams the runtime counts drops of.
-INPUT_STREAMS: tuple[str, ...] = ("state", "pump_cmd", "external_force")
-#: Input names an estimator may ask for: pump thrust ``k_T V^2`` [N], pump voltage [V]
-#: (the physics EKF), known external force [N].
-KNOWN_INPUTS: tuple[str, ...] = ("thrust", "voltage", "external_force")
-
-
-class Estimator(Protocol):
-    """What the runtime drives: the lifted observer (``observer.LiftedObserver``), the
-    dictionary observer (``dictionary_observer.DictionaryObserver``) and the physics EKF
-    (``ekf.PhysicsEKF``) alike.
-
-    ``u`` is the input of a sample (names ``inputs``, from ``KNOWN_INPUTS``); ``reset`` makes
-    ``X0`` the estimate of the coming sample; ``update`` and ``predict`` return the estimate
-    ``X^[k] = [h, w, Fg, Fd]`` and advance to ``k + 1``; ``restore`` takes back a state that
-    ``snapshot`` gave (of the estimator's own type, opaque to the runtime). ``variance(n)``
-    is the variance of ``X`` from its own error covariance ``n`` samples after the last
-    update (0: at it), ``innovation_variance`` that of the height and velocity innovations
-    (``evie_estimator.observers.trust``).
-    Optionally an estimator has a bool attribute ``out_of_range``, read after each update
-    (True: that update left the estimator's identified region).
-    """
-
-    @property
-    def dt(self) -> float: ...
-
-    @property
-    def inputs(self) -> tuple[str, ...]: ...
-
-    @property
-    def u0(self) -> NDArray[np.float64]: ...
-
-    @property
-    def innovation(self) -> NDArray[np.float64]: ...
-
-    @property
-    def nis(self) -> float: ...
-
-    @property
-    def innovation_variance(self) -> NDArray[np.float64]: ...
-
-    def variance(self, steps: int = 0) -> NDArray[np.float64]: ...
-
-    def reset(self, X0: ArrayLike, u: ArrayLike | None = None) -> None: ...
-
-    def prior(self, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def update(self, ym: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def predict(self, u: ArrayLike) -> NDArray[np.float64]: ...
-
-    def snapshot(self) -> Any: ...
-
-    def restore(self, snapshot: Any) -> None: ...
+__all__ = ["RuntimeConfig", "ObserverRuntime"]
 
 
 @dataclass(frozen=True)
@@ -179,59 +115,6 @@ class RuntimeConfig:
     gate: GateConfig = GateConfig()
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """One published estimate.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        Sample time the estimate is for [ns].
-    X : ndarray, shape (4,)
-        ``[height m, velocity m/s, ground_force N, drag_force N]``.
-    innovation : ndarray, shape (2,)
-        Innovation of the last filtered measurement [m, m/s].
-    nis : float
-        Its normalised innovation squared.
-    status : Status
-    fresh : bool
-        True if the estimate filtered a measurement of its own sample (False: prediction).
-    external_force : float
-        [N] the known external force of the step that ended at the sample, as the estimator
-        was fed it; NaN without an external force stream (a controller's measured
-        disturbance, `evie_controller.mpc`).
-    std : ndarray, shape (4,)
-        Standard deviations of ``X`` [m, m/s, N, N] (NaN where unknown).
-    check : float
-        The model check's statistic over its threshold at the last filtered sample
-        (>= 1: in alarm; 0 during its warm-up).
-    """
-
-    stamp_ns: int
-    X: NDArray[np.float64]
-    innovation: NDArray[np.float64]
-    nis: float
-    status: Status
-    fresh: bool
-    external_force: float = math.nan
-    std: NDArray[np.float64] = field(default_factory=lambda: np.full(4, math.nan))
-    check: float = 0.0
-
-
-@dataclass
-class _Counters:
-    accepted: int = 0
-    superseded: int = 0
-    predicted_steps: int = 0
-    late_inputs: int = 0
-    late_measurements: int = 0
-    new_timelines: int = 0
-    out_of_range: int = 0
-    drops: dict[str, int] = field(
-        default_factory=lambda: {f"{s}.{r}": 0 for s in INPUT_STREAMS for r in DROP_REASONS}
-    )
-
-
 class ObserverRuntime:
     """Feeds stamped measurements and inputs to an estimator on its model grid.
 
@@ -250,7 +133,7 @@ class ObserverRuntime:
     Raises
     ------
     ObserverModelError
-        If the estimator has an input not in ``KNOWN_INPUTS``, or one twice.
+        If the estimator has an input not in ``observers.inputs.KNOWN_INPUTS``, or one twice.
     """
 
     def __init__(self, observer: Estimator, config: RuntimeConfig,
@@ -259,42 +142,30 @@ class ObserverRuntime:
         self._cfg = config
         self._dt_ns = round(observer.dt * 1e9)
         self._error_model = error_model
-        self._set_observer(observer)
+        self._inputs = InputGate(config, external, tuple(observer.inputs), observer.u0)
+        self._adopt(observer)
         self._gate = MeasurementGate(config.gate, observer.dt)
-        self._voltage = InputHold("command", math.nan)
-        self._external = InputHold(external, 0.0) if external is not None else None
-        self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm)
         # stamp, h, w, wall arrival, usable: the samples waiting for their inputs
         self._pending: deque[tuple[int, float, float, int, bool]] = deque()
         self._t_anchor: int | None = None  # stamp of the last filtered measurement
         self._anchor: object | None = None  # filter state after it
         self._chain: object | None = None  # prediction state after the last published one
         self._t_pub: int | None = None  # newest published stamp
-        self._last_rx: int | None = None  # node time of the last accepted measurement
-        self._last_rx_wall: int | None = None
         self._clock_offset = 0  # node time minus sample time at the last accepted sample
-        self._last_drop: int | None = None
         self._last: Estimate | None = None
-        self._n = _Counters()
-        self._stale_events = 0
-        self._was_stale = False
+        self._health = StatusTracker(config)
         self._X_anchor = np.zeros(4)
-        self._out_of_range = False  # the last filtered update left the identified region
-        self._mismatch = False  # the model check is in alarm at the last filtered sample
 
     def _set_observer(self, observer: Estimator) -> None:
-        names = tuple(observer.inputs)
-        unknown = [n for n in names if n not in KNOWN_INPUTS]
-        if unknown or len(set(names)) != len(names):
-            raise ObserverModelError(
-                f"model inputs {names}: the observer knows only {KNOWN_INPUTS}, each once"
-            )
+        self._inputs.set_inputs(tuple(observer.inputs), observer.u0)
+        self._adopt(observer)
+
+    def _adopt(self, observer: Estimator) -> None:
+        """Drive ``observer``, whose inputs the input gate has taken."""
         self._obs = observer
-        self._kinds = [KNOWN_INPUTS.index(n) for n in names]
-        self._u0 = np.asarray(observer.u0, dtype=float)
-        self._i_push = names.index("external_force") if "external_force" in names else None
         self.trust = EstimateTrust(observer, self._error_model, self._cfg.check)
-        self._band = input_band(self._cfg.check, names, self._cfg.thrust_coefficient)
+        self._band = input_band(self._cfg.check, tuple(observer.inputs),
+                                self._cfg.thrust_coefficient)
 
     # -- read-only state -------------------------------------------------------------------
     @property
@@ -307,25 +178,21 @@ class ObserverRuntime:
 
     @property
     def drops(self) -> dict[str, int]:
-        """Dropped inputs, keyed ``"<stream>.<reason>"`` (``INPUT_STREAMS``, ``DROP_REASONS``)."""
-        return dict(self._n.drops)
+        """Dropped inputs, keyed ``"<stream>.<reason>"`` (``observers.inputs``:
+        ``INPUT_STREAMS``, ``DROP_REASONS``)."""
+        return self._health.drops
 
     @property
     def counts(self) -> dict[str, int]:
         """Accepted, superseded and late measurements, late inputs, open-loop predicted
         steps, new time lines, STALE episodes, and updates out of the estimator's
         identified range."""
-        return {
-            "accepted": self._n.accepted,
-            "superseded": self._n.superseded,
-            "late_measurements": self._n.late_measurements,
-            "late_inputs": self._n.late_inputs,
-            "predicted_steps": self._n.predicted_steps,
-            "new_timelines": self._n.new_timelines,
-            "stale_episodes": self._stale_events,
-            "out_of_range": self._n.out_of_range,
-            **self._gate.counts,
-        }
+        return {**self._health.counts, **self._gate.counts}
+
+    @property
+    def input_gate(self) -> InputGate:
+        """The input gate (the held inputs, the time line; ``observers.inputs``)."""
+        return self._inputs
 
     @property
     def gate(self) -> MeasurementGate:
@@ -357,9 +224,9 @@ class ObserverRuntime:
         if config is not None:
             check_changed = config.check != self._cfg.check
             self._cfg = config
+            self._health.config = config
             self._gate.config = config.gate
-            self._timeline = TimeLine(round(config.stamp_jump * 1e9), config.timeline_confirm,
-                                      self._timeline.newest)
+            self._inputs.reconfigure(config)
             if check_changed and observer is None:
                 self.trust = EstimateTrust(self._obs, self._error_model, config.check)
             self._band = input_band(config.check, tuple(self._obs.inputs),
@@ -374,50 +241,36 @@ class ObserverRuntime:
             return
         self._obs.restore(self._anchor)
         t_next = self._t_anchor + self._dt_ns
-        X_next = self._obs.prior(self._inputs_at(t_next))
+        X_next = self._obs.prior(self._inputs.inputs_at(t_next))
         self._set_observer(observer)
-        observer.reset(X_next, self._inputs_at(t_next))
+        observer.reset(X_next, self._inputs.inputs_at(t_next))
         self._anchor, self._chain = observer.snapshot(), None
 
     # -- inputs ----------------------------------------------------------------------------
-    def _drop(self, stream: str, reason: str, now_ns: int) -> str:
-        self._n.drops[f"{stream}.{reason}"] += 1
-        self._last_drop = now_ns
-        return reason
-
     def add_measurement(self, stamp_ns: int, height: float, velocity: float, now_ns: int,
                         wall_ns: int) -> str | None:
         """Queue a measurement of sample time ``stamp_ns`` [ns], received at node time
         ``now_ns`` and wall time ``wall_ns``.
 
-        Returns None if accepted, otherwise the drop reason (``DROP_REASONS``). Only a usable
+        Returns None if accepted, otherwise the drop reason (``observers.inputs.DROP_REASONS``;
+        the input gate's verdict, counted by the status tracker). Only a usable
         measurement moves the time line on; a sample on it whose values are unusable
         (non-finite, outside the physical range) is still a sample: it is answered with its
         prediction as soon as its inputs are in, so a lockstep loop never waits on a bad
         measurement.
         """
-        lo_h, hi_h = self._cfg.height_range
-        lo_w, hi_w = self._cfg.velocity_range
-        reason = None
-        if height == math.inf:  # no echo (REP 117): a missing sample, answered predicted
-            self._gate.no_echo()
+        verdict = self._inputs.measurement(stamp_ns, height, velocity)
+        if verdict in ("no_echo", "non_finite", "out_of_range"):
+            if verdict == "no_echo":  # (REP 117): a missing sample, answered predicted
+                self._gate.no_echo()
             if self._is_next_sample(stamp_ns):
                 self._pending.append((stamp_ns, height, velocity, wall_ns, False))
-            return None
-        if not (math.isfinite(height) and math.isfinite(velocity)):
-            reason = "non_finite"
-        elif not (lo_h <= height <= hi_h and lo_w <= velocity <= hi_w):
-            reason = "out_of_range"
-        if reason is not None:
-            if self._is_next_sample(stamp_ns):
-                self._pending.append((stamp_ns, height, velocity, wall_ns, False))
-            return self._drop("state", reason, now_ns)
-        verdict = self._timeline.check(stamp_ns)
+            return None if verdict == "no_echo" else self._health.drop("state", verdict, now_ns)
         if verdict == "new_timeline":
             self._restart()
         elif verdict != "ok":
-            return self._drop("state", verdict, now_ns)
-        self._last_rx, self._last_rx_wall = now_ns, wall_ns
+            return self._health.drop("state", verdict, now_ns)
+        self._health.received(now_ns, wall_ns)
         self._clock_offset = max(0, now_ns - stamp_ns)  # (a sample may beat its /clock)
         self._pending.append((stamp_ns, height, velocity, wall_ns, True))
         return None
@@ -426,7 +279,7 @@ class ObserverRuntime:
         """Whether an unusable measurement stands for the next sample, which nothing has
         answered or claimed yet (the only one it may be answered for: a flood of bad values
         must not publish a prediction each)."""
-        if self._anchor is None or not self._timeline.on_line(stamp_ns):
+        if self._anchor is None or not self._inputs.timeline.on_line(stamp_ns):
             return False
         last = max(self._t_pub or 0, self._t_anchor,
                    self._pending[-1][0] if self._pending else 0)
@@ -434,80 +287,41 @@ class ObserverRuntime:
 
     def _restart(self) -> None:
         """A new time line: forget the filter, the queue and every held input."""
-        self._n.new_timelines += 1
+        self._health.restart()
         self._pending.clear()
-        self._voltage.clear()
-        if self._external is not None:
-            self._external.clear()
+        self._inputs.clear()
         self._t_anchor = self._anchor = self._chain = self._t_pub = self._last = None
-        self._out_of_range = False
-        self._mismatch = False
         self.trust.restart()
         self._gate.reset()
-
-    def _input_stamp_ok(self, stream: str, stamp_ns: int, now_ns: int) -> str | None:
-        newest = self._timeline.newest
-        if newest is not None and stamp_ns > newest + self._timeline.jump_ns:
-            return self._drop(stream, "future_stamp", now_ns)
-        return None
 
     def add_pump_voltage(self, stamp_ns: int, voltage: float, now_ns: int) -> str | None:
         """A pump command [V] stamped with the sample it answers (thrust ``k_T V^2``).
 
         Returns None if accepted, else the drop reason.
         """
-        if not math.isfinite(voltage):
-            return self._drop("pump_cmd", "non_finite", now_ns)
-        if abs(voltage) > self._cfg.voltage_limit:
-            return self._drop("pump_cmd", "out_of_range", now_ns)
-        if reason := self._input_stamp_ok("pump_cmd", stamp_ns, now_ns):
-            return reason
-        if not self._voltage.push(stamp_ns, voltage):
-            return self._drop("pump_cmd", "old_stamp", now_ns)
-        return None
+        reason = self._inputs.pump_voltage(stamp_ns, voltage)
+        return None if reason is None else self._health.drop("pump_cmd", reason, now_ns)
 
     def add_external_force(self, stamp_ns: int, force: float, now_ns: int) -> str | None:
         """A known external force [N] (positive away from the surface).
 
         Returns None if accepted, else the drop reason. Ignored without an external stream.
         """
-        if self._external is None:
-            return None
-        if not math.isfinite(force):
-            return self._drop("external_force", "non_finite", now_ns)
-        if reason := self._input_stamp_ok("external_force", stamp_ns, now_ns):
-            return reason
-        if not self._external.push(stamp_ns, force):
-            return self._drop("external_force", "old_stamp", now_ns)
-        return None
+        reason = self._inputs.external_force(stamp_ns, force)
+        return None if reason is None else self._health.drop("external_force", reason, now_ns)
 
     # -- the filter ------------------------------------------------------------------------
-    def _inputs_at(self, t_ns: int) -> NDArray[np.float64]:
-        """The estimator's input of the sample stamped ``t_ns`` (the model's operating point
-        for what no stream has told yet)."""
-        u = self._u0.copy()
-        for i, kind in enumerate(self._kinds):
-            if kind == 2:
-                u[i] = self._external.value_at(t_ns) if self._external is not None else 0.0
-                continue
-            v = self._voltage.value_at(t_ns)
-            if math.isfinite(v):
-                u[i] = self._cfg.thrust_coefficient * v * v if kind == 0 else v
-        return u
-
     def _inputs_ready(self, t_ns: int) -> bool:
         # the sample before this one: the last published, or for a late measurement (its
         # sample already published as a prediction) the last filtered
         previous = self._t_pub if self._t_pub is not None and self._t_pub < t_ns \
             else self._t_anchor
-        if not self._voltage.covers(t_ns, previous):
-            return False
-        return self._external is None or self._external.covers(t_ns, previous)
+        return self._inputs.covers(t_ns, previous)
 
     def _filter(self, stamp: int, h: float, w: float) -> None:
         obs = self._obs
         if self._anchor is None:
-            u = self._inputs_at(stamp)
+            u = self._inputs.inputs_at(stamp)
             X0 = obs.prior(u)
             X0[:2] = (h, w)
             obs.reset(X0, u)
@@ -519,36 +333,21 @@ class ObserverRuntime:
             if first > 1:  # the model has forgotten its state: nothing to gate against
                 self._gate.reset()
             for j in range(first, n):
-                obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
-            self._n.predicted_steps += n - first
-        u = self._inputs_at(stamp)
-        known = self._external.value_at(stamp) if self._external is not None else None
+                obs.predict(self._inputs.inputs_at(self._t_anchor + j * self._dt_ns))
+            self._health.n.predicted_steps += n - first
+        u = self._inputs.inputs_at(stamp)
+        known = self._inputs.known_force(stamp)
         X = self._gate.filter(obs, (h, w), u, stamp, known)
         self._anchor = obs.snapshot()
         self._t_anchor = stamp
-        self._n.accepted += 1
         self._X_anchor = X
-        self._out_of_range = bool(getattr(obs, "out_of_range", False))
-        self._n.out_of_range += self._out_of_range
-        push = float(u[self._i_push]) if self._i_push is not None else 0.0
+        self._health.filtered(bool(getattr(obs, "out_of_range", False)))
+        push = self._inputs.push(u)
         band = self._band  # outside the identified voltages: not judged (outside_voltage)
-        outside = self._out_of_range or (band is not None
-                                         and not band[1] <= u[band[0]] <= band[2])
+        outside = self._health.out_of_range or (band is not None
+                                                and not band[1] <= u[band[0]] <= band[2])
         if self._gate.kept:  # a refused sample is no evidence for or against the model
-            self._mismatch = self.trust.on_update(X, push, obs.innovation, outside)
-
-    def _stale(self, now_ns: int) -> bool:
-        timeout = self._cfg.sensor_timeout * 1e9  # without a sample, or every one refused
-        return (self._last_rx is None or now_ns - self._last_rx > timeout
-                or self._gate.blind_ns > timeout)
-
-    def _quality(self, now_ns: int, nis: float) -> Status:
-        if self._mismatch:
-            return Status.MISMATCH
-        recent_drop = (self._last_drop is not None
-                       and now_ns - self._last_drop <= self._cfg.degraded_hold * 1e9)
-        bad = recent_drop or nis > self._cfg.innovation_threshold or self._out_of_range
-        return Status.DEGRADED if bad else Status.OK
+            self._health.mismatch = self.trust.on_update(X, push, obs.innovation, outside)
 
     def status(self, now_ns: int) -> Status:
         """Status at node time ``now_ns``: STALE without an accepted measurement for
@@ -556,14 +355,15 @@ class ObserverRuntime:
         (an input dropped within ``degraded_hold``, the last innovation above
         ``innovation_threshold``, or the last update out of the estimator's identified
         range), else OK."""
-        return Status.STALE if self._stale(now_ns) else self._quality(now_ns, self._obs.nis)
+        if self._health.stale(now_ns, self._gate.blind_ns):
+            return Status.STALE
+        return self._health.quality(now_ns, self._obs.nis)
 
     def wall_status(self, now_ns: int, wall_ns: int) -> Status:
         """Status for diagnostics: STALE when no measurement was accepted for
         ``sensor_timeout`` of wall time (a frozen simulator stops its clock too), else
         :meth:`status` at node time ``now_ns``."""
-        if (self._last_rx_wall is None
-                or wall_ns - self._last_rx_wall > self._cfg.sensor_timeout * 1e9):
+        if self._health.wall_stale(wall_ns):
             return Status.STALE
         return self.status(now_ns)
 
@@ -571,13 +371,8 @@ class ObserverRuntime:
         """An estimate to publish; a fresh one (a measurement of its own sample) is never
         STALE."""
         nis = self._obs.nis
-        status = (Status.STALE if not fresh and self._stale(now_ns)
-                  else self._quality(now_ns, nis))
-        if status is Status.STALE and not self._was_stale:
-            self._stale_events += 1
-        self._was_stale = status is Status.STALE
-        ext = (self._external.value_at(int(stamp)) if self._external is not None
-               else math.nan)
+        status = self._health.published(now_ns, fresh, nis, self._gate.blind_ns)
+        ext = self._inputs.known_force(int(stamp))
         # steps since the last sample filtered (the gate's refused ones are predictions)
         steps = 0 if fresh else round((int(stamp) - self._t_anchor + self._gate.blind_ns)
                                       / self._dt_ns)
@@ -586,7 +381,7 @@ class ObserverRuntime:
         check = self.trust.check
         est = Estimate(stamp_ns=int(stamp), X=np.array(X, dtype=float),
                        innovation=np.array(self._obs.innovation), nis=nis, status=status,
-                       fresh=fresh, external_force=ext, std=std,
+                       fresh=fresh, external_force=math.nan if ext is None else ext, std=std,
                        check=check.statistic / check.threshold if check.ready else 0.0)
         self._t_pub = int(stamp)
         self._last = est
@@ -607,12 +402,12 @@ class ObserverRuntime:
             if self._t_anchor is not None and round((stamp - self._t_anchor)
                                                     / self._dt_ns) < 1:
                 self._pending.popleft()  # under half a step after the last: superseded
-                self._n.superseded += 1
+                self._health.n.superseded += 1
                 continue
             if not self._inputs_ready(stamp):
                 if wall_ns - wall < timeout_ns:
                     break
-                self._n.late_inputs += 1
+                self._health.n.late_inputs += 1
             self._pending.popleft()
             if not usable:
                 out += self._predictions(now_ns, through=stamp)
@@ -622,7 +417,7 @@ class ObserverRuntime:
             if self._t_pub is not None and stamp <= self._t_pub:
                 # its sample went out as a prediction: the measured estimate follows as a
                 # correction (a controller has answered that sample already and drops it)
-                self._n.late_measurements += 1
+                self._health.n.late_measurements += 1
                 t_pub = self._t_pub
                 out.append(self._estimate(now_ns, stamp, self._X_anchor, self._gate.fresh))
                 self._t_pub = t_pub
@@ -646,12 +441,12 @@ class ObserverRuntime:
             if self._chain is None:  # from the last filtered sample up to the last published
                 obs.restore(self._anchor)
                 for j in range(1, round((self._t_pub - self._t_anchor) / self._dt_ns) + 1):
-                    obs.predict(self._inputs_at(self._t_anchor + j * self._dt_ns))
+                    obs.predict(self._inputs.inputs_at(self._t_anchor + j * self._dt_ns))
             else:
                 obs.restore(self._chain)
-            X = obs.predict(self._inputs_at(t_next))
+            X = obs.predict(self._inputs.inputs_at(t_next))
             self._chain = obs.snapshot()
             obs.restore(self._anchor)
-            self._n.predicted_steps += 1
+            self._health.n.predicted_steps += 1
             out.append(self._estimate(now_ns, t_next, X, fresh=False))
         return out
