@@ -329,7 +329,9 @@ def test_the_protocols_reference_client_decodes_the_estimates_of_the_run(
         tmp_path, ros_domain, reference_client):
     node, env = reference_client
     want = 150  # 1.5 s at 100 Hz
-    stack = Stack(tmp_path, duration=10.0)
+    # 20 s: under two busy loops the client's start and subscription took more than the 10 s
+    # this run once lasted (it closed after 0 of 150 messages)
+    stack = Stack(tmp_path, duration=20.0)
     try:
         _wait_for_port(stack.port, stack.proc)
         client = subprocess.run(
