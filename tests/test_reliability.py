@@ -317,10 +317,12 @@ def test_a_10_khz_flood_from_another_process_costs_the_loop_nothing(loop, ros_do
     # on time (before: median 12 ms, p99 362 ms, 621 of 707 estimates DEGRADED). Measured
     # idle: p99 1.4 to 2.2 ms against 1.3 ms without the flood. With two busy loops beside it
     # the flooding process takes its share of the two cores and the tail is the scheduler's
-    # (median 0.7 to 2.7 ms, p90 7 to 31 ms, p99 10 to 65 ms; 1 to 7 ms without the flood):
-    # the median is asserted, the tail printed, and every estimate must stay OK (below)
-    assert np.median(late) < 0.005, (np.percentile(late, [50, 90, 99]),
-                                     np.percentile(calm, 99))
+    # (median 0.7 to 5.8 ms, p90 7 to 31 ms, p99 10 to 65 ms; 1 to 8 ms without the flood):
+    # the median is asserted against half a sample past the loop's own median lateness
+    # without the flood, timed in the same run, the tail printed, and every estimate must
+    # stay OK (below)
+    assert np.median(late) < 0.005 + np.median(calm), (np.percentile(late, [50, 90, 99]),
+                                                       np.percentile(calm, [50, 99]))
     statuses = [s for k, (_, s) in probe.est.items() if k > t0_ns]
     assert statuses.count(GroundEffectEstimate.STATUS_OK) == len(statuses)
     assert lp.controller.counts["safe_commands"] == safe0
