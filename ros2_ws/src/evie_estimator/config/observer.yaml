@@ -123,9 +123,9 @@ evie_observer:
       # identified on less than a closed loop's 9 to 15 V, judge for the others. By
       # measurement (docs/trust.md): a model identified on 10-14 V mispredicts where the
       # controller drives the pump below that, after a push away, although it fits, and
-      # skip removed all of its 18 false alarms in 60 nominal runs and detected as many
-      # spoiled runs; the shipped model (8.5-15.5 V) shows its misfits there, and skip
-      # would have missed 4 more of its 25 spoiled runs
+      # skip removed all of its 18 false alarms in 60 nominal runs (it then detected 18 of
+      # its 27 spoiled runs; judge, 21 or 22); the shipped model (8.5-15.5 V) shows its
+      # misfits there, and skip would have missed 4 more of its 25 spoiled runs
       outside_voltage: auto
     # --- the measurement gate (evie_estimator.observers.measurement_gate), counted in
     # /diagnostics: spikes_rejected, heights_kept, changes_confirmed, gate_forced,
