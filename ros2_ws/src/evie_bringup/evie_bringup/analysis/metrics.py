@@ -35,16 +35,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from evie_model.status import Status
 from evie_ros_common.robot import CONTACT_HEIGHT, ESCAPE_HEIGHT
 
 __all__ = ["SETTLE_BAND", "METRIC_UNITS", "Series", "series_metrics", "figures",
            "RunMetrics", "run_metrics", "setpoint_in_force", "STATE", "TRUTH", "ESTIMATE",
-           "PUMP", "MISMATCH"]
+           "PUMP"]
 
 #: Settled: |h - setpoint| within this [m].
 SETTLE_BAND = 0.1e-3
-# GroundEffectEstimate.STATUS_STALE, STATUS_DEGRADED, STATUS_MISMATCH
-_STALE, _DEGRADED, MISMATCH = 1, 2, 3
 
 #: Each metric column and its unit (the table's column metadata).
 METRIC_UNITS = {
@@ -177,8 +176,8 @@ def figures(truth: NDArray[np.float64], est: NDArray[np.float64],
         "fg_fit": fg_fit, "fd_fit": fd_fit, "fg_rmse": fg_rmse, "fd_rmse": fd_rmse,
         "saturation_time": float(np.count_nonzero((volts <= lo + 1e-9) | (volts >= hi - 1e-9))
                                  * dt),
-        "degraded_estimates": int(np.count_nonzero(status == _DEGRADED)),
-        "stale_estimates": int(np.count_nonzero(status == _STALE)),
+        "degraded_estimates": int(np.count_nonzero(status == Status.DEGRADED)),
+        "stale_estimates": int(np.count_nonzero(status == Status.STALE)),
         "out_of_range": int(np.count_nonzero((measured < height_range[0])
                                              | (measured > height_range[1]))),
         "samples": int(t.size),
@@ -192,7 +191,7 @@ def figures(truth: NDArray[np.float64], est: NDArray[np.float64],
 def _flagged(status: NDArray[np.int64]) -> tuple[float, int | None]:
     """The share of estimates the model check flagged MISMATCH, and the index of the first
     (None: none)."""
-    flagged = np.nonzero(status == MISMATCH)[0]
+    flagged = np.nonzero(status == Status.MISMATCH)[0]
     return float(flagged.size / max(1, len(status))), int(flagged[0]) if flagged.size else None
 
 

@@ -22,13 +22,13 @@ import numpy as np
 
 from evie_bringup.analysis.metrics import (
     ESTIMATE,
-    MISMATCH,
     PUMP,
     STATE,
     TRUTH,
     RunMetrics,
     run_metrics,
 )
+from evie_model.status import Status
 from evie_ros_common.robot import ESCAPE_HEIGHT
 
 __all__ = ["main", "write_report"]
@@ -121,7 +121,7 @@ def _flagged(ax, t: np.ndarray, est: Any) -> None:
     """Shade the spans the model check flagged MISMATCH."""
     if "status" not in est:
         return
-    flagged = np.asarray(est["status"]) == MISMATCH
+    flagged = np.asarray(est["status"]) == Status.MISMATCH
     edges = np.diff(np.concatenate([[0], flagged.astype(int), [0]]))
     for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0], strict=True):
         ax.axvspan(t[a], t[b - 1], color="tab:red", alpha=0.12, lw=0,
